@@ -1,0 +1,78 @@
+"""Argument checks whose messages name the argument, the expected and the actual value."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .exceptions import DimensionError
+
+
+def as_2d_float(value, name: str, *, n_cols: int | None = None, min_rows: int = 1) -> np.ndarray:
+    """Return ``value`` as a finite float64 array of shape (n_rows, n_cols).
+
+    Raises
+    ------
+    DimensionError
+        If the array is not 2-D, has the wrong number of columns or too few rows.
+    ValueError
+        If it holds NaN or infinite values.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if arr.ndim != 2:
+        raise DimensionError(f"{name} must be a 2-D array of shape (n_samples, n_dims), got shape {arr.shape}")
+    if n_cols is not None and arr.shape[1] != n_cols:
+        raise DimensionError(f"{name} must have {n_cols} columns, got shape {arr.shape}")
+    if arr.shape[0] < min_rows:
+        raise DimensionError(f"{name} must have at least {min_rows} rows, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise ValueError(f"{name} holds a non-finite value at row {bad[0]}, column {bad[1]}")
+    return arr
+
+
+def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
+    """Return ``value`` as a finite float64 vector, optionally of a given length."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric vector, got {type(value).__name__}") from exc
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise DimensionError(f"{name} must be a vector, got shape {arr.shape}")
+    if length is not None and arr.shape[0] != length:
+        raise DimensionError(f"{name} must have length {length}, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} holds non-finite values: {arr}")
+    return arr
+
+
+def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
+    """Return ``value`` as a float after checking it is (strictly) positive and finite."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
+    return v
+
+
+def check_int(value, name: str, *, minimum: int = 1) -> int:
+    """Return ``value`` as an int after checking it is an integer >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def check_choice(value, name: str, choices) -> str:
+    """Return ``value`` after checking it is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+    return value

@@ -1,0 +1,354 @@
+"""Gaussian mixture models and Gaussian mixture regression (GMR).
+
+The maths is written twice: in numpy (batched, used for prediction) and as a
+CasADi symbolic twin (used inside the SEDS optimisation problem). Both compute
+the responsibilities with a log-sum-exp, so states far from every Gaussian give
+the prediction of the nearest component (in Mahalanobis distance) instead of
+``0/0 = NaN``.
+
+For a joint GMM over ``[x, y]`` (``x`` the first ``n_in`` dimensions), GMR is
+eqs. (3)-(8) of the catching paper:
+
+.. math::
+
+    h_k(x) = \\frac{\\pi_k \\mathcal{N}(x; \\mu_x^k, \\Sigma_x^k)}
+                  {\\sum_j \\pi_j \\mathcal{N}(x; \\mu_x^j, \\Sigma_x^j)},\\qquad
+    E[y \\mid x] = \\sum_k h_k(x) \\left(\\mu_y^k + \\Sigma_{yx}^k (\\Sigma_x^k)^{-1}(x - \\mu_x^k)\\right).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+from scipy.special import logsumexp
+
+from ._validation import as_2d_float, check_int
+from .exceptions import DimensionError
+
+__all__ = [
+    "GMM",
+    "GMRTerms",
+    "gmr_terms",
+    "gmr_predict",
+    "log_responsibilities",
+    "casadi_log_gaussian",
+    "casadi_gmr",
+    "gmr_function",
+]
+
+LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True, eq=False)
+class GMM:
+    """A Gaussian mixture model: a value type with validated parameters.
+
+    Parameters
+    ----------
+    priors : array-like of shape (n_components,)
+        Mixing weights, non-negative and summing to one.
+    means : array-like of shape (n_components, n_features)
+        Component means.
+    covariances : array-like of shape (n_components, n_features, n_features)
+        Symmetric positive-definite component covariances.
+
+    Raises
+    ------
+    DimensionError
+        If the shapes disagree.
+    ValueError
+        If the priors are not on the simplex, or a covariance is not symmetric
+        positive definite.
+    """
+
+    priors: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+    _chol: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self):
+        priors = np.array(self.priors, dtype=float).reshape(-1)
+        means = np.array(self.means, dtype=float)
+        covs = np.array(self.covariances, dtype=float)
+        if means.ndim != 2:
+            raise DimensionError(f"means must have shape (n_components, n_features), got {means.shape}")
+        n_components, n_features = means.shape
+        if priors.shape != (n_components,):
+            raise DimensionError(f"priors must have shape ({n_components},), got {priors.shape}")
+        if covs.shape != (n_components, n_features, n_features):
+            raise DimensionError(
+                f"covariances must have shape ({n_components}, {n_features}, {n_features}), got {covs.shape}"
+            )
+        for name, arr in (("priors", priors), ("means", means), ("covariances", covs)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} holds non-finite values")
+        if np.any(priors < 0) or abs(priors.sum() - 1.0) > 1e-8:
+            raise ValueError(f"priors must be non-negative and sum to 1, got {priors} (sum {priors.sum()})")
+        chol = np.empty_like(covs)
+        for k in range(n_components):
+            scale = max(1.0, float(np.max(np.abs(covs[k]))))
+            asym = float(np.max(np.abs(covs[k] - covs[k].T)))
+            if asym > 1e-9 * scale:
+                raise ValueError(f"covariance of component {k} is not symmetric (max asymmetry {asym:.3g})")
+            try:
+                chol[k] = np.linalg.cholesky(0.5 * (covs[k] + covs[k].T))
+            except np.linalg.LinAlgError:
+                eig = np.linalg.eigvalsh(0.5 * (covs[k] + covs[k].T)).min()
+                raise ValueError(
+                    f"covariance of component {k} is not positive definite (smallest eigenvalue {eig:.3g})"
+                ) from None
+        for arr in (priors, means, covs, chol):
+            arr.setflags(write=False)
+        object.__setattr__(self, "priors", priors)
+        object.__setattr__(self, "means", means)
+        object.__setattr__(self, "covariances", covs)
+        object.__setattr__(self, "_chol", chol)
+
+    @property
+    def n_components(self) -> int:
+        """Number of Gaussian components."""
+        return self.means.shape[0]
+
+    @property
+    def n_features(self) -> int:
+        """Dimension of the joint space."""
+        return self.means.shape[1]
+
+    def log_likelihood(self, X) -> np.ndarray:
+        """Log-density of the joint mixture at each row of ``X``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+
+        Returns
+        -------
+        log_p : ndarray of shape (n_samples,)
+        """
+        X = as_2d_float(X, "X", n_cols=self.n_features)
+        log_comp = _log_gaussians(X, self.means, self._chol) + np.log(np.maximum(self.priors, 1e-300))
+        return logsumexp(log_comp, axis=1)
+
+    def marginal(self, dims) -> GMM:
+        """The mixture marginalised onto the dimensions ``dims``."""
+        dims = np.asarray(dims, dtype=int)
+        return GMM(self.priors, self.means[:, dims], self.covariances[:, dims][:, :, dims])
+
+
+def _log_gaussians(X: np.ndarray, means: np.ndarray, chol: np.ndarray) -> np.ndarray:
+    """log N(x_n; mu_k, L_k L_k^T) for every sample n and component k, shape (N, K)."""
+    n_dims = means.shape[1]
+    out = np.empty((X.shape[0], means.shape[0]))
+    for k in range(means.shape[0]):
+        z = np.linalg.solve(chol[k], (X - means[k]).T)  # whitened residual, (d, N)
+        log_det = 2.0 * np.sum(np.log(np.diag(chol[k])))
+        out[:, k] = -0.5 * (np.sum(z * z, axis=0) + log_det + n_dims * LOG_2PI)
+    return out
+
+
+class GMRTerms(NamedTuple):
+    """Precomputed constants of GMR for one mixture, so prediction is a few matmuls.
+
+    Attributes
+    ----------
+    log_weight : ndarray of shape (n_components,)
+        ``log pi_k - log det L_k - n_in/2 log 2 pi``.
+    whiten : ndarray of shape (n_components, n_in, n_in)
+        ``L_k^{-1}``, the inverse Cholesky factor of the input covariance.
+    mean_in : ndarray of shape (n_components, n_in)
+    gain : ndarray of shape (n_components, n_out, n_in)
+        ``A_k = Sigma_yx Sigma_x^{-1}``.
+    offset : ndarray of shape (n_components, n_out)
+        ``mu_y - A_k mu_x``, so the local model is ``A_k x + offset_k``.
+    """
+
+    log_weight: np.ndarray
+    whiten: np.ndarray
+    mean_in: np.ndarray
+    gain: np.ndarray
+    offset: np.ndarray
+
+
+def gmr_terms(gmm: GMM, n_in: int) -> GMRTerms:
+    """Precompute the constants of GMR predicting dimensions ``n_in:`` from ``:n_in``.
+
+    Parameters
+    ----------
+    gmm : GMM
+        Joint mixture over ``[x, y]``.
+    n_in : int
+        Number of input dimensions ``x`` (the leading ones).
+    """
+    n_in = check_int(n_in, "n_in")
+    if n_in >= gmm.n_features:
+        raise DimensionError(f"n_in must be smaller than the GMM dimension {gmm.n_features}, got {n_in}")
+    K = gmm.n_components
+    cov = gmm.covariances
+    whiten = np.empty((K, n_in, n_in))
+    gain = np.empty((K, gmm.n_features - n_in, n_in))
+    log_weight = np.empty(K)
+    for k in range(K):
+        L = np.linalg.cholesky(cov[k, :n_in, :n_in])
+        whiten[k] = np.linalg.solve(L, np.eye(n_in))
+        # A = S_yx S_x^-1, solved rather than inverted: S_x A^T = S_xy.
+        gain[k] = np.linalg.solve(cov[k, :n_in, :n_in], cov[k, :n_in, n_in:]).T
+        log_weight[k] = (
+            np.log(max(gmm.priors[k], 1e-300)) - np.sum(np.log(np.diag(L))) - 0.5 * n_in * LOG_2PI
+        )
+    mean_in = gmm.means[:, :n_in].copy()
+    offset = gmm.means[:, n_in:] - np.einsum("koi,ki->ko", gain, mean_in)
+    return GMRTerms(log_weight, whiten, mean_in, gain, offset)
+
+
+def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:
+    """Log of the GMR responsibilities h_k(x), shape (n_samples, n_components).
+
+    Computed as a log-sum-exp so that far-away states never give NaN.
+    """
+    # z_nki = sum_j W_kij (x_nj - mu_kj)
+    diff = X[:, None, :] - terms.mean_in[None, :, :]
+    z = np.einsum("kij,nkj->nki", terms.whiten, diff)
+    log_comp = terms.log_weight[None, :] - 0.5 * np.einsum("nki,nki->nk", z, z)
+    return log_comp - logsumexp(log_comp, axis=1, keepdims=True)
+
+
+def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
+    """GMR: E[y | x] for a batch of inputs.
+
+    Parameters
+    ----------
+    terms : GMRTerms
+        From :func:`gmr_terms`.
+    X : array-like of shape (n_samples, n_in)
+
+    Returns
+    -------
+    Y : ndarray of shape (n_samples, n_out)
+    """
+    X = as_2d_float(X, "X", n_cols=terms.mean_in.shape[1])
+    h = np.exp(log_responsibilities(terms, X))
+    local = np.einsum("koi,ni->nko", terms.gain, X) + terms.offset[None, :, :]
+    return np.einsum("nk,nko->no", h, local)
+
+
+# ----------------------------------------------------------------------------------------------
+# CasADi twin. Inputs are d x N matrices (one column per sample): every operation is a 1 x N row
+# operation, which is what makes an MX graph of the SEDS objective small and fast (see the NLP
+# structure notes in seds_opt.seds.problem).
+# ----------------------------------------------------------------------------------------------
+
+
+def casadi_log_gaussian(X, mean, chol_rows):
+    """Row of log N(x_n; mean, L L^T) for the columns x_n of ``X``.
+
+    Parameters
+    ----------
+    X : casadi matrix of shape (d, N)
+    mean : sequence of d casadi scalars
+    chol_rows : sequence of d sequences
+        ``chol_rows[i][j]`` for ``j <= i`` is the lower-triangular Cholesky factor entry L_ij.
+
+    Returns
+    -------
+    log_p : casadi row of shape (1, N)
+    """
+    d = len(mean)
+    z = []
+    for i in range(d):
+        acc = X[i, :] - mean[i]
+        for j in range(i):
+            acc = acc - chol_rows[i][j] * z[j]
+        z.append(acc / chol_rows[i][i])
+    sq = z[0] * z[0]
+    for i in range(1, d):
+        sq = sq + z[i] * z[i]
+    log_det = 0
+    for i in range(d):
+        log_det = log_det + ca.log(chol_rows[i][i])
+    return -0.5 * sq - log_det - 0.5 * d * LOG_2PI
+
+
+def casadi_logsumexp_rows(rows):
+    """Column-wise log-sum-exp of a list of 1 x N rows, and the normalised exponentials.
+
+    Returns
+    -------
+    lse : casadi row (1, N)
+    weights : list of rows, ``exp(row_k - lse)``
+    """
+    m = rows[0]
+    for r in rows[1:]:
+        m = ca.fmax(m, r)
+    exps = [ca.exp(r - m) for r in rows]
+    total = exps[0]
+    for e in exps[1:]:
+        total = total + e
+    lse = m + ca.log(total)
+    return lse, [e / total for e in exps]
+
+
+def casadi_gmr(X, log_priors, means_in, chols_in, gains, offsets=None):
+    """Symbolic GMR of a mixture given by its input blocks and local linear models.
+
+    Parameters
+    ----------
+    X : casadi matrix of shape (d, N)
+    log_priors : sequence of K casadi scalars
+    means_in : sequence of K sequences of d scalars
+    chols_in : sequence of K lower-triangular Cholesky factors given as row lists (see
+        :func:`casadi_log_gaussian`)
+    gains : sequence of K casadi matrices of shape (m, d)
+    offsets : sequence of K casadi column vectors of length m, optional (default zero)
+
+    Returns
+    -------
+    Y : casadi matrix of shape (m, N)
+    h : list of K rows of responsibilities
+    """
+    K = len(log_priors)
+    rows = [log_priors[k] + casadi_log_gaussian(X, means_in[k], chols_in[k]) for k in range(K)]
+    _, h = casadi_logsumexp_rows(rows)
+    n_cols = X.shape[1]
+    Y = 0
+    for k in range(K):
+        local = ca.mtimes(gains[k], X)
+        if offsets is not None:
+            local = local + ca.repmat(offsets[k], 1, n_cols)
+        Y = Y + ca.repmat(h[k], local.shape[0], 1) * local
+    return Y, h
+
+
+def gmr_function(gmm: GMM, n_in: int, n_points: int = 1) -> ca.Function:
+    """A CasADi Function ``Y = f(X)`` evaluating GMR of ``gmm`` on ``n_points`` columns.
+
+    Parameters
+    ----------
+    gmm : GMM
+    n_in : int
+        Number of input dimensions.
+    n_points : int
+        Number of columns of the input (samples are columns, as in CasADi).
+
+    Returns
+    -------
+    f : casadi.Function mapping a (n_in, n_points) matrix to (n_out, n_points)
+    """
+    terms = gmr_terms(gmm, n_in)
+    X = ca.MX.sym("X", n_in, n_points)
+    K = gmm.n_components
+    chols = []
+    for k in range(K):
+        L = np.linalg.cholesky(gmm.covariances[k, :n_in, :n_in])
+        chols.append([[ca.DM(L[i, j]) for j in range(i + 1)] for i in range(n_in)])
+    Y, _ = casadi_gmr(
+        X,
+        [ca.DM(np.log(max(p, 1e-300))) for p in gmm.priors],
+        [[ca.DM(v) for v in terms.mean_in[k]] for k in range(K)],
+        chols,
+        [ca.DM(terms.gain[k]) for k in range(K)],
+        [ca.DM(terms.offset[k]) for k in range(K)],
+    )
+    return ca.Function("gmr", [X], [Y], ["X"], ["Y"])

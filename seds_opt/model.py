@@ -1,0 +1,263 @@
+"""The learned dynamical system and its file formats.
+
+A :class:`DSModel` is GMR on a joint GMM over ``[xi, xi_dot]`` with a point attractor
+``xi*``. For SEDS models every local model is ``A_k (xi - xi*)``; a model imported from
+elsewhere (or the unconstrained GMR peer) may carry non-zero ``b_k + A_k xi*`` residuals,
+which the stability certificate reports.
+
+JSON model format (``format_version`` 1)::
+
+    {
+      "format": "seds_opt.model",
+      "format_version": 1,
+      "n_dims": d,                         # state dimension (GMM dimension is 2 d)
+      "n_components": K,
+      "attractor": [d floats],
+      "priors": [K floats],                # on the simplex
+      "means": [[2 d floats] x K],         # [mu_x (absolute), mu_xdot]
+      "covariances": [[[2 d floats] x 2 d] x K],   # symmetric positive definite
+      "metadata": {...}                    # free-form, JSON values only
+    }
+
+Loading validates the format tag, version, every shape, symmetry and positive
+definiteness, and raises :class:`~seds_opt.exceptions.ModelFileError` naming the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ._validation import as_1d_float, as_2d_float
+from .exceptions import DimensionError, ModelFileError
+from .gmm import GMM, gmr_predict, gmr_terms
+
+__all__ = ["DSModel", "load_model", "FORMAT_NAME", "FORMAT_VERSION"]
+
+FORMAT_NAME = "seds_opt.model"
+FORMAT_VERSION = 1
+
+
+class DSModel:
+    """A GMR dynamical system ``xi_dot = f(xi)`` with a point attractor.
+
+    Parameters
+    ----------
+    gmm : GMM
+        Joint mixture over ``[xi, xi_dot]`` of dimension ``2 d``.
+    attractor : array-like of shape (d,)
+        The target ``xi*``.
+    metadata : dict, optional
+        JSON-serialisable information (how it was fitted, units, ...).
+    """
+
+    def __init__(self, gmm: GMM, attractor, metadata: dict | None = None):
+        if not isinstance(gmm, GMM):
+            raise TypeError(f"gmm must be a seds_opt.GMM, got {type(gmm).__name__}")
+        if gmm.n_features % 2:
+            raise DimensionError(f"the GMM must be over [xi, xi_dot] (even dimension), got {gmm.n_features}")
+        d = gmm.n_features // 2
+        self.gmm = gmm
+        self.attractor = as_1d_float(attractor, "attractor", length=d)
+        self.attractor.setflags(write=False)
+        self.metadata = dict(metadata or {})
+        self._terms = gmr_terms(gmm, d)
+
+    @property
+    def n_dims(self) -> int:
+        """State dimension d."""
+        return self.attractor.shape[0]
+
+    @property
+    def n_components(self) -> int:
+        """Number of Gaussian components K."""
+        return self.gmm.n_components
+
+    @property
+    def A(self) -> np.ndarray:
+        """Local gains ``A_k = Sigma_xdot_x Sigma_x^-1``, shape (K, d, d)."""
+        return self._terms.gain
+
+    @property
+    def b(self) -> np.ndarray:
+        """Local offsets ``b_k = mu_xdot - A_k mu_x``, shape (K, d); SEDS needs ``b_k = -A_k xi*``."""
+        return self._terms.offset
+
+    def predict(self, X) -> np.ndarray:
+        """Velocity ``xi_dot`` at each state.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, d)
+
+        Returns
+        -------
+        X_dot : ndarray of shape (n_samples, d)
+        """
+        return gmr_predict(self._terms, X)
+
+    __call__ = predict
+
+    def responsibilities(self, X) -> np.ndarray:
+        """GMR responsibilities h_k(xi), shape (n_samples, K)."""
+        from .gmm import log_responsibilities
+
+        X = as_2d_float(X, "X", n_cols=self.n_dims)
+        return np.exp(log_responsibilities(self._terms, X))
+
+    # ------------------------------------------------------------------ files
+    def to_dict(self) -> dict:
+        """The model as a JSON-ready dict (see the module docstring for the format)."""
+        return {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "n_dims": self.n_dims,
+            "n_components": self.n_components,
+            "attractor": self.attractor.tolist(),
+            "priors": self.gmm.priors.tolist(),
+            "means": self.gmm.means.tolist(),
+            "covariances": self.gmm.covariances.tolist(),
+            "metadata": self.metadata,
+        }
+
+    def save(self, path) -> Path:
+        """Write the model to a JSON file and return its path."""
+        path = Path(path)
+        text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
+        path.write_text(text + "\n")
+        return path
+
+    @classmethod
+    def from_dict(cls, data: dict, *, source: str = "model") -> DSModel:
+        """Build a model from a dict in the JSON format, validating everything."""
+        if not isinstance(data, dict):
+            raise ModelFileError(f"{source}: top level must be a JSON object, got {type(data).__name__}")
+        if data.get("format") != FORMAT_NAME:
+            raise ModelFileError(f"{source}: 'format' must be {FORMAT_NAME!r}, got {data.get('format')!r}")
+        version = data.get("format_version")
+        if version != FORMAT_VERSION:
+            raise ModelFileError(
+                f"{source}: unsupported format_version {version!r}; this seds_opt reads version {FORMAT_VERSION}"
+            )
+        missing = [k for k in ("n_dims", "n_components", "attractor", "priors", "means", "covariances")
+                   if k not in data]
+        if missing:
+            raise ModelFileError(f"{source}: missing field(s) {missing}")
+        d, K = data["n_dims"], data["n_components"]
+        if not (isinstance(d, int) and d >= 1 and isinstance(K, int) and K >= 1):
+            raise ModelFileError(f"{source}: n_dims and n_components must be positive integers, got {d!r}, {K!r}")
+        expected = {"attractor": (d,), "priors": (K,), "means": (K, 2 * d), "covariances": (K, 2 * d, 2 * d)}
+        arrays = {}
+        for key, shape in expected.items():
+            try:
+                arr = np.array(data[key], dtype=float)
+            except (TypeError, ValueError):
+                raise ModelFileError(f"{source}: '{key}' must be a (nested) list of numbers of shape {shape}") from None
+            if arr.shape != shape:
+                raise ModelFileError(f"{source}: '{key}' must have shape {shape}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ModelFileError(f"{source}: '{key}' holds non-finite values")
+            arrays[key] = arr
+        metadata = data.get("metadata", {})
+        if not isinstance(metadata, dict):
+            raise ModelFileError(f"{source}: 'metadata' must be an object, got {type(metadata).__name__}")
+        try:
+            gmm = GMM(arrays["priors"], arrays["means"], arrays["covariances"])
+        except ValueError as exc:
+            raise ModelFileError(f"{source}: invalid GMM parameters: {exc}") from None
+        return cls(gmm, arrays["attractor"], metadata)
+
+    def export_mat(self, path) -> Path:
+        """Export in the original SEDS toolbox layout (``Priors``, ``Mu``, ``Sigma``) as a ``.mat`` file.
+
+        The toolbox works with data shifted so that the target is the origin, so ``Mu`` holds
+        ``[mu_x - xi*; mu_xdot]`` column-wise (2d x K), ``Sigma`` is 2d x 2d x K, ``Priors`` is 1 x K,
+        and ``xT`` holds the attractor (d x 1).
+        """
+        from scipy.io import savemat
+
+        mu = self.gmm.means.copy()
+        mu[:, : self.n_dims] -= self.attractor
+        path = Path(path)
+        savemat(
+            path,
+            {
+                "Priors": self.gmm.priors.reshape(1, -1),
+                "Mu": mu.T,
+                "Sigma": np.transpose(self.gmm.covariances, (1, 2, 0)),
+                "xT": self.attractor.reshape(-1, 1),
+            },
+        )
+        return path
+
+    @classmethod
+    def from_mat(cls, path, attractor=None) -> DSModel:
+        """Import a model in the original toolbox's layout (``Priors``, ``Mu``, ``Sigma``).
+
+        Parameters
+        ----------
+        path : path-like
+            ``.mat`` file with ``Priors`` (1 x K), ``Mu`` (2d x K), ``Sigma`` (2d x 2d x K) and
+            optionally ``xT`` (the target; the toolbox's default is the origin).
+        attractor : array-like of shape (d,), optional
+            Overrides ``xT``.
+        """
+        from scipy.io import loadmat
+
+        try:
+            raw = loadmat(path)
+        except Exception as exc:  # scipy raises several types for unreadable files
+            raise ModelFileError(f"{path}: not a readable .mat file ({exc})") from None
+        for key in ("Priors", "Mu", "Sigma"):
+            if key not in raw:
+                raise ModelFileError(f"{path}: missing variable {key!r} (need Priors, Mu, Sigma)")
+        priors = np.asarray(raw["Priors"], dtype=float).reshape(-1)
+        mu = np.asarray(raw["Mu"], dtype=float)
+        sigma = np.asarray(raw["Sigma"], dtype=float)
+        K = priors.shape[0]
+        if sigma.ndim == 2:
+            sigma = sigma[:, :, None]
+        if mu.ndim != 2 or mu.shape[1] != K or mu.shape[0] % 2 or sigma.shape != (mu.shape[0], mu.shape[0], K):
+            raise ModelFileError(
+                f"{path}: expected Mu of shape (2d, K) and Sigma of shape (2d, 2d, K) with K={K}, "
+                f"got {mu.shape} and {sigma.shape}"
+            )
+        d = mu.shape[0] // 2
+        if attractor is None:
+            attractor = np.asarray(raw["xT"], dtype=float).reshape(-1) if "xT" in raw else np.zeros(d)
+        attractor = as_1d_float(attractor, "attractor", length=d)
+        means = mu.T.copy()
+        means[:, :d] += attractor
+        psum = priors.sum()
+        if not math.isfinite(psum) or psum <= 0:
+            raise ModelFileError(f"{path}: Priors must be positive, got {priors}")
+        try:
+            gmm = GMM(priors / psum, means, np.transpose(sigma, (2, 0, 1)))
+        except ValueError as exc:
+            raise ModelFileError(f"{path}: invalid GMM parameters: {exc}") from None
+        return cls(gmm, attractor, {"source": str(path)})
+
+    def __repr__(self) -> str:
+        return f"DSModel(n_dims={self.n_dims}, n_components={self.n_components}, attractor={self.attractor})"
+
+
+def load_model(path) -> DSModel:
+    """Load a model saved with :meth:`DSModel.save` (JSON), validating it.
+
+    Raises
+    ------
+    ModelFileError
+        If the file is not valid JSON or not a valid model.
+    FileNotFoundError
+        If the file does not exist.
+    """
+    path = Path(path)
+    text = path.read_text()
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
+    return DSModel.from_dict(data, source=str(path))

@@ -1,0 +1,163 @@
+"""Vectorised integration of a dynamical system from many starts at once.
+
+All starts advance together with one batched model evaluation per stage; each
+trajectory freezes as soon as it has converged, so finished starts cost nothing and
+the loop stops when all have converged or the step cap is reached. A fixed step is
+used on purpose: it is what the LASA protocol prescribes (Euler, dt = 0.01 s), it
+makes the output time grid common to all starts, and scipy's adaptive integrators
+cannot stop individual members of a stacked system.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
+
+__all__ = ["RolloutResult", "rollout"]
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Trajectories from :func:`rollout`.
+
+    Attributes
+    ----------
+    trajectories : ndarray of shape (n_starts, n_steps + 1, d)
+        States on the common time grid; a converged trajectory repeats its last state.
+    times : ndarray of shape (n_steps + 1,)
+    n_steps : ndarray of shape (n_starts,)
+        Steps taken until convergence (or the cap) per start.
+    converged : ndarray of bool, shape (n_starts,)
+    final_distance : ndarray of shape (n_starts,)
+        ``||x_end - xi*||``.
+    final_speed : ndarray of shape (n_starts,)
+        ``||f(x_end)||``.
+    """
+
+    trajectories: np.ndarray
+    times: np.ndarray
+    n_steps: np.ndarray
+    converged: np.ndarray
+    final_distance: np.ndarray
+    final_speed: np.ndarray
+
+    def trajectory(self, i: int) -> np.ndarray:
+        """Trajectory ``i`` up to its convergence step, shape (n_steps[i] + 1, d)."""
+        return self.trajectories[i, : self.n_steps[i] + 1]
+
+    @property
+    def all_converged(self) -> bool:
+        """Whether every start converged."""
+        return bool(np.all(self.converged))
+
+
+def rollout(
+    f: Callable[[np.ndarray], np.ndarray],
+    starts,
+    *,
+    attractor=None,
+    dt: float = 0.01,
+    max_steps: int = 10_000,
+    pos_tol: float | None = 1.0,
+    vel_tol: float | None = None,
+    method: str = "rk4",
+    divergence_radius: float = 1e8,
+) -> RolloutResult:
+    """Integrate ``x_dot = f(x)`` from several starts until convergence or ``max_steps``.
+
+    Parameters
+    ----------
+    f : callable
+        Maps states of shape (n, d) to velocities of shape (n, d).
+    starts : array-like of shape (n_starts, d)
+    attractor : array-like of shape (d,), optional
+        Target used by the position criterion (default: origin).
+    dt : float
+        Fixed step in seconds.
+    max_steps : int
+        Step cap.
+    pos_tol : float or None
+        A trajectory has converged when ``||x - xi*|| <= pos_tol`` (and the velocity test,
+        if given, also holds). ``None`` disables the position test.
+    vel_tol : float or None
+        ... and ``||f(x)|| <= vel_tol``. ``None`` disables the velocity test. At least one of
+        the two tests must be enabled.
+    method : {"rk4", "euler"}
+    divergence_radius : float
+        A trajectory farther than this from the attractor is frozen and counted as not converged
+        (prevents overflow with unstable models).
+
+    Returns
+    -------
+    RolloutResult
+    """
+    starts = as_2d_float(starts, "starts")
+    n, d = starts.shape
+    attractor = np.zeros(d) if attractor is None else as_1d_float(attractor, "attractor", length=d)
+    dt = check_positive(dt, "dt")
+    max_steps = check_int(max_steps, "max_steps")
+    method = check_choice(method, "method", {"rk4", "euler"})
+    if pos_tol is None and vel_tol is None:
+        raise ValueError("at least one of pos_tol and vel_tol must be given")
+    if pos_tol is not None:
+        pos_tol = check_positive(pos_tol, "pos_tol")
+    if vel_tol is not None:
+        vel_tol = check_positive(vel_tol, "vel_tol")
+
+    def is_done(x, v):
+        ok = np.ones(x.shape[0], dtype=bool)
+        if pos_tol is not None:
+            ok &= np.linalg.norm(x - attractor, axis=1) <= pos_tol
+        if vel_tol is not None:
+            ok &= np.linalg.norm(v, axis=1) <= vel_tol
+        return ok
+
+    traj = [starts.copy()]
+    x = starts.copy()
+    v = np.asarray(f(x), dtype=float)
+    active = ~is_done(x, v)
+    diverged = np.zeros(n, dtype=bool)
+    n_steps = np.zeros(n, dtype=int)
+    step = 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        while step < max_steps and np.any(active):
+            idx = np.flatnonzero(active)
+            xa = x[idx]
+            if method == "euler":
+                x_new = xa + dt * v[idx]
+            else:
+                k1 = v[idx]
+                k2 = f(xa + 0.5 * dt * k1)
+                k3 = f(xa + 0.5 * dt * k2)
+                k4 = f(xa + dt * k3)
+                x_new = xa + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            bad = ~np.all(np.isfinite(x_new), axis=1) | (
+                np.linalg.norm(x_new - attractor, axis=1) > divergence_radius
+            )
+            x_new[bad] = xa[bad]
+            x = x.copy()
+            x[idx] = x_new
+            v_new = np.asarray(f(x_new), dtype=float)
+            v[idx] = v_new
+            step += 1
+            n_steps[idx] = step
+            diverged[idx[bad]] = True
+            done = is_done(x_new, v_new) | bad
+            active[idx[done]] = False
+            traj.append(x)
+    trajectories = np.stack(traj, axis=1)
+    final = trajectories[:, -1]
+    v_final = np.asarray(f(final), dtype=float)
+    converged = is_done(final, v_final) & ~diverged
+    return RolloutResult(
+        trajectories=trajectories,
+        times=dt * np.arange(trajectories.shape[1]),
+        n_steps=n_steps,
+        converged=converged,
+        final_distance=np.linalg.norm(final - attractor, axis=1),
+        final_speed=np.linalg.norm(v_final, axis=1),
+    )
