@@ -161,3 +161,58 @@ def rollout(
         final_distance=np.linalg.norm(final - attractor, axis=1),
         final_speed=np.linalg.norm(v_final, axis=1),
     )
+
+
+def converge_adaptive(
+    f: Callable[[np.ndarray], np.ndarray],
+    starts,
+    *,
+    attractor=None,
+    tol: float,
+    t_max: float,
+    rtol: float = 1e-6,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Integrate every start with an adaptive stiff/non-stiff solver (scipy LSODA) up to ``t_max``.
+
+    Used by the stability certificate: learned systems can be slow far from the data and fast
+    near some components, which a fixed step handles badly.
+
+    Returns
+    -------
+    converged : ndarray of bool, shape (n_starts,)
+        ``||x(t) - xi*|| <= tol`` for some ``t <= t_max``.
+    final_distance : ndarray of shape (n_starts,)
+        Distance at the time of convergence (or at ``t_max``).
+    time_to_converge : ndarray of shape (n_starts,)
+        First time the tolerance was met (``inf`` if never).
+    """
+    from scipy.integrate import solve_ivp
+
+    starts = as_2d_float(starts, "starts")
+    n, d = starts.shape
+    attractor = np.zeros(d) if attractor is None else as_1d_float(attractor, "attractor", length=d)
+    tol = check_positive(tol, "tol")
+    t_max = check_positive(t_max, "t_max")
+    converged = np.zeros(n, dtype=bool)
+    final = np.empty(n)
+    t_conv = np.full(n, np.inf)
+
+    def rhs(_t, x):
+        return np.asarray(f(x.reshape(1, d)), dtype=float).ravel()
+
+    def reached(_t, x):
+        return float(np.linalg.norm(x - attractor)) - tol
+
+    reached.terminal = True
+    reached.direction = -1
+    for i in range(n):
+        if np.linalg.norm(starts[i] - attractor) <= tol:
+            converged[i], final[i], t_conv[i] = True, float(np.linalg.norm(starts[i] - attractor)), 0.0
+            continue
+        sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=reached, rtol=rtol,
+                        atol=1e-3 * tol)
+        x_end = sol.y[:, -1]
+        final[i] = float(np.linalg.norm(x_end - attractor))
+        if sol.t_events[0].size:
+            converged[i], t_conv[i] = True, float(sol.t_events[0][0])
+    return converged, final, t_conv

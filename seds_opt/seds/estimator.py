@@ -1,0 +1,618 @@
+"""The SEDS estimator: scikit-learn style front end of the CasADi/IPOPT problem."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
+from ..certify import certify, symmetric_part_eigenvalues
+from ..exceptions import DimensionError, NotFittedError, SolverError, StabilityCertificateError
+from ..gmm import GMM
+from ..model import DSModel
+from .problem import OBJECTIVES, ProblemKey, bucket_size, get_problem
+
+__all__ = ["SEDS", "SEDSResult", "select_n_components", "ACCEPTED_STATUSES"]
+
+ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class SEDSResult:
+    """What happened in one SEDS fit.
+
+    Attributes
+    ----------
+    success : bool
+        IPOPT reported an accepted status and the objective did not get worse than the initial
+        guess.
+    status : str
+        IPOPT ``return_status``.
+    message : str
+    n_iter : int
+        IPOPT iterations.
+    objective : float
+        Final objective (scaled frame; MSE or mean negative log-likelihood).
+    initial_objective : float
+        Objective at the feasible initial guess.
+    solve_time, build_time, init_time : float
+        Seconds spent in IPOPT, in building the NLP (0 when a cached one was reused) and in the
+        EM initialisation.
+    constraint_violation : float
+        Largest violation of the constraints at the solution (scaled frame).
+    max_sym_eigenvalues : ndarray of shape (K,)
+        ``max eig((A_k + A_k^T)/2)`` of the returned model, physical units (1/time).
+    margin : float
+        Required margin in physical units.
+    n_components : int
+    objective_name : str
+    n_samples : int
+    """
+
+    success: bool
+    status: str
+    message: str
+    n_iter: int
+    objective: float
+    initial_objective: float
+    solve_time: float
+    build_time: float
+    init_time: float
+    constraint_violation: float
+    max_sym_eigenvalues: np.ndarray
+    margin: float
+    n_components: int
+    objective_name: str
+    n_samples: int
+    extra: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """JSON-ready summary."""
+        return {
+            "success": self.success,
+            "status": self.status,
+            "message": self.message,
+            "n_iter": self.n_iter,
+            "objective": self.objective,
+            "initial_objective": self.initial_objective,
+            "solve_time": self.solve_time,
+            "build_time": self.build_time,
+            "init_time": self.init_time,
+            "constraint_violation": self.constraint_violation,
+            "max_sym_eigenvalue": float(np.max(self.max_sym_eigenvalues)),
+            "margin": self.margin,
+            "n_components": self.n_components,
+            "objective_name": self.objective_name,
+            "n_samples": self.n_samples,
+            **self.extra,
+        }
+
+
+def _fit_em(Z: np.ndarray, n_components: int, random_state):
+    from sklearn.mixture import GaussianMixture
+
+    gm = GaussianMixture(
+        n_components=n_components,
+        covariance_type="full",
+        reg_covar=1e-6,
+        max_iter=500,
+        n_init=1,
+        init_params="kmeans",
+        random_state=random_state,
+    )
+    gm.fit(Z)
+    return gm
+
+
+def select_n_components(Z, max_components: int = 15, *, random_state=0) -> tuple[int, list[float]]:
+    """Choose K by the Bayesian information criterion of an EM-fitted joint GMM.
+
+    Parameters
+    ----------
+    Z : array-like of shape (n_samples, n_features)
+        Joint (scaled) data ``[xi, xi_dot]``.
+    max_components : int
+        Largest K tried (smaller if the data cannot support it).
+
+    Returns
+    -------
+    k_best : int
+    bic : list of float
+        BIC for K = 1 .. len(bic).
+    """
+    Z = as_2d_float(Z, "Z")
+    n, D = Z.shape
+    per_component = D + D * (D + 1) // 2 + 1
+    k_max = max(1, min(check_int(max_components, "max_components"), n // (2 * per_component)))
+    bic = []
+    for k in range(1, k_max + 1):
+        bic.append(float(_fit_em(Z, k, random_state).bic(Z)))
+    return int(np.argmin(bic)) + 1, bic
+
+
+def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
+    """Nearest (Frobenius) matrix whose symmetric part is <= -eps I; keeps the skew part."""
+    S = 0.5 * (A + A.T)
+    W = 0.5 * (A - A.T)
+    lam, Q = np.linalg.eigh(S)
+    return (Q * np.minimum(lam, -eps)) @ Q.T + W
+
+
+def _chol_params(C: np.ndarray, lo: float, hi: float):
+    L = np.linalg.cholesky(0.5 * (C + C.T))
+    d = C.shape[0]
+    logdiag = np.clip(np.log(np.diag(L)), lo + 1e-3, hi - 1e-3)
+    off = np.array([L[i, j] for i in range(d) for j in range(i)])
+    return logdiag, off
+
+
+def _tri_from(logdiag, off, d):
+    L = np.zeros((d, d))
+    pos = 0
+    for i in range(d):
+        for j in range(i):
+            L[i, j] = off[pos]
+            pos += 1
+        L[i, i] = np.exp(logdiag[i])
+    return L
+
+
+class SEDS:
+    """Stable Estimator of Dynamical Systems (Khansari-Zadeh & Billard, 2011) in CasADi/IPOPT.
+
+    Learns ``xi_dot = sum_k h_k(xi) A_k (xi - xi*)`` from demonstrations, with the explicit
+    constraints ``(A_k + A_k^T)/2 <= -margin I`` and ``b_k = -A_k xi*`` that make ``xi*``
+    globally asymptotically stable (Lyapunov function ``||xi - xi*||^2``). Works in any
+    dimension d.
+
+    Parameters
+    ----------
+    n_components : int or "auto"
+        Number of Gaussians K; ``"auto"`` picks K by BIC of an EM-fitted joint GMM.
+    objective : {"mse", "likelihood"}
+        SEDS-MSE (velocity error) or SEDS-Likelihood (negative log-likelihood of the joint GMM).
+    attractor : array-like of shape (d,), optional
+        The target ``xi*`` (default: the origin).
+    stability_margin : float
+        Margin ``eps`` of the stability constraint, relative to the data's characteristic rate
+        ``s_v / s_x`` (RMS speed over RMS distance to the attractor): the fit guarantees
+        ``max eig((A_k + A_k^T)/2) <= -eps s_v / s_x``.
+    gating_weight : float
+        MSE objective only: weight of the position log-likelihood ``-mean log p(x)`` added to the
+        velocity MSE. The MSE alone is invariant to a common quadratic added to all gating logits
+        (exact flat directions that make IPOPT crawl); a small weight removes them and keeps the
+        GMM a density model of the data. 0 gives the plain SEDS-MSE objective.
+    prior_min : float
+        Lower bound of every prior (the original toolbox lets priors collapse to 0).
+    max_components : int
+        Largest K tried by ``n_components="auto"``.
+    max_iter : int
+        IPOPT iteration cap.
+    tol : float
+        IPOPT convergence tolerance (the flat directions of SEDS make tighter values slow
+        without improving the model).
+    hessian : {"exact", "limited-memory"}
+        Exact Hessian of the Lagrangian (CasADi AD) or IPOPT's L-BFGS.
+    check_rollouts : bool
+        Include rollouts from the starts in the certificate.
+    ipopt_options : dict, optional
+        Extra IPOPT options (names without the ``ipopt.`` prefix), e.g. ``{"mu_init": 1e-3}``.
+    random_state : int or None
+        Seed of the EM initialisation.
+    verbose : int
+        0 silent; 1 prints a line per fit stage; 2 also prints IPOPT's iteration log.
+
+    Attributes
+    ----------
+    model_ : DSModel
+        The learned dynamical system.
+    priors_, means_, covariances_ : ndarray
+        Its joint GMM (physical units, absolute positions).
+    A_ : ndarray of shape (K, d)
+        Local gains.
+    attractor_ : ndarray of shape (d,)
+    n_components_ : int
+    result_ : SEDSResult
+    certificate_ : StabilityCertificate
+    scaling_ : tuple of float
+        ``(s_x, s_v)``.
+    n_iter_ : int
+
+    References
+    ----------
+    S. M. Khansari-Zadeh and A. Billard, "Learning Stable Nonlinear Dynamical Systems With
+    Gaussian Mixture Models", IEEE T-RO 27(5), 943-957, 2011.
+    """
+
+    def __init__(
+        self,
+        n_components=6,
+        *,
+        objective: str = "mse",
+        attractor=None,
+        stability_margin: float = 1e-2,
+        gating_weight: float = 1e-2,
+        prior_min: float = 1e-3,
+        max_components: int = 15,
+        max_iter: int = 1000,
+        tol: float = 1e-6,
+        hessian: str = "exact",
+        check_rollouts: bool = True,
+        ipopt_options: dict | None = None,
+        random_state=0,
+        verbose: int = 0,
+    ):
+        self.n_components = n_components
+        self.objective = objective
+        self.attractor = attractor
+        self.stability_margin = stability_margin
+        self.gating_weight = gating_weight
+        self.prior_min = prior_min
+        self.max_components = max_components
+        self.max_iter = max_iter
+        self.tol = tol
+        self.hessian = hessian
+        self.check_rollouts = check_rollouts
+        self.ipopt_options = ipopt_options
+        self.random_state = random_state
+        self.verbose = verbose
+
+    # ------------------------------------------------------------------ helpers
+    def _log(self, msg: str):
+        if self.verbose:
+            print(f"[seds] {msg}", file=sys.stderr, flush=True)
+
+    def _validate_params(self, d: int, n: int):
+        check_choice(self.objective, "objective", set(OBJECTIVES))
+        check_choice(self.hessian, "hessian", {"exact", "gauss-newton", "limited-memory"})
+        if isinstance(self.n_components, str):
+            check_choice(self.n_components, "n_components", {"auto"})
+        else:
+            check_int(self.n_components, "n_components")
+        check_positive(self.stability_margin, "stability_margin")
+        check_positive(self.gating_weight, "gating_weight", allow_zero=True)
+        pm = check_positive(self.prior_min, "prior_min")
+        K = self.n_components if isinstance(self.n_components, int) else 1
+        if pm * K >= 1:
+            raise ValueError(f"prior_min * n_components must be < 1, got {pm} * {K}")
+        check_int(self.max_iter, "max_iter")
+        check_positive(self.tol, "tol")
+        check_int(self.max_components, "max_components")
+        if self.ipopt_options is not None and not isinstance(self.ipopt_options, dict):
+            raise TypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, X, X_dot, *, sample_weight=None, starts=None) -> SEDS:
+        """Fit the stable dynamical system to demonstrated states and velocities.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, d)
+            Demonstrated states (positions).
+        X_dot : array-like of shape (n_samples, d)
+            Demonstrated velocities.
+        sample_weight : array-like of shape (n_samples,), optional
+            Non-negative weights of the samples.
+        starts : array-like of shape (n_starts, d), optional
+            States whose rollouts the certificate checks (normally the demonstrations' first
+            points). Default: 20 evenly spread samples plus the one farthest from the attractor.
+
+        Returns
+        -------
+        self : SEDS
+
+        Raises
+        ------
+        DemonstrationError
+            If the data cannot support ``n_components``.
+        SolverError
+            If IPOPT does not return an accepted solution.
+        StabilityCertificateError
+            If the solution fails the stability certificate.
+        """
+        from ..data.demos import check_components_supported
+
+        X = as_2d_float(X, "X")
+        n, d = X.shape
+        X_dot = as_2d_float(X_dot, "X_dot")
+        if X_dot.shape != X.shape:
+            raise DimensionError(f"X_dot must have the shape of X {X.shape}, got {X_dot.shape}")
+        self._validate_params(d, n)
+        if sample_weight is None:
+            weight = np.full(n, 1.0 / n)
+        else:
+            weight = as_1d_float(sample_weight, "sample_weight", length=n)
+            if np.any(weight < 0) or weight.sum() <= 0:
+                raise ValueError("sample_weight must be non-negative with a positive sum")
+            weight = weight / weight.sum()
+        attractor = np.zeros(d) if self.attractor is None else as_1d_float(self.attractor, "attractor", length=d)
+
+        t_init = time.perf_counter()
+        Xs = X - attractor
+        s_x = float(np.sqrt(np.mean(Xs**2)))
+        s_v = float(np.sqrt(np.mean(X_dot**2)))
+        if s_x <= 0 or s_v <= 0:
+            raise ValueError("X and X_dot must not be identically zero (all states at the attractor?)")
+        Xn, Vn = Xs / s_x, X_dot / s_v
+        Z = np.hstack([Xn, Vn])
+
+        if self.n_components == "auto":
+            K, bic = select_n_components(Z, self.max_components, random_state=self.random_state)
+            self._log(f"BIC selected K = {K} (tried 1..{len(bic)})")
+        else:
+            K, bic = int(self.n_components), None
+        check_components_supported(n, K, d)
+        if self.prior_min * K >= 1:
+            raise ValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
+
+        ipopt_opts = {
+            "max_iter": int(self.max_iter),
+            "tol": float(self.tol),
+            "acceptable_tol": float(self.tol) * 100,
+            "acceptable_iter": 10,
+            "constr_viol_tol": 1e-9,
+            "print_level": 5 if self.verbose >= 2 else 0,
+            **dict(self.ipopt_options or {}),
+        }
+        key = ProblemKey(d, K, self.objective, bucket_size(n), self.hessian,
+                         getattr(self, "_constraint", "cholesky"), tuple(sorted(ipopt_opts.items())))
+        problem, built = get_problem(key)
+        self._log(
+            f"NLP d={d} K={K} objective={self.objective} N={n} (bucket {key.n_points}): "
+            + (f"built in {problem.build_time:.2f} s" if built else "reused")
+        )
+        eps_nlp = 1.05 * float(self.stability_margin)
+        gating = float(self.gating_weight) if self.objective == "mse" else 0.0
+        p_num = problem.pack_params(Xn, Vn, weight, eps_nlp, gating)
+        gm = _fit_em(Z, K, self.random_state)
+        w0 = self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp)
+        init_obj = problem.objective(w0, p_num)
+        init_time = time.perf_counter() - t_init
+        self._log(f"EM initialisation {init_time:.2f} s, initial objective {init_obj:.6g}")
+
+        stage_time, stage_iter = 0.0, 0
+        if self.objective == "mse" and getattr(self, "_staged", True):
+            # Stage 1: gains only, gating frozen at EM (a convex problem, converges in a few
+            # iterations) -- a much better start for the joint problem than projected EM gains.
+            w1, obj1, stats1, stage_time = problem.solve(w0, p_num, prior_min=float(self.prior_min),
+                                                          fix_gating=True)
+            stage_iter = int(stats1.get("iter_count", 0))
+            self._log(f"stage 1 (gains only): {stats1['return_status']}, {stage_iter} iterations, "
+                      f"{stage_time:.2f} s, objective {obj1:.6g}")
+            if stats1.get("return_status") in ACCEPTED_STATUSES and obj1 <= init_obj:
+                w0 = w1
+        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min))
+        solve_time += stage_time
+        status = str(stats.get("return_status", "unknown"))
+        n_iter = int(stats.get("iter_count", -1)) + stage_iter
+        self._log(f"IPOPT {status} after {n_iter} iterations, {solve_time:.2f} s, objective {obj:.6g}")
+        viol = self._constraint_violation(problem, w, p_num)
+
+        ok_status = status in ACCEPTED_STATUSES and bool(np.isfinite(obj))
+        not_worse = obj <= init_obj + 1e-9 * max(1.0, abs(init_obj))
+        margin_phys = float(self.stability_margin) * s_v / s_x
+        model, max_eig, build_error = None, np.full(K, np.nan), None
+        try:
+            model = self._to_model(self._unpack(problem, w), Xn, Vn, s_x, s_v, attractor)
+            max_eig = symmetric_part_eigenvalues(model.A)[:, -1]
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            build_error = f"solution is not a valid GMM ({exc})"
+        success = ok_status and not_worse and build_error is None
+        if success:
+            message = "converged"
+        elif not ok_status:
+            message = f"IPOPT returned {status}"
+        elif not not_worse:
+            message = f"objective {obj:.6g} is worse than the initial guess {init_obj:.6g}"
+        else:
+            message = build_error
+        result = SEDSResult(
+            success=success,
+            status=status,
+            message=message,
+            n_iter=n_iter,
+            objective=obj,
+            initial_objective=init_obj,
+            solve_time=solve_time,
+            build_time=problem.build_time if built else 0.0,
+            init_time=init_time,
+            constraint_violation=viol,
+            max_sym_eigenvalues=max_eig,
+            margin=margin_phys,
+            n_components=K,
+            objective_name=self.objective,
+            n_samples=n,
+            extra={"bic": bic, "scaling": [s_x, s_v]},
+        )
+        self.result_ = result
+        if not success:
+            raise SolverError(f"SEDS fit failed: {message}", result)
+
+        if starts is None:
+            idx = np.unique(np.r_[np.linspace(0, n - 1, min(n, 20)).astype(int), np.argmax(np.sum(Xs**2, 1))])
+            starts = X[idx]
+        starts = as_2d_float(starts, "starts", n_cols=d)
+        cert = certify(model, starts if self.check_rollouts else None, margin=margin_phys)
+        self.certificate_ = cert
+        if not cert.passed:
+            raise StabilityCertificateError(
+                "SEDS fit failed its stability certificate: " + "; ".join(cert.reasons), cert
+            )
+        model.metadata.update(
+            {
+                "fitted_by": "seds_opt.SEDS",
+                "objective": self.objective,
+                "n_components": K,
+                "stability_margin": margin_phys,
+                "ipopt_status": status,
+                "ipopt_iterations": n_iter,
+                "scaling": [s_x, s_v],
+            }
+        )
+        self.model_ = model
+        self.attractor_ = attractor
+        self.n_components_ = K
+        self.priors_ = model.gmm.priors
+        self.means_ = model.gmm.means
+        self.covariances_ = model.gmm.covariances
+        self.A_ = model.A
+        self.scaling_ = (s_x, s_v)
+        self.n_iter_ = n_iter
+        return self
+
+    # ------------------------------------------------------------------ internals
+    def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps):
+        """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
+        lay = problem.layout
+        d, K = lay.d, lay.K
+        lo, hi = np.log(1e-4), np.log(1e2)
+        pri = np.maximum(gm.weights_, 2 * self.prior_min)
+        pri = pri / pri.sum()
+        base = np.zeros(lay.n_var)
+        gains_em = []
+        for k in range(K):
+            C = gm.covariances_[k]
+            Cx, Cvx, Cv = C[:d, :d], C[d:, :d], C[d:, d:]
+            base[lay.offsets[(k, "prior")]] = pri[k]
+            base[lay.offsets[(k, "mean")]] = gm.means_[k, :d]
+            ld, off = _chol_params(Cx, lo, hi)
+            base[lay.offsets[(k, "chol_logdiag")]] = ld
+            base[lay.offsets[(k, "chol_off")]] = off
+            gains_em.append(np.linalg.solve(Cx, Cvx.T).T)
+            if (k, "vchol_logdiag") in lay.offsets:
+                cond = Cv - Cvx @ np.linalg.solve(Cx, Cvx.T) + 1e-6 * np.eye(d)
+                ld, off = _chol_params(cond, lo, hi)
+                base[lay.offsets[(k, "vchol_logdiag")]] = ld
+                base[lay.offsets[(k, "vchol_off")]] = off
+        candidates = [gains_em]
+        if self.objective == "mse":
+            # Least-squares gains for the EM responsibilities: usually a much better start for MSE.
+            L = [_tri_from(base[lay.offsets[(k, "chol_logdiag")]], base[lay.offsets[(k, "chol_off")]], d)
+                 for k in range(K)]
+            logp = np.empty((Xn.shape[0], K))
+            for k in range(K):
+                z = np.linalg.solve(L[k], (Xn - gm.means_[k, :d]).T)
+                logp[:, k] = np.log(pri[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L[k])))
+            logp -= logp.max(1, keepdims=True)
+            h = np.exp(logp)
+            h /= h.sum(1, keepdims=True)
+            Phi = (h[:, :, None] * Xn[:, None, :]).reshape(Xn.shape[0], K * d)
+            sw = np.sqrt(weight)[:, None]
+            G = (Phi * sw).T @ (Phi * sw) + 1e-8 * np.eye(K * d)
+            B = np.linalg.solve(G, (Phi * sw).T @ (Vn * sw))
+            candidates.append([B[k * d:(k + 1) * d].T for k in range(K)])
+        best, best_obj = None, np.inf
+        for gains in candidates:
+            w0 = base.copy()
+            for k in range(K):
+                A = _project_gain(gains[k], 2 * eps)
+                w0[lay.offsets[(k, "gain")]] = A.ravel()  # row-major
+                if (k, "slack_logdiag") in lay.offsets:
+                    ld, off = _chol_params(-0.5 * (A + A.T) - eps * np.eye(d), np.log(1e-5), np.log(1e3))
+                    w0[lay.offsets[(k, "slack_logdiag")]] = ld
+                    w0[lay.offsets[(k, "slack_off")]] = off
+            obj = problem.objective(w0, p_num)
+            if obj < best_obj:
+                best, best_obj = w0, obj
+        return best
+
+    @staticmethod
+    def _constraint_violation(problem, w, p_num) -> float:
+        return problem.constraint_violation(w, p_num)
+
+    @staticmethod
+    def _unpack(problem, w):
+        lay = problem.layout
+        d, K = lay.d, lay.K
+        out = {"priors": [], "means": [], "chol": [], "gains": [], "vchol": []}
+        for k in range(K):
+            out["priors"].append(float(w[lay.offsets[(k, "prior")]][0]))
+            out["means"].append(w[lay.offsets[(k, "mean")]].copy())
+            out["chol"].append(_tri_from(w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]], d))
+            out["gains"].append(w[lay.offsets[(k, "gain")]].reshape(d, d).copy())
+            if (k, "vchol_logdiag") in lay.offsets:
+                out["vchol"].append(
+                    _tri_from(w[lay.offsets[(k, "vchol_logdiag")]], w[lay.offsets[(k, "vchol_off")]], d)
+                )
+        return out
+
+    def _to_model(self, params, Xn, Vn, s_x, s_v, attractor) -> DSModel:
+        """Physical-unit joint GMM ``[xi, xi_dot]`` of the solution."""
+        K = len(params["priors"])
+        d = Xn.shape[1]
+        priors = np.asarray(params["priors"])
+        priors = priors / priors.sum()
+        rate = s_v / s_x
+        means = np.empty((K, 2 * d))
+        covs = np.empty((K, 2 * d, 2 * d))
+        if not params["vchol"]:
+            # MSE does not determine the velocity spread: estimate each component's conditional
+            # velocity covariance from its responsibility-weighted residuals.
+            logp = np.empty((Xn.shape[0], K))
+            for k in range(K):
+                L = params["chol"][k]
+                z = np.linalg.solve(L, (Xn - params["means"][k]).T)
+                logp[:, k] = np.log(priors[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L)))
+            logp -= logp.max(1, keepdims=True)
+            h = np.exp(logp)
+            h /= h.sum(1, keepdims=True)
+        for k in range(K):
+            L = params["chol"][k]
+            A = params["gains"][k]
+            Sx = s_x**2 * (L @ L.T)
+            Ap = rate * A
+            if params["vchol"]:
+                M = params["vchol"][k]
+                Cv = s_v**2 * (M @ M.T)
+            else:
+                r = Vn - Xn @ A.T
+                hk = h[:, k]
+                Cv = s_v**2 * ((r * hk[:, None]).T @ r / max(hk.sum(), 1e-12))
+            # A floor relative to the explained part keeps the joint covariance numerically
+            # positive definite when A S_x A^T dwarfs the residual spread.
+            explained = Ap @ Sx @ Ap.T
+            floor = max(1e-6 * s_v**2, 1e-9 * float(np.trace(explained)))
+            Cv = 0.5 * (Cv + Cv.T) + floor * np.eye(d)
+            mu_rel = s_x * params["means"][k]
+            means[k, :d] = mu_rel + attractor
+            means[k, d:] = Ap @ mu_rel
+            covs[k, :d, :d] = Sx
+            covs[k, :d, d:] = Sx @ Ap.T
+            covs[k, d:, :d] = Ap @ Sx
+            covs[k, d:, d:] = Ap @ Sx @ Ap.T + Cv
+        covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+        return DSModel(GMM(priors, means, covs), attractor)
+
+    # ------------------------------------------------------------------ use
+    def _check_fitted(self):
+        if not hasattr(self, "model_"):
+            raise NotFittedError("this SEDS instance is not fitted yet; call fit(X, X_dot) first")
+
+    def predict(self, X) -> np.ndarray:
+        """Velocities of the learned system at states ``X`` (n_samples, d)."""
+        self._check_fitted()
+        return self.model_.predict(X)
+
+    def save(self, path):
+        """Save the learned model as JSON (see :mod:`seds_opt.model`)."""
+        self._check_fitted()
+        return self.model_.save(path)
+
+    def get_params(self, deep: bool = True) -> dict:
+        """Hyperparameters, as scikit-learn expects."""
+        names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min", "max_components",
+                 "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options", "random_state", "verbose"]
+        return {name: getattr(self, name) for name in names}
+
+    def set_params(self, **params) -> SEDS:
+        """Set hyperparameters, as scikit-learn expects."""
+        valid = self.get_params()
+        for name, value in params.items():
+            if name not in valid:
+                raise ValueError(f"unknown parameter {name!r}; valid: {sorted(valid)}")
+            setattr(self, name, value)
+        return self
+

@@ -1,0 +1,361 @@
+"""The SEDS optimisation problem, written symbolically in CasADi and solved by IPOPT.
+
+Everything here works in the *scaled* frame of the estimator: the attractor is the origin,
+positions are divided by one scalar ``s_x`` and velocities by one scalar ``s_v``. Scalar
+(not per-axis) scaling matters: ``A -> (s_v / s_x) A`` keeps the sign of the symmetric part,
+so the stability constraint means the same thing in both frames.
+
+Decision variables, per component k (d = state dimension):
+
+==============  ===================  ==============================================
+block           size                 meaning
+==============  ===================  ==============================================
+``prior``       1                    pi_k, bounded to [prior_min, 1]
+``mean``        d                    mu_x^k
+``chol_logdiag`` d                   log of the diagonal of L_k, Sigma_x^k = L_k L_k^T
+``chol_off``    d(d-1)/2             strict lower triangle of L_k (row-wise)
+``gain``        d^2                  A_k itself (row-major)
+``slack``       d(d+1)/2             lower-triangular R_k of the stability constraint
+``vchol_*``     d + d(d-1)/2         likelihood only: Cholesky factor M_k of the
+                                     conditional velocity covariance
+==============  ===================  ==============================================
+
+Constraints:
+
+* ``sum_k pi_k = 1`` (priors on the simplex; also removes the softmax gauge freedom);
+* for every k, **explicitly**, ``(A_k + A_k^T)/2 + eps I + R_k R_k^T = 0`` (lower triangle),
+  i.e. ``(A_k + A_k^T)/2 = -(eps I + R_k R_k^T) <= -eps I``. ``A_k`` is a free decision
+  variable; the negative-definiteness with margin ``eps`` is a constraint IPOPT must satisfy,
+  valid in any dimension and free of eigenvalues or determinants.
+* the attractor condition ``b_k = -A_k xi*`` holds by construction: the local models are
+  ``A_k (xi - xi*)`` (``mu_xdot^k := A_k mu_x^k`` in the joint GMM).
+
+The joint covariance implied by the variables is
+``[[S_x, S_x A^T], [A S_x, A S_x A^T + M M^T]]``, positive definite for any A, so both
+objectives work on a genuine GMM:
+
+* ``"mse"``: ``sum_n w_n ||sum_k h_k(x_n) A_k x_n - xdot_n||^2`` (M_k is not a variable);
+* ``"likelihood"``: ``-sum_n w_n log sum_k pi_k N(x_n; mu_k, S_k) N(xdot_n; A_k x_n, M_k M_k^T)``.
+
+Structure (chosen by measurement, see ``scripts/bench_nlp_structure.py`` and the README):
+an MX graph of vectorised row operations over the data, data passed as NLP *parameters*
+(padded to a bucket size with zero weights) so one solver serves every data set of a
+bucket, exact Hessian, MUMPS, no ``expand``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
+
+__all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES"]
+
+OBJECTIVES = ("mse", "likelihood")
+_BUCKET = 256
+
+
+def bucket_size(n_points: int) -> int:
+    """Number of data columns of the NLP that serves ``n_points`` samples."""
+    return int(np.ceil(n_points / _BUCKET) * _BUCKET)
+
+
+@dataclass(frozen=True)
+class ProblemKey:
+    """What a built NLP depends on; equal keys share one solver."""
+
+    n_dims: int
+    n_components: int
+    objective: str
+    n_points: int
+    hessian: str = "exact"
+    constraint: str = "cholesky"
+    ipopt_options: tuple = ()
+    """Sorted ``(name, value)`` pairs passed to IPOPT (without the ``ipopt.`` prefix)."""
+
+
+def _n_tri(d: int) -> int:
+    return d * (d + 1) // 2
+
+
+class _Layout:
+    """Index bookkeeping of the decision vector."""
+
+    def __init__(self, d: int, K: int, objective: str, constraint: str):
+        self.d, self.K = d, K
+        sizes = [
+            ("prior", 1),
+            ("mean", d),
+            ("chol_logdiag", d),
+            ("chol_off", d * (d - 1) // 2),
+            ("gain", d * d),
+        ]
+        if constraint == "cholesky":
+            sizes += [("slack_logdiag", d), ("slack_off", d * (d - 1) // 2)]
+        if objective == "likelihood":
+            sizes += [("vchol_logdiag", d), ("vchol_off", d * (d - 1) // 2)]
+        self.blocks = sizes
+        self.per_component = sum(n for _, n in sizes)
+        self.n_var = K * self.per_component
+        self.offsets = {}
+        for k in range(K):
+            pos = k * self.per_component
+            for name, n in sizes:
+                self.offsets[(k, name)] = slice(pos, pos + n)
+                pos += n
+
+    def get(self, vec, k, name):
+        return vec[self.offsets[(k, name)]]
+
+
+def _tri_rows(logdiag, off, d):
+    """Lower-triangular factor as row lists from a log-diagonal and the strict lower part."""
+    rows, pos = [], 0
+    for i in range(d):
+        row = []
+        for _ in range(i):
+            row.append(off[pos])
+            pos += 1
+        row.append(ca.exp(logdiag[i]))
+        rows.append(row)
+    return rows
+
+
+def _rows_to_matrix(rows):
+    d = len(rows)
+    M = ca.MX.zeros(d, d)
+    for i, row in enumerate(rows):
+        for j, v in enumerate(row):
+            M[i, j] = v
+    return M
+
+
+def _leading_minors(P):
+    """Leading principal minors det(P[:j, :j]), j = 1..d, division-free (cofactor expansion).
+
+    With P = -(A + A^T)/2 - eps I, requiring all of them >= 0 keeps P positive semidefinite at
+    every generic boundary point, i.e. (A + A^T)/2 <= -eps I, while keeping LICQ at an active
+    constraint (a Cholesky-slack equality loses it there: the slack factor becomes singular).
+    """
+    d = P.shape[0]
+    return [ca.det(P[:j, :j]) for j in range(1, d + 1)]
+
+
+class SEDSProblem:
+    """The symbolic SEDS NLP for one :class:`ProblemKey`, built once, solved many times.
+
+    Parameters
+    ----------
+    key : ProblemKey
+    """
+
+    def __init__(self, key: ProblemKey):
+        t0 = time.perf_counter()
+        self.key = key
+        d, K, N = key.n_dims, key.n_components, key.n_points
+        self.layout = lay = _Layout(d, K, key.objective, key.constraint)
+        w = ca.MX.sym("w", lay.n_var)
+        X = ca.MX.sym("X", d, N)
+        V = ca.MX.sym("V", d, N)
+        weight = ca.MX.sym("weight", 1, N)
+        eps = ca.MX.sym("eps")
+        gating_weight = ca.MX.sym("gating_weight")
+        params = ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(weight), eps, gating_weight)
+
+        log_priors, means, chols, gains, g = [], [], [], [], []
+        prior_sum = 0
+        for k in range(K):
+            prior = lay.get(w, k, "prior")
+            prior_sum = prior_sum + prior
+            log_priors.append(ca.log(prior))
+            mu = lay.get(w, k, "mean")
+            means.append([mu[i] for i in range(d)])
+            chols.append(_tri_rows(lay.get(w, k, "chol_logdiag"), lay.get(w, k, "chol_off"), d))
+            A = ca.reshape(lay.get(w, k, "gain"), d, d).T  # row-major storage
+            gains.append(A)
+            if key.constraint == "cholesky":
+                R = _rows_to_matrix(_tri_rows(lay.get(w, k, "slack_logdiag"), lay.get(w, k, "slack_off"), d))
+                residual = 0.5 * (A + A.T) + eps * ca.MX.eye(d) + ca.mtimes(R, R.T)
+                g += [residual[i, j] for i in range(d) for j in range(i + 1)]
+            else:
+                g += _leading_minors(-0.5 * (A + A.T) - eps * ca.MX.eye(d))
+        g = [prior_sum] + g
+        self.n_equalities = 1 + (K * _n_tri(d) if key.constraint == "cholesky" else 0)
+
+        residual = None
+        if key.objective == "mse":
+            gate_rows = [log_priors[k] + casadi_log_gaussian(X, means[k], chols[k]) for k in range(K)]
+            log_px, h = casadi_logsumexp_rows(gate_rows)
+            Y = 0
+            for k in range(K):
+                Y = Y + ca.repmat(h[k], d, 1) * ca.mtimes(gains[k], X)
+            err = Y - V
+            # The MSE alone is invariant to adding one common quadratic form to every gating
+            # logit (a d(d+1)/2 + d dimensional family of exact flat directions); a small
+            # weight on the position likelihood -log p(x) breaks that symmetry and keeps the
+            # gating a density model of the demonstrations, as SEDS' GMM reading requires.
+            f = ca.sum2(weight * ca.sum1(err * err)) - gating_weight * ca.sum2(weight * log_px)
+            residual = ca.vec(ca.repmat(ca.sqrt(weight), d, 1) * err)
+        else:
+            rows = []
+            zero = [0] * d
+            for k in range(K):
+                vchol = _tri_rows(lay.get(w, k, "vchol_logdiag"), lay.get(w, k, "vchol_off"), d)
+                resid = V - ca.mtimes(gains[k], X)
+                rows.append(
+                    log_priors[k]
+                    + casadi_log_gaussian(X, means[k], chols[k])
+                    + casadi_log_gaussian(resid, zero, vchol)
+                )
+            lse, _ = casadi_logsumexp_rows(rows)
+            f = -ca.sum2(weight * lse)
+
+        self.n_constraints = len(g)
+        nlp = {"x": w, "p": params, "f": f, "g": ca.vertcat(*g)}
+        self._objective_fn = ca.Function("objective", [w, params], [f])
+        self._constraint_fn = ca.Function("constraints", [w, params], [nlp["g"]])
+        opts = {"expand": False, "print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0}
+        if key.hessian == "limited-memory":
+            opts["ipopt.hessian_approximation"] = "limited-memory"
+        elif key.hessian == "gauss-newton":
+            if residual is None:
+                raise ValueError("hessian='gauss-newton' needs the least-squares objective 'mse'")
+            # Lagrangian Hessian with the objective's Gauss-Newton term 2 J^T J (positive
+            # semidefinite, so IPOPT needs no inertia correction for it) and the exact
+            # constraint curvature.
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", len(g))
+            J = ca.jacobian(residual, w)
+            H = 2 * lam_f * ca.mtimes(J.T, J) + ca.hessian(ca.dot(lam_g, nlp["g"]), w)[0]
+            opts["hess_lag"] = ca.Function("hess_lag", [w, params, lam_f, lam_g], [ca.triu(H)],
+                                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        opts.update({f"ipopt.{name}": value for name, value in key.ipopt_options})
+        self.solver = ca.nlpsol("seds", "ipopt", nlp, opts)
+        self.build_time = time.perf_counter() - t0
+        self.lock = threading.Lock()
+
+    # ------------------------------------------------------------------ numbers
+    def pack_params(self, X, V, weight, eps, gating_weight=0.0) -> np.ndarray:
+        """NLP parameter vector; pads the data to the bucket with zero-weight columns.
+
+        Parameters
+        ----------
+        X, V : ndarray of shape (n, d)
+            Scaled positions and velocities (n <= key.n_points).
+        weight : ndarray of shape (n,)
+            Sample weights summing to one.
+        eps : float
+            Stability margin in the scaled frame.
+        """
+        N, d = self.key.n_points, self.key.n_dims
+        n = X.shape[0]
+        Xp = np.zeros((d, N))
+        Vp = np.zeros((d, N))
+        wp = np.zeros(N)
+        Xp[:, :n] = X.T
+        Vp[:, :n] = V.T
+        wp[:n] = weight
+        return np.concatenate([Xp.ravel(order="F"), Vp.ravel(order="F"), wp, [eps, gating_weight]])
+
+    def objective(self, w_num, p_num) -> float:
+        """Objective value at a numeric decision vector."""
+        return float(self._objective_fn(w_num, p_num))
+
+    def constraint_violation(self, w_num, p_num) -> float:
+        """Largest absolute violation of the equality constraints at ``w_num``."""
+        g = np.asarray(self._constraint_fn(w_num, p_num)).ravel()
+        g[0] -= 1.0  # the prior-sum constraint equals 1
+        viol = np.abs(g[: self.n_equalities])
+        viol = np.r_[viol, np.maximum(0.0, -g[self.n_equalities:])]
+        return float(np.max(viol))
+
+    def bounds(self, prior_min: float):
+        """Box bounds on the decision variables and bounds on the constraints."""
+        lay = self.layout
+        lbx = np.full(lay.n_var, -np.inf)
+        ubx = np.full(lay.n_var, np.inf)
+        for k in range(lay.K):
+            lbx[lay.offsets[(k, "prior")]] = prior_min
+            ubx[lay.offsets[(k, "prior")]] = 1.0
+            lbx[lay.offsets[(k, "mean")]] = -50.0
+            ubx[lay.offsets[(k, "mean")]] = 50.0
+            # Boxed log-scales: IPOPT never evaluates outside its bounds, so widths cannot
+            # underflow/overflow mid-iteration (NaN otherwise; see the reference notes).
+            if (k, "slack_logdiag") in lay.offsets:
+                # exp(r) > 0 keeps R R^T positive definite, so the constraint Jacobian keeps full
+                # rank; the bound only caps how close to the margin the solution may come.
+                lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
+                ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
+            for name in ("chol_logdiag", "vchol_logdiag"):
+                if (k, name) in lay.offsets:
+                    lbx[lay.offsets[(k, name)]] = np.log(1e-4)
+                    ubx[lay.offsets[(k, name)]] = np.log(1e2)
+            lbx[lay.offsets[(k, "gain")]] = -1e4
+            ubx[lay.offsets[(k, "gain")]] = 1e4
+        lbg = np.zeros(self.n_constraints)
+        ubg = np.zeros(self.n_constraints)
+        ubg[self.n_equalities:] = np.inf  # leading principal minors >= 0
+        lbg[0] = ubg[0] = 1.0
+        return lbx, ubx, lbg, ubg
+
+    def solve(self, w0, p_num, *, prior_min, fix_gating=False):
+        """Run IPOPT from ``w0``.
+
+        Returns
+        -------
+        w : ndarray
+            Solution vector.
+        objective : float
+        stats : dict
+            ``solver.stats()`` (``success``, ``return_status``, ``iter_count``, ...).
+        elapsed : float
+            Wall time of the solve in seconds.
+        """
+        lbx, ubx, lbg, ubg = self.bounds(prior_min)
+        w0 = np.clip(w0, lbx, ubx)
+        if fix_gating:
+            # Gating (priors, means, input covariances) held at w0: the problem in the gains alone
+            # is a convex quadratic program with convex stability constraints.
+            lay = self.layout
+            for k in range(lay.K):
+                for name in ("prior", "mean", "chol_logdiag", "chol_off"):
+                    sl = lay.offsets[(k, name)]
+                    lbx[sl] = ubx[sl] = w0[sl]
+        with self.lock:  # a casadi solver object is not re-entrant
+            t0 = time.perf_counter()
+            sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            elapsed = time.perf_counter() - t0
+            stats = dict(self.solver.stats())
+        return np.asarray(sol["x"]).ravel(), float(sol["f"]), stats, elapsed
+
+
+_CACHE: OrderedDict[ProblemKey, SEDSProblem] = OrderedDict()
+_CACHE_LOCK = threading.Lock()
+_CACHE_SIZE = 16
+
+
+def get_problem(key: ProblemKey) -> tuple[SEDSProblem, bool]:
+    """The NLP for ``key``, built on first use and reused afterwards.
+
+    Returns
+    -------
+    problem : SEDSProblem
+    built : bool
+        True if this call built it.
+    """
+    with _CACHE_LOCK:
+        if key in _CACHE:
+            _CACHE.move_to_end(key)
+            return _CACHE[key], False
+    problem = SEDSProblem(key)
+    with _CACHE_LOCK:
+        _CACHE[key] = problem
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return problem, True
