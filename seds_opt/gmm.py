@@ -203,16 +203,28 @@ def gmr_terms(gmm: GMM, n_in: int) -> GMRTerms:
     return GMRTerms(log_weight, whiten, mean_in, gain, offset)
 
 
+def _log_gates_t(terms: GMRTerms, XT: np.ndarray) -> np.ndarray:
+    """Unnormalised log gates log pi_k + log N(x; mu_k, S_k), shape (n_components, n_samples).
+
+    Samples run along the last axis (``XT`` is (n_in, n_samples)): with K and d small and N
+    large, row-wise matmuls and reductions over the short axis are several times faster than
+    the (N, K) layout.
+    """
+    K = terms.mean_in.shape[0]
+    out = np.empty((K, XT.shape[1]))
+    for k in range(K):
+        z = terms.whiten[k] @ (XT - terms.mean_in[k][:, None])
+        out[k] = terms.log_weight[k] - 0.5 * np.sum(z * z, axis=0)
+    return out
+
+
 def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:
     """Log of the GMR responsibilities h_k(x), shape (n_samples, n_components).
 
     Computed as a log-sum-exp so that far-away states never give NaN.
     """
-    # z_nki = sum_j W_kij (x_nj - mu_kj)
-    diff = X[:, None, :] - terms.mean_in[None, :, :]
-    z = np.einsum("kij,nkj->nki", terms.whiten, diff)
-    log_comp = terms.log_weight[None, :] - 0.5 * np.einsum("nki,nki->nk", z, z)
-    return log_comp - logsumexp(log_comp, axis=1, keepdims=True)
+    log_comp = _log_gates_t(terms, np.ascontiguousarray(X.T))
+    return (log_comp - logsumexp(log_comp, axis=0, keepdims=True)).T
 
 
 def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
@@ -229,9 +241,15 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     Y : ndarray of shape (n_samples, n_out)
     """
     X = as_2d_float(X, "X", n_cols=terms.mean_in.shape[1])
-    h = np.exp(log_responsibilities(terms, X))
-    local = np.einsum("koi,ni->nko", terms.gain, X) + terms.offset[None, :, :]
-    return np.einsum("nk,nko->no", h, local)
+    XT = np.ascontiguousarray(X.T)
+    gates = _log_gates_t(terms, XT)
+    gates -= gates.max(axis=0)  # log-sum-exp shift: the largest gate becomes exp(0) = 1, never 0/0
+    np.exp(gates, out=gates)
+    gates /= gates.sum(axis=0)
+    Y = np.zeros((terms.gain.shape[1], X.shape[0]))
+    for k in range(terms.gain.shape[0]):
+        Y += gates[k] * (terms.gain[k] @ XT + terms.offset[k][:, None])
+    return Y.T
 
 
 # ----------------------------------------------------------------------------------------------

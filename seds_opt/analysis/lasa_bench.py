@@ -1,0 +1,289 @@
+"""LASA benchmark under the LPV-DS protocol, with the unconstrained ``gmr`` peer in the same run.
+
+Protocol (Figueroa & Billard, CoRL 2018, ``ds-opt`` evaluation scripts): the 26 single-pattern
+shapes; train on demos 1-4 and test on demos 5-7 (0-based 0-3 and 4-6), every 2nd sample
+(500 points per demo), the dataset's own velocities. Metrics (``seds_opt.analysis.metrics``):
+velocity RMSE (LPV-DS definition), direction error e_dot, classic DTW distance between each
+demo and the reproduction from its 20th sample (Euler, dt = 0.01 s, stop when the speed falls
+below 0.1 mm/s or after 3000 steps). Convergence: a rollout (RK4, dt = 0.01 s, up to 60 s) from
+every demo's first point must end within 1 mm of the target.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
+from ..rollout import rollout
+from .metrics import direction_error, dtw_distance, velocity_rmse
+
+__all__ = ["LasaBenchConfig", "run_lasa_benchmark", "evaluate_model", "fit_gmr_peer", "markdown_table"]
+
+TRAIN_DEMOS = (0, 1, 2, 3)
+TEST_DEMOS = (4, 5, 6)
+
+
+@dataclass(frozen=True)
+class LasaBenchConfig:
+    """Settings of one benchmark run."""
+
+    shapes: tuple = LASA_SINGLE_PATTERN_SHAPES
+    objective: str = "mse"
+    n_components: int | str = 6
+    random_state: int = 0
+    figures: bool = True
+    peer: bool = True
+    dtw_dt: float = 0.01
+    dtw_max_steps: int = 3000
+    dtw_speed_tol: float = 0.1
+    converge_tol: float = 1.0
+    converge_dt: float = 0.01
+    converge_max_steps: int = 6000
+
+
+class GMRPeer:
+    """The unconstrained ``gmr`` package's GMR, wrapped as a dynamical system."""
+
+    def __init__(self, gmm):
+        self.gmm = gmm
+        self._idx = np.array([0, 1])
+
+    def predict(self, X):
+        return self.gmm.predict(self._idx, np.asarray(X, dtype=float))
+
+
+def fit_gmr_peer(X, X_dot, n_components: int, random_state: int = 0):
+    """Plain EM GMM from the ``gmr`` package (its defaults: random init, up to 100 iterations)."""
+    from gmr import GMM as PeerGMM
+
+    gmm = PeerGMM(n_components=n_components, random_state=random_state)
+    gmm.from_samples(np.hstack([X, X_dot]))
+    return GMRPeer(gmm)
+
+
+def _reproductions(f, demos, cfg: LasaBenchConfig):
+    """DTW reproductions from each demo's 20th sample and convergence rollouts from its start."""
+    dtws, finals, times_to = [], [], []
+    starts20 = np.array([X[19] for X, _ in demos])
+    rep = rollout(f, starts20, dt=cfg.dtw_dt, max_steps=cfg.dtw_max_steps, pos_tol=None,
+                  vel_tol=cfg.dtw_speed_tol, method="euler")
+    for i, (X, _) in enumerate(demos):
+        traj = rep.trajectory(i)
+        if not np.all(np.isfinite(traj)):
+            dtws.append(float("inf"))
+        else:
+            dtws.append(dtw_distance(X, traj))
+    starts0 = np.array([X[0] for X, _ in demos])
+    conv = rollout(f, starts0, dt=cfg.converge_dt, max_steps=cfg.converge_max_steps, pos_tol=cfg.converge_tol,
+                   method="rk4")
+    finals = conv.final_distance
+    times_to = np.where(conv.converged, conv.n_steps * cfg.converge_dt, np.inf)
+    return dtws, finals, times_to, conv
+
+
+def evaluate_model(f, train, test, cfg: LasaBenchConfig) -> dict:
+    """Metrics of one model (anything with ``predict``) on the train and test demonstrations."""
+    out = {}
+    reps = {}
+    for split, demos in (("train", train), ("test", test)):
+        X = np.vstack([d[0] for d in demos])
+        V = np.vstack([d[1] for d in demos])
+        with np.errstate(all="ignore"):
+            P = f.predict(X)
+        dtws, finals, times_to, conv = _reproductions(f.predict, demos, cfg)
+        out[split] = {
+            "rmse": velocity_rmse(P, V) if np.all(np.isfinite(P)) else float("inf"),
+            "edot": direction_error(P, V) if np.all(np.isfinite(P)) else float("inf"),
+            "dtwd": float(np.mean(dtws)),
+            "final_distance_max": float(np.max(finals)),
+            "converged": int(np.sum(finals <= cfg.converge_tol)),
+            "n_starts": len(demos),
+            "time_to_converge_max": float(np.max(times_to)),
+        }
+        reps[split] = conv
+    return out, reps
+
+
+def _demos_of(dem):
+    return [dem.demo(i) for i in range(dem.n_demos)]
+
+
+def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dict:
+    """Fit SEDS (and the ``gmr`` peer) on every shape and evaluate both.
+
+    Parameters
+    ----------
+    cfg : LasaBenchConfig
+    out_dir : path-like, optional
+        Where the markdown table and figures go (``figures/<shape>.png``).
+    progress : bool
+        Print one line per shape to stderr.
+
+    Returns
+    -------
+    report : dict
+        JSON-ready: per-shape results and the summary.
+    """
+    from ..seds import SEDS
+
+    out_dir = Path(out_dir) if out_dir is not None else None
+    rows = []
+    t_all = time.perf_counter()
+    for i, name in enumerate(cfg.shapes):
+        train_d = lasa_demonstrations(name, list(TRAIN_DEMOS), subsample=2)
+        test_d = lasa_demonstrations(name, list(TEST_DEMOS), subsample=2)
+        train, test = _demos_of(train_d), _demos_of(test_d)
+        row = {"shape": name}
+        t0 = time.perf_counter()
+        est = SEDS(cfg.n_components, objective=cfg.objective, random_state=cfg.random_state)
+        try:
+            est.fit(train_d.X, train_d.X_dot, starts=train_d.starts)
+            fit_time = time.perf_counter() - t0
+            metrics, reps = evaluate_model(est, train, test, cfg)
+            row["seds"] = {
+                "ok": True,
+                "K": est.n_components_,
+                "fit_time": fit_time,
+                "solve_time": est.result_.solve_time,
+                "n_iter": est.result_.n_iter,
+                "status": est.result_.status,
+                "certificate": est.certificate_.summary(),
+                **metrics,
+            }
+        except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
+            row["seds"] = {"ok": False, "error": f"{type(exc).__name__}: {exc}",
+                           "fit_time": time.perf_counter() - t0}
+            est, reps = None, None
+        if cfg.peer:
+            K = row["seds"].get("K", cfg.n_components if isinstance(cfg.n_components, int) else 6)
+            t0 = time.perf_counter()
+            peer = fit_gmr_peer(train_d.X, train_d.X_dot, K, cfg.random_state)
+            peer_time = time.perf_counter() - t0
+            pm, _ = evaluate_model(peer, train, test, cfg)
+            row["gmr"] = {"K": K, "fit_time": peer_time, **pm}
+        if cfg.figures and out_dir is not None and est is not None:
+            _figure(name, est, train, test, reps, out_dir / "figures" / f"{name}.png")
+        rows.append(row)
+        if progress:
+            s = row["seds"]
+            msg = (f"[{i + 1}/{len(cfg.shapes)}] {name}: " + (
+                f"SEDS K={s['K']} fit {s['fit_time']:.2f} s ({s['n_iter']} it) test RMSE {s['test']['rmse']:.2f} "
+                f"edot {s['test']['edot']:.3f} conv {s['train']['converged'] + s['test']['converged']}/7"
+                if s["ok"] else f"SEDS FAILED {s['error']}"))
+            if cfg.peer:
+                g = row["gmr"]
+                msg += (f" | gmr fit {g['fit_time']:.2f} s test RMSE {g['test']['rmse']:.2f} "
+                        f"conv {g['train']['converged'] + g['test']['converged']}/7")
+            print(msg, file=sys.stderr, flush=True)
+    report = {
+        "protocol": "LPV-DS: train demos 1-4, test 5-7, every 2nd sample; RMSE = mean_i sqrt(mean_d err^2)",
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+        "shapes": rows,
+        "summary": summarize(rows),
+        "wall_time": time.perf_counter() - t_all,
+    }
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "lasa_benchmark.md").write_text(markdown_table(report))
+        (out_dir / "lasa_benchmark.json").write_text(json.dumps(report, indent=1, default=_json_default))
+    return report
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(type(obj).__name__)
+
+
+def _finite_mean(values):
+    v = np.asarray(values, dtype=float)
+    return float(np.mean(v)) if v.size else float("nan")
+
+
+def summarize(rows) -> dict:
+    """Means and medians over shapes, and the convergence counts, for SEDS and the peer."""
+    out = {}
+    for method in ("seds", "gmr"):
+        sel = [r[method] for r in rows if method in r and r[method].get("ok", True)]
+        n_failed = sum(1 for r in rows if method in r and not r[method].get("ok", True))
+        if not sel:
+            continue
+        s = {"n_shapes": len(sel), "n_failed_fits": n_failed}
+        for split in ("train", "test"):
+            for m in ("rmse", "edot", "dtwd"):
+                vals = [x[split][m] for x in sel]
+                s[f"{split}_{m}_mean"] = _finite_mean(vals)
+                s[f"{split}_{m}_median"] = float(np.median(vals))
+        s["starts"] = int(sum(x[sp]["n_starts"] for x in sel for sp in ("train", "test")))
+        s["converged_within_1mm"] = int(sum(x[sp]["converged"] for x in sel for sp in ("train", "test")))
+        s["fit_time_median"] = float(np.median([x["fit_time"] for x in sel]))
+        s["fit_time_mean"] = float(np.mean([x["fit_time"] for x in sel]))
+        if method == "seds":
+            s["certificates_passed"] = int(sum(x["certificate"]["passed"] for x in sel))
+            s["worst_max_sym_eigenvalue"] = float(max(x["certificate"]["max_sym_eigenvalue"] for x in sel))
+            s["K_mean"] = float(np.mean([x["K"] for x in sel]))
+        out[method] = s
+    return out
+
+
+def markdown_table(report: dict) -> str:
+    """The benchmark as a markdown document (per-shape table and summary)."""
+    lines = ["# LASA benchmark (LPV-DS protocol)", "",
+             f"Objective `{report['config']['objective']}`, K = `{report['config']['n_components']}`. "
+             "RMSE in mm/s (LPV-DS definition), e_dot dimensionless, DTWD unnormalised (classic DTW). "
+             "`conv` = reproductions from the 7 demo starts ending within 1 mm of the target.", "",
+             "| shape | K | SEDS fit [s] | SEDS RMSE tr/te | SEDS ė tr/te | SEDS DTWD te | SEDS conv | max eig sym(A) |"
+             " gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report["shapes"]:
+        s, g = r["seds"], r.get("gmr")
+        if s["ok"]:
+            left = (f"| {r['shape']} | {s['K']} | {s['fit_time']:.2f} | {s['train']['rmse']:.2f} / {s['test']['rmse']:.2f}"
+                    f" | {s['train']['edot']:.3f} / {s['test']['edot']:.3f} | {s['test']['dtwd']:.0f} |"
+                    f" {s['train']['converged'] + s['test']['converged']}/7 |"
+                    f" {s['certificate']['max_sym_eigenvalue']:.3g} |")
+        else:
+            left = f"| {r['shape']} | - | {s['fit_time']:.2f} | FAILED: {s['error'][:60]} | | | | |"
+        if g:
+            right = (f" {g['fit_time']:.2f} | {g['test']['rmse']:.2f} | {g['test']['edot']:.3f} |"
+                     f" {g['train']['converged'] + g['test']['converged']}/7 |")
+        else:
+            right = " | | | |"
+        lines.append(left + right)
+    lines += ["", "## Summary", "", "| | SEDS (ours) | gmr (peer) | SEDS published (ds-opt) |", "|---|---|---|---|"]
+    S, G = report["summary"].get("seds", {}), report["summary"].get("gmr", {})
+
+    def fmt(d, key, p=2):
+        return f"{d[key]:.{p}f}" if key in d and np.isfinite(d[key]) else "-"
+
+    pub = {"test_rmse_mean": "6.34", "test_edot_mean": "0.099", "test_dtwd_mean": "3954", "train_rmse_mean": "3.58",
+           "train_edot_mean": "0.066"}
+    for key, p in (("train_rmse_mean", 2), ("test_rmse_mean", 2), ("test_rmse_median", 2), ("train_edot_mean", 3),
+                   ("test_edot_mean", 3), ("test_dtwd_mean", 0), ("fit_time_median", 2), ("fit_time_mean", 2)):
+        lines.append(f"| {key} | {fmt(S, key, p)} | {fmt(G, key, p)} | {pub.get(key, '-')} |")
+    lines.append(f"| converged within 1 mm | {S.get('converged_within_1mm', '-')}/{S.get('starts', '-')} |"
+                 f" {G.get('converged_within_1mm', '-')}/{G.get('starts', '-')} | |")
+    lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('n_shapes', '-')} | n/a | |")
+    lines.append(f"| failed fits | {S.get('n_failed_fits', '-')} | {G.get('n_failed_fits', '-')} | |")
+    lines += ["", f"Wall time {report['wall_time']:.0f} s.", ""]
+    return "\n".join(lines)
+
+
+def _figure(name, est, train, test, reps, path):
+    from ..plotting import plot_lasa_result, save_figure
+
+    trajs = [reps["train"].trajectory(i) for i in range(len(train))]
+    trajs += [reps["test"].trajectory(i) for i in range(len(test))]
+    art = plot_lasa_result([d[0] for d in train], [d[0] for d in test], trajs, est.model_, est.model_.gmm,
+                           f"{name}: SEDS K={est.n_components_}")
+    ax = art["train"][0].axes if art.get("train") else None
+    if ax is not None:
+        save_figure(ax.figure, path)

@@ -1,0 +1,183 @@
+"""Command line interface ``seds-opt``: parses arguments, calls the library, prints JSON."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _emit(data, json_path):
+    text = json.dumps(data, indent=1, default=_json_default)
+    if json_path in (None, "-"):
+        print(text)
+    else:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(text + "\n")
+        print(f"wrote {json_path}", file=sys.stderr)
+
+
+def _components(value: str):
+    if value == "auto":
+        return "auto"
+    try:
+        k = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--K must be a positive integer or 'auto', got {value!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"--K must be >= 1, got {k}")
+    return k
+
+
+def _shapes(values):
+    from .data.lasa import LASA_SHAPES, LASA_SINGLE_PATTERN_SHAPES
+
+    if not values:
+        return LASA_SINGLE_PATTERN_SHAPES
+    unknown = [v for v in values if v not in LASA_SHAPES]
+    if unknown:
+        raise SystemExit(f"seds-opt: unknown LASA shape(s) {unknown}; valid: {', '.join(LASA_SHAPES)}")
+    return tuple(values)
+
+
+def cmd_bench_lasa(args) -> int:
+    from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
+
+    cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
+                          random_state=args.seed, figures=not args.no_figures, peer=not args.no_peer)
+    report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet)
+    print((Path(args.out) / "lasa_benchmark.md").read_text(), file=sys.stderr)
+    if args.json:
+        _emit(report, args.json)
+    return 0
+
+
+def cmd_bench_gmr(args) -> int:
+    from .analysis.speed import bench_gmr_evaluation
+
+    _emit(bench_gmr_evaluation(n_states=args.n, shape=args.shape, n_components=args.K, repeats=args.repeats),
+          args.json)
+    return 0
+
+
+def cmd_bench_fit(args) -> int:
+    from .analysis.speed import bench_fit_speed
+
+    _emit(bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats), args.json)
+    return 0
+
+
+def cmd_fit(args) -> int:
+    from .data.lasa import lasa_demonstrations
+    from .seds import SEDS
+
+    demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
+                                subsample=args.subsample)
+    est = SEDS(args.K, objective=args.objective, verbose=2 if args.verbose else 1, random_state=args.seed)
+    est.fit(demos.X, demos.X_dot, starts=demos.starts)
+    est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"})
+    path = est.save(args.out)
+    if args.mat:
+        est.model_.export_mat(args.mat)
+    _emit({"model": str(path), "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+          args.json)
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
+    from .analysis.speed import bench_gmr_evaluation
+
+    out = Path(args.out)
+    cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
+    report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
+    speed = bench_gmr_evaluation()
+    (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=_json_default))
+    print((out / "lasa" / "lasa_benchmark.md").read_text())
+    print(json.dumps({"lasa_summary": report["summary"], "gmr_evaluation": speed}, indent=1,
+                     default=_json_default))
+    print(f"results written under {out}/", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="seds-opt", description="SEDS in CasADi/IPOPT: learn stable dynamical systems "
+                                "from demonstrations and benchmark them.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("reproduce", help="the main job: fit and benchmark the LASA shapes, write figures and tables")
+    r.add_argument("--out", default="results", help="output folder (default: results/)")
+    r.add_argument("--shapes", nargs="*", help="LASA shapes (default: the 26 single-pattern shapes)")
+    r.add_argument("--K", type=_components, default=6, help="components per model, or 'auto' (BIC)")
+    r.set_defaults(func=cmd_reproduce)
+
+    b = sub.add_parser("bench", help="benchmarks")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    bl = bsub.add_parser("lasa", help="LASA benchmark (LPV-DS protocol) against the gmr peer")
+    bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
+    bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
+    bl.add_argument("--K", type=_components, default=6, help="components, or 'auto' (BIC, max 15)")
+    bl.add_argument("--seed", type=int, default=0)
+    bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
+    bl.add_argument("--out", default="analysis/lasa", help="folder of the markdown table and figures")
+    bl.add_argument("--no-figures", action="store_true")
+    bl.add_argument("--no-peer", action="store_true", help="skip the gmr peer")
+    bl.add_argument("--quiet", action="store_true")
+    bl.set_defaults(func=cmd_bench_lasa)
+    bg = bsub.add_parser("gmr", help="GMR evaluation speed against gmr.GMM.predict")
+    bg.add_argument("--n", type=int, default=10_000, help="number of states")
+    bg.add_argument("--shape", default="Angle")
+    bg.add_argument("--K", type=int, default=6)
+    bg.add_argument("--repeats", type=int, default=20)
+    bg.add_argument("--json", default="-")
+    bg.set_defaults(func=cmd_bench_gmr)
+    bf = bsub.add_parser("fit", help="fit time of SEDS against gmr's EM on the same data")
+    bf.add_argument("--shapes", nargs="*", help="LASA shapes")
+    bf.add_argument("--K", type=int, default=6)
+    bf.add_argument("--repeats", type=int, default=1)
+    bf.add_argument("--json", default="-")
+    bf.set_defaults(func=cmd_bench_fit)
+
+    f = sub.add_parser("fit", help="fit SEDS to a LASA shape and save the model (JSON, optionally .mat)")
+    f.add_argument("--lasa", required=True, help="LASA shape name")
+    f.add_argument("--K", type=_components, default=6)
+    f.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
+    f.add_argument("--subsample", type=int, default=2)
+    f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
+    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--out", required=True, help="model file (.json)")
+    f.add_argument("--mat", help="also export the original toolbox layout to this .mat file")
+    f.add_argument("--json", default="-")
+    f.add_argument("--verbose", action="store_true", help="print IPOPT's iteration log")
+    f.set_defaults(func=cmd_fit)
+    return p
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``seds-opt`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from .exceptions import SEDSError
+
+    try:
+        return int(args.func(args) or 0)
+    except SEDSError as exc:
+        print(f"seds-opt: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,79 @@
+"""Shared helpers of the test suite: exact linear demonstrations and the certificate check."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from scipy.linalg import expm  # noqa: E402
+
+
+def make_linear_demos(A, starts, dt: float, T: int):
+    """Demonstrations of ``x_dot = A x`` sampled exactly (matrix exponential) from several starts.
+
+    Parameters
+    ----------
+    A : array-like of shape (d, d)
+    starts : array-like of shape (n_starts, d)
+    dt : float
+        Sampling step.
+    T : int
+        Samples per demonstration (the first one is the start).
+
+    Returns
+    -------
+    X : ndarray of shape (n_starts * T, d)
+        ``x_i(t_j) = expm(A t_j) x_i(0)``, demo after demo.
+    X_dot : ndarray of shape (n_starts * T, d)
+        The exact velocities ``A x``.
+    starts : ndarray of shape (n_starts, d)
+    """
+    A = np.asarray(A, dtype=float)
+    starts = np.atleast_2d(np.asarray(starts, dtype=float))
+    times = dt * np.arange(T)
+    # expm of every sample time (not powers of expm(A dt)), so no round-off accumulates.
+    flows = np.stack([expm(A * t) for t in times])  # (T, d, d)
+    X = np.concatenate([flows @ s for s in starts], axis=0)
+    return X, X @ A.T, starts
+
+
+def check_certified(est) -> None:
+    """Assert that a fitted SEDS estimator carries a passed, complete stability certificate."""
+    cert = est.certificate_
+    assert cert.passed, cert.reasons
+    assert cert.reasons == ()
+    assert cert.failing_components == ()
+    assert cert.margin > 0
+    assert cert.margin == pytest.approx(est.result_.margin)
+    eig = np.asarray(cert.max_sym_eigenvalues)
+    assert eig.shape == (est.model_.n_components,)
+    assert np.all(eig <= -cert.margin), (eig, cert.margin)
+    # The certificate recomputes the eigenvalues from the stored GMM: they must be those of A_.
+    A = est.model_.A
+    np.testing.assert_allclose(eig, np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, 1, 2)))[:, -1], atol=1e-12)
+    # b_k = -A_k xi* up to round-off of the joint-covariance algebra.
+    xs = est.model_.attractor
+    spread = float(np.max(np.linalg.norm(est.model_.gmm.means[:, : est.model_.n_dims] - xs, axis=1)))
+    scale = max(1.0, float(np.max(np.linalg.norm(A, ord=2, axis=(1, 2)))) * (spread + float(np.linalg.norm(xs))))
+    assert np.all(cert.b_residuals <= cert.b_tolerance)
+    assert np.all(cert.b_residuals <= 1e-9 * scale), cert.b_residuals
+    # Rollouts: there must be some, and all of them must have reached the attractor.
+    assert cert.rollouts_converged.size > 0
+    assert np.all(cert.rollouts_converged)
+    assert np.all(cert.rollout_final_distance <= cert.rollout_tolerance * (1 + 1e-6))
+    assert np.all(np.isfinite(cert.rollout_time_to_converge))
+
+
+@pytest.fixture(scope="session")
+def linear_demos():
+    """Factory ``linear_demos(A, starts, dt, T) -> (X, X_dot, starts)``; see :func:`make_linear_demos`."""
+    return make_linear_demos
+
+
+@pytest.fixture(scope="session")
+def assert_certified():
+    """Helper ``assert_certified(est)``; see :func:`check_certified`."""
+    return check_certified
