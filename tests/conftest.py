@@ -40,6 +40,33 @@ def make_linear_demos(A, starts, dt: float, T: int):
     return X, X @ A.T, starts
 
 
+def make_ds_model(As, mus, attractor, *, Sxs=None, Cs=None, priors=None, offsets=None):
+    """A DSModel with prescribed local models ``A_k (x - x*) + offsets_k``.
+
+    The joint GMM of component k is ``mean = [mu_k, A_k (mu_k - x*) + offsets_k]`` and
+    ``cov = [[Sx, Sx A^T], [A Sx, A Sx A^T + C]]``, so GMR reproduces exactly that local model.
+    """
+    from seds_opt.gmm import GMM
+    from seds_opt.model import DSModel
+
+    As = np.asarray(As, dtype=float)
+    K, d, _ = As.shape
+    mus = np.asarray(mus, dtype=float).reshape(K, d)
+    xs = np.asarray(attractor, dtype=float).reshape(d)
+    Sxs = np.stack([np.eye(d)] * K) if Sxs is None else np.asarray(Sxs, dtype=float)
+    Cs = np.stack([0.1 * np.eye(d)] * K) if Cs is None else np.asarray(Cs, dtype=float)
+    offsets = np.zeros((K, d)) if offsets is None else np.asarray(offsets, dtype=float)
+    priors = np.full(K, 1.0 / K) if priors is None else np.asarray(priors, dtype=float)
+    means = np.empty((K, 2 * d))
+    covs = np.empty((K, 2 * d, 2 * d))
+    for k in range(K):
+        A, Sx = As[k], Sxs[k]
+        means[k] = np.r_[mus[k], A @ (mus[k] - xs) + offsets[k]]
+        covs[k] = np.block([[Sx, Sx @ A.T], [A @ Sx, A @ Sx @ A.T + Cs[k]]])
+    covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+    return DSModel(GMM(priors, means, covs), xs)
+
+
 def check_certified(est) -> None:
     """Assert that a fitted SEDS estimator carries a passed, complete stability certificate."""
     cert = est.certificate_
@@ -71,6 +98,12 @@ def check_certified(est) -> None:
 def linear_demos():
     """Factory ``linear_demos(A, starts, dt, T) -> (X, X_dot, starts)``; see :func:`make_linear_demos`."""
     return make_linear_demos
+
+
+@pytest.fixture(scope="session")
+def ds_model():
+    """Factory of hand-built DSModels; see :func:`make_ds_model`."""
+    return make_ds_model
 
 
 @pytest.fixture(scope="session")

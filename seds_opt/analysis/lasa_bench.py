@@ -48,14 +48,24 @@ class LasaBenchConfig:
 
 
 class GMRPeer:
-    """The unconstrained ``gmr`` package's GMR, wrapped as a dynamical system."""
+    """The unconstrained GMM fitted by the ``gmr`` package, used as a dynamical system.
+
+    Prediction runs through our GMR engine on the peer's own parameters (``seds-opt bench gmr``
+    checks both agree to ~1e-12): ``gmr.GMM.predict`` costs ~1 ms per call, which would make the
+    thousands of small rollout steps dominate the benchmark's wall time.
+    """
 
     def __init__(self, gmm):
+        from ..gmm import GMM, gmr_terms
+
         self.gmm = gmm
-        self._idx = np.array([0, 1])
+        priors = np.asarray(gmm.priors, dtype=float)
+        self._terms = gmr_terms(GMM(priors / priors.sum(), gmm.means, gmm.covariances), 2)
 
     def predict(self, X):
-        return self.gmm.predict(self._idx, np.asarray(X, dtype=float))
+        from ..gmm import gmr_predict
+
+        return gmr_predict(self._terms, X)
 
 
 def fit_gmr_peer(X, X_dot, n_components: int, random_state: int = 0):

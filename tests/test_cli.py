@@ -1,0 +1,56 @@
+"""End-to-end tests of the ``seds-opt`` command line on real LASA data."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from seds_opt import load_model
+from seds_opt.cli import main
+from seds_opt.data.lasa import lasa_demonstrations
+
+
+def test_fit_writes_a_certified_model_and_mat(tmp_path, capsys):
+    out = tmp_path / "line.json"
+    mat = tmp_path / "line.mat"
+    assert main(["fit", "--lasa", "Line", "--K", "2", "--out", str(out), "--mat", str(mat)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["result"]["success"]
+    assert report["certificate"]["passed"]
+    assert report["certificate"]["max_sym_eigenvalue"] < 0
+    model = load_model(out)
+    demos = lasa_demonstrations("Line", [0, 1, 2, 3])
+    # the saved model reproduces the attractor and moves the demo starts towards it
+    assert np.allclose(model.predict(np.zeros((1, 2))), 0.0, atol=1e-9)
+    v = model.predict(demos.starts)
+    assert np.all(np.sum(v * demos.starts, axis=1) < 0)
+    from scipy.io import loadmat
+
+    raw = loadmat(mat)
+    assert raw["Mu"].shape == (4, 2) and raw["Sigma"].shape == (4, 4, 2) and raw["Priors"].shape == (1, 2)
+
+
+def test_bench_lasa_reports_both_methods(tmp_path):
+    js = tmp_path / "r.json"
+    code = main(["bench", "lasa", "--shapes", "Line", "--K", "2", "--no-figures", "--quiet",
+                 "--out", str(tmp_path / "lasa"), "--json", str(js)])
+    assert code == 0
+    report = json.loads(js.read_text())
+    row = report["shapes"][0]
+    assert row["seds"]["ok"] and row["seds"]["certificate"]["passed"]
+    assert row["seds"]["train"]["converged"] + row["seds"]["test"]["converged"] == 7
+    assert row["gmr"]["K"] == 2 and "rmse" in row["gmr"]["test"]
+    assert (tmp_path / "lasa" / "lasa_benchmark.md").read_text().startswith("# LASA benchmark")
+
+
+def test_unknown_shape_is_rejected_with_the_valid_names():
+    with pytest.raises(SystemExit, match="unknown LASA shape.*Angle"):
+        main(["bench", "lasa", "--shapes", "NoSuchShape", "--no-figures"])
+
+
+def test_bad_components_argument_exits_with_usage_error(capsys):
+    with pytest.raises(SystemExit):
+        main(["fit", "--lasa", "Line", "--K", "zero", "--out", "x.json"])
+    assert "--K must be a positive integer or 'auto'" in capsys.readouterr().err
