@@ -285,7 +285,7 @@ def test_valid_gmm_properties_and_immutability():
         (lambda p, m, c: (p, m, c[:, :1, :1]), DimensionError, r"covariances must have shape \(2, 2, 2\)"),
         (lambda p, m, c: (p, m, c[:1]), DimensionError, r"covariances must have shape \(2, 2, 2\)"),
         (lambda p, m, c: (p, np.array([[0.0, np.nan], [0.0, 0.0]]), c), ValueError, "means holds non-finite"),
-        (lambda p, m, c: (p, m, c * np.inf), ValueError, "covariances holds non-finite"),
+        (lambda p, m, c: (p, m, c + np.inf), ValueError, "covariances holds non-finite"),
     ],
     ids=["negative-definite", "indefinite", "asymmetric", "priors-sum", "negative-prior", "priors-shape",
          "means-1d", "cov-shape", "cov-count", "nan-mean", "inf-cov"],

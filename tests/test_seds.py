@@ -1,0 +1,369 @@
+"""The SEDS estimator on problems with known optima (linear systems), and its failure modes.
+
+Every successful fit is checked with ``assert_certified``.
+
+A note on the data: the likelihood objective is unbounded on noise-free demonstrations of a
+linear system (the conditional velocity covariance can shrink to zero, stopped only by its box
+bound), which makes IPOPT creep or fail; the likelihood fits therefore use velocities with a
+little Gaussian noise, for which the K = 1 optimum is known in closed form (least squares).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from seds_opt.certify import certify
+from seds_opt.exceptions import (
+    DemonstrationError,
+    DimensionError,
+    NotFittedError,
+    SolverError,
+    StabilityCertificateError,
+)
+from seds_opt.model import load_model
+from seds_opt.seds import SEDS
+
+OBJECTIVES = ["mse", "likelihood"]
+
+A2 = np.array([[-1.0, -2.0], [2.0, -1.0]])
+A3 = np.array([[-1.0, 0.5, 0.0], [-0.5, -0.8, 0.3], [0.0, -0.3, -1.2]])  # sym part: -0.8, -1, -1.2
+A4 = np.block([[A2, np.zeros((2, 2))], [np.zeros((2, 2)), np.array([[-0.5, 1.0], [-1.0, -0.7]])]])
+STARTS2 = np.array([[3.0, 1.0], [-2.0, 2.5], [1.0, -3.0]])
+DT, T = 0.03, 120
+NOISE = 1e-4
+
+
+def ols(X, V, w=None):
+    """Weighted least-squares gain: argmin_A sum_n w_n ||A x_n - v_n||^2."""
+    w = np.ones(X.shape[0]) if w is None else np.asarray(w, dtype=float)
+    s = np.sqrt(w)[:, None]
+    return np.linalg.lstsq(X * s, V * s, rcond=None)[0].T
+
+
+def rel_err(a, b):
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(b))
+
+
+def noisy(V, seed=0, scale=NOISE):
+    return V + scale * np.random.default_rng(seed).normal(size=V.shape)
+
+
+@pytest.fixture(scope="module")
+def demos2(linear_demos):
+    return linear_demos(A2, STARTS2, DT, T)
+
+
+@pytest.fixture(scope="module")
+def demos3(linear_demos):
+    starts = np.array([[2.0, -1.0, 1.5], [-1.5, 2.0, 0.5], [0.5, 1.0, -2.5]])
+    return linear_demos(A3, starts, DT, T)
+
+
+@pytest.fixture(scope="module")
+def demos4(linear_demos):
+    starts = np.array([[2.0, -1.0, 1.5, 0.5], [-1.5, 2.0, 0.5, -2.0], [0.5, 1.0, -2.5, 1.0]])
+    return linear_demos(A4, starts, DT, T)
+
+
+# ---------------------------------------------------------------------------- known optima
+@pytest.mark.parametrize("objective", OBJECTIVES)
+@pytest.mark.parametrize("dims", [2, 3])
+def test_single_component_recovers_the_linear_system(objective, dims, demos2, demos3, assert_certified):
+    X, V, starts = demos2 if dims == 2 else demos3
+    A_true = A2 if dims == 2 else A3
+    Vn = noisy(V)
+    est = SEDS(1, objective=objective).fit(X, Vn, starts=starts)
+    assert_certified(est)
+    assert est.A_.shape == (1, dims, dims)
+    # K = 1: both objectives' optimum in A is the least-squares gain (the stability constraint is
+    # inactive), which itself is within the noise of the true A.
+    assert rel_err(est.A_[0], ols(X, Vn)) < 1e-6
+    assert rel_err(est.A_[0], A_true) < 1e-3
+    Xq = np.random.default_rng(1).normal(size=(50, dims)) * 2
+    assert rel_err(est.predict(Xq), Xq @ A_true.T) < 1e-3
+    np.testing.assert_allclose(est.model_.b, 0.0, atol=1e-10)
+    np.testing.assert_allclose(
+        est.certificate_.max_sym_eigenvalues, [np.linalg.eigvalsh(0.5 * (A_true + A_true.T))[-1]], atol=1e-3
+    )
+
+
+def test_mse_exact_data_recovers_a_to_solver_precision(demos2, assert_certified):
+    X, V, starts = demos2
+    est = SEDS(1, objective="mse").fit(X, V, starts=starts)
+    assert_certified(est)
+    assert rel_err(est.A_[0], A2) < 1e-6
+    assert est.result_.success and est.result_.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+    assert est.result_.constraint_violation < 1e-8
+
+
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_two_components_fit_a_linear_system(objective, demos2, assert_certified):
+    X, V, starts = demos2
+    Vfit = V if objective == "mse" else noisy(V)
+    est = SEDS(2, objective=objective).fit(X, Vfit, starts=starts)
+    assert_certified(est)
+    assert est.n_components_ == 2 and est.priors_.shape == (2,)
+    assert est.priors_.sum() == pytest.approx(1.0)
+    assert rel_err(est.predict(X), V) < 1e-3
+    # Inside the data's region (where the components' supports are) the field is the true one.
+    rng = np.random.default_rng(2)
+    Xq = X[rng.integers(0, X.shape[0], 40)] + 0.05 * rng.normal(size=(40, 2))
+    assert rel_err(est.predict(Xq), Xq @ A2.T) < 1e-2
+
+
+@pytest.mark.parametrize(("objective", "K"), [("mse", 1), ("likelihood", 1), ("mse", 2)])
+def test_four_dimensional_state(objective, K, demos4, assert_certified):
+    X, V, starts = demos4
+    Vn = noisy(V, seed=4)
+    est = SEDS(K, objective=objective).fit(X, Vn, starts=starts)
+    assert_certified(est)
+    assert est.model_.n_dims == 4 and est.A_.shape == (K, 4, 4)
+    if K == 1:
+        assert rel_err(est.A_[0], ols(X, Vn)) < 1e-6
+        assert rel_err(est.A_[0], A4) < 1e-3
+    assert rel_err(est.predict(X), V) < 1e-3
+
+
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_nonzero_attractor(objective, demos2, assert_certified):
+    X, V, starts = demos2
+    xs = np.array([1.5, -2.0])
+    Vn = noisy(V, seed=5)
+    est = SEDS(1, objective=objective, attractor=xs).fit(X + xs, Vn, starts=starts + xs)
+    assert_certified(est)
+    np.testing.assert_array_equal(est.attractor_, xs)
+    np.testing.assert_array_equal(est.model_.attractor, xs)
+    assert rel_err(est.A_[0], A2) < 1e-3
+    assert rel_err(est.A_[0], ols(X, Vn)) < 1e-6  # the regression is on x - x*
+    # b_k = -A_k x*: the local model vanishes at the attractor.
+    np.testing.assert_allclose(est.model_.b[0], -est.A_[0] @ xs, atol=1e-10)
+    np.testing.assert_allclose(est.predict(xs[None]), 0.0, atol=1e-10)
+    np.testing.assert_allclose(est.predict(X + xs), (X @ A2.T), rtol=0, atol=1e-3 * np.abs(V).max())
+
+
+def test_sample_weights_give_weighted_least_squares(demos2, assert_certified):
+    X, V, starts = demos2
+    Vn = noisy(V, seed=6, scale=0.05)
+    w = np.random.default_rng(7).uniform(0.1, 3.0, size=X.shape[0])
+    est = SEDS(1, objective="mse").fit(X, Vn, sample_weight=w, starts=starts)
+    assert_certified(est)
+    A_w, A_u = ols(X, Vn, w), ols(X, Vn)
+    assert rel_err(A_w, A_u) > 1e-4  # the weights matter for this data ...
+    assert rel_err(est.A_[0], A_w) < 1e-6  # ... and are the ones used
+
+
+def test_zero_weight_samples_are_ignored(demos2, assert_certified):
+    X, V, starts = demos2
+    rng = np.random.default_rng(8)
+    X_out = rng.uniform(-3, 3, size=(40, 2))
+    V_out = rng.normal(size=(40, 2)) * 10  # garbage velocities
+    w = np.r_[np.ones(X.shape[0]), np.zeros(40)]
+    est = SEDS(1, objective="mse").fit(np.vstack([X, X_out]), np.vstack([V, V_out]), sample_weight=w,
+                                       starts=starts)
+    assert_certified(est)
+    assert rel_err(est.A_[0], A2) < 1e-6
+
+
+def constrained_ls(X, V, eps):
+    """argmin_A sum ||A x - v||^2 s.t. sym(A) <= -eps I, via A = -(eps I + R R^T) + skew(W)."""
+    d = X.shape[1]
+    tril = np.tril_indices(d)
+    triu = np.triu_indices(d, 1)
+
+    def unpack(p):
+        R = np.zeros((d, d))
+        R[tril] = p[: len(tril[0])]
+        W = np.zeros((d, d))
+        W[triu] = p[len(tril[0]):]
+        return -(eps * np.eye(d) + R @ R.T) + W - W.T
+
+    def f(p):
+        return float(np.sum((X @ unpack(p).T - V) ** 2)) / X.shape[0]
+
+    n_par = len(tril[0]) + len(triu[0])
+    best = None
+    for seed in range(4):
+        p0 = np.random.default_rng(seed).normal(size=n_par)
+        res = minimize(f, p0, method="BFGS", options={"gtol": 1e-12, "maxiter": 10_000})
+        if best is None or res.fun < best.fun:
+            best = res
+    return unpack(best.x), best.fun
+
+
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_stability_constraint_is_enforced_and_active(objective, linear_demos, assert_certified):
+    # A Hurwitz system whose symmetric part is indefinite: the data pull A outside the SEDS
+    # feasible set, so the constraint sym(A) <= -eps I must be active at the optimum.
+    A_bad = np.array([[-1.0, 3.0], [0.0, -1.0]])
+    assert np.linalg.eigvalsh(0.5 * (A_bad + A_bad.T))[-1] > 0
+    X, V, starts = linear_demos(A_bad, STARTS2, DT, T)
+    Vn = noisy(V, seed=9, scale=1e-2)
+    est = SEDS(1, objective=objective).fit(X, Vn, starts=starts)
+    assert_certified(est)
+    margin = est.result_.margin
+    top = est.certificate_.max_sym_eigenvalues[0]
+    assert -1.2 * margin <= top <= -margin  # active: on the boundary (NLP margin is 1.05 x)
+    if objective == "mse":
+        # Known optimum of the convex constrained least-squares problem.
+        A_star, f_star = constrained_ls(X, Vn, 1.05 * margin)
+        f_seds = float(np.mean(np.sum((X @ est.A_[0].T - Vn) ** 2, axis=1)))
+        assert f_seds <= f_star * (1 + 1e-6)
+        assert rel_err(est.A_[0], A_star) < 1e-3
+
+
+# ---------------------------------------------------------------------------- K selection
+def test_auto_components_by_bic(linear_demos, assert_certified):
+    A_other = np.array([[-3.0, 0.0], [0.0, -0.4]])
+    X1, V1, s1 = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0], [3.0, 5.0]], DT, 100)
+    X2, V2, s2 = linear_demos(A_other, [[-4.0, 4.0], [-5.0, 3.0], [-3.0, 5.0]], DT, 100)
+    X, V = np.vstack([X1, X2]), np.vstack([V1, V2])
+    est = SEDS("auto", objective="mse", max_components=4).fit(X, V, starts=np.vstack([s1, s2]))
+    assert_certified(est)
+    K = est.n_components_
+    assert isinstance(K, int) and 1 <= K <= 4
+    bic = est.result_.extra["bic"]
+    assert 1 <= len(bic) <= 4 and K == int(np.argmin(bic)) + 1
+    assert est.model_.n_components == K == est.result_.n_components
+    # One linear model cannot explain two regimes: BIC must prefer more than one component.
+    assert K >= 2
+
+
+# ---------------------------------------------------------------------------- NLP reuse
+def test_nlp_is_built_once_per_key(demos2, assert_certified):
+    X, V, starts = demos2
+    tol = 3.21e-7  # a tolerance no other test uses: a fresh cache key
+    first = SEDS(1, objective="mse", tol=tol).fit(X, V, starts=starts)
+    assert_certified(first)
+    assert first.result_.build_time > 0
+    second = SEDS(1, objective="mse", tol=tol).fit(X, V, starts=starts)
+    assert_certified(second)
+    assert second.result_.build_time == 0.0
+    np.testing.assert_allclose(second.A_, first.A_, rtol=1e-10, atol=1e-12)
+    # Fewer samples in the same bucket of data columns reuse the NLP too.
+    third = SEDS(1, objective="mse", tol=tol).fit(X[:300], V[:300], starts=starts)
+    assert_certified(third)
+    assert third.result_.build_time == 0.0
+    assert rel_err(third.A_[0], A2) < 1e-6
+    # A different objective is a different NLP.
+    other = SEDS(1, objective="likelihood", tol=tol).fit(X, noisy(V), starts=starts)
+    assert_certified(other)
+    assert other.result_.build_time > 0
+
+
+# ---------------------------------------------------------------------------- failures
+@pytest.mark.parametrize("objective", OBJECTIVES)
+def test_failed_solve_is_not_returned(objective, demos2):
+    X, V, starts = demos2
+    est = SEDS(2, objective=objective, max_iter=1)
+    with pytest.raises(SolverError, match="SEDS fit failed") as info:
+        est.fit(X, noisy(V), starts=starts)
+    result = info.value.result
+    assert result is not None and result.success is False
+    assert result.status == "Maximum_Iterations_Exceeded"
+    assert est.result_ is result
+    assert not hasattr(est, "model_")
+    assert not hasattr(est, "certificate_")
+    with pytest.raises(NotFittedError):
+        est.predict(X[:3])
+    json.dumps(result.summary())
+    assert isinstance(info.value, RuntimeError)
+
+
+def test_predict_before_fit():
+    est = SEDS(2)
+    with pytest.raises(NotFittedError, match="not fitted yet"):
+        est.predict(np.zeros((3, 2)))
+    with pytest.raises(NotFittedError, match="not fitted yet"):
+        est.save("never-written.json")
+    assert not hasattr(est, "model_")
+
+
+BAD_INPUTS = [
+    ("shape", {}, lambda X, V: (X, V[:-1]), DimensionError, r"X_dot must have the shape of X \(360, 2\)"),
+    ("columns", {}, lambda X, V: (X, np.hstack([V, V[:, :1]])), DimensionError, "X_dot must have the shape of X"),
+    ("1d", {}, lambda X, V: (X[:, 0], V[:, 0]), DimensionError, "X must be a 2-D array"),
+    ("nan-x", {}, lambda X, V: (np.where(np.arange(360)[:, None] == 5, np.nan, X), V), ValueError,
+     "X holds a non-finite value at row 5"),
+    ("inf-v", {}, lambda X, V: (X, np.where(np.arange(360)[:, None] == 7, np.inf, V)), ValueError,
+     "X_dot holds a non-finite value at row 7"),
+    ("too-many-components", {"n_components": 4}, lambda X, V: (X[::18], V[::18]), DemonstrationError,
+     r"20 samples cannot support n_components=4 in d=2"),
+    ("objective", {"objective": "bogus"}, None, ValueError, r"objective must be one of \['likelihood', 'mse'\]"),
+    ("margin", {"stability_margin": -0.1}, None, ValueError, "stability_margin must be finite and > 0"),
+    ("margin-zero", {"stability_margin": 0.0}, None, ValueError, "stability_margin must be finite and > 0"),
+    ("hessian", {"hessian": "newton"}, None, ValueError, "hessian must be one of"),
+    ("n_components-str", {"n_components": "many"}, None, ValueError, r"n_components must be one of \['auto'\]"),
+    ("n_components-zero", {"n_components": 0}, None, ValueError, "n_components must be >= 1"),
+    ("n_components-float", {"n_components": 2.0}, None, TypeError, "n_components must be an integer"),
+    ("prior_min", {"n_components": 3, "prior_min": 0.4}, None, ValueError, "prior_min \\* n_components must be < 1"),
+    ("attractor", {"attractor": [0.0, 0.0, 0.0]}, None, DimensionError, "attractor must have length 2"),
+    ("ipopt_options", {"ipopt_options": [("tol", 1)]}, None, TypeError, "ipopt_options must be a dict"),
+    ("at-attractor", {}, lambda X, V: (0 * X, V), ValueError, "must not be identically zero"),
+]
+
+
+@pytest.mark.parametrize(("params", "data", "exc", "match"), [c[1:] for c in BAD_INPUTS],
+                         ids=[c[0] for c in BAD_INPUTS])
+def test_bad_inputs(demos2, params, data, exc, match):
+    X, V, _ = demos2
+    if data is not None:
+        X, V = data(X, V)
+    est = SEDS(**{"n_components": 1, **params})
+    with pytest.raises(exc, match=match):
+        est.fit(X, V)
+    assert not hasattr(est, "model_")
+
+
+@pytest.mark.parametrize(
+    ("weight", "exc", "match"),
+    [
+        (np.ones(359), DimensionError, "sample_weight must have length 360"),
+        (np.ones((360, 1)), DimensionError, "sample_weight must be a vector"),
+        (np.r_[-1.0, np.ones(359)], ValueError, "sample_weight must be non-negative with a positive sum"),
+        (np.zeros(360), ValueError, "sample_weight must be non-negative with a positive sum"),
+        (np.r_[np.nan, np.ones(359)], ValueError, "sample_weight holds non-finite values"),
+    ],
+    ids=["length", "2d", "negative", "all-zero", "nan"],
+)
+def test_bad_sample_weight(demos2, weight, exc, match):
+    X, V, _ = demos2
+    with pytest.raises(exc, match=match):
+        SEDS(1).fit(X, V, sample_weight=weight)
+
+
+def test_set_params_rejects_unknown_names():
+    est = SEDS(2)
+    assert est.set_params(objective="likelihood") is est and est.get_params()["objective"] == "likelihood"
+    with pytest.raises(ValueError, match="unknown parameter 'n_gaussians'"):
+        est.set_params(n_gaussians=3)
+
+
+def test_exception_classes_are_builtin_compatible():
+    assert issubclass(StabilityCertificateError, RuntimeError)
+    assert issubclass(NotFittedError, AttributeError) and issubclass(NotFittedError, ValueError)
+
+
+# ---------------------------------------------------------------------------- outputs
+def test_summaries_are_json_and_model_round_trips(demos2, assert_certified, tmp_path):
+    X, V, starts = demos2
+    est = SEDS(2, objective="mse").fit(X, V, starts=starts)
+    assert_certified(est)
+    summary = est.result_.summary()
+    text = json.dumps(summary, allow_nan=False)
+    assert json.loads(text)["success"] is True
+    assert summary["n_components"] == 2 and summary["objective_name"] == "mse" and summary["n_samples"] == 360
+    assert summary["max_sym_eigenvalue"] <= -summary["margin"]
+    json.dumps(est.certificate_.summary(), allow_nan=False)
+    assert est.model_.metadata["fitted_by"] == "seds_opt.SEDS"
+    path = est.save(tmp_path / "fit.json")
+    loaded = load_model(path)
+    np.testing.assert_array_equal(loaded.predict(X), est.predict(X))
+    assert loaded.metadata == est.model_.metadata
+    # The certificate recomputed from the file agrees.
+    again = certify(loaded, starts, margin=est.certificate_.margin)
+    assert again.passed
+    np.testing.assert_allclose(again.max_sym_eigenvalues, est.certificate_.max_sym_eigenvalues, rtol=1e-12)
