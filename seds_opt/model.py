@@ -147,7 +147,7 @@ class DSModel:
         if missing:
             raise ModelFileError(f"{source}: missing field(s) {missing}")
         d, K = data["n_dims"], data["n_components"]
-        if not (isinstance(d, int) and d >= 1 and isinstance(K, int) and K >= 1):
+        if not (type(d) is int and d >= 1 and type(K) is int and K >= 1):  # bool is an int subclass
             raise ModelFileError(f"{source}: n_dims and n_components must be positive integers, got {d!r}, {K!r}")
         expected = {"attractor": (d,), "priors": (K,), "means": (K, 2 * d), "covariances": (K, 2 * d, 2 * d)}
         arrays = {}

@@ -205,12 +205,21 @@ def converge_adaptive(
 
     reached.terminal = True
     reached.direction = -1
+
+    def escaped(_t, x):  # unstable models: stop before overflow, count as not converged
+        return 1e8 - float(np.linalg.norm(x - attractor))
+
+    escaped.terminal = True
     for i in range(n):
         if np.linalg.norm(starts[i] - attractor) <= tol:
             converged[i], final[i], t_conv[i] = True, float(np.linalg.norm(starts[i] - attractor)), 0.0
             continue
-        sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=reached, rtol=rtol,
-                        atol=1e-3 * tol)
+        try:
+            sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=(reached, escaped), rtol=rtol,
+                            atol=1e-3 * tol)
+        except ValueError:  # the model returned non-finite velocities
+            final[i] = np.inf
+            continue
         x_end = sol.y[:, -1]
         final[i] = float(np.linalg.norm(x_end - attractor))
         if sol.t_events[0].size:

@@ -261,3 +261,16 @@ def test_from_mat_errors(model, tmp_path):
     savemat(tmp_path / "npd.mat", {"Priors": raw["Priors"], "Mu": raw["Mu"], "Sigma": sigma})
     with pytest.raises(ModelFileError, match="component 0 is not positive definite"):
         DSModel.from_mat(tmp_path / "npd.mat")
+
+
+def test_boolean_sizes_are_rejected(tmp_path):
+    import json as _json
+
+    from seds_opt import ModelFileError, load_model
+
+    p = tmp_path / "bool.json"
+    p.write_text(_json.dumps({"format": "seds_opt.model", "format_version": 1, "n_dims": True, "n_components": True,
+                              "attractor": [0.0], "priors": [1.0], "means": [[0.0, 0.0]],
+                              "covariances": [[[1.0, 0.0], [0.0, 1.0]]]}))
+    with pytest.raises(ModelFileError, match="positive integers"):
+        load_model(p)

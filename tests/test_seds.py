@@ -367,3 +367,15 @@ def test_summaries_are_json_and_model_round_trips(demos2, assert_certified, tmp_
     again = certify(loaded, starts, margin=est.certificate_.margin)
     assert again.passed
     np.testing.assert_allclose(again.max_sym_eigenvalues, est.certificate_.max_sym_eigenvalues, rtol=1e-12)
+
+
+def test_failed_refit_does_not_keep_the_old_model(demos2, assert_certified):
+    X, V, _ = demos2
+    est = SEDS(2, random_state=0).fit(X, V)
+    assert_certified(est)
+    est.set_params(max_iter=1)
+    with pytest.raises(SolverError):
+        est.fit(X, V)
+    assert not hasattr(est, "model_")
+    with pytest.raises(NotFittedError):
+        est.predict(X)

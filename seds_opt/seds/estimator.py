@@ -211,7 +211,7 @@ class SEDS:
         The learned dynamical system.
     priors_, means_, covariances_ : ndarray
         Its joint GMM (physical units, absolute positions).
-    A_ : ndarray of shape (K, d)
+    A_ : ndarray of shape (K, d, d)
         Local gains.
     attractor_ : ndarray of shape (d,)
     n_components_ : int
@@ -315,6 +315,10 @@ class SEDS:
         """
         from ..data.demos import check_components_supported
 
+        # A refit replaces the previous fit; a failed one must not leave the old model usable.
+        for name in ("model_", "attractor_", "n_components_", "priors_", "means_", "covariances_", "A_",
+                     "scaling_", "n_iter_", "result_", "certificate_"):
+            self.__dict__.pop(name, None)
         X = as_2d_float(X, "X")
         n, d = X.shape
         X_dot = as_2d_float(X_dot, "X_dot")
@@ -603,8 +607,9 @@ class SEDS:
 
     def get_params(self, deep: bool = True) -> dict:
         """Hyperparameters, as scikit-learn expects."""
-        names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min", "max_components",
-                 "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options", "random_state", "verbose"]
+        names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min",
+                 "max_components", "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options",
+                 "random_state", "verbose"]
         return {name: getattr(self, name) for name in names}
 
     def set_params(self, **params) -> SEDS:
