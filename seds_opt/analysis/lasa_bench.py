@@ -5,8 +5,9 @@ shapes; train on demos 1-4 and test on demos 5-7 (0-based 0-3 and 4-6), every 2n
 (500 points per demo), the dataset's own velocities. Metrics (``seds_opt.analysis.metrics``):
 velocity RMSE (LPV-DS definition), direction error e_dot, classic DTW distance between each
 demo and the reproduction from its 20th sample (Euler, dt = 0.01 s, stop when the speed falls
-below 0.1 mm/s or after 3000 steps). Convergence: a rollout (RK4, dt = 0.01 s, up to 60 s) from
-every demo's first point must end within 1 mm of the target; the time it takes is reported.
+below 0.1 mm/s or after 3000 steps). Convergence: an adaptive (LSODA) rollout from every demo's
+first point must come within 1 mm of the target within ``converge_t_max`` (600 s); the time it
+takes is reported. Figures show fixed-step RK4 rollouts (dt = 0.01 s, up to 60 s).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
-from ..rollout import rollout
+from ..rollout import converge_adaptive, rollout
 from .metrics import direction_error, dtw_distance, velocity_rmse
 
 __all__ = ["LasaBenchConfig", "run_lasa_benchmark", "evaluate_model", "fit_gmr_peer", "markdown_table"]
@@ -43,6 +44,7 @@ class LasaBenchConfig:
     dtw_max_steps: int = 3000
     dtw_speed_tol: float = 0.1
     converge_tol: float = 1.0
+    converge_t_max: float = 600.0
     converge_dt: float = 0.01
     converge_max_steps: int = 6000
 
@@ -92,9 +94,9 @@ def _reproductions(f, demos, cfg: LasaBenchConfig):
     starts0 = np.array([X[0] for X, _ in demos])
     conv = rollout(f, starts0, dt=cfg.converge_dt, max_steps=cfg.converge_max_steps, pos_tol=cfg.converge_tol,
                    method="rk4")
-    finals = conv.final_distance
-    times_to = np.where(conv.converged, conv.n_steps * cfg.converge_dt, np.inf)
-    return dtws, finals, times_to, conv
+    with np.errstate(all="ignore"):
+        converged, finals, times_to = converge_adaptive(f, starts0, tol=cfg.converge_tol, t_max=cfg.converge_t_max)
+    return dtws, converged, finals, times_to, conv
 
 
 def evaluate_model(f, train, test, cfg: LasaBenchConfig) -> dict:
@@ -106,13 +108,13 @@ def evaluate_model(f, train, test, cfg: LasaBenchConfig) -> dict:
         V = np.vstack([d[1] for d in demos])
         with np.errstate(all="ignore"):
             P = f.predict(X)
-        dtws, finals, times_to, conv = _reproductions(f.predict, demos, cfg)
+        dtws, converged, finals, times_to, conv = _reproductions(f.predict, demos, cfg)
         out[split] = {
             "rmse": velocity_rmse(P, V) if np.all(np.isfinite(P)) else float("inf"),
             "edot": direction_error(P, V) if np.all(np.isfinite(P)) else float("inf"),
             "dtwd": float(np.mean(dtws)),
             "final_distance_max": float(np.max(finals)),
-            "converged": int(np.sum(finals <= cfg.converge_tol)),
+            "converged": int(np.sum(converged)),
             "n_starts": len(demos),
             "time_to_converge_max": float(np.max(times_to)),
         }

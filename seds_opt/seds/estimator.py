@@ -189,8 +189,12 @@ class SEDS:
         Lower bound of every prior (the original toolbox lets priors collapse to 0).
     max_components : int
         Largest K tried by ``n_components="auto"``.
+    coarse_samples : int or None
+        With at least twice this many samples, the problem is first solved on an evenly thinned
+        subset of about this size, and the full-data solve starts from that solution. ``None``
+        solves on all samples from the start.
     max_iter : int
-        IPOPT iteration cap.
+        IPOPT iteration cap (per stage).
     tol : float
         IPOPT convergence tolerance (the flat directions of SEDS make tighter values slow
         without improving the model).
@@ -237,6 +241,7 @@ class SEDS:
         gating_weight: float = 1e-2,
         prior_min: float = 1e-3,
         max_components: int = 15,
+        coarse_samples: int | None = None,
         max_iter: int = 1000,
         tol: float = 1e-6,
         hessian: str = "exact",
@@ -252,6 +257,7 @@ class SEDS:
         self.gating_weight = gating_weight
         self.prior_min = prior_min
         self.max_components = max_components
+        self.coarse_samples = coarse_samples
         self.max_iter = max_iter
         self.tol = tol
         self.hessian = hessian
@@ -281,6 +287,8 @@ class SEDS:
         check_int(self.max_iter, "max_iter")
         check_positive(self.tol, "tol")
         check_int(self.max_components, "max_components")
+        if self.coarse_samples is not None:
+            check_int(self.coarse_samples, "coarse_samples", minimum=10)
         if self.ipopt_options is not None and not isinstance(self.ipopt_options, dict):
             raise TypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
 
@@ -361,38 +369,71 @@ class SEDS:
             "print_level": 5 if self.verbose >= 2 else 0,
             **dict(self.ipopt_options or {}),
         }
-        key = ProblemKey(d, K, self.objective, bucket_size(n), self.hessian,
-                         getattr(self, "_constraint", "cholesky"), tuple(sorted(ipopt_opts.items())))
-        problem, built = get_problem(key)
-        self._log(
-            f"NLP d={d} K={K} objective={self.objective} N={n} (bucket {key.n_points}): "
-            + (f"built in {problem.build_time:.2f} s" if built else "reused")
-        )
         eps_nlp = 1.05 * float(self.stability_margin)
         gating = float(self.gating_weight) if self.objective == "mse" else 0.0
-        p_num = problem.pack_params(Xn, Vn, weight, eps_nlp, gating)
         gm = _fit_em(Z, K, self.random_state)
-        w0 = self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp)
-        init_obj = problem.objective(w0, p_num)
-        init_time = time.perf_counter() - t_init
-        self._log(f"EM initialisation {init_time:.2f} s, initial objective {init_obj:.6g}")
+        built_time = 0.0
 
+        def problem_for(n_points, extra=None):
+            nonlocal built_time
+            opts = {**ipopt_opts, **(extra or {})}
+            key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
+                             getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())))
+            prob, was_built = get_problem(key)
+            if was_built:
+                built_time += prob.build_time
+            self._log(f"NLP d={d} K={K} objective={self.objective} N={n_points} (bucket {key.n_points}): "
+                      + (f"built in {prob.build_time:.2f} s" if was_built else "reused"))
+            return prob
+
+        # Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
+        # iterations from the EM start, so most of the path is walked on an evenly thinned subset
+        # and only the last iterations on all samples.
+        coarse = self.coarse_samples
+        stride = int(np.ceil(n / coarse)) if coarse is not None and n >= 2 * coarse else 1
+        levels = [np.arange(0, n, stride)] if stride > 1 else []
+        levels.append(np.arange(n))
+        init_obj = None
+        w0 = None
         stage_time, stage_iter = 0.0, 0
-        if self.objective == "mse" and getattr(self, "_staged", True):
-            # Stage 1: gains only, gating frozen at EM (a convex problem, converges in a few
-            # iterations) -- a much better start for the joint problem than projected EM gains.
-            w1, obj1, stats1, stage_time = problem.solve(w0, p_num, prior_min=float(self.prior_min),
-                                                          fix_gating=True)
-            stage_iter = int(stats1.get("iter_count", 0))
-            self._log(f"stage 1 (gains only): {stats1['return_status']}, {stage_iter} iterations, "
-                      f"{stage_time:.2f} s, objective {obj1:.6g}")
-            if stats1.get("return_status") in ACCEPTED_STATUSES and obj1 <= init_obj:
-                w0 = w1
+        for level, idx in enumerate(levels):
+            last = level == len(levels) - 1
+            wl = weight[idx] / weight[idx].sum()
+            warm = {"mu_init": 1e-4} if level > 0 else None
+            problem = problem_for(idx.size, warm)
+            p_num = problem.pack_params(Xn[idx], Vn[idx], wl, eps_nlp, gating)
+            if w0 is None:
+                w0 = self._initial_guess(problem, gm, Xn[idx], Vn[idx], wl, p_num, eps_nlp)
+                if last:
+                    init_obj = problem.objective(w0, p_num)
+                if self.objective == "mse" and getattr(self, "_staged", True):
+                    # Gains only, gating frozen at EM: a convex problem that converges in a few
+                    # iterations and starts the joint problem far better than projected EM gains.
+                    w1, obj1, st1, t1 = problem.solve(w0, p_num, prior_min=float(self.prior_min), fix_gating=True)
+                    stage_time += t1
+                    stage_iter += int(st1.get("iter_count", 0))
+                    self._log(f"gains-only stage: {st1['return_status']}, {st1['iter_count']} iterations, "
+                              f"{t1:.2f} s, objective {obj1:.6g}")
+                    if st1.get("return_status") in ACCEPTED_STATUSES and obj1 <= problem.objective(w0, p_num):
+                        w0 = w1
+            if last:
+                break
+            w0, obj_l, st_l, t_l = problem.solve(w0, p_num, prior_min=float(self.prior_min))
+            stage_time += t_l
+            stage_iter += int(st_l.get("iter_count", 0))
+            self._log(f"coarse stage ({idx.size} samples): {st_l['return_status']}, {st_l['iter_count']} "
+                      f"iterations, {t_l:.2f} s, objective {obj_l:.6g}")
+        init_time = time.perf_counter() - t_init - stage_time
+        # the full-data problem's objective at its start is the reference a solution must not exceed
+        # (the feasible EM start re-evaluated on all samples when coarse stages ran)
+        if len(levels) > 1:
+            init_obj = problem.objective(self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp), p_num)
+        self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
         w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min))
         solve_time += stage_time
         status = str(stats.get("return_status", "unknown"))
         n_iter = int(stats.get("iter_count", -1)) + stage_iter
-        self._log(f"IPOPT {status} after {n_iter} iterations, {solve_time:.2f} s, objective {obj:.6g}")
+        self._log(f"IPOPT {status} after {n_iter} iterations in all stages, {solve_time:.2f} s, objective {obj:.6g}")
         viol = self._constraint_violation(problem, w, p_num)
 
         ok_status = status in ACCEPTED_STATUSES and bool(np.isfinite(obj))
@@ -421,7 +462,7 @@ class SEDS:
             objective=obj,
             initial_objective=init_obj,
             solve_time=solve_time,
-            build_time=problem.build_time if built else 0.0,
+            build_time=built_time,
             init_time=init_time,
             constraint_violation=viol,
             max_sym_eigenvalues=max_eig,
@@ -608,7 +649,7 @@ class SEDS:
     def get_params(self, deep: bool = True) -> dict:
         """Hyperparameters, as scikit-learn expects."""
         names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min",
-                 "max_components", "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options",
+                 "max_components", "coarse_samples", "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options",
                  "random_state", "verbose"]
         return {name: getattr(self, name) for name in names}
 

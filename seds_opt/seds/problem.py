@@ -58,6 +58,7 @@ from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
 __all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES"]
 
 OBJECTIVES = ("mse", "likelihood")
+GAIN_BOUND = 50.0  # bound on every entry of A_k in the scaled frame
 _BUCKET = 256
 
 
@@ -200,7 +201,8 @@ class SEDSProblem:
             # logit (a d(d+1)/2 + d dimensional family of exact flat directions); a small
             # weight on the position likelihood -log p(x) breaks that symmetry and keeps the
             # gating a density model of the demonstrations, as SEDS' GMM reading requires.
-            f = ca.sum2(weight * ca.sum1(err * err)) - gating_weight * ca.sum2(weight * log_px)
+            gating_term = -gating_weight * ca.sum2(weight * log_px)
+            f = ca.sum2(weight * ca.sum1(err * err)) + gating_term
             residual = ca.vec(ca.repmat(ca.sqrt(weight), d, 1) * err)
         else:
             rows = []
@@ -232,7 +234,8 @@ class SEDSProblem:
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", len(g))
             J = ca.jacobian(residual, w)
-            H = 2 * lam_f * ca.mtimes(J.T, J) + ca.hessian(ca.dot(lam_g, nlp["g"]), w)[0]
+            H = (2 * lam_f * ca.mtimes(J.T, J) + lam_f * ca.hessian(gating_term, w)[0]
+                 + ca.hessian(ca.dot(lam_g, nlp["g"]), w)[0])
             opts["hess_lag"] = ca.Function("hess_lag", [w, params, lam_f, lam_g], [ca.triu(H)],
                                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         opts.update({f"ipopt.{name}": value for name, value in key.ipopt_options})
@@ -296,8 +299,12 @@ class SEDSProblem:
                 if (k, name) in lay.offsets:
                     lbx[lay.offsets[(k, name)]] = np.log(1e-4)
                     ubx[lay.offsets[(k, name)]] = np.log(1e2)
-            lbx[lay.offsets[(k, "gain")]] = -1e4
-            ubx[lay.offsets[(k, "gain")]] = 1e4
+            # Gains are flat directions where a component's responsibility vanishes; unbounded they
+            # drift to stiff values (eigenvalues of -3000 seen on LASA Leaf_1) that make the model
+            # useless for fixed-step integration. 50 times the data's characteristic rate s_v / s_x
+            # leaves every demonstrated motion reachable.
+            lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
+            ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
         lbg = np.zeros(self.n_constraints)
         ubg = np.zeros(self.n_constraints)
         ubg[self.n_equalities:] = np.inf  # leading principal minors >= 0
