@@ -87,7 +87,7 @@ def cmd_fit(args) -> int:
     demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
                                 subsample=args.subsample)
     est = SEDS(args.K, objective=args.objective, verbose=2 if args.verbose else 1, random_state=args.seed)
-    est.fit(demos.X, demos.X_dot, starts=demos.starts)
+    est.fit(demos.X, demos.X_dot, starts=demos.starts, groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"})
     path = est.save(args.out)
     if args.mat:
@@ -129,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl = bsub.add_parser("lasa", help="LASA benchmark (LPV-DS protocol) against the gmr peer")
     bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
     bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
-    bl.add_argument("--K", type=_components, default=6, help="components, or 'auto' (BIC, max 15)")
+    bl.add_argument("--K", type=_components, default=6,
+                    help="components, or 'auto' (held-out-demo validation, K <= 10)")
     bl.add_argument("--seed", type=int, default=0)
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
     bl.add_argument("--out", default="analysis/lasa", help="folder of the markdown table and figures")

@@ -171,11 +171,14 @@ def converge_adaptive(
     tol: float,
     t_max: float,
     rtol: float = 1e-6,
+    max_evaluations: int = 50_000,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate every start with an adaptive stiff/non-stiff solver (scipy LSODA) up to ``t_max``.
 
     Used by the stability certificate: learned systems can be slow far from the data and fast
-    near some components, which a fixed step handles badly.
+    near some components, which a fixed step handles badly. A start whose integration needs more
+    than ``max_evaluations`` model calls (limit cycles, chattering of unstable models) is stopped
+    and counted as not converged.
 
     Returns
     -------
@@ -197,7 +200,15 @@ def converge_adaptive(
     final = np.empty(n)
     t_conv = np.full(n, np.inf)
 
+    class _Budget(Exception):
+        pass
+
+    calls = [0]
+
     def rhs(_t, x):
+        calls[0] += 1
+        if calls[0] > max_evaluations:
+            raise _Budget
         return np.asarray(f(x.reshape(1, d)), dtype=float).ravel()
 
     def reached(_t, x):
@@ -214,11 +225,15 @@ def converge_adaptive(
         if np.linalg.norm(starts[i] - attractor) <= tol:
             converged[i], final[i], t_conv[i] = True, float(np.linalg.norm(starts[i] - attractor)), 0.0
             continue
+        calls[0] = 0
         try:
             sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=(reached, escaped), rtol=rtol,
                             atol=1e-3 * tol)
         except ValueError:  # the model returned non-finite velocities
             final[i] = np.inf
+            continue
+        except _Budget:
+            final[i] = np.nan
             continue
         x_end = sol.y[:, -1]
         final[i] = float(np.linalg.norm(x_end - attractor))

@@ -227,3 +227,13 @@ def test_converge_adaptive_bad_arguments():
         converge_adaptive(decay, [[1.0]], tol=1e-3, t_max=-1.0)
     with pytest.raises(DimensionError, match="attractor must have length 1"):
         converge_adaptive(decay, [[1.0]], tol=1e-3, t_max=1.0, attractor=[0.0, 0.0])
+
+
+def test_converge_adaptive_gives_up_on_a_limit_cycle_within_its_budget():
+    # a pure rotation never approaches the origin: the evaluation budget must end it quickly
+    def rotation(X):
+        return np.column_stack([-X[:, 1], X[:, 0]])
+
+    conv, final, t_conv = converge_adaptive(rotation, np.array([[1.0, 0.0]]), tol=1e-3, t_max=1e6,
+                                            max_evaluations=2_000)
+    assert not conv[0] and np.isinf(t_conv[0])

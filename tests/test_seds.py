@@ -221,15 +221,33 @@ def test_auto_components_by_bic(linear_demos, assert_certified):
     X1, V1, s1 = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0], [3.0, 5.0]], DT, 100)
     X2, V2, s2 = linear_demos(A_other, [[-4.0, 4.0], [-5.0, 3.0], [-3.0, 5.0]], DT, 100)
     X, V = np.vstack([X1, X2]), np.vstack([V1, V2])
-    est = SEDS("auto", objective="mse", max_components=4).fit(X, V, starts=np.vstack([s1, s2]))
+    est = SEDS("auto", objective="mse", max_components=4, selection="bic").fit(X, V, starts=np.vstack([s1, s2]))
     assert_certified(est)
     K = est.n_components_
     assert isinstance(K, int) and 1 <= K <= 4
-    bic = est.result_.extra["bic"]
+    bic = est.result_.extra["selection_scores"]
     assert 1 <= len(bic) <= 4 and K == int(np.argmin(bic)) + 1
     assert est.model_.n_components == K == est.result_.n_components
     # One linear model cannot explain two regimes: BIC must prefer more than one component.
     assert K >= 2
+
+
+def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
+    X1, V1, s1 = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0]], DT, 100)
+    X2, V2, s2 = linear_demos(np.array([[-3.0, 0.0], [0.0, -0.4]]), [[-4.0, 4.0], [-5.0, 3.0]], DT, 100)
+    X = np.vstack([X1[:100], X2[:100], X1[100:], X2[100:]])
+    V = np.vstack([V1[:100], V2[:100], V1[100:], V2[100:]])
+    groups = np.repeat(np.arange(4), 100)
+    est = SEDS("auto", max_components=3).fit(X, V, groups=groups)
+    assert_certified(est)
+    scores = est.result_.extra["selection_scores"]
+    assert len(scores) == 3 and est.result_.extra["selection"] == "validation"
+    best = min(scores)
+    assert np.isfinite(best)
+    # the rule: the smallest K whose held-out RMSE is within 2 % of the best
+    assert est.n_components_ == next(k for k, s in enumerate(scores, start=1) if s <= 1.02 * best)
+    with pytest.raises(ValueError, match="needs groups="):
+        SEDS("auto").fit(X, V)
 
 
 # ---------------------------------------------------------------------------- NLP reuse

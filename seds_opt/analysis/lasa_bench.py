@@ -6,7 +6,7 @@ shapes; train on demos 1-4 and test on demos 5-7 (0-based 0-3 and 4-6), every 2n
 velocity RMSE (LPV-DS definition), direction error e_dot, classic DTW distance between each
 demo and the reproduction from its 20th sample (Euler, dt = 0.01 s, stop when the speed falls
 below 0.1 mm/s or after 3000 steps). Convergence: an adaptive (LSODA) rollout from every demo's
-first point must come within 1 mm of the target within ``converge_t_max`` (600 s); the time it
+first point must come within 1 mm of the target within ``converge_t_max`` (300 s); the time it
 takes is reported. Figures show fixed-step RK4 rollouts (dt = 0.01 s, up to 60 s).
 """
 
@@ -44,7 +44,7 @@ class LasaBenchConfig:
     dtw_max_steps: int = 3000
     dtw_speed_tol: float = 0.1
     converge_tol: float = 1.0
-    converge_t_max: float = 600.0
+    converge_t_max: float = 300.0
     converge_dt: float = 0.01
     converge_max_steps: int = 6000
 
@@ -155,7 +155,8 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
         t0 = time.perf_counter()
         est = SEDS(cfg.n_components, objective=cfg.objective, random_state=cfg.random_state)
         try:
-            est.fit(train_d.X, train_d.X_dot, starts=train_d.starts)
+            groups = np.repeat(np.arange(train_d.n_demos), train_d.lengths)
+            est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
             fit_time = time.perf_counter() - t0
             metrics, reps = evaluate_model(est, train, test, cfg)
             row["seds"] = {

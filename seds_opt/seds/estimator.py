@@ -189,6 +189,12 @@ class SEDS:
         Lower bound of every prior (the original toolbox lets priors collapse to 0).
     max_components : int
         Largest K tried by ``n_components="auto"``.
+    selection : {"validation", "bic"}
+        How ``n_components="auto"`` picks K: ``"validation"`` fits K = 1 .. max_components on all
+        but the last demonstration (``groups`` in ``fit``) and takes the smallest K whose held-out
+        velocity RMSE is within 2 % of the best; ``"bic"`` uses the BIC of an EM joint GMM (on
+        dense demonstrations it tends to pick the largest K: consecutive samples are not
+        independent).
     coarse_samples : int or None
         With at least twice this many samples, the problem is first solved on an evenly thinned
         subset of about this size, and the full-data solve starts from that solution. ``None``
@@ -240,7 +246,8 @@ class SEDS:
         stability_margin: float = 1e-2,
         gating_weight: float = 1e-2,
         prior_min: float = 1e-3,
-        max_components: int = 15,
+        max_components: int = 10,
+        selection: str = "validation",
         coarse_samples: int | None = None,
         max_iter: int = 1000,
         tol: float = 1e-6,
@@ -257,6 +264,7 @@ class SEDS:
         self.gating_weight = gating_weight
         self.prior_min = prior_min
         self.max_components = max_components
+        self.selection = selection
         self.coarse_samples = coarse_samples
         self.max_iter = max_iter
         self.tol = tol
@@ -276,6 +284,7 @@ class SEDS:
         check_choice(self.hessian, "hessian", {"exact", "gauss-newton", "limited-memory"})
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
+            check_choice(self.selection, "selection", {"validation", "bic"})
         else:
             check_int(self.n_components, "n_components")
         check_positive(self.stability_margin, "stability_margin")
@@ -293,7 +302,7 @@ class SEDS:
             raise TypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
 
     # ------------------------------------------------------------------ fit
-    def fit(self, X, X_dot, *, sample_weight=None, starts=None) -> SEDS:
+    def fit(self, X, X_dot, *, sample_weight=None, starts=None, groups=None) -> SEDS:
         """Fit the stable dynamical system to demonstrated states and velocities.
 
         Parameters
@@ -307,6 +316,9 @@ class SEDS:
         starts : array-like of shape (n_starts, d), optional
             States whose rollouts the certificate checks (normally the demonstrations' first
             points). Default: 20 evenly spread samples plus the one farthest from the attractor.
+        groups : array-like of shape (n_samples,), optional
+            Demonstration index of each sample. Needed by ``n_components="auto"`` with
+            ``selection="validation"``: the last demonstration is held out to score each K.
 
         Returns
         -------
@@ -351,11 +363,21 @@ class SEDS:
         Xn, Vn = Xs / s_x, X_dot / s_v
         Z = np.hstack([Xn, Vn])
 
-        if self.n_components == "auto":
-            K, bic = select_n_components(Z, self.max_components, random_state=self.random_state)
-            self._log(f"BIC selected K = {K} (tried 1..{len(bic)})")
+        selection_scores = None
+        if self.n_components == "auto" and self.selection == "bic":
+            K, selection_scores = select_n_components(Z, self.max_components, random_state=self.random_state)
+            self._log(f"BIC selected K = {K} (tried 1..{len(selection_scores)})")
+        elif self.n_components == "auto":
+            if groups is None:
+                raise ValueError("n_components='auto' with selection='validation' needs groups= (the demonstration "
+                                 "index of each sample); pass selection='bic' to select without it")
+            groups = np.asarray(groups)
+            if groups.shape != (n,):
+                raise DimensionError(f"groups must have shape ({n},), got {groups.shape}")
+            K, selection_scores = self._select_by_validation(X, X_dot, groups)
         else:
-            K, bic = int(self.n_components), None
+            K = int(self.n_components)
+
         check_components_supported(n, K, d)
         if self.prior_min * K >= 1:
             raise ValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
@@ -470,7 +492,9 @@ class SEDS:
             n_components=K,
             objective_name=self.objective,
             n_samples=n,
-            extra={"bic": bic, "scaling": [s_x, s_v]},
+            extra={"selection_scores": selection_scores,
+                   "selection": self.selection if self.n_components == "auto" else None,
+                   "scaling": [s_x, s_v]},
         )
         self.result_ = result
         if not success:
@@ -509,6 +533,33 @@ class SEDS:
         return self
 
     # ------------------------------------------------------------------ internals
+    def _select_by_validation(self, X, X_dot, groups):
+        """K with the lowest velocity RMSE on the held-out last demonstration (smallest K within 2 %)."""
+        labels = list(dict.fromkeys(groups.tolist()))
+        if len(labels) < 2:
+            raise ValueError("selection='validation' needs at least 2 demonstrations in groups")
+        held = groups == labels[-1]
+        Xt, Vt, Xv, Vv = X[~held], X_dot[~held], X[held], X_dot[held]
+        stride = max(1, int(np.ceil(Xt.shape[0] / 1000)))  # thinned: selection only ranks K
+        Xt, Vt = Xt[::stride], Vt[::stride]
+        k_max = min(int(self.max_components), Xt.shape[0] // (2 * (2 * X.shape[1] + 2)))
+        scores = []
+        for k in range(1, max(1, k_max) + 1):
+            trial = SEDS(**{**self.get_params(), "n_components": k, "verbose": 0, "check_rollouts": False})
+            try:
+                trial.fit(Xt, Vt)
+                P = trial.predict(Xv)
+                scores.append(float(np.mean(np.sqrt(np.mean((P - Vv) ** 2, axis=1)))))
+            except (SolverError, StabilityCertificateError, ValueError):
+                scores.append(float("inf"))
+            self._log(f"validation K={k}: held-out RMSE {scores[-1]:.4g}")
+        best = float(np.min(scores))
+        if not np.isfinite(best):
+            raise SolverError("no K could be fitted during validation-based selection")
+        K = int(next(i for i, v in enumerate(scores) if v <= 1.02 * best)) + 1
+        self._log(f"validation selected K = {K}")
+        return K, scores
+
     def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps):
         """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
         lay = problem.layout
@@ -529,7 +580,7 @@ class SEDS:
             gains_em.append(np.linalg.solve(Cx, Cvx.T).T)
             if (k, "vchol_logdiag") in lay.offsets:
                 cond = Cv - Cvx @ np.linalg.solve(Cx, Cvx.T) + 1e-6 * np.eye(d)
-                ld, off = _chol_params(cond, lo, hi)
+                ld, off = _chol_params(cond, np.log(1e-3), hi)
                 base[lay.offsets[(k, "vchol_logdiag")]] = ld
                 base[lay.offsets[(k, "vchol_off")]] = off
         candidates = [gains_em]
@@ -649,7 +700,8 @@ class SEDS:
     def get_params(self, deep: bool = True) -> dict:
         """Hyperparameters, as scikit-learn expects."""
         names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min",
-                 "max_components", "coarse_samples", "max_iter", "tol", "hessian", "check_rollouts", "ipopt_options",
+                 "max_components", "selection", "coarse_samples", "max_iter", "tol", "hessian", "check_rollouts",
+                 "ipopt_options",
                  "random_state", "verbose"]
         return {name: getattr(self, name) for name in names}
 

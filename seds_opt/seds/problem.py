@@ -295,9 +295,12 @@ class SEDSProblem:
                 # rank; the bound only caps how close to the margin the solution may come.
                 lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
                 ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
-            for name in ("chol_logdiag", "vchol_logdiag"):
+            for name, low in (("chol_logdiag", 1e-4), ("vchol_logdiag", 1e-3)):
+                # the velocity spread of the likelihood objective gets a higher floor (a relative
+                # std of 1e-3, like scikit-learn's reg_covar): on noise-free data it otherwise
+                # collapses onto the bound and IPOPT stalls
                 if (k, name) in lay.offsets:
-                    lbx[lay.offsets[(k, name)]] = np.log(1e-4)
+                    lbx[lay.offsets[(k, name)]] = np.log(low)
                     ubx[lay.offsets[(k, name)]] = np.log(1e2)
             # Gains are flat directions where a component's responsibility vanishes; unbounded they
             # drift to stiff values (eigenvalues of -3000 seen on LASA Leaf_1) that make the model

@@ -1,0 +1,95 @@
+"""Measure the SEDS NLP variants on one LASA shape and write a table.
+
+Usage::
+
+    python scripts/bench_nlp_structure.py [--shape Angle] [--K 6] [--out analysis/nlp_structure.md]
+
+Each variant is a full ``SEDS.fit`` (EM start, gains-only stage, joint solve) on the LPV-DS
+training set (demos 1-4, every 2nd sample: 2000 points). Reported: IPOPT status, iterations,
+IPOPT wall time, time per iteration, final objective, train velocity RMSE, and whether the
+certificate passed. A failed variant is a row of the table, not a crash.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from seds_opt.analysis.metrics import velocity_rmse
+from seds_opt.data.lasa import lasa_demonstrations
+from seds_opt.exceptions import SEDSError
+from seds_opt.seds import SEDS
+
+VARIANTS = [
+    ("exact Hessian, Cholesky-slack, gating 0.01 (default)", {}, {}),
+    ("exact Hessian, Cholesky-slack, plain MSE (gating 0)", {"gating_weight": 0.0}, {}),
+    ("exact Hessian, leading minors, gating 0.01", {}, {"_constraint": "minors"}),
+    ("Gauss-Newton Hessian, Cholesky-slack, gating 0.01", {"hessian": "gauss-newton"}, {}),
+    ("limited-memory (L-BFGS), Cholesky-slack, gating 0.01", {"hessian": "limited-memory", "max_iter": 3000}, {}),
+    ("exact Hessian, no gains-only stage", {}, {"_staged": False}),
+    ("exact Hessian, coarse-to-fine (500 then 2000 samples)", {"coarse_samples": 500}, {}),
+    ("exact Hessian, mu_init 1e-4", {"ipopt_options": {"mu_init": 1e-4}}, {}),
+    ("exact Hessian, mu_strategy adaptive", {"ipopt_options": {"mu_strategy": "adaptive"}}, {}),
+]
+
+
+def run(shape: str, K: int) -> list[dict]:
+    demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
+    SEDS(2).fit(demos.X[:300], demos.X_dot[:300])  # warm up imports and scikit-learn
+    rows = []
+    for name, params, private in VARIANTS:
+        est = SEDS(K, **params)
+        for attr, value in private.items():
+            setattr(est, attr, value)
+        t0 = time.perf_counter()
+        row = {"variant": name}
+        try:
+            est.fit(demos.X, demos.X_dot, starts=demos.starts)
+            row.update(ok=True, certificate=est.certificate_.passed,
+                       train_rmse=velocity_rmse(est.predict(demos.X), demos.X_dot))
+        except SEDSError as exc:
+            row.update(ok=False, error=f"{type(exc).__name__}: {str(exc)[:120]}")
+        row["wall"] = time.perf_counter() - t0
+        res = getattr(est, "result_", None)
+        if res is not None:
+            row.update(status=res.status, n_iter=res.n_iter, ipopt_s=res.solve_time, objective=res.objective,
+                       s_per_iter=res.solve_time / max(res.n_iter, 1))
+        rows.append(row)
+        print(json.dumps(row), file=sys.stderr, flush=True)
+    return rows
+
+
+def table(rows, shape, K) -> str:
+    out = [f"# SEDS NLP structure, measured on LASA {shape} (K = {K}, 2000 points, MSE)", "",
+           "Command: `python scripts/bench_nlp_structure.py`", "",
+           "| variant | IPOPT status | iterations | IPOPT [s] | ms / iteration | objective | train RMSE [mm/s] |"
+           " certificate |",
+           "|---|---|---|---|---|---|---|---|"]
+    nan = float("nan")
+    for r in rows:
+        rmse = f"{r['train_rmse']:.2f}" if r["ok"] else "-"
+        cert = "passed" if r.get("certificate") else f"failed: {r.get('error', '')}"
+        out.append(f"| {r['variant']} | {r.get('status', '-')} | {r.get('n_iter', '-')} | {r.get('ipopt_s', nan):.2f} |"
+                   f" {1e3 * r.get('s_per_iter', nan):.1f} | {r.get('objective', nan):.5f} | {rmse} | {cert} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--shape", default="Angle")
+    p.add_argument("--K", type=int, default=6)
+    p.add_argument("--out", default="analysis/nlp_structure.md")
+    args = p.parse_args(argv)
+    rows = run(args.shape, args.K)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(table(rows, args.shape, args.K))
+    Path(args.out).with_suffix(".json").write_text(json.dumps(rows, indent=1))
+    print(table(rows, args.shape, args.K))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
