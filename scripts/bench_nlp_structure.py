@@ -4,10 +4,11 @@ Usage::
 
     python scripts/bench_nlp_structure.py [--shape Angle] [--K 6] [--out analysis/nlp_structure.md]
 
-Each variant is a full ``SEDS.fit`` (EM start, gains-only stage, joint solve) on the LPV-DS
-training set (demos 1-4, every 2nd sample: 2000 points). Reported: IPOPT status, iterations,
-IPOPT wall time, time per iteration, final objective, train velocity RMSE, and whether the
-certificate passed. A failed variant is a row of the table, not a crash.
+Each variant is a full ``SEDS.fit`` (EM start, gains-only stage, coarse and full joint solves) on
+the LPV-DS training set (demos 1-4, every 2nd sample: 2000 points). "fit [s]" is the wall time of
+``fit`` without the one-off NLP construction (``SEDSResult.build_time``, reported separately).
+Reported: IPOPT status, iterations, IPOPT wall time, time per iteration, final objective, train
+velocity RMSE, and whether the certificate passed. A failed variant is a row of the table, not a crash.
 """
 
 from __future__ import annotations
@@ -24,15 +25,18 @@ from seds_opt.exceptions import SEDSError
 from seds_opt.seds import SEDS
 
 VARIANTS = [
-    ("exact Hessian, Cholesky-slack, gating 0.01 (default)", {}, {}),
-    ("exact Hessian, Cholesky-slack, plain MSE (gating 0)", {"gating_weight": 0.0}, {}),
-    ("exact Hessian, leading minors, gating 0.01", {}, {"_constraint": "minors"}),
-    ("Gauss-Newton Hessian, Cholesky-slack, gating 0.01", {"hessian": "gauss-newton"}, {}),
-    ("limited-memory (L-BFGS), Cholesky-slack, gating 0.01", {"hessian": "limited-memory", "max_iter": 3000}, {}),
-    ("exact Hessian, no gains-only stage", {}, {"_staged": False}),
-    ("exact Hessian, coarse-to-fine (500 then 2000 samples)", {"coarse_samples": 500}, {}),
-    ("exact Hessian, mu_init 1e-4", {"ipopt_options": {"mu_init": 1e-4}}, {}),
-    ("exact Hessian, mu_strategy adaptive", {"ipopt_options": {"mu_strategy": "adaptive"}}, {}),
+    ("default: 250-sample coarse solve, then all samples warm-started (multipliers, mu_init 1e-6)", {}, {}),
+    ("single level: all 2000 samples from the EM start", {"coarse_samples": None}, {}),
+    ("single level, plain MSE (gating_weight 0)", {"coarse_samples": None, "gating_weight": 0.0}, {}),
+    ("single level, leading-minor constraints instead of Cholesky slack", {"coarse_samples": None},
+     {"_constraint": "minors"}),
+    ("single level, Gauss-Newton Hessian", {"coarse_samples": None, "hessian": "gauss-newton"}, {}),
+    ("single level, limited-memory (L-BFGS) Hessian", {"coarse_samples": None, "hessian": "limited-memory",
+                                                       "max_iter": 3000}, {}),
+    ("single level, mu_strategy adaptive", {"coarse_samples": None, "ipopt_options": {"mu_strategy": "adaptive"}}, {}),
+    ("coarse 125 samples", {"coarse_samples": 125}, {}),
+    ("coarse 500 samples", {"coarse_samples": 500}, {}),
+    ("default without the gains-only first stage", {}, {"_staged": False}),
 ]
 
 
@@ -56,7 +60,8 @@ def run(shape: str, K: int) -> list[dict]:
         res = getattr(est, "result_", None)
         if res is not None:
             row.update(status=res.status, n_iter=res.n_iter, ipopt_s=res.solve_time, objective=res.objective,
-                       s_per_iter=res.solve_time / max(res.n_iter, 1))
+                       s_per_iter=res.solve_time / max(res.n_iter, 1), build_s=res.build_time,
+                       fit_s=row["wall"] - res.build_time)
         rows.append(row)
         print(json.dumps(row), file=sys.stderr, flush=True)
     return rows
@@ -65,15 +70,16 @@ def run(shape: str, K: int) -> list[dict]:
 def table(rows, shape, K) -> str:
     out = [f"# SEDS NLP structure, measured on LASA {shape} (K = {K}, 2000 points, MSE)", "",
            "Command: `python scripts/bench_nlp_structure.py`", "",
-           "| variant | IPOPT status | iterations | IPOPT [s] | ms / iteration | objective | train RMSE [mm/s] |"
-           " certificate |",
-           "|---|---|---|---|---|---|---|---|"]
+           "| variant | IPOPT status | iterations | IPOPT [s] | ms / iteration | fit [s] | NLP build [s] | objective |"
+           " train RMSE [mm/s] | certificate |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     nan = float("nan")
     for r in rows:
         rmse = f"{r['train_rmse']:.2f}" if r["ok"] else "-"
         cert = "passed" if r.get("certificate") else f"failed: {r.get('error', '')}"
         out.append(f"| {r['variant']} | {r.get('status', '-')} | {r.get('n_iter', '-')} | {r.get('ipopt_s', nan):.2f} |"
-                   f" {1e3 * r.get('s_per_iter', nan):.1f} | {r.get('objective', nan):.5f} | {rmse} | {cert} |")
+                   f" {1e3 * r.get('s_per_iter', nan):.1f} | {r.get('fit_s', nan):.2f} | {r.get('build_s', nan):.2f} |"
+                   f" {r.get('objective', nan):.5f} | {rmse} | {cert} |")
     return "\n".join(out) + "\n"
 
 

@@ -18,6 +18,8 @@ from .problem import OBJECTIVES, ProblemKey, bucket_size, get_problem
 __all__ = ["SEDS", "SEDSResult", "select_n_components", "ACCEPTED_STATUSES"]
 
 ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_WARM_START = {"mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
+               "warm_start_mult_bound_push": 1e-9}
 
 
 @dataclass(frozen=True)
@@ -248,7 +250,7 @@ class SEDS:
         prior_min: float = 1e-3,
         max_components: int = 10,
         selection: str = "validation",
-        coarse_samples: int | None = None,
+        coarse_samples: int | None = 250,
         max_iter: int = 1000,
         tol: float = 1e-6,
         hessian: str = "exact",
@@ -421,7 +423,9 @@ class SEDS:
         for level, idx in enumerate(levels):
             last = level == len(levels) - 1
             wl = weight[idx] / weight[idx].sum()
-            warm = {"mu_init": 1e-4} if level > 0 else None
+            # the full-data solve starts from the coarse primal-dual solution: with its multipliers
+            # and a small barrier parameter IPOPT needs ~10-20 iterations instead of ~60-100
+            warm = _WARM_START if level > 0 else None
             problem = problem_for(idx.size, warm)
             p_num = problem.pack_params(Xn[idx], Vn[idx], wl, eps_nlp, gating)
             if w0 is None:
@@ -441,6 +445,7 @@ class SEDS:
             if last:
                 break
             w0, obj_l, st_l, t_l = problem.solve(w0, p_num, prior_min=float(self.prior_min))
+            multipliers = st_l["multipliers"]
             stage_time += t_l
             stage_iter += int(st_l.get("iter_count", 0))
             self._log(f"coarse stage ({idx.size} samples): {st_l['return_status']}, {st_l['iter_count']} "
@@ -451,7 +456,9 @@ class SEDS:
         if len(levels) > 1:
             init_obj = problem.objective(self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp), p_num)
         self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
-        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min))
+        warm_mult = multipliers if len(levels) > 1 else None
+        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult)
+        stats.pop("multipliers", None)
         solve_time += stage_time
         status = str(stats.get("return_status", "unknown"))
         n_iter = int(stats.get("iter_count", -1)) + stage_iter

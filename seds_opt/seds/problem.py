@@ -314,7 +314,7 @@ class SEDSProblem:
         lbg[0] = ubg[0] = 1.0
         return lbx, ubx, lbg, ubg
 
-    def solve(self, w0, p_num, *, prior_min, fix_gating=False):
+    def solve(self, w0, p_num, *, prior_min, fix_gating=False, multipliers=None):
         """Run IPOPT from ``w0``.
 
         Returns
@@ -339,9 +339,11 @@ class SEDSProblem:
                     lbx[sl] = ubx[sl] = w0[sl]
         with self.lock:  # a casadi solver object is not re-entrant
             t0 = time.perf_counter()
-            sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            extra = {} if multipliers is None else {"lam_x0": multipliers[0], "lam_g0": multipliers[1]}
+            sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
             elapsed = time.perf_counter() - t0
             stats = dict(self.solver.stats())
+        stats["multipliers"] = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         return np.asarray(sol["x"]).ravel(), float(sol["f"]), stats, elapsed
 
 
