@@ -56,8 +56,11 @@ def _shapes(values):
 def cmd_bench_lasa(args) -> int:
     from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
 
+    if args.repeats < 1:
+        raise SystemExit(f"seds-opt: --repeats must be >= 1, got {args.repeats}")
     cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
-                          random_state=args.seed, figures=not args.no_figures, peer=not args.no_peer)
+                          random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
+                          peer=not args.no_peer)
     report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet)
     print((Path(args.out) / "lasa_benchmark.md").read_text(), file=sys.stderr)
     if args.json:
@@ -131,7 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     bl.add_argument("--K", type=_components, default=6,
                     help="components, or 'auto' (held-out-demo validation, K <= 10)")
-    bl.add_argument("--seed", type=int, default=0)
+    bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
+    bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
     bl.add_argument("--out", default="analysis/lasa", help="folder of the markdown table and figures")
     bl.add_argument("--no-figures", action="store_true")

@@ -38,6 +38,7 @@ class LasaBenchConfig:
     objective: str = "mse"
     n_components: int | str = 6
     random_state: int = 0
+    repeats: int = 1
     figures: bool = True
     peer: bool = True
     dtw_dt: float = 0.01
@@ -151,48 +152,50 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
         train_d = lasa_demonstrations(name, list(TRAIN_DEMOS), subsample=2)
         test_d = lasa_demonstrations(name, list(TEST_DEMOS), subsample=2)
         train, test = _demos_of(train_d), _demos_of(test_d)
-        row = {"shape": name}
-        t0 = time.perf_counter()
-        est = SEDS(cfg.n_components, objective=cfg.objective, random_state=cfg.random_state)
-        try:
-            groups = np.repeat(np.arange(train_d.n_demos), train_d.lengths)
-            est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
-            fit_time = time.perf_counter() - t0
-            metrics, reps = evaluate_model(est, train, test, cfg)
-            row["seds"] = {
-                "ok": True,
-                "K": est.n_components_,
-                "fit_time": fit_time,
-                "solve_time": est.result_.solve_time,
-                "n_iter": est.result_.n_iter,
-                "status": est.result_.status,
-                "certificate": est.certificate_.summary(),
-                **metrics,
-            }
-        except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
-            row["seds"] = {"ok": False, "error": f"{type(exc).__name__}: {exc}",
-                           "fit_time": time.perf_counter() - t0}
-            est, reps = None, None
-        if cfg.peer:
-            K = row["seds"].get("K", cfg.n_components if isinstance(cfg.n_components, int) else 6)
+        groups = np.repeat(np.arange(train_d.n_demos), train_d.lengths)
+        seds_runs, peer_runs, first = [], [], None
+        for rep in range(cfg.repeats):
+            seed = cfg.random_state + rep
             t0 = time.perf_counter()
-            peer = fit_gmr_peer(train_d.X, train_d.X_dot, K, cfg.random_state)
-            peer_time = time.perf_counter() - t0
-            pm, _ = evaluate_model(peer, train, test, cfg)
-            row["gmr"] = {"K": K, "fit_time": peer_time, **pm}
-        if cfg.figures and out_dir is not None and est is not None:
-            _figure(name, est, train, test, reps, out_dir / "figures" / f"{name}.png")
+            est = SEDS(cfg.n_components, objective=cfg.objective, random_state=seed)
+            try:
+                est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
+                fit_time = time.perf_counter() - t0
+                metrics, reps = evaluate_model(est, train, test, cfg)
+                seds_runs.append({"ok": True, "seed": seed, "K": est.n_components_, "fit_time": fit_time,
+                                  "solve_time": est.result_.solve_time, "n_iter": est.result_.n_iter,
+                                  "status": est.result_.status, "certificate": est.certificate_.summary(),
+                                  **metrics})
+                if first is None:
+                    first = (est, reps)
+            except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
+                seds_runs.append({"ok": False, "seed": seed, "error": f"{type(exc).__name__}: {exc}",
+                                  "fit_time": time.perf_counter() - t0})
+            if cfg.peer:
+                K = seds_runs[-1].get("K", cfg.n_components if isinstance(cfg.n_components, int) else 6)
+                t0 = time.perf_counter()
+                peer = fit_gmr_peer(train_d.X, train_d.X_dot, K, seed)
+                peer_time = time.perf_counter() - t0
+                pm, _ = evaluate_model(peer, train, test, cfg)
+                peer_runs.append({"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm})
+        row = {"shape": name, "seds": _average_runs(seds_runs)}
+        if cfg.peer:
+            row["gmr"] = _average_runs(peer_runs)
+        if cfg.figures and out_dir is not None and first is not None:
+            _figure(name, first[0], train, test, first[1], out_dir / "figures" / f"{name}.png")
         rows.append(row)
         if progress:
             s = row["seds"]
             msg = (f"[{i + 1}/{len(cfg.shapes)}] {name}: " + (
-                f"SEDS K={s['K']} fit {s['fit_time']:.2f} s ({s['n_iter']} it) test RMSE {s['test']['rmse']:.2f} "
-                f"edot {s['test']['edot']:.3f} conv {s['train']['converged'] + s['test']['converged']}/7"
+                f"SEDS K={s['K']} fit {s['fit_time']:.2f} s ({s['n_iter']:.0f} it) test RMSE {s['test']['rmse']:.2f} "
+                f"edot {s['test']['edot']:.3f} conv {s['train']['converged'] + s['test']['converged']}/"
+                f"{s['train']['n_starts'] + s['test']['n_starts']}"
                 if s["ok"] else f"SEDS FAILED {s['error']}"))
             if cfg.peer:
                 g = row["gmr"]
                 msg += (f" | gmr fit {g['fit_time']:.2f} s test RMSE {g['test']['rmse']:.2f} "
-                        f"conv {g['train']['converged'] + g['test']['converged']}/7")
+                        f"conv {g['train']['converged'] + g['test']['converged']}/"
+                        f"{g['train']['n_starts'] + g['test']['n_starts']}")
             print(msg, file=sys.stderr, flush=True)
     report = {
         "protocol": "LPV-DS: train demos 1-4, test 5-7, every 2nd sample; RMSE = mean_i sqrt(mean_d err^2)",
@@ -206,6 +209,38 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
         (out_dir / "lasa_benchmark.md").write_text(markdown_table(report))
         (out_dir / "lasa_benchmark.json").write_text(json.dumps(report, indent=1, default=_json_default))
     return report
+
+
+def _average_runs(runs: list[dict]) -> dict:
+    """One row from the repetitions of a shape: means of the metrics, sums of the counts.
+
+    A shape counts as failed if any repetition failed (its errors are listed).
+    """
+    good = [r for r in runs if r["ok"]]
+    failed = [r for r in runs if not r["ok"]]
+    if not good:
+        return {"ok": False, "error": "; ".join(r["error"] for r in failed), "runs": runs,
+                "fit_time": float(np.mean([r["fit_time"] for r in runs]))}
+    out = {"ok": not failed, "n_runs": len(runs), "n_failed_runs": len(failed), "runs": runs,
+           "K": good[0]["K"] if len({r["K"] for r in good}) == 1 else float(np.mean([r["K"] for r in good]))}
+    if failed:
+        out["error"] = "; ".join(r["error"] for r in failed)
+    for key in ("fit_time", "solve_time", "n_iter"):
+        if key in good[0]:
+            out[key] = float(np.mean([r[key] for r in good]))
+    for split in ("train", "test"):
+        out[split] = {m: float(np.mean([r[split][m] for r in good]))
+                      for m in ("rmse", "edot", "dtwd", "final_distance_max", "time_to_converge_max")}
+        out[split]["final_distance_max"] = float(np.max([r[split]["final_distance_max"] for r in good]))
+        out[split]["time_to_converge_max"] = float(np.max([r[split]["time_to_converge_max"] for r in good]))
+        out[split]["converged"] = int(sum(r[split]["converged"] for r in good))
+        out[split]["n_starts"] = int(sum(r[split]["n_starts"] for r in good))
+    if "certificate" in good[0]:
+        certs = [r["certificate"] for r in good]
+        out["certificate"] = {"passed": all(c["passed"] for c in certs),
+                              "max_sym_eigenvalue": float(max(c["max_sym_eigenvalue"] for c in certs)),
+                              "n_passed": int(sum(c["passed"] for c in certs))}
+    return out
 
 
 def _json_default(obj):
@@ -239,36 +274,45 @@ def summarize(rows) -> dict:
         s["converged_within_1mm"] = int(sum(x[sp]["converged"] for x in sel for sp in ("train", "test")))
         s["fit_time_median"] = float(np.median([x["fit_time"] for x in sel]))
         s["fit_time_mean"] = float(np.mean([x["fit_time"] for x in sel]))
+        s["runs"] = int(sum(x.get("n_runs", 1) for x in sel))
         if method == "seds":
-            s["certificates_passed"] = int(sum(x["certificate"]["passed"] for x in sel))
+            s["certificates_passed"] = int(sum(x["certificate"].get("n_passed", int(x["certificate"]["passed"]))
+                                               for x in sel))
             s["worst_max_sym_eigenvalue"] = float(max(x["certificate"]["max_sym_eigenvalue"] for x in sel))
             s["K_mean"] = float(np.mean([x["K"] for x in sel]))
         out[method] = s
     return out
 
 
+def _conv(entry: dict) -> str:
+    n = entry["train"]["converged"] + entry["test"]["converged"]
+    return f"{n}/{entry['train']['n_starts'] + entry['test']['n_starts']}"
+
+
 def markdown_table(report: dict) -> str:
     """The benchmark as a markdown document (per-shape table and summary)."""
     lines = ["# LASA benchmark (LPV-DS protocol)", "",
-             f"Objective `{report['config']['objective']}`, K = `{report['config']['n_components']}`. "
+             f"Objective `{report['config']['objective']}`, K = `{report['config']['n_components']}`, "
+             f"{report['config']['repeats']} repetition(s) per shape (seeds {report['config']['random_state']}.."
+             f"{report['config']['random_state'] + report['config']['repeats'] - 1}; per-shape values are means). "
              "RMSE in mm/s (LPV-DS definition), e_dot dimensionless, DTWD unnormalised (classic DTW). "
-             "`conv` = reproductions from the 7 demo starts ending within 1 mm of the target.", "",
+             "`conv` = reproductions from the 7 demo starts (per repetition) ending within 1 mm of the target.", "",
              "| shape | K | SEDS fit [s] | SEDS RMSE tr/te | SEDS ė tr/te | SEDS DTWD te | SEDS conv | max eig sym(A) |"
              " gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["shapes"]:
         s, g = r["seds"], r.get("gmr")
         if s["ok"]:
-            left = (f"| {r['shape']} | {s['K']} | {s['fit_time']:.2f} |"
+            left = (f"| {r['shape']} | {s['K']:g} | {s['fit_time']:.2f} |"
                     f" {s['train']['rmse']:.2f} / {s['test']['rmse']:.2f}"
                     f" | {s['train']['edot']:.3f} / {s['test']['edot']:.3f} | {s['test']['dtwd']:.0f} |"
-                    f" {s['train']['converged'] + s['test']['converged']}/7 |"
+                    f" {_conv(s)} |"
                     f" {s['certificate']['max_sym_eigenvalue']:.3g} |")
         else:
             left = f"| {r['shape']} | - | {s['fit_time']:.2f} | FAILED: {s['error'][:60]} | | | | |"
         if g:
             right = (f" {g['fit_time']:.2f} | {g['test']['rmse']:.2f} | {g['test']['edot']:.3f} |"
-                     f" {g['train']['converged'] + g['test']['converged']}/7 |")
+                     f" {_conv(g)} |")
         else:
             right = " | | | |"
         lines.append(left + right)
@@ -285,7 +329,7 @@ def markdown_table(report: dict) -> str:
         lines.append(f"| {key} | {fmt(S, key, p)} | {fmt(G, key, p)} | {pub.get(key, '-')} |")
     lines.append(f"| converged within 1 mm | {S.get('converged_within_1mm', '-')}/{S.get('starts', '-')} |"
                  f" {G.get('converged_within_1mm', '-')}/{G.get('starts', '-')} | |")
-    lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('n_shapes', '-')} | n/a | |")
+    lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('runs', '-')} fits | n/a | |")
     lines.append(f"| failed fits | {S.get('n_failed_fits', '-')} | {G.get('n_failed_fits', '-')} | |")
     lines += ["", f"Wall time {report['wall_time']:.0f} s.", ""]
     return "\n".join(lines)
