@@ -206,16 +206,14 @@ def gmr_terms(gmm: GMM, n_in: int) -> GMRTerms:
 def _log_gates_t(terms: GMRTerms, XT: np.ndarray) -> np.ndarray:
     """Unnormalised log gates log pi_k + log N(x; mu_k, S_k), shape (n_components, n_samples).
 
-    Samples run along the last axis (``XT`` is (n_in, n_samples)): with K and d small and N
-    large, row-wise matmuls and reductions over the short axis are several times faster than
-    the (N, K) layout.
+    Samples run along the last axis (``XT`` is (n_in, n_samples)); the whitening of all K
+    components is one stacked matmul, so the cost is a few passes over K x d x N numbers.
     """
-    K = terms.mean_in.shape[0]
-    out = np.empty((K, XT.shape[1]))
-    for k in range(K):
-        z = terms.whiten[k] @ (XT - terms.mean_in[k][:, None])
-        out[k] = terms.log_weight[k] - 0.5 * np.sum(z * z, axis=0)
-    return out
+    K, d = terms.mean_in.shape
+    W = terms.whiten.reshape(K * d, d)
+    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d, 1)
+    Z = (W @ XT - shift).reshape(K, d, XT.shape[1])
+    return terms.log_weight[:, None] - 0.5 * np.einsum("kin,kin->kn", Z, Z)
 
 
 def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:
@@ -246,9 +244,9 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     gates -= gates.max(axis=0)  # log-sum-exp shift: the largest gate becomes exp(0) = 1, never 0/0
     np.exp(gates, out=gates)
     gates /= gates.sum(axis=0)
-    Y = np.zeros((terms.gain.shape[1], X.shape[0]))
-    for k in range(terms.gain.shape[0]):
-        Y += gates[k] * (terms.gain[k] @ XT + terms.offset[k][:, None])
+    K, m, d = terms.gain.shape
+    local = (terms.gain.reshape(K * m, d) @ XT + terms.offset.reshape(K * m, 1)).reshape(K, m, XT.shape[1])
+    Y = np.einsum("kn,kmn->mn", gates, local)
     return Y.T
 
 
