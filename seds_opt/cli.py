@@ -100,6 +100,39 @@ def cmd_fit(args) -> int:
     return 0
 
 
+def _load_any_model(path: str, attractor=None):
+    from .model import DSModel, load_model
+
+    if not Path(path).exists():
+        raise SystemExit(f"seds-opt: model file {path!r} does not exist")
+    if path.lower().endswith(".mat"):
+        return DSModel.from_mat(path, attractor=attractor)
+    return load_model(path)
+
+
+def _floats(value: str):
+    try:
+        return [float(v) for v in value.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {value!r}") from None
+
+
+def cmd_analyze(args) -> int:
+    from .analysis.stability import analyze_model, write_report
+
+    model = _load_any_model(args.model, args.attractor)
+    report = analyze_model(model, margin=args.margin, n_samples=args.samples, n_rollouts=args.rollouts)
+    summary = report.summary()
+    if args.report:
+        summary["report"] = str(write_report(report, model, args.report, title=Path(args.model).stem))
+    if args.json:
+        _emit(summary, args.json)
+    else:
+        print(f"{args.model}: {'stable' if report.stable else 'NOT certified stable'}"
+              + ("" if report.stable else ": " + "; ".join(report.reasons)))
+    return 0 if report.stable else 3
+
+
 def cmd_reproduce(args) -> int:
     from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
     from .analysis.speed import bench_gmr_evaluation
@@ -155,6 +188,17 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--repeats", type=int, default=1)
     bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
+
+    a = sub.add_parser("analyze", help="stability analysis of a model (JSON or original-toolbox .mat); "
+                       "exit code 3 when it is not certified stable")
+    a.add_argument("model", help="model file: seds_opt JSON, or .mat with Priors, Mu, Sigma")
+    a.add_argument("--report", help="folder for the markdown report and figures")
+    a.add_argument("--json", help="write the summary as JSON to this file ('-' for stdout)")
+    a.add_argument("--margin", type=float, default=0.0, help="required margin of the SEDS condition")
+    a.add_argument("--samples", type=int, default=40_000, help="V_dot samples in the region")
+    a.add_argument("--rollouts", type=int, default=100, help="rollout starts on the grid")
+    a.add_argument("--attractor", type=_floats, help=".mat only: the target, e.g. 0,0 (default: xT or origin)")
+    a.set_defaults(func=cmd_analyze)
 
     f = sub.add_parser("fit", help="fit SEDS to a LASA shape and save the model (JSON, optionally .mat)")
     f.add_argument("--lasa", required=True, help="LASA shape name")

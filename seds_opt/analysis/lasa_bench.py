@@ -181,8 +181,13 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
         row = {"shape": name, "seds": _average_runs(seds_runs)}
         if cfg.peer:
             row["gmr"] = _average_runs(peer_runs)
-        if cfg.figures and out_dir is not None and first is not None:
-            _figure(name, first[0], train, test, first[1], out_dir / "figures" / f"{name}.png")
+        if out_dir is not None and first is not None:
+            # the first repetition's model, for `seds-opt analyze` and scripts/analyze_lasa_models.py
+            (out_dir / "models").mkdir(parents=True, exist_ok=True)
+            first[0].model_.metadata.update({"lasa_shape": name, "units": "mm, mm/s", "seed": cfg.random_state})
+            first[0].save(out_dir / "models" / f"{name}.json")
+            if cfg.figures:
+                _figure(name, first[0], train, test, first[1], out_dir / "figures" / f"{name}.png")
         rows.append(row)
         if progress:
             s = row["seds"]

@@ -335,6 +335,14 @@ class SEDS:
         StabilityCertificateError
             If the solution fails the stability certificate.
         """
+        from threadpoolctl import threadpool_limits
+
+        # Every matrix here is tiny (d x d, K x K); multi-threaded BLAS only adds contention, which
+        # doubled the fit time on a 2-core machine with another process running.
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._fit(X, X_dot, sample_weight=sample_weight, starts=starts, groups=groups)
+
+    def _fit(self, X, X_dot, *, sample_weight, starts, groups) -> SEDS:
         from ..data.demos import check_components_supported
 
         # A refit replaces the previous fit; a failed one must not leave the old model usable.
@@ -395,6 +403,8 @@ class SEDS:
         }
         eps_nlp = 1.05 * float(self.stability_margin)
         gating = float(self.gating_weight) if self.objective == "mse" else 0.0
+        coarse = self.coarse_samples
+        stride = int(np.ceil(n / coarse)) if coarse is not None and n >= 2 * coarse else 1
         gm = _fit_em(Z, K, self.random_state)
         built_time = 0.0
 
@@ -413,8 +423,6 @@ class SEDS:
         # Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
         # iterations from the EM start, so most of the path is walked on an evenly thinned subset
         # and only the last iterations on all samples.
-        coarse = self.coarse_samples
-        stride = int(np.ceil(n / coarse)) if coarse is not None and n >= 2 * coarse else 1
         levels = [np.arange(0, n, stride)] if stride > 1 else []
         levels.append(np.arange(n))
         init_obj = None

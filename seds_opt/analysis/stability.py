@@ -1,0 +1,352 @@
+"""Stability analysis of a learned dynamical system, with evidence a reviewer can check.
+
+Five parts, each reported separately and combined into one verdict:
+
+1. the SEDS sufficient condition per component: eigenvalues of ``(A_k + A_k^T)/2``, the margin and
+   the ``b_k + A_k xi*`` residual;
+2. the Lyapunov function ``V = ||xi - xi*||^2``: ``V_dot = 2 (xi - xi*)^T f(xi)`` on dense samples of
+   the region that matters (the GMM's support enlarged, plus far-away shells), the worst ratio
+   ``V_dot / V`` (a decay-rate bound where it is negative) and every sample with ``V_dot >= 0``;
+3. the linearisation at the attractor (Jacobian by CasADi AD), its eigenvalues, the quadratic
+   Lyapunov function of ``control.lyap`` (``J^T P + P J = -Q``) with its residual, and the largest
+   sublevel set ``{e^T P e < c}`` on which the sampled ``d/dt (e^T P e)`` is negative;
+4. rollouts from a grid over (and beyond) the region: how many converge, and the worst time;
+5. models in the original toolbox's ``.mat`` layout are imported by :meth:`DSModel.from_mat`.
+
+A model is ``stable`` in the report when the condition holds, no sample has ``V_dot >= 0`` away
+from the attractor, every rollout converges and the Lyapunov residual is below ``1e-9``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._validation import check_int, check_positive
+from ..certify import certify, symmetric_part_eigenvalues
+from ..model import DSModel
+from ..rollout import converge_adaptive
+
+__all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "attractor_jacobian"]
+
+LYAP_RESIDUAL_TOL = 1e-9
+
+
+def analysis_region(model: DSModel, enlarge: float = 0.5) -> np.ndarray:
+    """Box covering the GMM's input support (means +- 3 std) and the attractor, enlarged.
+
+    Returns
+    -------
+    bounds : ndarray of shape (d, 2)
+        Lower and upper bound per dimension.
+    """
+    d = model.n_dims
+    mu = model.gmm.means[:, :d]
+    sd = np.sqrt(np.diagonal(model.gmm.covariances[:, :d, :d], axis1=1, axis2=2))
+    lo = np.minimum((mu - 3 * sd).min(0), model.attractor)
+    hi = np.maximum((mu + 3 * sd).max(0), model.attractor)
+    span = np.maximum(hi - lo, 1e-9)
+    return np.column_stack([lo - enlarge * span, hi + enlarge * span])
+
+
+def attractor_jacobian(model: DSModel) -> np.ndarray:
+    """Jacobian of the learned field at the attractor, by CasADi automatic differentiation."""
+    import casadi as ca
+
+    from ..gmm import gmr_function
+
+    f = gmr_function(model.gmm, model.n_dims, 1)
+    x = ca.MX.sym("x", model.n_dims)
+    jacobian = ca.Function("field_jacobian", [x], [ca.jacobian(f(x), x)])
+    return np.asarray(jacobian(model.attractor))
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    """Result of :func:`analyze_model` (see the module docstring for the five parts)."""
+
+    stable: bool
+    reasons: tuple
+    sym_eigenvalues: np.ndarray  # (K, d)
+    margin: float
+    b_residuals: np.ndarray  # (K,)
+    failing_components: tuple
+    region: np.ndarray  # (d, 2)
+    n_vdot_samples: int
+    vdot_positive_samples: int
+    vdot_positive_points: np.ndarray  # (m, d), at most 1000
+    worst_vdot_ratio: float
+    jacobian: np.ndarray  # (d, d)
+    jacobian_eigenvalues: np.ndarray  # (d,)
+    lyap_P: np.ndarray
+    lyap_residual: float
+    quadratic_region_level: float
+    quadratic_region_radius: float
+    rollout_starts: np.ndarray
+    rollouts_converged: np.ndarray
+    rollout_time_to_converge: np.ndarray
+    rollout_tolerance: float
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def max_sym_eigenvalue(self) -> float:
+        """Largest symmetric-part eigenvalue over all components."""
+        return float(np.max(self.sym_eigenvalues))
+
+    def summary(self) -> dict:
+        """JSON-ready summary with the fields scripts read."""
+        t = self.rollout_time_to_converge
+        return {
+            "stable": self.stable,
+            "reasons": list(self.reasons),
+            "max_sym_eigenvalue": self.max_sym_eigenvalue,
+            "sym_eigenvalues": self.sym_eigenvalues.tolist(),
+            "margin": self.margin,
+            "max_b_residual": float(np.max(self.b_residuals)),
+            "failing_components": list(self.failing_components),
+            "vdot_samples": self.n_vdot_samples,
+            "vdot_positive_samples": self.vdot_positive_samples,
+            "worst_vdot_over_v": self.worst_vdot_ratio,
+            "jacobian_eigenvalues": [[float(v.real), float(v.imag)] for v in self.jacobian_eigenvalues],
+            "lyap_residual": self.lyap_residual,
+            "quadratic_region_level": self.quadratic_region_level,
+            "quadratic_region_radius": self.quadratic_region_radius,
+            "rollouts": int(self.rollouts_converged.size),
+            "rollouts_converged": int(np.sum(self.rollouts_converged)),
+            "worst_time_to_converge": float(np.max(t)) if t.size else 0.0,
+            "region": self.region.tolist(),
+            **self.extra,
+        }
+
+
+def _shell_samples(rng, d, radii, n_per_radius, center):
+    out = []
+    for r in radii:
+        u = rng.normal(size=(n_per_radius, d))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        out.append(center + r * u)
+    return np.vstack(out)
+
+
+def _grid(bounds: np.ndarray, n_per_dim: int) -> np.ndarray:
+    axes = [np.linspace(lo, hi, n_per_dim) for lo, hi in bounds]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, bounds.shape[0])
+
+
+def analyze_model(
+    model: DSModel,
+    *,
+    margin: float = 0.0,
+    region=None,
+    n_samples: int = 40_000,
+    n_rollouts: int = 100,
+    rollout_tol: float | None = None,
+    random_state: int = 0,
+) -> StabilityReport:
+    """Analyse the stability of ``model`` (see the module docstring).
+
+    Parameters
+    ----------
+    model : DSModel
+    margin : float
+        Required ``max eig((A_k + A_k^T)/2) <= -margin`` (0: strictly negative).
+    region : array-like of shape (d, 2), optional
+        Box of interest; default :func:`analysis_region`.
+    n_samples : int
+        Samples of ``V_dot`` in the box (a grid in 2-D, uniform random otherwise), plus as many
+        again on shells of 2, 10, 100 and 1000 times the box's half-diagonal.
+    n_rollouts : int
+        Rollout starts: a grid over the box enlarged by half its size (2-D and 3-D), random
+        otherwise, plus far-shell starts.
+    rollout_tol : float, optional
+        Distance to the attractor that counts as converged (default 1e-3 times the box diagonal).
+    random_state : int
+
+    Returns
+    -------
+    StabilityReport
+    """
+    if not isinstance(model, DSModel):
+        raise TypeError(f"model must be a DSModel, got {type(model).__name__}")
+    margin = check_positive(margin, "margin", allow_zero=True)
+    n_samples = check_int(n_samples, "n_samples", minimum=100)
+    n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
+    rng = np.random.default_rng(random_state)
+    d, xs = model.n_dims, model.attractor
+    bounds = analysis_region(model) if region is None else np.asarray(region, dtype=float)
+    if bounds.shape != (d, 2) or not np.all(bounds[:, 1] > bounds[:, 0]):
+        raise ValueError(f"region must have shape ({d}, 2) with lower < upper bounds, got {bounds.tolist()}")
+    reasons = []
+
+    # 1. the SEDS condition
+    cert = certify(model, None, margin=margin)
+    eigs = symmetric_part_eigenvalues(model.A)
+    reasons += list(cert.reasons)
+
+    # 2. V = ||xi - xi*||^2 on dense samples
+    half_diag = 0.5 * float(np.linalg.norm(bounds[:, 1] - bounds[:, 0]))
+    if d == 2:
+        inner = _grid(bounds, int(np.sqrt(n_samples)))
+    else:
+        inner = rng.uniform(bounds[:, 0], bounds[:, 1], size=(n_samples, d))
+    shells = _shell_samples(rng, d, [2 * half_diag, 10 * half_diag, 100 * half_diag, 1000 * half_diag],
+                            max(1, n_samples // 4), xs)
+    S = np.vstack([inner, shells])
+    E = S - xs
+    V = np.sum(E * E, axis=1)
+    keep = V > (1e-6 * half_diag) ** 2  # away from the attractor, where V_dot/V is well defined
+    S, E, V = S[keep], E[keep], V[keep]
+    F = model.predict(S)
+    Vdot = 2.0 * np.sum(E * F, axis=1)
+    ratio = Vdot / V
+    pos = Vdot >= 0
+    if np.any(pos):
+        reasons.append(f"V_dot >= 0 at {int(pos.sum())} of {V.size} samples (worst V_dot/V = {ratio.max():.3g})")
+
+    # 3. linearisation at the attractor and control.lyap
+    import control as ct
+
+    J = attractor_jacobian(model)
+    jeig = np.linalg.eigvals(J)
+    Q = np.eye(d)
+    lyap_residual = float("inf")
+    P = np.full((d, d), np.nan)
+    level, radius = 0.0, 0.0
+    if np.all(jeig.real < 0):
+        P = np.asarray(ct.lyap(J.T, Q))  # python-control solves A X + X A^T + Q = 0: pass J^T
+        lyap_residual = float(np.linalg.norm(J.T @ P + P @ J + Q) / np.linalg.norm(Q))
+        VP = np.einsum("ni,ij,nj->n", E, P, E)
+        VPdot = 2.0 * np.einsum("ni,ij,nj->n", E, P, F)
+        bad = VPdot >= 0
+        level = float(VP[bad].min()) if np.any(bad) else float(VP.max())
+        radius = float(np.sqrt(level / np.linalg.eigvalsh(P).max()))
+    else:
+        reasons.append(f"the Jacobian at the attractor has eigenvalues with non-negative real part: {jeig}")
+    if not lyap_residual < LYAP_RESIDUAL_TOL:
+        reasons.append(f"control.lyap residual {lyap_residual:.3g} >= {LYAP_RESIDUAL_TOL:g}")
+
+    # 4. rollouts from a grid covering the region and beyond
+    wide = np.column_stack([bounds[:, 0] - 0.5 * (bounds[:, 1] - bounds[:, 0]),
+                            bounds[:, 1] + 0.5 * (bounds[:, 1] - bounds[:, 0])])
+    if d <= 3:
+        per = max(2, int(round(n_rollouts ** (1.0 / d))))
+        starts = _grid(wide, per)
+    else:
+        starts = rng.uniform(wide[:, 0], wide[:, 1], size=(n_rollouts, d))
+    starts = np.vstack([starts, _shell_samples(rng, d, [10 * half_diag], max(4, 2 * d), xs)])
+    tol = float(rollout_tol) if rollout_tol is not None else 2e-3 * half_diag
+    rate = -float(np.max(eigs))
+    reach = float(np.max(np.linalg.norm(starts - xs, axis=1)))
+    if rate > 0:
+        t_max = 1.5 * np.log(max(reach, 1.0001 * tol) / tol) / rate
+    else:  # no decay guarantee: give the system 1000 of its fastest time constants
+        t_max = 1000.0 / max(float(np.max(np.abs(eigs))), 1e-9)
+    with np.errstate(all="ignore"):
+        conv, _final, t_conv = converge_adaptive(model.predict, starts, attractor=xs, tol=tol, t_max=t_max)
+    if not np.all(conv):
+        reasons.append(f"{int(np.sum(~conv))} of {conv.size} rollouts did not converge within {tol:.3g} by "
+                       f"t = {t_max:.4g}")
+
+    return StabilityReport(
+        stable=not reasons,
+        reasons=tuple(reasons),
+        sym_eigenvalues=eigs,
+        margin=margin,
+        b_residuals=cert.b_residuals,
+        failing_components=cert.failing_components,
+        region=bounds,
+        n_vdot_samples=int(V.size),
+        vdot_positive_samples=int(pos.sum()),
+        vdot_positive_points=S[pos][:1000],
+        worst_vdot_ratio=float(ratio.max()),
+        jacobian=J,
+        jacobian_eigenvalues=jeig,
+        lyap_P=P,
+        lyap_residual=lyap_residual,
+        quadratic_region_level=level,
+        quadratic_region_radius=radius,
+        rollout_starts=starts,
+        rollouts_converged=conv,
+        rollout_time_to_converge=np.where(conv, t_conv, np.inf),
+        rollout_tolerance=tol,
+        extra={"rollout_horizon": float(t_max)},
+    )
+
+
+def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str = "model") -> Path:
+    """Markdown report with figures (phase portrait in 2-D, projections otherwise) in ``out_dir``."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from ..plotting import plot_gmm_ellipses, plot_streamlines, save_figure
+    from ..rollout import rollout
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d, xs = model.n_dims, model.attractor
+    figs = []
+    # rollouts for the figure (fixed step on a subset of the starts)
+    show = report.rollout_starts[:: max(1, report.rollout_starts.shape[0] // 40)]
+    rate = max(-report.max_sym_eigenvalue, 1e-6)
+    dt = min(0.05 / max(float(np.max(np.abs(report.sym_eigenvalues))), 1e-9), 0.1 / rate)
+    traj = rollout(model.predict, show, attractor=xs, dt=dt, max_steps=4000, pos_tol=report.rollout_tolerance)
+    pairs = [(0, 1)] if d == 2 else [(i, j) for i in range(min(d, 4)) for j in range(i + 1, min(d, 4))][:3]
+    for i, j in pairs:
+        fig, ax = plt.subplots(figsize=(6, 5))
+        if d == 2:
+            b = report.region
+            plot_streamlines(model.predict, (b[0, 0], b[0, 1], b[1, 0], b[1, 1]), ax=ax, attractor=xs)
+            plot_gmm_ellipses(model.gmm, dims=(0, 1), ax=ax)
+            if np.all(np.isfinite(report.lyap_P)) and report.quadratic_region_level > 0:
+                th = np.linspace(0, 2 * np.pi, 200)
+                w, U = np.linalg.eigh(report.lyap_P)
+                circ = np.column_stack([np.cos(th), np.sin(th)]) * np.sqrt(report.quadratic_region_level / w)
+                ell = circ @ U.T + xs
+                ax.plot(ell[:, 0], ell[:, 1], "g-", lw=1.5, label="quadratic Lyapunov region")
+        for k in range(show.shape[0]):
+            tr = traj.trajectory(k)
+            ax.plot(tr[:, i], tr[:, j], "k-", lw=0.6, alpha=0.7)
+        if report.vdot_positive_samples:
+            p = report.vdot_positive_points
+            ax.plot(p[:, i], p[:, j], "r.", ms=2, label="V_dot >= 0")
+        ax.plot(xs[i], xs[j], "k*", ms=12)
+        ax.set_xlabel(f"x{i}")
+        ax.set_ylabel(f"x{j}")
+        ax.set_title(f"{title}: {'stable' if report.stable else 'NOT certified'}")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize=8)
+        name = f"phase_{i}{j}.png"
+        save_figure(fig, out / name)
+        figs.append(name)
+    s = report.summary()
+    lines = [f"# Stability report: {title}", "",
+             f"**Verdict: {'stable' if report.stable else 'NOT certified stable'}**", ""]
+    if report.reasons:
+        lines += ["Reasons:", ""] + [f"- {r}" for r in report.reasons] + [""]
+    lines += ["## 1. SEDS condition per component", "",
+              "| k | prior | eigenvalues of (A+Aᵀ)/2 | ‖b + A ξ*‖ | holds |", "|---|---|---|---|---|"]
+    for k in range(model.n_components):
+        ev = ", ".join(f"{v:.4g}" for v in report.sym_eigenvalues[k])
+        ok = k not in report.failing_components
+        holds = "yes" if ok else "**no**"
+        lines.append(f"| {k} | {model.gmm.priors[k]:.3g} | {ev} | {report.b_residuals[k]:.2g} | {holds} |")
+    lines += ["", f"Required margin: {report.margin:g}. Largest eigenvalue: {report.max_sym_eigenvalue:.4g}.", "",
+              "## 2. Lyapunov function V = ‖ξ − ξ*‖²", "",
+              f"{s['vdot_samples']} samples (region box and shells at 2, 10, 100, 1000 × its half-diagonal); "
+              f"samples with V̇ ≥ 0: **{s['vdot_positive_samples']}**; worst V̇/V = {s['worst_vdot_over_v']:.4g}"
+              + (" (a guaranteed exponential decay rate of V on the samples)." if s["worst_vdot_over_v"] < 0 else "."),
+              "", "## 3. Linearisation at the attractor", "",
+              f"Jacobian eigenvalues: {', '.join(f'{v:.4g}' for v in report.jacobian_eigenvalues)}. "
+              f"`control.lyap` residual ‖JᵀP + PJ + I‖ = {report.lyap_residual:.3g}. "
+              f"The quadratic function eᵀPe decreases on every sample with eᵀPe < {report.quadratic_region_level:.4g} "
+              f"(a ball of radius {report.quadratic_region_radius:.4g} around ξ*).", "",
+              "## 4. Rollouts", "",
+              f"{s['rollouts_converged']} of {s['rollouts']} rollouts from a grid over the region and beyond reached "
+              f"‖ξ − ξ*‖ < {report.rollout_tolerance:.3g}; worst time {s['worst_time_to_converge']:.4g}.", ""]
+    lines += [f"![{f}]({f})" for f in figs] + [""]
+    (out / "report.md").write_text("\n".join(lines))
+    return out / "report.md"
