@@ -10,6 +10,7 @@ cannot stop individual members of a stacked system.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -227,8 +228,12 @@ def converge_adaptive(
             continue
         calls[0] = 0
         try:
-            sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=(reached, escaped), rtol=rtol,
-                            atol=1e-3 * tol)
+            with warnings.catch_warnings():
+                # LSODA warns on repeated step failures of diverging or chattering models; the
+                # outcome (not converged) is what this function reports
+                warnings.simplefilter("ignore", UserWarning)
+                sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=(reached, escaped),
+                                rtol=rtol, atol=1e-3 * tol)
         except ValueError:  # the model returned non-finite velocities
             final[i] = np.inf
             continue
