@@ -142,9 +142,16 @@ def cmd_reproduce(args) -> int:
     report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
     speed = bench_gmr_evaluation()
     (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=_json_default))
+    from .analysis.stability import analyze_models
+    from .model import load_model
+
+    model_dir = out / "lasa" / "models"
+    stability = analyze_models({p.stem: load_model(p) for p in sorted(model_dir.glob("*.json"))}, out / "stability")
     print((out / "lasa" / "lasa_benchmark.md").read_text())
-    print(json.dumps({"lasa_summary": report["summary"], "gmr_evaluation": speed}, indent=1,
-                     default=_json_default))
+    print((out / "stability" / "summary.md").read_text())
+    print(json.dumps({"lasa_summary": report["summary"], "gmr_evaluation": speed,
+                      "stability": {"models": len(stability), "stable": sum(s["stable"] for s in stability)}},
+                     indent=1, default=_json_default))
     print(f"results written under {out}/", file=sys.stderr)
     return 0
 
@@ -154,7 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
                                 "from demonstrations and benchmark them.")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("reproduce", help="the main job: fit and benchmark the LASA shapes, write figures and tables")
+    r = sub.add_parser("reproduce", help="the main job: fit and benchmark the LASA shapes, analyse the stability "
+                       "of every model, write figures and tables")
     r.add_argument("--out", default="results", help="output folder (default: results/)")
     r.add_argument("--shapes", nargs="*", help="LASA shapes (default: the 26 single-pattern shapes)")
     r.add_argument("--K", type=_components, default=6, help="components per model, or 'auto' (BIC)")

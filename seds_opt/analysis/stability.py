@@ -29,7 +29,8 @@ from ..certify import certify, symmetric_part_eigenvalues
 from ..model import DSModel
 from ..rollout import converge_adaptive
 
-__all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "attractor_jacobian"]
+__all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "attractor_jacobian",
+           "analyze_models"]
 
 LYAP_RESIDUAL_TOL = 1e-9
 
@@ -350,3 +351,53 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
     lines += [f"![{f}]({f})" for f in figs] + [""]
     (out / "report.md").write_text("\n".join(lines))
     return out / "report.md"
+
+
+def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict]:
+    """Analyse several models; one report each under ``out_dir/<name>/``, plus ``summary.md``/``.json``.
+
+    Parameters
+    ----------
+    models : dict of str to DSModel
+    out_dir : path-like
+
+    Returns
+    -------
+    rows : list of dict
+        The JSON summaries, each with its ``name``.
+    """
+    import json
+    import sys
+
+    out = Path(out_dir)
+    rows = []
+    for i, (name, model) in enumerate(models.items()):
+        report = analyze_model(model)
+        write_report(report, model, out / name, title=name)
+        s = {"name": name, **report.summary()}
+        rows.append(s)
+        if progress:
+            print(f"[{i + 1}/{len(models)}] {name}: {'stable' if s['stable'] else 'NOT stable'}, max eig "
+                  f"{s['max_sym_eigenvalue']:.3g}, V_dot>=0 {s['vdot_positive_samples']}/{s['vdot_samples']}, "
+                  f"lyap residual {s['lyap_residual']:.1e}, rollouts {s['rollouts_converged']}/{s['rollouts']}",
+                  file=sys.stderr, flush=True)
+    lines = ["# Stability of the models", "", "One report per model in `<name>/report.md`.", "",
+             "| model | verdict | max eig (A+Aᵀ)/2 | V̇ ≥ 0 samples | worst V̇/V | control.lyap residual |"
+             " quadratic region radius | rollouts converged | worst time [s] |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for s in rows:
+        verdict = "stable" if s["stable"] else "**not stable**"
+        lines.append(f"| [{s['name']}]({s['name']}/report.md) | {verdict} | {s['max_sym_eigenvalue']:.3g} |"
+                     f" {s['vdot_positive_samples']} / {s['vdot_samples']} | {s['worst_vdot_over_v']:.3g} |"
+                     f" {s['lyap_residual']:.1e} | {s['quadratic_region_radius']:.3g} |"
+                     f" {s['rollouts_converged']} / {s['rollouts']} | {s['worst_time_to_converge']:.3g} |")
+    if rows:
+        lines += ["", f"{sum(s['stable'] for s in rows)} of {len(rows)} models certified stable; largest "
+                  f"control.lyap residual {max(s['lyap_residual'] for s in rows):.1e}; "
+                  f"{sum(s['vdot_positive_samples'] for s in rows)} samples with V̇ ≥ 0 in all; "
+                  f"{sum(s['rollouts_converged'] for s in rows)} of {sum(s['rollouts'] for s in rows)} rollouts "
+                  "converged.", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text("\n".join(lines))
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    return rows
