@@ -242,6 +242,9 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     XT = np.ascontiguousarray(X.T)
     gates = _log_gates_t(terms, XT)
     gates -= gates.max(axis=0)  # log-sum-exp shift: the largest gate becomes exp(0) = 1, never 0/0
+    # exp() of very negative numbers takes a slow (subnormal) path, 7x slower far from the data;
+    # gates below e^-700 relative to the largest contribute nothing in double precision anyway
+    np.maximum(gates, -700.0, out=gates)
     np.exp(gates, out=gates)
     gates /= gates.sum(axis=0)
     K, m, d = terms.gain.shape
