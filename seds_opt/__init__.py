@@ -4,6 +4,7 @@ The core import is light: numpy, scipy and casadi only. Plotting (matplotlib) an
 simulation (pybullet) load only where they are used.
 """
 
+from .certify import StabilityCertificate, certify
 from .exceptions import (
     DemonstrationError,
     DimensionError,
@@ -16,10 +17,15 @@ from .exceptions import (
 from .gmm import GMM, gmr_function, gmr_predict, gmr_terms
 from .model import DSModel, load_model
 from .rollout import RolloutResult, rollout
+from .seds import SEDS, SEDSResult
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "SEDS",
+    "SEDSResult",
+    "certify",
+    "StabilityCertificate",
     "GMM",
     "DSModel",
     "load_model",

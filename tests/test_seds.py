@@ -397,3 +397,14 @@ def test_failed_refit_does_not_keep_the_old_model(demos2, assert_certified):
     assert not hasattr(est, "model_")
     with pytest.raises(NotFittedError):
         est.predict(X)
+
+
+def test_public_api_exports_the_estimator_and_keeps_the_import_light():
+    import subprocess
+    import sys
+
+    code = ("import sys, seds_opt; "
+            "print(all(m not in sys.modules for m in ('matplotlib', 'sklearn', 'pybullet')), "
+            "seds_opt.SEDS.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["True", "SEDS"]
