@@ -227,11 +227,11 @@ def main(argv=None) -> int:
     """Entry point of the ``seds-opt`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .exceptions import SEDSError
-
     try:
         return int(args.func(args) or 0)
-    except SEDSError as exc:
+    except (ValueError, TypeError, OSError, RuntimeError) as exc:
+        # bad input (the library's typed errors subclass these builtins), unreadable files, failed
+        # solves: one clear line, exit code 1, no traceback
         print(f"seds-opt: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
 

@@ -54,3 +54,11 @@ def test_bad_components_argument_exits_with_usage_error(capsys):
     with pytest.raises(SystemExit):
         main(["fit", "--lasa", "Line", "--K", "zero", "--out", "x.json"])
     assert "--K must be a positive integer or 'auto'" in capsys.readouterr().err
+
+
+def test_bad_input_gives_one_line_error_and_exit_code_1(tmp_path, capsys):
+    assert main(["fit", "--lasa", "Angel", "--out", str(tmp_path / "m.json")]) == 1
+    err = capsys.readouterr().err
+    assert "did you mean 'Angle'" in err and "Traceback" not in err
+    assert main(["analyze", str(tmp_path)]) == 1
+    assert "IsADirectoryError" in capsys.readouterr().err
