@@ -1,0 +1,58 @@
+"""Closed-loop catching simulation: the cascade (certified reference + tracker) reaches rendezvous."""
+
+from __future__ import annotations
+
+from importlib.resources import files
+
+import numpy as np
+import pytest
+
+from seds_opt import load_model
+from seds_opt.catching.simulation import LAWS, CatcherConfig, ObjectLaw, simulate_catch
+from seds_opt.certify import certify
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model(files("seds_opt") / "resources" / "catching_2d.json")
+
+
+def test_shipped_model_is_a_certified_relative_state_model(model):
+    assert model.n_dims == 4 and model.n_components == 4
+    assert certify(model).passed
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_every_object_law_ends_in_rendezvous_without_noise(model, law):
+    r = simulate_catch(model, [0.0, 0.4], [0.2, 0.0], law=ObjectLaw(law, turn_time=1.0, turn_velocity=(0.0, -0.2)))
+    assert r.rendezvous, law
+    assert r.final_position_error < 1e-3 and r.final_velocity_error < 1e-3
+    # the object really followed its law
+    if law == "rest":
+        assert np.allclose(r.object[-1], r.object[1])
+    if law in ("brake", "uphill"):
+        assert r.object_speed < 0.2
+
+
+def test_tracker_follows_the_reference(model):
+    r = simulate_catch(model, [0.1, 0.5], [0.15, 0.05])
+    # desired catcher = object - reference position; the tracking error decays
+    err = np.linalg.norm(r.object - r.reference[:, :2] - r.catcher, axis=1)
+    assert err[-1] < 1e-6 and err.max() < 0.05
+
+
+def test_noise_and_latency_still_converge_close(model):
+    cfg = CatcherConfig(noise_position=0.001, noise_velocity=0.005, latency=0.02, seed=3)
+    r = simulate_catch(model, [0.0, 0.4], [0.2, 0.0], config=cfg)
+    assert r.final_position_error < 0.01
+
+
+def test_bad_arguments(model):
+    with pytest.raises(ValueError, match="law must be one of"):
+        ObjectLaw("fly")
+    with pytest.raises(ValueError, match="state dimension 4 is not 2 x the space dimension 3"):
+        simulate_catch(model, [0, 0, 0], [0, 0, 0])
+    with pytest.raises(ValueError, match="dt must be"):
+        CatcherConfig(dt=0)
+    with pytest.raises(TypeError, match="DSModel or None"):
+        simulate_catch("model", [0, 0], [0, 0])
