@@ -112,6 +112,8 @@ def minimum_jerk_catch(
     after: float = 0.3,
     rate: float = 100.0,
     max_duration: float = 10.0,
+    match_weight: float = 0.0,
+    match_radius: float = 0.03,
 ) -> CatchDemonstration:
     """One synthetic catch of an object moving at constant velocity (minimum jerk, free final time).
 
@@ -130,6 +132,10 @@ def minimum_jerk_catch(
         Sampling rate of the returned demonstration in Hz.
     max_duration : float
         Upper bound of the catch time.
+    match_weight, match_radius : float
+        Weight of ``int ||x_dot||^2 exp(-||x||^2 / r^2) dt`` (x = object - catcher): penalises relative
+        speed near the object, so the velocity error is cancelled before contact (0: pure minimum jerk,
+        which closes position and velocity gaps together).
 
     Returns
     -------
@@ -158,6 +164,8 @@ def minimum_jerk_catch(
     h = T / N
     p, v, a = ca.DM(c0), ca.DM.zeros(d), ca.DM.zeros(d)
     cost = 0
+    w_match = check_positive(match_weight, "match_weight", allow_zero=True)
+    r_match = check_positive(match_radius, "match_radius")
     for k in range(N):
         j = J[:, k]
         # exact discretisation of the triple integrator under constant jerk
@@ -165,6 +173,10 @@ def minimum_jerk_catch(
         v = v + h * a + h**2 / 2 * j
         a = a + h * j
         cost = cost + h * ca.sumsqr(j)
+        if w_match > 0:
+            rel_p = ca.DM(o0) + (k + 1) * h * ca.DM(vo) - p
+            rel_v = ca.DM(vo) - v
+            cost = cost + h * w_match * ca.sumsqr(rel_v) * ca.exp(-ca.sumsqr(rel_p) / r_match**2)
     opti.minimize(cost + rho * T)
     opti.subject_to(p == ca.DM(o0) + T * ca.DM(vo))
     opti.subject_to(v == ca.DM(vo))

@@ -200,6 +200,10 @@ def simulate_catch(
         if prev_meas_v is not None:  # object acceleration estimate: filtered difference of velocities
             ao_est = 0.9 * ao_est + 0.1 * (vm - prev_meas_v) / cfg.dt
         prev_meas_v = vm
+        # the latency is known: bring the delayed measurement to the present with the measured
+        # velocity and acceleration (a 20 ms delay at 0.6 m/s is otherwise a 12 mm position lag)
+        tau = delay * cfg.dt
+        om, vm = om + vm * tau + 0.5 * ao_est * tau**2, vm + ao_est * tau
         # physical relative state and events
         x, xd = o - c, vo - vc
         if np.isnan(contact_time) and np.linalg.norm(x) < cfg.contact_radius:
