@@ -83,6 +83,16 @@ def cmd_bench_fit(args) -> int:
     return 0
 
 
+def cmd_bench_catch(args) -> int:
+    from .catching.grid import default_catching_model, run_scenario_grid
+    from .catching.simulation import CatcherConfig
+
+    model = _load_any_model(args.model) if args.model else default_catching_model()
+    cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency)
+    _emit(run_scenario_grid(model, cfg, seed=args.seed), args.json)
+    return 0
+
+
 def cmd_fit(args) -> int:
     from .data.lasa import lasa_demonstrations
     from .seds import SEDS
@@ -207,6 +217,15 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--rollouts", type=int, default=100, help="rollout starts on the grid")
     a.add_argument("--attractor", type=_floats, help=".mat only: the target, e.g. 0,0 (default: xT or origin)")
     a.set_defaults(func=cmd_analyze)
+
+    bc = bsub.add_parser("catch", help="grid of catching scenarios: learned catcher vs position-only baseline")
+    bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
+    bc.add_argument("--noise-velocity", type=float, default=0.01, help="std of velocity measurements [m/s]")
+    bc.add_argument("--latency", type=float, default=0.02, help="measurement latency [s]")
+    bc.add_argument("--seed", type=int, default=0)
+    bc.add_argument("--json", default="-")
+    bc.set_defaults(func=cmd_bench_catch)
 
     f = sub.add_parser("fit", help="fit SEDS to a LASA shape and save the model (JSON, optionally .mat)")
     f.add_argument("--lasa", required=True, help="LASA shape name")

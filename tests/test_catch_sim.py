@@ -56,3 +56,12 @@ def test_bad_arguments(model):
         CatcherConfig(dt=0)
     with pytest.raises(TypeError, match="DSModel or None"):
         simulate_catch("model", [0, 0], [0, 0])
+
+
+def test_scenario_grid_reports_both_catchers(model):
+    from seds_opt.catching.grid import run_scenario_grid
+
+    out = run_scenario_grid(model, speeds=(0.2,), n_directions=2, laws=("constant", "accelerate"))
+    assert out["n_scenarios"] == 4
+    assert out["seds"]["rendezvous"] == 4
+    assert out["seds"]["median_contact_speed_ratio"] < out["baseline"]["median_contact_speed_ratio"]
