@@ -206,8 +206,10 @@ class SEDS:
     tol : float
         IPOPT convergence tolerance (the flat directions of SEDS make tighter values slow
         without improving the model).
-    hessian : {"exact", "limited-memory"}
-        Exact Hessian of the Lagrangian (CasADi AD) or IPOPT's L-BFGS.
+    hessian : {"exact", "gauss-newton", "limited-memory"}
+        Exact Hessian of the Lagrangian (CasADi AD, the default: the only one that converged in
+        ``scripts/bench_nlp_structure.py``), a Gauss-Newton Hessian for the MSE objective, or IPOPT's
+        L-BFGS.
     check_rollouts : bool
         Include rollouts from the starts in the certificate.
     ipopt_options : dict, optional
