@@ -408,3 +408,15 @@ def test_public_api_exports_the_estimator_and_keeps_the_import_light():
             "seds_opt.SEDS.__name__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["True", "SEDS"]
+
+
+def test_likelihood_fit_on_lasa_keeps_b_exact_in_the_stored_model(assert_certified):
+    # regression: the read-back gain S_xdot_x S_x^-1 of a narrow component differed from the
+    # solution's A_k by ~1e-4 relative, so the stored model had b_k + A_k xi* = 1e-3 mm/s and
+    # failed its certificate (JShape, likelihood, K = 6)
+    from seds_opt.data.lasa import lasa_demonstrations
+
+    demos = lasa_demonstrations("JShape", [0, 1, 2, 3])
+    est = SEDS(6, objective="likelihood").fit(demos.X, demos.X_dot, starts=demos.starts)
+    assert_certified(est)
+    assert np.max(est.certificate_.b_residuals) < 1e-10

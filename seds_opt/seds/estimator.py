@@ -697,6 +697,13 @@ class SEDS:
             covs[k, d:, :d] = Ap @ Sx
             covs[k, d:, d:] = Ap @ Sx @ Ap.T + Cv
         covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+        # GMR reads A_k back as S_xdot_x S_x^-1 from the stored covariance, which differs from the
+        # solution's A_k by round-off amplified by cond(S_x) (up to 1e-4 relative for narrow
+        # components). Setting mu_xdot from that read-back gain keeps b_k = -A_k xi* exact for the
+        # model that is actually stored and certified.
+        for k in range(K):
+            A_read = np.linalg.solve(covs[k, :d, :d], covs[k, :d, d:]).T
+            means[k, d:] = A_read @ (means[k, :d] - attractor)
         return DSModel(GMM(priors, means, covs), attractor)
 
     # ------------------------------------------------------------------ use
