@@ -94,14 +94,30 @@ def cmd_bench_catch(args) -> int:
 
 
 def cmd_fit(args) -> int:
+    from .data.demos import SavitzkyGolay, preprocess_demonstrations
+    from .data.files import load_position_demonstrations
     from .data.lasa import lasa_demonstrations
     from .seds import SEDS
 
-    demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
-                                subsample=args.subsample)
-    est = SEDS(args.K, objective=args.objective, verbose=2 if args.verbose else 1, random_state=args.seed)
-    est.fit(demos.X, demos.X_dot, starts=demos.starts, groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
-    est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"})
+    if (args.lasa is None) == (args.demos is None):
+        raise SystemExit("seds-opt: give exactly one of --lasa NAME and --demos FILE")
+    if args.lasa is not None:
+        demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
+                                    subsample=args.subsample)
+    else:
+        positions, times = load_position_demonstrations(args.demos)
+        smoothing = SavitzkyGolay(args.smooth, 3) if args.smooth else None
+        demos = preprocess_demonstrations(positions, times=times, smoothing=smoothing,
+                                          velocity_method="savgol" if smoothing else "central",
+                                          trim_speed=args.trim_speed, subsample=args.subsample,
+                                          shift_each=args.shift_each)
+    # fit in the data's own frame: the model's attractor is where the demonstrations end
+    est = SEDS(args.K, objective=args.objective, attractor=demos.attractor, verbose=2 if args.verbose else 1,
+               random_state=args.seed)
+    est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
+            groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
+    est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
+                               {"demonstrations": str(args.demos)})
     path = est.save(args.out)
     if args.mat:
         est.model_.export_mat(args.mat)
@@ -227,8 +243,13 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", default="-")
     bc.set_defaults(func=cmd_bench_catch)
 
-    f = sub.add_parser("fit", help="fit SEDS to a LASA shape and save the model (JSON, optionally .mat)")
-    f.add_argument("--lasa", required=True, help="LASA shape name")
+    f = sub.add_parser("fit", help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
+    f.add_argument("--lasa", help="LASA shape name")
+    f.add_argument("--demos", help="recorded demonstrations: .npz (pos_i, t_i) or .csv (demo,t,x_0,...)")
+    f.add_argument("--smooth", type=int, help="--demos: Savitzky-Golay window (odd) for positions and velocities")
+    f.add_argument("--trim-speed", type=float, help="--demos: trim quiet start/end below this speed")
+    f.add_argument("--shift-each", action="store_true",
+                   help="--demos: shift each demo by its own end point (as the original toolbox does)")
     f.add_argument("--K", type=_components, default=6)
     f.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     f.add_argument("--subsample", type=int, default=2)

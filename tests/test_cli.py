@@ -62,3 +62,37 @@ def test_bad_input_gives_one_line_error_and_exit_code_1(tmp_path, capsys):
     assert "did you mean 'Angle'" in err and "Traceback" not in err
     assert main(["analyze", str(tmp_path)]) == 1
     assert "IsADirectoryError" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".csv"])
+def test_fit_recorded_demonstrations_in_their_own_frame(tmp_path, capsys, suffix):
+    from scipy.linalg import expm
+
+    A = np.array([[-1.0, -2.0], [2.0, -1.0]])
+    goal = np.array([1.0, 2.0])
+    t = np.linspace(0, 12, 300)
+    demos = [goal + np.array([expm(A * ti) @ np.array(s) for ti in t]) for s in ([3.0, 0.0], [0.0, 3.0], [-2, 2])]
+    path = tmp_path / f"demos{suffix}"
+    if suffix == ".npz":
+        np.savez(path, **{f"pos_{i}": p for i, p in enumerate(demos)}, **{f"t_{i}": t for i in range(3)})
+    else:
+        rows = np.vstack([np.column_stack([np.full(t.size, i), t, p]) for i, p in enumerate(demos)])
+        np.savetxt(path, rows, delimiter=",", header="demo,t,x_0,x_1", comments="")
+    out = tmp_path / "m.json"
+    assert main(["fit", "--demos", str(path), "--K", "1", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out)["certificate"]["passed"]
+    model = load_model(out)
+    # the attractor is the mean end point of the demos (within 1e-4 of the goal after 12 s)
+    assert np.allclose(model.attractor, goal, atol=1e-3)
+    assert np.allclose(model.predict(model.attractor[None]), 0.0, atol=1e-8)
+    # the learned field matches the demonstrated system near the data
+    x = goal + np.array([[1.0, 0.5]])
+    assert np.allclose(model.predict(x), (A @ (x - goal).T).T, rtol=0.05, atol=0.05)
+
+
+def test_fit_needs_exactly_one_source(tmp_path):
+    with pytest.raises(SystemExit, match="exactly one of --lasa NAME and --demos FILE"):
+        main(["fit", "--out", str(tmp_path / "m.json")])
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, x=np.zeros(3))
+    assert main(["fit", "--demos", str(bad), "--out", str(tmp_path / "m.json")]) == 1
