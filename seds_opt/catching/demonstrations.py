@@ -317,20 +317,13 @@ def load_demonstrations(path) -> list[CatchDemonstration]:
                 raise DemonstrationError(f"{path}: demo {i} lacks {missing}")
             demos.append(_checked(path, i, data[f"t_{i}"], data[f"catcher_{i}"], data[f"object_{i}"]))
     elif path.suffix == ".csv":
-        with open(path) as fh:
-            header = fh.readline().strip().split(",")
-        if len(header) < 4 or header[:2] != ["demo", "t"] or (len(header) - 2) % 2:
-            raise DemonstrationError(f"{path}: header must be demo,t,c_0..c_(d-1),o_0..o_(d-1), got {header}")
-        try:
-            table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        except ValueError as exc:
-            raise DemonstrationError(f"{path}: unreadable numbers ({exc})") from None
-        if table.shape[1] != len(header):
-            raise DemonstrationError(f"{path}: rows have {table.shape[1]} columns, header has {len(header)}")
-        d = (len(header) - 2) // 2
-        for i in np.unique(table[:, 0]):
-            rows = table[table[:, 0] == i]
-            demos.append(_checked(path, int(i), rows[:, 1], rows[:, 2:2 + d], rows[:, 2 + d:]))
+        from ..data.files import read_demo_csv
+
+        groups = read_demo_csv(path, lambda h: len(h) >= 4 and (len(h) - 2) % 2 == 0,
+                               "demo,t,c_0..c_(d-1),o_0..o_(d-1)")
+        for i, rows in groups.items():
+            d = (rows.shape[1] - 2) // 2
+            demos.append(_checked(path, i, rows[:, 1], rows[:, 2:2 + d], rows[:, 2 + d:]))
     else:
         raise ValueError(f"path must end in .npz or .csv, got {path.name!r}")
     if len({dm.n_dims for dm in demos}) > 1:

@@ -14,7 +14,35 @@ import numpy as np
 
 from ..exceptions import DemonstrationError
 
-__all__ = ["load_position_demonstrations"]
+__all__ = ["load_position_demonstrations", "read_demo_csv"]
+
+
+def read_demo_csv(path: Path, header_ok, expected: str) -> dict[int, np.ndarray]:
+    """Rows of a ``demo,t,...`` CSV file grouped by demo index, after checking header and columns.
+
+    Parameters
+    ----------
+    path : Path
+    header_ok : callable
+        ``header_ok(columns) -> bool`` for the split header line.
+    expected : str
+        The expected header, for the error message.
+
+    Returns
+    -------
+    demos : dict of int to ndarray of shape (T_i, n_columns)
+    """
+    with open(path) as fh:
+        header = fh.readline().strip().split(",")
+    if len(header) < 3 or header[:2] != ["demo", "t"] or not header_ok(header):
+        raise DemonstrationError(f"{path}: header must be {expected}, got {header}")
+    try:
+        table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as exc:
+        raise DemonstrationError(f"{path}: unreadable numbers ({exc})") from None
+    if table.shape[1] != len(header):
+        raise DemonstrationError(f"{path}: rows have {table.shape[1]} columns, header has {len(header)}")
+    return {int(i): table[table[:, 0] == i] for i in np.unique(table[:, 0])}
 
 
 def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -49,18 +77,7 @@ def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarra
         if not positions:
             raise DemonstrationError(f"{path}: no arrays 'pos_0', 't_0', ... found (got {sorted(data.files)})")
     elif path.suffix == ".csv":
-        with open(path) as fh:
-            header = fh.readline().strip().split(",")
-        if len(header) < 3 or header[:2] != ["demo", "t"]:
-            raise DemonstrationError(f"{path}: header must be demo,t,x_0,...,x_(d-1), got {header}")
-        try:
-            table = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        except ValueError as exc:
-            raise DemonstrationError(f"{path}: unreadable numbers ({exc})") from None
-        if table.shape[1] != len(header):
-            raise DemonstrationError(f"{path}: rows have {table.shape[1]} columns, header has {len(header)}")
-        for i in np.unique(table[:, 0]):
-            rows = table[table[:, 0] == i]
+        for rows in read_demo_csv(path, lambda h: True, "demo,t,x_0,...,x_(d-1)").values():
             positions.append(rows[:, 2:])
             times.append(rows[:, 1])
     else:
