@@ -1,0 +1,648 @@
+"""Ping-pong-ball detection in depth images, and a Kalman tracker for its position and velocity.
+
+Detection (:class:`BallDetector`), following the paper's pipeline
+-----------------------------------------------------------------
+1. **Background removal**: a pixel is foreground if it is valid and closer than the empty-scene
+   background by more than ``max(foreground_min_diff, foreground_sigmas * std(z_bg))``. Pixels
+   invalid in the frame are never foreground; pixels invalid in the background count as infinitely
+   far (nothing in range there), so the background should be a median of several frames.
+2. **Region growing**: foreground pixels are joined to their 4- or 8-neighbours when the depth
+   difference is below ``depth_jump + jump_sigmas * sqrt(2) std(z)`` (connected components of that
+   graph, ``scipy.sparse.csgraph``), so a ball in front of another foreground object is its own region.
+3. **Most circle-like region**: at 160x120 a 40 mm ball covers only 5-25 pixels, so moment-based
+   circularity is meaningless. Instead, each region is tested against the silhouette a 40 mm ball
+   *would* have at that depth (an ellipse, since pixels are not square):
+
+   * the expected ellipse is slid over the region (``scipy.ndimage.correlate``) and placed where it
+     covers most region pixels; those pixels are the *core* (this cuts off a holding stick);
+   * a sphere of the known radius is fitted to the core's 3-D points (Gauss-Newton, one pass of
+     outlier removal), and its exact silhouette (pixels whose rays hit it) is predicted;
+   * the **score** is the intersection-over-union of that silhouette with the region's pixels in a
+     window of twice the ball's size (pixels invalid in this frame ignored), times a penalty for the
+     fit's RMS residual. Regions too small (fewer than ``min_pixels`` or ``min_fill`` of the
+     silhouette) or too large / not round (IoU below ``min_iou``) or not spherical (RMS residual
+     above ``fit_rms_sigmas std(z) + fit_rms_floor``) are rejected. The best-scoring survivor wins.
+4. **Position**: the ball's topmost point in the robot frame, as in the paper. Two estimates:
+
+   * ``"topmost"`` (the paper's): the highest (robot z) back-projected 3-D point among the core's
+     inliers. Simple, but the pixel grid samples the ball only every 5-12 mm, so the sampled
+     highest point lies off the true top, and the maximum of noisy points is biased upwards;
+   * ``"sphere"`` (default): the top of the fitted sphere, ``centre + r e_z``. It uses every
+     ball pixel; in ``scripts/bench_detection.py`` (3 mm noise at 1 m, 1 % dropout, ball at
+     0.5-1.5 m) its error was 2.0 mm median / 4.7 mm 95th percentile against 7.1 / 14.5 mm for
+     ``"topmost"``.
+
+   :attr:`Detection.centre` is ``position - r e_z`` for both (the fitted centre for ``"sphere"``).
+
+Velocity (:class:`BallTracker`)
+-------------------------------
+A Kalman filter per axis with a **constant-acceleration** model (the acceleration a random walk
+driven by white jerk). Why: (i) it handles missed detections and irregular time stamps exactly by
+predicting without an update, which a fixed-lag polynomial fit cannot without re-indexing its
+window; (ii) the ball's accelerations are piecewise constant (gravity along the ramp, zero on the
+table, ``g`` when falling), which the CA model follows *without lag*, whereas a constant-velocity
+model or a low-order fit lags by ``a * delay``; (iii) its innovation covariance gives a chi-square
+gate that rejects false detections. ``model="cv"`` is available (smoother at constant velocity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from .._validation import check_choice, check_int, check_positive
+from ..exceptions import DimensionError
+from .camera import CameraIntrinsics, _check_transform, transform_points
+
+__all__ = ["BallDetector", "BallTracker", "Detection", "DetectorConfig", "TrackerConfig"]
+
+
+# ---------------------------------------------------------------------------- detection
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Parameters of :class:`BallDetector`.
+
+    Parameters
+    ----------
+    ball_radius : float
+        m (20 mm).
+    noise_std_at_1m, noise_exponent, noise_floor : float
+        Expected depth noise ``noise_floor + noise_std_at_1m * z**noise_exponent`` (match the camera).
+    foreground_min_diff : float
+        Minimum depth gap to the background for a foreground pixel, m.
+    foreground_sigmas : float
+        Foreground gap in units of the background's noise std.
+    depth_jump, jump_sigmas : float
+        Region growing joins neighbours closer in depth than ``depth_jump + jump_sigmas sqrt(2) std``.
+        A 40 mm ball's neighbouring pixels differ by at most about 2 cm.
+    connectivity : {4, 8}
+        Pixel neighbourhood of region growing.
+    min_pixels : int
+        Smallest accepted core, pixels.
+    min_fill : float
+        Smallest accepted core as a fraction of the predicted silhouette (dropout, a partly hidden ball).
+    min_iou : float
+        Smallest accepted intersection-over-union with the predicted silhouette.
+    fit_rms_sigmas, fit_rms_floor : float
+        Largest accepted RMS residual of the sphere fit: ``fit_rms_sigmas std(z) + fit_rms_floor``.
+    position_method : {"sphere", "topmost"}
+        How the topmost point is estimated (see the module docstring).
+    """
+
+    ball_radius: float = 0.020
+    noise_std_at_1m: float = 0.003
+    noise_exponent: float = 2.0
+    noise_floor: float = 0.0
+    foreground_min_diff: float = 0.015
+    foreground_sigmas: float = 4.0
+    depth_jump: float = 0.03
+    jump_sigmas: float = 3.0
+    connectivity: int = 8
+    min_pixels: int = 3
+    min_fill: float = 0.3
+    min_iou: float = 0.45
+    fit_rms_sigmas: float = 3.0
+    fit_rms_floor: float = 0.004
+    position_method: str = "sphere"
+
+    def __post_init__(self):
+        for name in ("ball_radius", "foreground_min_diff", "depth_jump", "fit_rms_floor"):
+            check_positive(getattr(self, name), name)
+        for name in ("noise_std_at_1m", "noise_exponent", "noise_floor", "foreground_sigmas", "jump_sigmas",
+                     "fit_rms_sigmas"):
+            check_positive(getattr(self, name), name, allow_zero=True)
+        if self.connectivity not in (4, 8):
+            raise ValueError(f"connectivity must be 4 or 8, got {self.connectivity!r}")
+        check_int(self.min_pixels, "min_pixels", minimum=1)
+        for name in ("min_fill", "min_iou"):
+            v = getattr(self, name)
+            if not 0.0 <= float(v) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+        check_choice(self.position_method, "position_method", {"sphere", "topmost"})
+
+    def noise_std(self, z) -> np.ndarray:
+        """Expected depth-noise std at z-depth ``z``, m."""
+        return self.noise_floor + self.noise_std_at_1m * np.abs(np.asarray(z, dtype=float)) ** self.noise_exponent
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected ball.
+
+    Attributes
+    ----------
+    position : ndarray of shape (3,)
+        Topmost point of the ball in the robot frame, m (by ``position_method``).
+    centre : ndarray of shape (3,)
+        Estimated centre in the robot frame, ``position - r e_z``, m.
+    topmost : ndarray of shape (3,)
+        The paper's estimate: the highest back-projected 3-D point of the region, robot frame, m.
+    sphere_top : ndarray of shape (3,)
+        Top of the fitted sphere, robot frame, m.
+    pixel : ndarray of shape (2,)
+        Projected centre ``(u, v)`` of the fitted sphere.
+    depth : float
+        z-depth of the fitted centre in the camera frame, m.
+    n_pixels : int
+        Pixels in the ball's core.
+    score : float
+        Circle similarity in [0, 1] (IoU with the predicted silhouette, penalised by the fit residual).
+    iou : float
+    fit_rms : float
+        RMS residual of the sphere fit, m.
+    n_candidates : int
+        Regions considered in this frame.
+    pixels : ndarray of shape (n_pixels, 2)
+        ``(v, u)`` of the core pixels.
+    """
+
+    position: np.ndarray
+    centre: np.ndarray
+    topmost: np.ndarray
+    sphere_top: np.ndarray
+    pixel: np.ndarray
+    depth: float
+    n_pixels: int
+    score: float
+    iou: float
+    fit_rms: float
+    n_candidates: int
+    pixels: np.ndarray = field(repr=False)
+
+
+def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares centre of a sphere of known radius through points (Gauss-Newton).
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3)
+    radius : float
+    initial : ndarray of shape (3,)
+        Starting centre; for a visible cap, start behind the surface or the fit can converge to the
+        mirrored (concave) solution.
+    n_iter : int, optional
+
+    Returns
+    -------
+    centre : ndarray of shape (3,)
+    residuals : ndarray of shape (n,)
+        ``|p_i - c| - r``.
+    """
+    c = np.asarray(initial, dtype=float).copy()
+    for _ in range(n_iter):
+        diff = points - c
+        dist = np.linalg.norm(diff, axis=1)
+        dist = np.maximum(dist, 1e-12)
+        res = dist - radius
+        J = -diff / dist[:, None]
+        try:  # 3x3 normal equations: much cheaper than lstsq for a handful of points
+            step = np.linalg.solve(J.T @ J, -(J.T @ res))
+        except np.linalg.LinAlgError:
+            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        c += step
+        if np.linalg.norm(step) < 1e-6:  # 1 µm, far below the depth noise
+            break
+    return c, np.linalg.norm(points - c, axis=1) - radius
+
+
+class BallDetector:
+    """Find a 40 mm ball in depth images of a known background.
+
+    Parameters
+    ----------
+    intrinsics : CameraIntrinsics
+    T_robot_camera : array-like of shape (4, 4)
+        Camera-to-robot transform (the calibration).
+    background : array-like of shape (H, W)
+        z-depth of the empty scene, m (invalid pixels 0 or NaN), e.g. :meth:`Camera.capture_background`.
+    config : DetectorConfig, optional
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, T_robot_camera, background, config: DetectorConfig | None = None):
+        if not isinstance(intrinsics, CameraIntrinsics):
+            raise TypeError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
+        if config is None:
+            config = DetectorConfig()
+        if not isinstance(config, DetectorConfig):
+            raise TypeError(f"config must be a DetectorConfig, got {type(config).__name__}")
+        self.intrinsics = intrinsics
+        self.config = config
+        self.T_robot_camera = _check_transform(T_robot_camera, "T_robot_camera")
+        self._shape = (intrinsics.height, intrinsics.width)
+        self._rays = intrinsics.rays()
+        self._unit_rays = self._rays / np.linalg.norm(self._rays, axis=-1, keepdims=True)
+        self.set_background(background)
+
+    def set_background(self, background) -> None:
+        """Replace the empty-scene depth image.
+
+        Parameters
+        ----------
+        background : array-like of shape (H, W)
+        """
+        bg = self._as_depth(background, "background")
+        cfg = self.config
+        known = np.isfinite(bg) & (bg > 0)
+        # An invalid background pixel saw nothing in range (sky beyond the table, out of range), so
+        # anything valid there now is in front of it. This needs a background free of dropout holes:
+        # take the median of several frames (Camera.capture_background).
+        bg = np.where(known, bg, np.inf)
+        thr = np.maximum(cfg.foreground_min_diff, cfg.foreground_sigmas * cfg.noise_std(np.where(known, bg, 0.0)))
+        self._fg_limit = bg - thr
+
+    def _as_depth(self, depth, name: str) -> np.ndarray:
+        try:
+            z = np.asarray(depth, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name} must be a numeric array, got {type(depth).__name__}") from exc
+        if z.shape != self._shape:
+            raise DimensionError(f"{name} must have shape {self._shape} (H, W), got {z.shape}")
+        return z
+
+    # ------------------------------------------------------------------ pipeline steps
+    def foreground(self, depth) -> np.ndarray:
+        """Foreground mask of a depth image (step 1).
+
+        Parameters
+        ----------
+        depth : array-like of shape (H, W)
+
+        Returns
+        -------
+        mask : ndarray of shape (H, W), bool
+        """
+        z = self._as_depth(depth, "depth")
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(z) & (z > 0) & (z < self._fg_limit)
+
+    def regions(self, depth, mask=None) -> tuple[np.ndarray, int]:
+        """Depth-continuous regions of the foreground (step 2).
+
+        Parameters
+        ----------
+        depth : array-like of shape (H, W)
+        mask : ndarray of shape (H, W), bool, optional
+            Foreground mask; computed if omitted.
+
+        Returns
+        -------
+        labels : ndarray of shape (H, W), int
+            Region index per pixel, -1 for background.
+        n_regions : int
+        """
+        z = self._as_depth(depth, "depth")
+        if mask is None:
+            mask = self.foreground(z)
+        labels = np.full(self._shape, -1, dtype=np.int64)
+        n = int(mask.sum())
+        if n == 0:
+            return labels, 0
+        cfg = self.config
+        jump = cfg.depth_jump + cfg.jump_sigmas * np.sqrt(2.0) * cfg.noise_std(np.where(mask, z, 0.0))
+        offsets = [(0, 1), (1, 0)] + ([(1, 1), (1, -1)] if cfg.connectivity == 8 else [])
+        H, W = self._shape
+        pairs = []
+        any_break = False
+        for dv, du in offsets:
+            # Pair every pixel (v, u) with (v + dv, u + du) where both exist.
+            a = (slice(0, H - dv), slice(max(0, -du), W - max(0, du)))
+            b = (slice(dv, H), slice(max(0, du), W - max(0, -du)))
+            both = mask[a] & mask[b]
+            ok = both & (np.abs(z[a] - z[b]) < np.minimum(jump[a], jump[b]))
+            any_break |= bool((both & ~ok).any())
+            pairs.append((a, b, ok))
+        if not any_break:
+            # No depth discontinuity inside the foreground: plain connected components (fast path).
+            structure = np.ones((3, 3)) if cfg.connectivity == 8 else None
+            lab, n_regions = ndimage.label(mask, structure=structure)
+            labels[mask] = lab[mask] - 1
+            return labels, int(n_regions)
+        index = np.full(self._shape, -1, dtype=np.int64)
+        index[mask] = np.arange(n)
+        r = np.concatenate([index[a][ok] for a, _, ok in pairs])
+        c = np.concatenate([index[b][ok] for _, b, ok in pairs])
+        graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
+        n_regions, comp = connected_components(graph, directed=False)
+        labels[mask] = comp
+        return labels, int(n_regions)
+
+    def _expected_kernel(self, z_centre: float) -> tuple[np.ndarray, float, float]:
+        rx = self.intrinsics.fx * self.config.ball_radius / z_centre
+        ry = self.intrinsics.fy * self.config.ball_radius / z_centre
+        # Half a pixel of slack: the silhouette's rasterisation depends on the sub-pixel position.
+        ax, ay = rx + 0.5, ry + 0.5
+        hu, hv = int(np.ceil(ax)), int(np.ceil(ay))
+        dv, du = np.mgrid[-hv:hv + 1, -hu:hu + 1]
+        kernel = ((du / ax) ** 2 + (dv / ay) ** 2 <= 1.0).astype(float)
+        return kernel, rx, ry
+
+    def _evaluate(self, z, valid, region_mask, vs, us):
+        """Score one region; returns a candidate dict or None if rejected."""
+        cfg, K = self.config, self.intrinsics
+        R = cfg.ball_radius
+        H, W = self._shape
+        z_ref = float(np.median(z[vs, us])) + 2.0 / 3.0 * R
+        rx0, ry0 = K.fx * R / z_ref, K.fy * R / z_ref
+        if vs.size < cfg.min_fill * np.pi * rx0 * ry0:
+            return None  # too small for a ball at this depth (cheap test before any fitting)
+        kernel, rx, ry = self._expected_kernel(z_ref)
+        kv, ku = kernel.shape[0] // 2, kernel.shape[1] // 2
+        # Crop with margin so the kernel can sit on the region's border.
+        v0, v1 = max(vs.min() - kv, 0), min(vs.max() + kv + 1, H)
+        u0, u1 = max(us.min() - ku, 0), min(us.max() + ku + 1, W)
+        crop = region_mask[v0:v1, u0:u1].astype(float)
+        cover = ndimage.correlate(crop, kernel, mode="constant", cval=0.0)
+        best = np.argwhere(cover >= cover.max() - 1e-9)
+        cv, cu = np.round(best.mean(axis=0)).astype(int)
+        cv, cu = cv + v0, cu + u0
+        core = ((us - cu) / (rx + 1.0)) ** 2 + ((vs - cv) / (ry + 1.0)) ** 2 <= 1.0
+        if core.sum() < cfg.min_pixels:
+            return None
+        cvs, cus = vs[core], us[core]
+        pts = self._rays[cvs, cus] * z[cvs, cus][:, None]
+        mean = pts.mean(axis=0)
+        # Pixels sample the visible cap evenly in the image, so their mean lies about 2/3 r in front
+        # of the centre; starting there (behind the cap) keeps Gauss-Newton on the convex solution.
+        centre0 = mean + 2.0 / 3.0 * R * mean / np.linalg.norm(mean)
+        centre, res = fit_sphere_known_radius(pts, R, centre0)
+        sigma = float(cfg.noise_std(centre[2]))
+        inlier = np.abs(res) <= max(3.0 * float(np.sqrt(np.mean(res**2))), 3.0 * sigma + 1e-3)
+        if inlier.sum() >= cfg.min_pixels and not inlier.all():
+            centre, res_in = fit_sphere_known_radius(pts[inlier], R, centre)
+        else:
+            inlier = np.ones(res.size, dtype=bool)
+            res_in = res
+        if centre[2] <= R:
+            return None
+        rms = float(np.sqrt(np.mean(res_in**2)))
+        rms_limit = cfg.fit_rms_sigmas * sigma + cfg.fit_rms_floor
+        if rms > rms_limit:
+            return None
+        # Predicted silhouette of the fitted sphere in a window of twice its size.
+        uc = K.fx * centre[0] / centre[2] + K.cx
+        vc = K.fy * centre[1] / centre[2] + K.cy
+        rxf, ryf = K.fx * R / centre[2], K.fy * R / centre[2]
+        wv0, wv1 = max(int(np.floor(vc - 2 * ryf - 1)), 0), min(int(np.ceil(vc + 2 * ryf + 1)) + 1, H)
+        wu0, wu1 = max(int(np.floor(uc - 2 * rxf - 1)), 0), min(int(np.ceil(uc + 2 * rxf + 1)) + 1, W)
+        if wv0 >= wv1 or wu0 >= wu1:
+            return None
+        d = self._unit_rays[wv0:wv1, wu0:wu1]
+        along = d @ centre
+        miss2 = centre @ centre - along**2
+        predicted = (miss2 < R**2) & (along > 0)
+        n_pred = int(predicted.sum())
+        if n_pred == 0:
+            return None
+        region_w = region_mask[wv0:wv1, wu0:wu1]
+        known = valid[wv0:wv1, wu0:wu1]  # pixels invalid in this frame tell nothing
+        inter = int((predicted & region_w).sum())
+        union = int(((predicted | region_w) & (known | region_w)).sum())
+        iou = inter / max(union, 1)
+        if inlier.sum() < cfg.min_fill * n_pred or iou < cfg.min_iou:
+            return None
+        score = iou * (1.0 - 0.5 * rms / rms_limit)
+        return dict(centre_cam=centre, pts=pts[inlier], pixels=np.column_stack([cvs[inlier], cus[inlier]]),
+                    pixel=np.array([uc, vc]), iou=iou, rms=rms, score=score)
+
+    def detect(self, depth) -> Detection | None:
+        """Detect the ball in one depth image.
+
+        Parameters
+        ----------
+        depth : array-like of shape (H, W)
+            z-depth, m; invalid pixels 0 or NaN.
+
+        Returns
+        -------
+        Detection or None
+            None when no region passes the size, roundness and sphericity tests.
+        """
+        z = self._as_depth(depth, "depth")
+        valid = np.isfinite(z) & (z > 0)
+        mask = self.foreground(z)
+        if mask.sum() < self.config.min_pixels:
+            return None
+        labels, n_regions = self.regions(z, mask)
+        vs_all, us_all = np.nonzero(mask)
+        lab = labels[vs_all, us_all]
+        order = np.argsort(lab, kind="stable")
+        bounds = np.searchsorted(lab[order], np.arange(n_regions + 1))
+        best = None
+        n_candidates = 0
+        for k in range(n_regions):
+            idx = order[bounds[k]:bounds[k + 1]]
+            if idx.size < self.config.min_pixels:
+                continue
+            n_candidates += 1
+            vs, us = vs_all[idx], us_all[idx]
+            cand = self._evaluate(z, valid, labels == k, vs, us)
+            if cand is not None and (best is None or cand["score"] > best["score"]):
+                best = cand
+        if best is None:
+            return None
+        R = self.config.ball_radius
+        ez = np.array([0.0, 0.0, R])
+        centre_robot = transform_points(self.T_robot_camera, best["centre_cam"])
+        pts_robot = transform_points(self.T_robot_camera, best["pts"])
+        topmost = pts_robot[np.argmax(pts_robot[:, 2])]
+        sphere_top = centre_robot + ez
+        position = sphere_top if self.config.position_method == "sphere" else topmost
+        return Detection(position=position, centre=position - ez, topmost=topmost, sphere_top=sphere_top,
+                         pixel=best["pixel"], depth=float(best["centre_cam"][2]), n_pixels=int(best["pts"].shape[0]),
+                         score=float(best["score"]), iou=float(best["iou"]), fit_rms=float(best["rms"]),
+                         n_candidates=n_candidates, pixels=best["pixels"])
+
+
+# ---------------------------------------------------------------------------- tracking
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Parameters of :class:`BallTracker`.
+
+    Parameters
+    ----------
+    model : {"ca", "cv"}
+        Constant-acceleration (white jerk) or constant-velocity (white acceleration) model.
+    process_noise : float
+        Spectral density of the white jerk (``"ca"``, m^2/s^5) or acceleration (``"cv"``, m^2/s^3).
+    measurement_std : float
+        Std of a detected position per axis, m.
+    initial_velocity_std, initial_acceleration_std : float
+        Prior std of the velocity (m/s) and acceleration (m/s^2) when a track starts.
+    gate_chi2 : float
+        Innovations with squared Mahalanobis distance above this (3 dof) are rejected as false
+        detections (16.3 is the 99.9 % point).
+    max_missed : int
+        Consecutive frames without an accepted detection after which the track is dropped.
+    max_rejected : int
+        Consecutive gated-out detections after which the track restarts at the new detection (the
+        ball was moved, e.g. re-placed).
+    """
+
+    model: str = "ca"
+    process_noise: float = 30.0
+    measurement_std: float = 0.004
+    initial_velocity_std: float = 2.0
+    initial_acceleration_std: float = 10.0
+    gate_chi2: float = 16.3
+    max_missed: int = 9
+    max_rejected: int = 3
+
+    def __post_init__(self):
+        check_choice(self.model, "model", {"ca", "cv"})
+        for name in ("process_noise", "measurement_std", "initial_velocity_std", "initial_acceleration_std",
+                     "gate_chi2"):
+            check_positive(getattr(self, name), name)
+        check_int(self.max_missed, "max_missed", minimum=0)
+        check_int(self.max_rejected, "max_rejected", minimum=1)
+
+
+class BallTracker:
+    """Kalman filter of the ball's position and velocity from noisy, sometimes missing detections.
+
+    The three axes are independent and share one model (see the module docstring for why a
+    constant-acceleration Kalman filter).
+
+    Parameters
+    ----------
+    config : TrackerConfig, optional
+
+    Examples
+    --------
+    >>> tr = BallTracker()
+    >>> for k in range(30):
+    ...     pos, vel = tr.update(k / 90, [0.5 - 0.01 * k, 0.0, 0.02])
+    >>> bool(abs(vel[0] + 0.9) < 0.05)
+    True
+    """
+
+    def __init__(self, config: TrackerConfig | None = None):
+        if config is None:
+            config = TrackerConfig()
+        if not isinstance(config, TrackerConfig):
+            raise TypeError(f"config must be a TrackerConfig, got {type(config).__name__}")
+        self.config = config
+        self._order = 3 if config.model == "ca" else 2
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the track."""
+        self._x = None  # (order, 3): rows position, velocity[, acceleration]
+        self._P = None  # (order, order): the same for every axis
+        self._t = None
+        self.n_missed = 0
+        self.n_rejected = 0
+
+    @property
+    def is_tracking(self) -> bool:
+        """Whether a track exists."""
+        return self._x is not None
+
+    @property
+    def position(self) -> np.ndarray | None:
+        """Current position estimate, shape (3,), or None."""
+        return None if self._x is None else self._x[0].copy()
+
+    @property
+    def velocity(self) -> np.ndarray | None:
+        """Current velocity estimate, shape (3,), or None."""
+        return None if self._x is None else self._x[1].copy()
+
+    @property
+    def acceleration(self) -> np.ndarray | None:
+        """Current acceleration estimate, shape (3,) (zeros for ``"cv"``), or None."""
+        if self._x is None:
+            return None
+        return self._x[2].copy() if self._order == 3 else np.zeros(3)
+
+    @property
+    def covariance(self) -> np.ndarray | None:
+        """Per-axis state covariance, shape (order, order), order 3 for ``"ca"``, 2 for ``"cv"``."""
+        return None if self._P is None else self._P.copy()
+
+    def _start(self, t: float, z: np.ndarray) -> None:
+        cfg = self.config
+        self._x = np.zeros((self._order, 3))
+        self._x[0] = z
+        diag = [cfg.measurement_std**2, cfg.initial_velocity_std**2, cfg.initial_acceleration_std**2]
+        self._P = np.diag(diag[: self._order])
+        self._t = t
+        self.n_missed = 0
+        self.n_rejected = 0
+
+    def _predict(self, dt: float) -> None:
+        q = self.config.process_noise
+        if self._order == 3:
+            F = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+            Q = q * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                              [dt**3 / 6, dt**2 / 2, dt]])
+        else:
+            F = np.array([[1.0, dt], [0.0, 1.0]])
+            Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        self._x = F @ self._x
+        self._P = F @ self._P @ F.T + Q
+
+    def update(self, t: float, position) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """Advance the filter to time ``t`` and fuse a detection.
+
+        Parameters
+        ----------
+        t : float
+            Frame time, s; strictly increasing between calls.
+        position : array-like of shape (3,) or None
+            Detected position (robot frame), or None for a missed detection.
+
+        Returns
+        -------
+        position, velocity : ndarray of shape (3,) each, or (None, None)
+            Filtered estimates at ``t``; ``(None, None)`` while there is no track (before the first
+            detection, or after ``max_missed`` consecutive misses).
+        """
+        try:
+            t = float(t)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"t must be a number, got {t!r}") from exc
+        if not np.isfinite(t):
+            raise ValueError(f"t must be finite, got {t!r}")
+        z = None
+        if position is not None:
+            z = np.asarray(position, dtype=float)
+            if z.shape != (3,):
+                raise DimensionError(f"position must have shape (3,), got {z.shape}")
+            if not np.all(np.isfinite(z)):
+                raise ValueError(f"position must be finite, got {z}")
+        if self._t is not None and t <= self._t:
+            raise ValueError(f"t must increase between updates: got t={t} after t={self._t}")
+        cfg = self.config
+        if self._x is None:
+            if z is None:
+                return None, None
+            self._start(t, z)
+            return self.position, self.velocity
+        self._predict(t - self._t)
+        self._t = t
+        if z is not None:
+            S = self._P[0, 0] + cfg.measurement_std**2  # innovation variance, identical on each axis
+            innov = z - self._x[0]
+            if float(innov @ innov) / S > cfg.gate_chi2:
+                self.n_rejected += 1
+                if self.n_rejected >= cfg.max_rejected:
+                    self._start(t, z)
+                    return self.position, self.velocity
+                z = None
+            else:
+                gain = self._P[:, 0] / S  # (order,)
+                self._x = self._x + np.outer(gain, innov)
+                self._P = self._P - np.outer(gain, self._P[0])
+                self._P = 0.5 * (self._P + self._P.T)
+                self.n_missed = 0
+                self.n_rejected = 0
+        if z is None:
+            self.n_missed += 1
+            if self.n_missed > cfg.max_missed:
+                self.reset()
+                return None, None
+        return self.position, self.velocity

@@ -1,0 +1,351 @@
+"""Tests of the simulated Katana 6M180 (seds_opt.sim.robot): URDF, kinematics, resolved-rate control, limits."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+p = pytest.importorskip("pybullet")
+
+from seds_opt.exceptions import DimensionError  # noqa: E402
+from seds_opt.sim.robot import (  # noqa: E402
+    ARM_JOINT_NAMES,
+    JOINT_ACCEL_LIMITS,
+    JOINT_LOWER_LIMITS,
+    JOINT_SPEED_LIMITS,
+    JOINT_UPPER_LIMITS,
+    READY_POSE,
+    ArmConfig,
+    KatanaArm,
+    forward_kinematics,
+    katana_urdf_path,
+    limit_joint_velocity,
+)
+
+PHYSICS_RATE = 900.0
+# pybullet's velocity motors track their target only up to about 5e-5 rad/s at constant speed and
+# 7e-4 rad/s right after a velocity step (measured; more solver iterations do not change it), so the
+# *measured* joint velocities are held to the limits within this tolerance; commands are held exactly.
+SERVO_TOL = 1e-3
+
+# Reference values (katana_pybullet.md, section 2.1): the URDF table of the 300/400 6M180.
+REF_LOWER = [-3.025528, -0.135228, -2.221804, -2.033309, -2.993240]
+REF_UPPER = [2.891097, 2.168572, 2.054223, 1.876133, 2.870985]
+REF_SPEED = [2.208932, 1.190799, 1.190799, 2.208932, 2.208932]
+
+
+@pytest.fixture
+def client():
+    """A DIRECT pybullet client at 900 Hz with gravity, disconnected afterwards."""
+    cid = p.connect(p.DIRECT)
+    p.setTimeStep(1.0 / PHYSICS_RATE, physicsClientId=cid)
+    p.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
+    yield cid
+    p.disconnect(physicsClientId=cid)
+
+
+def _yaw_quaternion(yaw: float):
+    return (0.0, 0.0, np.sin(0.5 * yaw), np.cos(0.5 * yaw))
+
+
+# ----------------------------------------------------------------------------- URDF
+
+
+def test_urdf_is_packaged_and_has_the_reference_joints(client):
+    path = katana_urdf_path()
+    assert path.is_file() and path.name == "katana_6m180.urdf"
+    arm = KatanaArm(client)
+    infos = [p.getJointInfo(arm.body_id, int(j), physicsClientId=client) for j in arm.joint_indices]
+    assert [i[1].decode() for i in infos] == list(ARM_JOINT_NAMES)
+    assert all(i[2] == p.JOINT_REVOLUTE for i in infos)
+    n_revolute = sum(
+        p.getJointInfo(arm.body_id, j, physicsClientId=client)[2] == p.JOINT_REVOLUTE
+        for j in range(p.getNumJoints(arm.body_id, physicsClientId=client))
+    )
+    assert n_revolute == 5 + 2  # five arm joints and the two fingers
+    np.testing.assert_array_equal(arm.lower_limits, REF_LOWER)
+    np.testing.assert_array_equal(arm.upper_limits, REF_UPPER)
+    np.testing.assert_array_equal([i[11] for i in infos], REF_SPEED)
+    np.testing.assert_array_equal(JOINT_LOWER_LIMITS, REF_LOWER)
+    np.testing.assert_array_equal(JOINT_UPPER_LIMITS, REF_UPPER)
+    np.testing.assert_array_equal(JOINT_SPEED_LIMITS, REF_SPEED)
+    np.testing.assert_allclose(arm.speed_limits, REF_SPEED)
+    # 2 ticks/(10 ms)^2 converted: 2.454 rad/s^2 for 51200 ticks/rev, 1.323 for 94976.
+    np.testing.assert_allclose(JOINT_ACCEL_LIMITS, [2.4544, 1.3231, 1.3231, 2.4544, 2.4544], atol=1e-4)
+    # The URDF masses were taken over (beyond J2: 2.65 kg in the reference).
+    masses = [p.getDynamicsInfo(arm.body_id, j, physicsClientId=client)[0] for j in range(1, 9)]
+    assert sum(masses) == pytest.approx(2.65, abs=0.01)
+
+
+# ----------------------------------------------------------------------- kinematics
+
+
+def test_forward_kinematics_matches_reference_poses(client):
+    # Stretched zero pose: tool frame at (0.6318, 0, 0.2015); arm straight up: z = 0.8333.
+    np.testing.assert_allclose(forward_kinematics(np.zeros(5)), [0.6318, 0.0, 0.2015], atol=1e-12)
+    np.testing.assert_allclose(forward_kinematics([0, np.pi / 2, 0, 0, 0]), [0.0, 0.0, 0.8333], atol=1e-12)
+    # Reach from the J2 axis is the sum of the segments.
+    assert 0.19 + 0.139 + 0.1523 + 0.1505 == pytest.approx(0.6318)
+    arm = KatanaArm(client)
+    arm.reset(np.zeros(5))
+    np.testing.assert_allclose(arm.tcp_position(), [0.6318, 0.0, 0.2015], atol=1e-12)
+    arm.reset([0, np.pi / 2, 0, 0, 0])
+    np.testing.assert_allclose(arm.tcp_position(), [0.0, 0.0, 0.8333], atol=1e-12)
+    # Pan by 90 degrees turns the stretched arm onto +y; the wrist roll never moves the TCP.
+    np.testing.assert_allclose(forward_kinematics([np.pi / 2, 0, 0, 0, 1.0]), [0.0, 0.6318, 0.2015], atol=1e-12)
+
+
+def test_pybullet_tcp_equals_numpy_fk_with_a_moved_base(client):
+    base, yaw = np.array([0.3, -0.2, 0.1]), 0.7
+    arm = KatanaArm(client, base_position=base, base_orientation=_yaw_quaternion(yaw))
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    np.testing.assert_allclose(arm.base_rotation, R, atol=1e-15)
+    rng = np.random.default_rng(0)
+    qs = rng.uniform(arm.lower_limits, arm.upper_limits, size=(20, 5))
+    batch = forward_kinematics(qs)
+    assert batch.shape == (20, 3)
+    for q, tcp_base in zip(qs, batch, strict=True):
+        arm.reset(q)
+        np.testing.assert_allclose(arm.joint_positions(), q, atol=1e-12)
+        np.testing.assert_allclose(arm.tcp_position(), R @ tcp_base + base, atol=1e-10)
+
+
+def test_jacobian_matches_finite_differences(client):
+    yaw = -0.4
+    arm = KatanaArm(client, base_position=(0.1, 0.2, 0.0), base_orientation=_yaw_quaternion(yaw))
+    R = arm.base_rotation
+    rng = np.random.default_rng(1)
+    eps = 1e-6
+    for _ in range(10):
+        q = rng.uniform(arm.soft_lower_limits, arm.soft_upper_limits)
+        q_before = arm.joint_positions()
+        J = arm.jacobian(q)
+        assert J.shape == (3, 5)
+        # Evaluating at another configuration leaves the simulation untouched.
+        np.testing.assert_array_equal(arm.joint_positions(), q_before)
+        J_fd = np.column_stack(
+            [R @ (forward_kinematics(q + eps * e) - forward_kinematics(q - eps * e)) / (2 * eps) for e in np.eye(5)]
+        )
+        np.testing.assert_allclose(J, J_fd, atol=1e-8)
+        # The TCP lies on the wrist-roll axis.
+        np.testing.assert_allclose(J[:, 4], 0.0, atol=1e-12)
+    # At the current state, J q_dot is the TCP velocity pybullet reports.
+    arm.reset(READY_POSE)
+    for _ in range(20):
+        arm.command_joint_velocity([0.3, -0.2, 0.25, 0.4, 0.1])
+        arm.step_physics()
+    q, qd = arm.joint_state()
+    np.testing.assert_allclose(arm.tcp_velocity(), arm.jacobian() @ qd, atol=1e-9)
+
+
+# -------------------------------------------------------------------------- control
+
+
+def test_arm_holds_itself_against_gravity(client):
+    arm = KatanaArm(client)
+    arm.reset(np.zeros(5))  # stretched: the largest gravity load
+    tau = arm.gravity_torques()
+    assert tau[1] == pytest.approx(7.0, abs=0.3)  # far above the public 0.6 N·m effort of J2
+    assert np.all(np.abs(tau) < arm.config.joint_max_force)
+    for _ in range(90):
+        arm.hold()
+        arm.step_physics()
+    np.testing.assert_allclose(arm.joint_positions(), 0.0, atol=1e-6)
+
+
+def test_resolved_rate_reaches_a_target_point(client):
+    arm = KatanaArm(client)
+    start = arm.tcp_position()
+    target = start + np.array([0.08, -0.06, -0.05])
+    errors = []
+    for _ in range(270):  # 3 s
+        arm.command(np.zeros(3), target)
+        arm.step_physics()
+        errors.append(np.linalg.norm(arm.tcp_position() - target))
+    assert errors[-1] < 1e-3, errors[-1]
+    # No overshoot to speak of: the error shrinks to the target, never grows past 5 mm once below it.
+    first = int(np.argmax(np.array(errors) < 5e-3))
+    assert max(errors[first:]) < 6e-3
+
+
+def test_resolved_rate_tracks_a_moving_reference(client):
+    arm = KatanaArm(client)
+    centre = arm.tcp_position() + np.array([0.0, 0.05, 0.0])
+    radius, omega, T = 0.05, 2.0, arm.config.control_period
+    errors = []
+    for k in range(360):  # 4 s, a circle at 0.1 m/s in the x-y plane, starting on it
+        t = k * T  # the reference at the time the state is measured
+        p_d = centre + radius * np.array([np.sin(omega * t), -np.cos(omega * t), 0.0])
+        v_d = radius * omega * np.array([np.cos(omega * t), np.sin(omega * t), 0.0])
+        errors.append(np.linalg.norm(arm.tcp_position() - p_d))
+        arm.command(v_d, p_d)
+        arm.step_physics()
+    errors = np.array(errors)
+    # The start from rest costs a little lag (acceleration limit); after 1 s the error is sub-millimetre.
+    assert errors[90:].max() < 1e-3, errors[90:].max()
+    assert np.sqrt(np.mean(errors[90:] ** 2)) < 5e-4
+
+
+def test_limits_are_never_exceeded(client):
+    config = ArmConfig(nullspace_gain=0.0)
+    arm = KatanaArm(client, config=config)
+    T, n_sub = config.control_period, arm.n_substeps
+    tol = 1e-9
+    rng = np.random.default_rng(3)
+    prev_qd = prev_cmd = np.zeros(5)
+    n_at_limit = 0
+    for k in range(450):  # 5 s of deliberately abusive commands
+        if k < 150:
+            # Joint velocities far beyond the limits, switching sign every 0.3 s, driving into the limits.
+            if k % 27 == 0:
+                qd_des = rng.choice([-1.0, 1.0], size=5) * 5.0
+            cmd = arm.command_joint_velocity(qd_des)
+        elif k < 300:
+            cmd = arm.command(np.zeros(3), [0.0, 0.0, -0.5])  # unreachable: through the floor
+        else:
+            cmd = arm.command(rng.normal(size=3) * 3.0)  # random, huge TCP velocities
+        assert np.all(np.abs(cmd.qd_commanded) <= arm.speed_limits + tol)
+        assert np.all(np.abs(cmd.qd_commanded - prev_cmd) <= arm.accel_limits * T + tol)
+        prev_cmd = cmd.qd_commanded
+        for _ in range(n_sub):
+            arm.compensate_gravity()
+            p.stepSimulation(physicsClientId=client)
+            q, qd = arm.joint_state()
+            assert np.all(q >= arm.soft_lower_limits - 1e-4), (k, q - arm.soft_lower_limits)
+            assert np.all(q <= arm.soft_upper_limits + 1e-4), (k, arm.soft_upper_limits - q)
+            assert np.all((q > arm.lower_limits) & (q < arm.upper_limits))
+            assert np.all(np.abs(qd) <= arm.speed_limits + SERVO_TOL), (k, qd)
+        # The servo reached the command up to its tracking error, so the measured change of velocity
+        # over the period is within the limit too.
+        np.testing.assert_allclose(qd, cmd.qd_applied, atol=SERVO_TOL)
+        assert np.all(np.abs(qd - prev_qd) <= arm.accel_limits * T + SERVO_TOL), k
+        prev_qd = qd
+        n_at_limit += int(np.any(np.minimum(q - arm.soft_lower_limits, arm.soft_upper_limits - q) < 0.01))
+    assert n_at_limit > 20  # the episode did push joints up to their limits
+
+
+def test_limiter_stops_a_joint_at_its_limit():
+    # From rest towards a far goal: accelerate, cruise at the speed limit, brake onto the limit, stop.
+    dt, a, v, upper = 1 / 90, 1.3, 1.2, 1.5
+    q, qd, peak = 0.0, 0.0, 0.0
+    for _ in range(400):
+        new = limit_joint_velocity([10.0], [q], [qd], lower=[-1.0], upper=[upper], speed=[v], accel=[a], dt=dt)[0]
+        assert abs(new - qd) <= a * dt + 1e-12
+        assert abs(new) <= v
+        qd, peak = new, max(peak, new)
+        q += qd * dt
+        assert q <= upper + 1e-12
+    assert peak == pytest.approx(v)
+    assert q == pytest.approx(upper, abs=1e-9) and abs(qd) < 1e-9
+    # Joints keep their velocity ratio while accelerating.
+    out = limit_joint_velocity(
+        [1.0, 0.5], [0.0, 0.0], [0.0, 0.0], lower=[-2, -2], upper=[2, 2], speed=[2, 2], accel=[1.0, 1.0], dt=0.01
+    )
+    np.testing.assert_allclose(out, [0.01, 0.005])
+
+
+def test_latency_delays_the_response_by_the_configured_steps(client):
+    def response(latency):
+        arm = KatanaArm(client, config=ArmConfig(latency_steps=latency))
+        out = []
+        for _ in range(12):
+            arm.command_joint_velocity([0.5, 0.0, 0.0, 0.0, 0.0])
+            arm.step_physics()
+            out.append(arm.joint_velocities()[0])
+        p.removeBody(arm.body_id, physicsClientId=client)
+        return np.array(out)
+
+    v0, v3 = response(0), response(3)
+    assert v0[0] > 0
+    np.testing.assert_array_equal(v3[:3], 0.0)
+    np.testing.assert_allclose(v3[3:], v0[:-3], atol=1e-9)
+
+
+def test_latency_compensated_position_loop_still_converges(client):
+    arm = KatanaArm(client, config=ArmConfig(latency_steps=4))
+    target = arm.tcp_position() + np.array([0.0, 0.06, 0.04])
+    for _ in range(270):
+        arm.command(np.zeros(3), target)
+        arm.step_physics()
+    assert np.linalg.norm(arm.tcp_position() - target) < 1e-3
+
+
+def test_episode_runs_faster_than_real_time(client):
+    arm = KatanaArm(client)
+    target = arm.tcp_position() + np.array([0.05, 0.05, 0.0])
+    t0 = time.perf_counter()
+    for _ in range(90):  # 1 s simulated
+        arm.command(np.zeros(3), target)
+        arm.step_physics()
+    assert time.perf_counter() - t0 < 1.0
+
+
+# ------------------------------------------------------------------ bad arguments
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "exc", "match"),
+    [
+        ({"control_rate": 0}, ValueError, "control_rate"),
+        ({"latency_steps": -1}, ValueError, "latency_steps"),
+        ({"latency_steps": 1.5}, TypeError, "latency_steps"),
+        ({"speed_scale": 1.5}, ValueError, "speed_scale"),
+        ({"limit_margin": 2.0}, ValueError, "limit_margin"),
+        ({"max_force": (1.0, 2.0)}, DimensionError, "max_force"),
+        ({"max_force": -1.0}, ValueError, "max_force"),
+        ({"rest_posture": (0.0,) * 4}, DimensionError, "rest_posture"),
+        ({"gripper_opening": 1.0}, ValueError, "gripper_opening"),
+        ({"gravity_compensation": "yes"}, TypeError, "gravity_compensation"),
+    ],
+)
+def test_bad_config_raises(kwargs, exc, match):
+    with pytest.raises(exc, match=match):
+        ArmConfig(**kwargs)
+
+
+def test_config_is_frozen_and_normalises_forces():
+    cfg = ArmConfig(max_force=12.0)
+    np.testing.assert_array_equal(cfg.joint_max_force, [12.0] * 5)
+    with pytest.raises(AttributeError):
+        cfg.latency_steps = 2
+
+
+def test_bad_arm_arguments_raise(client):
+    with pytest.raises(TypeError, match="client_id"):
+        KatanaArm("0")
+    with pytest.raises(ValueError, match="client_id 999"):
+        KatanaArm(999)
+    with pytest.raises(TypeError, match="config"):
+        KatanaArm(client, config={"latency_steps": 1})
+    with pytest.raises(DimensionError, match="base_position"):
+        KatanaArm(client, base_position=(0.0, 0.0))
+    with pytest.raises(ValueError, match="base_orientation"):
+        KatanaArm(client, base_orientation=(0.0, 0.0, 0.0, 0.0))
+    arm = KatanaArm(client)
+    with pytest.raises(ValueError, match=r"q\[1\]"):
+        arm.reset([0.0, 3.0, 0.0, 0.0, 0.0])
+    with pytest.raises(DimensionError, match="v_d"):
+        arm.command([0.0, 0.0])
+    with pytest.raises(DimensionError, match="p_d"):
+        arm.command([0.0, 0.0, 0.0], [1.0])
+    with pytest.raises(ValueError, match="qd"):
+        arm.command_joint_velocity([np.nan] * 5)
+    with pytest.raises(DimensionError, match="q must"):
+        forward_kinematics(np.zeros(4))
+
+
+def test_physics_rate_must_be_a_multiple_of_the_control_rate(client):
+    p.setTimeStep(1.0 / 240.0, physicsClientId=client)
+    with pytest.raises(ValueError, match="control_rate"):
+        KatanaArm(client)
+    KatanaArm(client, config=ArmConfig(control_rate=80.0))  # 240 = 3 x 80 is fine
+
+
+def test_sim_package_import_does_not_load_pybullet():
+    code = "import sys, seds_opt.sim; print('pybullet' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
