@@ -2,11 +2,13 @@
 
 Usage::
 
-    python scripts/fit_catching_model.py [--out seds_opt/resources/catching_2d.json]
+    python scripts/fit_catching_model.py [--dims 2|3] [--approach-rate 0.7] [--out FILE]
 
-Demonstrations: the minimum-jerk synthetic demonstrator (``seds_opt.catching``) from a common
-start, objects leaving in 8 directions at 0.1, 0.2 and 0.3 m/s (Fig. 2(a) of the paper), sampled at
-50 Hz. Model: SEDS (MSE, K = 4 as in the paper) on the relative state ``[x, x_dot]`` (4-D).
+Demonstrations: the synthetic demonstrator (``seds_opt.catching.minimum_jerk_catch``: minimum-jerk
+approach, then a velocity-matched exponential closing phase) from a common start, objects leaving in
+8 directions (2-D; 16 in 3-D, tilted up and down) at 0.1, 0.2 and 0.3 m/s (Fig. 2(a) of the paper),
+sampled at ``--rate``. Model: SEDS (MSE, K = 4 as in the paper) on the relative state
+``[x, x_dot]`` (4-D, or 6-D with ``--dims 3``).
 """
 
 from __future__ import annotations
@@ -22,11 +24,28 @@ from seds_opt.seds import SEDS
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="seds_opt/resources/catching_2d.json")
-    p.add_argument("--demos", default="seds_opt/resources/catching_demos_2d.npz")
+    p.add_argument("--dims", type=int, choices=(2, 3), default=2, help="space dimension (state: 2 x dims)")
+    p.add_argument("--out", help="model file (default: seds_opt/resources/catching_<dims>d.json)")
+    p.add_argument("--demos", help="demonstrations file (default: seds_opt/resources/catching_demos_<dims>d.npz)")
     p.add_argument("--K", type=int, default=4)
+    p.add_argument("--rate", type=float, default=25.0, help="sampling rate of the demonstrations [Hz]")
+    p.add_argument("--approach-rate", type=float, default=0.7, help="beta of the closing phase [1/s]")
+    p.add_argument("--time-weight", type=float, default=4.0, help="weight of the approach time in the OCP cost")
     args = p.parse_args(argv)
-    demos = demonstrations_fan(speeds=(0.1, 0.2, 0.3), directions_deg=tuple(range(0, 360, 45)), rate=50.0)
+    args.out = args.out or f"seds_opt/resources/catching_{args.dims}d.json"
+    args.demos = args.demos or f"seds_opt/resources/catching_demos_{args.dims}d.npz"
+    azimuths = np.radians(np.arange(0, 360, 45))
+    if args.dims == 2:
+        directions = np.column_stack([np.cos(azimuths), np.sin(azimuths)])
+        start = (0.0, 0.4)
+    else:  # the horizontal fan, and four directions tilted 45 degrees up and four down
+        tilted = np.radians(np.arange(0, 360, 90) + 45)
+        directions = np.vstack([np.column_stack([np.cos(azimuths), np.sin(azimuths), np.zeros(8)]),
+                                np.column_stack([np.cos(tilted), np.sin(tilted), np.full(4, np.sqrt(2))]),
+                                np.column_stack([np.cos(tilted), np.sin(tilted), -np.full(4, np.sqrt(2))])])
+        start = (0.0, 0.4, 0.0)
+    demos = demonstrations_fan(np.zeros(args.dims), start, speeds=(0.1, 0.2, 0.3), directions=directions,
+                               rate=args.rate, approach_rate=args.approach_rate, time_weight=args.time_weight)
     save_demonstrations(args.demos, demos)
     pairs = [relative_states(d) for d in demos]
     X = np.vstack([a for a, _ in pairs])

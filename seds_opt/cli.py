@@ -93,6 +93,140 @@ def cmd_bench_catch(args) -> int:
     return 0
 
 
+def cmd_catch(args) -> int:
+    from .catching.grid import default_catching_model
+    from .catching.simulation import CatcherConfig, ObjectLaw, simulate_catch
+
+    d = len(args.object_start)
+    for name in ("object_velocity", "catcher_start", "turn_velocity"):
+        value = getattr(args, name)
+        if value is not None and len(value) != d:
+            raise ValueError(f"--{name.replace('_', '-')} has {len(value)} components, --object-start has {d}")
+    model = None if args.baseline else (_load_any_model(args.model) if args.model else default_catching_model(d))
+    law = ObjectLaw(args.law, turn_time=args.turn_time,
+                    turn_velocity=tuple(args.turn_velocity) if args.turn_velocity else tuple(
+                        [-args.object_velocity[1], args.object_velocity[0]] + list(args.object_velocity[2:])),
+                    accel=args.accel, friction=args.friction, slope_deg=args.slope)
+    cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency,
+                        t_max=args.t_max, seed=args.seed)
+    timing, cfg = _catch_timing(args, model, cfg)
+    result = simulate_catch(model, args.object_start, args.object_velocity, catcher_start=args.catcher_start,
+                            law=law, config=cfg, timing=timing)
+    summary = {"catcher": "baseline" if model is None else "seds", **result.summary()}
+    if args.figure:
+        from .catching.figures import write_catch_figure
+
+        summary["figure"] = str(write_catch_figure(result, args.figure))
+    if args.json:
+        _emit(summary, args.json)
+    else:
+        print(f"{'rendezvous' if result.rendezvous else 'NO rendezvous'} at t = {result.catch_time:.2f} s; "
+              f"|dx_dot| at contact {result.contact_relative_speed:.3f} m/s "
+              f"(object {result.object_speed:.3f} m/s); final errors {result.final_position_error:.4f} m, "
+              f"{result.final_velocity_error:.4f} m/s")
+        if timing is not None:
+            print(f"target {result.timing['target_time']:.3f} s, caught at {result.catch_time:.3f} s at "
+                  f"{np.round(result.catch_position, 4).tolist() if result.catch_position is not None else None}; "
+                  f"final lambda {result.timing['lambda']:.3f}")
+    return 0
+
+
+def _catch_timing(args, model, cfg):
+    """TimingConfig from ``--target-time`` / ``--target-position`` (None without them) and the config to use."""
+    import dataclasses
+
+    from .timing import DurationPredictor, TimingConfig, choose_catch_point
+
+    if args.target_time is None and args.target_position is None:
+        return None, cfg
+    if model is None:
+        raise ValueError("--target-time and --target-position need the learned catcher, not --baseline")
+    if args.target_time is not None and args.target_position is not None:
+        raise ValueError("give at most one of --target-time and --target-position")
+    # a catch time within +-10 ms needs samples finer than the default 10 ms step
+    cfg = dataclasses.replace(cfg, dt=0.001)
+    if args.target_time is not None:
+        return TimingConfig(target_time=args.target_time), cfg
+    d = len(args.object_start)
+    if args.target_position.strip().lower() == "auto":
+        catcher = np.zeros(d) if args.catcher_start is None else np.asarray(args.catcher_start, float)
+        xi0 = np.r_[np.asarray(args.object_start, float) - catcher, np.asarray(args.object_velocity, float)]
+        pred = DurationPredictor(model, position_threshold=cfg.position_threshold,
+                                 velocity_threshold=cfg.velocity_threshold)
+        # at most 1.5x the learned speed for the chosen point: at the lambda_max = 3 edge of the window
+        # the tracker's acceleration limit, not the timing loop, decides the catch time (~0.1 s late)
+        choice = choose_catch_point(pred, xi0, args.object_start, args.object_velocity,
+                                    workspace_radius=args.workspace_radius, center=catcher,
+                                    lambda_bounds=(TimingConfig.lambda_min, 1.5))
+        if not choice["feasible"]:
+            raise ValueError(f"no catch point inside the workspace (radius {args.workspace_radius} m) is reachable "
+                             f"in the feasible window {choice['feasible_window']} s")
+        target = tuple(choice["catch_position"])
+    else:
+        target = tuple(_floats(args.target_position))
+        if len(target) != d:
+            raise ValueError(f"--target-position has {len(target)} components, --object-start has {d}")
+    return TimingConfig(target_position=target), cfg
+
+
+def cmd_bench_timing(args) -> int:
+    from .analysis.timing_gains import bench_duration_prediction
+
+    model = _load_any_model(args.model) if args.model else None
+    _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step), args.json)
+    return 0
+
+
+def cmd_timing_report(args) -> int:
+    from .analysis.timing_gains import write_timing_report
+
+    model = _load_any_model(args.model) if args.model else None
+    report = write_timing_report(args.out, model, bench=not args.no_bench)
+    print((Path(args.out) / "timing_report.md").read_text(), file=sys.stderr)
+    _emit({"out": args.out, "fig4_catch_time": report["fig4_catch_time"],
+           "fig4_catch_point": report["fig4_catch_point"], "g0": report["g0"],
+           "default_gains": report["default_gains"],
+           "prediction_benchmark": report.get("prediction_benchmark")}, args.json)
+    return 0
+
+
+def cmd_figure(args) -> int:
+    from .catching.report import make_figure
+
+    model = _load_any_model(args.model) if args.model else None
+    demos = None
+    if args.demos:
+        from .catching.demonstrations import load_demonstrations
+
+        demos = load_demonstrations(args.demos)
+    out = make_figure(args.which, args.out, model=model, demos=demos)
+    print(f"wrote {out['figure']}", file=sys.stderr)
+    if "streamlines" in out:
+        print(json.dumps({"streamlines": out["streamlines"]}, indent=1, default=_json_default))
+    return 0
+
+
+def cmd_catching_report(args) -> int:
+    from .catching.report import write_catching_report
+
+    model = _load_any_model(args.model) if args.model else None
+    summary = write_catching_report(args.out, model)
+    print((Path(args.out) / "catching.md").read_text())
+    if args.json:
+        _emit(summary, args.json)
+    return 0
+
+
+def cmd_record(args) -> int:
+    from .catching.recorder import RecorderConfig, record_demonstrations
+
+    cfg = RecorderConfig(n_trials=args.trials, object_speed=args.speed, object_law=args.law, rate=args.rate,
+                         seed=args.seed)
+    path = record_demonstrations(args.out, cfg, include_missed=args.include_missed)
+    print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
 def cmd_fit(args) -> int:
     from .data.demos import SavitzkyGolay, preprocess_demonstrations
     from .data.files import load_position_demonstrations
@@ -157,6 +291,29 @@ def cmd_analyze(args) -> int:
         print(f"{args.model}: {'stable' if report.stable else 'NOT certified stable'}"
               + ("" if report.stable else ": " + "; ".join(report.reasons)))
     return 0 if report.stable else 3
+
+
+def cmd_katana(args) -> int:
+    from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment
+
+    if args.latency < 0:
+        raise SystemExit(f"seds-opt: --latency must be >= 0 seconds, got {args.latency}")
+    if args.seed < 0:
+        raise SystemExit(f"seds-opt: --seed must be >= 0, got {args.seed}")
+    cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=args.seed, gui=args.gui,
+                           model=args.model)
+    names = EXPERIMENTS if args.experiment == "all" else (args.experiment,)
+    results = {name: run_experiment(name, config=cfg, out_dir=args.out) for name in names}
+    if args.out is not None and args.experiment == "all":
+        from .sim.experiments import write_report
+
+        write_report(results, Path(args.out) / "katana.md")
+    data = results[names[0]] if len(names) == 1 else results
+    if args.json is not None or args.out is None:
+        _emit(data, args.json)
+    else:
+        _emit(data, str(Path(args.out) / "katana.json"))
+    return 0
 
 
 def cmd_reproduce(args) -> int:
@@ -243,6 +400,75 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", default="-")
     bc.set_defaults(func=cmd_bench_catch)
 
+    c = sub.add_parser("catch", help="simulate one catch with the learned catcher (or the position-only baseline)")
+    c.add_argument("model", nargs="?", help="relative-state model (default: the shipped catching model of the "
+                   "object's dimension)")
+    c.add_argument("--object-start", type=_floats, default=[0.0, 0.4], help="object start, e.g. 0,0.4 [m]")
+    c.add_argument("--object-velocity", type=_floats, default=[0.2, 0.0], help="object velocity [m/s]")
+    c.add_argument("--catcher-start", type=_floats, help="catcher start, at rest (default: origin) [m]")
+    c.add_argument("--law", choices=["constant", "rest", "turn", "accelerate", "brake", "uphill"], default="constant")
+    c.add_argument("--turn-time", type=float, default=1.0, help="turn: time of the change of direction [s]")
+    c.add_argument("--turn-velocity", type=_floats, help="turn: velocity after the turn (default: rotated 90 deg)")
+    c.add_argument("--accel", type=float, default=0.1, help="accelerate: acceleration along the motion [m/s^2]")
+    c.add_argument("--friction", type=float, default=0.01, help="brake/uphill: friction coefficient")
+    c.add_argument("--slope", type=float, default=5.0, help="uphill: slope [deg]")
+    c.add_argument("--noise-position", type=float, default=0.0, help="std of position measurements [m]")
+    c.add_argument("--noise-velocity", type=float, default=0.0, help="std of velocity measurements [m/s]")
+    c.add_argument("--latency", type=float, default=0.0, help="measurement latency [s]")
+    c.add_argument("--t-max", type=float, default=20.0, help="simulated time [s]")
+    c.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
+    c.add_argument("--baseline", action="store_true", help="run the position-only intercept baseline instead")
+    c.add_argument("--figure", help="write a PNG of the paths and relative errors")
+    c.add_argument("--json", help="write the summary as JSON to this file ('-' for stdout)")
+    c.add_argument("--target-time", type=float, help="catch at this time [s] (temporal scaling, paper eq. 11-12; "
+                   "simulated at 1 ms)")
+    c.add_argument("--target-position", help="catch at this point, e.g. 0.6,0.4 [m], or 'auto': the earliest "
+                   "reachable point of the object's path inside the workspace (most time left after the catch)")
+    c.add_argument("--workspace-radius", type=float, default=1.0, help="--target-position auto: workspace "
+                   "radius around the catcher start [m]")
+    c.set_defaults(func=cmd_catch)
+
+    bt = bsub.add_parser("timing", help="duration-prediction speed: numpy, CasADi VM and compiled C against "
+                         "DSModel.predict, ratios from the same run")
+    bt.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    bt.add_argument("--n", type=int, default=20, help="number of start states")
+    bt.add_argument("--repeats", type=int, default=3)
+    bt.add_argument("--step", type=float, default=0.02, help="RK4 step of the prediction [s]")
+    bt.add_argument("--json", default="-")
+    bt.set_defaults(func=cmd_bench_timing)
+
+    tr = sub.add_parser("timing-report", help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
+                        "and prediction benchmark: markdown, JSON and PNGs")
+    tr.add_argument("--out", default="analysis/timing", help="output folder (default: analysis/timing)")
+    tr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    tr.add_argument("--no-bench", action="store_true", help="skip the prediction benchmark")
+    tr.add_argument("--json", default="-")
+    tr.set_defaults(func=cmd_timing_report)
+
+    fg = sub.add_parser("figure", help="regenerate a catching figure of the paper as PNG (Figs. 1-3, catch time)")
+    fg.add_argument("which", choices=["1", "2", "3", "catch-time"])
+    fg.add_argument("--out", default="analysis/catching", help="output folder")
+    fg.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    fg.add_argument("--demos", help="demonstrations for Figs. 1-2 (default: the shipped synthetic ones)")
+    fg.set_defaults(func=cmd_figure)
+
+    cr = sub.add_parser("catching-report", help="scenario grid vs baseline, catch time vs speed, streamlines, "
+                        "closed-loop analysis and Figs. 1-3 (markdown + PNG + JSON)")
+    cr.add_argument("--out", default="analysis/catching")
+    cr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    cr.add_argument("--json", help="also write the full summary as JSON here ('-' for stdout)")
+    cr.set_defaults(func=cmd_catching_report)
+
+    rec = sub.add_parser("record", help="record catching demonstrations with the mouse (interactive window)")
+    rec.add_argument("out", help="demonstration file (.npz or .csv)")
+    rec.add_argument("--trials", type=int, default=8)
+    rec.add_argument("--speed", type=float, default=0.1, help="object speed [m/s]")
+    rec.add_argument("--law", choices=["constant_velocity", "rest", "sudden_turn"], default="constant_velocity")
+    rec.add_argument("--rate", type=float, default=60.0, help="sampling rate [Hz]")
+    rec.add_argument("--seed", type=int, default=0, help="seed of the random object directions")
+    rec.add_argument("--include-missed", action="store_true", help="also save trials without a catch")
+    rec.set_defaults(func=cmd_record)
+
     f = sub.add_parser("fit", help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
     f.add_argument("--lasa", help="LASA shape name")
     f.add_argument("--demos", help="recorded demonstrations: .npz (pos_i, t_i) or .csv (demo,t,x_0,...)")
@@ -260,6 +486,20 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", default="-")
     f.add_argument("--verbose", action="store_true", help="print IPOPT's iteration log")
     f.set_defaults(func=cmd_fit)
+
+    k = sub.add_parser("katana", help="pybullet validation: Katana arm, simulated PMD camera, ball detection, "
+                                      "the paper's experiments (1, 2, rolling ball) against the position-only baseline")
+    k.add_argument("--experiment", required=True, choices=("1", "2", "roll", "all"),
+                   help="1: stick, constant direction (Fig. 7); 2: far start, x-velocity reversal at 5 s (Fig. 8); "
+                        "roll: ball rolling down the ramp; all: the three, plus katana.md in --out")
+    k.add_argument("--gui", action="store_true", help="pybullet GUI mode (needs a display; default headless DIRECT)")
+    k.add_argument("--json", metavar="FILE", help="write the JSON summary to FILE ('-' for stdout)")
+    k.add_argument("--out", metavar="DIR", help="directory for the PNG figures (and katana.json / katana.md)")
+    k.add_argument("--latency", type=float, default=0.02, help="command latency in seconds (default 0.02)")
+    k.add_argument("--no-noise", action="store_true", help="switch the camera's depth noise and dropout off")
+    k.add_argument("--seed", type=int, default=0, help="seed of the camera and stick noise")
+    k.add_argument("--model", metavar="FILE", help="6-D catching model (default: the packaged katana_catching_3d.json)")
+    k.set_defaults(func=cmd_katana)
     return p
 
 

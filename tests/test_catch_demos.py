@@ -21,35 +21,77 @@ from seds_opt.seds import SEDS
 
 @pytest.fixture(scope="module")
 def demo():
-    return minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], after=0.3)
+    return minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0])
+
+
+@pytest.fixture(scope="module")
+def plain():
+    return minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], approach_distance=0.0, after=0.3)
 
 
 def catch_index(d: CatchDemonstration) -> int:
     return int(np.flatnonzero(d.t <= d.t[-1] - 0.3 + 1e-9)[-1])
 
 
-def test_rendezvous_matches_position_and_velocity(demo):
-    X, _ = relative_states(demo)
-    k = catch_index(demo)
+def test_plain_rendezvous_matches_position_and_velocity(plain):
+    X, _ = relative_states(plain)
+    k = catch_index(plain)
     assert np.max(np.abs(X[k:, :2])) < 1e-6  # relative position zero from the catch on
     assert np.max(np.abs(X[k + 2:, 2:])) < 1e-6  # ... and relative velocity
-    v_c = np.gradient(demo.catcher, demo.t, axis=0)
+    v_c = np.gradient(plain.catcher, plain.t, axis=0)
     assert np.linalg.norm(v_c[0]) < 1e-2  # the catcher starts at rest
     # the human-like profile: the catcher overshoots the object's speed, then settles on it
     speed = np.linalg.norm(v_c, axis=1)
     assert speed.max() > 1.5 * 0.2 and abs(speed[-1] - 0.2) < 1e-6
 
 
+def test_velocity_error_is_cancelled_before_contact(demo, plain):
+    X, Xd = relative_states(demo)
+    dist, rel_speed = np.linalg.norm(X[:, :2], axis=1), np.linalg.norm(X[:, 2:], axis=1)
+    # closing phase: x_dot = -beta x (beta = 0.7) once inside the approach distance
+    close = dist < 0.045
+    assert close.sum() > 50
+    assert np.allclose(X[close, 2:], -0.7 * X[close, :2], atol=2e-4)
+    assert np.allclose(Xd[close, 2:], 0.49 * X[close, :2], atol=2e-3)
+    # the demonstration ends at end_distance from the object, nearly matched
+    assert 0.0009 < dist[-1] < 0.0011 and rel_speed[-1] < 1e-3
+    # impulse at the 20 mm contact radius: a few per cent of the object's 0.2 m/s; the plain
+    # minimum-jerk rendezvous closes both gaps together and hits far harder
+    k = np.flatnonzero(dist < 0.02)[0]
+    Xp, _ = relative_states(plain)
+    kp = np.flatnonzero(np.linalg.norm(Xp[:, :2], axis=1) < 0.02)[0]
+    assert rel_speed[k] < 0.015 < 0.3 * 0.2 < np.linalg.norm(Xp[kp, 2:])
+    # the approach is continuous in position, velocity and acceleration at the hand-over
+    v_c = np.gradient(demo.catcher, demo.t, axis=0)
+    assert np.max(np.abs(np.diff(v_c, axis=0))) < 0.05
+
+
 def test_larger_time_weight_catches_sooner():
-    slow = minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], time_weight=0.5, after=0.0)
-    fast = minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], time_weight=8.0, after=0.0)
+    slow = minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], time_weight=0.5)
+    fast = minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], time_weight=8.0)
     assert fast.t[-1] < slow.t[-1]
 
 
+@pytest.mark.parametrize("angle", [0.0, 90.0, 180.0, 270.0])
+def test_every_direction_solves(angle):
+    v = 0.3 * np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))])
+    d = minimum_jerk_catch([0, 0], [0, 0.4], v, rate=25.0)
+    assert np.linalg.norm(d.object[-1] - d.catcher[-1]) < 1.1e-3
+
+
 def test_three_dimensional_catch():
-    d = minimum_jerk_catch([0, 0, 0], [0.3, 0.2, 0.1], [0.0, -0.1, 0.05], after=0.2)
+    d = minimum_jerk_catch([0, 0, 0], [0.3, 0.2, 0.1], [0.0, -0.1, 0.05])
     X, _ = relative_states(d)
-    assert X.shape[1] == 6 and np.max(np.abs(X[-5:])) < 1e-6
+    assert X.shape[1] == 6 and np.max(np.linalg.norm(X[-1:, :3], axis=1)) < 1.1e-3
+
+
+def test_bad_demonstrator_arguments():
+    with pytest.raises(ValueError, match="end_distance"):
+        minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], end_distance=0.1)
+    with pytest.raises(ValueError, match="within approach_distance"):
+        minimum_jerk_catch([0, 0], [0, 0.01], [0.2, 0])
+    with pytest.raises(ValueError, match="approach_rate"):
+        minimum_jerk_catch([0, 0], [0, 0.4], [0.2, 0], approach_rate=0.0)
 
 
 def test_relative_state_derivatives_match_the_polynomial():
@@ -66,7 +108,7 @@ def test_relative_state_derivatives_match_the_polynomial():
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv"])
 def test_round_trip(tmp_path, demo, suffix):
-    other = minimum_jerk_catch([0.1, 0.0], [0.0, 0.4], [-0.1, 0.0], after=0.1)
+    other = minimum_jerk_catch([0.1, 0.0], [0.0, 0.4], [-0.1, 0.0])
     path = save_demonstrations(tmp_path / f"d{suffix}", [demo, other])
     back = load_demonstrations(path)
     assert len(back) == 2
@@ -126,7 +168,7 @@ def test_demonstration_validation():
 
 
 def test_relative_state_seds_fit_in_4d_passes_its_certificate(assert_certified):
-    demos = demonstrations_fan(speeds=(0.2,), directions_deg=(0.0, 90.0, 180.0), after=0.2, rate=50.0)
+    demos = demonstrations_fan(speeds=(0.2,), directions_deg=(0.0, 90.0, 180.0), rate=10.0)
     pairs = [relative_states(d) for d in demos]
     X = np.vstack([a for a, _ in pairs])
     X_dot = np.vstack([b for _, b in pairs])

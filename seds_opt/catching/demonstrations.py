@@ -108,14 +108,33 @@ def minimum_jerk_catch(
     object_velocity,
     *,
     time_weight: float = 2.0,
+    approach_distance: float = 0.05,
+    approach_rate: float = 0.7,
+    end_distance: float = 1e-3,
     n_intervals: int = 40,
     after: float = 0.3,
     rate: float = 100.0,
     max_duration: float = 10.0,
-    match_weight: float = 0.0,
-    match_radius: float = 0.03,
 ) -> CatchDemonstration:
-    """One synthetic catch of an object moving at constant velocity (minimum jerk, free final time).
+    """One synthetic catch of an object moving at constant velocity.
+
+    Two phases, in the relative coordinates ``x = object - catcher``:
+
+    1. **approach** (optimal control, CasADi/IPOPT): minimum jerk with free final time ``T`` from
+       rest at ``catcher_start`` to a *pre-contact* state at distance ``r = approach_distance``
+       from the object, on the slow manifold of the closing phase: ``|x(T)| = r``, ``x_dot(T) =
+       -beta x(T)``, ``x_ddot(T) = beta^2 x(T)``, the direction of ``x(T)`` chosen by the
+       optimiser. The catcher heads for the object and accelerates to cancel the velocity error
+       before it is close;
+    2. **closing** (exact): ``x(t) = x(T) exp(-beta (t - T))`` until ``|x| <= end_distance``, so the
+       relative speed at distance ``rho`` is ``beta rho`` — at the 20 mm of a ping-pong ball's
+       radius and ``beta = 0.7`` it is 14 mm/s, a few per cent of the object's speed (reduced
+       impulse). Near ``x = 0`` this phase is the linear system ``[x_dot, x_ddot] = -beta [x,
+       x_dot]``, whose symmetric part is negative definite: a SEDS model can represent it exactly.
+
+    ``approach_distance = 0`` gives the plain minimum-jerk rendezvous (position, velocity and
+    acceleration matched at ``T``), followed by ``after`` seconds of moving on with the object —
+    the closing gap and the velocity gap then vanish together, so the impulse at contact is large.
 
     Parameters
     ----------
@@ -123,19 +142,21 @@ def minimum_jerk_catch(
         Where the catcher starts, at rest.
     object_start, object_velocity : array-like of shape (d,)
     time_weight : float
-        ``rho`` of the cost: larger values give faster catches.
+        ``rho`` of the cost ``int ||jerk||^2 dt + rho T``: larger values give faster approaches.
+    approach_distance : float
+        Distance ``r`` [m] at which the approach hands over to the closing phase (0: none).
+    approach_rate : float
+        ``beta`` [1/s] of the closing phase.
+    end_distance : float
+        The closing phase (and the demonstration) ends when ``|x|`` falls below this [m].
     n_intervals : int
-        Intervals of piecewise-constant jerk.
+        Intervals of piecewise-constant jerk in the approach.
     after : float
-        Seconds the catcher moves on with the object after the rendezvous.
+        Only with ``approach_distance = 0``: seconds moving on with the object after the rendezvous.
     rate : float
         Sampling rate of the returned demonstration in Hz.
     max_duration : float
-        Upper bound of the catch time.
-    match_weight, match_radius : float
-        Weight of ``int ||x_dot||^2 exp(-||x||^2 / r^2) dt`` (x = object - catcher): penalises relative
-        speed near the object, so the velocity error is cancelled before contact (0: pure minimum jerk,
-        which closes position and velocity gaps together).
+        Upper bound of the approach time ``T``.
 
     Returns
     -------
@@ -144,74 +165,101 @@ def minimum_jerk_catch(
     Raises
     ------
     SolverError
-        If IPOPT does not solve the optimal control problem.
+        If IPOPT does not solve the approach problem.
     """
-    import casadi as ca
 
     c0 = as_1d_float(catcher_start, "catcher_start")
     d = c0.size
     o0 = as_1d_float(object_start, "object_start", length=d)
     vo = as_1d_float(object_velocity, "object_velocity", length=d)
     rho = check_positive(time_weight, "time_weight")
+    r_pre = check_positive(approach_distance, "approach_distance", allow_zero=True)
+    beta = check_positive(approach_rate, "approach_rate")
+    r_end = check_positive(end_distance, "end_distance")
+    if r_pre > 0 and r_end >= r_pre:
+        raise ValueError(f"end_distance ({r_end}) must be smaller than approach_distance ({r_pre})")
     N = check_int(n_intervals, "n_intervals", minimum=4)
     rate = check_positive(rate, "rate")
     after = check_positive(after, "after", allow_zero=True)
     max_duration = check_positive(max_duration, "max_duration")
+    if r_pre > 0 and np.linalg.norm(o0 - c0) <= r_pre:
+        raise ValueError(f"the object starts within approach_distance ({r_pre} m) of the catcher")
 
-    opti = ca.Opti()
-    T = opti.variable()
-    J = opti.variable(d, N)
-    h = T / N
-    p, v, a = ca.DM(c0), ca.DM.zeros(d), ca.DM.zeros(d)
-    cost = 0
-    w_match = check_positive(match_weight, "match_weight", allow_zero=True)
-    r_match = check_positive(match_radius, "match_radius")
-    for k in range(N):
-        j = J[:, k]
-        # exact discretisation of the triple integrator under constant jerk
-        p = p + h * v + h**2 / 2 * a + h**3 / 6 * j
-        v = v + h * a + h**2 / 2 * j
-        a = a + h * j
-        cost = cost + h * ca.sumsqr(j)
-        if w_match > 0:
-            rel_p = ca.DM(o0) + (k + 1) * h * ca.DM(vo) - p
-            rel_v = ca.DM(vo) - v
-            cost = cost + h * w_match * ca.sumsqr(rel_v) * ca.exp(-ca.sumsqr(rel_p) / r_match**2)
-    opti.minimize(cost + rho * T)
-    opti.subject_to(p == ca.DM(o0) + T * ca.DM(vo))
-    opti.subject_to(v == ca.DM(vo))
-    opti.subject_to(a == 0)
-    opti.subject_to(opti.bounded(0.05, T, max_duration))
     dist = float(np.linalg.norm(o0 - c0)) + 1e-9
-    opti.set_initial(T, min(max_duration, max(0.5, dist / max(float(np.linalg.norm(vo)), 0.5 * dist))))
-    opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0})
-    try:
-        sol = opti.solve()
-    except RuntimeError as exc:
-        raise SolverError(f"the catching OCP failed: {exc}") from None
-    T_num = float(sol.value(T))
-    J_num = np.asarray(sol.value(J)).reshape(d, N)
-
-    # sample the piecewise-cubic solution, then follow the object for `after` seconds
-    t = np.arange(0.0, T_num + after + 0.5 / rate, 1.0 / rate)
+    T_guess = min(max_duration, max(0.5, dist / max(float(np.linalg.norm(vo)), 0.5 * dist)))
+    # The direction of the pre-contact offset is free (|x(T)| = r), which makes the problem
+    # non-convex: solve first with it fixed to the initial relative position (linear constraints),
+    # then free it, warm-started there. Cold-started, IPOPT stalls on objects leaving straight away.
+    u0 = (o0 - c0) / dist
+    T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_guess)
+    if r_pre > 0:
+        T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_num,
+                                     free_direction=True, J_init=J_num)
     hk = T_num / N
-    catcher = np.empty((t.size, d))
     p, v, a = c0.copy(), np.zeros(d), np.zeros(d)
     knots = [(p.copy(), v.copy(), a.copy())]
     for k in range(N):
         j = J_num[:, k]
         p, v, a = p + hk * v + hk**2 / 2 * a + hk**3 / 6 * j, v + hk * a + hk**2 / 2 * j, a + hk * j
         knots.append((p.copy(), v.copy(), a.copy()))
+    x_pre = o0 + T_num * vo - knots[-1][0]
+    if r_pre > 0:
+        t_end = T_num + np.log(float(np.linalg.norm(x_pre)) / r_end) / beta
+    else:
+        t_end = T_num + after
+    t = np.arange(0.0, t_end + 0.5 / rate, 1.0 / rate)
+    obj = o0 + np.outer(t, vo)
+    catcher = np.empty((t.size, d))
     for i, ti in enumerate(t):
-        if ti >= T_num:
-            catcher[i] = o0 + ti * vo  # moving on with the object
+        if ti >= T_num:  # closing phase (or moving on with the object)
+            catcher[i] = obj[i] - (x_pre * np.exp(-beta * (ti - T_num)) if r_pre > 0 else 0.0)
             continue
         k = min(int(ti / hk), N - 1)
         s = ti - k * hk
         pk, vk, ak = knots[k]
         catcher[i] = pk + s * vk + s**2 / 2 * ak + s**3 / 6 * J_num[:, k]
-    obj = o0 + np.outer(t, vo)
     return CatchDemonstration(t, catcher, obj)
+
+
+def _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_init, free_direction=False, J_init=None):
+    """Minimum-jerk approach to the pre-contact state (see :func:`minimum_jerk_catch`); returns (T, J)."""
+    import casadi as ca
+
+    d = c0.size
+    opti = ca.Opti()
+    T = opti.variable()
+    # jerk in time-normalised units, j = J / T^3: positions then do not depend on T, and IPOPT no
+    # longer fights the T^3 scaling of raw jerk (it stalled on objects leaving straight away)
+    J = opti.variable(d, N)
+    h = T / N
+    p, v, a = ca.DM(c0), ca.DM.zeros(d), ca.DM.zeros(d)
+    cost = 0
+    for k in range(N):
+        j = J[:, k] / T**3
+        # exact discretisation of the triple integrator under constant jerk
+        p = p + h * v + h**2 / 2 * a + h**3 / 6 * j
+        v = v + h * a + h**2 / 2 * j
+        a = a + h * j
+        cost = cost + h * ca.sumsqr(j)
+    opti.minimize(cost + rho * T)
+    rel_p, rel_v, rel_a = ca.DM(o0) + T * ca.DM(vo) - p, ca.DM(vo) - v, -a
+    if free_direction:
+        opti.subject_to(ca.sumsqr(rel_p) == r_pre**2)
+    else:
+        opti.subject_to(rel_p == r_pre * ca.DM(u0))
+    opti.subject_to(rel_v == -beta * rel_p)
+    opti.subject_to(rel_a == beta**2 * rel_p)
+    opti.subject_to(opti.bounded(0.05, T, max_duration))
+    opti.set_initial(T, T_init)
+    if J_init is not None:
+        opti.set_initial(J, J_init * T_init**3)
+    opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0})
+    try:
+        sol = opti.solve()
+    except RuntimeError as exc:
+        raise SolverError(f"the catching OCP failed: {exc}") from None
+    T_num = float(sol.value(T))
+    return T_num, np.asarray(sol.value(J)).reshape(d, N) / T_num**3
 
 
 def demonstrations_fan(
@@ -219,14 +267,38 @@ def demonstrations_fan(
     object_start=(0.0, 0.4),
     speeds=(0.1, 0.2),
     directions_deg=(0.0, 45.0, 135.0, 180.0),
+    *,
+    directions=None,
     **kwargs,
 ) -> list[CatchDemonstration]:
-    """Demonstrations of objects leaving a common start in several directions and speeds (Fig. 2(a))."""
+    """Demonstrations of objects leaving a common start in several directions and speeds (Fig. 2(a)).
+
+    Parameters
+    ----------
+    catcher_start, object_start : array-like of shape (d,)
+    speeds : sequence of float
+    directions_deg : sequence of float
+        Directions in the plane of the first two axes (used when ``directions`` is None).
+    directions : array-like of shape (n, d), optional
+        Direction vectors (normalised here), for any dimension, e.g. 3-D.
+    **kwargs
+        Passed to :func:`minimum_jerk_catch`.
+    """
+    o0 = as_1d_float(object_start, "object_start")
+    if directions is None:
+        ang = np.radians(as_1d_float(directions_deg, "directions_deg"))
+        units = np.zeros((ang.size, o0.size))
+        units[:, 0], units[:, 1] = np.cos(ang), np.sin(ang)
+    else:
+        units = as_2d_float(directions, "directions", n_cols=o0.size)
+        norms = np.linalg.norm(units, axis=1)
+        if np.any(norms == 0):
+            raise ValueError("directions must be non-zero vectors")
+        units = units / norms[:, None]
     out = []
-    for s in speeds:
-        for ang in directions_deg:
-            v = s * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
-            out.append(minimum_jerk_catch(catcher_start, object_start, v, **kwargs))
+    for s in as_1d_float(speeds, "speeds"):
+        for u in units:
+            out.append(minimum_jerk_catch(catcher_start, o0, s * u, **kwargs))
     return out
 
 

@@ -12,16 +12,22 @@ integrated as a **reference** and a low-level controller tracks it:
 * desired catcher motion from the *measured* object: ``c_d = o_m - x_r``,
   ``c_d' = o_m' - f_x(xi_r)`` (``f_x`` the model's position-rate output);
 * tracker ``c'' = a_ff + K_v (c_d' - c') + K_p (c_d - c)`` with ``a_ff`` the object's estimated
-  acceleration minus the reference's acceleration, and the catcher's acceleration limit.
+  acceleration minus ``d/dt f_x(xi_r)`` (the change of ``f_x`` over the reference step — not the
+  model's acceleration output ``f_v``, which is not that derivative), and the catcher's
+  acceleration limit.
 
 With exact feed-forward, the tracking error ``e = c_d - c`` obeys ``e'' + K_v e' + K_p e = 0``
 (Hurwitz for ``K_p, K_v > 0``), so ``c - o = -x_r - e -> 0`` and ``c' - o' -> 0``: a cascade of a
 certified GAS reference and an exponentially stable tracker. Measurement noise, latency and
 unmodelled object acceleration enter as bounded disturbances of the tracker.
 
-Baseline (position-only, in the manner of Kim et al. 2010): the catcher is driven to the object's
-current position, ``c_d' = k (o_m - c)`` tracked by the same velocity loop, without regard to the
-relative velocity at contact.
+Baseline (position-only, in the manner of Kim et al. 2010): an intercept planner. At the start it
+picks the earliest catch time ``t_i`` at which a minimum-jerk move at the catcher's speed limit
+reaches the object's predicted position ``o_0 + v_0 t_i``; every step it re-predicts the intercept
+point from the *measured* object state and re-plans a minimum-jerk path from the catcher's current
+state to it, arriving **at rest** at ``t_i`` (receding horizon), then holds it. It drives the
+relative position to zero at the planned time without regard to the relative velocity, so the
+object meets a standing catcher.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ import numpy as np
 
 from .._validation import as_1d_float, check_choice, check_positive
 from ..model import DSModel
+from ..timing import object_arrival_time
 
 __all__ = ["ObjectLaw", "CatcherConfig", "CatchResult", "simulate_catch", "LAWS"]
 
@@ -101,12 +108,12 @@ class CatcherConfig:
     noise_position: float = 0.0
     noise_velocity: float = 0.0
     latency: float = 0.0
-    baseline_gain: float = 3.0
+    baseline_speed: float = 1.0
     seed: int = 0
 
     def __post_init__(self):
         for name in ("dt", "t_max", "kp", "kv", "max_accel", "position_threshold", "velocity_threshold",
-                     "contact_radius", "baseline_gain"):
+                     "contact_radius", "baseline_speed"):
             check_positive(getattr(self, name), name)
         for name in ("noise_position", "noise_velocity", "latency"):
             check_positive(getattr(self, name), name, allow_zero=True)
@@ -127,10 +134,13 @@ class CatchResult:
     catcher: np.ndarray = field(repr=False)
     object: np.ndarray = field(repr=False)
     reference: np.ndarray = field(repr=False)
+    catch_position: np.ndarray | None = None  # object position at ``catch_time`` (None without a catch)
+    lam: np.ndarray | None = field(default=None, repr=False)  # temporal scaling per sample (timing only)
+    timing: dict | None = None  # timing-loop summary (``simulate_catch(timing=...)`` only)
 
     def summary(self) -> dict:
         """JSON-ready summary."""
-        return {
+        out = {
             "rendezvous": self.rendezvous,
             "catch_time": self.catch_time,
             "contact_time": self.contact_time,
@@ -138,7 +148,41 @@ class CatchResult:
             "object_speed": self.object_speed,
             "final_position_error": self.final_position_error,
             "final_velocity_error": self.final_velocity_error,
+            "catch_position": None if self.catch_position is None else self.catch_position.tolist(),
         }
+        if self.timing is not None:
+            out["lambda"] = self.timing["lambda"]
+            out["timing"] = self.timing
+        return out
+
+
+def _intercept_time(o, v, c, speed_limit, t_min=0.3, t_max=10.0):
+    """Earliest ``tau`` with ``|o + v tau - c| <= speed_limit tau / 1.875`` (min-jerk peak speed)."""
+    taus = np.linspace(t_min, t_max, 971)
+    dist = np.linalg.norm(o[None] + np.outer(taus, v) - c[None], axis=1)
+    ok = np.flatnonzero(dist * 1.875 <= speed_limit * taus)
+    return float(taus[ok[0]]) if ok.size else t_max
+
+
+def _intercept_command(target, c, vc, ac, remaining, cfg):
+    """Acceleration command of a receding-horizon minimum-jerk move to ``target``, arriving at rest.
+
+    Returns the acceleration to apply over the next step and the planned acceleration (the plan's
+    state, since the plant is a double integrator).
+    """
+    if remaining <= 5 * cfg.dt:  # too close to re-plan: hold the intercept point
+        return cfg.kp * (target - c) - cfg.kv * vc, np.zeros_like(c)
+    T = remaining
+    # quintic through (c, vc, ac) -> (target, 0, 0) over T; its jerk at s = 0 advances the plan by dt
+    dp = target - c - vc * T - 0.5 * ac * T**2
+    dv = -vc - ac * T
+    da = -ac
+    c3 = (10 * dp - 4 * dv * T + 0.5 * da * T**2) / T**3
+    c4 = (-15 * dp + 7 * dv * T - da * T**2) / T**4
+    c5 = (6 * dp - 3 * dv * T + 0.5 * da * T**2) / T**5
+    s = cfg.dt
+    a_next = ac + 6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3
+    return 0.5 * (ac + a_next), a_next
 
 
 def simulate_catch(
@@ -149,6 +193,7 @@ def simulate_catch(
     catcher_start=None,
     law: ObjectLaw | None = None,
     config: CatcherConfig | None = None,
+    timing=None,
 ) -> CatchResult:
     """Simulate one catch with the learned model (or the position-only baseline if ``model`` is None).
 
@@ -161,13 +206,23 @@ def simulate_catch(
         Default: the origin. The catcher starts at rest.
     law : ObjectLaw, optional
     config : CatcherConfig, optional
+    timing : seds_opt.timing.TimingConfig, optional
+        Catch-time or catch-point control (learned catcher only). The reference then follows the
+        scaled system ``xi_r' = lambda f(xi_r)`` (RK4 at ``dt``, so that it matches the duration
+        prediction), ``lambda`` is updated every ``timing.period`` by eq. (11), and the tracker uses
+        the scaled model consistently: desired velocity ``c_d' = o_m' - lambda f_x(xi_r)`` and
+        feed-forward the change of ``lambda f_x(xi_r)`` over the step (the exact derivative of the
+        desired velocity, not ``f_v``: the model's two halves are not kinematically consistent, and
+        the mismatch would delay the physical catch against the predicted one). ``None`` (default)
+        leaves the loop exactly as described above.
 
     Returns
     -------
     CatchResult
-        ``catch_time`` is the first time both thresholds hold (``nan`` if never, then
-        ``rendezvous`` is False); ``contact_relative_speed`` is ``|x_dot|`` when ``|x|`` first drops
-        below the contact radius (the impulse per unit mass).
+        ``catch_time`` is the first sample time at which both thresholds hold on the *physical*
+        relative state (``nan`` if never, then ``rendezvous`` is False), so it is quantised to
+        ``dt``; ``contact_relative_speed`` is ``|x_dot|`` when ``|x|`` first drops below the contact
+        radius (the impulse per unit mass); ``catch_position`` is the object's position then.
     """
     cfg = config or CatcherConfig()
     law = law or ObjectLaw()
@@ -180,6 +235,13 @@ def simulate_catch(
             raise TypeError(f"model must be a DSModel or None, got {type(model).__name__}")
         if model.n_dims != 2 * d:
             raise ValueError(f"the model's state dimension {model.n_dims} is not 2 x the space dimension {d}")
+    controller = None
+    if timing is not None:
+        if model is None:
+            raise ValueError("timing needs the learned catcher (model is None: the baseline has no lambda)")
+        controller, rhs, per_period = _timing_setup(model, timing, cfg, d)
+        lam, target = 1.0, None
+        lams = []
     rng = np.random.default_rng(cfg.seed)
     vc = np.zeros(d)
     n_steps = int(np.ceil(cfg.t_max / cfg.dt))
@@ -188,11 +250,13 @@ def simulate_catch(
     ao_est = np.zeros(d)
     prev_meas_v = None
     xi_r = None
+    intercept_time, ac = None, np.zeros(d)  # baseline: planned catch time, last acceleration
     ts, cs, os_, refs = [], [], [], []
     contact_time, contact_speed, contact_object_speed = float("nan"), float("nan"), float("nan")
     catch_time = float("nan")
+    catch_position = None
     t = 0.0
-    for _ in range(n_steps + 1):
+    for step in range(n_steps + 1):
         # measurement (noisy, delayed)
         meas = (o + rng.normal(0, cfg.noise_position, d), vo + rng.normal(0, cfg.noise_velocity, d))
         history.append(meas)
@@ -212,22 +276,50 @@ def simulate_catch(
         if np.isnan(catch_time) and np.linalg.norm(x) < cfg.position_threshold and \
                 np.linalg.norm(xd) < cfg.velocity_threshold:
             catch_time = t
+            catch_position = o.copy()
         ts.append(t)
         cs.append(c.copy())
         os_.append(o.copy())
         if model is None:
-            vd = cfg.baseline_gain * (om - c)
-            u = cfg.kv * (vd - vc)
+            if intercept_time is None:
+                intercept_time = _intercept_time(om, vm, c, cfg.baseline_speed)
+            u, ac = _intercept_command(om + vm * max(intercept_time - t, 0.0), c, vc, ac, intercept_time - t, cfg)
             refs.append(np.zeros(2 * d))
+        elif controller is not None:
+            if xi_r is None:
+                xi_r = np.r_[om - c, vm - vc]
+                f_r = rhs(xi_r)
+            if step % per_period == 0 and not controller.frozen:
+                if timing.target_time is not None:
+                    target = timing.target_time
+                else:  # catch point: when the object's predicted path reaches it, from the measurement
+                    arrival = t + object_arrival_time(om, vm, timing.target_position,
+                                                      ao_est if timing.predict_acceleration else None)[0]
+                    target = arrival if target is None else target + timing.target_smoothing * (arrival - target)
+                lam = controller.update(t, xi_r, target)
+            xi_next = _rk4(rhs, xi_r, cfg.dt, lam)
+            f_next = rhs(xi_next)
+            cd = om - xi_r[:d]
+            vd = vm - lam * f_r[:d]
+            a_ref = lam * (f_next[:d] - f_r[:d]) / cfg.dt
+            u = ao_est - a_ref + cfg.kv * (vd - vc) + cfg.kp * (cd - c)
+            refs.append(xi_r.copy())
+            lams.append(lam)
+            xi_r, f_r = xi_next, f_next
         else:
             if xi_r is None:
                 xi_r = np.r_[om - c, vm - vc]
-            f = model.predict(xi_r[None])[0]
+                f_r = model.predict(xi_r[None])[0]
+            xi_next = xi_r + cfg.dt * f_r  # the reference integrates the learned system
+            f_next = model.predict(xi_next[None])[0]
             cd = om - xi_r[:d]
-            vd = vm - f[:d]
-            u = ao_est - f[d:] + cfg.kv * (vd - vc) + cfg.kp * (cd - c)
+            vd = vm - f_r[:d]
+            # feed-forward: the change of the desired velocity's model part over the step, i.e. the
+            # exact derivative of f_x along the reference; the model's f_v is not that derivative
+            a_ref = (f_next[:d] - f_r[:d]) / cfg.dt
+            u = ao_est - a_ref + cfg.kv * (vd - vc) + cfg.kp * (cd - c)
             refs.append(xi_r.copy())
-            xi_r = xi_r + cfg.dt * f  # the reference integrates the learned system
+            xi_r, f_r = xi_next, f_next
         na = float(np.linalg.norm(u))
         if na > cfg.max_accel:
             u = u * (cfg.max_accel / na)
@@ -237,6 +329,28 @@ def simulate_catch(
         o, vo, _ = law.step(o, vo, t, cfg.dt)
         t += cfg.dt
     x, xd = o - c, vo - vc
+    timing_summary = None
+    if controller is not None:
+        hist = controller.history
+        timing_summary = {
+            "lambda": float(lam),
+            "target_time": float(hist["target"][-1]) if hist["target"] else None,
+            "catch_time_error": float(catch_time - hist["target"][-1]) if hist["target"] else None,
+            "predicted_catch_time": (None if controller.last_prediction is None
+                                     else float(controller.last_prediction[0])),
+            "feasible": controller.reached_target(),
+            "saturated": controller.saturated(),
+            "kp": float(controller.kp),
+            "kd": float(controller.kd),
+            "plant_gain0": controller.plant_gain0,
+            "period": timing.period,
+            "dt": cfg.dt,
+            "predictor": controller.predictor.method,
+            "target_position": None if timing.target_position is None else list(timing.target_position),
+            "catch_position_error": (float(np.linalg.norm(catch_position - np.asarray(timing.target_position)))
+                                     if timing.target_position is not None and catch_position is not None
+                                     else None),
+        }
     return CatchResult(
         rendezvous=not np.isnan(catch_time),
         catch_time=catch_time,
@@ -249,4 +363,33 @@ def simulate_catch(
         catcher=np.array(cs),
         object=np.array(os_),
         reference=np.array(refs),
+        catch_position=catch_position,
+        lam=None if controller is None else np.array(lams),
+        timing=timing_summary,
     )
+
+
+def _rk4(f, x, dt, lam):
+    """One RK4 step of ``x' = lam f(x)``."""
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * lam * k1)
+    k3 = f(x + 0.5 * dt * lam * k2)
+    k4 = f(x + dt * lam * k3)
+    return x + (dt * lam / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _timing_setup(model, timing, cfg, d):
+    """Predictor, controller and controller period (in steps) of the timing loop; checks the arguments."""
+    from ..timing import DurationPredictor, TimingConfig, TimingController
+
+    if not isinstance(timing, TimingConfig):
+        raise TypeError(f"timing must be a seds_opt.timing.TimingConfig or None, got {type(timing).__name__}")
+    if timing.target_position is not None and len(timing.target_position) != d:
+        raise ValueError(f"timing.target_position has {len(timing.target_position)} components, the space has {d}")
+    per_period = int(round(timing.period / cfg.dt))
+    if per_period < 1 or abs(per_period * cfg.dt - timing.period) > 1e-9 * max(1.0, timing.period):
+        raise ValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt ({cfg.dt})")
+    predictor = DurationPredictor(model, position_threshold=cfg.position_threshold,
+                                  velocity_threshold=cfg.velocity_threshold, step=timing.step,
+                                  horizon=timing.horizon, method=timing.method)
+    return TimingController(predictor, timing), predictor.rhs, per_period
