@@ -1,0 +1,676 @@
+"""Catch-time and catch-point control by temporal scaling of the learned system (paper §3.2).
+
+The learned relative-state system ``xi_dot = f(xi)`` has no clock. Multiplying its output by a
+positive factor ``lambda`` (eq. 12) gives ``xi_dot = lambda f(xi)``: the same path in state space,
+travelled ``lambda`` times faster, so the stability certificate of ``f`` still holds for any
+``lambda(t) >= lambda_min > 0``. The factor is set by the update law (eq. 11)
+
+.. math::
+
+    \\lambda_{k+1} = \\lambda_k + k_P (\\hat T_k - T) + k_D (\\hat T_k - \\hat T_{k-1}),\\qquad \\lambda_0 = 1,
+
+where ``T`` is the desired catch time and ``T_hat_k = t_k + R(xi_k, lambda_k)`` the predicted one:
+elapsed time plus the time the scaled model still needs to reach the rendezvous thresholds.
+
+**Duration prediction.** ``R`` is found by forward integration of the *unscaled* model with a fixed
+RK4 step ``h`` from the current reference state, sampling ``|x|`` and ``|f_x(xi)|`` (the position and
+the model's position-rate output, which is what the catcher realises as relative velocity). With
+``lambda`` held, the scaled system crosses the thresholds at the first ``s`` with ``|x(s)| < p`` and
+``lambda |f_x(xi(s))| < v``; the crossing is linearly interpolated between samples and
+``R = s* / lambda``. The velocity test depends on ``lambda``, so ``R`` is not exactly ``s*/lambda``
+for one fixed ``s*``. Three interchangeable back-ends integrate the model: a specialised numpy
+loop, a CasADi SX ``mapaccum`` chunk run by CasADi's virtual machine, and the same chunk as
+generated C compiled with the system C compiler (cached per model); ``method="auto"`` picks the
+compiled one when a compiler works (``seds-opt bench timing`` measures them against each other).
+
+**Bounds and infeasible targets.** ``lambda`` is clipped to ``[lambda_min, lambda_max]``. Since
+``lambda`` itself is the integrator state of the law, clipping it is the anti-windup: a target that
+is too early (or already past) saturates at ``lambda_max`` and the catch happens as fast as allowed;
+one that is too late saturates at ``lambda_min`` and the catch happens at ``R(lambda_min)``. Neither
+diverges, and :class:`TimingController` reports the target as infeasible. Once the reference is
+inside the thresholds (``R = 0``) the law has no authority left and ``lambda`` is frozen.
+
+**Catch point.** For a desired catch position, the target time is when the object's predicted path
+(constant acceleration from its measured state) passes closest to it, recomputed every period.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._validation import as_1d_float, check_choice, check_int, check_positive
+from .gmm import gmr_terms
+from .model import DSModel
+
+__all__ = [
+    "TimingConfig",
+    "DurationPredictor",
+    "TimingController",
+    "lambda_update",
+    "default_gains",
+    "largest_plant_gain",
+    "object_arrival_time",
+    "choose_catch_point",
+    "PREDICTION_METHODS",
+]
+
+PREDICTION_METHODS = ("numpy", "casadi", "c")
+
+
+# ----------------------------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Settings of the timing loop (SI units).
+
+    Parameters
+    ----------
+    target_time : float, optional
+        Desired catch time ``T`` [s] measured from the start of the catch.
+    target_position : tuple of float, optional
+        Desired catch position (object frame of the world); the target time is derived from the
+        object's predicted path every period. Exactly one of ``target_time`` and
+        ``target_position`` must be given.
+    kp, kd : float, optional
+        Gains of the update law [1/s per s of error]. ``None`` chooses them at run time from the
+        loop analysis (:func:`default_gains`): the largest plant gain ``g_max`` of the catch is
+        computed from the first state (at ``lambda = 1`` and at the scaling that meets the target)
+        and ``kP = 1 / g_max``, ``kD = 0``: deadbeat at ``g_max`` with a gain margin of 2 (see
+        ``seds_opt.analysis.timing_gains``).
+    lambda_min, lambda_max : float
+        Bounds of the temporal scaling; ``lambda_min > 0`` keeps the scaled system stable.
+    period : float
+        Controller period [s] (the camera period is 11.1 ms; the simulation's ``dt`` must divide it).
+    step : float
+        RK4 step of the duration prediction in the model's own time [s].
+    horizon : float
+        Longest prediction in the model's own time [s]; a state that has not reached the thresholds
+        by then is predicted to need ``horizon``.
+    method : {"auto", "numpy", "casadi", "c"}
+        Back-end of the duration prediction.
+    target_smoothing : float
+        Catch point only: first-order filter of the derived target time per period,
+        ``T <- T + a (T_measured - T)`` (1 = none). With the deadbeat default gains the loop passes
+        target noise straight to lambda; velocity noise of 0.01 m/s on a 0.2 m/s object moves the
+        arrival time by ~0.15 s per sample.
+    predict_acceleration : bool
+        Catch point only: predict the object's path with its estimated acceleration (braking or
+        rolling objects) instead of at constant measured velocity. Off by default: the simulator's
+        estimate is a filtered difference of velocity measurements, far too noisy at a 1 ms step for
+        a path prediction unless the measurements are noise-free.
+    """
+
+    target_time: float | None = None
+    target_position: tuple | None = None
+    kp: float | None = None
+    kd: float | None = None
+    lambda_min: float = 0.25
+    lambda_max: float = 3.0
+    period: float = 0.01
+    step: float = 0.02
+    horizon: float = 30.0
+    method: str = "auto"
+    target_smoothing: float = 0.2
+    predict_acceleration: bool = False
+
+    def __post_init__(self):
+        if (self.target_time is None) == (self.target_position is None):
+            raise ValueError("give exactly one of target_time and target_position")
+        if self.target_time is not None:
+            check_positive(self.target_time, "target_time", allow_zero=True)
+        if self.target_position is not None:
+            object.__setattr__(self, "target_position", tuple(as_1d_float(self.target_position,
+                                                                          "target_position").tolist()))
+        for name in ("kp", "kd"):
+            value = getattr(self, name)
+            if value is not None and not np.isfinite(float(value)):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        check_positive(self.lambda_min, "lambda_min")
+        check_positive(self.lambda_max, "lambda_max")
+        if not self.lambda_min <= 1.0 <= self.lambda_max:
+            raise ValueError(f"need lambda_min <= 1 <= lambda_max (lambda_0 = 1), got "
+                             f"[{self.lambda_min}, {self.lambda_max}]")
+        for name in ("period", "step", "horizon"):
+            check_positive(getattr(self, name), name)
+        check_choice(self.method, "method", {"auto", *PREDICTION_METHODS})
+        check_positive(self.target_smoothing, "target_smoothing")
+        if self.target_smoothing > 1:
+            raise ValueError(f"target_smoothing must be in (0, 1], got {self.target_smoothing}")
+        if not isinstance(self.predict_acceleration, bool):
+            raise TypeError(f"predict_acceleration must be a bool, got {self.predict_acceleration!r}")
+
+
+# ----------------------------------------------------------------------------------------------
+# the update law
+# ----------------------------------------------------------------------------------------------
+
+
+def lambda_update(lam: float, t_hat: float, t_hat_prev: float, target: float, kp: float, kd: float,
+                  lambda_min: float = 0.0, lambda_max: float = np.inf) -> float:
+    """One step of eq. (11), clipped to the bounds.
+
+    Parameters
+    ----------
+    lam : float
+        Current scaling ``lambda_k``.
+    t_hat, t_hat_prev : float
+        Predicted catch times ``T_hat_k`` and ``T_hat_{k-1}`` [s].
+    target : float
+        Desired catch time ``T`` [s].
+    kp, kd : float
+        Gains.
+    lambda_min, lambda_max : float
+        Bounds; ``lambda_k`` itself is the law's integrator, so clipping it is the anti-windup.
+
+    Returns
+    -------
+    float
+        ``clip(lam + kp (t_hat - target) + kd (t_hat - t_hat_prev), lambda_min, lambda_max)``.
+
+    Examples
+    --------
+    >>> lambda_update(1.0, 3.0, 3.2, 2.5, kp=0.2, kd=0.5)
+    1.0
+    """
+    new = lam + kp * (t_hat - target) + kd * (t_hat - t_hat_prev)
+    return float(min(max(new, lambda_min), lambda_max))
+
+
+# ----------------------------------------------------------------------------------------------
+# duration prediction
+# ----------------------------------------------------------------------------------------------
+
+
+class _NumpyRHS:
+    """GMR of one state with every constant precomputed: a handful of small matmuls, no checks."""
+
+    def __init__(self, model: DSModel):
+        terms = gmr_terms(model.gmm, model.n_dims)
+        K, d = terms.mean_in.shape
+        self.K, self.d = K, d
+        self.W = terms.whiten.reshape(K * d, d)
+        self.shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
+        self.G = terms.gain.reshape(K * d, d)
+        self.off = terms.offset.reshape(K * d)
+        self.log_weight = terms.log_weight
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        z = (self.W @ x - self.shift).reshape(self.K, self.d)
+        q = self.log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
+        h = np.exp(q - q.max())
+        return (h / h.sum()) @ (self.G @ x + self.off).reshape(self.K, self.d)
+
+
+def _casadi_chunk(model: DSModel, h: float, n_steps: int):
+    """CasADi Function ``x0 -> (X, N)``: ``n_steps`` RK4 steps of size ``h`` of the model.
+
+    ``X`` (2d, n_steps) holds the states after each step, ``N`` (2, n_steps) the norms ``|x|`` and
+    ``|f_x|`` at the state *before* each step (so column j of N is at time ``j h``).
+    """
+    import casadi as ca
+
+    terms = gmr_terms(model.gmm, model.n_dims)
+    K, d = terms.mean_in.shape
+    half = d // 2
+    X = ca.SX.sym("x", d)
+
+    def rhs(x):
+        # the log-sum-exp shift of the numpy GMR, so far states never give 0/0
+        rows = []
+        for k in range(K):
+            z = ca.mtimes(ca.DM(terms.whiten[k]), x - ca.DM(terms.mean_in[k]))
+            rows.append(float(terms.log_weight[k]) - 0.5 * ca.sumsqr(z))
+        m = rows[0]
+        for r in rows[1:]:
+            m = ca.fmax(m, r)
+        e = [ca.exp(r - m) for r in rows]
+        total = e[0]
+        for v in e[1:]:
+            total = total + v
+        y = 0
+        for k in range(K):
+            y = y + (e[k] / total) * (ca.mtimes(ca.DM(terms.gain[k]), x) + ca.DM(terms.offset[k]))
+        return y
+
+    fs = ca.Function("rhs", [X], [rhs(X)])
+    k1 = fs(X)
+    k2 = fs(X + 0.5 * h * k1)
+    k3 = fs(X + 0.5 * h * k2)
+    k4 = fs(X + h * k3)
+    x_next = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    norms = ca.vertcat(ca.norm_2(X[:half]), ca.norm_2(k1[:half]))
+    step = ca.Function("rk4_step", [X], [x_next, norms]).expand()
+    return step.mapaccum("predict_chunk", n_steps)
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+def _compiled_chunk(model: DSModel, h: float, n_steps: int):
+    """The chunk Function as generated C, compiled once per model and step into a cache folder."""
+    import casadi as ca
+
+    cc = _compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler found (set CC or install cc/gcc)")
+    key = hashlib.sha256()
+    for arr in (model.gmm.priors, model.gmm.means, model.gmm.covariances, model.attractor):
+        key.update(np.ascontiguousarray(arr).tobytes())
+    key.update(f"{h!r}-{n_steps}-{ca.__version__}".encode())
+    cache = os.path.join(tempfile.gettempdir(), f"seds_opt_timing_{os.getuid() if hasattr(os, 'getuid') else 0}")
+    os.makedirs(cache, exist_ok=True)
+    stem = os.path.join(cache, "chunk_" + key.hexdigest()[:16])
+    lib = stem + ".so"
+    if not os.path.exists(lib):
+        fn = _casadi_chunk(model, h, n_steps)
+        tmp_name = f"{os.path.basename(stem)}_{os.getpid()}.c"
+        gen = ca.CodeGenerator(tmp_name, {"with_header": False})
+        gen.add(fn)
+        gen.generate(cache + os.sep)  # written into the cache folder, never the working directory
+        src_path = os.path.join(cache, tmp_name)
+        tmp_lib = f"{stem}.{os.getpid()}.so"  # rename into place: concurrent runs never load half a file
+        subprocess.run([cc, "-O3", "-shared", "-fPIC", src_path, "-o", tmp_lib, "-lm"], check=True,
+                       capture_output=True)
+        os.replace(tmp_lib, lib)
+    return ca.external("predict_chunk", lib)
+
+
+def _below_interval(y0: np.ndarray, y1: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where ``y0 + theta (y1 - y0) < c`` on ``theta in [0, 1]``: interval ``[lo, hi]`` (empty: lo > hi)."""
+    dy = y1 - y0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.where(dy != 0, (c - y0) / dy, np.inf)
+    lo = np.where(y0 < c, 0.0, np.where(dy < 0, cross, 2.0))
+    hi = np.where(y0 < c, np.where(dy > 0, np.minimum(cross, 1.0), 1.0), np.where(dy < 0, 1.0, -1.0))
+    return lo, hi
+
+
+def _first_crossing(a: np.ndarray, b: np.ndarray, lam: float, p: float, v: float, prev):
+    """Index and fraction of the first threshold crossing in a block of samples, or None.
+
+    ``a``, ``b`` are ``|x|`` and ``|f_x|`` at consecutive samples, ``prev`` the sample before the
+    block (or None at the start of the prediction). Both signals are interpolated linearly between
+    samples and the crossing is the first ``theta`` at which both tests hold, so a window shorter
+    than a step in which both hold (the velocity of a learned approach can dip below the threshold
+    briefly as the position crosses its own) is not missed.
+
+    Returns
+    -------
+    (j, theta) or None
+        The crossing is at ``theta`` of the way from the sample before ``j`` to sample ``j``
+        (``(0, 0.0)`` when the very first sample of the prediction already passes).
+    """
+    if min(float(a.min()), np.inf if prev is None else prev[0]) >= p:
+        return None  # the position test fails all through the block (the common case, so checked first)
+    if prev is None:
+        if a[0] < p and lam * b[0] < v:
+            return 0, 0.0
+        a0, b0, a1, b1, offset = a[:-1], b[:-1], a[1:], b[1:], 1
+    else:
+        a0, b0 = np.r_[prev[0], a[:-1]], np.r_[prev[1], b[:-1]]
+        a1, b1, offset = a, b, 0
+    lo_a, hi_a = _below_interval(a0, a1, p)
+    lo_b, hi_b = _below_interval(lam * b0, lam * b1, v)
+    lo, hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
+    hit = np.flatnonzero(lo <= hi)
+    if hit.size == 0:
+        return None
+    j = int(hit[0])
+    return j + offset, float(lo[j])
+
+
+class DurationPredictor:
+    """Remaining time of the (scaled) learned system to the rendezvous thresholds.
+
+    Parameters
+    ----------
+    model : DSModel
+        Relative-state model over ``xi = [x, x_dot]`` (even dimension ``2 d``).
+    position_threshold, velocity_threshold : float
+        The rendezvous test ``|x| < p`` and ``lambda |f_x(xi)| < v``.
+    step : float
+        RK4 step in the model's own time [s]. With linear interpolation of the crossing, 0.02 s
+        predicts within 0.5 ms of a 1 ms step on the shipped model.
+    horizon : float
+        Longest prediction (model time) [s].
+    method : {"auto", "numpy", "casadi", "c"}
+        ``auto``: compiled C if a compiler works, else the CasADi virtual machine.
+    chunk : int
+        Steps per call of the CasADi/C back-ends; the prediction stops after the first chunk that
+        holds the crossing. 128 steps (2.56 s of model time) measured fastest on the shipped model,
+        both from catch starts and along a catch, against 16, 32, 48, 64, 96 and 192
+        (``seds-opt bench timing`` repeats the 16 / 48 / 128 comparison).
+
+    Attributes
+    ----------
+    method : str
+        The back-end in use.
+    """
+
+    def __init__(self, model: DSModel, *, position_threshold: float = 0.01, velocity_threshold: float = 0.02,
+                 step: float = 0.02, horizon: float = 30.0, method: str = "auto", chunk: int = 128):
+        if not isinstance(model, DSModel):
+            raise TypeError(f"model must be a DSModel, got {type(model).__name__}")
+        if model.n_dims % 2:
+            raise ValueError(f"model must be over [x, x_dot] (even state dimension), got {model.n_dims}")
+        self.model = model
+        self.p = check_positive(position_threshold, "position_threshold")
+        self.v = check_positive(velocity_threshold, "velocity_threshold")
+        self.h = check_positive(step, "step")
+        self.horizon = check_positive(horizon, "horizon")
+        self.chunk = check_int(chunk, "chunk", minimum=2)
+        check_choice(method, "method", {"auto", *PREDICTION_METHODS})
+        self._rhs = _NumpyRHS(model)
+        self._fn = None
+        if method == "auto":
+            try:
+                self._fn = _compiled_chunk(model, self.h, self.chunk)
+                method = "c"
+            except (RuntimeError, OSError, subprocess.CalledProcessError):
+                method = "casadi"
+        if method == "casadi":
+            self._fn = _casadi_chunk(model, self.h, self.chunk)
+        elif method == "c" and self._fn is None:
+            self._fn = _compiled_chunk(model, self.h, self.chunk)
+        self.method = method
+
+    @property
+    def rhs(self):
+        """The model as a fast single-state callable ``(2 d,) -> (2 d,)`` (no input checks)."""
+        return self._rhs
+
+    def model_time(self, xi, lam: float = 1.0) -> float:
+        """Model time ``s*`` to the thresholds at scaling ``lam`` (``horizon`` if not reached).
+
+        Parameters
+        ----------
+        xi : array-like of shape (2 d,)
+        lam : float
+
+        Returns
+        -------
+        float
+        """
+        x = np.asarray(xi, dtype=float).reshape(-1)
+        if x.shape[0] != self.model.n_dims:
+            raise ValueError(f"xi must have length {self.model.n_dims}, got {x.shape[0]}")
+        if self.method == "numpy":
+            return self._model_time_numpy(x, lam)
+        half = x.shape[0] // 2
+        prev = None
+        n_chunks = int(np.ceil(self.horizon / (self.h * self.chunk)))
+        for c in range(n_chunks):
+            states, norms = self._fn(x)
+            norms = np.asarray(norms)
+            hit = _first_crossing(norms[0], norms[1], lam, self.p, self.v, prev)
+            if hit is not None:
+                j, theta = hit
+                return ((c * self.chunk + j - 1) + theta) * self.h if (j or prev is not None) else 0.0
+            prev = (norms[0, -1], norms[1, -1])
+            x = np.asarray(states[:, -1]).reshape(-1)
+            if not np.all(np.isfinite(x)) or np.linalg.norm(x[:half]) > 1e6:
+                break
+        return self.horizon
+
+    def _model_time_numpy(self, x: np.ndarray, lam: float) -> float:
+        f, h, half = self._rhs, self.h, x.shape[0] // 2
+        prev = None
+        for i in range(int(np.ceil(self.horizon / h)) + 1):
+            k1 = f(x)
+            a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
+            hit = _first_crossing(a, b, lam, self.p, self.v, prev)
+            if hit is not None:
+                return 0.0 if prev is None else (i - 1 + hit[1]) * h
+            prev = (a[0], b[0])
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        return self.horizon
+
+    def remaining_time(self, xi, lam: float = 1.0) -> float:
+        """Real time the system scaled by ``lam`` still needs to reach the thresholds: ``s*(lam) / lam``."""
+        lam = check_positive(lam, "lam")
+        return self.model_time(xi, lam) / lam
+
+    def plant_gain(self, xi, lam: float = 1.0, rel_step: float = 0.02) -> float:
+        """``g = -dR/dlambda`` at ``(xi, lam)`` by central differences: the gain of the lambda loop.
+
+        For a fixed crossing point ``g = R / lambda``; the ``lambda``-dependent velocity test makes it
+        a little smaller.
+        """
+        dl = rel_step * lam
+        return -(self.remaining_time(xi, lam + dl) - self.remaining_time(xi, lam - dl)) / (2 * dl)
+
+
+# ----------------------------------------------------------------------------------------------
+# gains, controller, catch points
+# ----------------------------------------------------------------------------------------------
+
+#: normalised default gains ``(g kP, g kD)`` at the largest plant gain of the catch (chosen in
+#: ``seds_opt.analysis.timing_gains``): deadbeat there, gain margin 2, and for the smaller plant
+#: gains later in the catch a real dominant pole ``1 - g / g_max`` (no oscillation)
+DEFAULT_NORMALISED_GAINS = (1.0, 0.0)
+DEFAULT_GAIN_SAFETY = 1.0
+
+
+def default_gains(g_max: float, normalised=DEFAULT_NORMALISED_GAINS, safety: float = DEFAULT_GAIN_SAFETY):
+    """Gains ``(kP, kD) = normalised / (safety g_max)`` for a loop whose plant gain stays below ``g_max``.
+
+    The closed-loop polynomial ``z^2 + (g (kP + kD) - 1) z - g kD`` depends on ``g kP`` and ``g kD``
+    only, so gains are designed in normalised form and scaled by the largest expected plant gain.
+    """
+    g_max = check_positive(g_max, "g_max")
+    return normalised[0] / (safety * g_max), normalised[1] / (safety * g_max)
+
+
+def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float, lambda_bounds=(0.25, 3.0)) -> float:
+    """The largest plant gain ``g = -dR/dlambda`` expected over a catch that starts at ``(t, xi)``.
+
+    ``g`` is about ``R / lambda``: it shrinks as the remaining time ``R`` shrinks, so its maximum is
+    at the start, either at ``lambda_0 = 1`` or at the scaling ``lambda*`` that meets the target
+    (``lambda* = R(1) / (T - t)`` for a fixed crossing point, clipped to the bounds), whichever is
+    larger (slowing down raises ``g`` as ``1 / lambda^2``).
+    """
+    gains = []
+    r1 = predictor.remaining_time(xi, 1.0)
+    lam_star = float(np.clip(r1 / max(target - t, 1e-3), lambda_bounds[0], lambda_bounds[1]))
+    for lam in (1.0, lam_star):
+        # capped at 2 R / lambda: a short window in which both tests hold can appear or vanish between
+        # lam +- 2 %, and that jump of the crossing is not the loop's slope
+        gains.append(min(predictor.plant_gain(xi, lam), 2.0 * predictor.remaining_time(xi, lam) / lam))
+    return max(*gains, 1e-3)
+
+
+class TimingController:
+    """Eq. (11) as a stateful controller: call :meth:`update` once per controller period.
+
+    Parameters
+    ----------
+    predictor : DurationPredictor
+    config : TimingConfig
+
+    Attributes
+    ----------
+    lam : float
+        Current scaling.
+    kp, kd : float
+        Gains in use (chosen at the first update when the config leaves them ``None``).
+    history : dict of lists
+        ``t``, ``lambda``, ``t_hat``, ``target`` and ``plant_gain`` (first update only) per period.
+    """
+
+    def __init__(self, predictor: DurationPredictor, config: TimingConfig):
+        self.predictor = predictor
+        self.config = config
+        self.lam = 1.0
+        self.kp, self.kd = config.kp, config.kd
+        self._t_hat_prev = None
+        self.frozen = False
+        self.history = {"t": [], "lambda": [], "t_hat": [], "target": []}
+        self.plant_gain0 = None
+        self.last_prediction = None  # (t_hat, target) of the last update with time left (R > 0)
+
+    def update(self, t: float, xi, target: float) -> float:
+        """Predict ``T_hat`` at time ``t`` from the reference state ``xi``, update and return lambda.
+
+        Parameters
+        ----------
+        t : float
+            Elapsed time [s].
+        xi : array-like of shape (2 d,)
+            Current reference state.
+        target : float
+            Desired catch time [s] (may change from period to period).
+        """
+        cfg = self.config
+        if self.kp is None or self.kd is None:
+            self.plant_gain0 = largest_plant_gain(self.predictor, xi, t, target, (cfg.lambda_min, cfg.lambda_max))
+            kp, kd = default_gains(self.plant_gain0)
+            self.kp = kp if self.kp is None else self.kp
+            self.kd = kd if self.kd is None else self.kd
+        remaining = self.predictor.remaining_time(xi, self.lam)
+        t_hat = t + remaining
+        self.history["t"].append(t)
+        self.history["t_hat"].append(t_hat)
+        self.history["target"].append(target)
+        if remaining > 0.0:
+            self.last_prediction = (t_hat, target)
+        if remaining <= 0.0:
+            self.frozen = True  # inside the thresholds: no authority left, keep lambda
+        else:
+            prev = t_hat if self._t_hat_prev is None else self._t_hat_prev
+            self.lam = lambda_update(self.lam, t_hat, prev, target, self.kp, self.kd, cfg.lambda_min, cfg.lambda_max)
+        self._t_hat_prev = t_hat
+        self.history["lambda"].append(self.lam)
+        return self.lam
+
+    def saturated(self) -> bool:
+        """Whether lambda ended at one of its bounds."""
+        return bool(np.isclose(self.lam, self.config.lambda_max) or np.isclose(self.lam, self.config.lambda_min))
+
+    def reached_target(self, tolerance: float | None = None) -> bool:
+        """Whether the last prediction met the last target within ``tolerance`` (default half a period).
+
+        ``False`` means the target was infeasible within the lambda bounds (or the loop had no time
+        left to get there): the catch then happens at the bound's time instead.
+        """
+        if self.last_prediction is None:
+            return False
+        tol = 0.5 * self.config.period if tolerance is None else tolerance
+        return bool(abs(self.last_prediction[0] - self.last_prediction[1]) <= tol)
+
+
+def object_arrival_time(position, velocity, target, acceleration=None, *, horizon: float = 20.0,
+                        resolution: float = 0.01) -> tuple[float, float]:
+    """When the object's predicted path passes closest to ``target``, and how close.
+
+    The path is ``o + v tau + a tau^2 / 2`` for ``tau`` in ``[0, horizon]`` (a braking object is
+    stopped where its velocity along the initial direction would reverse).
+
+    Parameters
+    ----------
+    position, velocity : array-like of shape (d,)
+        Measured object state.
+    target : array-like of shape (d,)
+        Desired catch position.
+    acceleration : array-like of shape (d,), optional
+        Estimated acceleration (default zero).
+    horizon, resolution : float
+        Search window and grid of ``tau`` [s]; the minimum is refined by Newton steps on
+        ``(o(tau) - target) . o'(tau) = 0``.
+
+    Returns
+    -------
+    tau : float
+        Time from now [s].
+    miss_distance : float
+        ``|o(tau) - target|`` [m].
+    """
+    o = as_1d_float(position, "position")
+    v = as_1d_float(velocity, "velocity", length=o.size)
+    p = as_1d_float(target, "target", length=o.size)
+    a = np.zeros_like(o) if acceleration is None else as_1d_float(acceleration, "acceleration", length=o.size)
+    speed2 = float(v @ v)
+    t_stop = horizon
+    if speed2 > 0 and float(a @ v) < 0:
+        t_stop = min(horizon, -speed2 / float(a @ v))
+    taus = np.arange(0.0, t_stop + resolution, resolution)
+    taus = np.minimum(taus, t_stop)
+    path = o[None] + np.outer(taus, v) + 0.5 * np.outer(taus**2, a)
+    dist = np.linalg.norm(path - p[None], axis=1)
+    i = int(np.argmin(dist))
+    tau = float(taus[i])
+    for _ in range(3):  # Newton on the projection condition, kept inside [0, t_stop]
+        r = o + v * tau + 0.5 * a * tau**2 - p
+        dr = v + a * tau
+        den = float(dr @ dr + r @ a)
+        if den <= 1e-12:
+            break
+        tau = float(np.clip(tau - float(r @ dr) / den, 0.0, t_stop))
+    miss = float(np.linalg.norm(o + v * tau + 0.5 * a * tau**2 - p))
+    return tau, miss
+
+
+def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, workspace_radius: float,
+                       lambda_bounds=(0.25, 3.0), acceleration=None, horizon: float = 20.0,
+                       resolution: float = 0.01, center=None) -> dict:
+    """The catch point on the object's predicted path that leaves the most time after the approach.
+
+    The catch must happen inside the workspace (``|o(tau) - center| <= workspace_radius``) and in the
+    feasible window ``[R(lambda_max), R(lambda_min)]`` of the scaled approach. Among those times,
+    the earliest one leaves the longest time before the object leaves the workspace, which is what
+    the catcher has left to decelerate with the object after the catch.
+
+    Parameters
+    ----------
+    predictor : DurationPredictor
+    xi : array-like of shape (2 d,)
+        Current relative state (the reference).
+    position, velocity : array-like of shape (d,)
+        Measured object state.
+    workspace_radius : float
+    lambda_bounds : (float, float)
+    acceleration : array-like of shape (d,), optional
+    horizon, resolution : float
+    center : array-like of shape (d,), optional
+        Workspace centre (default: origin).
+
+    Returns
+    -------
+    dict
+        ``feasible``, ``catch_time`` (from now), ``catch_position``, ``time_left`` (in the workspace
+        after the catch) and the feasible window.
+    """
+    o = as_1d_float(position, "position")
+    v = as_1d_float(velocity, "velocity", length=o.size)
+    a = np.zeros_like(o) if acceleration is None else as_1d_float(acceleration, "acceleration", length=o.size)
+    centre = np.zeros_like(o) if center is None else as_1d_float(center, "center", length=o.size)
+    radius = check_positive(workspace_radius, "workspace_radius")
+    lo, hi = predictor.remaining_time(xi, lambda_bounds[1]), predictor.remaining_time(xi, lambda_bounds[0])
+    taus = np.arange(0.0, horizon + resolution, resolution)
+    path = o[None] + np.outer(taus, v) + 0.5 * np.outer(taus**2, a)
+    inside = np.linalg.norm(path - centre[None], axis=1) <= radius
+    ok = inside & (taus >= lo) & (taus <= hi)
+    out = {"feasible_window": (lo, hi)}
+    if not ok.any():
+        return {**out, "feasible": False, "catch_time": None, "catch_position": None, "time_left": 0.0}
+    i = int(np.flatnonzero(ok)[0])
+    leave = np.flatnonzero(~inside[i:])
+    time_left = float(taus[i + leave[0]] - taus[i]) if leave.size else float(horizon - taus[i])
+    return {**out, "feasible": True, "catch_time": float(taus[i]), "catch_position": path[i].tolist(),
+            "time_left": time_left}
