@@ -424,13 +424,27 @@ class Scene:
                          angular_velocity=np.asarray(omega, dtype=float),
                          top=pos + np.array([0.0, 0.0, self.config.ball_radius]))
 
-    def step(self, n_steps: int = 1) -> None:
-        """Advance physics by ``n_steps`` steps, applying air drag to a free ball if configured."""
+    def step(self, n_steps: int = 1, *, before_step: Callable[[], None] | None = None) -> None:
+        """Advance physics by ``n_steps`` steps, applying air drag to a free ball if configured.
+
+        Parameters
+        ----------
+        n_steps : int, optional
+            Physics steps.
+        before_step : callable, optional
+            Called with no arguments right before every ``stepSimulation``; pass
+            ``arm.compensate_gravity`` so a :class:`~seds_opt.sim.robot.KatanaArm` in the scene gets its
+            gravity compensation exactly once per physics step.
+        """
         if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 1:
             raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+        if before_step is not None and not callable(before_step):
+            raise TypeError(f"before_step must be callable or None, got {before_step!r}")
         cfg, cid = self.config, self.client
         area = np.pi * cfg.ball_radius**2
         for _ in range(int(n_steps)):
+            if before_step is not None:
+                before_step()
             if cfg.drag_coefficient > 0 and not self._held:
                 vel = np.asarray(p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0])
                 force = -0.5 * cfg.air_density * cfg.drag_coefficient * area * np.linalg.norm(vel) * vel

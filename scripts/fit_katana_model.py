@@ -1,0 +1,54 @@
+"""Record the Katana catching demonstrations in the pybullet scene and fit the 3-D catching model.
+
+Usage::
+
+    python scripts/fit_katana_model.py [--demos FILE] [--out FILE] [--K 4]
+
+Demonstrations: the scripted teacher of ``seds_opt.sim.teacher`` moves the simulated Katana's TCP
+(through the arm's own limit-respecting controller) to rendezvous with a ball rolling down the
+10° ramp, for the release points, lateral offsets and initial speeds of
+``seds_opt.sim.teacher.DEMO_RELEASES``; it records the executed TCP path and the ball's true
+topmost point at 90 Hz. Model: SEDS (MSE, K = 4 as in the paper) on the 6-D relative state
+``[x, x_dot]``, ``x = ball top - TCP``. Deterministic (pybullet DIRECT is bit-reproducible). Prints
+JSON with the fit result and the stability certificate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from seds_opt.catching import save_demonstrations
+from seds_opt.sim.teacher import DEMO_RELEASES, TeacherConfig, fit_catching_model, record_demonstrations
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--demos", default="seds_opt/resources/katana_demos_3d.npz", help="demonstrations file (.npz)")
+    p.add_argument("--out", default="seds_opt/resources/katana_catching_3d.json", help="model file (.json)")
+    p.add_argument("--K", type=int, default=4, help="number of Gaussian components")
+    args = p.parse_args(argv)
+    if args.K < 1:
+        raise SystemExit(f"--K must be >= 1, got {args.K}")
+    teacher = TeacherConfig()
+    demos = record_demonstrations(DEMO_RELEASES, config=teacher)
+    save_demonstrations(args.demos, demos)
+    est = fit_catching_model(demos, n_components=args.K, verbose=1)
+    est.model_.metadata.update({
+        "skill": "catching", "scene": "seds_opt.sim (Katana 6M180, 10 deg ramp)",
+        "state": "[x, x_dot], x = ball top - TCP", "units": "m, m/s", "demonstrations": args.demos,
+        "n_demos": len(demos), "teacher": {"approach_distance": teacher.approach_distance,
+                                           "approach_rate": teacher.approach_rate, "max_accel": teacher.max_accel},
+    })
+    est.save(args.out)
+    print(json.dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),
+                      "durations_s": [float(d.t[-1]) for d in demos],
+                      "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+                     indent=1, default=lambda o: np.asarray(o).tolist()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,593 @@
+"""The paper's catching experiments (§4, Figs. 5-8) with the simulated Katana, camera and detector.
+
+Control loop (the paper's Fig. 5), once per 90 fps camera frame
+----------------------------------------------------------------
+camera (noisy 160x120 depth) → :class:`~seds_opt.sim.detection.BallDetector` (background removal,
+region growing, the most ball-like region, its top) → :class:`~seds_opt.sim.detection.BallTracker`
+(constant-acceleration Kalman filter: position ``o_m``, velocity ``o_m'``, acceleration ``a_m``)
+→ relative state → learned model → desired TCP velocity and acceleration → damped-least-squares
+resolved-rate control with joint position, speed and acceleration limits
+(:meth:`~seds_opt.sim.robot.KatanaArm.command`) → a command FIFO of ``latency`` → the arm.
+
+As in :mod:`seds_opt.catching.simulation`, the learned system ``f`` over ``xi = [x, x_dot]``
+(``x = ball top - TCP``) is integrated as a **reference** ``xi_r`` started at the first tracked
+relative state, and the arm tracks
+
+* the desired TCP position ``c_d = o_m - x_r`` and velocity ``c_d' = o_m' - f_x(xi_r)``,
+* with the desired acceleration ``a_d = a_m - f_v(xi_r)`` used as a half-period feed-forward on the
+  velocity (the servo holds a velocity over the period; aiming at its middle removes the lag).
+
+``arm.command(c_d' + T/2 a_d, c_d)`` adds the position feedback ``K_p (c_d - c)``. The known command
+latency ``tau`` (rounded up to whole 11.1 ms control periods: 20 ms → 22.2 ms) is compensated by
+evaluating everything ``tau`` ahead: the ball is predicted with the tracker's velocity and
+acceleration, and the reference clock runs ``tau`` ahead of the measurements; the arm itself feeds
+back its predicted TCP (a Smith predictor on its own commands).
+
+Rendezvous: ``|Δx| < 1.5 cm`` and ``|Δẋ| < 5 cm/s`` on the *true* relative state. 1.5 cm is three
+quarters of the ball's 2 cm radius: the ball's centre is then inside the gripper's 4 cm finger gap;
+5 cm/s is twice the tracker's velocity noise (2.6 cm/s median in the detection benchmark), which the
+TCP inherits through the velocity feed-forward: a tighter threshold would be met only by chance.
+The relative speed at contact is ``|Δẋ|`` when
+``|Δx|`` first falls below the ball radius (2 cm).
+
+Baseline (position-only, as in :mod:`seds_opt.catching.simulation`): from the same tracked state
+it picks the earliest intercept time at which a rest-to-rest minimum-jerk move stays within the
+teacher's TCP acceleration (0.5 m/s²), then every frame re-aims the move at the ball's predicted
+position at that time and arrives **at rest**; the ball runs into a standing gripper.
+
+Experiments (:data:`EXPERIMENTS`)
+---------------------------------
+``"1"``: ball on the stick moved in a constant direction from the demonstrated start (where the
+demonstrations' ball is released), 0.1 m/s, with a noisy hand (an Ornstein-Uhlenbeck velocity
+perturbation, 2 cm/s std, 0.3 s correlation time) (Fig. 7). ``"2"``: starts far from the
+demonstrations (the ball beside and above the gripper) and the stick's x-velocity reverses at
+``t = 5 s`` (Fig. 8). ``"roll"``: the ball rolls down the 10° ramp from a release not in the
+demonstrations.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .._validation import check_choice, check_int, check_positive
+from ..model import DSModel, load_model
+from .camera import CameraConfig
+from .detection import BallTracker, TrackerConfig
+from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS
+from .teacher import TeacherConfig, demo_arm_config
+from .world import CatchWorld, ramp_release
+
+__all__ = ["EXPERIMENTS", "ExperimentConfig", "Episode", "run_episode", "run_experiment", "default_model_path",
+           "summarize", "write_report"]
+
+EXPERIMENTS = ("1", "2", "roll")
+"""Experiment names."""
+
+# With ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX pybullet packs the link into the bits above 24; masking keeps the
+# body id whichever way the mask was rendered.
+_OBJECT_MASK = (1 << 24) - 1
+
+
+def default_model_path() -> Path:
+    """The packaged 3-D Katana catching model (``seds_opt/resources/katana_catching_3d.json``)."""
+    import importlib.resources
+
+    path = Path(str(importlib.resources.files("seds_opt") / "resources" / "katana_catching_3d.json"))
+    if not path.is_file():
+        raise FileNotFoundError(f"the Katana catching model is missing at {path}; run scripts/fit_katana_model.py")
+    return path
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Settings of an experiment.
+
+    Parameters
+    ----------
+    latency : float
+        Command latency, s (rounded up to whole control periods).
+    noise : bool
+        Camera depth noise and dropout on.
+    seed : int
+        Seed of the camera noise and of the stick's velocity noise.
+    gui : bool
+        pybullet GUI mode (needs a display).
+    model : str or Path or None
+        Model file; ``None`` for the packaged one.
+    position_threshold, velocity_threshold : float
+        Rendezvous thresholds on ``|Δx|`` (m) and ``|Δẋ|`` (m/s).
+    contact_radius : float
+        ``|Δx|`` at which the contact speed is taken, m (the ball radius).
+    hold_after : float
+        Seconds the episode goes on after the rendezvous (experiments 1 and roll), s.
+    t_max : float or None
+        Episode length cap, s; ``None``: 6 s (1), 9 s (2), 3.5 s (roll).
+    warmup_frames : int
+        Tracked frames before the controller starts (the velocity estimate settles).
+    baseline : bool
+        Also run the position-only baseline on the same scenario.
+    stick_speed : float
+        Speed of the stick in experiment 1, m/s.
+    stick_noise : float
+        Std of the stick's velocity perturbation in experiment 1, m/s.
+    self_filter : bool
+        Remove the arm's own pixels from the depth image before detection.
+    """
+
+    latency: float = 0.02
+    noise: bool = True
+    seed: int = 0
+    gui: bool = False
+    model: str | Path | None = None
+    position_threshold: float = 0.015
+    velocity_threshold: float = 0.05
+    contact_radius: float = 0.02
+    hold_after: float = 0.3
+    t_max: float | None = None
+    warmup_frames: int = 8
+    baseline: bool = True
+    stick_speed: float = 0.1
+    stick_noise: float = 0.02
+    self_filter: bool = True
+
+    def __post_init__(self):
+        check_positive(self.latency, "latency", allow_zero=True)
+        for name in ("noise", "gui", "baseline", "self_filter"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        check_int(self.seed, "seed", minimum=0)
+        for name in ("position_threshold", "velocity_threshold", "contact_radius", "stick_speed"):
+            check_positive(getattr(self, name), name)
+        for name in ("hold_after", "stick_noise"):
+            check_positive(getattr(self, name), name, allow_zero=True)
+        if self.t_max is not None:
+            check_positive(self.t_max, "t_max")
+        check_int(self.warmup_frames, "warmup_frames", minimum=1)
+        if self.model is not None and not isinstance(self.model, str | Path):
+            raise TypeError(f"model must be a path or None, got {type(self.model).__name__}")
+
+
+@dataclass
+class Episode:
+    """Log of one episode, one row per control period (90 Hz).
+
+    Attributes
+    ----------
+    controller : str
+        ``"learned"`` or ``"baseline"``.
+    t : ndarray of shape (n,)
+    tcp, tcp_velocity : ndarray of shape (n, 3)
+    ball, ball_velocity : ndarray of shape (n, 3)
+        True ball top and velocity.
+    estimate, estimate_velocity : ndarray of shape (n, 3)
+        Tracker output (NaN before a track exists).
+    detection : ndarray of shape (n, 3)
+        Raw detections (NaN when missed).
+    reference : ndarray of shape (n, 6)
+        The model's reference ``xi_r`` (NaN before the start; baseline: NaN).
+    q, qd_command : ndarray of shape (n, 5)
+        Joint positions (rad) and the commanded joint velocities (rad/s).
+    render_ms, detect_ms : ndarray of shape (n,)
+    wall_time : float
+        Wall-clock seconds of the loop.
+    """
+
+    controller: str
+    t: np.ndarray
+    tcp: np.ndarray
+    tcp_velocity: np.ndarray
+    ball: np.ndarray
+    ball_velocity: np.ndarray
+    estimate: np.ndarray
+    estimate_velocity: np.ndarray
+    detection: np.ndarray
+    reference: np.ndarray
+    q: np.ndarray
+    qd_command: np.ndarray
+    render_ms: np.ndarray
+    detect_ms: np.ndarray
+    wall_time: float
+    speed_limits: np.ndarray = field(repr=False)
+    accel_limits: np.ndarray = field(repr=False)
+    control_period: float = 1.0 / 90.0
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """``|Δx|`` (n,), m."""
+        return np.linalg.norm(self.ball - self.tcp, axis=1)
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        """``|Δẋ|`` (n,), m/s."""
+        return np.linalg.norm(self.ball_velocity - self.tcp_velocity, axis=1)
+
+    def first_rendezvous(self, cfg: ExperimentConfig, after: float = -1.0) -> float:
+        """First time after ``after`` with both errors below the thresholds, s (NaN if never)."""
+        ok = (self.position_error < cfg.position_threshold) & (self.velocity_error < cfg.velocity_threshold)
+        idx = np.flatnonzero(ok & (self.t > after))
+        return float(self.t[idx[0]]) if idx.size else float("nan")
+
+    def contact_speed(self, cfg: ExperimentConfig) -> float:
+        """``|Δẋ|`` when ``|Δx|`` first falls below the contact radius, m/s (NaN without contact)."""
+        idx = np.flatnonzero(self.position_error < cfg.contact_radius)
+        return float(self.velocity_error[idx[0]]) if idx.size else float("nan")
+
+    def joint_limit_violation(self) -> float:
+        """Largest excursion of a joint beyond its URDF position limit, rad (0 if none)."""
+        over = np.maximum(self.q - JOINT_UPPER_LIMITS, JOINT_LOWER_LIMITS - self.q)
+        return float(max(over.max(), 0.0))
+
+    def speed_ratio(self) -> float:
+        """Largest commanded joint speed as a fraction of its limit."""
+        return float(np.max(np.abs(self.qd_command) / self.speed_limits))
+
+    def accel_ratio(self) -> float:
+        """Largest commanded joint acceleration as a fraction of its limit (the first period from rest)."""
+        acc = np.abs(np.diff(self.qd_command, axis=0, prepend=0.0)) / self.control_period
+        return float(np.max(acc / self.accel_limits))
+
+
+# ---------------------------------------------------------------------------- scenarios
+def _ou_path(start, velocity, duration: float, dt: float, noise: float, tau: float, rng,
+             reversal_time: float | None = None):
+    """Stick path ``t -> (centre, velocity)`` at constant velocity plus an Ornstein-Uhlenbeck perturbation."""
+    n = int(math.ceil(duration / dt)) + 2
+    base = np.tile(np.asarray(velocity, dtype=float), (n, 1))
+    if reversal_time is not None:
+        base[np.arange(n) * dt >= reversal_time, 0] *= -1.0
+    pert = np.zeros((n, 3))
+    if noise > 0:
+        a = math.exp(-dt / tau)
+        drive = noise * math.sqrt(1 - a * a) * rng.standard_normal((n, 3))
+        drive[:, 2] *= 0.5  # a hand moving a stick horizontally wobbles less vertically
+        for k in range(1, n):
+            pert[k] = a * pert[k - 1] + drive[k]
+    vel = base + pert
+    pos = np.asarray(start, dtype=float) + np.vstack([np.zeros(3), np.cumsum(vel[:-1] * dt, axis=0)])
+
+    def path(t: float):
+        k = min(max(int(round(float(t) / dt)), 0), n - 1)
+        return pos[k], vel[k]
+
+    return path
+
+
+def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float):
+    """``reset`` keyword arguments of the scenario (a fresh stick path each call, same seed)."""
+    rng = np.random.default_rng(cfg.seed + 1000)
+    dt = world.scene.config.dt
+    if name == "1":  # from the demonstrations' release point, along the demonstrated rolling direction
+        start = ramp_release(world.scene, 0.02)[0]
+        direction = np.array([-1.0, 0.12, 0.0])
+        velocity = cfg.stick_speed * direction / np.linalg.norm(direction)
+        return {"held": _ou_path(start, velocity, t_max + 1.0, dt, cfg.stick_noise, 0.3, rng)}
+    if name == "2":  # beside and above the gripper, moving away sideways; vx reverses at 5 s
+        start = (0.36, -0.22, 0.22)
+        return {"held": _ou_path(start, (0.03, 0.025, 0.0), t_max + 1.0, dt, 0.0, 0.3, rng, reversal_time=5.0)}
+    return {"release": ramp_release(world.scene, 0.015, 0.03, 0.02, -0.01)}
+
+
+# ---------------------------------------------------------------------------- controllers
+def _min_jerk(s: float) -> tuple[float, float]:
+    s = min(max(s, 0.0), 1.0)
+    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
+
+
+class _Learned:
+    """The Fig. 5 loop: reference of the learned model, tracked by the arm."""
+
+    def __init__(self, model: DSModel, T: float, tau: float):
+        self.model, self.T, self.tau = model, T, tau
+        self.xi_r = None
+
+    def command(self, arm, o_p, v_p, a_m):
+        if self.xi_r is None:
+            tcp, tcp_v = arm.tcp_position(), arm.tcp_velocity()
+            self.xi_r = np.r_[o_p - (tcp + tcp_v * self.tau), v_p - tcp_v]
+        f = self.model.predict(self.xi_r[None])[0]
+        c_d = o_p - self.xi_r[:3]
+        v_d = v_p - f[:3]
+        a_d = a_m - f[3:]
+        arm.command(v_d + 0.5 * self.T * a_d, c_d)
+        ref = self.xi_r.copy()
+        self.xi_r = self.xi_r + self.T * f
+        return ref
+
+
+class _Baseline:
+    """Position-only intercept: a minimum-jerk move arriving at rest where the ball is predicted to be."""
+
+    def __init__(self, T: float, tau: float, max_accel: float, min_x: float = 0.3):
+        self.T, self.tau, self.max_accel, self.min_x = T, tau, max_accel, min_x
+        self.start = None
+
+    def command(self, arm, o_p, v_p, a_m, t):
+        t_apply = t + self.tau
+        if self.start is None:
+            c_s = arm.tcp_position()
+            taus = np.arange(0.3, 6.0, self.T)
+            P = o_p[None] + np.outer(taus, v_p)
+            ok = (5.77 * np.linalg.norm(P - c_s, axis=1) / taus**2 <= self.max_accel) & (P[:, 0] >= self.min_x)
+            t_i = float(taus[np.flatnonzero(ok)[0]]) if ok.any() else float(taus[-1])
+            self.start, self.t0, self.t_i, self.target = c_s, t_apply, t_i, None
+        remaining = self.t0 + self.t_i - t_apply
+        if remaining > 0:
+            self.target = o_p + v_p * remaining
+        s, ds = _min_jerk((t_apply - self.t0) / self.t_i)
+        arm.command((self.target - self.start) * ds / self.t_i, self.start + (self.target - self.start) * s)
+        return np.full(6, np.nan)
+
+
+# ---------------------------------------------------------------------------- episode
+def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentConfig, model: DSModel | None = None,
+                *, t_max: float | None = None) -> Episode:
+    """Run one episode of experiment ``name`` with the ``"learned"`` or ``"baseline"`` controller.
+
+    Parameters
+    ----------
+    world : CatchWorld
+        With a camera; its arm's ``latency_steps`` sets the latency.
+    name : {"1", "2", "roll"}
+    controller : {"learned", "baseline"}
+    cfg : ExperimentConfig
+    model : DSModel, optional
+        Required for ``"learned"``.
+    t_max : float, optional
+        Overrides the experiment's episode length.
+
+    Returns
+    -------
+    Episode
+    """
+    check_choice(name, "name", set(EXPERIMENTS))
+    check_choice(controller, "controller", {"learned", "baseline"})
+    if controller == "learned" and not isinstance(model, DSModel):
+        raise TypeError(f"model must be a DSModel for the learned controller, got {type(model).__name__}")
+    if controller == "learned" and model.n_dims != 6:
+        raise ValueError(f"model must be over the 6-D relative state [x, x_dot], got n_dims={model.n_dims}")
+    if world.camera is None:
+        raise ValueError("world has no camera (build it with with_camera=True)")
+    t_max = _t_max(name, cfg) if t_max is None else check_positive(t_max, "t_max")
+    T = world.control_period
+    tau = world.arm.config.latency_steps * T
+    world.reset(**_scenario(name, world, cfg, t_max))
+    tracker = BallTracker(TrackerConfig())
+    ctrl = _Learned(model, T, tau) if controller == "learned" else _Baseline(T, tau, TeacherConfig().max_accel)
+    n = int(round(t_max / T))
+    rows = {k: np.full((n, d), np.nan) for k, d in (
+        ("tcp", 3), ("tcp_velocity", 3), ("ball", 3), ("ball_velocity", 3), ("estimate", 3),
+        ("estimate_velocity", 3), ("detection", 3), ("reference", 6), ("q", 5), ("qd_command", 5),
+        ("render_ms", 1), ("detect_ms", 1))}
+    tracked = 0
+    started = False
+    last = vel_last = None
+    stop_at = None
+    camera, detector = world.camera, world.detector
+    arm_id = world.arm.body_id
+    wall0 = time.perf_counter()
+    k = 0
+    for k in range(n):
+        t = k * T
+        rows["ball"][k], rows["ball_velocity"][k] = world.ball_top()
+        rows["tcp"][k], rows["tcp_velocity"][k] = world.tcp_state()
+        rows["q"][k] = world.arm.joint_positions()
+        t0 = time.perf_counter()
+        buffer, seg = camera.render_buffer(segmentation=True)
+        t1 = time.perf_counter()
+        z = camera.true_depth(buffer)
+        depth = camera.apply_sensor_model(z) if cfg.noise else np.where(z >= camera.config.far * (1 - 1e-6), 0.0, z)
+        if cfg.self_filter:
+            # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
+            # neither merged into the ball's region nor mistaken for it. (A real system renders its
+            # model at the measured joint angles; the renderer's segmentation gives the same mask.)
+            depth = np.where((seg & _OBJECT_MASK) == arm_id, 0.0, depth)
+        t2 = time.perf_counter()
+        det = detector.detect(depth)
+        t3 = time.perf_counter()
+        rows["render_ms"][k], rows["detect_ms"][k] = 1e3 * (t1 - t0), 1e3 * (t3 - t2)
+        if det is not None:
+            rows["detection"][k] = det.position
+        pos, vel = tracker.update(t, None if det is None else det.position)
+        acc = tracker.acceleration
+        tracked = tracked + 1 if pos is not None else 0
+        if pos is None and last is not None:
+            # The gripper over the ball can hide it for longer than the tracker coasts; keep the loop
+            # going on a constant-velocity extrapolation of the last estimate instead of stopping the arm.
+            pos, vel, acc = last[0] + vel_last * (t - last[2]), vel_last, np.zeros(3)
+        if pos is not None:
+            rows["estimate"][k], rows["estimate_velocity"][k] = pos, vel
+        if tracked >= cfg.warmup_frames or (pos is not None and started):
+            if tracked:
+                last, vel_last = (pos, vel, t), vel
+            started = True
+            o_p, v_p = pos + vel * tau + 0.5 * acc * tau**2, vel + acc * tau
+            if controller == "learned":
+                rows["reference"][k] = ctrl.command(world.arm, o_p, v_p, acc)
+            else:
+                ctrl.command(world.arm, o_p, v_p, acc, t)
+            cmd = world.arm._last_commanded
+        else:
+            cmd = world.arm.hold().qd_commanded
+        rows["qd_command"][k] = cmd
+        world.advance()
+        if stop_at is None and name != "2":
+            dx = np.linalg.norm(rows["ball"][k] - rows["tcp"][k])
+            dv = np.linalg.norm(rows["ball_velocity"][k] - rows["tcp_velocity"][k])
+            hit = (dx < cfg.position_threshold and dv < cfg.velocity_threshold) if controller == "learned" \
+                else dx < cfg.contact_radius
+            if hit:
+                stop_at = t + cfg.hold_after
+        if stop_at is not None and t >= stop_at:
+            break
+    wall = time.perf_counter() - wall0
+    m = k + 1
+    data = {key: (v[:m, 0] if v.shape[1] == 1 else v[:m]) for key, v in rows.items()}
+    return Episode(controller=controller, t=np.arange(m) * T, wall_time=wall, speed_limits=world.arm.speed_limits,
+                   accel_limits=world.arm.accel_limits, control_period=T, **data)
+
+
+def _t_max(name: str, cfg: ExperimentConfig) -> float:
+    if cfg.t_max is not None:
+        return float(cfg.t_max)
+    return {"1": 6.0, "2": 9.0, "roll": 3.5}[name]
+
+
+def _stats(v) -> dict:
+    v = np.asarray(v, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"n": 0, "median": None, "p95": None, "max": None}
+    return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def _num(x: float):
+    return None if not np.isfinite(x) else float(x)
+
+
+def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: ExperimentConfig, latency: float) -> dict:
+    """JSON summary of an experiment (see :func:`run_experiment`)."""
+    catch = learned.first_rendezvous(cfg)
+    det_err = np.linalg.norm(learned.detection - learned.ball, axis=1)
+    episodes = [learned] + ([baseline] if baseline is not None else [])
+    out = {
+        "experiment": name,
+        "rendezvous": bool(np.isfinite(catch)),
+        "catch_time": _num(catch),
+        "final_position_error": float(learned.position_error[-1]),
+        "final_velocity_error": float(learned.velocity_error[-1]),
+        "contact_relative_speed": _num(learned.contact_speed(cfg)),
+        "baseline_contact_relative_speed": None if baseline is None else _num(baseline.contact_speed(cfg)),
+        "baseline_contact_time": None,
+        "ball_speed_at_contact": None,
+        "detection_median_error": _num(_stats(det_err)["median"] or float("nan")),
+        "detection_p95_error": _num(_stats(det_err)["p95"] or float("nan")),
+        "detection_rate": float(np.mean(np.isfinite(learned.detection[:, 0]))),
+        "detection_ms_per_frame": float(np.median(learned.detect_ms)),
+        "render_ms_per_frame": float(np.median(learned.render_ms)),
+        "realtime_factor": float(learned.t[-1] + learned.control_period) / learned.wall_time,
+        "max_joint_limit_violation": max(e.joint_limit_violation() for e in episodes),
+        "max_joint_speed_ratio": max(e.speed_ratio() for e in episodes),
+        "max_joint_accel_ratio": max(e.accel_ratio() for e in episodes),
+        "duration": float(learned.t[-1] + learned.control_period),
+        "settings": {"latency_s": latency, "latency_requested_s": cfg.latency, "noise": cfg.noise, "seed": cfg.seed,
+                     "position_threshold": cfg.position_threshold, "velocity_threshold": cfg.velocity_threshold,
+                     "contact_radius": cfg.contact_radius, "control_rate_hz": 1.0 / learned.control_period},
+    }
+    if baseline is not None:
+        idx = np.flatnonzero(baseline.position_error < cfg.contact_radius)
+        if idx.size:
+            out["baseline_contact_time"] = float(baseline.t[idx[0]])
+    idx = np.flatnonzero(learned.position_error < cfg.contact_radius)
+    if idx.size:
+        out["ball_speed_at_contact"] = float(np.linalg.norm(learned.ball_velocity[idx[0]]))
+    if name == "2":
+        after = learned.t > 5.0
+        out["reversal_time"] = 5.0
+        out["max_position_error_after_reversal"] = float(learned.position_error[after].max()) if after.any() else None
+        out["max_velocity_error_after_reversal"] = float(learned.velocity_error[after].max()) if after.any() else None
+        ok = (learned.position_error < cfg.position_threshold) & (learned.velocity_error < cfg.velocity_threshold)
+        bad_after = np.flatnonzero(after & ~ok)
+        regain = np.flatnonzero(after & ok & (np.arange(learned.t.size) > (bad_after[0] if bad_after.size else 0)))
+        out["rendezvous_after_reversal"] = _num(float(learned.t[regain[0]]) if regain.size else float("nan"))
+    return out
+
+
+def run_experiment(name: str, *, config: ExperimentConfig | None = None, out_dir=None) -> dict:
+    """Run one experiment (learned catcher, and the baseline) and return its JSON summary.
+
+    Parameters
+    ----------
+    name : {"1", "2", "roll"}
+    config : ExperimentConfig, optional
+    out_dir : str or Path, optional
+        Where to write the figure ``katana_<name>.png`` (none if omitted).
+
+    Returns
+    -------
+    dict
+        ``rendezvous``, ``catch_time`` (s), ``final_position_error`` (m), ``final_velocity_error``
+        (m/s), ``contact_relative_speed`` and ``baseline_contact_relative_speed`` (m/s),
+        ``detection_median_error`` (m), ``detection_ms_per_frame``, ``realtime_factor`` (simulated
+        over wall time of the learned episode, rendering included), ``max_joint_limit_violation``
+        (rad), and more (see :func:`summarize`).
+    """
+    check_choice(name, "name", set(EXPERIMENTS))
+    cfg = config or ExperimentConfig()
+    if not isinstance(cfg, ExperimentConfig):
+        raise TypeError(f"config must be an ExperimentConfig, got {type(cfg).__name__}")
+    model = load_model(default_model_path() if cfg.model is None else cfg.model)
+    if model.n_dims != 6:
+        raise ValueError(f"config.model must be a model over the 6-D relative state, got n_dims={model.n_dims}")
+    arm_cfg = demo_arm_config()
+    T = arm_cfg.control_period
+    steps = int(math.ceil(cfg.latency / T - 1e-9))
+    arm_cfg = replace(arm_cfg, latency_steps=steps)
+    with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=cfg.seed), gui=cfg.gui) as world:
+        learned = run_episode(world, name, "learned", cfg, model)
+        baseline = run_episode(world, name, "baseline", cfg) if cfg.baseline else None
+    summary = summarize(name, learned, baseline, cfg, steps * T)
+    if out_dir is not None:
+        from .figures import plot_experiment
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        summary["figure"] = str(plot_experiment(name, learned, baseline, cfg, out / f"katana_{name}.png"))
+    return summary
+
+
+def write_report(results: dict, path) -> Path:
+    """Write the measured numbers of :func:`run_experiment` results as a short markdown table.
+
+    Parameters
+    ----------
+    results : dict of str to dict
+        Experiment name to summary.
+    path : str or Path
+        Markdown file.
+
+    Returns
+    -------
+    Path
+    """
+    def f(v, scale=1.0, fmt="{:.1f}"):
+        return "—" if v is None else fmt.format(v * scale)
+
+    lines = [
+        "# Katana catching experiments in pybullet (issue 6)",
+        "",
+        "Generated by `seds-opt katana --experiment all --out analysis/katana`. Camera noise on, command latency "
+        f"{f(next(iter(results.values()))['settings']['latency_s'], 1e3)} ms (20 ms rounded up to whole 11.1 ms "
+        "control periods), rendezvous when |Δx| < 1.5 cm and |Δẋ| < 5 cm/s (true state). Contact speed: "
+        "|Δẋ| when |Δx| first drops below the ball's 2 cm radius. Baseline: position-only intercept arriving "
+        "at rest. Realtime factor: simulated time / wall time of the learned episode on one core, rendering "
+        "and detection included.",
+        "",
+        "| experiment | rendezvous | catch time [s] | final \\|Δx\\| [mm] | final \\|Δẋ\\| [mm/s] | contact speed "
+        "learned [m/s] | contact speed baseline [m/s] | detection median error [mm] | detection [ms/frame] | "
+        "render [ms/frame] | realtime factor | max joint-limit violation [rad] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        lines.append(
+            f"| {name} | {'yes' if r['rendezvous'] else 'no'} | {f(r['catch_time'], 1, '{:.2f}')} | "
+            f"{f(r['final_position_error'], 1e3)} | {f(r['final_velocity_error'], 1e3)} | "
+            f"{f(r['contact_relative_speed'], 1, '{:.3f}')} | {f(r['baseline_contact_relative_speed'], 1, '{:.3f}')} | "
+            f"{f(r['detection_median_error'], 1e3)} | {f(r['detection_ms_per_frame'], 1, '{:.2f}')} | "
+            f"{f(r['render_ms_per_frame'], 1, '{:.2f}')} | {f(r['realtime_factor'], 1, '{:.2f}')} | "
+            f"{r['max_joint_limit_violation']:.3g} |")
+    if "2" in results:
+        r = results["2"]
+        lines += ["", "Experiment 2 after the reversal at 5 s: largest |Δx| "
+                  f"{f(r['max_position_error_after_reversal'], 1e3)} mm, largest |Δẋ| "
+                  f"{f(r['max_velocity_error_after_reversal'], 1e3)} mm/s, rendezvous again at "
+                  f"{f(r['rendezvous_after_reversal'], 1, '{:.2f}')} s."]
+    lines += ["", "Figures: " + ", ".join(f"`katana_{n}.png`" for n in results), ""]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    return path

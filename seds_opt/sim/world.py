@@ -1,0 +1,236 @@
+"""The catching world: scene, Katana arm and (optionally) the depth camera in one pybullet client.
+
+:class:`CatchWorld` owns the client and advances everything by one control period at a time, so
+that the arm's gravity compensation is applied exactly once before every physics step and a ball
+held on the stick is re-posed before every step too.
+
+Contact model: the arm never collides with the ball (``setCollisionFilterPair`` on every link).
+The experiments test the *rendezvous* of the paper (matched position and velocity), not a grasp;
+a gripper that touched the ball would push the 2.7 g ball away and the trajectory of the ball
+would then depend on the catcher. The relative speed when the two first come within the contact
+radius (:attr:`ExperimentConfig.contact_radius` in :mod:`seds_opt.sim.experiments`) is what a
+grasp would have to absorb, and is reported instead.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from scipy.optimize import least_squares
+
+from .._validation import as_1d_float
+from .camera import Camera, CameraConfig
+from .detection import BallDetector, DetectorConfig
+from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, READY_POSE, ArmConfig, KatanaArm, forward_kinematics
+from .scene import Scene, SceneConfig
+
+__all__ = ["CatchWorld", "HeldPath", "solve_ik", "CATCH_START_TCP"]
+
+#: TCP start position (m) of every episode: in front of the base, above the table, between the ramp's
+#: foot (x = 0.75 m) and the robot, so the arm can meet a ball rolling towards it.
+CATCH_START_TCP = (0.45, 0.0, 0.16)
+
+HeldPath = Callable[[float], tuple[np.ndarray, np.ndarray]]
+"""``path(t) -> (centre (3,), velocity (3,))`` of a ball held on the stick."""
+
+
+def solve_ik(target, *, q_rest=None) -> np.ndarray:
+    """Joint angles placing the TCP at ``target`` (base = world frame), closest to a rest posture.
+
+    Bounded least squares on the numpy forward kinematics with a small posture term, so the
+    redundant wrist pitch takes the rest posture's value as far as the position allows.
+
+    Parameters
+    ----------
+    target : array-like of shape (3,)
+        TCP position (m).
+    q_rest : array-like of shape (5,), optional
+        Preferred posture; default :data:`~seds_opt.sim.robot.READY_POSE`.
+
+    Returns
+    -------
+    q : ndarray of shape (5,)
+
+    Raises
+    ------
+    ValueError
+        If ``target`` is out of reach (residual above 1 mm).
+    """
+    target = as_1d_float(target, "target", length=3)
+    q_rest = READY_POSE if q_rest is None else as_1d_float(q_rest, "q_rest", length=5)
+    margin = 0.05
+    lo, hi = JOINT_LOWER_LIMITS + margin, JOINT_UPPER_LIMITS - margin
+
+    def residual(q, w):
+        return np.r_[forward_kinematics(q) - target, w * (q - q_rest)]
+
+    # The posture term picks the redundant solution; a second, nearly unweighted pass removes its bias.
+    sol = least_squares(residual, np.clip(q_rest, lo, hi), bounds=(lo, hi), args=(0.01,), xtol=1e-12, ftol=1e-12)
+    sol = least_squares(residual, sol.x, bounds=(lo, hi), args=(1e-5,), xtol=1e-14, ftol=1e-14)
+    err = float(np.linalg.norm(forward_kinematics(sol.x) - target))
+    if err > 1e-3:
+        raise ValueError(f"target={target.tolist()} is out of the arm's reach (closest TCP {err * 1e3:.1f} mm away)")
+    return sol.x
+
+
+@dataclass(frozen=True)
+class _Rates:
+    n_sub: int
+    T: float
+
+
+class CatchWorld:
+    """Scene + arm (+ camera and detector) in a fresh pybullet client.
+
+    Parameters
+    ----------
+    arm_config : ArmConfig, optional
+        Control rate must equal the camera frame rate (one detection per control period).
+    scene_config : SceneConfig, optional
+    camera_config : CameraConfig or None, optional
+        ``None`` builds no camera (the teacher does not need one).
+    detector_config : DetectorConfig, optional
+        Default: matched to the camera's noise model.
+    q0 : array-like of shape (5,), optional
+        Arm start posture; default the IK solution for :data:`CATCH_START_TCP`.
+    gui : bool, optional
+        Connect in pybullet GUI mode instead of DIRECT.
+
+    Attributes
+    ----------
+    client : int
+    scene : Scene
+    arm : KatanaArm
+    camera : Camera or None
+    detector : BallDetector or None
+    q0 : ndarray of shape (5,)
+    """
+
+    def __init__(self, *, arm_config: ArmConfig | None = None, scene_config: SceneConfig | None = None,
+                 camera_config: CameraConfig | None = None, detector_config: DetectorConfig | None = None,
+                 q0=None, gui: bool = False, with_camera: bool = True):
+        if not isinstance(gui, bool):
+            raise TypeError(f"gui must be a bool, got {gui!r}")
+        arm_config = arm_config or ArmConfig()
+        scene_config = scene_config or SceneConfig()
+        if with_camera:
+            camera_config = camera_config or CameraConfig()
+            if abs(camera_config.fps - arm_config.control_rate) > 1e-9:
+                raise ValueError(f"arm_config.control_rate ({arm_config.control_rate} Hz) must equal the camera "
+                                 f"frame rate camera_config.fps ({camera_config.fps} Hz)")
+        self.q0 = solve_ik(CATCH_START_TCP) if q0 is None else as_1d_float(q0, "q0", length=5)
+        self.client = p.connect(p.GUI if gui else p.DIRECT)
+        if self.client < 0:
+            raise RuntimeError("pybullet.connect failed" + (" (GUI mode needs a display)" if gui else ""))
+        try:
+            self.scene = Scene(self.client, scene_config)
+            self.arm = KatanaArm(self.client, config=arm_config, q0=self.q0)
+            for link in range(-1, p.getNumJoints(self.arm.body_id, physicsClientId=self.client)):
+                p.setCollisionFilterPair(self.arm.body_id, self.scene.ball_id, link, -1, 0,
+                                         physicsClientId=self.client)
+            self._rates = _Rates(self.arm.n_substeps, arm_config.control_period)
+            self.camera = self.detector = None
+            if with_camera:
+                self.camera = Camera(self.client, camera_config)
+                self.scene.place_ball((0.0, 0.0, -5.0))  # out of view: the empty scene (arm at its start)
+                background = self.camera.capture_background(9)
+                detector_config = detector_config or DetectorConfig(
+                    noise_std_at_1m=camera_config.noise_std_at_1m, noise_exponent=camera_config.noise_exponent,
+                    noise_floor=camera_config.noise_floor)
+                self.detector = BallDetector(self.camera.intrinsics, self.camera.T_robot_camera, background,
+                                             detector_config)
+        except BaseException:
+            p.disconnect(physicsClientId=self.client)
+            raise
+        self.time = 0.0
+        self._held: HeldPath | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        """Disconnect the pybullet client (idempotent)."""
+        if self.client is not None and p.isConnected(physicsClientId=self.client):
+            p.disconnect(physicsClientId=self.client)
+        self.client = None
+
+    def __enter__(self) -> CatchWorld:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def control_period(self) -> float:
+        """Control (and camera frame) period, s."""
+        return self._rates.T
+
+    def reset(self, *, held: HeldPath | None = None, release=None) -> None:
+        """Start an episode: arm at ``q0`` at rest, clock at 0, ball held on ``held`` or released.
+
+        Parameters
+        ----------
+        held : callable, optional
+            Stick path ``path(t) -> (centre, velocity)``.
+        release : tuple, optional
+            ``(centre (3,), velocity (3,))`` of a free ball rolling on the ramp (rolling without slip).
+        """
+        if (held is None) == (release is None):
+            raise ValueError("give exactly one of held (a stick path) or release (centre, velocity)")
+        self.arm.reset(self.q0)
+        self.time = 0.0
+        self._held = held
+        if held is not None:
+            self.scene.hold_ball(*held(0.0))
+        else:
+            centre, velocity = release
+            self.scene.place_ball(centre, velocity, rolling_normal=self.scene.ramp_normal)
+
+    def advance(self) -> None:
+        """Advance the world by one control period (the arm keeps the command last sent)."""
+        dt = self.scene.config.dt
+        for i in range(self._rates.n_sub):
+            if self._held is not None:
+                self.scene.hold_ball(*self._held(self.time + i * dt))
+            self.scene.step(1, before_step=self.arm.compensate_gravity)
+        self.time += self._rates.T
+        if self._held is not None:  # pose the ball where the path says for the next frame
+            self.scene.hold_ball(*self._held(self.time))
+
+    def ball_top(self) -> tuple[np.ndarray, np.ndarray]:
+        """True topmost point of the ball (3,) and its velocity (3,), the quantities the detector estimates."""
+        s = self.scene.ball_state()
+        return s.top, s.velocity
+
+    def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position (3,) and velocity (3,)."""
+        return self.arm.tcp_position(), self.arm.tcp_velocity()
+
+
+def ramp_release(scene: Scene, distance: float, lateral: float = 0.0, speed: float = 0.0,
+                 lateral_speed: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and velocity of a ball released on the ramp.
+
+    Parameters
+    ----------
+    scene : Scene
+    distance : float
+        Up the slope from the lower edge, m.
+    lateral : float, optional
+        Across the ramp, m (positive towards +y for the default ramp).
+    speed : float, optional
+        Initial speed down the slope, m/s.
+    lateral_speed : float, optional
+        Initial speed across the ramp, m/s.
+
+    Returns
+    -------
+    centre, velocity : ndarray of shape (3,) each
+    """
+    across = np.cross(scene.ramp_normal, scene.ramp_up)
+    velocity = -float(speed) * scene.ramp_up + float(lateral_speed) * across
+    if not math.isfinite(float(np.sum(velocity))):
+        raise ValueError("speed and lateral_speed must be finite")
+    return scene.ramp_point(distance, lateral), velocity

@@ -1,0 +1,107 @@
+"""Tests of the Katana catching experiments (closed loop: camera, detection, tracker, model, arm)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pybullet")
+
+from seds_opt.cli import main  # noqa: E402
+from seds_opt.model import load_model  # noqa: E402
+from seds_opt.sim.camera import CameraConfig  # noqa: E402
+from seds_opt.sim.experiments import (  # noqa: E402
+    ExperimentConfig,
+    default_model_path,
+    run_episode,
+    run_experiment,
+)
+from seds_opt.sim.robot import forward_kinematics  # noqa: E402
+from seds_opt.sim.teacher import demo_arm_config  # noqa: E402
+from seds_opt.sim.world import CatchWorld, solve_ik  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def roll_episodes():
+    """The rolling-ball scenario with the learned catcher and the baseline (latency 20 ms, noise on)."""
+    from dataclasses import replace
+
+    cfg = ExperimentConfig()
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+    model = load_model(default_model_path())
+    with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
+        learned = run_episode(world, "roll", "learned", cfg, model)
+        baseline = run_episode(world, "roll", "baseline", cfg)
+    return cfg, learned, baseline
+
+
+def test_packaged_model_is_6d_and_certified():
+    model = load_model(default_model_path())
+    assert model.n_dims == 6
+    # every component's symmetric gain part is negative definite (the SEDS stability condition)
+    for A in model.A:
+        assert np.linalg.eigvalsh(0.5 * (A + A.T)).max() < 0
+
+
+def test_solve_ik_reaches_target_and_rejects_unreachable():
+    q = solve_ik((0.4, 0.1, 0.1))
+    assert np.linalg.norm(forward_kinematics(q) - [0.4, 0.1, 0.1]) < 1e-4
+    with pytest.raises(ValueError, match="out of the arm's reach"):
+        solve_ik((1.5, 0.0, 0.2))
+
+
+@pytest.mark.slow
+def test_rolling_ball_reaches_rendezvous(roll_episodes):
+    cfg, learned, _ = roll_episodes
+    catch = learned.first_rendezvous(cfg)
+    assert np.isfinite(catch)
+    k = int(np.flatnonzero(learned.t >= catch)[0])
+    assert learned.position_error[k] < cfg.position_threshold
+    assert learned.velocity_error[k] < cfg.velocity_threshold
+
+
+@pytest.mark.slow
+def test_joint_limits_never_exceeded(roll_episodes):
+    _, learned, baseline = roll_episodes
+    for ep in (learned, baseline):
+        assert ep.joint_limit_violation() == 0.0
+        assert ep.speed_ratio() <= 1.0 + 1e-9
+        assert ep.accel_ratio() <= 1.0 + 1e-9
+
+
+@pytest.mark.slow
+def test_detection_within_tolerance_during_episode(roll_episodes):
+    _, learned, _ = roll_episodes
+    found = np.isfinite(learned.detection[:, 0])
+    assert found.mean() > 0.6  # the gripper hides the ball for a while near contact
+    err = np.linalg.norm(learned.detection[found] - learned.ball[found], axis=1)
+    assert np.median(err) < 0.005
+    assert np.percentile(err, 90) < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="measured: the learned reference (SEDS K=4) first touches the ball while the "
+                   "TCP still descends (0.24 m/s vs the baseline's 0.16 m/s); open item of issue 6")
+def test_baseline_contact_speed_larger_than_learned(roll_episodes):
+    cfg, learned, baseline = roll_episodes
+    learned_speed, baseline_speed = learned.contact_speed(cfg), baseline.contact_speed(cfg)
+    assert np.isfinite(learned_speed) and np.isfinite(baseline_speed)
+    assert baseline_speed > learned_speed
+
+
+def test_bad_arguments_give_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="name"):
+        run_experiment("3")
+    with pytest.raises(ValueError, match="latency"):
+        ExperimentConfig(latency=-0.01)
+    with pytest.raises(TypeError, match="noise"):
+        ExperimentConfig(noise="yes")
+    with pytest.raises(TypeError, match="config"):
+        run_experiment("1", config={"latency": 0.02})
+    with pytest.raises(ValueError, match="velocity_threshold"):
+        ExperimentConfig(velocity_threshold=0.0)
+    assert main(["katana", "--experiment", "1", "--model", str(tmp_path / "missing.json")]) == 1
+    with pytest.raises(SystemExit):
+        main(["katana", "--experiment", "9"])
+    with pytest.raises(SystemExit, match="latency"):
+        main(["katana", "--experiment", "1", "--latency", "-1"])
