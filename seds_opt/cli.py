@@ -319,24 +319,60 @@ def cmd_katana(args) -> int:
 def cmd_reproduce(args) -> int:
     from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
     from .analysis.speed import bench_gmr_evaluation
-
-    out = Path(args.out)
-    cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
-    report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
-    speed = bench_gmr_evaluation()
-    (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=_json_default))
     from .analysis.stability import analyze_models
     from .model import load_model
 
-    model_dir = out / "lasa" / "models"
-    stability = analyze_models({p.stem: load_model(p) for p in sorted(model_dir.glob("*.json"))}, out / "stability")
-    print((out / "lasa" / "lasa_benchmark.md").read_text())
-    print((out / "stability" / "summary.md").read_text())
-    print(json.dumps({"lasa_summary": report["summary"], "gmr_evaluation": speed,
-                      "stability": {"models": len(stability), "stable": sum(s["stable"] for s in stability)}},
-                     indent=1, default=_json_default))
+    out = Path(args.out)
+    parts = set(args.parts)
+    summary = {}
+    stability_models = {}
+    if "lasa" in parts:
+        cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
+        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
+        speed = bench_gmr_evaluation()
+        (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=_json_default))
+        print((out / "lasa" / "lasa_benchmark.md").read_text())
+        summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
+        stability_models.update({p.stem: load_model(p) for p in sorted((out / "lasa" / "models").glob("*.json"))})
+    if "catching" in parts:
+        from .catching.grid import default_catching_model
+        from .catching.report import write_catching_report
+
+        print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
+        catching = write_catching_report(out / "catching")
+        print((out / "catching" / "catching.md").read_text())
+        grid = catching["grid"]
+        summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
+                               "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
+        for dims in (2, 3):
+            stability_models[f"catching_{dims}d"] = default_catching_model(dims)
+    if "timing" in parts:
+        from .analysis.timing_gains import write_timing_report
+
+        print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
+        timing = write_timing_report(out / "timing")
+        summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
+                             "fig4_catch_point": timing["fig4_catch_point"],
+                             "default_gains": timing["default_gains"]}
+    if "katana" in parts:
+        from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment, write_report
+
+        print("[reproduce] pybullet Katana experiments", file=sys.stderr)
+        results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
+                   for name in EXPERIMENTS}
+        write_report(results, out / "katana" / "katana.md")
+        (out / "katana" / "katana.json").write_text(json.dumps(results, indent=1, default=_json_default))
+        summary["katana"] = results
+    if stability_models:
+        stability = analyze_models(stability_models, out / "stability")
+        print((out / "stability" / "summary.md").read_text())
+        summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
+    print(json.dumps(summary, indent=1, default=_json_default))
     print(f"results written under {out}/", file=sys.stderr)
     return 0
+
+
+REPRODUCE_PARTS = ("lasa", "catching", "timing", "katana")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -344,11 +380,13 @@ def build_parser() -> argparse.ArgumentParser:
                                 "from demonstrations and benchmark them.")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("reproduce", help="the main job: fit and benchmark the LASA shapes, analyse the stability "
-                       "of every model, write figures and tables")
+    r = sub.add_parser("reproduce", help="the main job: LASA benchmark, catching grid and Figs. 1-3, "
+                       "timing controller (Fig. 4), pybullet Katana experiments, stability of every model")
     r.add_argument("--out", default="results", help="output folder (default: results/)")
     r.add_argument("--shapes", nargs="*", help="LASA shapes (default: the 26 single-pattern shapes)")
     r.add_argument("--K", type=_components, default=6, help="components per model, or 'auto' (BIC)")
+    r.add_argument("--parts", nargs="+", choices=REPRODUCE_PARTS, default=list(REPRODUCE_PARTS),
+                   help="which parts to run (default: all)")
     r.set_defaults(func=cmd_reproduce)
 
     b = sub.add_parser("bench", help="benchmarks")

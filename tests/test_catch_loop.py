@@ -116,3 +116,22 @@ def test_figures_render(tmp_path):
     assert out3["figure"].stat().st_size > 20_000
     with pytest.raises(ValueError, match="figure must be one of"):
         make_figure("4", tmp_path, model)
+
+
+def test_three_dimensional_model_catches_in_space():
+    model = default_catching_model(3)
+    assert model.n_dims == 6 and model.n_components == 4
+    from seds_opt.certify import certify
+
+    assert certify(model).passed
+    cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02)
+    for s in scenario_grid(speeds=(0.4,), n_directions=4, laws=("constant", "accelerate"), n_space_dims=3):
+        r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=cfg)
+        assert r.rendezvous and r.final_position_error < 0.005
+        assert r.contact_relative_speed < 0.25 * r.object_speed  # matched velocity at contact
+
+
+def test_catch_command_in_3d(capsys):
+    assert main(["catch", "--object-start", "0,0.4,0.1", "--object-velocity", "0.2,0,0.05", "--json", "-"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["rendezvous"] is True and len(out["catch_position"]) == 3

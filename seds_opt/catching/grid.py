@@ -28,12 +28,13 @@ def default_catching_model(n_space_dims: int = 2):
 
 def scenario_grid(*, speeds=(0.0, 0.15, 0.3, 0.45, 0.6), n_directions: int = 8,
                   laws=("constant", "turn", "accelerate", "brake", "uphill"), distance_range=(0.2, 0.8),
-                  turn_time: float = 1.0, seed: int = 0) -> list[dict]:
+                  turn_time: float = 1.0, n_space_dims: int = 2, seed: int = 0) -> list[dict]:
     """Every (speed, direction, law), each with a random object start around a catcher at the origin.
 
     The object starts at a distance drawn uniformly from ``distance_range`` in a uniformly random
     direction (the demonstrations all start 0.4 m straight ahead, so most starts lie outside the
-    demonstrated range). A turn rotates the velocity by 90 degrees at ``turn_time``.
+    demonstrated range). A turn rotates the velocity by 90 degrees about the vertical axis at
+    ``turn_time``. Directions: evenly spaced angles in 2-D; a Fibonacci sphere in 3-D.
 
     Returns
     -------
@@ -48,18 +49,28 @@ def scenario_grid(*, speeds=(0.0, 0.15, 0.3, 0.45, 0.6), n_directions: int = 8,
     unknown = [law for law in laws if law not in LAWS]
     if unknown:
         raise ValueError(f"laws must be among {LAWS}, got {unknown}")
+    if n_space_dims not in (2, 3):
+        raise ValueError(f"n_space_dims must be 2 or 3, got {n_space_dims}")
+    k = np.arange(n_directions)
+    if n_space_dims == 2:
+        units = np.column_stack([np.cos(2 * np.pi * k / n_directions), np.sin(2 * np.pi * k / n_directions)])
+    else:
+        z = 1 - 2 * (k + 0.5) / n_directions
+        phi = np.pi * (3 - np.sqrt(5)) * k
+        units = np.column_stack([np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z])
     rng = np.random.default_rng(seed)
     out = []
     for speed in speeds:
         speed = check_positive(speed, "speeds", allow_zero=True)
-        for k in range(n_directions):
-            ang = 360.0 * k / n_directions
-            v = speed * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+        for u in units:
+            v = speed * u
             for law in laws:
-                r, phi = rng.uniform(lo, hi), rng.uniform(0, 2 * np.pi)
-                out.append({"object_start": r * np.array([np.cos(phi), np.sin(phi)]), "object_velocity": v,
-                            "law": ObjectLaw(law, turn_time=turn_time, turn_velocity=(-v[1], v[0])),
-                            "speed": speed, "direction_deg": ang})
+                direction = rng.normal(size=n_space_dims)
+                start = rng.uniform(lo, hi) * direction / np.linalg.norm(direction)
+                turned = np.r_[-v[1], v[0], v[2:]]
+                out.append({"object_start": start, "object_velocity": v,
+                            "law": ObjectLaw(law, turn_time=turn_time, turn_velocity=tuple(turned)),
+                            "speed": speed, "direction_deg": float(np.degrees(np.arctan2(u[1], u[0])))})
     return out
 
 

@@ -65,14 +65,14 @@ def make_figure(which: str, out_dir, model=None, demos=None, config: CatcherConf
 
 
 def write_catching_report(out_dir, model=None, config: CatcherConfig | None = None, *, demos=None,
-                          progress: bool = True) -> dict:
+                          model_3d=None, progress: bool = True) -> dict:
     """Run everything issue-level claims rest on and write ``catching.md``, ``catching.json`` and PNGs.
 
     Parameters
     ----------
     out_dir : str or os.PathLike
-    model : DSModel, optional
-        Default: the shipped 2-D model.
+    model, model_3d : DSModel, optional
+        Default: the shipped 2-D and 3-D models (the 3-D one runs the same grid in space).
     config : CatcherConfig, optional
         Default: 2 mm / 1 cm/s measurement noise and 20 ms latency.
     """
@@ -87,6 +87,8 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
     grid = run_scenario_grid(model, cfg, progress=progress)
     if progress:
         print(f"[catching] grid done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    model_3d = model_3d if model_3d is not None else default_catching_model(3)
+    grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, n_space_dims=3, n_directions=8)
     figs = {k: make_figure(k, out_dir, model, demos, cfg) for k in ("1", "2", "3", "catch-time")}
     loop = closed_loop_analysis(model, cfg.kp, cfg.kv)
     curve = figs["catch-time"]["curve"]
@@ -108,10 +110,10 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
         "|---|---|---|",
         f"| rendezvous | {s['rendezvous']}/{grid['n_scenarios']} | {b['rendezvous']}/{grid['n_scenarios']} |",
         f"| contacts | {s['contacts']} | {b['contacts']} |",
-        f"| median |Δẋ| at contact / object speed | {s['median_contact_speed_ratio']:.3f} | "
+        f"| median ‖Δẋ‖ at contact / object speed | {s['median_contact_speed_ratio']:.3f} | "
         f"{b['median_contact_speed_ratio']:.3f} |",
         f"| 90th percentile of that ratio | {s['p90_contact_speed_ratio']:.3f} | {b['p90_contact_speed_ratio']:.3f} |",
-        f"| median |Δẋ| at contact [m/s] | {s['median_contact_relative_speed']:.4f} | "
+        f"| median ‖Δẋ‖ at contact [m/s] | {s['median_contact_relative_speed']:.4f} | "
         f"{b['median_contact_relative_speed']:.4f} |",
         f"| worst final position error [m] | {s['worst_final_position_error']:.4f} | "
         f"{b['worst_final_position_error']:.4f} |",
@@ -122,6 +124,20 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
         "",
         "The baseline reaches 'rendezvous' only where the object comes to rest (at rest, braking) "
         "and it waits for it.",
+        "",
+        f"### The same grid in 3-D (6-D relative state, shipped `catching_3d.json`, {grid_3d['n_scenarios']} "
+        "scenarios, directions on a Fibonacci sphere)",
+        "",
+        "| | learned catcher | baseline |",
+        "|---|---|---|",
+        f"| rendezvous | {grid_3d['seds']['rendezvous']}/{grid_3d['n_scenarios']} | "
+        f"{grid_3d['baseline']['rendezvous']}/{grid_3d['n_scenarios']} |",
+        f"| median ‖Δẋ‖ at contact / object speed | {grid_3d['seds']['median_contact_speed_ratio']:.3f} | "
+        f"{grid_3d['baseline']['median_contact_speed_ratio']:.3f} |",
+        f"| worst final position / velocity error | {grid_3d['seds']['worst_final_position_error']:.4f} m / "
+        f"{grid_3d['seds']['worst_final_velocity_error']:.4f} m/s | "
+        f"{grid_3d['baseline']['worst_final_position_error']:.4f} m / "
+        f"{grid_3d['baseline']['worst_final_velocity_error']:.4f} m/s |",
         "",
         "## Catch time against object speed (constant velocity, from the demonstrated start, 8 directions)",
         "",
@@ -159,7 +175,7 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
         "",
     ]
     (out_dir / "catching.md").write_text("\n".join(lines))
-    summary = {"grid": grid, "catch_time_curve": curve, "streamlines": conv, "closed_loop": loop,
+    summary = {"grid": grid, "grid_3d": grid_3d, "catch_time_curve": curve, "streamlines": conv, "closed_loop": loop,
                "generalisation": figs["3"]["catches"], "figures": {k: v["figure"] for k, v in figs.items()}}
     (out_dir / "catching.json").write_text(json.dumps(summary, indent=1, default=_json_default))
     return summary
