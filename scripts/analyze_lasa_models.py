@@ -1,18 +1,21 @@
-"""Stability reports for the LASA benchmark models, and one summary table.
+"""Stability reports for the LASA benchmark models and the shipped catching models, and one summary table.
 
 Usage::
 
     python scripts/analyze_lasa_models.py [--models analysis/lasa/models] [--out analysis/stability]
+                                          [--no-catching]
 
 Models are read from ``--models`` (``<shape>.json``, as written by ``seds-opt bench lasa``); a
 missing one is fitted with the benchmark's settings (K = 6, MSE, seed 0, demos 1-4) and saved there.
-Each model gets ``<out>/<shape>/report.md`` with figures; ``<out>/summary.md`` and
+The shipped catching models (2-D and 3-D relative state, and the Katana one) are analysed too.
+Each model gets ``<out>/<name>/report.md`` with figures; ``<out>/summary.md`` and
 ``<out>/summary.json`` collect the verdicts.
 """
 
 from __future__ import annotations
 
 import argparse
+from importlib.resources import files
 from pathlib import Path
 
 from seds_opt import load_model
@@ -38,8 +41,14 @@ def main(argv=None) -> int:
     p.add_argument("--models", default="analysis/lasa/models")
     p.add_argument("--out", default="analysis/stability")
     p.add_argument("--shapes", nargs="*", default=list(LASA_SINGLE_PATTERN_SHAPES))
+    p.add_argument("--no-catching", action="store_true", help="skip the shipped catching models")
     args = p.parse_args(argv)
-    rows = analyze_models({s: model_for(s, Path(args.models)) for s in args.shapes}, args.out)
+    models = {s: model_for(s, Path(args.models)) for s in args.shapes}
+    if not args.no_catching:
+        resources = files("seds_opt") / "resources"
+        for name in ("catching_2d", "catching_3d", "katana_catching_3d"):
+            models[name] = load_model(resources / f"{name}.json")
+    rows = analyze_models(models, args.out)
     print((Path(args.out) / "summary.md").read_text())
     return 0 if all(r["stable"] for r in rows) else 3
 
