@@ -85,8 +85,8 @@ class TimingConfig:
         Gains of the update law [1/s per s of error]. ``None`` chooses them at run time from the
         loop analysis (:func:`default_gains`): the largest plant gain ``g_max`` of the catch is
         computed from the first state (at ``lambda = 1`` and at the scaling that meets the target)
-        and ``kP = 1 / g_max``, ``kD = 0``: deadbeat at ``g_max`` with a gain margin of 2 (see
-        ``seds_opt.analysis.timing_gains``).
+        and ``kP = 1 / g_max``, ``kD = 0``: at the equilibrium a real pole ``1 - g* / g_max`` in
+        ``[0, 1)`` with a gain margin of at least 2 (see ``seds_opt.analysis.timing_gains``).
     lambda_min, lambda_max : float
         Bounds of the temporal scaling; ``lambda_min > 0`` keeps the scaled system stable.
     period : float
@@ -344,7 +344,8 @@ class DurationPredictor:
         The rendezvous test ``|x| < p`` and ``lambda |f_x(xi)| < v``.
     step : float
         RK4 step in the model's own time [s]. With linear interpolation of the crossing, 0.02 s
-        predicts within 0.5 ms of a 1 ms step on the shipped model.
+        predicts within a few ms of a 1 ms step (``seds-opt bench timing`` reports the error; the
+        loop re-predicts every period, so the error shrinks with the remaining time).
     horizon : float
         Longest prediction (model time) [s].
     method : {"auto", "numpy", "casadi", "c"}
@@ -462,8 +463,9 @@ class DurationPredictor:
 # ----------------------------------------------------------------------------------------------
 
 #: normalised default gains ``(g kP, g kD)`` at the largest plant gain of the catch (chosen in
-#: ``seds_opt.analysis.timing_gains``): deadbeat there, gain margin 2, and for the smaller plant
-#: gains later in the catch a real dominant pole ``1 - g / g_max`` (no oscillation)
+#: ``seds_opt.analysis.timing_gains``): ``g kP <= 1`` from ``lambda_0 = 1`` to the equilibrium
+#: ``lambda*`` (no overshoot), and there a real pole ``1 - g* / g_max`` in ``[0, 1)`` (deadbeat when
+#: ``g* = g_max``, i.e. for a target later than the unmodified catch), gain margin ``>= 2``
 DEFAULT_NORMALISED_GAINS = (1.0, 0.0)
 DEFAULT_GAIN_SAFETY = 1.0
 
@@ -484,7 +486,9 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     ``g`` is about ``R / lambda``: it shrinks as the remaining time ``R`` shrinks, so its maximum is
     at the start, either at ``lambda_0 = 1`` or at the scaling ``lambda*`` that meets the target
     (``lambda* = R(1) / (T - t)`` for a fixed crossing point, clipped to the bounds), whichever is
-    larger (slowing down raises ``g`` as ``1 / lambda^2``).
+    larger (``g ~ s* / lambda^2``: slowing down raises it, speeding up lowers it). The loop's
+    stability is decided at ``lambda*`` (``seds_opt.analysis.timing_gains.operating_point``); the
+    maximum with ``lambda = 1`` keeps the first move from overshooting.
     """
     gains = []
     r1 = predictor.remaining_time(xi, 1.0)

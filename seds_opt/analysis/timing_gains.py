@@ -19,9 +19,19 @@ feedback and the closed-loop polynomial is
     z^2 + (g (k_P + k_D) - 1) z - g k_D.
 
 It depends on ``g k_P`` and ``g k_D`` only. By Jury's test it is stable iff ``k_P > 0``,
-``g k_D > -1`` and ``g (k_P + 2 k_D) < 2``. The plant gain ``g`` is an operating-point quantity:
-largest at the start of a catch (about the remaining time over ``lambda``) and shrinking to zero
-at the catch, so a gain pair is stable over the whole catch iff it is stable at the largest ``g``.
+``g k_D > -1`` and ``g (k_P + 2 k_D) < 2``.
+
+**Operating point.** ``g ~ s* / lambda^2`` depends on ``lambda`` itself, so the linearisation must be
+taken where the loop stays, its equilibrium ``lambda*`` with ``R(xi, lambda*) = T - t``
+(:func:`operating_point`), not at ``lambda_0 = 1`` where it only starts: the two gains differ by about
+``lambda*^2`` (a target earlier than the unmodified catch has ``g* < g(1)``). With ``lambda*`` held the
+path is the same, so ``lambda*`` stays put and ``g*(t) ~ (T - t) / lambda*`` shrinks to zero at the
+catch; the stable region is a triangle through the origin of ``(g k_P, g k_D)``, so a pair is stable
+over the whole catch iff it is stable at ``g*`` of the first state, and a pair outside re-enters the
+region at a time the analysis gives (:func:`unstable_until`). Under the ``lambda`` bounds an unstable
+equilibrium gives a bounded oscillation, not growth: the simulation checks measure the small-signal
+growth rate near an equilibrium (:func:`small_signal_gain_pair`) and, on a full catch, whether and
+when the error settles (:func:`simulate_gain_pair`).
 
 This module builds ``L`` in python-control, computes poles, margins, the stable region and root
 loci, measures ``g`` along simulated catches, checks the region against closed-loop simulations,
@@ -48,8 +58,11 @@ __all__ = [
     "loop_margins",
     "stable_region",
     "critical_gain",
+    "operating_point",
     "operating_points",
+    "unstable_until",
     "simulate_gain_pair",
+    "small_signal_gain_pair",
     "bench_duration_prediction",
     "fig4_catch_time",
     "fig4_catch_point",
@@ -176,11 +189,58 @@ def _sim(model, target_time=None, target_position=None, *, velocity=FIG4_VELOCIT
     return simulate_catch(model, start, velocity, config=CatcherConfig(dt=dt, t_max=horizon), timing=timing)
 
 
+def operating_point(predictor, xi, t: float, target: float, lambda_bounds=(0.25, 3.0)) -> dict:
+    """The equilibrium of the lambda loop at ``(t, xi)`` and the plant gain there.
+
+    The loop settles where the prediction meets the target, ``R(xi, lambda*) = T - t``; that, not the
+    start ``lambda_0 = 1``, is where it must be linearised to predict convergence or oscillation.
+    Along a catch that holds ``lambda*`` the path is the same, so ``lambda*`` stays put and the
+    equilibrium gain ``g* = -dR/dlambda(lambda*) ~ (T - t) / lambda*`` only shrinks: the stable
+    region (a triangle through the origin in ``(g kP, g kD)``) at ``g*`` of the first state covers the
+    whole catch.
+
+    Parameters
+    ----------
+    predictor : seds_opt.timing.DurationPredictor
+    xi : array-like of shape (2 d,)
+        Reference state.
+    t : float
+        Elapsed time [s].
+    target : float
+        Desired catch time [s].
+    lambda_bounds : (float, float)
+
+    Returns
+    -------
+    dict
+        ``lambda_star`` (clipped to the bounds when the target is infeasible, then ``saturated``),
+        ``g_star`` (the plant gain at ``lambda_star``), ``g_start`` (at ``lambda = 1``, where the loop
+        starts) and ``remaining`` (``R`` at ``lambda_star``).
+    """
+    from scipy.optimize import brentq
+
+    lo, hi = float(lambda_bounds[0]), float(lambda_bounds[1])
+    if not 0 < lo <= hi:
+        raise ValueError(f"lambda_bounds must satisfy 0 < min <= max, got {lambda_bounds!r}")
+    need = float(target) - float(t)
+    if need >= predictor.remaining_time(xi, lo):
+        lam, saturated = lo, True
+    elif need <= predictor.remaining_time(xi, hi):
+        lam, saturated = hi, True
+    else:  # R decreases with lambda (about s*/lambda): one sign change on [lo, hi]
+        lam = float(np.exp(brentq(lambda u: predictor.remaining_time(xi, float(np.exp(u))) - need,
+                                  np.log(lo), np.log(hi), xtol=1e-10)))
+        saturated = False
+    return {"lambda_star": lam, "g_star": predictor.plant_gain(xi, lam), "g_start": predictor.plant_gain(xi, 1.0),
+            "remaining": predictor.remaining_time(xi, lam), "saturated": saturated}
+
+
 def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs) -> dict:
     """Plant gain ``g`` along a controlled catch to ``target_time`` (default gains).
 
     Returns the time, remaining time ``R``, ``lambda`` and ``g = -dR/dlambda`` every ``every``
-    controller periods, with the run's ``kp``, ``kd`` and largest gain ``g0``.
+    controller periods, with the run's ``kp``, ``kd``, the gain ``g0`` they were designed for and the
+    equilibrium gain ``g_star`` of the first state (:func:`operating_point`).
     """
     from ..timing import DurationPredictor
 
@@ -197,54 +257,199 @@ def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs
         rows["R"].append(R)
         rows["lambda"].append(lam)
         rows["g"].append(pred.plant_gain(res.reference[i], lam))
+    op = operating_point(pred, res.reference[0], 0.0, target_time)
     return {**rows, "kp": res.timing["kp"], "kd": res.timing["kd"], "g0": res.timing["plant_gain0"],
+            "g_star": op["g_star"], "lambda_star": op["lambda_star"], "g_start": op["g_start"],
             "catch_time": res.catch_time}
 
 
-def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, n_periods: int = 8, **sim_kwargs) -> dict:
-    """Run a catch with fixed gains and measure how the prediction error evolves.
+def _growth_rate(e: np.ndarray, ok: np.ndarray) -> tuple[float, list]:
+    """Per-period growth of ``|e|`` over the longest run of consecutive samples where ``ok`` holds.
 
-    The empirical contraction ``rho_sim`` is the growth of ``|T_hat - T|`` per period over the first
-    ``n_periods`` (before ``lambda`` first hits a bound), to compare with the spectral radius of the
-    linear loop at the first operating point (``rho_linear_start``, lambda = 1) and at the largest
-    plant gain of the catch (``rho_linear``, the verdict for the whole catch). Reversals of lambda's
-    moves (larger than 0.01) in the first second count oscillation.
+    A least-squares slope of ``log |e|`` over the run (3 samples or more), else the ratio of its
+    two samples; ``nan`` without a run of two.
     """
-    from ..timing import DurationPredictor, largest_plant_gain
+    best, start = (0, 0), None
+    for k, flag in enumerate(np.r_[ok, False]):
+        if flag and start is None:
+            start = k
+        elif not flag and start is not None:
+            if k - start > best[1] - best[0]:
+                best = (start, k)
+            start = None
+    run = np.arange(*best)
+    if run.size < 2:
+        return float("nan"), run.tolist()
+    y = np.log(np.abs(e[run]))
+    if run.size == 2:
+        return float(np.exp(y[1] - y[0])), run.tolist()
+    return float(np.exp(np.polyfit(run, y, 1)[0])), run.tolist()
 
-    res = _sim(model, target_time, kp=kp, kd=kd, **sim_kwargs)
+
+def unstable_until(g_star: float, kp: float, kd: float, target_time: float, t: float = 0.0) -> float:
+    """Time until which the equilibrium of a catch is linearly unstable, as ``g*`` shrinks along it.
+
+    ``g*(t') = g*(t) (T - t') / (T - t)`` (``g* ~ (T - t') / lambda*`` with ``lambda*`` held), and the
+    stable region is a triangle through the origin of ``(g kP, g kD)``, so the pair ``c (a, b)``,
+    ``(a, b) = g*(t) (kP, kD)``, is stable for ``c`` below ``c_max = min(2 / (a + 2 b), -1 / b)``
+    (terms that apply). Returns ``t`` for a pair stable at ``t``, ``T - (T - t) c_max`` otherwise,
+    and ``T`` (no shrinking helps) for ``kP <= 0``.
+    """
+    a, b = g_star * kp, g_star * kd
+    if a <= 0:
+        return float(target_time)
+    c_max = np.inf
+    if a + 2 * b > 0:
+        c_max = min(c_max, 2.0 / (a + 2 * b))
+    if b < 0:
+        c_max = min(c_max, -1.0 / b)
+    if c_max > 1.0:
+        return float(t)
+    return float(target_time - (target_time - t) * c_max)
+
+
+def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, normalised: bool = False,
+                       window: float | None = None, settle_tolerance: float = 1e-3, hold: int = 20,
+                       linear_band: float = 0.05, floor: float = 1e-2, noise: float = 1e-5, **sim_kwargs) -> dict:
+    """Run a catch with fixed gains and compare the error ``T_hat_k - T`` with the linear loop.
+
+    The linear verdict is taken at the loop's equilibrium (:func:`operating_point`): spectral radius
+    ``rho_linear`` at ``g*``. ``rho_linear_start`` (at ``g(lambda = 1)``, the first state) is kept for
+    comparison: it is not predictive, since the loop leaves ``lambda = 1`` at the first update and
+    ``g`` changes as ``1 / lambda^2`` on the way to ``lambda*``.
+
+    ``g*`` shrinks along the catch, so a pair outside the region at the start re-enters it at
+    ``unstable_until`` (:func:`unstable_until`); before that the loop cannot settle.
+
+    Two measurements come from the simulation, over the controller updates in the first ``window``
+    seconds (default ``0.8 T``; before the reference reaches the thresholds):
+
+    * ``rho_sim``: growth of ``|T_hat - T|`` per period while the loop is in its linear range, i.e.
+      over the longest run of periods with ``|lambda_k / lambda* - 1| <= linear_band``, lambda off its
+      bounds and ``|e|`` above both ``floor`` times its value at the start of the run and ``noise``
+      (the prediction's own jitter along the 1 ms reference). ``nan`` when the loop never enters
+      that range (it oscillates between the bounds). ``rho_linear_run`` is the linear loop's
+      spectral radius at ``g*`` of the reference state in the middle of that run.
+    * ``settled``: ``|T_hat - T| <= settle_tolerance`` over the last ``hold`` periods of the window
+      (``settle_time``: from when on it stays there), against ``residual``, the largest error over
+      those periods. An unstable equilibrium under the lambda bounds gives a bounded oscillation,
+      not growth, so this is the large-signal verdict.
+
+    Parameters
+    ----------
+    model : DSModel
+    kp, kd : float
+        Gains, or ``(g* kP, g* kD)`` with ``normalised=True``.
+    target_time : float
+    normalised : bool
+        Interpret ``kp``, ``kd`` as normalised by the equilibrium gain of the first state.
+    window : float, optional
+        [s]; default ``0.8 target_time``.
+    settle_tolerance : float
+        [s].
+    hold : int
+        Periods.
+    linear_band, floor : float
+        Relative.
+    noise : float
+        [s].
+    **sim_kwargs
+        Passed to the simulation (``t_max``, ``start``, ``velocity``, ``dt``, ``lambda_bounds``).
+
+    Returns
+    -------
+    dict
+    """
+    from ..timing import DurationPredictor
+
     pred = DurationPredictor(model)
-    xi0 = res.reference[0]
-    g0 = largest_plant_gain(pred, xi0, 0.0, target_time)
-    g_start = pred.plant_gain(xi0, 1.0)
+    bounds = sim_kwargs.get("lambda_bounds", (0.25, 3.0))
+    xi0 = np.r_[sim_kwargs.get("start", FIG4_START), sim_kwargs.get("velocity", FIG4_VELOCITY)]
+    op = operating_point(pred, xi0, 0.0, target_time, bounds)
+    g_star = op["g_star"]
+    if normalised:
+        kp, kd = kp / g_star, kd / g_star
+    window = 0.8 * target_time if window is None else check_positive(window, "window")
+    sim_kwargs.setdefault("t_max", window + 0.01)
+    res = _sim(model, target_time, kp=kp, kd=kd, **sim_kwargs)
+    if not np.allclose(res.reference[0], xi0):
+        raise RuntimeError("the simulation's first reference state differs from the analysed one")
     per = int(round(res.timing["period"] / res.timing["dt"]))
-    lam = res.lam[::per]
-    bound_hit = np.flatnonzero(np.isclose(lam, 0.25) | np.isclose(lam, 3.0))
-    n = min(n_periods, int(bound_hit[0]) if bound_hit.size else n_periods)
-    # error history from the controller (recomputed from the recorded reference)
-    e = np.array([res.t[i * per] + pred.remaining_time(res.reference[i * per], lam[i]) - target_time
-                  for i in range(max(n, 2) + 1)])
-    a0 = max(np.max(np.abs(e[:2])), 1e-15)
-    a1 = max(np.max(np.abs(e[max(n - 1, 1): n + 1])), 1e-15)
-    rho_sim = float((a1 / a0) ** (1.0 / max(n - 1, 1)))
-    first_second = lam[: int(round(1.0 / res.timing["period"]))]
+    lam_after = res.lam[::per]
+    lam_before = np.r_[1.0, lam_after[:-1]]
+    n = min(lam_after.size, int(np.floor(window / res.timing["period"] + 1e-9)) + 1)
+    e = []
+    for k in range(n):  # T_hat_k as the controller saw it: reference at t_k, lambda before the update
+        R = pred.remaining_time(res.reference[k * per], lam_before[k])
+        if R <= 0:
+            break
+        e.append(res.t[k * per] + R - target_time)
+    e = np.array(e)
+    lam_k = lam_before[: e.size]
+    at_bound = np.isclose(lam_k, bounds[0]) | np.isclose(lam_k, bounds[1])
+    in_band = (np.abs(lam_k / op["lambda_star"] - 1.0) <= linear_band) & ~at_bound & (np.abs(e) > noise)
+    # the floor is relative to the first sample of each in-band stretch
+    ok = in_band.copy()
+    ref = None
+    for k in range(e.size):
+        if not in_band[k]:
+            ref = None
+            continue
+        ref = abs(e[k]) if ref is None else ref
+        ok[k] = abs(e[k]) > floor * ref
+        if not ok[k]:
+            ref = None
+    rho_sim, run = _growth_rate(e, ok)
+    inside = np.abs(e) <= settle_tolerance
+    tail = inside[-hold:] if e.size >= hold else np.array([False])
+    outside_idx = np.flatnonzero(~inside)
+    settle_k = 0 if outside_idx.size == 0 else int(outside_idx[-1]) + 1
+    first_second = lam_after[: int(round(1.0 / res.timing["period"]))]
     dl = np.diff(first_second)
-    # reversals of real moves only: once settled, lambda keeps correcting sub-millisecond jitter of the
-    # prediction (interpolated crossing vs the 1 ms reference) by ~1e-4 per period
+    # reversals of real moves only: once settled, lambda keeps correcting the prediction's jitter
     dl = dl[np.abs(dl) > 1e-2]
     sign_changes = int(np.sum(np.sign(dl[1:]) * np.sign(dl[:-1]) < 0))
-    rho_start = float(np.max(np.abs(closed_loop_poles(g_start, kp, kd))))
-    rho_lin = float(np.max(np.abs(closed_loop_poles(g0, kp, kd))))
+    rho_lin = float(np.max(np.abs(closed_loop_poles(g_star, kp, kd))))
+    rho_start = float(np.max(np.abs(closed_loop_poles(op["g_start"], kp, kd))))
+    rho_run = float("nan")
+    if run and np.isfinite(rho_sim):
+        k_mid = run[len(run) // 2]
+        g_run = pred.plant_gain(res.reference[k_mid * per], op["lambda_star"])
+        rho_run = float(np.max(np.abs(closed_loop_poles(g_run, kp, kd))))
     return {
-        "kp": kp, "kd": kd, "g_start": g_start, "g0": g0,
-        "normalised": (g0 * kp, g0 * kd),
-        "rho_linear": rho_lin, "rho_linear_start": rho_start, "stable_linear": rho_lin < 1.0,
-        "rho_sim": rho_sim, "n_periods": int(n),
+        "kp": kp, "kd": kd, "g_star": g_star, "lambda_star": op["lambda_star"], "g_start": op["g_start"],
+        "normalised": (g_star * kp, g_star * kd),
+        "rho_linear": rho_lin, "stable_linear": rho_lin < 1.0,
+        "rho_linear_start": rho_start, "stable_linear_start": rho_start < 1.0,
+        "unstable_until": unstable_until(g_star, kp, kd, target_time), "window": window,
+        "rho_sim": rho_sim, "linear_run": run, "rho_linear_run": rho_run,
+        "settled": bool(np.all(tail)), "settle_time": None if settle_k >= e.size else settle_k * res.timing["period"],
+        "residual": float(np.max(np.abs(e[-hold:]))) if e.size else float("nan"),
         "lambda_sign_changes_first_second": sign_changes,
-        "hit_bounds": bool(bound_hit.size),
+        "hit_bounds": bool(np.any(np.isclose(lam_after, bounds[0]) | np.isclose(lam_after, bounds[1]))),
         "catch_time": res.catch_time, "catch_time_error": res.catch_time - target_time,
-        "lambda": res.lam[::per].tolist(), "t": res.t[::per].tolist(),
+        "error": e.tolist(), "lambda": lam_after.tolist(), "t": res.t[::per].tolist(),
     }
+
+
+def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: float = 1e-3, n_periods: int = 30,
+                           **sim_kwargs) -> dict:
+    """:func:`simulate_gain_pair` in the linear regime: a target ``offset`` earlier than the unscaled prediction.
+
+    With ``T = (1 - offset) T_hat(lambda = 1)`` the loop starts a fraction ``offset`` from its
+    equilibrium ``lambda* ~ 1 + offset``, so ``rho_sim`` over the first periods is the growth of a
+    small perturbation, to compare with ``rho_linear`` quantitatively. The gains are normalised by
+    ``g*`` of that target.
+    """
+    from ..timing import DurationPredictor, TimingConfig
+
+    check_positive(offset, "offset")
+    xi0 = np.r_[sim_kwargs.get("start", FIG4_START), sim_kwargs.get("velocity", FIG4_VELOCITY)]
+    target = (1.0 - offset) * DurationPredictor(model).remaining_time(xi0, 1.0)
+    window = n_periods * TimingConfig.__dataclass_fields__["period"].default  # _sim's period
+    out = simulate_gain_pair(model, norm_kp, norm_kd, target, normalised=True, window=window,
+                             t_max=window + 0.01, hold=min(20, n_periods), **sim_kwargs)
+    return {**out, "target_time": target, "offset": offset}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -393,11 +598,17 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
 
 
 def fig4_catch_time(model, targets=(2.5, 3.0, 3.5)):
-    """Fig. 4(a)-(b): the unmodified catch, then catches at the desired times (1 ms simulation step)."""
-    from ..catching.simulation import CatcherConfig, simulate_catch
+    """Fig. 4(a)-(b): the unmodified catch, then catches at the desired times (1 ms simulation step).
 
+    The horizon covers the targets and the unmodified catch (predicted from the first state).
+    """
+    from ..catching.simulation import CatcherConfig, simulate_catch
+    from ..timing import DurationPredictor
+
+    unmodified = DurationPredictor(model).remaining_time(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
+    t_max = max(max(targets), unmodified) + 1.5
     runs = [("unmodified", None, simulate_catch(model, FIG4_START, FIG4_VELOCITY,
-                                                config=CatcherConfig(dt=0.001, t_max=max(targets) + 1.5)))]
+                                                config=CatcherConfig(dt=0.001, t_max=t_max)))]
     for T in targets:
         runs.append((f"T = {T:g} s", T, _sim(model, T, t_max=max(targets) + 1.5)))
     return runs
@@ -405,7 +616,13 @@ def fig4_catch_time(model, targets=(2.5, 3.0, 3.5)):
 
 def fig4_catch_point(model, target=(0.6, 0.4), speeds=(0.15, 0.2, 0.25, 0.3)):
     """Fig. 4(c)-(d): same start, several object speeds, caught at the desired position."""
-    return [(s, _sim(model, target_position=tuple(target), velocity=(s, 0.0), t_max=6.0)) for s in speeds]
+    from ..timing import object_arrival_time
+
+    runs = []
+    for s in speeds:
+        arrival = object_arrival_time(FIG4_START, (s, 0.0), target)[0]
+        runs.append((s, _sim(model, target_position=tuple(target), velocity=(s, 0.0), t_max=max(6.0, arrival + 1.5))))
+    return runs
 
 
 # ----------------------------------------------------------------------------------------------
@@ -470,13 +687,21 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
         lam = "-" if r["lambda"] is None else f"{r['lambda']:.3f}"
         kp = "-" if r["kp"] is None else f"{r['kp']:.3f}"
         md.append(f"| {r['case']} | {desired} | {paper} | {r['catch_time']:.3f} | {err} | {lam} | {kp} |")
-    md += ["", "![Fig. 4(a)-(b)](fig4ab_catch_time.png)", ""]
-    # targets at and beyond the lambda bounds, relative to the unmodified catch (not to one model file)
-    t0 = runs[0][2].catch_time
+    t_unmod = runs[0][2].catch_time
+    side = sorted({"λ > 1 (faster than unmodified)" if T < t_unmod else "λ < 1 (slower)" for _, T, _r in runs[1:]})
+    md += ["", f"The unmodified catch takes {t_unmod:.3f} s, so these targets need {' and '.join(side)}.", "",
+           "![Fig. 4(a)-(b)](fig4ab_catch_time.png)", ""]
+    # targets at and beyond the lambda bounds, from the model's fastest / slowest catch R(lambda_max), R(lambda_min)
+    from ..timing import DurationPredictor
+
+    pred = DurationPredictor(model)
+    xi0 = np.r_[FIG4_START, FIG4_VELOCITY]
+    r_fast, r_slow = pred.remaining_time(xi0, 3.0), pred.remaining_time(xi0, 0.25)
     hard = []
-    for label, T in (("fast (near lambda_max = 3)", round(0.42 * t0, 3)), ("too early", round(0.2 * t0, 3)),
-                     ("too late (beyond lambda_min = 0.25)", round(5.0 * t0, 3))):
-        r = _sim(model, T, t_max=min(5.0 * t0 + 1.0, max(T, 4.0 * t0) + 1.0))
+    for label, T, t_max in (("fast (lambda* = 0.9 lambda_max)", round(pred.remaining_time(xi0, 2.7), 3), r_fast + 1.5),
+                            ("too early (half of R(lambda_max))", round(0.5 * r_fast, 3), r_fast + 1.5),
+                            ("too late (1.25 R(lambda_min))", round(1.25 * r_slow, 3), r_slow + 1.0)):
+        r = _sim(model, T, t_max=t_max)
         hard.append({"case": label, "desired": T, "catch_time": r.catch_time,
                      "predicted": r.timing["predicted_catch_time"], "lambda": r.timing["lambda"],
                      "reached_target": r.timing["feasible"], "saturated": r.timing["saturated"]})
@@ -488,8 +713,9 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
     for r in hard:
         md.append(f"| {r['case']} | {r['desired']:.3f} | {r['predicted']:.3f} | {r['catch_time']:.3f} | "
                   f"{r['lambda']:.3f} | {r['reached_target']} | {r['saturated']} |")
-    md += ["", "At λ near 3 the tracker's 20 m/s² limit, not the timing loop, sets the physical catch time: it "
-           "lags the reference.", ""]
+    lag = max(abs(r["catch_time"] - r["predicted"]) for r in hard)
+    md += ["", f"The physical catch follows the reference within {1e3 * lag:.0f} ms in these runs; near λ = 3 the "
+           "tracker's 20 m/s² limit, not the timing loop, is what can make it lag.", ""]
 
     # --- Fig. 4(c)-(d)
     pruns = fig4_catch_point(model)
@@ -531,54 +757,73 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
     for T in (2.5, 3.0, 3.5):
         op = operating_points(model, T)
         ops[T] = op
-        ax.plot(op["t"], op["g"], label=f"T = {T} s (g0 = {op['g0']:.2f} s)")
-        ax.plot(op["t"], np.array(op["R"]) / np.array(op["lambda"]), ":", c="grey", lw=0.8)
-    ax.set(xlabel="t [s]", ylabel="plant gain g = -dR/dλ [s]", title="operating points along the catch "
-           "(dotted: R/λ)")
+        line, = ax.plot(op["t"], op["g"], label=f"T = {T} s (g* = {op['g_star']:.2f} s)")
+        ax.plot([0.0, T], [op["g_star"], 0.0], ":", c=line.get_color(), lw=0.8)
+    ax.set(xlabel="t [s]", ylabel="plant gain g = -dR/dλ [s]", title="plant gain along the catch "
+           "(dotted: g*(t) = g*(0)(1 - t/T))")
     ax.legend(fontsize=8)
     save_figure(fig, out / "plant_gain.png")
     report["operating_points"] = {str(T): {k: v for k, v in op.items()} for T, op in ops.items()}
-    g0 = ops[3.0]["g0"]
+    g_star = ops[3.0]["g_star"]
     kp0, kd0 = ops[3.0]["kp"], ops[3.0]["kd"]
     md += ["## Loop model and operating points", "",
            "Linearised loop (module docstring of `seds_opt.analysis.timing_gains`): plant = static gain "
            "−g with g = −∂R/∂λ ≈ R/λ, controller C(z) = ((kP+kD) z − kD)/(z(z−1)), closed-loop polynomial "
            "z² + (g(kP+kD) − 1) z − g kD. Stable iff kP > 0, g kD > −1, g(kP + 2kD) < 2 (Jury).", "",
-           "g is largest at the start of the catch and falls to 0 at the catch:", "",
-           "| target T [s] | g at start [s] | g0 used for the gains [s] | kP = 1/g0 | g at mid-catch [s] |",
-           "|---|---|---|---|---|"]
+           "**Where to linearise.** The loop starts at λ = 1 but leaves it at the first update; it settles at its "
+           "equilibrium λ*, where R(ξ, λ*) = T − t. Since R ≈ s*/λ, g = −∂R/∂λ ≈ s*/λ² changes with λ itself, so "
+           "the plant gain at the start, g(λ = 1), and at the equilibrium, g* = g(λ*), differ by about λ*². For "
+           "a target earlier than the unmodified catch (λ* > 1, every Fig. 4 target on this model) g* < g(1); "
+           "for a later one g* > g(1). Only g* predicts convergence or oscillation (tests and the tables below). "
+           "With λ* held the path is the same, so λ* stays put and g*(t) ≈ (T − t)/λ* shrinks linearly to 0: "
+           "the region (a triangle through the origin in (g kP, g kD)) at g*(0) covers the whole catch, and a pair "
+           "outside it at t = 0 re-enters at t = T(1 − c), c = min(2/(g*(kP + 2kD)), −1/(g* kD)).", "",
+           "| target T [s] | λ* | g* at start [s] | g(λ = 1) at start [s] | g0 = max used for the gains [s] | "
+           "kP = 1/g0 | g* kP (pole 1 − g* kP) |", "|---|---|---|---|---|---|---|"]
     for T, op in ops.items():
-        mid = op["g"][len(op["g"]) // 2] if op["g"] else float("nan")
-        md.append(f"| {T} | {op['g'][0]:.3f} | {op['g0']:.3f} | {op['kp']:.3f} | {mid:.3f} |")
+        md.append(f"| {T} | {op['lambda_star']:.3f} | {op['g_star']:.3f} | {op['g_start']:.3f} | {op['g0']:.3f} | "
+                  f"{op['kp']:.3f} | {op['g_star'] * op['kp']:.3f} |")
     md += ["", "![plant gain](plant_gain.png)", ""]
 
     # --- region, root locus, margins
-    kp_grid = np.linspace(0.0, 3.6 / g0, 289)
-    kd_grid = np.linspace(-2.0 / g0, 1.5 / g0, 281)
-    rho = stable_region(g0, kp_grid, kd_grid)
+    kp_grid = np.linspace(0.0, 3.6 / g_star, 289)
+    kd_grid = np.linspace(-2.0 / g_star, 1.5 / g_star, 281)
+    rho = stable_region(g_star, kp_grid, kd_grid)
     # python-control cross-check of the grid on a few points
-    check_pts = [(0.5 / g0, 0.1 / g0), (1.0 / g0, 0.0), (2.5 / g0, 0.0), (1.0 / g0, 0.7 / g0), (0.3 / g0, -1.2 / g0)]
-    max_dev = max(float(abs(np.max(np.abs(control_poles(g0, a, b))) - np.max(np.abs(closed_loop_poles(g0, a, b)))))
-                  for a, b in check_pts)
-    # pairs well inside / outside at both g(lambda = 1) and g0 (g grows by g0 / g_start while lambda
-    # settles), so the first periods and the whole catch get the same verdict
-    pairs = [("deadbeat at g0 (default)", 1.0, 0.0), ("inside, with D", 0.6, 0.3), ("inside, negative D", 1.2, -0.3),
+    check_pts = [(0.5 / g_star, 0.1 / g_star), (1.0 / g_star, 0.0), (2.5 / g_star, 0.0), (1.0 / g_star, 0.7 / g_star),
+                 (0.3 / g_star, -1.2 / g_star)]
+    max_dev = max(float(abs(np.max(np.abs(control_poles(g_star, a, b)))
+                            - np.max(np.abs(closed_loop_poles(g_star, a, b))))) for a, b in check_pts)
+    # pairs as (g* kP, g* kD) at the equilibrium of the T = 3 s catch
+    pairs = [("deadbeat at g*", 1.0, 0.0), ("inside, with D", 0.6, 0.3), ("inside, negative D", 1.2, -0.3),
+             ("inside, oscillating", 1.8, 0.0), ("outside, re-enters early", 2.3, 0.0),
              ("outside: kP too large", 3.2, 0.0), ("outside: kD too large", 0.8, 1.3),
              ("outside: kD too negative", 0.5, -1.8)]
     sims = []
     for name, a, b in pairs:
-        gs = simulate_gain_pair(model, a / g0, b / g0, 3.0)
+        gs = simulate_gain_pair(model, a, b, 3.0, normalised=True, t_max=3.5)  # window 0.8 T, then the catch
         gs["name"] = name
         sims.append(gs)
+    small = []
+    for name, a, b in pairs:
+        if name.startswith("deadbeat"):
+            continue  # its error is at the prediction's jitter after one period: no rate to measure
+        ss = small_signal_gain_pair(model, a, b)
+        ss["name"] = name
+        small.append(ss)
+    # the start linearisation against the equilibrium one: a pair designed at g(lambda = 1)
+    xi_fig = np.r_[FIG4_START, FIG4_VELOCITY]
+    g1 = pred.plant_gain(xi_fig, 1.0)
+    start_case = simulate_gain_pair(model, 3.2 / g1, 0.0, 3.0)
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
-    cs = axes[0].contourf(kp_grid * g0, kd_grid * g0, np.minimum(rho, 1.5), levels=np.linspace(0, 1.5, 16),
+    cs = axes[0].contourf(kp_grid * g_star, kd_grid * g_star, np.minimum(rho, 1.5), levels=np.linspace(0, 1.5, 16),
                           cmap="viridis")
-    axes[0].contour(kp_grid * g0, kd_grid * g0, rho, levels=[1.0], colors="r")
-    fig.colorbar(cs, ax=axes[0], label="spectral radius at g0")
+    axes[0].contour(kp_grid * g_star, kd_grid * g_star, rho, levels=[1.0], colors="r")
+    fig.colorbar(cs, ax=axes[0], label="spectral radius at g*")
     for s in sims:
-        ok = s["rho_sim"] < 1 and s["lambda_sign_changes_first_second"] < 6
-        axes[0].plot(s["kp"] * g0, s["kd"] * g0, "o" if ok else "x", c="w" if ok else "r", ms=9, mew=2)
-    axes[0].set(xlabel="g0 kP", ylabel="g0 kD", title="stable region (red: |z| = 1); o/x: simulations")
+        ok = s["settle_time"] is not None and s["settle_time"] < 0.5 * s["window"] and s["unstable_until"] <= 0
+        axes[0].plot(s["normalised"][0], s["normalised"][1], "o" if ok else "x", c="w" if ok else "r", ms=9, mew=2)
+    axes[0].set(xlabel="g* kP", ylabel="g* kD", title="stable region at g* (red: |z| = 1); o/x: simulations")
     for s in sims:
         ax = axes[1] if s["stable_linear"] else axes[2]
         ax.plot(s["t"], s["lambda"], label=f"{s['name']}", lw=1)
@@ -587,11 +832,11 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
         ax.legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, out / "stable_region.png")
-    # root locus (P only) at g0 and at half of it
+    # root locus (P only) at g* and at half of it
     fig, ax = plt.subplots(figsize=(7, 6))
-    gains = np.linspace(0, 3.0 / g0, 601)
+    gains = np.linspace(0, 3.0 / g_star, 601)
     for ratio, marker in ((0.0, "."), (0.3, "+"), (-0.5, "x")):
-        for gg, col in ((g0, "C0"), (0.5 * g0, "C1")):
+        for gg, col in ((g_star, "C0"), (0.5 * g_star, "C1")):
             L = ct.tf([gg * (1 + ratio), -gg * ratio], [1.0, -1.0, 0.0], 0.01)
             rl = ct.root_locus_map(L, gains=gains)
             ax.plot(rl.loci.real.ravel(), rl.loci.imag.ravel(), marker, c=col, ms=3, alpha=0.6,
@@ -599,49 +844,81 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(np.cos(th), np.sin(th), "k", lw=0.8)
     ax.set(xlabel="Re z", ylabel="Im z", aspect="equal", xlim=(-3.2, 1.3), ylim=(-1.3, 1.3),
-           title="closed-loop poles for kP in [0, 3/g0] (python-control root_locus_map)")
+           title="closed-loop poles for kP in [0, 3/g*] (python-control root_locus_map)")
     ax.legend(fontsize=7, loc="lower left")
     save_figure(fig, out / "root_locus.png")
-    crit = [critical_gain(g0, r) for r in (0.0, 0.3)]
-    margins = {"default_at_g0": loop_margins(g0, kp0, kd0), "default_at_half_g0": loop_margins(0.5 * g0, kp0, kd0),
-               "default_at_tenth_g0": loop_margins(0.1 * g0, kp0, kd0)}
-    report.update({"g0": g0, "default_gains": {"kp": kp0, "kd": kd0, "normalised": DEFAULT_NORMALISED_GAINS},
+    crit = [critical_gain(g_star, r) for r in (0.0, 0.3)]
+    margins = {"default at g(λ = 1) of the start": loop_margins(ops[3.0]["g_start"], kp0, kd0),
+               "default at g* (equilibrium, start)": loop_margins(g_star, kp0, kd0),
+               "default at g*/2 (mid-catch)": loop_margins(0.5 * g_star, kp0, kd0)}
+    strip = ("lambda", "t", "error")
+    report.update({"g_star": g_star, "g0": ops[3.0]["g0"],
+                   "default_gains": {"kp": kp0, "kd": kd0, "normalised": DEFAULT_NORMALISED_GAINS},
                    "margins": margins, "critical_kp": crit, "python_control_vs_analytic_max_dev": max_dev,
-                   "gain_pairs": [{k: v for k, v in s.items() if k not in ("lambda", "t")} for s in sims]})
+                   "gain_pairs": [{k: v for k, v in s.items() if k not in strip} for s in sims],
+                   "small_signal": [{k: v for k, v in s.items() if k not in strip} for s in small],
+                   "start_linearisation_case": {k: v for k, v in start_case.items() if k not in strip}})
+
+    def fmt(v, spec=".3f"):
+        return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+
     md += ["## Stable gain region, root locus, margins", "",
-           f"At the largest plant gain of the T = 3 s catch, g0 = {g0:.3f} s (grid poles agree with "
-           f"`control.feedback(L, 1).poles()` to {max_dev:.1e}).", "",
+           f"At the equilibrium of the T = 3 s catch, λ* = {ops[3.0]['lambda_star']:.3f}, g* = {g_star:.3f} s (grid "
+           f"poles agree with `control.feedback(L, 1).poles()` to {max_dev:.1e}).", "",
            "![stable region](stable_region.png)", "",
-           "Simulations with fixed gains (T = 3 s; ρ_lin: spectral radius of the linear loop at g0 and at the "
-           "first operating point, λ = 1; ρ_sim: measured growth of |T̂ − T| per period over the first 8 "
-           "periods, before λ hits a bound; reversals: sign changes of λ's moves larger than 0.01):", "",
-           "| pair | g0 kP | g0 kD | ρ_lin at g0 / at start | linear verdict | ρ_sim | λ reversals in 1st s | "
-           "hit λ bounds | catch error [ms] |", "|---|---|---|---|---|---|---|---|---|"]
+           "**Small-signal check** (linear regime, quantitative): target 0.1 % earlier than the unscaled prediction, "
+           "so the loop starts 0.1 % from its equilibrium (λ* ≈ 1.001); gains normalised by that g*; ρ_sim = "
+           "least-squares growth of |T̂ − T| per period while λ is within 5 % of λ* and the error above 1 % of its "
+           "start (and above 10 µs, the prediction's jitter along the 1 ms reference):", "",
+           "| pair | g* kP | g* kD | ρ_lin (poles) | ρ_sim | periods measured |", "|---|---|---|---|---|---|"]
+    for s in small:
+        md.append(f"| {s['name']} | {s['normalised'][0]:.2f} | {s['normalised'][1]:.2f} | {s['rho_linear']:.3f} | "
+                  f"{fmt(s['rho_sim'])} | {len(s['linear_run'])} |")
+    md += ["", "**Large-signal check** (the T = 3 s catch from λ0 = 1, gains normalised by g* of its first state, "
+           f"window {sims[0]['window']:.1f} s): 'unstable until' is the analysis' prediction of when the shrinking "
+           "g* brings the pair back into the region; 'settled at' is when |T̂ − T| falls below 1 ms for good "
+           "(simulation); ρ_sim over the longest stretch in the linear range against ρ_lin at g* of that stretch; "
+           "ρ_lin(λ = 1) is the linearisation at the start, for comparison:", "",
+           "| pair | g* kP | g* kD | ρ_lin at g* | verdict | unstable until [s] | settled at [s] | "
+           "ρ_sim / ρ_lin there | ρ_lin(λ = 1) | λ reversals in 1st s | hit λ bounds | catch error [ms] |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in sims:
-        md.append(f"| {s['name']} | {s['normalised'][0]:.2f} | {s['normalised'][1]:.2f} | "
-                  f"{s['rho_linear']:.3f} / {s['rho_linear_start']:.3f} | "
-                  f"{'stable' if s['stable_linear'] else 'UNSTABLE'} | {s['rho_sim']:.3f} | "
-                  f"{s['lambda_sign_changes_first_second']} | {s['hit_bounds']} | "
-                  f"{1e3 * s['catch_time_error']:+.1f} |")
-    md += ["", "![root locus](root_locus.png)", "",
-           f"Largest stable kP at g0 (P only): analytic 2/g0 = {crit[0]['analytic']:.4f}, root locus "
+        md.append(f"| {s['name']} | {s['normalised'][0]:.2f} | {s['normalised'][1]:.2f} | {s['rho_linear']:.3f} | "
+                  f"{'stable' if s['stable_linear'] else 'UNSTABLE'} | {s['unstable_until']:.2f} | "
+                  f"{fmt(s['settle_time'], '.2f')} | {fmt(s['rho_sim'])} / {fmt(s['rho_linear_run'])} | "
+                  f"{s['rho_linear_start']:.3f} | {s['lambda_sign_changes_first_second']} | {s['hit_bounds']} | "
+                  f"{fmt(1e3 * s['catch_time_error'], '+.1f')} |")
+    sc = start_case
+    md += ["", f"**Linearising at the start is not predictive.** kP = 3.2/g(λ = 1) = {sc['kp']:.3f} (kD = 0) is "
+           f"outside the region at the start (ρ_lin(λ = 1) = {sc['rho_linear_start']:.2f}) but inside at the "
+           f"equilibrium (g* kP = {sc['normalised'][0]:.2f}, ρ_lin = {sc['rho_linear']:.2f}); the simulation "
+           f"settles at {fmt(sc['settle_time'], '.2f')} s. This is the pair the old report called unstable on this "
+           "model (its g0 was g(λ = 1)).", "",
+           "![root locus](root_locus.png)", "",
+           f"Largest stable kP at g* (P only): analytic 2/g* = {crit[0]['analytic']:.4f}, root locus "
            f"{crit[0]['root_locus']:.4f}; with kD = 0.3 kP: {crit[1]['analytic']:.4f} vs {crit[1]['root_locus']:.4f}.",
-           "", "Margins of the default loop (python-control `stability_margins`):", "",
+           "", f"Margins of the default loop (kP = 1/g0 = {kp0:.3f}, kD = {kd0:g}; python-control "
+           "`stability_margins`):", "",
            "| operating point | gain margin | phase margin [deg] |", "|---|---|---|"]
     for k, m in margins.items():
         md.append(f"| {k} | {m['gain_margin']:.2f} | {m['phase_margin_deg']:.1f} |")
     md += ["", "### The paper's claim: stable for every positive kP", "",
            "* It holds for the continuous-time law (λ' = kP (T̂ − T) gives the pole −g kP < 0 for every kP > 0) "
-           "and for the sampled law near the end of a catch, where g → 0 so g kP < 2 eventually for any kP.",
-           f"* It fails for the sampled law at the start of a catch: with kD = 0 the pole is z = 1 − g kP, outside "
-           f"the unit circle for kP > 2/g ({2 / g0:.3f} here at g0 = {g0:.2f} s). Slow-down targets raise g as "
-           "1/λ², so the limit shrinks for later targets. Outside, λ oscillates (bang-bang between its bounds) "
-           "until the shrinking g re-enters the region; the bounds keep it from diverging.",
+           "and for the sampled law near the end of a catch, where g* → 0 so g* kP < 2 eventually for any kP.",
+           f"* It fails for the sampled law: with kD = 0 the equilibrium pole is z = 1 − g* kP, outside the unit "
+           f"circle for kP > 2/g* ({2 / g_star:.3f} here at g* = {g_star:.2f} s); the small-signal runs grow at the "
+           "predicted rate. Under the λ bounds the instability is a bounded oscillation (bang-bang between the "
+           "bounds), not divergence, and it lasts until the shrinking g* re-enters the region; the simulations "
+           "settle only after the predicted re-entry time. g* ≈ (T − t)/λ*, so the limit is lower for later "
+           "targets (g* grows as T²/s*).",
            "* With a D term the region is the triangle kP > 0, g kD > −1, g(kP + 2kD) < 2: a large positive "
            "kD destabilises even a small kP.", "",
-           "Default gains: kP = 1/g0, kD = 0, with g0 computed at run time from the first state "
-           "(`seds_opt.timing.largest_plant_gain`): deadbeat at g0, gain margin 2, phase margin 60°, and a "
-           "real dominant pole 1 − g/g0 later in the catch (no oscillation).", ""]
+           "Default gains: kP = 1/g0, kD = 0, with g0 = max(g(λ = 1), g(λ*)) from the first state "
+           "(`seds_opt.timing.largest_plant_gain`). Since g ≈ s*/λ² is monotone between λ = 1 and λ*, g kP ≤ 1 "
+           "all the way from the start to the equilibrium: no overshoot, and at the equilibrium a real pole "
+           "1 − g*/g0 in [0, 1) — deadbeat for targets later than the unmodified catch (g0 = g*), slower "
+           f"(1 − g*/g0 = {1 - g_star * kp0:.2f} for T = 3 s here) for earlier ones. Gain margin at g*: "
+           f"{margins['default at g* (equilibrium, start)']['gain_margin']:.2f}.", ""]
 
     # --- benchmark
     if bench:

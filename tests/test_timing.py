@@ -1,0 +1,277 @@
+"""Timing loop (paper §3.2): update law, duration prediction, loop analysis vs simulation, Fig. 4 targets."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from seds_opt.analysis.timing_gains import (
+    closed_loop_poles,
+    control_poles,
+    critical_gain,
+    loop_margins,
+    simulate_gain_pair,
+    small_signal_gain_pair,
+    stable_region,
+)
+from seds_opt.catching.grid import default_catching_model
+from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+from seds_opt.timing import (
+    DurationPredictor,
+    TimingConfig,
+    TimingController,
+    choose_catch_point,
+    lambda_update,
+    object_arrival_time,
+)
+
+START, VELOCITY = (0.0, 0.4), (0.2, 0.0)
+FINE = CatcherConfig(dt=0.001, t_max=4.2)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return default_catching_model(2)
+
+
+@pytest.fixture(scope="module")
+def predictor(model):
+    return DurationPredictor(model)
+
+
+@pytest.fixture(scope="module")
+def xi0():
+    return np.r_[START, VELOCITY]
+
+
+# ------------------------------------------------------------------------------- update law
+
+
+def test_update_law_known_values_and_bounds():
+    # 1 + 0.2 (3.0 - 2.5) + 0.5 (3.0 - 3.2) = 1.0
+    assert lambda_update(1.0, 3.0, 3.2, 2.5, 0.2, 0.5) == pytest.approx(1.0, abs=1e-15)
+    assert lambda_update(1.0, 3.0, 3.0, 2.0, 0.3, 0.0) == pytest.approx(1.3)
+    assert lambda_update(1.0, 30.0, 3.0, 2.0, 1.0, 1.0, 0.25, 3.0) == 3.0
+    assert lambda_update(1.0, 0.0, 3.0, 2.0, 1.0, 1.0, 0.25, 3.0) == 0.25
+
+
+class _LinearPlant:
+    """Remaining time linear in lambda, R = a - g lambda: the linearised loop exactly."""
+
+    def __init__(self, a, g):
+        self.a, self.g = a, g
+
+    def remaining_time(self, xi, lam):
+        return self.a - self.g * lam
+
+
+def test_controller_on_linear_plant_follows_the_closed_loop_poles():
+    g, kp = 2.0, 0.3
+    ctrl = TimingController(_LinearPlant(5.0, g), TimingConfig(target_time=2.0, kp=kp, kd=0.0, lambda_max=10.0))
+    for _ in range(12):
+        ctrl.update(0.0, None, 2.0)
+    e = np.array(ctrl.history["t_hat"]) - 2.0
+    # P only: e_k = (1 - g kP)^k e_0 exactly
+    np.testing.assert_allclose(e, e[0] * (1 - g * kp) ** np.arange(e.size), rtol=1e-12, atol=1e-14)
+    # with D: the error decays at the spectral radius of the closed loop (python-control poles)
+    kd = 0.2
+    ctrl = TimingController(_LinearPlant(5.0, g), TimingConfig(target_time=2.0, kp=kp, kd=kd, lambda_max=10.0))
+    for _ in range(60):
+        ctrl.update(0.0, None, 2.0)
+    e = np.abs(np.array(ctrl.history["t_hat"]) - 2.0)
+    rho = np.max(np.abs(control_poles(g, kp, kd)))
+    assert (e[50] / e[40]) ** 0.1 == pytest.approx(rho, rel=1e-3)
+
+
+# ------------------------------------------------------------------------------- prediction
+
+
+def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
+    from seds_opt.analysis.timing_gains import _reference_model_time
+
+    rng = np.random.default_rng(1)
+    states = np.hstack([rng.uniform(-0.3, 0.3, (6, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (6, 2))])
+    backends = [DurationPredictor(model, method=m) for m in ("numpy", "casadi", "c")]
+    for s in states:
+        ref = _reference_model_time(predictor.rhs, s, 1.0, 0.01, 0.02)
+        times = [b.model_time(s) for b in backends]
+        np.testing.assert_allclose(times, times[0], atol=1e-9)  # same RK4 steps, three back-ends
+        assert times[0] == pytest.approx(ref, abs=5e-3)  # 20 ms steps + interpolation vs 1 ms steps
+    # already inside the thresholds: nothing left
+    assert predictor.remaining_time(np.zeros(4)) == 0.0
+
+
+def test_remaining_time_scales_with_lambda_and_gain_is_its_slope(predictor, xi0):
+    r1 = predictor.remaining_time(xi0, 1.0)
+    for lam in (0.5, 2.0):
+        # same path, lam times faster; only the lambda-dependent velocity test moves the crossing
+        assert predictor.remaining_time(xi0, lam) * lam == pytest.approx(r1, rel=0.15)
+    g = predictor.plant_gain(xi0, 1.0)
+    assert 0.5 * r1 < g <= 1.05 * r1
+    with pytest.raises(ValueError, match="lam must be"):
+        predictor.remaining_time(xi0, 0.0)
+
+
+def test_object_arrival_known_answers():
+    tau, miss = object_arrival_time([0.0, 0.4], [0.2, 0.0], [0.6, 0.4])
+    assert tau == pytest.approx(3.0, abs=1e-9) and miss == pytest.approx(0.0, abs=1e-9)
+    tau, miss = object_arrival_time([0.0, 0.4], [0.2, 0.0], [0.6, 0.5])
+    assert tau == pytest.approx(3.0, abs=1e-9) and miss == pytest.approx(0.1, abs=1e-9)
+    # braking: 0.75 = t - t^2/4  ->  t = 1
+    tau, miss = object_arrival_time([0.0], [1.0], [0.75], acceleration=[-0.5])
+    assert tau == pytest.approx(1.0, abs=1e-9) and miss < 1e-9
+
+
+def test_choose_catch_point_is_earliest_reachable_inside_workspace(predictor, xi0):
+    out = choose_catch_point(predictor, xi0, START, VELOCITY, workspace_radius=0.8, lambda_bounds=(0.25, 1.5))
+    lo, hi = out["feasible_window"]
+    assert out["feasible"] and lo <= out["catch_time"] <= lo + 0.011
+    assert np.linalg.norm(out["catch_position"]) <= 0.8 and out["time_left"] > 0
+    none = choose_catch_point(predictor, xi0, START, VELOCITY, workspace_radius=0.1)
+    assert not none["feasible"]
+
+
+# ------------------------------------------------------------------------------- loop analysis
+
+
+def test_python_control_matches_the_analytic_loop():
+    g = 2.7
+    for kp, kd in ((0.3, 0.1), (1.0, -0.2), (0.9, 0.0)):
+        np.testing.assert_allclose(np.sort_complex(control_poles(g, kp, kd)),
+                                   np.sort_complex(closed_loop_poles(g, kp, kd)), atol=1e-9)
+    # P only at g kP = 1: L = 1/(z - 1) has gain margin 2 (|L(-1)| = 1/2) and phase margin 60 deg
+    m = loop_margins(g, 1.0 / g, 0.0)
+    assert m["gain_margin"] == pytest.approx(2.0, rel=1e-3)
+    assert m["phase_margin_deg"] == pytest.approx(60.0, abs=0.5)
+    assert m["stability_margin"] == pytest.approx(0.5, abs=1e-3)  # min |1 + L| = 1 - 1/2 at z = -1
+    crit = critical_gain(g, 0.0)
+    assert crit["analytic"] == pytest.approx(2.0 / g)
+    assert abs(crit["root_locus"] - crit["analytic"]) <= 2 * crit["resolution"]
+    rho = stable_region(g, [0.5 / g, 2.5 / g], [0.0])
+    assert rho[0, 0] < 1 < rho[0, 1]
+
+
+@pytest.mark.parametrize("norm_kp,norm_kd,known_rho", [(0.6, 0.3, 0.6), (1.8, 0.0, 0.8), (3.2, 0.0, 2.2),
+                                                      (0.5, -1.8, np.sqrt(1.8))])
+def test_small_signal_growth_matches_the_linear_poles(model, norm_kp, norm_kd, known_rho):
+    # z^2 + (a + b - 1) z - b with (a, b) = g* (kP, kD): roots 0.6 / -0.5, -0.8, -2.2, and |z|^2 = 1.8 (complex)
+    out = small_signal_gain_pair(model, norm_kp, norm_kd)
+    assert out["rho_linear"] == pytest.approx(known_rho, rel=1e-9)
+    assert len(out["linear_run"]) >= 4  # enough periods in the linear range to measure a rate
+    assert out["rho_sim"] == pytest.approx(known_rho, rel=0.05), out["rho_sim"]
+
+
+@pytest.mark.parametrize("norm_kp,norm_kd,stable", [(1.0, 0.0, True), (0.6, 0.3, True), (3.2, 0.0, False),
+                                                    (0.8, 1.3, False)])
+def test_analysis_matches_simulation(model, norm_kp, norm_kd, stable):
+    # a catch at T = 3 s from lambda_0 = 1, gains normalised by g* at the loop's equilibrium
+    out = simulate_gain_pair(model, norm_kp, norm_kd, 3.0, normalised=True, window=1.0)
+    assert out["stable_linear"] is stable  # Jury: g kP > 0, g kD > -1, g (kP + 2 kD) < 2
+    if stable:
+        assert out["settled"] and out["rho_sim"] < 1.0
+        assert out["rho_sim"] == pytest.approx(out["rho_linear_run"], abs=0.1)
+    else:  # g* does not shrink back into the region within the window: lambda keeps swinging
+        assert out["unstable_until"] > out["window"]
+        assert not out["settled"] and out["residual"] > 0.1
+        assert out["lambda_sign_changes_first_second"] >= 2 and out["hit_bounds"]
+
+
+def test_gain_pair_outside_at_the_start_settles_only_after_reentering(model):
+    # g* kP = 2.3 at t = 0: unstable until g* has shrunk by 2 / 2.3, at t = 3 (1 - 2 / 2.3) = 0.39 s
+    out = simulate_gain_pair(model, 2.3, 0.0, 3.0, normalised=True)
+    assert out["unstable_until"] == pytest.approx(3.0 * (1 - 2 / 2.3))
+    assert out["settled"] and out["settle_time"] >= out["unstable_until"]
+
+
+def test_linearising_at_the_start_is_not_predictive(model, predictor, xi0):
+    # a target that needs lambda* = 1.6 (from the model): g* ~ g(lambda = 1) / 1.6^2
+    target = predictor.remaining_time(xi0, 1.6)
+    g1 = predictor.plant_gain(xi0, 1.0)
+    out = simulate_gain_pair(model, 3.2 / g1, 0.0, target, window=1.0)
+    assert out["lambda_star"] == pytest.approx(1.6, rel=1e-3)
+    assert not out["stable_linear_start"]  # 1 - g(1) kP = -2.2
+    assert out["stable_linear"] and out["settled"]  # 1 - g* kP ~ -0.25: what happens
+
+
+# ------------------------------------------------------------------------------- closed-loop catches
+
+
+def test_catch_at_target_times_within_10ms(model, predictor, xi0):
+    unmodified = simulate_catch(model, START, VELOCITY, config=FINE)
+    assert unmodified.lam is None and unmodified.timing is None
+    lo, hi = predictor.remaining_time(xi0, 3.0), predictor.remaining_time(xi0, 0.25)
+    for T in (2.5, 3.0, 3.5):  # the paper's Fig. 4 targets
+        assert lo < T < hi
+        r = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=T))
+        assert r.rendezvous and abs(r.catch_time - T) <= 0.010, (T, r.catch_time)
+        assert r.timing["feasible"] and not r.timing["saturated"]
+        assert 0.25 <= r.lam.min() and r.lam.max() <= 3.0
+        assert r.summary()["lambda"] == r.timing["lambda"]
+        if abs(T - unmodified.catch_time) > 0.05:  # slower than unmodified means lambda < 1 and vice versa
+            assert (r.timing["lambda"] < 1.0) == (T > unmodified.catch_time)
+
+
+def test_catch_point(model):
+    for speed in (0.2, 0.3):
+        r = simulate_catch(model, START, (speed, 0.0), config=FINE, timing=TimingConfig(target_position=(0.6, 0.4)))
+        assert r.rendezvous
+        # the object reaches the point at 0.6 / speed; 10 ms of timing error is 2-3 mm here
+        assert abs(r.catch_time - 0.6 / speed) <= 0.010
+        assert np.linalg.norm(r.catch_position - [0.6, 0.4]) <= 0.010 * speed + 1e-3
+
+
+def test_infeasible_targets_saturate_without_divergence(model, predictor, xi0):
+    # horizons and targets from the model: the fastest and slowest allowed catches R(lambda_max), R(lambda_min)
+    fastest, unmodified = predictor.remaining_time(xi0, 3.0), predictor.remaining_time(xi0, 1.0)
+    cfg = CatcherConfig(dt=0.01, t_max=unmodified + 1.0)
+    early = simulate_catch(model, START, VELOCITY, config=cfg, timing=TimingConfig(target_time=0.5 * fastest))
+    assert early.rendezvous and early.timing["lambda"] == 3.0 and early.timing["saturated"]
+    assert not early.timing["feasible"] and early.catch_time < unmodified
+    slowest = predictor.remaining_time(xi0, 0.5)
+    late = simulate_catch(model, START, VELOCITY, config=CatcherConfig(dt=0.01, t_max=slowest + 1.0),
+                          timing=TimingConfig(target_time=2.0 * slowest, lambda_min=0.5))
+    assert late.rendezvous and late.timing["lambda"] == 0.5 and not late.timing["feasible"]
+    # caught at the bound's time (the tracker lags the reference by a few steps at most)
+    assert late.timing["predicted_catch_time"] == pytest.approx(slowest, abs=0.01)
+    assert slowest - 0.01 <= late.catch_time <= slowest + 0.05 and np.all(np.isfinite(late.catcher))
+
+
+def test_unstable_gains_stay_bounded(model, predictor, xi0):
+    cfg = CatcherConfig(dt=0.01, t_max=predictor.remaining_time(xi0, 0.25) + 1.0)  # even at lambda_min all along
+    r = simulate_catch(model, START, VELOCITY, config=cfg, timing=TimingConfig(target_time=3.0, kp=20.0, kd=0.0))
+    assert r.lam.min() == 0.25 and r.lam.max() == 3.0  # bang-bang between the bounds, not divergence
+    assert r.rendezvous and np.all(np.isfinite(r.catcher))
+    # once caught it stays caught: the relative state keeps within the rendezvous thresholds to the end
+    i = int(np.flatnonzero(r.t >= r.catch_time)[0])
+    assert np.all(np.linalg.norm(r.object[i:] - r.catcher[i:], axis=1) < cfg.position_threshold)
+    rel_speed = np.linalg.norm(np.diff(r.object[i:] - r.catcher[i:], axis=0), axis=1) / cfg.dt
+    assert np.all(rel_speed < cfg.velocity_threshold)
+    assert r.final_position_error < cfg.position_threshold and r.final_velocity_error < cfg.velocity_threshold
+
+
+def test_bad_timing_arguments(model):
+    with pytest.raises(ValueError, match="exactly one of target_time and target_position"):
+        TimingConfig()
+    with pytest.raises(ValueError, match="lambda_min <= 1 <= lambda_max"):
+        TimingConfig(target_time=1.0, lambda_min=1.5)
+    with pytest.raises(ValueError, match="needs the learned catcher"):
+        simulate_catch(None, START, VELOCITY, timing=TimingConfig(target_time=2.0))
+    with pytest.raises(TypeError, match="TimingConfig"):
+        simulate_catch(model, START, VELOCITY, timing={"target_time": 2.0})
+    with pytest.raises(ValueError, match="whole multiple"):
+        simulate_catch(model, START, VELOCITY, config=CatcherConfig(dt=0.003), timing=TimingConfig(target_time=2.0))
+    with pytest.raises(ValueError, match="method must be one of"):
+        DurationPredictor(model, method="fortran")
+
+
+def test_cli_catch_reports_catch_position_and_lambda(tmp_path):
+    from seds_opt.cli import main
+
+    out = tmp_path / "catch.json"
+    assert main(["catch", "--target-position", "0.6,0.4", "--t-max", "3.5", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["catch_position"] == pytest.approx([0.6, 0.4], abs=3e-3)
+    assert 0.25 <= data["lambda"] <= 3.0 and data["timing"]["dt"] == 0.001
+    assert main(["catch", "--baseline", "--target-time", "2.0"]) == 1
