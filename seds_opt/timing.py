@@ -299,6 +299,28 @@ def _below_interval(y0: np.ndarray, y1: np.ndarray, c: float) -> tuple[np.ndarra
     return lo, hi
 
 
+def rk4_model_time(f, x, *, lam: float, step: float, horizon: float, p: float, v: float) -> float:
+    """Model time until ``|x| < p`` and ``lam |f_x| < v`` along RK4 steps of ``x' = f(x)``.
+
+    The crossing is interpolated between samples (see :func:`_first_crossing`); ``horizon`` if the
+    thresholds are not met within it. ``f`` maps a state (2 d,) to its derivative (2 d,).
+    """
+    x, prev = np.asarray(x, dtype=float), None
+    half = x.shape[0] // 2
+    for i in range(int(np.ceil(horizon / step)) + 1):
+        k1 = f(x)
+        a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
+        hit = _first_crossing(a, b, lam, p, v, prev)
+        if hit is not None:
+            return 0.0 if prev is None else (i - 1 + hit[1]) * step
+        prev = (a[0], b[0])
+        k2 = f(x + 0.5 * step * k1)
+        k3 = f(x + 0.5 * step * k2)
+        k4 = f(x + step * k3)
+        x = x + (step / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return horizon
+
+
 def _first_crossing(a: np.ndarray, b: np.ndarray, lam: float, p: float, v: float, prev):
     """Index and fraction of the first threshold crossing in a block of samples, or None.
 
@@ -428,20 +450,7 @@ class DurationPredictor:
         return self.horizon
 
     def _model_time_numpy(self, x: np.ndarray, lam: float) -> float:
-        f, h, half = self._rhs, self.h, x.shape[0] // 2
-        prev = None
-        for i in range(int(np.ceil(self.horizon / h)) + 1):
-            k1 = f(x)
-            a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
-            hit = _first_crossing(a, b, lam, self.p, self.v, prev)
-            if hit is not None:
-                return 0.0 if prev is None else (i - 1 + hit[1]) * h
-            prev = (a[0], b[0])
-            k2 = f(x + 0.5 * h * k1)
-            k3 = f(x + 0.5 * h * k2)
-            k4 = f(x + h * k3)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return self.horizon
+        return rk4_model_time(self._rhs, x, lam=lam, step=self.h, horizon=self.horizon, p=self.p, v=self.v)
 
     def remaining_time(self, xi, lam: float = 1.0) -> float:
         """Real time the system scaled by ``lam`` still needs to reach the thresholds: ``s*(lam) / lam``."""

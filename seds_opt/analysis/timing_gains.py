@@ -459,22 +459,9 @@ def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: flo
 
 def _reference_model_time(rhs, xi, lam, p, v, h=0.001, horizon=30.0):
     """Accurate model time to the thresholds (RK4 at 1 ms with interpolation) for the error column."""
-    from ..timing import _first_crossing
+    from ..timing import rk4_model_time
 
-    x, prev = np.asarray(xi, float), None
-    half = x.size // 2
-    for i in range(int(horizon / h)):
-        k1 = rhs(x)
-        a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
-        hit = _first_crossing(a, b, lam, p, v, prev)
-        if hit is not None:
-            return 0.0 if prev is None else (i - 1 + hit[1]) * h
-        prev = (a[0], b[0])
-        k2 = rhs(x + 0.5 * h * k1)
-        k3 = rhs(x + 0.5 * h * k2)
-        k4 = rhs(x + h * k3)
-        x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return horizon
+    return rk4_model_time(rhs, xi, lam=lam, step=h, horizon=horizon, p=p, v=v)
 
 
 def _cvodes_model_time(model, step: float, chunk: int):
@@ -542,22 +529,11 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     ref_rhs = preds["numpy"].rhs
 
     def generic(xi):
-        f = (lambda x: model.predict(x[None])[0])  # noqa: E731 - the peer: the public batch API per stage
-        from ..timing import _first_crossing
+        from ..timing import rk4_model_time
 
-        x, prev, h = np.asarray(xi, float), None, step
-        for i in range(int(30.0 / h)):
-            k1 = f(x)
-            a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
-            hit = _first_crossing(a, b, 1.0, 0.01, 0.02, prev)
-            if hit is not None:
-                return 0.0 if prev is None else (i - 1 + hit[1]) * h
-            prev = (a[0], b[0])
-            k2 = f(x + 0.5 * h * k1)
-            k3 = f(x + 0.5 * h * k2)
-            k4 = f(x + h * k3)
-            x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return 30.0
+        # the peer: RK4 through the public batch API, one state per stage
+        return rk4_model_time(lambda x: model.predict(x[None])[0], xi, lam=1.0, step=step, horizon=30.0,
+                              p=0.01, v=0.02)
 
     cvodes = _cvodes_model_time(model, step, preds["numpy"].chunk)
     variants = {}
