@@ -8,8 +8,12 @@ Demonstrations: the scripted teacher of ``seds_opt.sim.teacher`` moves the simul
 (through the arm's own limit-respecting controller) to rendezvous with a ball rolling down the
 10° ramp, for the release points, lateral offsets and initial speeds of
 ``seds_opt.sim.teacher.DEMO_RELEASES``; it records the executed TCP path and the ball's true
-topmost point at 90 Hz. Model: SEDS (MSE, K = 4 as in the paper) on the 6-D relative state
-``[x, x_dot]``, ``x = ball top - TCP``. Deterministic (pybullet DIRECT is bit-reproducible). Prints
+topmost point at 90 Hz. Model: SEDS (MSE, K = 3) on the 6-D relative state
+``[x, x_dot]``, ``x = ball top - TCP``, with the samples near contact weighted up
+(``1 + w exp(-|x| / 5 cm)``, ``--contact-weight w``) so the closing phase, which sets the relative
+speed at contact, is fitted closely. K = 3 and every 4th sample (22.5 Hz): with the slow-closing
+teacher, K = 4 at 30 Hz without weights ran out of IPOPT iterations (1000) and at 18 Hz failed the
+rollout certificate; K = 3 converges in about a minute. Deterministic (pybullet DIRECT is bit-reproducible). Prints
 JSON with the fit result and the stability certificate.
 """
 
@@ -28,19 +32,26 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--demos", default="seds_opt/resources/katana_demos_3d.npz", help="demonstrations file (.npz)")
     p.add_argument("--out", default="seds_opt/resources/katana_catching_3d.json", help="model file (.json)")
-    p.add_argument("--K", type=int, default=4, help="number of Gaussian components")
+    p.add_argument("--K", type=int, default=3, help="number of Gaussian components")
+    p.add_argument("--contact-weight", type=float, default=5.0, help="extra weight of the samples near contact")
+    p.add_argument("--subsample", type=int, default=4, help="keep every n-th 90 Hz sample")
     args = p.parse_args(argv)
+    if args.contact_weight < 0 or args.subsample < 1:
+        raise SystemExit("--contact-weight must be >= 0 and --subsample >= 1")
     if args.K < 1:
         raise SystemExit(f"--K must be >= 1, got {args.K}")
     teacher = TeacherConfig()
     demos = record_demonstrations(DEMO_RELEASES, config=teacher)
     save_demonstrations(args.demos, demos)
-    est = fit_catching_model(demos, n_components=args.K, verbose=1)
+    est = fit_catching_model(demos, n_components=args.K, subsample=args.subsample, contact_weight=args.contact_weight,
+                             verbose=1)
     est.model_.metadata.update({
         "skill": "catching", "scene": "seds_opt.sim (Katana 6M180, 10 deg ramp)",
         "state": "[x, x_dot], x = ball top - TCP", "units": "m, m/s", "demonstrations": args.demos,
         "n_demos": len(demos), "teacher": {"approach_distance": teacher.approach_distance,
-                                           "approach_rate": teacher.approach_rate, "max_accel": teacher.max_accel},
+                                           "approach_rate": teacher.approach_rate, "max_accel": teacher.max_accel,
+                                           "max_speed": teacher.max_speed, "end_distance": teacher.end_distance},
+        "contact_weight": args.contact_weight, "subsample": args.subsample,
     })
     est.save(args.out)
     print(json.dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),

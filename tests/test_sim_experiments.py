@@ -80,13 +80,31 @@ def test_detection_within_tolerance_during_episode(roll_episodes):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured: the learned reference (SEDS K=4) first touches the ball while the "
-                   "TCP still descends (0.24 m/s vs the baseline's 0.16 m/s); open item of issue 6")
 def test_baseline_contact_speed_larger_than_learned(roll_episodes):
     cfg, learned, baseline = roll_episodes
     learned_speed, baseline_speed = learned.contact_speed(cfg), baseline.contact_speed(cfg)
     assert np.isfinite(learned_speed) and np.isfinite(baseline_speed)
-    assert baseline_speed > learned_speed
+    assert learned_speed < baseline_speed
+
+
+def test_static_layer_render_equals_full_render():
+    import pybullet as p
+
+    with CatchWorld(camera_config=CameraConfig(seed=0)) as world:
+        cam = world.camera
+        assert set(cam.static_body_ids) == {world.scene.table_id, world.scene.ramp_id}
+        world.scene.place_ball((0.5, 0.05, 0.02))
+        layered, layered_seg = cam.render_buffer(segmentation=True)
+        static = cam._static
+        cam._static = None  # the full scene in one render: static bodies visible again
+        for body in cam.static_body_ids:
+            for shape in p.getVisualShapeData(body, physicsClientId=world.client):
+                p.changeVisualShape(body, shape[1], rgbaColor=list(shape[7][:3]) + [1.0],
+                                    physicsClientId=world.client)
+        full, full_seg = cam.render_buffer(segmentation=True)
+        cam._static = static
+    np.testing.assert_array_equal(layered, full)
+    np.testing.assert_array_equal(layered_seg, full_seg)
 
 
 def test_bad_arguments_give_clear_errors(tmp_path):

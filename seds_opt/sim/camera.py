@@ -31,6 +31,16 @@ driver reports, or NaN).
 
 Rendering uses pybullet's TinyRenderer (CPU, no GUI/EGL): 0.5-5 ms per 160x120 frame depending on
 the scene, below the 11.1 ms frame period.
+
+Static layer
+------------
+TinyRenderer rasterises every triangle's screen bounding box, so the table that fills the view cost
+2.3 of the 3.5 ms of a frame (measured: 3.5 ms with it, 1.2 ms without, 0.45 ms for an empty
+scene). Bodies that never move are rendered **once** by :meth:`Camera.freeze_static` and then made
+transparent to the renderer (alpha 0, which TinyRenderer skips); every later frame renders only the
+moving bodies and composites the two layers with a per-pixel minimum of the depth buffers — the
+z-buffer test the renderer itself would do, so the image is the same (a tie between a static and a
+moving surface keeps the static one). It is bit-identical to the full render except at such ties.
 """
 
 from __future__ import annotations
@@ -471,6 +481,8 @@ class Camera:
         T_world_gl = self.T_world_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
         self.view_matrix = invert_transform(T_world_gl).T.ravel().tolist()
         self._radial_factor = np.linalg.norm(self.intrinsics.rays(), axis=-1)
+        self._static: tuple[np.ndarray, np.ndarray] | None = None
+        self.static_body_ids: tuple[int, ...] = ()
 
     def _calibration_error(self) -> np.ndarray:
         cfg = self.config
@@ -489,6 +501,49 @@ class Camera:
         """Time between frames, s."""
         return self.config.frame_period
 
+    def freeze_static(self, body_ids) -> None:
+        """Render ``body_ids`` once as a static layer and leave them out of later renders.
+
+        Later frames render the other bodies only and take the per-pixel nearer of the two layers
+        (see the module docstring). The bodies stay in the physics (collisions, rays); only their
+        visual shapes become transparent, so do not use this with a GUI client that should show
+        them, and do not move the bodies afterwards.
+
+        Parameters
+        ----------
+        body_ids : sequence of int
+            pybullet body unique ids that will not move.
+        """
+        p, cid = self._p, self.client
+        try:
+            static = sorted({int(b) for b in body_ids})
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"body_ids must be a sequence of int body ids, got {body_ids!r}") from exc
+        bodies = [p.getBodyUniqueId(i, physicsClientId=cid) for i in range(p.getNumBodies(physicsClientId=cid))]
+        missing = sorted(set(static) - set(bodies))
+        if missing:
+            raise ValueError(f"body_ids {missing} are not bodies of client {cid}")
+        shapes = {b: p.getVisualShapeData(b, physicsClientId=cid) for b in bodies}
+
+        def show(body: int, visible: bool) -> None:
+            for shape in shapes[body]:
+                rgba = list(shape[7])
+                if not visible:
+                    rgba[3] = 0.0
+                p.changeVisualShape(body, shape[1], rgbaColor=rgba, physicsClientId=cid)
+
+        self._static = None
+        for b in bodies:
+            if b not in static:
+                show(b, False)
+        try:
+            layer = self.render_buffer(segmentation=True)
+        finally:
+            for b in bodies:
+                show(b, b not in static)
+        self._static = layer
+        self.static_body_ids = tuple(static)
+
     def render_buffer(self, *, segmentation: bool = False):
         """Render the raw OpenGL depth buffer with TinyRenderer.
 
@@ -500,7 +555,7 @@ class Camera:
         Returns
         -------
         buffer : ndarray of shape (H, W), float32
-            Depth buffer in [0, 1].
+            Depth buffer in [0, 1] (composited with the static layer after :meth:`freeze_static`).
         seg : ndarray of shape (H, W), int32
             Only if ``segmentation``.
         """
@@ -510,9 +565,16 @@ class Camera:
                                                shadow=0, flags=flags, renderer=p.ER_TINY_RENDERER,
                                                physicsClientId=self.client)
         buffer = np.asarray(depth, dtype=np.float32).reshape(cfg.height, cfg.width)
+        if self._static is None:
+            if segmentation:
+                return buffer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+            return buffer
+        static_buffer, static_seg = self._static
+        nearer = buffer < static_buffer
+        out = np.where(nearer, buffer, static_buffer)
         if segmentation:
-            return buffer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
-        return buffer
+            return out, np.where(nearer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width), static_seg)
+        return out
 
     def true_depth(self, buffer=None) -> np.ndarray:
         """Noise-free metric z-depth; pixels with nothing in view read ``far``.

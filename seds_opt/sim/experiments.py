@@ -4,7 +4,8 @@ Control loop (the paper's Fig. 5), once per 90 fps camera frame
 ----------------------------------------------------------------
 camera (noisy 160x120 depth) → :class:`~seds_opt.sim.detection.BallDetector` (background removal,
 region growing, the most ball-like region, its top) → :class:`~seds_opt.sim.detection.BallTracker`
-(constant-acceleration Kalman filter: position ``o_m``, velocity ``o_m'``, acceleration ``a_m``)
+(a constant-velocity Kalman filter, :data:`EXPERIMENT_TRACKER`: position ``o_m``, velocity ``o_m'``,
+acceleration ``a_m = 0``)
 → relative state → learned model → desired TCP velocity and acceleration → damped-least-squares
 resolved-rate control with joint position, speed and acceleration limits
 (:meth:`~seds_opt.sim.robot.KatanaArm.command`) → a command FIFO of ``latency`` → the arm.
@@ -25,8 +26,10 @@ back its predicted TCP (a Smith predictor on its own commands).
 
 Rendezvous: ``|Δx| < 1.5 cm`` and ``|Δẋ| < 5 cm/s`` on the *true* relative state. 1.5 cm is three
 quarters of the ball's 2 cm radius: the ball's centre is then inside the gripper's 4 cm finger gap;
-5 cm/s is twice the tracker's velocity noise (2.6 cm/s median in the detection benchmark), which the
-TCP inherits through the velocity feed-forward: a tighter threshold would be met only by chance.
+5 cm/s is about twice the tracker's velocity error in these scenes (1-2.4 cm/s median, see
+:data:`EXPERIMENT_TRACKER`), which the TCP inherits through the velocity feed-forward: a tighter
+threshold would be met only by chance. (It is also the teacher's closing speed ``beta |x|`` at
+5 cm, where its velocity error is cancelled.)
 The relative speed at contact is ``|Δẋ|`` when
 ``|Δx|`` first falls below the ball radius (2 cm).
 
@@ -42,7 +45,9 @@ demonstrations' ball is released), 0.1 m/s, with a noisy hand (an Ornstein-Uhlen
 perturbation, 2 cm/s std, 0.3 s correlation time) (Fig. 7). ``"2"``: starts far from the
 demonstrations (the ball beside and above the gripper) and the stick's x-velocity reverses at
 ``t = 5 s`` (Fig. 8). ``"roll"``: the ball rolls down the 10° ramp from a release not in the
-demonstrations.
+demonstrations (1 cm up the slope, 3 cm to the side, pushed at 1.5 cm/s down and 1 cm/s across;
+the demonstrations release at 0.8 and 1.2 cm, 0 and ±6 cm, 0 and 3 cm/s).
+The stick's 0.1 m/s is the speed of the demonstrations' ball as it enters the catching region.
 """
 
 from __future__ import annotations
@@ -62,11 +67,26 @@ from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS
 from .teacher import TeacherConfig, demo_arm_config
 from .world import CatchWorld, ramp_release
 
-__all__ = ["EXPERIMENTS", "ExperimentConfig", "Episode", "run_episode", "run_experiment", "default_model_path",
-           "summarize", "write_report"]
+__all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "ExperimentConfig", "arm_occlusion", "Episode", "run_episode",
+           "run_experiment", "default_model_path", "summarize", "write_report"]
 
 EXPERIMENTS = ("1", "2", "roll")
 """Experiment names."""
+
+EXPERIMENT_TRACKER = TrackerConfig(model="cv", process_noise=0.01)
+"""Tracker of the experiments: constant velocity, white-acceleration density ``q = 0.01 m²/s³``.
+
+What the ball does between detections, in these scenes: on the table it rolls at constant velocity
+(rolling friction takes 0.015 m/s², a slow bias); on the stick it moves at constant velocity plus an
+Ornstein-Uhlenbeck perturbation whose velocity increments have the density ``2 sigma² / tau =
+2.7e-3 m²/s³`` (2 cm/s, 0.3 s); the 10° ramp (1 m/s²) lasts the first 0.1-0.2 s only. ``q`` is
+about four times the stick's density, to leave room for the ramp exit and experiment 2's reversal.
+The detection module's default (constant acceleration, ``q = 30 m²/s⁵``) follows a ball falling or
+on the ramp without lag, but passes the detector's noise into the velocity: replaying the logged
+detections of the three experiments, its velocity error was 27-49 mm/s median (80-190 mm/s 90th
+percentile, the higher values while the gripper partly hides the ball) against 9-24 mm/s
+(20-48 mm/s) for this one. The arm inherits that error through the velocity feed-forward.
+"""
 
 # With ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX pybullet packs the link into the bits above 24; masking keeps the
 # body id whichever way the mask was rendered.
@@ -106,7 +126,7 @@ class ExperimentConfig:
     hold_after : float
         Seconds the episode goes on after the rendezvous (experiments 1 and roll), s.
     t_max : float or None
-        Episode length cap, s; ``None``: 6 s (1), 9 s (2), 3.5 s (roll).
+        Episode length cap, s; ``None``: 6 s (1), 9 s (2), 4.5 s (roll).
     warmup_frames : int
         Tracked frames before the controller starts (the velocity estimate settles).
     baseline : bool
@@ -117,6 +137,12 @@ class ExperimentConfig:
         Std of the stick's velocity perturbation in experiment 1, m/s.
     self_filter : bool
         Remove the arm's own pixels from the depth image before detection.
+    tracker : TrackerConfig
+        The ball tracker; default :data:`EXPERIMENT_TRACKER`.
+    max_occlusion : float
+        A detection whose predicted silhouette is covered by the arm's own pixels (the self-filter's
+        mask) by more than this fraction is not given to the tracker (see :func:`arm_occlusion`):
+        more than half of the ball hidden by the gripper. 1 disables the test.
     """
 
     latency: float = 0.02
@@ -134,6 +160,8 @@ class ExperimentConfig:
     stick_speed: float = 0.1
     stick_noise: float = 0.02
     self_filter: bool = True
+    tracker: TrackerConfig = field(default_factory=lambda: EXPERIMENT_TRACKER)
+    max_occlusion: float = 0.5
 
     def __post_init__(self):
         check_positive(self.latency, "latency", allow_zero=True)
@@ -150,6 +178,10 @@ class ExperimentConfig:
         check_int(self.warmup_frames, "warmup_frames", minimum=1)
         if self.model is not None and not isinstance(self.model, str | Path):
             raise TypeError(f"model must be a path or None, got {type(self.model).__name__}")
+        if not 0.0 < float(self.max_occlusion) <= 1.0:
+            raise ValueError(f"max_occlusion must be in (0, 1], got {self.max_occlusion!r}")
+        if not isinstance(self.tracker, TrackerConfig):
+            raise TypeError(f"tracker must be a TrackerConfig, got {type(self.tracker).__name__}")
 
 
 @dataclass
@@ -168,13 +200,21 @@ class Episode:
         Tracker output (NaN before a track exists).
     detection : ndarray of shape (n, 3)
         Raw detections (NaN when missed).
+    occlusion : ndarray of shape (n,)
+        Fraction of the detection's silhouette hidden by the arm (NaN when missed).
     reference : ndarray of shape (n, 6)
         The model's reference ``xi_r`` (NaN before the start; baseline: NaN).
     q, qd_command : ndarray of shape (n, 5)
         Joint positions (rad) and the commanded joint velocities (rad/s).
-    render_ms, detect_ms : ndarray of shape (n,)
+    render_ms, sensor_ms, detect_ms, control_ms, physics_ms : ndarray of shape (n,)
+        Wall-clock milliseconds per frame of: rendering; the sensor model (noise, dropout) and the
+        self-filter; detection; tracking, the model and the arm's resolved-rate command; the
+        physics substeps (with gravity compensation and the stick).
     wall_time : float
         Wall-clock seconds of the loop.
+    cpu_time : float
+        CPU seconds of this process in the loop (``time.process_time``): what one core spent,
+        whatever else shares the machine.
     """
 
     controller: str
@@ -186,12 +226,17 @@ class Episode:
     estimate: np.ndarray
     estimate_velocity: np.ndarray
     detection: np.ndarray
+    occlusion: np.ndarray
     reference: np.ndarray
     q: np.ndarray
     qd_command: np.ndarray
     render_ms: np.ndarray
+    sensor_ms: np.ndarray
     detect_ms: np.ndarray
+    control_ms: np.ndarray
+    physics_ms: np.ndarray
     wall_time: float
+    cpu_time: float
     speed_limits: np.ndarray = field(repr=False)
     accel_limits: np.ndarray = field(repr=False)
     control_period: float = 1.0 / 90.0
@@ -232,6 +277,43 @@ class Episode:
         return float(np.max(acc / self.accel_limits))
 
 
+def arm_occlusion(det, arm_mask: np.ndarray, intrinsics, radius: float) -> float:
+    """Fraction of a detected ball's silhouette covered by the arm's pixels.
+
+    The silhouette is the ellipse of the fitted sphere (semi-axes ``fx r / z`` and ``fy r / z``
+    pixels around its projected centre). Arm pixels inside it are arm surface *in front of* the ball
+    (the renderer keeps the nearer surface), so the ball is partly hidden there and the sphere fit
+    sees only part of its cap. Measured over the three experiments (learned catcher): 44 of the 46
+    detections off by more than 8 mm were partly hidden; the 90th percentile of the error was 3.2 mm
+    unoccluded, 6.5 mm with 10-50 % hidden and 10 mm with more than half hidden. With more than half
+    of the ball hidden the tracker coasts instead (:attr:`ExperimentConfig.max_occlusion`).
+
+    Parameters
+    ----------
+    det : Detection
+    arm_mask : ndarray of shape (H, W), bool
+    intrinsics : CameraIntrinsics
+    radius : float
+        Ball radius, m.
+
+    Returns
+    -------
+    float
+        In [0, 1].
+    """
+    H, W = arm_mask.shape
+    uc, vc = float(det.pixel[0]), float(det.pixel[1])
+    rx, ry = intrinsics.fx * radius / det.depth, intrinsics.fy * radius / det.depth
+    u0, u1 = max(int(np.floor(uc - rx)), 0), min(int(np.ceil(uc + rx)) + 1, W)
+    v0, v1 = max(int(np.floor(vc - ry)), 0), min(int(np.ceil(vc + ry)) + 1, H)
+    if u0 >= u1 or v0 >= v1:
+        return 0.0
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    inside = ((uu - uc) / rx) ** 2 + ((vv - vc) / ry) ** 2 <= 1.0
+    n = int(inside.sum())
+    return float(arm_mask[v0:v1, u0:u1][inside].sum()) / n if n else 0.0
+
+
 # ---------------------------------------------------------------------------- scenarios
 def _ou_path(start, velocity, duration: float, dt: float, noise: float, tau: float, rng,
              reversal_time: float | None = None):
@@ -262,14 +344,14 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
     rng = np.random.default_rng(cfg.seed + 1000)
     dt = world.scene.config.dt
     if name == "1":  # from the demonstrations' release point, along the demonstrated rolling direction
-        start = ramp_release(world.scene, 0.02)[0]
+        start = ramp_release(world.scene, 0.01)[0]
         direction = np.array([-1.0, 0.12, 0.0])
         velocity = cfg.stick_speed * direction / np.linalg.norm(direction)
         return {"held": _ou_path(start, velocity, t_max + 1.0, dt, cfg.stick_noise, 0.3, rng)}
     if name == "2":  # beside and above the gripper, moving away sideways; vx reverses at 5 s
         start = (0.36, -0.22, 0.22)
         return {"held": _ou_path(start, (0.03, 0.025, 0.0), t_max + 1.0, dt, 0.0, 0.3, rng, reversal_time=5.0)}
-    return {"release": ramp_release(world.scene, 0.015, 0.03, 0.02, -0.01)}
+    return {"release": ramp_release(world.scene, 0.01, 0.03, 0.015, -0.01)}
 
 
 # ---------------------------------------------------------------------------- controllers
@@ -356,20 +438,21 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
     T = world.control_period
     tau = world.arm.config.latency_steps * T
     world.reset(**_scenario(name, world, cfg, t_max))
-    tracker = BallTracker(TrackerConfig())
+    tracker = BallTracker(cfg.tracker)
     ctrl = _Learned(model, T, tau) if controller == "learned" else _Baseline(T, tau, TeacherConfig().max_accel)
     n = int(round(t_max / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
         ("tcp", 3), ("tcp_velocity", 3), ("ball", 3), ("ball_velocity", 3), ("estimate", 3),
         ("estimate_velocity", 3), ("detection", 3), ("reference", 6), ("q", 5), ("qd_command", 5),
-        ("render_ms", 1), ("detect_ms", 1))}
+        ("render_ms", 1), ("sensor_ms", 1), ("detect_ms", 1), ("control_ms", 1), ("physics_ms", 1),
+        ("occlusion", 1))}
     tracked = 0
     started = False
     last = vel_last = None
     stop_at = None
     camera, detector = world.camera, world.detector
     arm_id = world.arm.body_id
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     k = 0
     for k in range(n):
         t = k * T
@@ -381,18 +464,23 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
         t1 = time.perf_counter()
         z = camera.true_depth(buffer)
         depth = camera.apply_sensor_model(z) if cfg.noise else np.where(z >= camera.config.far * (1 - 1e-6), 0.0, z)
+        arm_mask = (seg & _OBJECT_MASK) == arm_id
         if cfg.self_filter:
             # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
             # neither merged into the ball's region nor mistaken for it. (A real system renders its
             # model at the measured joint angles; the renderer's segmentation gives the same mask.)
-            depth = np.where((seg & _OBJECT_MASK) == arm_id, 0.0, depth)
+            depth = np.where(arm_mask, 0.0, depth)
         t2 = time.perf_counter()
         det = detector.detect(depth)
+        if det is not None:
+            rows["occlusion"][k] = arm_occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
         t3 = time.perf_counter()
-        rows["render_ms"][k], rows["detect_ms"][k] = 1e3 * (t1 - t0), 1e3 * (t3 - t2)
+        rows["render_ms"][k], rows["sensor_ms"][k], rows["detect_ms"][k] = 1e3 * (t1 - t0), 1e3 * (t2 - t1), \
+            1e3 * (t3 - t2)
         if det is not None:
             rows["detection"][k] = det.position
-        pos, vel = tracker.update(t, None if det is None else det.position)
+        use = det is not None and rows["occlusion"][k] <= cfg.max_occlusion
+        pos, vel = tracker.update(t, det.position if use else None)
         acc = tracker.acceleration
         tracked = tracked + 1 if pos is not None else 0
         if pos is None and last is not None:
@@ -414,7 +502,9 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
         else:
             cmd = world.arm.hold().qd_commanded
         rows["qd_command"][k] = cmd
+        t4 = time.perf_counter()
         world.advance()
+        rows["control_ms"][k], rows["physics_ms"][k] = 1e3 * (t4 - t3), 1e3 * (time.perf_counter() - t4)
         if stop_at is None and name != "2":
             dx = np.linalg.norm(rows["ball"][k] - rows["tcp"][k])
             dv = np.linalg.norm(rows["ball_velocity"][k] - rows["tcp_velocity"][k])
@@ -424,17 +514,17 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
                 stop_at = t + cfg.hold_after
         if stop_at is not None and t >= stop_at:
             break
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     m = k + 1
     data = {key: (v[:m, 0] if v.shape[1] == 1 else v[:m]) for key, v in rows.items()}
-    return Episode(controller=controller, t=np.arange(m) * T, wall_time=wall, speed_limits=world.arm.speed_limits,
-                   accel_limits=world.arm.accel_limits, control_period=T, **data)
+    return Episode(controller=controller, t=np.arange(m) * T, wall_time=wall, cpu_time=cpu,
+                   speed_limits=world.arm.speed_limits, accel_limits=world.arm.accel_limits, control_period=T, **data)
 
 
 def _t_max(name: str, cfg: ExperimentConfig) -> float:
     if cfg.t_max is not None:
         return float(cfg.t_max)
-    return {"1": 6.0, "2": 9.0, "roll": 3.5}[name]
+    return {"1": 6.0, "2": 9.0, "roll": 4.5}[name]
 
 
 def _stats(v) -> dict:
@@ -443,6 +533,16 @@ def _stats(v) -> dict:
     if v.size == 0:
         return {"n": 0, "median": None, "p95": None, "max": None}
     return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+
+
+def _breakdown(ep: Episode) -> dict:
+    """Mean wall-clock milliseconds per frame of each stage of the loop (``other``: logging, Python)."""
+    stages = {name: float(np.mean(getattr(ep, f"{name}_ms"))) for name in ("render", "sensor", "detect", "control",
+                                                                            "physics")}
+    stages["other"] = 1e3 * ep.wall_time / ep.t.size - sum(stages.values())
+    stages["frame"] = 1e3 * ep.wall_time / ep.t.size
+    stages["budget"] = 1e3 * ep.control_period
+    return stages
 
 
 def _num(x: float):
@@ -470,6 +570,8 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
         "detection_ms_per_frame": float(np.median(learned.detect_ms)),
         "render_ms_per_frame": float(np.median(learned.render_ms)),
         "realtime_factor": float(learned.t[-1] + learned.control_period) / learned.wall_time,
+        "realtime_factor_cpu": float(learned.t[-1] + learned.control_period) / max(learned.cpu_time, 1e-9),
+        "time_breakdown_ms_per_frame": _breakdown(learned),
         "max_joint_limit_violation": max(e.joint_limit_violation() for e in episodes),
         "max_joint_speed_ratio": max(e.speed_ratio() for e in episodes),
         "max_joint_accel_ratio": max(e.accel_ratio() for e in episodes),
@@ -485,6 +587,12 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
     idx = np.flatnonzero(learned.position_error < cfg.contact_radius)
     if idx.size:
         out["ball_speed_at_contact"] = float(np.linalg.norm(learned.ball_velocity[idx[0]]))
+    if np.isfinite(catch):
+        after = learned.t >= catch
+        out["median_velocity_error_after_rendezvous"] = float(np.median(learned.velocity_error[after]))
+        out["median_position_error_after_rendezvous"] = float(np.median(learned.position_error[after]))
+    else:
+        out["median_velocity_error_after_rendezvous"] = out["median_position_error_after_rendezvous"] = None
     if name == "2":
         after = learned.t > 5.0
         out["reversal_time"] = 5.0
@@ -564,12 +672,12 @@ def write_report(results: dict, path) -> Path:
         f"{f(next(iter(results.values()))['settings']['latency_s'], 1e3)} ms (20 ms rounded up to whole 11.1 ms "
         "control periods), rendezvous when |Δx| < 1.5 cm and |Δẋ| < 5 cm/s (true state). Contact speed: "
         "|Δẋ| when |Δx| first drops below the ball's 2 cm radius. Baseline: position-only intercept arriving "
-        "at rest. Realtime factor: simulated time / wall time of the learned episode on one core, rendering "
-        "and detection included.",
+        "at rest. Realtime factor: simulated time / time of the learned episode, rendering and detection "
+        "included, on wall-clock time and on this process's CPU time (one core; the machine may be shared).",
         "",
         "| experiment | rendezvous | catch time [s] | final \\|Δx\\| [mm] | final \\|Δẋ\\| [mm/s] | contact speed "
         "learned [m/s] | contact speed baseline [m/s] | detection median error [mm] | detection [ms/frame] | "
-        "render [ms/frame] | realtime factor | max joint-limit violation [rad] |",
+        "render [ms/frame] | realtime factor wall / CPU | max joint-limit violation [rad] |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
@@ -578,8 +686,17 @@ def write_report(results: dict, path) -> Path:
             f"{f(r['final_position_error'], 1e3)} | {f(r['final_velocity_error'], 1e3)} | "
             f"{f(r['contact_relative_speed'], 1, '{:.3f}')} | {f(r['baseline_contact_relative_speed'], 1, '{:.3f}')} | "
             f"{f(r['detection_median_error'], 1e3)} | {f(r['detection_ms_per_frame'], 1, '{:.2f}')} | "
-            f"{f(r['render_ms_per_frame'], 1, '{:.2f}')} | {f(r['realtime_factor'], 1, '{:.2f}')} | "
-            f"{r['max_joint_limit_violation']:.3g} |")
+            f"{f(r['render_ms_per_frame'], 1, '{:.2f}')} | {f(r['realtime_factor'], 1, '{:.2f}')} / "
+            f"{f(r.get('realtime_factor_cpu'), 1, '{:.2f}')} | {r['max_joint_limit_violation']:.3g} |")
+    lines += ["", "Wall-clock time per 11.1 ms frame of the learned episode, mean [ms]:", "",
+              "| experiment | render | sensor model + self-filter | detection | tracking + model + arm command | "
+              "physics | other (logging) | frame |", "|---|---|---|---|---|---|---|---|"]
+    for name, r in results.items():
+        b = r.get("time_breakdown_ms_per_frame") or {}
+        lines.append(f"| {name} | " + " | ".join(f(b.get(k), 1, "{:.2f}") for k in (
+            "render", "sensor", "detect", "control", "physics", "other", "frame")) + " |")
+    lines += ["", "After the rendezvous (learned): median |Δẋ| " + ", ".join(
+        f"{n} {f(r.get('median_velocity_error_after_rendezvous'), 1e3)} mm/s" for n, r in results.items()) + "."]
     if "2" in results:
         r = results["2"]
         lines += ["", "Experiment 2 after the reversal at 5 s: largest |Δx| "

@@ -12,17 +12,26 @@ The demonstrated motion has the two phases of
 
 1. **approach**: a quintic (minimum-jerk) TCP path from rest at the start to the *pre-contact*
    state at time ``t_m``: ``c = o - x_pre``, ``c' = o' + beta x_pre``, ``c'' = o'' - beta^2 x_pre``
-   with ``|x_pre| = approach_distance`` (3 cm) along the line from the start to the meeting point;
+   with ``|x_pre| = approach_distance`` (5 cm) along the line from the start to the meeting point;
 2. **closing**: ``c(t) = o(t) - x_pre exp(-beta (t - t_m))``, so the relative state follows
-   ``x_dot = -beta x``: the relative speed at distance ``rho`` is ``beta rho`` (6 cm/s at the
-   ball's 2 cm radius with ``beta = 3``), against the ball's speed for an arrival at rest.
+   ``x_dot = -beta x``: the relative speed at distance ``rho`` is ``beta rho`` (2 cm/s at the
+   ball's 2 cm radius with ``beta = 1 /s``), against the ball's speed for an arrival at rest.
 
-``beta = 3 /s`` (not the 0.7 /s of the planar demonstrator): the ball crosses the arm's reach in
-about two seconds, so the closing phase must take well under one. The meeting time ``t_m`` is the
-earliest at which the planned TCP acceleration stays below ``max_accel`` (0.5 m/s², what the arm's
-joints deliver over the whole catching region) and the meeting point is still at
-``x >= min_meet_x`` (away from the robot base). The TCP follows the plan with the velocity command
-plus position feedback; what is recorded is the *executed* TCP path.
+The velocity error is cancelled in the approach, 5 cm before contact, and the closing is slow
+(``beta = 1 /s``, the 0.7 /s of the planar demonstrator in spirit): from 5 cm to the 5 mm end of a
+demonstration it lasts ``ln 10 / beta = 2.3 s``. The arm has that time only if the ball is slow, so
+the demonstrations release it low on the ramp (0.8-1.2 cm up the slope): it reaches the table at
+0.12-0.16 m/s and rolls through the catching region at 0.05-0.11 m/s (rolling friction slows it).
+
+Feasibility: the meeting time ``t_m`` is the earliest at which the planned TCP acceleration stays
+below ``max_accel`` (0.3 m/s²) and the planned TCP speed below ``max_speed`` (0.15 m/s) over the
+whole plan, and the meeting point is still at ``x >= min_meet_x`` (away from the robot base).
+Both caps are what the Katana's joints deliver across the catching region *with margin*: with
+0.5 m/s² and no speed cap the plan asked for 0.3 m/s, J2/J3 saturated at their speed limits, the
+arm fell 1-2 cm behind the plan and overshot the ball, and the recorded closing phase met the ball at
+6-11 cm/s instead of the planned 2 cm/s. With the caps the executed TCP stays within a millimetre
+of the plan (:func:`record_demonstrations` raises if it does not). The TCP follows the plan with
+the velocity command plus position feedback; what is recorded is the *executed* TCP path.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ import numpy as np
 
 from .._validation import check_positive
 from ..catching.demonstrations import CatchDemonstration, relative_states
+from ..exceptions import DemonstrationError
 from .robot import ArmConfig
 from .world import CatchWorld, ramp_release
 
@@ -40,12 +50,12 @@ __all__ = ["TeacherConfig", "DEMO_RELEASES", "record_demonstrations", "fit_catch
 
 #: Ramp release conditions of the shipped demonstrations: (distance up the slope m, lateral offset m,
 #: initial speed down the slope m/s, initial speed across m/s). Low releases: the ball reaches the
-#: table at 0.15-0.3 m/s, the fastest the arm can still meet within its reach.
+#: table at 0.12-0.16 m/s, slow enough for a 2.3 s closing phase inside the arm's reach.
 DEMO_RELEASES = tuple(
     (d, lat, s, -0.5 * lat)
-    for d in (0.01, 0.02)
+    for d in (0.008, 0.012)
     for lat in (-0.06, 0.0, 0.06)
-    for s in (0.0, 0.04)
+    for s in (0.0, 0.03)
 )
 
 
@@ -73,21 +83,28 @@ class TeacherConfig:
         A demonstration ends when ``|x|`` falls below this, m.
     max_accel : float
         Cap on the planned TCP acceleration, m/s².
+    max_speed : float
+        Cap on the planned TCP speed, m/s.
     min_meet_x : float
         The meeting point must lie at ``x >=`` this, m.
     duration : float
         Longest episode, s.
+    max_tracking_error : float
+        Largest accepted distance of the executed TCP from the plan, m.
     """
 
-    approach_distance: float = 0.03
-    approach_rate: float = 3.0
-    end_distance: float = 0.002
-    max_accel: float = 0.5
+    approach_distance: float = 0.05
+    approach_rate: float = 1.0
+    end_distance: float = 0.005
+    max_accel: float = 0.3
+    max_speed: float = 0.15
     min_meet_x: float = 0.38
-    duration: float = 3.5
+    duration: float = 5.0
+    max_tracking_error: float = 0.002
 
     def __post_init__(self):
-        for name in ("approach_distance", "approach_rate", "end_distance", "max_accel", "duration"):
+        for name in ("approach_distance", "approach_rate", "end_distance", "max_accel", "max_speed", "duration",
+                     "max_tracking_error"):
             check_positive(getattr(self, name), name)
         if self.end_distance >= self.approach_distance:
             raise ValueError(f"end_distance ({self.end_distance}) must be below approach_distance "
@@ -131,7 +148,8 @@ def _plan(c0, O, V, A, T, cfg: TeacherConfig):
                 e = x_pre * np.exp(-beta * (s[k] - km * T))
                 P[k], Vp[k], Ap[k] = O[k] - e, V[k] + beta * e, A[k] - beta**2 * e
         # The closing phase inherits the ball's accelerations; check the TCP's over the whole plan.
-        if np.max(np.linalg.norm(Ap, axis=1)) <= cfg.max_accel and P[:, 2].min() > 0.03:
+        if (np.max(np.linalg.norm(Ap, axis=1)) <= cfg.max_accel and np.max(np.linalg.norm(Vp, axis=1)) <= cfg.max_speed
+                and P[:, 2].min() > 0.03):
             return P, Vp
     return None
 
@@ -155,6 +173,9 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
     ------
     ValueError
         If no feasible plan exists for a release (the ball is too fast for the arm).
+    DemonstrationError
+        If the executed TCP leaves the plan by more than ``config.max_tracking_error`` (the arm
+        saturated: the recording would not be the demonstrated motion).
     """
     cfg = config or TeacherConfig()
     demos = []
@@ -181,6 +202,11 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
             end = n
             for k in range(n):
                 C[k] = world.arm.tcp_position()
+                dev = float(np.linalg.norm(C[k] - P[k]))
+                if dev > cfg.max_tracking_error:
+                    raise DemonstrationError(f"releases[{i}] = {rel}: the arm left the plan by {dev * 1e3:.1f} mm at "
+                                       f"t = {k * T:.2f} s (limit {cfg.max_tracking_error * 1e3:.1f} mm); lower "
+                                       "max_accel or max_speed")
                 if np.linalg.norm(O[k] - C[k]) < cfg.end_distance:
                     end = k + 1
                     break
@@ -190,7 +216,8 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
     return demos
 
 
-def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, verbose: int = 0):
+def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, contact_weight: float = 0.0,
+                       contact_scale: float = 0.05, max_iter: int = 3000, verbose: int = 0):
     """Fit SEDS on the 6-D relative state ``[x, x_dot]`` (``x = ball top - TCP``) of the demonstrations.
 
     Parameters
@@ -201,6 +228,11 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, verb
     subsample : int, optional
         Keep every ``subsample``-th sample (after differentiating at the full rate): 30 Hz is dense
         enough for motions lasting seconds and keeps the nonlinear program small.
+    contact_weight, contact_scale : float, optional
+        Sample weight ``1 + contact_weight exp(-|x| / contact_scale)``: extra weight on the samples
+        near contact, where the closing phase sets the relative speed at contact (0: uniform).
+    max_iter : int, optional
+        IPOPT iteration cap per stage.
     verbose : int, optional
 
     Returns
@@ -213,5 +245,8 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, verb
     pairs = [relative_states(d, smoothing_window=7) for d in demos]
     X = np.vstack([a[::subsample] for a, _ in pairs])
     X_dot = np.vstack([b[::subsample] for _, b in pairs])
-    est = SEDS(n_components, verbose=verbose).fit(X, X_dot, starts=np.array([a[0] for a, _ in pairs]))
-    return est
+    check_positive(contact_weight, "contact_weight", allow_zero=True)
+    check_positive(contact_scale, "contact_scale")
+    weight = 1.0 + contact_weight * np.exp(-np.linalg.norm(X[:, :3], axis=1) / contact_scale)
+    est = SEDS(n_components, max_iter=max_iter, verbose=verbose)
+    return est.fit(X, X_dot, sample_weight=weight, starts=np.array([a[0] for a, _ in pairs]))

@@ -136,6 +136,8 @@ class CatchWorld:
             self.camera = self.detector = None
             if with_camera:
                 self.camera = Camera(self.client, camera_config)
+                if not gui:  # render the table and the ramp once (a GUI must keep showing them)
+                    self.camera.freeze_static([self.scene.table_id, self.scene.ramp_id])
                 self.scene.place_ball((0.0, 0.0, -5.0))  # out of view: the empty scene (arm at its start)
                 background = self.camera.capture_background(9)
                 detector_config = detector_config or DetectorConfig(
