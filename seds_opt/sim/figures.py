@@ -65,11 +65,11 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
     ax[1, 1].set(xlabel="t [s]", ylabel="[m], [m/s]", title="model variables ξ_r (reference) → 0")
     ax[1, 1].legend(fontsize=7, ncol=2)
     a = ax[1, 2]
-    a.semilogy(e.t, e.position_error, color="C3", label="|Δx| learned")
-    a.semilogy(e.t, e.velocity_error, color="C3", ls="--", label="|Δẋ| learned")
+    a.semilogy(e.t, e.position_error, color="C3", label="|Δx| learned (position)")
+    a.semilogy(e.t, e.velocity_error, color="C3", ls="--", label="|Δẋ| learned (speed)")
     if baseline is not None:
-        a.semilogy(baseline.t, baseline.position_error, color="C7", label="|Δx| baseline")
-        a.semilogy(baseline.t, baseline.velocity_error, color="C7", ls="--", label="|Δẋ| baseline")
+        a.semilogy(baseline.t, baseline.position_error, color="C7", label="|Δx| baseline (position)")
+        a.semilogy(baseline.t, baseline.velocity_error, color="C7", ls="--", label="|Δẋ| baseline (speed)")
     a.axhline(cfg.position_threshold, color="C3", lw=0.6, ls=":")
     a.axhline(cfg.velocity_threshold, color="C0", lw=0.6, ls=":")
     catch = e.first_rendezvous(cfg)
