@@ -1,4 +1,8 @@
-"""The catching skill: relative-state demonstrations (this slice), model and simulation (next)."""
+"""The catching skill: relative-state demonstrations, the learned catcher's closed loop, the
+position-only baseline, scenario grids, figures and the mouse recorder.
+
+matplotlib is imported only inside the figure and recorder functions.
+"""
 
 from .demonstrations import (
     CatchDemonstration,
@@ -8,6 +12,9 @@ from .demonstrations import (
     relative_states,
     save_demonstrations,
 )
+from .grid import catch_time_curve, default_catching_model, run_scenario_grid, scenario_grid
+from .recorder import MouseRecorder, RecorderConfig, record_demonstrations
+from .simulation import LAWS, CatcherConfig, CatchResult, ObjectLaw, simulate_catch
 
 __all__ = [
     "CatchDemonstration",
@@ -16,4 +23,16 @@ __all__ = [
     "relative_states",
     "save_demonstrations",
     "load_demonstrations",
+    "simulate_catch",
+    "ObjectLaw",
+    "CatcherConfig",
+    "CatchResult",
+    "LAWS",
+    "run_scenario_grid",
+    "scenario_grid",
+    "catch_time_curve",
+    "default_catching_model",
+    "MouseRecorder",
+    "RecorderConfig",
+    "record_demonstrations",
 ]
