@@ -96,3 +96,14 @@ def test_fit_needs_exactly_one_source(tmp_path):
     bad = tmp_path / "bad.npz"
     np.savez(bad, x=np.zeros(3))
     assert main(["fit", "--demos", str(bad), "--out", str(tmp_path / "m.json")]) == 1
+
+
+def test_reproduce_parts_are_validated(capsys):
+    from seds_opt.cli import REPRODUCE_PARTS, build_parser
+
+    args = build_parser().parse_args(["reproduce", "--parts", "catching", "katana"])
+    assert args.parts == ["catching", "katana"]
+    assert build_parser().parse_args(["reproduce"]).parts == list(REPRODUCE_PARTS)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["reproduce", "--parts", "everything"])
+    assert "invalid choice" in capsys.readouterr().err
