@@ -498,7 +498,7 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
                 rows["reference"][k] = ctrl.command(world.arm, o_p, v_p, acc)
             else:
                 ctrl.command(world.arm, o_p, v_p, acc, t)
-            cmd = world.arm._last_commanded
+            cmd = world.arm.last_commanded_velocity
         else:
             cmd = world.arm.hold().qd_commanded
         rows["qd_command"][k] = cmd

@@ -627,6 +627,11 @@ class KatanaArm:
         self._last_commanded = np.zeros(N_ARM_JOINTS)
         self._send(np.zeros(N_ARM_JOINTS))
 
+    @property
+    def last_commanded_velocity(self) -> np.ndarray:
+        """Joint velocities (5,) of the latest command after the limits (before the latency FIFO)."""
+        return self._last_commanded.copy()
+
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Arm joint positions (rad) and velocities (rad/s), each of shape (5,)."""
         states = p.getJointStates(self.body_id, self.joint_indices.tolist(), physicsClientId=self.client_id)
