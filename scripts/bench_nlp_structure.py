@@ -25,7 +25,10 @@ from seds_opt.exceptions import SEDSError
 from seds_opt.seds import SEDS
 
 VARIANTS = [
-    ("default: 250-sample coarse solve, then all samples warm-started (multipliers, mu_init 1e-6)", {}, {}),
+    ("default: structured exact Hessian, 250-sample coarse solve, then all samples warm-started (multipliers, "
+     "mu_init 1e-6)", {}, {}),
+    ("default with CasADi's AD Hessian graph instead of the structured one (hessian='exact-ad')",
+     {"hessian": "exact-ad"}, {}),
     ("single level: all 2000 samples from the EM start", {"coarse_samples": None}, {}),
     ("single level, plain MSE (gating_weight 0)", {"coarse_samples": None, "gating_weight": 0.0}, {}),
     ("single level, leading-minor constraints instead of Cholesky slack", {"coarse_samples": None},
@@ -67,7 +70,41 @@ def run(shape: str, K: int) -> list[dict]:
     return rows
 
 
-def table(rows, shape, K) -> str:
+def hessian_cost(shape: str, K: int, repeats: int = 30) -> list[dict]:
+    """Milliseconds per evaluation of IPOPT's Hessian of the Lagrangian: AD graph vs structured."""
+    import numpy as np
+
+    from seds_opt.seds import ProblemKey, SEDSProblem
+
+    demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
+    X, V = demos.X - demos.X[-1], demos.X_dot
+    X, V = X / np.sqrt(np.mean(X**2)), V / np.sqrt(np.mean(V**2))
+    rows = []
+    for n in (250, X.shape[0]):
+        idx = np.linspace(0, X.shape[0] - 1, n).astype(int)
+        row = {"n_samples": n}
+        for hessian in ("exact-ad", "exact"):
+            prob = SEDSProblem(ProblemKey(X.shape[1], K, "mse", int(np.ceil(n / 256) * 256), hessian))
+            lay = prob.layout
+            w = np.zeros(lay.n_var)
+            for k in range(K):  # a generic interior point: components spread along the data
+                w[lay.offsets[(k, "prior")]] = 1.0 / K
+                w[lay.offsets[(k, "mean")]] = X[idx[(k * n) // K]]
+                w[lay.offsets[(k, "chol_logdiag")]] = np.log(0.3)
+                w[lay.offsets[(k, "gain")]] = -np.eye(X.shape[1]).ravel()
+            p = prob.pack_params(X[idx], V[idx], np.full(n, 1.0 / n), 0.01, 0.01)
+            lam = np.ones(prob.n_constraints)
+            H = prob.solver.get_function("nlp_hess_l")
+            H(w, p, 1.0, lam)
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                H(w, p, 1.0, lam)
+            row[hessian] = 1e3 * (time.perf_counter() - t0) / repeats
+        rows.append(row)
+    return rows
+
+
+def table(rows, shape, K, hess_rows=()) -> str:
     out = [f"# SEDS NLP structure, measured on LASA {shape} (K = {K}, 2000 points, MSE)", "",
            "Command: `python scripts/bench_nlp_structure.py`", "",
            "| variant | IPOPT status | iterations | IPOPT [s] | ms / iteration | fit [s] | NLP build [s] | objective |"
@@ -80,6 +117,12 @@ def table(rows, shape, K) -> str:
         out.append(f"| {r['variant']} | {r.get('status', '-')} | {r.get('n_iter', '-')} | {r.get('ipopt_s', nan):.2f} |"
                    f" {1e3 * r.get('s_per_iter', nan):.1f} | {r.get('fit_s', nan):.2f} | {r.get('build_s', nan):.2f} |"
                    f" {r.get('objective', nan):.5f} | {rmse} | {cert} |")
+    if hess_rows:
+        out += ["", "Hessian of the Lagrangian, ms per evaluation at a generic interior point (Python call overhead "
+                "included):", "",
+                "| samples | CasADi AD graph (`exact-ad`) | structured (`exact`, seds_opt/seds/hessian.py) |",
+                "|---|---|---|"]
+        out += [f"| {r['n_samples']} | {r['exact-ad']:.2f} | {r['exact']:.2f} |" for r in hess_rows]
     return "\n".join(out) + "\n"
 
 
@@ -90,10 +133,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="analysis/nlp_structure.md")
     args = p.parse_args(argv)
     rows = run(args.shape, args.K)
+    hess_rows = hessian_cost(args.shape, args.K)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(table(rows, args.shape, args.K))
-    Path(args.out).with_suffix(".json").write_text(json.dumps(rows, indent=1))
-    print(table(rows, args.shape, args.K))
+    Path(args.out).write_text(table(rows, args.shape, args.K, hess_rows))
+    Path(args.out).with_suffix(".json").write_text(json.dumps({"variants": rows, "hessian_ms": hess_rows}, indent=1))
+    print(table(rows, args.shape, args.K, hess_rows))
     return 0
 
 

@@ -92,6 +92,36 @@ class StabilityCertificate:
         }
 
 
+def _single_state_field(model: DSModel):
+    """``model.predict`` for one state at a time, as the adaptive rollouts call it.
+
+    The same GMR (log-sum-exp gates, local linear models from the model's own terms) without the
+    batch machinery and input validation, which cost more than the arithmetic for a single state:
+    ~20 us instead of ~45 us per call, ~1200 calls per certificate on LASA. A non-finite state
+    raises ValueError like ``predict`` does (the rollout counts it as not converged).
+    """
+    terms = model._terms
+    K, d = terms.mean_in.shape
+    whiten = terms.whiten.reshape(K * d, d)
+    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
+    gain = terms.gain.reshape(-1, d)
+    m = terms.gain.shape[1]
+    offset = terms.offset.reshape(K * m)
+    log_weight = terms.log_weight
+
+    def f(x):
+        x = np.asarray(x, dtype=float).reshape(d)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("non-finite state in a rollout")
+        z = (whiten @ x - shift).reshape(K, d)
+        gates = log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
+        gates = np.exp(np.maximum(gates - gates.max(), -700.0))  # see gmm.gmr_predict
+        local = (gain @ x + offset).reshape(K, m)
+        return (gates @ local / gates.sum())[None]
+
+    return f
+
+
 def certify(
     model: DSModel,
     starts=None,
@@ -156,8 +186,8 @@ def certify(
         rate = max(margin, -float(np.max(max_eig)))
         if t_max is None:
             t_max = 1.5 * np.log(max(reach, tol_used * 1.0001) / tol_used) / rate if rate > 0 else 1e3
-        converged, final, t_conv = converge_adaptive(model.predict, starts, attractor=xs, tol=tol_used,
-                                                     t_max=float(t_max))
+        converged, final, t_conv = converge_adaptive(_single_state_field(model), starts, attractor=xs,
+                                                     tol=tol_used, t_max=float(t_max))
         n_bad = int(np.sum(~converged))
         if n_bad:
             reasons.append(

@@ -157,3 +157,16 @@ def test_certify_argument_errors(ds_model):
         certify(model, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="tol must be finite and > 0"):
         certify(model, [[1.0, 1.0]], tol=0.0)
+
+
+def test_rollout_field_is_the_models_gmr(ds_model):
+    """The single-state field the certificate integrates is ``model.predict``, also far from the data."""
+    from seds_opt.certify import _single_state_field
+
+    model = ds_model([STABLE, -np.diag([0.5, 2.0]), UNSTABLE], [[2.0, 1.0], [-1.0, -2.0], [0.0, 3.0]], ATTRACTOR)
+    f = _single_state_field(model)
+    rng = np.random.default_rng(0)
+    for x in np.vstack([rng.normal(scale=3.0, size=(20, 2)), [[1e4, -1e4], [1e8, 1e8]]]):
+        np.testing.assert_allclose(f(x), model.predict(x[None]), rtol=1e-12, atol=1e-12 * np.linalg.norm(x))
+    with pytest.raises(ValueError):
+        f(np.array([np.nan, 0.0]))

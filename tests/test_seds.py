@@ -420,3 +420,38 @@ def test_likelihood_fit_on_lasa_keeps_b_exact_in_the_stored_model(assert_certifi
     est = SEDS(6, objective="likelihood").fit(demos.X, demos.X_dot, starts=demos.starts)
     assert_certified(est)
     assert np.max(est.certificate_.b_residuals) < 1e-10
+
+
+@pytest.mark.parametrize("d, K", [(1, 3), (2, 6), (3, 2), (4, 1)])
+def test_structured_mse_hessian_equals_the_ad_hessian(d, K):
+    """The hand-assembled Hessian of the Lagrangian is CasADi's AD Hessian, on a padded bucket."""
+    from seds_opt.seds import ProblemKey, SEDSProblem
+
+    structured = SEDSProblem(ProblemKey(d, K, "mse", 256, "exact"))
+    ad = SEDSProblem(ProblemKey(d, K, "mse", 256, "exact-ad"))
+    assert structured._hessian_callback is not None and ad._hessian_callback is None
+    lay = ad.layout
+    rng = np.random.default_rng(d * 10 + K)
+    n = 241  # 15 zero-weight padding columns
+    X, V = rng.normal(size=(n, d)), rng.normal(size=(n, d))
+    weight = rng.uniform(0.1, 1.0, n)
+    p = ad.pack_params(X, V, weight / weight.sum(), 0.01, 0.05)
+    H_ad = ad.solver.get_function("nlp_hess_l")
+    H_st = structured.solver.get_function("nlp_hess_l")
+    for _ in range(3):
+        w = 0.6 * rng.normal(size=lay.n_var)
+        for k in range(K):
+            w[lay.offsets[(k, "prior")]] = rng.uniform(0.05, 0.6)
+        lam_f, lam_g = rng.uniform(0.5, 2.0), rng.normal(size=ad.n_constraints)
+        a = np.asarray(H_ad(w, p, lam_f, lam_g).full())
+        b = np.asarray(H_st(w, p, lam_f, lam_g).full())
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(a))))
+
+
+def test_exact_ad_hessian_gives_the_same_fit(demos2, assert_certified):
+    X, V, starts = demos2
+    a = SEDS(2, random_state=0).fit(X, V, starts=starts)
+    b = SEDS(2, random_state=0, hessian="exact-ad").fit(X, V, starts=starts)
+    assert_certified(a)
+    assert_certified(b)
+    assert abs(a.result_.objective - b.result_.objective) <= 1e-6 * max(1.0, abs(b.result_.objective))

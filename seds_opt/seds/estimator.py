@@ -206,10 +206,12 @@ class SEDS:
     tol : float
         IPOPT convergence tolerance (the flat directions of SEDS make tighter values slow
         without improving the model).
-    hessian : {"exact", "gauss-newton", "limited-memory"}
-        Exact Hessian of the Lagrangian (CasADi AD, the default: the only one that converged in
-        ``scripts/bench_nlp_structure.py``), a Gauss-Newton Hessian for the MSE objective, or IPOPT's
-        L-BFGS.
+    hessian : {"exact", "exact-ad", "gauss-newton", "limited-memory"}
+        Exact Hessian of the Lagrangian (the default: the only kind that converged in
+        ``scripts/bench_nlp_structure.py``; for MSE assembled from the objective's structure in
+        :mod:`seds_opt.seds.hessian`, ~4x cheaper than AD, otherwise CasADi AD), the same exact
+        Hessian always by CasADi AD (``"exact-ad"``), a Gauss-Newton Hessian for the MSE objective,
+        or IPOPT's L-BFGS.
     check_rollouts : bool
         Include rollouts from the starts in the certificate.
     ipopt_options : dict, optional
@@ -285,7 +287,7 @@ class SEDS:
 
     def _validate_params(self, d: int, n: int):
         check_choice(self.objective, "objective", set(OBJECTIVES))
-        check_choice(self.hessian, "hessian", {"exact", "gauss-newton", "limited-memory"})
+        check_choice(self.hessian, "hessian", {"exact", "exact-ad", "gauss-newton", "limited-memory"})
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
             check_choice(self.selection, "selection", {"validation", "bic"})

@@ -40,7 +40,9 @@ objectives work on a genuine GMM:
 Structure (chosen by measurement, see ``scripts/bench_nlp_structure.py`` and the README):
 an MX graph of vectorised row operations over the data, data passed as NLP *parameters*
 (padded to a bucket size with zero weights) so one solver serves every data set of a
-bucket, exact Hessian, MUMPS, no ``expand``.
+bucket, exact Hessian, MUMPS, no ``expand``. For the MSE objective the exact Hessian is not CasADi's
+AD graph (``hessian="exact-ad"``, ~20 000 vector instructions, ~80 % of a fit) but the same matrix
+assembled from the objective's structure (:mod:`seds_opt.seds.hessian`) and passed as ``hess_lag``.
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ import casadi as ca
 import numpy as np
 
 from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
+from .hessian import StructuredHessian
 
 __all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES"]
 
@@ -223,7 +226,21 @@ class SEDSProblem:
         self._objective_fn = ca.Function("objective", [w, params], [f])
         self._constraint_fn = ca.Function("constraints", [w, params], [nlp["g"]])
         opts = {"expand": False, "print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0}
-        if key.hessian == "limited-memory":
+        self._hessian_callback = None
+        if key.hessian == "exact" and key.objective == "mse":
+            # Exact Hessian assembled from the objective's structure (seds_opt.seds.hessian): the
+            # same matrix as the AD Hessian ("exact-ad"), ~10x cheaper to evaluate, which was ~80 %
+            # of a fit. The constraints' part is data independent and left to CasADi.
+            lam_g = ca.MX.sym("lam_g", len(g))
+            g_noeps = ca.substitute(nlp["g"], eps, ca.MX(0))  # eps enters linearly: no curvature
+            hess_g = ca.Function("hess_g", [w, lam_g], [ca.hessian(ca.dot(lam_g, g_noeps), w)[0]])
+            try:
+                hess_g = hess_g.expand()  # SX: ~10 us per call instead of ~50 us
+            except RuntimeError:  # the leading-minor constraints use MX det (a linear solve), no SX form
+                pass
+            self._hessian_callback = StructuredHessian(lay, N, params.numel(), hess_g)
+            opts["hess_lag"] = self._hessian_callback
+        elif key.hessian == "limited-memory":
             opts["ipopt.hessian_approximation"] = "limited-memory"
         elif key.hessian == "gauss-newton":
             if residual is None:
