@@ -31,6 +31,11 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=25.0, help="sampling rate of the demonstrations [Hz]")
     p.add_argument("--approach-rate", type=float, default=0.7, help="beta of the closing phase [1/s]")
     p.add_argument("--time-weight", type=float, default=4.0, help="weight of the approach time in the OCP cost")
+    # The shipped models were fitted with CasADi's AD Hessian; the structured Hessian (the SEDS
+    # default since) is the same matrix, but its rounding takes IPOPT to a different local optimum
+    # here, so reproducing the shipped files needs the AD path.
+    p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact-ad",
+                   help="SEDS Hessian (default exact-ad: the setting the shipped models were made with)")
     args = p.parse_args(argv)
     args.out = args.out or f"seds_opt/resources/catching_{args.dims}d.json"
     args.demos = args.demos or f"seds_opt/resources/catching_demos_{args.dims}d.npz"
@@ -50,9 +55,10 @@ def main(argv=None) -> int:
     pairs = [relative_states(d) for d in demos]
     X = np.vstack([a for a, _ in pairs])
     X_dot = np.vstack([b for _, b in pairs])
-    est = SEDS(args.K, verbose=1).fit(X, X_dot, starts=np.array([a[0] for a, _ in pairs]))
+    est = SEDS(args.K, hessian=args.hessian, verbose=1).fit(X, X_dot, starts=np.array([a[0] for a, _ in pairs]))
     est.model_.metadata.update({"skill": "catching", "state": "[x, x_dot], x = object - catcher", "units": "m, m/s",
-                                "demonstrations": args.demos, "n_demos": len(demos)})
+                                "demonstrations": args.demos, "n_demos": len(demos),
+                                "hessian": args.hessian})
     est.save(args.out)
     print(json.dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))

@@ -35,6 +35,10 @@ def main(argv=None) -> int:
     p.add_argument("--K", type=int, default=3, help="number of Gaussian components")
     p.add_argument("--contact-weight", type=float, default=5.0, help="extra weight of the samples near contact")
     p.add_argument("--subsample", type=int, default=4, help="keep every n-th 90 Hz sample")
+    # the shipped model was fitted with CasADi's AD Hessian; the structured one (the SEDS default
+    # since) is the same matrix but its rounding leads IPOPT to another local optimum
+    p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact-ad",
+                   help="SEDS Hessian (default exact-ad: the setting the shipped model was made with)")
     args = p.parse_args(argv)
     if args.contact_weight < 0 or args.subsample < 1:
         raise SystemExit("--contact-weight must be >= 0 and --subsample >= 1")
@@ -44,14 +48,14 @@ def main(argv=None) -> int:
     demos = record_demonstrations(DEMO_RELEASES, config=teacher)
     save_demonstrations(args.demos, demos)
     est = fit_catching_model(demos, n_components=args.K, subsample=args.subsample, contact_weight=args.contact_weight,
-                             verbose=1)
+                             hessian=args.hessian, verbose=1)
     est.model_.metadata.update({
         "skill": "catching", "scene": "seds_opt.sim (Katana 6M180, 10 deg ramp)",
         "state": "[x, x_dot], x = ball top - TCP", "units": "m, m/s", "demonstrations": args.demos,
         "n_demos": len(demos), "teacher": {"approach_distance": teacher.approach_distance,
                                            "approach_rate": teacher.approach_rate, "max_accel": teacher.max_accel,
                                            "max_speed": teacher.max_speed, "end_distance": teacher.end_distance},
-        "contact_weight": args.contact_weight, "subsample": args.subsample,
+        "contact_weight": args.contact_weight, "subsample": args.subsample, "hessian": args.hessian,
     })
     est.save(args.out)
     print(json.dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),

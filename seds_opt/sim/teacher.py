@@ -217,7 +217,7 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
 
 
 def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, contact_weight: float = 0.0,
-                       contact_scale: float = 0.05, max_iter: int = 3000, verbose: int = 0):
+                       contact_scale: float = 0.05, max_iter: int = 3000, hessian: str = "exact", verbose: int = 0):
     """Fit SEDS on the 6-D relative state ``[x, x_dot]`` (``x = ball top - TCP``) of the demonstrations.
 
     Parameters
@@ -233,6 +233,8 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, cont
         near contact, where the closing phase sets the relative speed at contact (0: uniform).
     max_iter : int, optional
         IPOPT iteration cap per stage.
+    hessian : {"exact", "exact-ad"}, optional
+        SEDS Hessian (see :class:`seds_opt.seds.SEDS`).
     verbose : int, optional
 
     Returns
@@ -248,5 +250,5 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, cont
     check_positive(contact_weight, "contact_weight", allow_zero=True)
     check_positive(contact_scale, "contact_scale")
     weight = 1.0 + contact_weight * np.exp(-np.linalg.norm(X[:, :3], axis=1) / contact_scale)
-    est = SEDS(n_components, max_iter=max_iter, verbose=verbose)
+    est = SEDS(n_components, max_iter=max_iter, hessian=hessian, verbose=verbose)
     return est.fit(X, X_dot, sample_weight=weight, starts=np.array([a[0] for a, _ in pairs]))
