@@ -361,6 +361,9 @@ def cmd_reproduce(args) -> int:
         results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
                    for name in EXPERIMENTS}
         write_report(results, out / "katana" / "katana.md")
+        from .sim.experiments import default_model_path
+
+        stability_models["katana_catching_3d"] = load_model(default_model_path())
         (out / "katana" / "katana.json").write_text(json.dumps(results, indent=1, default=_json_default))
         summary["katana"] = results
     if stability_models:
