@@ -8,13 +8,15 @@ Demonstrations: the scripted teacher of ``seds_opt.sim.teacher`` moves the simul
 (through the arm's own limit-respecting controller) to rendezvous with a ball rolling down the
 10° ramp, for the release points, lateral offsets and initial speeds of
 ``seds_opt.sim.teacher.DEMO_RELEASES``; it records the executed TCP path and the ball's true
-topmost point at 90 Hz. Model: SEDS (MSE, K = 3) on the 6-D relative state
+topmost point at 90 Hz. Model: SEDS (MSE, K = 4 as in the paper) on the 6-D relative state
 ``[x, x_dot]``, ``x = ball top - TCP``, with the samples near contact weighted up
-(``1 + w exp(-|x| / 5 cm)``, ``--contact-weight w``) so the closing phase, which sets the relative
-speed at contact, is fitted closely. K = 3 and every 4th sample (22.5 Hz): with the slow-closing
-teacher, K = 4 at 30 Hz without weights ran out of IPOPT iterations (1000) and at 18 Hz failed the
-rollout certificate; K = 3 converges in about a minute. Deterministic (pybullet DIRECT is bit-reproducible). Prints
-JSON with the fit result and the stability certificate.
+(``1 + w exp(-|x| / 5 cm)``, ``--contact-weight w``, default 5) so the closing phase, which sets the
+relative speed at contact, is fitted closely; every 4th sample (22.5 Hz). Measured variants (seed 0):
+K = 4 with w = 5 catches in all three experiments (exp 2 before the reversal, again after it); every
+5th sample or w = 3 missed rendezvous or caught late, w = 10 missed experiment 1, every 3rd sample
+ended in IPOPT's restoration failure; the earlier K = 3 model caught exp 2 only after the reversal.
+Deterministic (pybullet DIRECT is bit-reproducible). Prints JSON with the fit result and the
+stability certificate.
 """
 
 from __future__ import annotations
@@ -32,13 +34,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--demos", default="seds_opt/resources/katana_demos_3d.npz", help="demonstrations file (.npz)")
     p.add_argument("--out", default="seds_opt/resources/katana_catching_3d.json", help="model file (.json)")
-    p.add_argument("--K", type=int, default=3, help="number of Gaussian components")
+    p.add_argument("--K", type=int, default=4, help="number of Gaussian components")
     p.add_argument("--contact-weight", type=float, default=5.0, help="extra weight of the samples near contact")
     p.add_argument("--subsample", type=int, default=4, help="keep every n-th 90 Hz sample")
-    # the shipped model was fitted with CasADi's AD Hessian; the structured one (the SEDS default
-    # since) is the same matrix but its rounding leads IPOPT to another local optimum
-    p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact-ad",
-                   help="SEDS Hessian (default exact-ad: the setting the shipped model was made with)")
+    p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact",
+                   help="SEDS Hessian: exact (structured, default) or exact-ad (CasADi's AD graph, ~5x slower)")
     args = p.parse_args(argv)
     if args.contact_weight < 0 or args.subsample < 1:
         raise SystemExit("--contact-weight must be >= 0 and --subsample >= 1")
