@@ -50,6 +50,17 @@ def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
     return arr
 
 
+def check_finite(value, name: str) -> float:
+    """Return ``value`` as a float after checking it is a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a number, got {value!r}") from exc
+    if not np.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return v
+
+
 def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a float after checking it is (strictly) positive and finite."""
     try:

@@ -45,8 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import as_1d_float, check_choice, check_int, check_positive
-from .gmm import gmr_terms
+from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
+from .gmm import casadi_logsumexp_rows, gmr_terms
 from .model import DSModel
 
 __all__ = [
@@ -132,9 +132,8 @@ class TimingConfig:
             object.__setattr__(self, "target_position", tuple(as_1d_float(self.target_position,
                                                                           "target_position").tolist()))
         for name in ("kp", "kd"):
-            value = getattr(self, name)
-            if value is not None and not np.isfinite(float(value)):
-                raise ValueError(f"{name} must be finite, got {value!r}")
+            if getattr(self, name) is not None:
+                check_finite(getattr(self, name), name)
         check_positive(self.lambda_min, "lambda_min")
         check_positive(self.lambda_max, "lambda_max")
         if not self.lambda_min <= 1.0 <= self.lambda_max:
@@ -230,16 +229,10 @@ def _casadi_chunk(model: DSModel, h: float, n_steps: int):
         for k in range(K):
             z = ca.mtimes(ca.DM(terms.whiten[k]), x - ca.DM(terms.mean_in[k]))
             rows.append(float(terms.log_weight[k]) - 0.5 * ca.sumsqr(z))
-        m = rows[0]
-        for r in rows[1:]:
-            m = ca.fmax(m, r)
-        e = [ca.exp(r - m) for r in rows]
-        total = e[0]
-        for v in e[1:]:
-            total = total + v
+        _, weights = casadi_logsumexp_rows(rows)
         y = 0
         for k in range(K):
-            y = y + (e[k] / total) * (ca.mtimes(ca.DM(terms.gain[k]), x) + ca.DM(terms.offset[k]))
+            y = y + weights[k] * (ca.mtimes(ca.DM(terms.gain[k]), x) + ca.DM(terms.offset[k]))
         return y
 
     fs = ca.Function("rhs", [X], [rhs(X)])

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._validation import as_1d_float, check_choice, check_int, check_positive
+from .._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
 from ..exceptions import DemonstrationError
 from .demonstrations import CatchDemonstration, save_demonstrations
 
@@ -59,16 +59,6 @@ _NON_INTERACTIVE_BACKENDS = frozenset({"agg", "cairo", "pdf", "pgf", "ps", "svg"
 def _pair(value, name: str) -> tuple[float, float]:
     arr = as_1d_float(value, name, length=2)
     return float(arr[0]), float(arr[1])
-
-
-def _finite(value, name: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a number, got {value!r}") from exc
-    if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return v
 
 
 def _interval(value, name: str) -> tuple[float, float]:
@@ -161,7 +151,7 @@ class RecorderConfig:
             "object_law": check_choice(self.object_law, "object_law", OBJECT_LAWS),
             "direction_range_deg": _interval(self.direction_range_deg, "direction_range_deg"),
             "turn_time": check_positive(self.turn_time, "turn_time"),
-            "turn_angle_deg": _finite(self.turn_angle_deg, "turn_angle_deg"),
+            "turn_angle_deg": check_finite(self.turn_angle_deg, "turn_angle_deg"),
             "catcher_start": _pair(self.catcher_start, "catcher_start"),
             "start_radius": check_positive(self.start_radius, "start_radius"),
             "rendezvous_distance": check_positive(self.rendezvous_distance, "rendezvous_distance"),

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._validation import as_1d_float, check_choice, check_positive
+from .._validation import as_1d_float, check_choice, check_finite, check_positive
 from ..model import DSModel
 from ..timing import object_arrival_time
 
@@ -71,8 +71,8 @@ class ObjectLaw:
         check_choice(self.kind, "law", set(LAWS))
         check_positive(self.turn_time, "turn_time", allow_zero=True)
         check_positive(self.friction, "friction", allow_zero=True)
-        if not np.isfinite(self.accel) or not np.isfinite(self.slope_deg):
-            raise ValueError("accel and slope_deg must be finite")
+        check_finite(self.accel, "accel")
+        check_finite(self.slope_deg, "slope_deg")
 
     def step(self, p, v, t, dt):
         """Advance the object by ``dt`` from position ``p`` and velocity ``v`` at time ``t``."""

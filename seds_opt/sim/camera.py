@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._validation import as_1d_float, as_2d_float, check_positive
+from .._validation import as_1d_float, as_2d_float, check_finite, check_positive
 from ..exceptions import DimensionError
 
 __all__ = [
@@ -203,8 +203,7 @@ class CameraIntrinsics:
         check_positive(self.fx, "fx")
         check_positive(self.fy, "fy")
         for name in ("cx", "cy"):
-            if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+            check_finite(getattr(self, name), name)
 
     @classmethod
     def from_fov(cls, width: int, height: int, hfov_deg: float, vfov_deg: float) -> CameraIntrinsics:

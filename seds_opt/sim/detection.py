@@ -54,7 +54,7 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .._validation import check_choice, check_int, check_positive
+from .._validation import check_choice, check_finite, check_int, check_positive
 from ..exceptions import DimensionError
 from .camera import CameraIntrinsics, _check_transform, transform_points
 
@@ -601,12 +601,7 @@ class BallTracker:
             Filtered estimates at ``t``; ``(None, None)`` while there is no track (before the first
             detection, or after ``max_missed`` consecutive misses).
         """
-        try:
-            t = float(t)
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"t must be a number, got {t!r}") from exc
-        if not np.isfinite(t):
-            raise ValueError(f"t must be finite, got {t!r}")
+        t = check_finite(t, "t")
         z = None
         if position is not None:
             z = np.asarray(position, dtype=float)

@@ -40,7 +40,7 @@ import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
-from .._validation import as_1d_float, check_positive
+from .._validation import as_1d_float, check_finite, check_positive
 
 __all__ = [
     "BALL_MASS",
@@ -137,8 +137,7 @@ class SceneConfig:
         angle = check_positive(self.ramp_angle_deg, "ramp_angle_deg")
         if angle >= 60.0:
             raise ValueError(f"ramp_angle_deg must be in (0, 60) degrees, got {self.ramp_angle_deg!r}")
-        if not np.isfinite(self.ramp_yaw_deg):
-            raise ValueError(f"ramp_yaw_deg must be finite, got {self.ramp_yaw_deg!r}")
+        check_finite(self.ramp_yaw_deg, "ramp_yaw_deg")
         for name in ("ramp_length", "ramp_width", "ramp_thickness", "ball_radius", "ball_mass", "air_density",
                      "stick_radius", "stick_length"):
             check_positive(getattr(self, name), name)
