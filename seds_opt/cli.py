@@ -9,19 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+from ._json import json_default
 
 
 def _emit(data, json_path):
-    text = json.dumps(data, indent=1, default=_json_default)
+    text = json.dumps(data, indent=1, default=json_default)
     if json_path in (None, "-"):
         print(text)
     else:
@@ -202,7 +194,7 @@ def cmd_figure(args) -> int:
     out = make_figure(args.which, args.out, model=model, demos=demos)
     print(f"wrote {out['figure']}", file=sys.stderr)
     if "streamlines" in out:
-        print(json.dumps({"streamlines": out["streamlines"]}, indent=1, default=_json_default))
+        print(json.dumps({"streamlines": out["streamlines"]}, indent=1, default=json_default))
     return 0
 
 
@@ -330,7 +322,7 @@ def cmd_reproduce(args) -> int:
         cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
         report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
         speed = bench_gmr_evaluation()
-        (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=_json_default))
+        (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=json_default))
         print((out / "lasa" / "lasa_benchmark.md").read_text())
         summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
         stability_models.update({p.stem: load_model(p) for p in sorted((out / "lasa" / "models").glob("*.json"))})
@@ -364,13 +356,13 @@ def cmd_reproduce(args) -> int:
         from .sim.experiments import default_model_path
 
         stability_models["katana_catching_3d"] = load_model(default_model_path())
-        (out / "katana" / "katana.json").write_text(json.dumps(results, indent=1, default=_json_default))
+        (out / "katana" / "katana.json").write_text(json.dumps(results, indent=1, default=json_default))
         summary["katana"] = results
     if stability_models:
         stability = analyze_models(stability_models, out / "stability")
         print((out / "stability" / "summary.md").read_text())
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
-    print(json.dumps(summary, indent=1, default=_json_default))
+    print(json.dumps(summary, indent=1, default=json_default))
     print(f"results written under {out}/", file=sys.stderr)
     return 0
 

@@ -107,3 +107,16 @@ def test_reproduce_parts_are_validated(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["reproduce", "--parts", "everything"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_json_default_handles_numpy_complex_and_paths():
+    from pathlib import Path
+
+    from seds_opt._json import json_default
+
+    text = json.dumps({"poles": np.array([-1 + 2j, -3.0 + 0j]), "k": np.float64(2.5), "z": np.complex128(1j),
+                       "p": Path("a/b"), "n": np.arange(3)}, default=json_default)
+    assert json.loads(text) == {"poles": [[-1.0, 2.0], [-3.0, 0.0]], "k": 2.5, "z": [0.0, 1.0], "p": "a/b",
+                                "n": [0, 1, 2]}
+    with pytest.raises(TypeError, match="not JSON serialisable: object"):
+        json.dumps(object(), default=json_default)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._json import json_default
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from ..rollout import converge_adaptive, rollout
 from .metrics import direction_error, dtw_distance, velocity_rmse
@@ -212,7 +213,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "lasa_benchmark.md").write_text(markdown_table(report))
-        (out_dir / "lasa_benchmark.json").write_text(json.dumps(report, indent=1, default=_json_default))
+        (out_dir / "lasa_benchmark.json").write_text(json.dumps(report, indent=1, default=json_default))
     return report
 
 
@@ -248,12 +249,6 @@ def _average_runs(runs: list[dict]) -> dict:
     return out
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(type(obj).__name__)
 
 
 def _finite_mean(values):

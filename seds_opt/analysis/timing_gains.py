@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._json import json_default
 from .._validation import check_positive
 
 __all__ = [
@@ -922,13 +923,7 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
            "linearly; a window in which both tests hold that is shorter than that and invisible in the "
            "interpolation would be missed (the benchmark's error column bounds it on random starts).", ""]
     (out / "timing_report.md").write_text("\n".join(md) + "\n")
-    (out / "timing_report.json").write_text(json.dumps(report, indent=1, default=_json_default) + "\n")
+    (out / "timing_report.json").write_text(json.dumps(report, indent=1, default=json_default) + "\n")
     return report
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -8,8 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
+from .._json import json_default
 from .simulation import CatcherConfig
 
 __all__ = ["default_demonstrations", "write_catching_report", "make_figure"]
@@ -24,14 +23,6 @@ def default_demonstrations(n_space_dims: int = 2):
     return load_demonstrations(files("seds_opt") / "resources" / f"catching_demos_{n_space_dims}d.npz")
 
 
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist() if not np.iscomplexobj(obj) else [[float(v.real), float(v.imag)] for v in obj.ravel()]
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def make_figure(which: str, out_dir, model=None, demos=None, config: CatcherConfig | None = None) -> dict:
@@ -177,5 +168,5 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
     (out_dir / "catching.md").write_text("\n".join(lines))
     summary = {"grid": grid, "grid_3d": grid_3d, "catch_time_curve": curve, "streamlines": conv, "closed_loop": loop,
                "generalisation": figs["3"]["catches"], "figures": {k: v["figure"] for k, v in figs.items()}}
-    (out_dir / "catching.json").write_text(json.dumps(summary, indent=1, default=_json_default))
+    (out_dir / "catching.json").write_text(json.dumps(summary, indent=1, default=json_default))
     return summary
