@@ -51,7 +51,7 @@ def cmd_bench_lasa(args) -> int:
     if args.repeats < 1:
         raise SystemExit(f"seds-opt: --repeats must be >= 1, got {args.repeats}")
     cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
-                          random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
+                          init=args.init, random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
                           peer=not args.no_peer)
     report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet)
     print((Path(args.out) / "lasa_benchmark.md").read_text(), file=sys.stderr)
@@ -239,7 +239,7 @@ def cmd_fit(args) -> int:
                                           shift_each=args.shift_each)
     # fit in the data's own frame: the model's attractor is where the demonstrations end
     est = SEDS(args.K, objective=args.objective, attractor=demos.attractor, verbose=2 if args.verbose else 1,
-               random_state=args.seed)
+               init=args.init, random_state=args.seed)
     est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
             groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
@@ -391,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     bl.add_argument("--K", type=_components, default=6,
                     help="components, or 'auto' (held-out-demo validation, K <= 10)")
+    bl.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
+                    help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
@@ -513,7 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     f.add_argument("--subsample", type=int, default=2)
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
-    f.add_argument("--seed", type=int, default=0)
+    f.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
+                   help="EM start: split of each demo in time (auto) or seeded k-means")
+    f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
     f.add_argument("--out", required=True, help="model file (.json)")
     f.add_argument("--mat", help="also export the original toolbox layout to this .mat file")
     f.add_argument("--json", default="-")

@@ -14,6 +14,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import minimize
 
 from seds_opt.certify import certify
@@ -26,6 +28,7 @@ from seds_opt.exceptions import (
 )
 from seds_opt.model import load_model
 from seds_opt.seds import SEDS
+from seds_opt.seds.estimator import demonstration_phase
 
 OBJECTIVES = ["mse", "likelihood"]
 
@@ -250,6 +253,47 @@ def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
         SEDS("auto").fit(X, V)
 
 
+# ---------------------------------------------------------------------------- EM start
+@given(lengths=st.lists(st.integers(1, 40), min_size=1, max_size=6), seed=st.integers(0, 2**16))
+@settings(max_examples=40, deadline=None)
+def test_demonstration_phase_counts_samples_within_each_demo(lengths, seed):
+    groups = np.repeat(np.arange(len(lengths)), lengths)
+    order = np.random.default_rng(seed).permutation(groups.size)
+    shuffled = groups[order]  # demos interleaved; each keeps its own sample order
+    phase = demonstration_phase(shuffled)
+    for g, L in enumerate(lengths):
+        np.testing.assert_allclose(phase[shuffled == g], np.arange(L) / L)
+
+
+def test_time_start_is_deterministic_and_follows_the_demos(demos2, assert_certified):
+    X, V, starts = demos2
+    groups = np.repeat(np.arange(len(starts)), T)
+    fits = [SEDS(3, random_state=seed).fit(X, V, starts=starts, groups=groups) for seed in (0, 7)]
+    for est in fits:
+        assert_certified(est)
+    # the time split does not use the seed: both fits are the same model
+    np.testing.assert_array_equal(fits[0].means_, fits[1].means_)
+    np.testing.assert_array_equal(fits[0].A_, fits[1].A_)
+    # k-means with the same data is a different start (and init="auto" without groups is k-means)
+    km = SEDS(3, init="kmeans").fit(X, V, starts=starts, groups=groups)
+    auto = SEDS(3).fit(X, V, starts=starts)
+    assert_certified(km)
+    np.testing.assert_array_equal(km.means_, auto.means_)
+    # demo samples shuffled among demos (each demo still in time order) give the same time start
+    order = np.argsort(np.tile(np.arange(T), len(starts)), kind="stable")
+    shuffled = SEDS(3).fit(X[order], V[order], starts=starts, groups=groups[order])
+    np.testing.assert_allclose(shuffled.means_, fits[0].means_, rtol=1e-6, atol=1e-9)
+
+
+def test_time_start_needs_demos_as_long_as_k(demos2):
+    X, V, _ = demos2
+    groups = np.repeat(np.arange(X.shape[0] // 2), 2)  # 180 "demos" of 2 samples
+    with pytest.raises(DemonstrationError, match="init='time' needs a demonstration with at least n_components = 3"):
+        SEDS(3).fit(X, V, groups=groups)
+    with pytest.raises(DimensionError, match=r"groups must have shape \(360,\)"):
+        SEDS(1).fit(X, V, groups=groups[:-1])
+
+
 # ---------------------------------------------------------------------------- NLP reuse
 def test_nlp_is_built_once_per_key(demos2, assert_certified):
     X, V, starts = demos2
@@ -321,6 +365,8 @@ BAD_INPUTS = [
     ("attractor", {"attractor": [0.0, 0.0, 0.0]}, None, DimensionError, "attractor must have length 2"),
     ("ipopt_options", {"ipopt_options": [("tol", 1)]}, None, TypeError, "ipopt_options must be a dict"),
     ("at-attractor", {}, lambda X, V: (0 * X, V), ValueError, "must not be identically zero"),
+    ("init", {"init": "random"}, None, ValueError, r"init must be one of \['auto', 'kmeans', 'time'\]"),
+    ("init-time-without-groups", {"init": "time"}, None, ValueError, "init='time' needs groups="),
 ]
 
 

@@ -38,6 +38,7 @@ class LasaBenchConfig:
     shapes: tuple = LASA_SINGLE_PATTERN_SHAPES
     objective: str = "mse"
     n_components: int | str = 6
+    init: str = "auto"
     random_state: int = 0
     repeats: int = 1
     figures: bool = True
@@ -158,7 +159,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
         for rep in range(cfg.repeats):
             seed = cfg.random_state + rep
             t0 = time.perf_counter()
-            est = SEDS(cfg.n_components, objective=cfg.objective, random_state=seed)
+            est = SEDS(cfg.n_components, objective=cfg.objective, init=cfg.init, random_state=seed)
             try:
                 est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
                 fit_time = time.perf_counter() - t0
@@ -293,6 +294,7 @@ def markdown_table(report: dict) -> str:
     """The benchmark as a markdown document (per-shape table and summary)."""
     lines = ["# LASA benchmark (LPV-DS protocol)", "",
              f"Objective `{report['config']['objective']}`, K = `{report['config']['n_components']}`, "
+             f"EM start `{report['config'].get('init', 'auto')}`, "
              f"{report['config']['repeats']} repetition(s) per shape (seeds {report['config']['random_state']}.."
              f"{report['config']['random_state'] + report['config']['repeats'] - 1}; per-shape values are means). "
              "RMSE in mm/s (LPV-DS definition), e_dot dimensionless, DTWD unnormalised (classic DTW). "

@@ -67,16 +67,21 @@ def bench_gmr_evaluation(n_states: int = 10_000, shape: str = "Angle", n_compone
 
 
 def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, repeats: int = 1) -> dict:
-    """Fit time of SEDS (EM init + IPOPT + certificate) against ``gmr``'s plain EM on the same data."""
+    """Fit time of SEDS (EM init + IPOPT + certificate) against ``gmr``'s plain EM on the same data.
+
+    SEDS is fitted as the LASA benchmark fits it: with the demonstrations' ``groups``, so EM starts
+    from the split of every demonstration in time.
+    """
     from ..seds import SEDS
     from .lasa_bench import fit_gmr_peer
 
     rows = []
     for name in shapes:
         demos = lasa_demonstrations(name, [0, 1, 2, 3], subsample=2)
+        groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
         for rep in range(repeats):
             t0 = time.perf_counter()
-            est = SEDS(n_components, random_state=rep).fit(demos.X, demos.X_dot, starts=demos.starts)
+            est = SEDS(n_components, random_state=rep).fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
             t_seds = time.perf_counter() - t0
             t0 = time.perf_counter()
             fit_gmr_peer(demos.X, demos.X_dot, n_components, rep)
