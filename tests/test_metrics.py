@@ -10,12 +10,64 @@ from hypothesis.extra.numpy import arrays
 
 from seds_opt.analysis.metrics import (
     direction_error,
+    direction_error_floor,
     dtw_distance,
     final_distance,
     swept_error_area,
     velocity_rmse,
 )
 from seds_opt.exceptions import DimensionError
+
+
+class TestDirectionErrorFloor:
+    @given(seed=st.integers(0, 2**32 - 1), d=st.integers(1, 4))
+    @settings(max_examples=60, deadline=None)
+    def test_no_model_that_decreases_v_goes_below_it(self, seed, d):
+        rng = np.random.default_rng(seed)
+        X, V = rng.normal(size=(50, d)), rng.normal(size=(50, d))
+        # a random A with (A + A^T)/2 negative definite, and a random P with A^T P + P A < 0
+        M = rng.normal(size=(d, d))
+        A = M - M.T - (0.1 + rng.uniform()) * np.eye(d) - 0.5 * (M @ M.T)
+        assert direction_error(X @ A.T, V) >= direction_error_floor(X, V) - 1e-12
+        L = rng.normal(size=(d, d)) + 2 * np.eye(d)
+        P = L @ L.T
+        A_p = np.linalg.solve(P, A)  # A_p^T P + P A_p = A^T + A < 0
+        assert direction_error(X @ A_p.T, V) >= direction_error_floor(X, V, P=P) - 1e-12
+
+    @given(seed=st.integers(0, 2**32 - 1))
+    @settings(max_examples=30, deadline=None)
+    def test_is_reached_by_projecting_outward_velocities_on_the_boundary(self, seed):
+        rng = np.random.default_rng(seed)
+        X, V = rng.normal(size=(40, 3)), rng.normal(size=(40, 3))
+        n = X / np.linalg.norm(X, axis=1, keepdims=True)
+        out = np.sum(n * V, axis=1)
+        best = V - np.maximum(out, 0)[:, None] * n
+        assert direction_error(best, V) == pytest.approx(direction_error_floor(X, V), abs=1e-12)
+
+    def test_closed_forms(self):
+        X = np.array([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0], [0.0, 0.0], [3.0, 0.0]])
+        V = np.array([[-1.0, 0.0], [0.0, 5.0], [0.0, 1.0], [1.0, 0.0], [0.0, 0.0]])
+        # inward 0; radially outward 1; 45 deg outward 1 - sqrt(1/2); at the attractor and at rest 0
+        assert direction_error_floor(X, V) == pytest.approx((1.0 + 1.0 - np.sqrt(0.5)) / 5)
+        # seen from an attractor at (0, 10) every point moves inward or sideways
+        assert direction_error_floor(X, V, attractor=[0.0, 10.0]) == 0.0
+        # a P that makes the third point's motion tangential to the level set
+        assert direction_error_floor(X[2:3], V[2:3], P=np.diag([1.0, 1e-12])) == pytest.approx(0.0, abs=1e-6)
+
+    def test_bad_input(self):
+        X = np.ones((3, 2))
+        with pytest.raises(DimensionError, match=r"P must have shape \(2, 2\)"):
+            direction_error_floor(X, X, P=np.eye(3))
+        with pytest.raises(ValueError, match="P must be symmetric positive definite"):
+            direction_error_floor(X, X, P=np.array([[1.0, 0.0], [0.0, -1.0]]))
+        with pytest.raises(ValueError, match="P must be symmetric positive definite"):
+            direction_error_floor(X, X, P=np.array([[1.0, 0.5], [0.0, 1.0]]))
+        with pytest.raises(DimensionError, match="attractor must have length 2"):
+            direction_error_floor(X, X, attractor=[0.0])
+        with pytest.raises(DimensionError, match=r"X and measured must have the same shape \(M, D\)"):
+            direction_error_floor(X, X[:2])
+        with pytest.raises(ValueError, match="X holds a non-finite value"):
+            direction_error_floor(np.full((3, 2), np.nan), X)
 
 
 def _dtw_reference(a: np.ndarray, b: np.ndarray) -> float:

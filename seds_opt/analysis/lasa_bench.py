@@ -23,7 +23,7 @@ import numpy as np
 from .._json import json_default
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from ..rollout import converge_adaptive, rollout
-from .metrics import direction_error, dtw_distance, velocity_rmse
+from .metrics import direction_error, direction_error_floor, dtw_distance, velocity_rmse
 
 __all__ = ["LasaBenchConfig", "run_lasa_benchmark", "evaluate_model", "fit_gmr_peer", "markdown_table"]
 
@@ -180,7 +180,9 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
                 peer_time = time.perf_counter() - t0
                 pm, _ = evaluate_model(peer, train, test, cfg)
                 peer_runs.append({"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm})
-        row = {"shape": name, "seds": _average_runs(seds_runs)}
+        # the e_dot no SEDS model can go below on this data (V = ||xi - xi*||^2 must decrease)
+        floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
+        row = {"shape": name, "edot_floor": floor, "seds": _average_runs(seds_runs)}
         if cfg.peer:
             row["gmr"] = _average_runs(peer_runs)
         if out_dir is not None and first is not None:
@@ -260,6 +262,9 @@ def _finite_mean(values):
 def summarize(rows) -> dict:
     """Means and medians over shapes, and the convergence counts, for SEDS and the peer."""
     out = {}
+    if rows and all("edot_floor" in r for r in rows):
+        out["edot_floor"] = {f"{split}_mean": float(np.mean([r["edot_floor"][split] for r in rows]))
+                             for split in ("train", "test")}
     for method in ("seds", "gmr"):
         sel = [r[method] for r in rows if method in r and r[method].get("ok", True)]
         n_failed = sum(1 for r in rows if method in r and not r[method].get("ok", True))
@@ -298,20 +303,23 @@ def markdown_table(report: dict) -> str:
              f"{report['config']['repeats']} repetition(s) per shape (seeds {report['config']['random_state']}.."
              f"{report['config']['random_state'] + report['config']['repeats'] - 1}; per-shape values are means). "
              "RMSE in mm/s (LPV-DS definition), e_dot dimensionless, DTWD unnormalised (classic DTW). "
-             "`conv` = reproductions from the 7 demo starts (per repetition) ending within 1 mm of the target.", "",
-             "| shape | K | SEDS fit [s] | SEDS RMSE tr/te | SEDS ė tr/te | SEDS DTWD te | SEDS conv | max eig sym(A) |"
-             " gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "`conv` = reproductions from the 7 demo starts (per repetition) ending within 1 mm of the target. "
+             "`ė floor te` = the smallest test ė any model with a decreasing V = ‖ξ − ξ*‖² (every SEDS model) "
+             "can reach on that data (`direction_error_floor`).", "",
+             "| shape | K | SEDS fit [s] | SEDS RMSE tr/te | SEDS ė tr/te | ė floor te | SEDS DTWD te | SEDS conv |"
+             " max eig sym(A) | gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["shapes"]:
         s, g = r["seds"], r.get("gmr")
+        fl = f"{r['edot_floor']['test']:.3f}" if "edot_floor" in r else "-"
         if s["ok"]:
             left = (f"| {r['shape']} | {s['K']:g} | {s['fit_time']:.2f} |"
                     f" {s['train']['rmse']:.2f} / {s['test']['rmse']:.2f}"
-                    f" | {s['train']['edot']:.3f} / {s['test']['edot']:.3f} | {s['test']['dtwd']:.0f} |"
+                    f" | {s['train']['edot']:.3f} / {s['test']['edot']:.3f} | {fl} | {s['test']['dtwd']:.0f} |"
                     f" {_conv(s)} |"
                     f" {s['certificate']['max_sym_eigenvalue']:.3g} |")
         else:
-            left = f"| {r['shape']} | - | {s['fit_time']:.2f} | FAILED: {s['error'][:60]} | | | | |"
+            left = f"| {r['shape']} | - | {s['fit_time']:.2f} | FAILED: {s['error'][:60]} | | {fl} | | | |"
         if g:
             right = (f" {g['fit_time']:.2f} | {g['test']['rmse']:.2f} | {g['test']['edot']:.3f} |"
                      f" {_conv(g)} |")
@@ -333,6 +341,9 @@ def markdown_table(report: dict) -> str:
                  f" {G.get('converged_within_1mm', '-')}/{G.get('starts', '-')} | |")
     lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('runs', '-')} fits | n/a | |")
     lines.append(f"| failed fits | {S.get('n_failed_fits', '-')} | {G.get('n_failed_fits', '-')} | |")
+    F = report["summary"].get("edot_floor")
+    if F:
+        lines.append(f"| test ė floor of any SEDS model (mean) | {F['test_mean']:.3f} | | |")
     lines += ["", f"Wall time {report['wall_time']:.0f} s.", ""]
     return "\n".join(lines)
 

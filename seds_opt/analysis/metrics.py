@@ -8,6 +8,8 @@ the same protocol (data split, subsampling, rollout settings) is used:
   *at each point* followed by the mean over the points. (The ESDS variant, an RMS over the
   points of each demonstration, differs by about 1.8x on LASA; it is not implemented here.)
 * :func:`direction_error` -- the LPV-DS velocity-direction error ``e_dot``.
+* :func:`direction_error_floor` -- the smallest ``e_dot`` that any model decreasing
+  ``V = (xi - xi*)^T P (xi - xi*)`` can reach on given data (SEDS: ``P = I``).
 * :func:`dtw_distance` -- classic, unnormalised dynamic time warping distance (DTWD).
 * :func:`swept_error_area` -- the CLF-DM swept error area (SEA), 2-D only.
 * :func:`final_distance` -- distance of a trajectory's last point to the attractor.
@@ -26,6 +28,7 @@ from ..exceptions import DimensionError
 __all__ = [
     "velocity_rmse",
     "direction_error",
+    "direction_error_floor",
     "dtw_distance",
     "swept_error_area",
     "final_distance",
@@ -121,6 +124,64 @@ def direction_error(predicted, measured) -> float:
     terms = np.zeros(predicted.shape[0])
     terms[defined] = np.abs(1.0 - dot[defined] / denom[defined])
     return float(np.mean(terms))
+
+
+def direction_error_floor(X, measured, attractor=None, P=None) -> float:
+    """Smallest ``e_dot`` reachable on ``(X, measured)`` by a DS that decreases a quadratic ``V``.
+
+    A model for which ``V(xi) = (xi - xi*)^T P (xi - xi*)`` decreases along every trajectory has
+    ``n(xi)^T f(xi) < 0`` with ``n = P (xi - xi*)``: its velocity lies in the open half-space
+    facing the attractor. Where a demonstration moves away (``c = cos(n, xi_dot) > 0``), the
+    closest such direction lies on the half-space's boundary, at a cosine of ``sqrt(1 - c^2)``
+    to the demonstration, so that point's term of :func:`direction_error` is at least
+    ``1 - sqrt(1 - c^2)``; elsewhere it can be 0. Every SEDS model decreases ``V`` with
+    ``P = I``. The floor says how much of a shape's ``e_dot`` no SEDS model can remove.
+
+    Parameters
+    ----------
+    X : array-like of shape (M, D)
+        Demonstrated positions.
+    measured : array-like of shape (M, D)
+        Demonstrated velocities.
+    attractor : array-like of shape (D,), optional
+        ``xi*`` (default: the origin).
+    P : array-like of shape (D, D), optional
+        Symmetric positive-definite matrix of ``V`` (default: the identity, the SEDS case).
+
+    Returns
+    -------
+    floor : float
+        In ``[0, 1]``; points with a zero velocity or at the attractor count as 0, as in
+        :func:`direction_error`.
+
+    Raises
+    ------
+    DimensionError
+        If the shapes do not match.
+    ValueError
+        If an input holds non-finite values or ``P`` is not symmetric positive definite.
+    """
+    X = as_2d_float(X, "X")
+    measured = as_2d_float(measured, "measured")
+    if X.shape != measured.shape:
+        raise DimensionError(f"X and measured must have the same shape (M, D), got {X.shape} and {measured.shape}")
+    D = X.shape[1]
+    attractor = np.zeros(D) if attractor is None else as_1d_float(attractor, "attractor", length=D)
+    if P is None:
+        P = np.eye(D)
+    else:
+        P = as_2d_float(P, "P")
+        if P.shape != (D, D):
+            raise DimensionError(f"P must have shape ({D}, {D}), got {P.shape}")
+        if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12 * np.abs(P).max()) or np.linalg.eigvalsh(P)[0] <= 0:
+            raise ValueError("P must be symmetric positive definite")
+    normal = (X - attractor) @ P
+    denom = np.linalg.norm(normal, axis=1) * np.linalg.norm(measured, axis=1)
+    defined = denom > 0.0
+    cos = np.zeros(X.shape[0])
+    cos[defined] = np.sum(normal[defined] * measured[defined], axis=1) / denom[defined]
+    away = np.clip(cos, 0.0, 1.0)
+    return float(np.mean(1.0 - np.sqrt(1.0 - away**2)))
 
 
 def dtw_distance(a, b) -> float:
