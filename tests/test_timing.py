@@ -213,6 +213,19 @@ def test_catch_at_target_times_within_10ms(model, predictor, xi0):
             assert (r.timing["lambda"] < 1.0) == (T > unmodified.catch_time)
 
 
+def test_catch_time_and_point_in_3d():
+    model3 = default_catching_model(3)
+    start, velocity = (0.0, 0.4, 0.1), (0.2, 0.0, -0.05)
+    for T in (2.5, 3.5):
+        r = simulate_catch(model3, start, velocity, config=FINE, timing=TimingConfig(target_time=T))
+        assert r.rendezvous and abs(r.catch_time - T) <= 0.010, (T, r.catch_time)
+        assert r.timing["feasible"] and not r.timing["saturated"]
+    target = np.array([0.6, 0.4, -0.05])  # on the object's path, reached at t = 3 s
+    r = simulate_catch(model3, start, velocity, config=FINE, timing=TimingConfig(target_position=target))
+    assert r.rendezvous and abs(r.catch_time - 3.0) <= 0.010
+    assert np.linalg.norm(r.catch_position - target) <= 0.010 * np.linalg.norm(velocity) + 1e-3
+
+
 def test_catch_point(model):
     for speed in (0.2, 0.3):
         r = simulate_catch(model, START, (speed, 0.0), config=FINE, timing=TimingConfig(target_position=(0.6, 0.4)))

@@ -30,9 +30,12 @@ def bench_gmr_evaluation(n_states: int = 10_000, shape: str = "Angle", n_compone
     import casadi as ca
     from gmr import GMM as PeerGMM
 
+    from .._validation import check_int
     from ..gmm import gmr_function
     from ..seds import SEDS
 
+    check_int(n_states, "n_states")
+    check_int(repeats, "repeats")
     demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
     est = SEDS(n_components).fit(demos.X, demos.X_dot, starts=demos.starts)
     model = est.model_
@@ -72,9 +75,11 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
     SEDS is fitted as the LASA benchmark fits it: with the demonstrations' ``groups``, so EM starts
     from the split of every demonstration in time.
     """
+    from .._validation import check_int
     from ..seds import SEDS
     from .lasa_bench import fit_gmr_peer
 
+    check_int(repeats, "repeats")
     rows = []
     for name in shapes:
         demos = lasa_demonstrations(name, [0, 1, 2, 3], subsample=2)
