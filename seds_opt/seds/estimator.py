@@ -283,8 +283,9 @@ class SEDS:
         starts EM from their means and covariances: deterministic, one component per phase of the
         motion, including the slow start and end that k-means merges into its neighbours.
         ``"kmeans"`` is scikit-learn's seeded k-means start. ``"auto"`` is ``"time"`` when
-        ``groups`` is given and ``"kmeans"`` otherwise. On the LASA benchmark (26 shapes, seeds
-        0-2) ``"time"`` gave test e_dot 0.094 and RMSE 5.53 against 0.102 and 5.65 for k-means.
+        ``groups`` is given and ``"kmeans"`` otherwise. On the LASA benchmark (26 shapes, K = 6)
+        ``"time"`` gave test e_dot 0.092 and RMSE 5.57 against 0.101 and 5.62 for k-means (mean of
+        seeds 0-4).
     random_state : int or None
         Seed of the k-means start (``init="time"`` does not use it).
     verbose : int
