@@ -213,6 +213,19 @@ def test_catch_at_target_times_within_10ms(model, predictor, xi0):
             assert (r.timing["lambda"] < 1.0) == (T > unmodified.catch_time)
 
 
+def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it(model):
+    from seds_opt.analysis.timing_gains import fig4_with_noise, reference_catch
+
+    rows = fig4_with_noise(model, targets=(3.0,), seeds=(0, 1))
+    for r in rows:
+        assert abs(r["reference_error_ms"]) <= 10.0
+        # the closing phase enters the 1 cm ball at a few mm/s: 0.3 mm of tracking offset is ~70 ms
+        assert 1e-3 < r["reference_speed"] < 0.02 and abs(r["error_ms"]) <= 80.0
+    clean = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=3.0))
+    t_ref, _ = reference_catch(clean, FINE)
+    assert abs(t_ref - clean.catch_time) <= 0.005
+
+
 def test_catch_time_and_point_in_3d():
     model3 = default_catching_model(3)
     start, velocity = (0.0, 0.4, 0.1), (0.2, 0.0, -0.05)

@@ -591,6 +591,61 @@ def fig4_catch_time(model, targets=(2.5, 3.0, 3.5)):
     return runs
 
 
+def reference_catch(result, config) -> tuple[float, float]:
+    """When the *reference* met the catch thresholds, and its relative speed then.
+
+    Parameters
+    ----------
+    result : CatchResult
+        A run of the learned catcher (its ``reference`` rows are ``[x, x_dot]``).
+    config : CatcherConfig
+        The run's configuration (thresholds).
+
+    Returns
+    -------
+    t_catch : float
+        First sample time with ``|x_r| < position_threshold`` and ``|x_dot_r| < velocity_threshold``
+        (NaN if never).
+    speed : float
+        ``|x_dot_r|`` at that sample: a physical position offset ``delta`` moves the physical catch
+        time by about ``delta / speed``.
+    """
+    R = np.asarray(result.reference)
+    d = R.shape[1] // 2
+    ok = (np.linalg.norm(R[:, :d], axis=1) < config.position_threshold) & \
+         (np.linalg.norm(R[:, d:], axis=1) < config.velocity_threshold)
+    if not ok.any():
+        return float("nan"), float("nan")
+    i = int(np.argmax(ok))
+    return float(result.t[i]), float(np.linalg.norm(R[i, d:]))
+
+
+def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), noise_position=0.002, noise_velocity=0.01,
+                    latency=0.02) -> list[dict]:
+    """Fig. 4(a) with measurement noise and latency: physical and reference catch times per seed.
+
+    Returns
+    -------
+    rows : list of dict
+        ``target``, ``seed``, ``catch_time`` (physical), ``reference_catch_time``,
+        ``reference_speed`` (m/s at the reference's catch) and the errors in ms.
+    """
+    from ..catching.simulation import CatcherConfig, simulate_catch
+    from ..timing import TimingConfig
+
+    rows = []
+    for T in targets:
+        for seed in seeds:
+            cfg = CatcherConfig(dt=0.001, t_max=max(targets) + 1.5, noise_position=noise_position,
+                                noise_velocity=noise_velocity, latency=latency, seed=seed)
+            r = simulate_catch(model, FIG4_START, FIG4_VELOCITY, config=cfg, timing=TimingConfig(target_time=T))
+            t_ref, speed = reference_catch(r, cfg)
+            rows.append({"target": T, "seed": int(seed), "catch_time": r.catch_time, "reference_catch_time": t_ref,
+                         "reference_speed": speed, "error_ms": 1e3 * (r.catch_time - T),
+                         "reference_error_ms": 1e3 * (t_ref - T)})
+    return rows
+
+
 def fig4_catch_point(model, target=(0.6, 0.4), speeds=(0.15, 0.2, 0.25, 0.3)):
     """Fig. 4(c)-(d): same start, several object speeds, caught at the desired position."""
     from ..timing import object_arrival_time
@@ -693,6 +748,22 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
     lag = max(abs(r["catch_time"] - r["predicted"]) for r in hard)
     md += ["", f"The physical catch follows the reference within {1e3 * lag:.0f} ms in these runs; near λ = 3 the "
            "tracker's 20 m/s² limit, not the timing loop, is what can make it lag.", ""]
+    # the same targets with measurement noise and latency: the reference against the physical catch
+    noisy = fig4_with_noise(model)
+    report["fig4_with_noise"] = noisy
+    md += ["### With measurement noise (2 mm, 1 cm/s per 1 ms sample) and 20 ms latency, seeds 0-4", "",
+           "| desired [s] | reference caught, worst error [ms] | physical caught, errors per seed [ms] | "
+           "reference speed at its catch [mm/s] | ms per 0.1 mm of physical offset |", "|---|---|---|---|---|"]
+    for T in sorted({r["target"] for r in noisy}):
+        sel = [r for r in noisy if r["target"] == T]
+        worst_ref = max(abs(r["reference_error_ms"]) for r in sel)
+        speed = float(np.mean([r["reference_speed"] for r in sel]))
+        md.append(f"| {T:g} | {worst_ref:.1f} | " + " / ".join(f"{r['error_ms']:+.0f}" for r in sel) +
+                  f" | {1e3 * speed:.1f} | {1e-4 / speed * 1e3:.0f} |")
+    md += ["", "The timing loop holds the *reference* to the target with noise too. The physical catch is the "
+           "moment the noisily tracked relative state enters the 1 cm ball, which the closing phase approaches "
+           "at a few mm/s: a tracking offset of a tenth of a millimetre moves it by the tens of milliseconds "
+           "in the last column. The spread is the catch definition's sensitivity, not the controller's.", ""]
 
     # --- Fig. 4(c)-(d)
     pruns = fig4_catch_point(model)
@@ -918,7 +989,8 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
            "targets above).",
            "* With measurement noise the simulator's per-step measurements at a 1 ms step are much noisier than a "
            "camera's at 90 Hz, and the catch-point target time inherits the velocity noise (smoothed per period, "
-           "`TimingConfig.target_smoothing`); ±10 ms is shown noise-free only.",
+           "`TimingConfig.target_smoothing`). The physical catch then scatters by tens of ms around the target "
+           "(table above) while the reference stays on it.",
            "* The duration prediction samples the path every 20 ms of model time and interpolates both tests "
            "linearly; a window in which both tests hold that is shorter than that and invisible in the "
            "interpolation would be missed (the benchmark's error column bounds it on random starts).", ""]
