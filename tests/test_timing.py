@@ -226,6 +226,24 @@ def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it
     assert abs(t_ref - clean.catch_time) <= 0.005
 
 
+def test_braking_object_caught_at_the_point_with_noise(model):
+    from seds_opt.analysis.timing_gains import braking_catch_point
+
+    rows = braking_catch_point(model, seeds=(0, 1))
+    assert rows[0]["seed"] is None and abs(rows[0]["catch_time_error_ms"]) <= 5 and rows[0]["position_error_mm"] < 1
+    for r in rows[1:]:
+        # with the per-step average of velocity differences this was 0.44 s early and ~10 cm off
+        assert abs(r["catch_time_error_ms"]) <= 40 and r["position_error_mm"] <= 8
+    with pytest.raises(ValueError, match="stops before the target"):
+        braking_catch_point(model, speed=0.1, seeds=())
+
+
+def test_accel_window_is_validated():
+    with pytest.raises(ValueError, match="accel_window must be finite and > 0"):
+        CatcherConfig(accel_window=0.0)
+    assert CatcherConfig(accel_window=None).accel_window is None
+
+
 def test_catch_time_and_point_in_3d():
     model3 = default_catching_model(3)
     start, velocity = (0.0, 0.4, 0.1), (0.2, 0.0, -0.05)

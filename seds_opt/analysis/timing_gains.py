@@ -646,6 +646,45 @@ def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), noise_positi
     return rows
 
 
+def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seeds=range(4), noise_position=0.002,
+                        noise_velocity=0.01, latency=0.02) -> list[dict]:
+    """Catch point for a braking object from the Fig. 4 start, noise-free and with noise per seed.
+
+    The target time comes from the measured object state and its estimated acceleration
+    (``TimingConfig(predict_acceleration=True)``). The object's true arrival at ``target`` is
+    solved from its constant deceleration ``friction * g``.
+
+    Returns
+    -------
+    rows : list of dict
+        ``seed`` (None for the noise-free run), ``arrival`` (true, s), ``catch_time``,
+        ``catch_time_error_ms`` and ``position_error_mm``.
+    """
+    from ..catching.simulation import CatcherConfig, G, ObjectLaw, simulate_catch
+    from ..timing import TimingConfig
+
+    dec = friction * G
+    gap = float(np.linalg.norm(np.subtract(target, FIG4_START)))
+    disc = speed**2 - 2.0 * dec * gap
+    if disc <= 0:
+        raise ValueError(f"the braking object stops before the target (stopping distance {speed**2 / (2 * dec):.3f} m)")
+    arrival = float((speed - np.sqrt(disc)) / dec)
+    direction = np.subtract(target, FIG4_START) / gap
+    rows = []
+    for seed in [None, *seeds]:
+        noisy = seed is not None
+        cfg = CatcherConfig(dt=0.001, t_max=arrival + 2.0, noise_position=noise_position if noisy else 0.0,
+                            noise_velocity=noise_velocity if noisy else 0.0, latency=latency if noisy else 0.0,
+                            seed=seed or 0)
+        r = simulate_catch(model, FIG4_START, speed * direction, law=ObjectLaw("brake", friction=friction), config=cfg,
+                           timing=TimingConfig(target_position=tuple(target), predict_acceleration=True))
+        err = r.timing["catch_position_error"]
+        rows.append({"seed": seed, "arrival": arrival, "catch_time": r.catch_time,
+                     "catch_time_error_ms": 1e3 * (r.catch_time - arrival),
+                     "position_error_mm": None if err is None else 1e3 * err})
+    return rows
+
+
 def fig4_catch_point(model, target=(0.6, 0.4), speeds=(0.15, 0.2, 0.25, 0.3)):
     """Fig. 4(c)-(d): same start, several object speeds, caught at the desired position."""
     from ..timing import object_arrival_time
@@ -798,6 +837,18 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
         md.append(f"| {r['speed']:g} | {r['target_time']:.3f} | {r['catch_time']:.3f} | {pos} | {err} | "
                   f"{r['lambda']:.3f} |")
     md += ["", "![Fig. 4(c)-(d)](fig4cd_catch_point.png)", ""]
+    brake = braking_catch_point(model, target=tuple(tgt))
+    report["braking_catch_point"] = brake
+    md += [f"A braking object (0.4 m/s, friction 0.01, i.e. −0.098 m/s²) to the same point, which it reaches at "
+           f"{brake[0]['arrival']:.3f} s; the target time uses the estimated object acceleration "
+           "(`predict_acceleration=True`, least-squares slope of the measured velocities over "
+           "`CatcherConfig.accel_window` = 0.2 s). Noise as above:", "",
+           "| run | caught [s] | catch-time error [ms] | position error [mm] |", "|---|---|---|---|"]
+    for r in brake:
+        pe = "-" if r["position_error_mm"] is None else f"{r['position_error_mm']:.1f}"
+        md.append(f"| {'noise-free' if r['seed'] is None else 'seed ' + str(r['seed'])} | {r['catch_time']:.3f} | "
+                  f"{r['catch_time_error_ms']:+.0f} | {pe} |")
+    md.append("")
 
     # --- plant gain along catches
     fig, ax = plt.subplots(figsize=(6, 4))

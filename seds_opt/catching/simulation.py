@@ -32,6 +32,7 @@ object meets a standing catcher.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -95,7 +96,16 @@ class ObjectLaw:
 
 @dataclass(frozen=True)
 class CatcherConfig:
-    """Catcher and loop settings (SI units)."""
+    """Catcher and loop settings (SI units).
+
+    ``accel_window`` is the span (s) over which the object's acceleration is estimated, as the
+    least-squares slope of its measured velocities; it feeds the latency compensation, the
+    tracker's feed-forward and ``TimingConfig(predict_acceleration=True)``. ``None`` selects the
+    earlier per-step exponential average of velocity differences, whose noise grows as the step
+    shrinks: at a 1 ms step with 1 cm/s velocity noise it is 1.0 m/s^2 per axis against 0.013 for
+    the 0.2 s window, and a braking object's catch point came out 0.43-0.46 s early with it
+    (the 0.2 s window: within 30 ms; ``seds-opt timing-report``, tests).
+    """
 
     dt: float = 0.01
     t_max: float = 20.0
@@ -109,6 +119,7 @@ class CatcherConfig:
     noise_velocity: float = 0.0
     latency: float = 0.0
     baseline_speed: float = 1.0
+    accel_window: float | None = 0.2
     seed: int = 0
 
     def __post_init__(self):
@@ -117,6 +128,8 @@ class CatcherConfig:
             check_positive(getattr(self, name), name)
         for name in ("noise_position", "noise_velocity", "latency"):
             check_positive(getattr(self, name), name, allow_zero=True)
+        if self.accel_window is not None:
+            check_positive(self.accel_window, "accel_window")
 
 
 @dataclass(frozen=True)
@@ -249,6 +262,10 @@ def simulate_catch(
     history = []  # measured object states, for latency
     ao_est = np.zeros(d)
     prev_meas_v = None
+    # the object's acceleration: least-squares slope of the measured velocities over the last
+    # accel_window seconds (independent of the step; None: the old per-step EMA of differences)
+    n_window = None if cfg.accel_window is None else max(2, int(round(cfg.accel_window / cfg.dt)) + 1)
+    recent_v = deque(maxlen=n_window or 2)
     xi_r = None
     intercept_time, ac = None, np.zeros(d)  # baseline: planned catch time, last acceleration
     ts, cs, os_, refs = [], [], [], []
@@ -261,7 +278,13 @@ def simulate_catch(
         meas = (o + rng.normal(0, cfg.noise_position, d), vo + rng.normal(0, cfg.noise_velocity, d))
         history.append(meas)
         om, vm = history[max(0, len(history) - 1 - delay)]
-        if prev_meas_v is not None:  # object acceleration estimate: filtered difference of velocities
+        if n_window is not None:
+            recent_v.append(vm)
+            if len(recent_v) >= 2:
+                V = np.asarray(recent_v)
+                k = np.arange(V.shape[0]) - 0.5 * (V.shape[0] - 1)
+                ao_est = (k @ (V - V.mean(axis=0))) / (cfg.dt * float(k @ k))
+        elif prev_meas_v is not None:  # object acceleration estimate: filtered difference of velocities
             ao_est = 0.9 * ao_est + 0.1 * (vm - prev_meas_v) / cfg.dt
         prev_meas_v = vm
         # the latency is known: bring the delayed measurement to the present with the measured
