@@ -130,6 +130,8 @@ def _catch_timing(args, model, cfg):
     from .timing import DurationPredictor, TimingConfig, choose_catch_point
 
     if args.target_time is None and args.target_position is None:
+        if args.predict_acceleration:
+            raise ValueError("--predict-acceleration needs --target-position")
         return None, cfg
     if model is None:
         raise ValueError("--target-time and --target-position need the learned catcher, not --baseline")
@@ -158,7 +160,7 @@ def _catch_timing(args, model, cfg):
         target = tuple(_floats(args.target_position))
         if len(target) != d:
             raise ValueError(f"--target-position has {len(target)} components, --object-start has {d}")
-    return TimingConfig(target_position=target), cfg
+    return TimingConfig(target_position=target, predict_acceleration=args.predict_acceleration), cfg
 
 
 def cmd_bench_timing(args) -> int:
@@ -459,6 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "simulated at 1 ms)")
     c.add_argument("--target-position", help="catch at this point, e.g. 0.6,0.4 [m], or 'auto': the earliest "
                    "reachable point of the object's path inside the workspace (most time left after the catch)")
+    c.add_argument("--predict-acceleration", action="store_true", help="--target-position: predict the object's "
+                   "arrival with its estimated acceleration (braking, accelerating objects)")
     c.add_argument("--workspace-radius", type=float, default=1.0, help="--target-position auto: workspace "
                    "radius around the catcher start [m]")
     c.set_defaults(func=cmd_catch)
