@@ -292,6 +292,11 @@ def test_time_start_needs_demos_as_long_as_k(demos2):
         SEDS(3).fit(X, V, groups=groups)
     with pytest.raises(DimensionError, match=r"groups must have shape \(360,\)"):
         SEDS(1).fit(X, V, groups=groups[:-1])
+    with pytest.raises(ValueError, match="groups holds a non-finite value at index 4"):
+        SEDS(1).fit(X, V, groups=np.where(np.arange(360) == 4, np.nan, 0.0))
+    # any hashable labels work, e.g. demo names
+    labels = np.repeat(np.array(["a", "b", "c"]), 120)
+    np.testing.assert_allclose(demonstration_phase(labels)[118:122], [118 / 120, 119 / 120, 0.0, 1 / 120])
 
 
 # ---------------------------------------------------------------------------- NLP reuse

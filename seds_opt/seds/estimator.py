@@ -114,6 +114,8 @@ def demonstration_phase(groups) -> np.ndarray:
     groups = np.asarray(groups)
     if groups.ndim != 1:
         raise DimensionError(f"groups must be 1-D, got shape {groups.shape}")
+    if groups.dtype.kind in "fc" and not np.all(np.isfinite(groups)):
+        raise ValueError(f"groups holds a non-finite value at index {int(np.flatnonzero(~np.isfinite(groups))[0])}")
     phase = np.empty(groups.shape[0])
     for g in np.unique(groups):
         idx = np.flatnonzero(groups == g)
