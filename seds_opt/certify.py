@@ -165,6 +165,8 @@ def certify(
     spread = float(np.max(np.linalg.norm(model.gmm.means[:, : model.n_dims] - xs, axis=1), initial=0.0))
     if b_tol is None:
         b_tol = 1e-8 * max(1.0, norm_A * (spread + float(np.linalg.norm(xs))))
+    else:
+        b_tol = check_positive(b_tol, "b_tol", allow_zero=True)  # finite: inf or NaN would pass any b
     reasons = []
     bad_eig = max_eig > -margin if margin > 0 else max_eig >= 0
     bad_b = b_res > b_tol

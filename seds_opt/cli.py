@@ -3,17 +3,32 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from ._json import json_default
+from ._json import dumps
+
+
+def _check_writable(path: str, flag: str) -> None:
+    """Create the parent folder of an output file and check, by opening it, that it can be written."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{flag} {path!r} is a directory, not a file")
+    existed = p.exists()
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "a"):
+            pass
+    except OSError as exc:
+        raise OSError(f"{flag}: cannot write {path!r} ({exc.strerror or exc})") from None
+    if not existed:
+        p.unlink()
 
 
 def _emit(data, json_path):
-    text = json.dumps(data, indent=1, default=json_default)
+    text = dumps(data, indent=1)
     if json_path in (None, "-"):
         print(text)
     else:
@@ -42,6 +57,9 @@ def _shapes(values):
     unknown = [v for v in values if v not in LASA_SHAPES]
     if unknown:
         raise SystemExit(f"seds-opt: unknown LASA shape(s) {unknown}; valid: {', '.join(LASA_SHAPES)}")
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise SystemExit(f"seds-opt: --shapes names {repeated} more than once")
     return tuple(values)
 
 
@@ -57,6 +75,10 @@ def cmd_bench_lasa(args) -> int:
     print((Path(args.out) / "lasa_benchmark.md").read_text(), file=sys.stderr)
     if args.json:
         _emit(report, args.json)
+    failed = [r["shape"] for r in report["shapes"] if not r["seds"]["ok"]]
+    if failed:
+        print(f"seds-opt: SEDS fits failed on {len(failed)} shape(s): {', '.join(failed)}", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -157,7 +179,10 @@ def _catch_timing(args, model, cfg):
                              f"in the feasible window {choice['feasible_window']} s")
         target = tuple(choice["catch_position"])
     else:
-        target = tuple(_floats(args.target_position))
+        try:
+            target = tuple(_floats(args.target_position))
+        except argparse.ArgumentTypeError as exc:  # parsed here, not by argparse ('auto' is also allowed)
+            raise ValueError(f"--target-position: {exc}") from None
         if len(target) != d:
             raise ValueError(f"--target-position has {len(target)} components, --object-start has {d}")
     return TimingConfig(target_position=target, predict_acceleration=args.predict_acceleration), cfg
@@ -196,7 +221,7 @@ def cmd_figure(args) -> int:
     out = make_figure(args.which, args.out, model=model, demos=demos)
     print(f"wrote {out['figure']}", file=sys.stderr)
     if "streamlines" in out:
-        print(json.dumps({"streamlines": out["streamlines"]}, indent=1, default=json_default))
+        print(dumps({"streamlines": out["streamlines"]}, indent=1))
     return 0
 
 
@@ -230,6 +255,15 @@ def cmd_fit(args) -> int:
     if (args.lasa is None) == (args.demos is None):
         raise SystemExit("seds-opt: give exactly one of --lasa NAME and --demos FILE")
     if args.lasa is not None:
+        given = (("--smooth", args.smooth), ("--trim-speed", args.trim_speed), ("--shift-each", args.shift_each))
+        ignored = [flag for flag, value in given if value is not None and value is not False]
+        if ignored:
+            raise ValueError(f"{', '.join(ignored)}: only for --demos (LASA demos are used as stored)")
+    # outputs are checked before the fit, not after it
+    for flag, target in (("--out", args.out), ("--mat", args.mat), ("--json", args.json)):
+        if target not in (None, "-"):
+            _check_writable(target, flag)
+    if args.lasa is not None:
         demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
                                     subsample=args.subsample)
     else:
@@ -261,6 +295,8 @@ def _load_any_model(path: str, attractor=None):
         raise SystemExit(f"seds-opt: model file {path!r} does not exist")
     if path.lower().endswith(".mat"):
         return DSModel.from_mat(path, attractor=attractor)
+    if attractor is not None:
+        raise ValueError("--attractor applies to .mat models only (a JSON model stores its attractor)")
     return load_model(path)
 
 
@@ -324,7 +360,7 @@ def cmd_reproduce(args) -> int:
         cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
         report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
         speed = bench_gmr_evaluation()
-        (out / "gmr_speed.json").write_text(json.dumps(speed, indent=1, default=json_default))
+        (out / "gmr_speed.json").write_text(dumps(speed, indent=1))
         print((out / "lasa" / "lasa_benchmark.md").read_text())
         summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
         stability_models.update({p.stem: load_model(p) for p in sorted((out / "lasa" / "models").glob("*.json"))})
@@ -358,13 +394,13 @@ def cmd_reproduce(args) -> int:
         from .sim.experiments import default_model_path
 
         stability_models["katana_catching_3d"] = load_model(default_model_path())
-        (out / "katana" / "katana.json").write_text(json.dumps(results, indent=1, default=json_default))
+        (out / "katana" / "katana.json").write_text(dumps(results, indent=1))
         summary["katana"] = results
     if stability_models:
         stability = analyze_models(stability_models, out / "stability")
         print((out / "stability" / "summary.md").read_text())
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
-    print(json.dumps(summary, indent=1, default=json_default))
+    print(dumps(summary, indent=1))
     print(f"results written under {out}/", file=sys.stderr)
     return 0
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from ._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
 
-__all__ = ["RolloutResult", "rollout"]
+__all__ = ["RolloutResult", "rollout", "converge_adaptive", "escape_radius"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,17 @@ class RolloutResult:
         return bool(np.all(self.converged))
 
 
+def escape_radius(starts, attractor) -> float:
+    """Distance from the attractor beyond which a trajectory counts as escaping.
+
+    ``max(1e8, 1e6 * farthest start)``: relative, so that data in any unit (nm or km) keeps its
+    certificate, with the absolute floor the earlier fixed radius had.
+    """
+    starts = np.asarray(starts, dtype=float)
+    farthest = float(np.max(np.linalg.norm(starts - attractor, axis=1))) if starts.size else 0.0
+    return max(1e8, 1e6 * farthest)
+
+
 def rollout(
     f: Callable[[np.ndarray], np.ndarray],
     starts,
@@ -66,7 +77,7 @@ def rollout(
     pos_tol: float | None = 1.0,
     vel_tol: float | None = None,
     method: str = "rk4",
-    divergence_radius: float = 1e8,
+    divergence_radius: float | None = None,
 ) -> RolloutResult:
     """Integrate ``x_dot = f(x)`` from several starts until convergence or ``max_steps``.
 
@@ -88,9 +99,9 @@ def rollout(
         ... and ``||f(x)|| <= vel_tol``. ``None`` disables the velocity test. At least one of
         the two tests must be enabled.
     method : {"rk4", "euler"}
-    divergence_radius : float
+    divergence_radius : float or None
         A trajectory farther than this from the attractor is frozen and counted as not converged
-        (prevents overflow with unstable models).
+        (prevents overflow with unstable models). Default: :func:`escape_radius` of the starts.
 
     Returns
     -------
@@ -108,6 +119,10 @@ def rollout(
         pos_tol = check_positive(pos_tol, "pos_tol")
     if vel_tol is not None:
         vel_tol = check_positive(vel_tol, "vel_tol")
+    if divergence_radius is None:
+        divergence_radius = escape_radius(starts, attractor)
+    else:
+        divergence_radius = check_positive(divergence_radius, "divergence_radius")
 
     def is_done(x, v):
         ok = np.ones(x.shape[0], dtype=bool)
@@ -218,8 +233,10 @@ def converge_adaptive(
     reached.terminal = True
     reached.direction = -1
 
+    radius = escape_radius(starts, attractor)
+
     def escaped(_t, x):  # unstable models: stop before overflow, count as not converged
-        return 1e8 - float(np.linalg.norm(x - attractor))
+        return radius - float(np.linalg.norm(x - attractor))
 
     escaped.terminal = True
     for i in range(n):

@@ -12,7 +12,6 @@ takes is reported. Figures show fixed-step RK4 rollouts (dt = 0.01 s, up to 60 s
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._json import json_default
+from .._json import dumps
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from ..rollout import converge_adaptive, rollout
 from .metrics import direction_error, direction_error_floor, dtw_distance, velocity_rmse
@@ -216,7 +215,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True) -> dic
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "lasa_benchmark.md").write_text(markdown_table(report))
-        (out_dir / "lasa_benchmark.json").write_text(json.dumps(report, indent=1, default=json_default))
+        (out_dir / "lasa_benchmark.json").write_text(dumps(report, indent=1))
     return report
 
 
@@ -269,6 +268,8 @@ def summarize(rows) -> dict:
         sel = [r[method] for r in rows if method in r and r[method].get("ok", True)]
         n_failed = sum(1 for r in rows if method in r and not r[method].get("ok", True))
         if not sel:
+            if n_failed:  # every shape failed: say so instead of leaving the method out
+                out[method] = {"n_shapes": 0, "n_failed_fits": n_failed}
             continue
         s = {"n_shapes": len(sel), "n_failed_fits": n_failed}
         for split in ("train", "test"):

@@ -366,8 +366,9 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict
     rows : list of dict
         The JSON summaries, each with its ``name``.
     """
-    import json
     import sys
+
+    from .._json import dumps
 
     out = Path(out_dir)
     rows = []
@@ -399,5 +400,5 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict
                   "converged.", ""]
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text("\n".join(lines))
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    (out / "summary.json").write_text(dumps(rows, indent=1))
     return rows

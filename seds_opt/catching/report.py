@@ -3,12 +3,11 @@ closed-loop analysis and Figs. 1-3, written as markdown + PNG + JSON by one call
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
 
-from .._json import json_default
+from .._json import dumps
 from .simulation import CatcherConfig
 
 __all__ = ["default_demonstrations", "write_catching_report", "make_figure"]
@@ -168,5 +167,5 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
     (out_dir / "catching.md").write_text("\n".join(lines))
     summary = {"grid": grid, "grid_3d": grid_3d, "catch_time_curve": curve, "streamlines": conv, "closed_loop": loop,
                "generalisation": figs["3"]["catches"], "figures": {k: v["figure"] for k, v in figs.items()}}
-    (out_dir / "catching.json").write_text(json.dumps(summary, indent=1, default=json_default))
+    (out_dir / "catching.json").write_text(dumps(summary, indent=1))
     return summary

@@ -222,7 +222,8 @@ def lasa_demonstrations(name: str, demo_indices=None, *, subsample: int = 2) -> 
     Raises
     ------
     ValueError
-        Unknown shape name, or invalid, out-of-range or repeated demo indices, or ``subsample < 1``.
+        Unknown shape name, or invalid, out-of-range or repeated demo indices, or ``subsample < 1``
+        or so large that a demo keeps fewer than 2 samples.
     """
     shape = load_lasa(name)
     if isinstance(subsample, bool) or not isinstance(subsample, int | np.integer):
@@ -253,6 +254,10 @@ def lasa_demonstrations(name: str, demo_indices=None, *, subsample: int = 2) -> 
     for k, demo in zip(indices, demos, strict=True):
         if not np.all(demo.pos[-1] == 0.0):
             raise DemonstrationError(f"LASA {name!r} demo {k} ends at {demo.pos[-1]}, not at the origin")
+    shortest = min(d.pos.shape[0] for d in demos)
+    if -(-shortest // subsample) < 2:
+        raise ValueError(f"subsample={subsample} leaves fewer than 2 samples of a {shortest}-sample demo; "
+                         f"use subsample <= {shortest - 1}")
     X = np.vstack([d.pos[::subsample] for d in demos])
     X_dot = np.vstack([d.vel[::subsample] for d in demos])
     lengths = tuple(d.pos[::subsample].shape[0] for d in demos)

@@ -381,6 +381,12 @@ class SEDS:
             check_int(self.coarse_samples, "coarse_samples", minimum=10)
         if self.ipopt_options is not None and not isinstance(self.ipopt_options, dict):
             raise TypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
+        if not isinstance(self.verbose, int | np.integer) or self.verbose < 0:
+            raise TypeError(f"verbose must be an integer >= 0, got {self.verbose!r}")
+        rs = self.random_state
+        if not (rs is None or isinstance(rs, np.random.RandomState)
+                or (isinstance(rs, int | np.integer) and not isinstance(rs, bool) and 0 <= rs < 2**32)):
+            raise ValueError(f"random_state must be None, a numpy RandomState or an integer in [0, 2**32), got {rs!r}")
 
     # ------------------------------------------------------------------ fit
     def fit(self, X, X_dot, *, sample_weight=None, starts=None, groups=None) -> SEDS:
@@ -457,6 +463,8 @@ class SEDS:
             groups = np.asarray(groups)
             if groups.shape != (n,):
                 raise DimensionError(f"groups must have shape ({n},), got {groups.shape}")
+        if starts is not None:  # checked before the solve, not after it
+            starts = as_2d_float(starts, "starts", n_cols=d)
         init = ("time" if groups is not None else "kmeans") if self.init == "auto" else self.init
         if init == "time" and groups is None:
             raise ValueError("init='time' needs groups= (the demonstration index of each sample, in time order); "
@@ -492,7 +500,9 @@ class SEDS:
         eps_nlp = 1.05 * float(self.stability_margin)
         gating = float(self.gating_weight) if self.objective == "mse" else 0.0
         coarse = self.coarse_samples
-        stride = int(np.ceil(n / coarse)) if coarse is not None and n >= 2 * coarse else 1
+        # the coarse level thins the samples that carry weight (zero-weight ones would leave it empty)
+        weighted = np.flatnonzero(weight > 0)
+        stride = int(np.ceil(weighted.size / coarse)) if coarse is not None and weighted.size >= 2 * coarse else 1
         gm = _fit_em(Z, K, self.random_state, phase)
         self._log(f"EM start: {init}")
         built_time = 0.0
@@ -502,7 +512,14 @@ class SEDS:
             opts = {**ipopt_opts, **(extra or {})}
             key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
                              getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())))
-            prob, was_built = get_problem(key)
+            try:
+                prob, was_built = get_problem(key)
+            except RuntimeError as exc:  # CasADi rejects unknown or mistyped IPOPT options here
+                if not self.ipopt_options:
+                    raise
+                lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+                raise ValueError(f"ipopt_options {dict(self.ipopt_options or {})} were refused by IPOPT: "
+                                 f"{lines[-1] if lines else exc}") from exc
             if was_built:
                 built_time += prob.build_time
             self._log(f"NLP d={d} K={K} objective={self.objective} N={n_points} (bucket {key.n_points}): "
@@ -512,7 +529,7 @@ class SEDS:
         # Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
         # iterations from the EM start, so most of the path is walked on an evenly thinned subset
         # and only the last iterations on all samples.
-        levels = [np.arange(0, n, stride)] if stride > 1 else []
+        levels = [weighted[::stride]] if stride > 1 else []
         levels.append(np.arange(n))
         init_obj = None
         w0 = None
