@@ -54,8 +54,20 @@ class TestDirectionErrorFloor:
         # a P that makes the third point's motion tangential to the level set
         assert direction_error_floor(X[2:3], V[2:3], P=np.diag([1.0, 1e-12])) == pytest.approx(0.0, abs=1e-6)
 
+    @given(seed=st.integers(0, 2**32 - 1), exponent=st.sampled_from([-300, -170, -20, 0, 20, 160, 300]))
+    @settings(max_examples=40, deadline=None)
+    def test_direction_metrics_do_not_depend_on_the_scale(self, seed, exponent):
+        rng = np.random.default_rng(seed)
+        X, V, F = rng.normal(size=(3, 30, 2))
+        s = 10.0**exponent
+        assert direction_error(F * s, V * s) == pytest.approx(direction_error(F, V), abs=1e-12)
+        assert direction_error_floor(X * s, V * s) == pytest.approx(direction_error_floor(X, V), abs=1e-12)
+        assert direction_error_floor(X, V, P=s * np.eye(2)) == pytest.approx(direction_error_floor(X, V), abs=1e-12)
+
     def test_bad_input(self):
         X = np.ones((3, 2))
+        with pytest.raises(DimensionError, match="at least one column"):
+            direction_error(np.ones((3, 0)), np.ones((3, 0)))
         with pytest.raises(DimensionError, match=r"P must have shape \(2, 2\)"):
             direction_error_floor(X, X, P=np.eye(3))
         with pytest.raises(ValueError, match="P must be symmetric positive definite"):

@@ -44,7 +44,23 @@ def _paired(predicted, measured) -> tuple[np.ndarray, np.ndarray]:
             "predicted and measured must have the same shape (M, D), "
             f"got {predicted.shape} and {measured.shape}"
         )
+    if predicted.shape[1] == 0:
+        raise DimensionError("predicted and measured must have at least one column, got shape "
+                             f"{predicted.shape}")
     return predicted, measured
+
+
+def _unit_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows scaled to unit norm (zero rows stay zero) and a mask of the non-zero rows.
+
+    Each row is first divided by its largest entry, so that the norm neither underflows
+    (1e-170) nor overflows (1e160): a cosine does not depend on the scale.
+    """
+    peak = np.max(np.abs(a), axis=1, keepdims=True)
+    nonzero = peak[:, 0] > 0.0
+    scaled = np.divide(a, peak, out=np.zeros_like(a), where=peak > 0.0)
+    norm = np.linalg.norm(scaled, axis=1, keepdims=True)
+    return np.divide(scaled, norm, out=np.zeros_like(a), where=norm > 0.0), nonzero
 
 
 def velocity_rmse(predicted, measured) -> float:
@@ -118,11 +134,11 @@ def direction_error(predicted, measured) -> float:
         If either input holds non-finite values.
     """
     predicted, measured = _paired(predicted, measured)
-    dot = np.sum(predicted * measured, axis=1)
-    denom = np.linalg.norm(predicted, axis=1) * np.linalg.norm(measured, axis=1)
-    defined = denom > 0.0  # exactly where dot / denom is not 0/0 = NaN
+    p_hat, p_ok = _unit_rows(predicted)
+    m_hat, m_ok = _unit_rows(measured)
+    defined = p_ok & m_ok  # exactly where the reference's dot / denom is not 0/0 = NaN
     terms = np.zeros(predicted.shape[0])
-    terms[defined] = np.abs(1.0 - dot[defined] / denom[defined])
+    terms[defined] = np.abs(1.0 - np.sum(p_hat[defined] * m_hat[defined], axis=1))
     return float(np.mean(terms))
 
 
@@ -166,6 +182,8 @@ def direction_error_floor(X, measured, attractor=None, P=None) -> float:
     if X.shape != measured.shape:
         raise DimensionError(f"X and measured must have the same shape (M, D), got {X.shape} and {measured.shape}")
     D = X.shape[1]
+    if D == 0:
+        raise DimensionError(f"X and measured must have at least one column, got shape {X.shape}")
     attractor = np.zeros(D) if attractor is None else as_1d_float(attractor, "attractor", length=D)
     if P is None:
         P = np.eye(D)
@@ -175,11 +193,15 @@ def direction_error_floor(X, measured, attractor=None, P=None) -> float:
             raise DimensionError(f"P must have shape ({D}, {D}), got {P.shape}")
         if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12 * np.abs(P).max()) or np.linalg.eigvalsh(P)[0] <= 0:
             raise ValueError("P must be symmetric positive definite")
-    normal = (X - attractor) @ P
-    denom = np.linalg.norm(normal, axis=1) * np.linalg.norm(measured, axis=1)
-    defined = denom > 0.0
+    offset = X - attractor
+    # positive rescalings of the offsets and of P keep every normal's direction and avoid
+    # under/overflow in the product
+    offset = offset / max(float(np.abs(offset).max()), np.finfo(float).tiny)
+    n_hat, n_ok = _unit_rows(offset @ (P / np.abs(P).max()))
+    m_hat, m_ok = _unit_rows(measured)
+    defined = n_ok & m_ok
     cos = np.zeros(X.shape[0])
-    cos[defined] = np.sum(normal[defined] * measured[defined], axis=1) / denom[defined]
+    cos[defined] = np.sum(n_hat[defined] * m_hat[defined], axis=1)
     away = np.clip(cos, 0.0, 1.0)
     return float(np.mean(1.0 - np.sqrt(1.0 - away**2)))
 
