@@ -241,7 +241,15 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     X = as_2d_float(X, "X", n_cols=terms.mean_in.shape[1])
     XT = np.ascontiguousarray(X.T)
     gates = _log_gates_t(terms, XT)
-    gates -= gates.max(axis=0)  # log-sum-exp shift: the largest gate becomes exp(0) = 1, never 0/0
+    top = gates.max(axis=0)
+    far = ~np.isfinite(top)
+    if far.any():
+        # the squared Mahalanobis distances overflowed (|x| beyond ~1e154): gate on the same
+        # direction at 1e150, where the quadratic terms alone already decide the responsibilities
+        Xf = XT[:, far]
+        gates[:, far] = _log_gates_t(terms, Xf * (1e150 / np.max(np.abs(Xf), axis=0)))
+        top = gates.max(axis=0)
+    gates -= top  # log-sum-exp shift: the largest gate becomes exp(0) = 1, never 0/0
     # exp() of very negative numbers takes a slow (subnormal) path, 7x slower far from the data;
     # gates below e^-700 relative to the largest contribute nothing in double precision anyway
     np.maximum(gates, -700.0, out=gates)

@@ -198,6 +198,10 @@ def test_far_away_state_of_a_hand_built_mixture():
         y = gmr_predict(terms, [[x]])[0, 0]
         assert y == pytest.approx(5.0 + 0.5 * (x - 1.0), rel=1e-12)
         assert float(casadi_predict(gmm, 1, np.array([[x]]))[0, 0]) == pytest.approx(y, rel=1e-12)
+    # beyond ~1e154 the squared distances overflow; the numpy GMR still follows the wide component
+    for x in (1e155, -1e200, 1e300):
+        y = gmr_predict(terms, [[x]])[0, 0]
+        assert np.isfinite(y) and y == pytest.approx(0.5 * x, rel=1e-12)
 
 
 # ---------------------------------------------------------------------------- log-likelihood
