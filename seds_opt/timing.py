@@ -37,6 +37,7 @@ inside the thresholds (``R = 0``) the law has no authority left and ``lambda`` i
 from __future__ import annotations
 
 import hashlib
+import numbers
 import os
 import shutil
 import subprocess
@@ -46,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
+from .exceptions import DimensionError
 from .gmm import casadi_logsumexp_rows, gmr_terms
 from .model import DSModel
 
@@ -64,6 +66,26 @@ __all__ = [
 PREDICTION_METHODS = ("numpy", "casadi", "c")
 
 
+def _check_real(value, name: str) -> float:
+    """``value`` as a float after checking it is a finite real number (not a bool, not a string)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
+    return check_finite(value, name)
+
+
+def _check_lambda_bounds(value) -> tuple[float, float]:
+    """``(lambda_min, lambda_max)`` as floats after checking ``0 < lambda_min <= lambda_max`` (both finite)."""
+    try:
+        lo, hi = value
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"lambda_bounds must be a pair (lambda_min, lambda_max), got {value!r}") from exc
+    lo = check_positive(lo, "lambda_bounds[0] (lambda_min)")
+    hi = check_positive(hi, "lambda_bounds[1] (lambda_max)")
+    if lo > hi:
+        raise ValueError(f"lambda_bounds must satisfy lambda_min <= lambda_max, got {value!r}")
+    return lo, hi
+
+
 # ----------------------------------------------------------------------------------------------
 # configuration
 # ----------------------------------------------------------------------------------------------
@@ -76,9 +98,9 @@ class TimingConfig:
     Parameters
     ----------
     target_time : float, optional
-        Desired catch time ``T`` [s] measured from the start of the catch.
+        Desired catch time ``T > 0`` [s] measured from the start of the catch.
     target_position : tuple of float, optional
-        Desired catch position (object frame of the world); the target time is derived from the
+        Desired catch position (object frame of the world, at least one coordinate); the target time is derived from the
         object's predicted path every period. Exactly one of ``target_time`` and
         ``target_position`` must be given.
     kp, kd : float, optional
@@ -86,13 +108,15 @@ class TimingConfig:
         loop analysis (:func:`default_gains`): the largest plant gain ``g_max`` of the catch is
         computed from the first state (at ``lambda = 1`` and at the scaling that meets the target)
         and ``kP = 1 / g_max``, ``kD = 0``: at the equilibrium a real pole ``1 - g* / g_max`` in
-        ``[0, 1)`` with a gain margin of at least 2 (see ``seds_opt.analysis.timing_gains``).
+        ``[0, 1)`` with a gain margin of at least 2 (see ``seds_opt.analysis.timing_gains``). A given
+        ``kp`` must be > 0 (the loop is unstable for ``kp <= 0``); ``kd`` may be negative (stable for
+        ``g kD > -1``).
     lambda_min, lambda_max : float
         Bounds of the temporal scaling; ``lambda_min > 0`` keeps the scaled system stable.
     period : float
         Controller period [s] (the camera period is 11.1 ms; the simulation's ``dt`` must divide it).
     step : float
-        RK4 step of the duration prediction in the model's own time [s].
+        RK4 step of the duration prediction in the model's own time [s], at most ``horizon``.
     horizon : float
         Longest prediction in the model's own time [s]; a state that has not reached the thresholds
         by then is predicted to need ``horizon``.
@@ -127,13 +151,26 @@ class TimingConfig:
         if (self.target_time is None) == (self.target_position is None):
             raise ValueError("give exactly one of target_time and target_position")
         if self.target_time is not None:
-            check_positive(self.target_time, "target_time", allow_zero=True)
+            target_time = _check_real(self.target_time, "target_time")
+            if target_time <= 0:
+                raise ValueError(f"target_time must be > 0, got {self.target_time!r}")
+            object.__setattr__(self, "target_time", target_time)
         if self.target_position is not None:
-            object.__setattr__(self, "target_position", tuple(as_1d_float(self.target_position,
-                                                                          "target_position").tolist()))
-        for name in ("kp", "kd"):
-            if getattr(self, name) is not None:
-                check_finite(getattr(self, name), name)
+            if np.ndim(self.target_position) == 0:
+                raise DimensionError(f"target_position must be a sequence of coordinates, got the scalar "
+                                     f"{self.target_position!r}")
+            position = as_1d_float(self.target_position, "target_position")
+            if position.size == 0:
+                raise DimensionError("target_position must have at least one coordinate, got an empty sequence")
+            object.__setattr__(self, "target_position", tuple(position.tolist()))
+        if self.kp is not None:
+            kp = _check_real(self.kp, "kp")
+            if kp <= 0:  # Jury: the sampled loop is unstable for every kp <= 0 (timing_gains docstring)
+                raise ValueError(f"kp must be > 0 (the loop is unstable for kp <= 0; None chooses it "
+                                 f"automatically), got {self.kp!r}")
+            object.__setattr__(self, "kp", kp)
+        if self.kd is not None:  # negative kd is stable for g kd > -1 (timing_gains docstring): finite only
+            object.__setattr__(self, "kd", _check_real(self.kd, "kd"))
         check_positive(self.lambda_min, "lambda_min")
         check_positive(self.lambda_max, "lambda_max")
         if not self.lambda_min <= 1.0 <= self.lambda_max:
@@ -141,6 +178,8 @@ class TimingConfig:
                              f"[{self.lambda_min}, {self.lambda_max}]")
         for name in ("period", "step", "horizon"):
             check_positive(getattr(self, name), name)
+        if self.step > self.horizon:
+            raise ValueError(f"step ({self.step}) must not exceed horizon ({self.horizon})")
         check_choice(self.method, "method", {"auto", *PREDICTION_METHODS})
         check_positive(self.target_smoothing, "target_smoothing")
         if self.target_smoothing > 1:
@@ -421,9 +460,8 @@ class DurationPredictor:
         -------
         float
         """
-        x = np.asarray(xi, dtype=float).reshape(-1)
-        if x.shape[0] != self.model.n_dims:
-            raise ValueError(f"xi must have length {self.model.n_dims}, got {x.shape[0]}")
+        x = as_1d_float(xi, "xi", length=self.model.n_dims)
+        lam = check_positive(lam, "lam")
         if self.method == "numpy":
             return self._model_time_numpy(x, lam)
         half = x.shape[0] // 2
@@ -454,8 +492,12 @@ class DurationPredictor:
         """``g = -dR/dlambda`` at ``(xi, lam)`` by central differences: the gain of the lambda loop.
 
         For a fixed crossing point ``g = R / lambda``; the ``lambda``-dependent velocity test makes it
-        a little smaller.
+        a little smaller. ``rel_step`` is the relative step of the difference, in ``(0, 1)``.
         """
+        lam = check_positive(lam, "lam")
+        rel_step = check_positive(rel_step, "rel_step")
+        if rel_step >= 1:
+            raise ValueError(f"rel_step must be < 1 (lam - rel_step lam must stay > 0), got {rel_step!r}")
         dl = rel_step * lam
         return -(self.remaining_time(xi, lam + dl) - self.remaining_time(xi, lam - dl)) / (2 * dl)
 
@@ -492,9 +534,11 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     stability is decided at ``lambda*`` (``seds_opt.analysis.timing_gains.operating_point``); the
     maximum with ``lambda = 1`` keeps the first move from overshooting.
     """
+    lo, hi = _check_lambda_bounds(lambda_bounds)
+    t, target = check_finite(t, "t"), check_finite(target, "target")
     gains = []
     r1 = predictor.remaining_time(xi, 1.0)
-    lam_star = float(np.clip(r1 / max(target - t, 1e-3), lambda_bounds[0], lambda_bounds[1]))
+    lam_star = float(np.clip(r1 / max(target - t, 1e-3), lo, hi))
     for lam in (1.0, lam_star):
         # capped at 2 R / lambda: a short window in which both tests hold can appear or vanish between
         # lam +- 2 %, and that jump of the crossing is not the loop's slope
@@ -521,6 +565,16 @@ class TimingController:
     """
 
     def __init__(self, predictor: DurationPredictor, config: TimingConfig):
+        if not isinstance(config, TimingConfig):
+            raise TypeError(f"config must be a seds_opt.timing.TimingConfig, got {type(config).__name__}")
+        # a DurationPredictor, or any object with its remaining_time (and plant_gain for automatic gains)
+        needs = ("remaining_time",)
+        if config.kp is None or config.kd is None:
+            needs += ("plant_gain",)
+        missing = [name for name in needs if not callable(getattr(predictor, name, None))]
+        if missing:
+            raise TypeError(f"predictor must be a seds_opt.timing.DurationPredictor (or provide "
+                            f"{', '.join(needs)}), got {type(predictor).__name__} without {', '.join(missing)}")
         self.predictor = predictor
         self.config = config
         self.lam = 1.0
@@ -542,14 +596,29 @@ class TimingController:
             Current reference state.
         target : float
             Desired catch time [s] (may change from period to period).
+
+        Raises
+        ------
+        ValueError, TypeError
+            On a non-finite ``t`` or ``target``, or (for a :class:`DurationPredictor`) an ``xi`` that is
+            not a finite vector of the model's state length; the controller's state is left unchanged.
         """
         cfg = self.config
-        if self.kp is None or self.kd is None:
-            self.plant_gain0 = largest_plant_gain(self.predictor, xi, t, target, (cfg.lambda_min, cfg.lambda_max))
-            kp, kd = default_gains(self.plant_gain0)
-            self.kp = kp if self.kp is None else self.kp
-            self.kd = kd if self.kd is None else self.kd
-        remaining = self.predictor.remaining_time(xi, self.lam)
+        t = check_finite(t, "t")
+        target = check_finite(target, "target")
+        if isinstance(self.predictor, DurationPredictor):
+            xi = as_1d_float(xi, "xi", length=self.predictor.model.n_dims)
+        # everything that can fail runs before the state changes
+        kp, kd, plant_gain0 = self.kp, self.kd, self.plant_gain0
+        if kp is None or kd is None:
+            plant_gain0 = largest_plant_gain(self.predictor, xi, t, target, (cfg.lambda_min, cfg.lambda_max))
+            kp_auto, kd_auto = default_gains(plant_gain0)
+            kp = kp_auto if kp is None else kp
+            kd = kd_auto if kd is None else kd
+        remaining = float(self.predictor.remaining_time(xi, self.lam))
+        if not np.isfinite(remaining):
+            raise ValueError(f"the predictor's remaining time is not finite ({remaining}) at t = {t}")
+        self.kp, self.kd, self.plant_gain0 = kp, kd, plant_gain0
         t_hat = t + remaining
         self.history["t"].append(t)
         self.history["t_hat"].append(t_hat)
@@ -611,6 +680,8 @@ def object_arrival_time(position, velocity, target, acceleration=None, *, horizo
     v = as_1d_float(velocity, "velocity", length=o.size)
     p = as_1d_float(target, "target", length=o.size)
     a = np.zeros_like(o) if acceleration is None else as_1d_float(acceleration, "acceleration", length=o.size)
+    horizon = check_positive(horizon, "horizon")
+    resolution = check_positive(resolution, "resolution")
     speed2 = float(v @ v)
     t_stop = horizon
     if speed2 > 0 and float(a @ v) < 0:
@@ -667,7 +738,10 @@ def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, 
     a = np.zeros_like(o) if acceleration is None else as_1d_float(acceleration, "acceleration", length=o.size)
     centre = np.zeros_like(o) if center is None else as_1d_float(center, "center", length=o.size)
     radius = check_positive(workspace_radius, "workspace_radius")
-    lo, hi = predictor.remaining_time(xi, lambda_bounds[1]), predictor.remaining_time(xi, lambda_bounds[0])
+    lambda_lo, lambda_hi = _check_lambda_bounds(lambda_bounds)
+    horizon = check_positive(horizon, "horizon")
+    resolution = check_positive(resolution, "resolution")
+    lo, hi = predictor.remaining_time(xi, lambda_hi), predictor.remaining_time(xi, lambda_lo)
     taus = np.arange(0.0, horizon + resolution, resolution)
     path = o[None] + np.outer(taus, v) + 0.5 * np.outer(taus**2, a)
     inside = np.linalg.norm(path - centre[None], axis=1) <= radius

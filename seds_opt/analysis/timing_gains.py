@@ -41,14 +41,13 @@ reproduces the paper's Fig. 4, benchmarks the duration prediction, and writes th
 
 from __future__ import annotations
 
-import json
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 
-from .._json import json_default
+from .._json import dumps
 from .._validation import check_positive
 
 __all__ = [
@@ -507,10 +506,21 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     with shorter and longer chunks. Each
     time is the best of ``repeats`` passes over all states, divided by the number of states; all
     run on one thread. Ratios are against the fastest back-end measured in the same run.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Unless ``n_states`` and ``repeats`` are integers >= 1 and ``step`` is finite and > 0.
     """
+    import subprocess
+
+    from .._validation import check_int
     from ..catching.grid import default_catching_model
     from ..timing import DurationPredictor
 
+    n_states = check_int(n_states, "n_states", minimum=1)
+    repeats = check_int(repeats, "repeats", minimum=1)
+    step = check_positive(step, "step")
     model = model or default_catching_model(2)
     rng = np.random.default_rng(seed)
     half = model.n_dims // 2
@@ -523,7 +533,8 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
         t0 = time.perf_counter()
         try:
             preds[method] = DurationPredictor(model, method=method, step=step)
-        except Exception as exc:  # no compiler: report and go on with the others
+        except (RuntimeError, OSError, ImportError, subprocess.CalledProcessError) as exc:
+            # no compiler (or CasADi cannot load the library): report and go on; input errors propagate
             build[method] = f"unavailable: {exc}"
             continue
         build[method] = time.perf_counter() - t0
@@ -1046,7 +1057,7 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
            "linearly; a window in which both tests hold that is shorter than that and invisible in the "
            "interpolation would be missed (the benchmark's error column bounds it on random starts).", ""]
     (out / "timing_report.md").write_text("\n".join(md) + "\n")
-    (out / "timing_report.json").write_text(json.dumps(report, indent=1, default=json_default) + "\n")
+    (out / "timing_report.json").write_text(dumps(report, indent=1) + "\n")
     return report
 
 
