@@ -137,6 +137,7 @@ class DSModel:
             raise ModelFileError(f"{source}: top level must be a JSON object, got {type(data).__name__}")
         if data.get("format") != FORMAT_NAME:
             raise ModelFileError(f"{source}: 'format' must be {FORMAT_NAME!r}, got {data.get('format')!r}")
+        _check_json_types(data, source)
         version = data.get("format_version")
         if version != FORMAT_VERSION:
             raise ModelFileError(
@@ -214,9 +215,9 @@ class DSModel:
         for key in ("Priors", "Mu", "Sigma"):
             if key not in raw:
                 raise ModelFileError(f"{path}: missing variable {key!r} (need Priors, Mu, Sigma)")
-        priors = np.asarray(raw["Priors"], dtype=float).reshape(-1)
-        mu = np.asarray(raw["Mu"], dtype=float)
-        sigma = np.asarray(raw["Sigma"], dtype=float)
+        priors = _mat_numeric(raw, "Priors", path).reshape(-1)
+        mu = _mat_numeric(raw, "Mu", path)
+        sigma = _mat_numeric(raw, "Sigma", path)
         K = priors.shape[0]
         if sigma.ndim == 2:
             sigma = sigma[:, :, None]
@@ -226,8 +227,14 @@ class DSModel:
                 f"got {mu.shape} and {sigma.shape}"
             )
         d = mu.shape[0] // 2
-        if attractor is None:
-            attractor = np.asarray(raw["xT"], dtype=float).reshape(-1) if "xT" in raw else np.zeros(d)
+        if attractor is None and "xT" in raw:
+            xT = _mat_numeric(raw, "xT", path)
+            if xT.size != d:
+                raise ModelFileError(f"{path}: xT must hold the {d} coordinates of the target (Mu has 2d = {2 * d} "
+                                     f"rows), got shape {xT.shape}")
+            attractor = xT.reshape(-1)
+        elif attractor is None:
+            attractor = np.zeros(d)
         attractor = as_1d_float(attractor, "attractor", length=d)
         means = mu.T.copy()
         means[:, :d] += attractor
@@ -255,9 +262,57 @@ def load_model(path) -> DSModel:
         If the file does not exist.
     """
     path = Path(path)
-    text = path.read_text()
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelFileError(f"{path}: not a UTF-8 text file, so not JSON ({exc})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
     return DSModel.from_dict(data, source=str(path))
+
+
+def _check_json_types(data, source: str) -> None:
+    """JSON-level type checks that ``float()`` conversion would hide: an integer version, numbers (not booleans
+    or strings) in the arrays. Only for files that claim the format; :meth:`DSModel.from_dict` reports the rest.
+    """
+    if not isinstance(data, dict) or data.get("format") != FORMAT_NAME:
+        return
+    version = data.get("format_version")
+    if "format_version" in data and type(version) is not int:  # true == 1 and 1.0 == 1, but neither is a version
+        raise ModelFileError(f"{source}: unsupported format_version {version!r}; this seds_opt reads version "
+                             f"{FORMAT_VERSION}, an integer (got JSON {json.dumps(version)})")
+    for key in ("attractor", "priors", "means", "covariances"):
+        if key in data:
+            _check_json_numbers(data[key], source, key, key)
+
+
+def _check_json_numbers(value, source: str, key: str, where: str) -> None:
+    """Raise ModelFileError if a leaf of the nested lists ``value`` is not an int or float (bool excluded)."""
+    if isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_json_numbers(item, source, key, f"{where}[{i}]")
+    elif isinstance(value, bool) or not isinstance(value, int | float):
+        shown = json.dumps(value)
+        shown = shown if len(shown) <= 60 else shown[:57] + "..."
+        raise ModelFileError(f"{source}: '{key}' must be a (nested) list of numbers, got {shown} at {where}")
+
+
+def _mat_numeric(raw: dict, key: str, path) -> np.ndarray:
+    """Variable ``key`` of a loaded ``.mat`` file as a finite float64 array, naming the file and variable if not."""
+    arr = np.asarray(raw[key])
+    if arr.dtype.kind not in "iuf":
+        if arr.dtype.kind in "US":
+            what = f"text {arr.reshape(-1).tolist()!r}"
+        elif arr.dtype.kind == "O":
+            what = "a cell array"
+        elif arr.dtype.kind == "V":
+            what = "a struct"
+        else:
+            what = f"dtype {arr.dtype}"
+        raise ModelFileError(f"{path}: variable {key!r} must be a numeric (double) array, got {what}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise ModelFileError(f"{path}: variable {key!r} holds non-finite values")
+    return arr

@@ -23,6 +23,7 @@ for demos ``i = 0 .. n-1`` and a JSON string ``meta`` with ``{"format": "seds_op
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,6 +45,7 @@ __all__ = [
 
 FORMAT_NAME = "seds_opt.catch_demos"
 FORMAT_VERSION = 1
+_DEMO_ARRAY = re.compile(r"(t|catcher|object)_\d+")
 
 
 @dataclass(frozen=True, eq=False)
@@ -371,23 +373,40 @@ def load_demonstrations(path) -> list[CatchDemonstration]:
             data = np.load(path, allow_pickle=False)
         except Exception as exc:  # numpy raises several types for corrupt archives
             raise DemonstrationError(f"{path}: not a readable .npz file ({exc})") from None
+        from ..data.files import _numeric_array
+
         if "meta" not in data:
             raise DemonstrationError(f"{path}: missing 'meta' (not a seds_opt demonstration file)")
         try:
-            meta = json.loads(str(data["meta"]))
+            meta_raw = data["meta"]
+        except ValueError as exc:  # object arrays need pickle
+            raise DemonstrationError(f"{path}: array 'meta' cannot be read without pickle ({exc})") from None
+        if meta_raw.dtype.kind != "U" or meta_raw.ndim != 0:
+            raise DemonstrationError(f"{path}: 'meta' must be a JSON string, got a {meta_raw.dtype} array "
+                                     f"of shape {meta_raw.shape}")
+        try:
+            meta = json.loads(str(meta_raw))
         except json.JSONDecodeError:
             raise DemonstrationError(f"{path}: 'meta' is not valid JSON") from None
-        if meta.get("format") != FORMAT_NAME or meta.get("format_version") != FORMAT_VERSION:
+        if not isinstance(meta, dict):
+            raise DemonstrationError(f"{path}: 'meta' must be a JSON object, got {type(meta).__name__}")
+        version = meta.get("format_version")
+        if meta.get("format") != FORMAT_NAME or type(version) is not int or version != FORMAT_VERSION:
             raise DemonstrationError(f"{path}: expected format {FORMAT_NAME!r} version {FORMAT_VERSION}, got "
-                                     f"{meta.get('format')!r} version {meta.get('format_version')!r}")
+                                     f"{meta.get('format')!r} version {version!r}")
         n = meta.get("n_demos")
-        if not isinstance(n, int) or n < 1:
+        if type(n) is not int or n < 1:  # type(), not isinstance(): true is not a count
             raise DemonstrationError(f"{path}: 'n_demos' must be a positive integer, got {n!r}")
         for i in range(n):
             missing = [k for k in (f"t_{i}", f"catcher_{i}", f"object_{i}") if k not in data]
             if missing:
                 raise DemonstrationError(f"{path}: demo {i} lacks {missing}")
-            demos.append(_checked(path, i, data[f"t_{i}"], data[f"catcher_{i}"], data[f"object_{i}"]))
+            t, c, o = (_numeric_array(path, data, f"{name}_{i}") for name in ("t", "catcher", "object"))
+            demos.append(_checked(path, i, t, c, o))
+        read = {f"{name}_{i}" for i in range(n) for name in ("t", "catcher", "object")}
+        ignored = sorted(k for k in data.files if _DEMO_ARRAY.fullmatch(k) and k not in read)
+        if ignored:
+            raise DemonstrationError(f"{path}: arrays {ignored} would be ignored: 'meta' says n_demos = {n}")
     elif path.suffix == ".csv":
         from ..data.files import read_demo_csv
 

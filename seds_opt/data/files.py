@@ -8,6 +8,7 @@ Formats:
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,31 @@ import numpy as np
 from ..exceptions import DemonstrationError
 
 __all__ = ["load_position_demonstrations", "read_demo_csv"]
+
+_DEMO_ARRAY = re.compile(r"(pos|t)_\d+")
+
+
+def _natural(name: str):
+    """Sort key putting ``pos_2`` before ``pos_10``."""
+    prefix, _, index = name.rpartition("_")
+    return int(index), prefix
+
+
+def _numeric_array(path: Path, data, key: str) -> np.ndarray:
+    """Array ``key`` of the opened ``.npz`` archive ``data`` as float64, refusing non-numeric dtypes.
+
+    Raises
+    ------
+    DemonstrationError
+        Naming the file and the array, if it is an object (pickled) array or not of integer or real dtype.
+    """
+    try:
+        arr = data[key]
+    except ValueError as exc:  # object arrays: "Object arrays cannot be loaded when allow_pickle=False"
+        raise DemonstrationError(f"{path}: array '{key}' cannot be read without pickle ({exc})") from None
+    if arr.dtype.kind not in "iuf":
+        raise DemonstrationError(f"{path}: array '{key}' must hold real numbers, got dtype {arr.dtype}")
+    return np.asarray(arr, dtype=float)
 
 
 def read_demo_csv(path: Path, header_ok, expected: str) -> dict[int, np.ndarray]:
@@ -32,8 +58,11 @@ def read_demo_csv(path: Path, header_ok, expected: str) -> dict[int, np.ndarray]
     -------
     demos : dict of int to ndarray of shape (T_i, n_columns)
     """
-    with open(path) as fh:
-        header = fh.readline().strip().split(",")
+    try:
+        with open(path, encoding="utf-8") as fh:
+            header = fh.readline().strip().split(",")
+    except UnicodeDecodeError as exc:
+        raise DemonstrationError(f"{path}: not a UTF-8 text file ({exc})") from None
     if len(header) < 3 or header[:2] != ["demo", "t"] or not header_ok(header):
         raise DemonstrationError(f"{path}: header must be {expected}, got {header}")
     try:
@@ -42,7 +71,14 @@ def read_demo_csv(path: Path, header_ok, expected: str) -> dict[int, np.ndarray]
         raise DemonstrationError(f"{path}: unreadable numbers ({exc})") from None
     if table.shape[1] != len(header):
         raise DemonstrationError(f"{path}: rows have {table.shape[1]} columns, header has {len(header)}")
-    return {int(i): table[table[:, 0] == i] for i in np.unique(table[:, 0])}
+    ids = table[:, 0]
+    # int() of 0.3 is 0 (demos would merge or overwrite each other) and int() of NaN raises
+    bad = ~np.isfinite(ids) | (ids != np.round(ids))
+    if np.any(bad):
+        row = int(np.flatnonzero(bad)[0])
+        raise DemonstrationError(f"{path}: column 'demo' must hold integer demo ids, got {float(ids[row])!r} in "
+                                 f"data row {row + 1} ({int(bad.sum())} row(s) with a non-integer id)")
+    return {int(i): table[ids == i] for i in np.unique(ids)}
 
 
 def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -71,11 +107,16 @@ def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarra
         while f"pos_{i}" in data:
             if f"t_{i}" not in data:
                 raise DemonstrationError(f"{path}: demo {i} has 'pos_{i}' but no 't_{i}'")
-            positions.append(np.asarray(data[f"pos_{i}"], dtype=float))
-            times.append(np.asarray(data[f"t_{i}"], dtype=float))
+            positions.append(_numeric_array(path, data, f"pos_{i}"))
+            times.append(_numeric_array(path, data, f"t_{i}"))
             i += 1
         if not positions:
             raise DemonstrationError(f"{path}: no arrays 'pos_0', 't_0', ... found (got {sorted(data.files)})")
+        read = {f"pos_{k}" for k in range(i)} | {f"t_{k}" for k in range(i)}
+        ignored = sorted((k for k in data.files if _DEMO_ARRAY.fullmatch(k) and k not in read), key=_natural)
+        if ignored:
+            raise DemonstrationError(f"{path}: arrays {ignored} would be ignored: demos must be numbered "
+                                     f"pos_0, t_0, pos_1, t_1, ... without gaps (found demos 0..{i - 1})")
     elif path.suffix == ".csv":
         for rows in read_demo_csv(path, lambda h: True, "demo,t,x_0,...,x_(d-1)").values():
             positions.append(rows[:, 2:])
