@@ -101,7 +101,7 @@ def cmd_bench_catch(args) -> int:
     from .catching.grid import default_catching_model, run_scenario_grid
     from .catching.simulation import CatcherConfig
 
-    model = _load_any_model(args.model) if args.model else default_catching_model()
+    model = _catching_model(args.model) if args.model else default_catching_model()
     cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency)
     _emit(run_scenario_grid(model, cfg, seed=args.seed), args.json)
     return 0
@@ -116,7 +116,7 @@ def cmd_catch(args) -> int:
         value = getattr(args, name)
         if value is not None and len(value) != d:
             raise ValueError(f"--{name.replace('_', '-')} has {len(value)} components, --object-start has {d}")
-    model = None if args.baseline else (_load_any_model(args.model) if args.model else default_catching_model(d))
+    model = None if args.baseline else (_catching_model(args.model) if args.model else default_catching_model(d))
     law = ObjectLaw(args.law, turn_time=args.turn_time,
                     turn_velocity=tuple(args.turn_velocity) if args.turn_velocity else tuple(
                         [-args.object_velocity[1], args.object_velocity[0]] + list(args.object_velocity[2:])),
@@ -191,7 +191,7 @@ def _catch_timing(args, model, cfg):
 def cmd_bench_timing(args) -> int:
     from .analysis.timing_gains import bench_duration_prediction
 
-    model = _load_any_model(args.model) if args.model else None
+    model = _catching_model(args.model) if args.model else None
     _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step), args.json)
     return 0
 
@@ -199,7 +199,7 @@ def cmd_bench_timing(args) -> int:
 def cmd_timing_report(args) -> int:
     from .analysis.timing_gains import write_timing_report
 
-    model = _load_any_model(args.model) if args.model else None
+    model = _catching_model(args.model) if args.model else None
     report = write_timing_report(args.out, model, bench=not args.no_bench)
     print((Path(args.out) / "timing_report.md").read_text(), file=sys.stderr)
     _emit({"out": args.out, "fig4_catch_time": report["fig4_catch_time"],
@@ -212,7 +212,7 @@ def cmd_timing_report(args) -> int:
 def cmd_figure(args) -> int:
     from .catching.report import make_figure
 
-    model = _load_any_model(args.model) if args.model else None
+    model = _catching_model(args.model) if args.model else None
     demos = None
     if args.demos:
         from .catching.demonstrations import load_demonstrations
@@ -228,7 +228,7 @@ def cmd_figure(args) -> int:
 def cmd_catching_report(args) -> int:
     from .catching.report import write_catching_report
 
-    model = _load_any_model(args.model) if args.model else None
+    model = _catching_model(args.model) if args.model else None
     summary = write_catching_report(args.out, model)
     print((Path(args.out) / "catching.md").read_text())
     if args.json:
@@ -298,6 +298,24 @@ def _load_any_model(path: str, attractor=None):
     if attractor is not None:
         raise ValueError("--attractor applies to .mat models only (a JSON model stores its attractor)")
     return load_model(path)
+
+
+def _catching_model(path: str):
+    """A relative-state catching model from a file: state [x, x_dot] of 4 (2-D) or 6 (3-D) dimensions.
+
+    A model that fails the SEDS stability condition is still returned (to study it) with a warning.
+    """
+    from .certify import symmetric_part_eigenvalues
+
+    model = _load_any_model(path)
+    if model.n_dims not in (4, 6):
+        raise ValueError(f"{path}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) dimensions, "
+                         f"this model has {model.n_dims} (a LASA model? use seds-opt analyze)")
+    worst = float(np.max(symmetric_part_eigenvalues(model.A)[:, -1]))
+    if worst >= 0:
+        print(f"seds-opt: warning: {path} is not certified stable (max eig sym(A_k) = {worst:.3g} >= 0)",
+              file=sys.stderr)
+    return model
 
 
 def _floats(value: str):

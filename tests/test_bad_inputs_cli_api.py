@@ -143,3 +143,16 @@ def test_bench_lasa_exits_3_and_counts_failed_fits(tmp_path):
     assert summary["seds"] == {"n_shapes": 0, "n_failed_fits": 1}
     assert "| failed fits | 1 |" in (tmp_path / "lasa" / "lasa_benchmark.md").read_text()
     assert math.isfinite(summary["edot_floor"]["test_mean"])
+
+
+def test_catching_commands_check_the_model(tmp_path, capsys, ds_model):
+    lasa = tmp_path / "line.json"
+    assert main(["fit", "--lasa", "Line", "--K", "1", "--out", str(lasa)]) == 0
+    capsys.readouterr()
+    assert main(["figure", "2", "--model", str(lasa), "--out", str(tmp_path / "fig")]) == 1
+    assert "a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D)" in capsys.readouterr().err
+    A = np.array([[0.5, 0, 1, 0], [0, 0.5, 0, 1], [0, 0, -1, 0], [0, 0, 0, -1.0]])  # sym part has eig > 0
+    unstable = tmp_path / "unstable.json"
+    ds_model([A], [np.ones(4)], np.zeros(4)).save(unstable)
+    assert main(["catch", str(unstable), "--t-max", "0.5", "--json", str(tmp_path / "c.json")]) == 0
+    assert "is not certified stable" in capsys.readouterr().err
