@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
 from .exceptions import DimensionError
@@ -50,23 +52,24 @@ def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
     return arr
 
 
+def _as_real(value, name: str) -> float:
+    """``value`` as a float if it is a real number; bools and strings are not (``float("3")`` would pass)."""
+    if isinstance(value, bool | np.bool_ | str | bytes) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r}")
+    return float(value)
+
+
 def check_finite(value, name: str) -> float:
-    """Return ``value`` as a float after checking it is a finite number."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a number, got {value!r}") from exc
+    """Return ``value`` as a float after checking it is a finite real number (not a bool or string)."""
+    v = _as_real(value, name)
     if not np.isfinite(v):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return v
 
 
 def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
-    """Return ``value`` as a float after checking it is (strictly) positive and finite."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a number, got {value!r}") from exc
+    """Return ``value`` as a float after checking it is a (strictly) positive, finite real number."""
+    v = _as_real(value, name)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be finite and {bound}, got {value!r}")

@@ -37,7 +37,6 @@ inside the thresholds (``R = 0``) the law has no authority left and ``lambda`` i
 from __future__ import annotations
 
 import hashlib
-import numbers
 import os
 import shutil
 import subprocess
@@ -64,13 +63,6 @@ __all__ = [
 ]
 
 PREDICTION_METHODS = ("numpy", "casadi", "c")
-
-
-def _check_real(value, name: str) -> float:
-    """``value`` as a float after checking it is a finite real number (not a bool, not a string)."""
-    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r} ({type(value).__name__})")
-    return check_finite(value, name)
 
 
 def _check_lambda_bounds(value) -> tuple[float, float]:
@@ -151,10 +143,7 @@ class TimingConfig:
         if (self.target_time is None) == (self.target_position is None):
             raise ValueError("give exactly one of target_time and target_position")
         if self.target_time is not None:
-            target_time = _check_real(self.target_time, "target_time")
-            if target_time <= 0:
-                raise ValueError(f"target_time must be > 0, got {self.target_time!r}")
-            object.__setattr__(self, "target_time", target_time)
+            object.__setattr__(self, "target_time", check_positive(self.target_time, "target_time"))
         if self.target_position is not None:
             if np.ndim(self.target_position) == 0:
                 raise DimensionError(f"target_position must be a sequence of coordinates, got the scalar "
@@ -164,13 +153,13 @@ class TimingConfig:
                 raise DimensionError("target_position must have at least one coordinate, got an empty sequence")
             object.__setattr__(self, "target_position", tuple(position.tolist()))
         if self.kp is not None:
-            kp = _check_real(self.kp, "kp")
+            kp = check_finite(self.kp, "kp")
             if kp <= 0:  # Jury: the sampled loop is unstable for every kp <= 0 (timing_gains docstring)
                 raise ValueError(f"kp must be > 0 (the loop is unstable for kp <= 0; None chooses it "
                                  f"automatically), got {self.kp!r}")
             object.__setattr__(self, "kp", kp)
         if self.kd is not None:  # negative kd is stable for g kd > -1 (timing_gains docstring): finite only
-            object.__setattr__(self, "kd", _check_real(self.kd, "kd"))
+            object.__setattr__(self, "kd", check_finite(self.kd, "kd"))
         check_positive(self.lambda_min, "lambda_min")
         check_positive(self.lambda_max, "lambda_max")
         if not self.lambda_min <= 1.0 <= self.lambda_max:

@@ -146,10 +146,10 @@ def test_plant_gain_rejects_bad_scaling(predictor):
     (True, TypeError, "target_time must be a real number, got True"),
     (np.bool_(True), TypeError, "target_time must be a real number"),
     ([3.0], TypeError, "target_time must be a real number"),
-    (float("nan"), ValueError, "target_time must be finite"),
-    (float("inf"), ValueError, "target_time must be finite"),
-    (0.0, ValueError, "target_time must be > 0"),
-    (-1.0, ValueError, "target_time must be > 0"),
+    (float("nan"), ValueError, "target_time must be finite and > 0, got nan"),
+    (float("inf"), ValueError, "target_time must be finite and > 0, got inf"),
+    (0.0, ValueError, "target_time must be finite and > 0, got 0.0"),
+    (-1.0, ValueError, "target_time must be finite and > 0, got -1.0"),
 ], ids=["str", "bool", "np_bool", "list", "nan", "inf", "zero", "negative"])
 def test_config_rejects_bad_target_time(value, error, message):
     with pytest.raises(error, match=message):
