@@ -23,7 +23,6 @@ for demos ``i = 0 .. n-1`` and a JSON string ``meta`` with ``{"format": "seds_op
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,7 +44,6 @@ __all__ = [
 
 FORMAT_NAME = "seds_opt.catch_demos"
 FORMAT_VERSION = 1
-_DEMO_ARRAY = re.compile(r"(t|catcher|object)_\d+")
 
 
 @dataclass(frozen=True, eq=False)
@@ -373,7 +371,7 @@ def load_demonstrations(path) -> list[CatchDemonstration]:
             data = np.load(path, allow_pickle=False)
         except Exception as exc:  # numpy raises several types for corrupt archives
             raise DemonstrationError(f"{path}: not a readable .npz file ({exc})") from None
-        from ..data.files import _numeric_array
+        from ..data.files import check_all_demo_arrays_read, npz_numeric_array
 
         if "meta" not in data:
             raise DemonstrationError(f"{path}: missing 'meta' (not a seds_opt demonstration file)")
@@ -401,12 +399,10 @@ def load_demonstrations(path) -> list[CatchDemonstration]:
             missing = [k for k in (f"t_{i}", f"catcher_{i}", f"object_{i}") if k not in data]
             if missing:
                 raise DemonstrationError(f"{path}: demo {i} lacks {missing}")
-            t, c, o = (_numeric_array(path, data, f"{name}_{i}") for name in ("t", "catcher", "object"))
+            t, c, o = (npz_numeric_array(path, data, f"{name}_{i}") for name in ("t", "catcher", "object"))
             demos.append(_checked(path, i, t, c, o))
         read = {f"{name}_{i}" for i in range(n) for name in ("t", "catcher", "object")}
-        ignored = sorted(k for k in data.files if _DEMO_ARRAY.fullmatch(k) and k not in read)
-        if ignored:
-            raise DemonstrationError(f"{path}: arrays {ignored} would be ignored: 'meta' says n_demos = {n}")
+        check_all_demo_arrays_read(path, data, ("t", "catcher", "object"), read, f"'meta' says n_demos = {n}")
     elif path.suffix == ".csv":
         from ..data.files import read_demo_csv
 

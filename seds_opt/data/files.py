@@ -17,16 +17,21 @@ from ..exceptions import DemonstrationError
 
 __all__ = ["load_position_demonstrations", "read_demo_csv"]
 
-_DEMO_ARRAY = re.compile(r"(pos|t)_\d+")
+def check_all_demo_arrays_read(path: Path, data, prefixes, read, hint: str) -> None:
+    """Refuse an ``.npz`` archive holding ``<prefix>_<i>`` arrays that the reader did not read.
+
+    Raises
+    ------
+    DemonstrationError
+        Listing the unread arrays (in index order) and ``hint``: demos are never dropped silently.
+    """
+    pattern = re.compile(rf"({'|'.join(prefixes)})_(\d+)")
+    unread = [(int(m.group(2)), k) for k in data.files if (m := pattern.fullmatch(k)) and k not in read]
+    if unread:
+        raise DemonstrationError(f"{path}: arrays {[k for _, k in sorted(unread)]} would be ignored: {hint}")
 
 
-def _natural(name: str):
-    """Sort key putting ``pos_2`` before ``pos_10``."""
-    prefix, _, index = name.rpartition("_")
-    return int(index), prefix
-
-
-def _numeric_array(path: Path, data, key: str) -> np.ndarray:
+def npz_numeric_array(path: Path, data, key: str) -> np.ndarray:
     """Array ``key`` of the opened ``.npz`` archive ``data`` as float64, refusing non-numeric dtypes.
 
     Raises
@@ -107,16 +112,14 @@ def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarra
         while f"pos_{i}" in data:
             if f"t_{i}" not in data:
                 raise DemonstrationError(f"{path}: demo {i} has 'pos_{i}' but no 't_{i}'")
-            positions.append(_numeric_array(path, data, f"pos_{i}"))
-            times.append(_numeric_array(path, data, f"t_{i}"))
+            positions.append(npz_numeric_array(path, data, f"pos_{i}"))
+            times.append(npz_numeric_array(path, data, f"t_{i}"))
             i += 1
         if not positions:
             raise DemonstrationError(f"{path}: no arrays 'pos_0', 't_0', ... found (got {sorted(data.files)})")
-        read = {f"pos_{k}" for k in range(i)} | {f"t_{k}" for k in range(i)}
-        ignored = sorted((k for k in data.files if _DEMO_ARRAY.fullmatch(k) and k not in read), key=_natural)
-        if ignored:
-            raise DemonstrationError(f"{path}: arrays {ignored} would be ignored: demos must be numbered "
-                                     f"pos_0, t_0, pos_1, t_1, ... without gaps (found demos 0..{i - 1})")
+        read = {f"{name}_{k}" for k in range(i) for name in ("pos", "t")}
+        check_all_demo_arrays_read(path, data, ("pos", "t"), read, "demos must be numbered pos_0, t_0, pos_1, t_1, "
+                                   f"... without gaps (found demos 0..{i - 1})")
     elif path.suffix == ".csv":
         for rows in read_demo_csv(path, lambda h: True, "demo,t,x_0,...,x_(d-1)").values():
             positions.append(rows[:, 2:])
