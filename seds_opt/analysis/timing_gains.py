@@ -658,12 +658,13 @@ def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), noise_positi
 
 
 def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seeds=range(4), noise_position=0.002,
-                        noise_velocity=0.01, latency=0.02) -> list[dict]:
+                        noise_velocity=0.01, latency=0.02, accel_window=0.2) -> list[dict]:
     """Catch point for a braking object from the Fig. 4 start, noise-free and with noise per seed.
 
     The target time comes from the measured object state and its estimated acceleration
     (``TimingConfig(predict_acceleration=True)``). The object's true arrival at ``target`` is
-    solved from its constant deceleration ``friction * g``.
+    solved from its constant deceleration ``friction * g``. ``accel_window`` is
+    :attr:`CatcherConfig.accel_window` (``None``: the earlier per-step estimate, for comparison).
 
     Returns
     -------
@@ -686,7 +687,7 @@ def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seed
         noisy = seed is not None
         cfg = CatcherConfig(dt=0.001, t_max=arrival + 2.0, noise_position=noise_position if noisy else 0.0,
                             noise_velocity=noise_velocity if noisy else 0.0, latency=latency if noisy else 0.0,
-                            seed=seed or 0)
+                            seed=seed or 0, accel_window=accel_window)
         r = simulate_catch(model, FIG4_START, speed * direction, law=ObjectLaw("brake", friction=friction), config=cfg,
                            timing=TimingConfig(target_position=tuple(target), predict_acceleration=True))
         err = r.timing["catch_position_error"]
@@ -849,16 +850,23 @@ def write_timing_report(out_dir="analysis/timing", model=None, *, bench: bool = 
                   f"{r['lambda']:.3f} |")
     md += ["", "![Fig. 4(c)-(d)](fig4cd_catch_point.png)", ""]
     brake = braking_catch_point(model, target=tuple(tgt))
+    brake_old = braking_catch_point(model, target=tuple(tgt), accel_window=None)
     report["braking_catch_point"] = brake
+    report["braking_catch_point_per_step_estimate"] = brake_old
     md += [f"A braking object (0.4 m/s, friction 0.01, i.e. −0.098 m/s²) to the same point, which it reaches at "
            f"{brake[0]['arrival']:.3f} s; the target time uses the estimated object acceleration "
            "(`predict_acceleration=True`, least-squares slope of the measured velocities over "
-           "`CatcherConfig.accel_window` = 0.2 s). Noise as above:", "",
-           "| run | caught [s] | catch-time error [ms] | position error [mm] |", "|---|---|---|---|"]
-    for r in brake:
-        pe = "-" if r["position_error_mm"] is None else f"{r['position_error_mm']:.1f}"
+           "`CatcherConfig.accel_window` = 0.2 s); for comparison the earlier per-step average of velocity "
+           "differences (`accel_window=None`). Noise as above:", "",
+           "| run | caught [s] | catch-time error [ms] | position error [mm] | per-step estimate: error [ms] | "
+           "position error [mm] |", "|---|---|---|---|---|---|"]
+
+    def mm(row):
+        return "-" if row["position_error_mm"] is None else f"{row['position_error_mm']:.1f}"
+
+    for r, old in zip(brake, brake_old, strict=True):
         md.append(f"| {'noise-free' if r['seed'] is None else 'seed ' + str(r['seed'])} | {r['catch_time']:.3f} | "
-                  f"{r['catch_time_error_ms']:+.0f} | {pe} |")
+                  f"{r['catch_time_error_ms']:+.0f} | {mm(r)} | {old['catch_time_error_ms']:+.0f} | {mm(old)} |")
     md.append("")
 
     # --- plant gain along catches

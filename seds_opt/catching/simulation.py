@@ -102,9 +102,8 @@ class CatcherConfig:
     least-squares slope of its measured velocities; it feeds the latency compensation, the
     tracker's feed-forward and ``TimingConfig(predict_acceleration=True)``. ``None`` selects the
     earlier per-step exponential average of velocity differences, whose noise grows as the step
-    shrinks: at a 1 ms step with 1 cm/s velocity noise it is 1.0 m/s^2 per axis against 0.013 for
-    the 0.2 s window, and a braking object's catch point came out 0.43-0.46 s early with it
-    (the 0.2 s window: within 30 ms; ``seds-opt timing-report``, tests).
+    shrinks: with it a braking object's catch point came out 0.43-0.46 s early under noise, with the
+    0.2 s window within 30 ms (``seds-opt timing-report``, its braking table).
     """
 
     dt: float = 0.01
