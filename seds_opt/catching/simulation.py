@@ -264,7 +264,7 @@ def simulate_catch(
     # the object's acceleration: least-squares slope of the measured velocities over the last
     # accel_window seconds (independent of the step; None: the old per-step EMA of differences)
     n_window = None if cfg.accel_window is None else max(2, int(round(cfg.accel_window / cfg.dt)) + 1)
-    recent_v = deque(maxlen=n_window or 2)
+    recent_v = None if n_window is None else deque(maxlen=n_window)
     xi_r = None
     intercept_time, ac = None, np.zeros(d)  # baseline: planned catch time, last acceleration
     ts, cs, os_, refs = [], [], [], []
