@@ -6,7 +6,16 @@ import numbers
 
 import numpy as np
 
-from .exceptions import DimensionError
+from .exceptions import DimensionError, InvalidTypeError, InvalidValueError
+
+
+def _check_real_dtype(value, name: str) -> None:
+    """Refuse booleans and complex numbers, which ``np.asarray(value, dtype=float)`` would accept or warn on."""
+    kind = np.asarray(value).dtype.kind if not isinstance(value, np.ndarray) else value.dtype.kind
+    if kind == "b":
+        raise InvalidTypeError(f"{name} must hold real numbers, got booleans")
+    if kind == "c":
+        raise InvalidTypeError(f"{name} must hold real numbers, got complex values")
 
 
 def as_2d_float(value, name: str, *, n_cols: int | None = None, min_rows: int = 1) -> np.ndarray:
@@ -18,11 +27,14 @@ def as_2d_float(value, name: str, *, n_cols: int | None = None, min_rows: int = 
         If the array is not 2-D, has the wrong number of columns or too few rows.
     ValueError
         If it holds NaN or infinite values.
+    InvalidTypeError
+        If it is not numeric, or holds booleans or complex numbers.
     """
+    _check_real_dtype(value, name)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+        raise InvalidTypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
     if arr.ndim != 2:
         raise DimensionError(f"{name} must be a 2-D array of shape (n_samples, n_dims), got shape {arr.shape}")
     if n_cols is not None and arr.shape[1] != n_cols:
@@ -31,16 +43,17 @@ def as_2d_float(value, name: str, *, n_cols: int | None = None, min_rows: int = 
         raise DimensionError(f"{name} must have at least {min_rows} rows, got {arr.shape[0]}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ValueError(f"{name} holds a non-finite value at row {bad[0]}, column {bad[1]}")
+        raise InvalidValueError(f"{name} holds a non-finite value at row {bad[0]}, column {bad[1]}")
     return arr
 
 
 def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite float64 vector, optionally of a given length."""
+    _check_real_dtype(value, name)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric vector, got {type(value).__name__}") from exc
+        raise InvalidTypeError(f"{name} must be a numeric vector, got {type(value).__name__}") from exc
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -48,14 +61,14 @@ def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
     if length is not None and arr.shape[0] != length:
         raise DimensionError(f"{name} must have length {length}, got {arr.shape[0]}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} holds non-finite values: {arr}")
+        raise InvalidValueError(f"{name} holds non-finite values: {arr}")
     return arr
 
 
 def _as_real(value, name: str) -> float:
     """``value`` as a float if it is a real number; bools and strings are not (``float("3")`` would pass)."""
     if isinstance(value, bool | np.bool_ | str | bytes) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {value!r}")
+        raise InvalidTypeError(f"{name} must be a real number, got {value!r}")
     return float(value)
 
 
@@ -63,7 +76,7 @@ def check_finite(value, name: str) -> float:
     """Return ``value`` as a float after checking it is a finite real number (not a bool or string)."""
     v = _as_real(value, name)
     if not np.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
+        raise InvalidValueError(f"{name} must be finite, got {value!r}")
     return v
 
 
@@ -72,21 +85,21 @@ def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
     v = _as_real(value, name)
     if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
-        raise ValueError(f"{name} must be finite and {bound}, got {value!r}")
+        raise InvalidValueError(f"{name} must be finite and {bound}, got {value!r}")
     return v
 
 
 def check_int(value, name: str, *, minimum: int = 1) -> int:
     """Return ``value`` as an int after checking it is an integer >= ``minimum``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
+        raise InvalidTypeError(f"{name} must be an integer, got {value!r}")
     if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+        raise InvalidValueError(f"{name} must be >= {minimum}, got {value}")
     return int(value)
 
 
 def check_choice(value, name: str, choices) -> str:
     """Return ``value`` after checking it is one of ``choices``."""
     if value not in choices:
-        raise ValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
+        raise InvalidValueError(f"{name} must be one of {sorted(choices)}, got {value!r}")
     return value

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._validation import as_2d_float, check_positive
+from .exceptions import InvalidTypeError, InvalidValueError
 from .model import DSModel
 from .rollout import converge_adaptive
 
@@ -112,7 +113,7 @@ def _single_state_field(model: DSModel):
     def f(x):
         x = np.asarray(x, dtype=float).reshape(d)
         if not np.all(np.isfinite(x)):
-            raise ValueError("non-finite state in a rollout")
+            raise InvalidValueError("non-finite state in a rollout")
         z = (whiten @ x - shift).reshape(K, d)
         gates = log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
         gates = np.exp(np.maximum(gates - gates.max(), -700.0))  # see gmm.gmr_predict
@@ -156,7 +157,7 @@ def certify(
     StabilityCertificate
     """
     if not isinstance(model, DSModel):
-        raise TypeError(f"model must be a DSModel, got {type(model).__name__}")
+        raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
     margin = check_positive(margin, "margin", allow_zero=True)
     A, b, xs = model.A, model.b, model.attractor
     max_eig = symmetric_part_eigenvalues(A)[:, -1]

@@ -3,28 +3,33 @@
 from __future__ import annotations
 
 import argparse
+import re
+import shlex
+import signal
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
 
+from . import __version__
+from ._io import (
+    MAX_DEMO_BYTES,
+    MAX_MODEL_BYTES,
+    check_distinct_paths,
+    check_output_file,
+    checkpoint,
+    protect_inputs,
+    read_back,
+    resolved,
+    staged_outputs,
+    write_text,
+)
 from ._json import dumps
+from .exceptions import InvalidValueError, OutputFileError, SEDSError, UsageError
 
-
-def _check_writable(path: str, flag: str) -> None:
-    """Create the parent folder of an output file and check, by opening it, that it can be written."""
-    p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{flag} {path!r} is a directory, not a file")
-    existed = p.exists()
-    try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        with open(p, "a"):
-            pass
-    except OSError as exc:
-        raise OSError(f"{flag}: cannot write {path!r} ({exc.strerror or exc})") from None
-    if not existed:
-        p.unlink()
+#: Largest magnitude of a position [m] or velocity [m/s] given to ``seds-opt catch``.
+MAX_PHYSICAL_VALUE = 1e6
 
 
 def _emit(data, json_path):
@@ -32,8 +37,7 @@ def _emit(data, json_path):
     if json_path in (None, "-"):
         print(text)
     else:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(text + "\n")
+        write_text(json_path, text + "\n", what="--json")
         print(f"wrote {json_path}", file=sys.stderr)
 
 
@@ -56,10 +60,10 @@ def _shapes(values):
         return LASA_SINGLE_PATTERN_SHAPES
     unknown = [v for v in values if v not in LASA_SHAPES]
     if unknown:
-        raise SystemExit(f"seds-opt: unknown LASA shape(s) {unknown}; valid: {', '.join(LASA_SHAPES)}")
+        raise UsageError(f"--shapes: unknown LASA shape(s) {unknown}; valid: {', '.join(LASA_SHAPES)}")
     repeated = sorted({v for v in values if values.count(v) > 1})
     if repeated:
-        raise SystemExit(f"seds-opt: --shapes names {repeated} more than once")
+        raise UsageError(f"--shapes names {repeated} more than once")
     return tuple(values)
 
 
@@ -67,12 +71,12 @@ def cmd_bench_lasa(args) -> int:
     from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
 
     if args.repeats < 1:
-        raise SystemExit(f"seds-opt: --repeats must be >= 1, got {args.repeats}")
+        raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
                           init=args.init, random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
                           peer=not args.no_peer)
-    report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet)
-    print((Path(args.out) / "lasa_benchmark.md").read_text(), file=sys.stderr)
+    report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet, command=args.command_line)
+    print(read_back(Path(args.out) / "lasa_benchmark.md"), file=sys.stderr)
     if args.json:
         _emit(report, args.json)
     failed = [r["shape"] for r in report["shapes"] if not r["seds"]["ok"]]
@@ -101,7 +105,7 @@ def cmd_bench_catch(args) -> int:
     from .catching.grid import default_catching_model, run_scenario_grid
     from .catching.simulation import CatcherConfig
 
-    model = _catching_model(args.model) if args.model else default_catching_model()
+    model = _catching_model(args.model, args) if args.model else default_catching_model()
     cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency)
     _emit(run_scenario_grid(model, cfg, seed=args.seed), args.json)
     return 0
@@ -112,11 +116,16 @@ def cmd_catch(args) -> int:
     from .catching.simulation import CatcherConfig, ObjectLaw, simulate_catch
 
     d = len(args.object_start)
-    for name in ("object_velocity", "catcher_start", "turn_velocity"):
+    for name in ("object_start", "object_velocity", "catcher_start", "turn_velocity"):
         value = getattr(args, name)
+        flag = f"--{name.replace('_', '-')}"
         if value is not None and len(value) != d:
-            raise ValueError(f"--{name.replace('_', '-')} has {len(value)} components, --object-start has {d}")
-    model = None if args.baseline else (_catching_model(args.model) if args.model else default_catching_model(d))
+            raise UsageError(f"{flag} has {len(value)} components, --object-start has {d}")
+        # metres and metres per second: beyond this the simulation overflows (1e308) or means nothing
+        if value is not None and np.max(np.abs(value)) > MAX_PHYSICAL_VALUE:
+            raise UsageError(f"{flag} {','.join(f'{v:g}' for v in value)}: components must be within "
+                             f"+-{MAX_PHYSICAL_VALUE:g} (m or m/s)")
+    model = None if args.baseline else (_catching_model(args.model, args) if args.model else default_catching_model(d))
     law = ObjectLaw(args.law, turn_time=args.turn_time,
                     turn_velocity=tuple(args.turn_velocity) if args.turn_velocity else tuple(
                         [-args.object_velocity[1], args.object_velocity[0]] + list(args.object_velocity[2:])),
@@ -153,12 +162,12 @@ def _catch_timing(args, model, cfg):
 
     if args.target_time is None and args.target_position is None:
         if args.predict_acceleration:
-            raise ValueError("--predict-acceleration needs --target-position")
+            raise UsageError("--predict-acceleration needs --target-position")
         return None, cfg
     if model is None:
-        raise ValueError("--target-time and --target-position need the learned catcher, not --baseline")
+        raise UsageError("--target-time and --target-position need the learned catcher, not --baseline")
     if args.target_time is not None and args.target_position is not None:
-        raise ValueError("give at most one of --target-time and --target-position")
+        raise UsageError("give at most one of --target-time and --target-position")
     # a catch time within +-10 ms needs samples finer than the default 10 ms step
     cfg = dataclasses.replace(cfg, dt=0.001)
     if args.target_time is not None:
@@ -175,23 +184,24 @@ def _catch_timing(args, model, cfg):
                                     workspace_radius=args.workspace_radius, center=catcher,
                                     lambda_bounds=(TimingConfig.lambda_min, 1.5))
         if not choice["feasible"]:
-            raise ValueError(f"no catch point inside the workspace (radius {args.workspace_radius} m) is reachable "
+            raise InvalidValueError(f"no catch point inside the workspace (radius {args.workspace_radius} m) "
+                                    f"is reachable "
                              f"in the feasible window {choice['feasible_window']} s")
         target = tuple(choice["catch_position"])
     else:
         try:
             target = tuple(_floats(args.target_position))
         except argparse.ArgumentTypeError as exc:  # parsed here, not by argparse ('auto' is also allowed)
-            raise ValueError(f"--target-position: {exc}") from None
+            raise UsageError(f"--target-position: {exc}") from None
         if len(target) != d:
-            raise ValueError(f"--target-position has {len(target)} components, --object-start has {d}")
+            raise UsageError(f"--target-position has {len(target)} components, --object-start has {d}")
     return TimingConfig(target_position=target, predict_acceleration=args.predict_acceleration), cfg
 
 
 def cmd_bench_timing(args) -> int:
     from .analysis.timing_gains import bench_duration_prediction
 
-    model = _catching_model(args.model) if args.model else None
+    model = _catching_model(args.model, args) if args.model else None
     _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step), args.json)
     return 0
 
@@ -199,9 +209,9 @@ def cmd_bench_timing(args) -> int:
 def cmd_timing_report(args) -> int:
     from .analysis.timing_gains import write_timing_report
 
-    model = _catching_model(args.model) if args.model else None
-    report = write_timing_report(args.out, model, bench=not args.no_bench)
-    print((Path(args.out) / "timing_report.md").read_text(), file=sys.stderr)
+    model = _catching_model(args.model, args) if args.model else None
+    report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line)
+    print(read_back(Path(args.out) / "timing_report.md"), file=sys.stderr)
     _emit({"out": args.out, "fig4_catch_time": report["fig4_catch_time"],
            "fig4_catch_point": report["fig4_catch_point"], "g0": report["g0"],
            "default_gains": report["default_gains"],
@@ -212,12 +222,12 @@ def cmd_timing_report(args) -> int:
 def cmd_figure(args) -> int:
     from .catching.report import make_figure
 
-    model = _catching_model(args.model) if args.model else None
+    model = _catching_model(args.model, args) if args.model else None
     demos = None
     if args.demos:
         from .catching.demonstrations import load_demonstrations
 
-        demos = load_demonstrations(args.demos)
+        demos = load_demonstrations(args.demos, max_bytes=_max_bytes(args, MAX_DEMO_BYTES))
     out = make_figure(args.which, args.out, model=model, demos=demos)
     print(f"wrote {out['figure']}", file=sys.stderr)
     if "streamlines" in out:
@@ -228,9 +238,9 @@ def cmd_figure(args) -> int:
 def cmd_catching_report(args) -> int:
     from .catching.report import write_catching_report
 
-    model = _catching_model(args.model) if args.model else None
-    summary = write_catching_report(args.out, model)
-    print((Path(args.out) / "catching.md").read_text())
+    model = _catching_model(args.model, args) if args.model else None
+    summary = write_catching_report(args.out, model, command=args.command_line)
+    print(read_back(Path(args.out) / "catching.md"))
     if args.json:
         _emit(summary, args.json)
     return 0
@@ -253,22 +263,21 @@ def cmd_fit(args) -> int:
     from .seds import SEDS
 
     if (args.lasa is None) == (args.demos is None):
-        raise SystemExit("seds-opt: give exactly one of --lasa NAME and --demos FILE")
+        raise UsageError("give exactly one of --lasa NAME and --demos FILE")
     if args.lasa is not None:
         given = (("--smooth", args.smooth), ("--trim-speed", args.trim_speed), ("--shift-each", args.shift_each))
         ignored = [flag for flag, value in given if value is not None and value is not False]
         if ignored:
-            raise ValueError(f"{', '.join(ignored)}: only for --demos (LASA demos are used as stored)")
-    # outputs are checked before the fit, not after it
-    for flag, target in (("--out", args.out), ("--mat", args.mat), ("--json", args.json)):
-        if target not in (None, "-"):
-            _check_writable(target, flag)
+            raise UsageError(f"{', '.join(ignored)}: only for --demos (LASA demos are used as stored)")
+    if args.smooth is not None and (args.smooth < 5 or args.smooth % 2 == 0):
+        raise UsageError(f"--smooth must be an odd window of at least 5 samples (cubic Savitzky-Golay), got "
+                         f"{args.smooth}; leave --smooth out for no smoothing")
     if args.lasa is not None:
         demos = lasa_demonstrations(args.lasa, list(range(7)) if args.all_demos else [0, 1, 2, 3],
                                     subsample=args.subsample)
     else:
-        positions, times = load_position_demonstrations(args.demos)
-        smoothing = SavitzkyGolay(args.smooth, 3) if args.smooth else None
+        positions, times = load_position_demonstrations(args.demos, max_bytes=_max_bytes(args, MAX_DEMO_BYTES))
+        smoothing = SavitzkyGolay(args.smooth, 3) if args.smooth is not None else None
         demos = preprocess_demonstrations(positions, times=times, smoothing=smoothing,
                                           velocity_method="savgol" if smoothing else "central",
                                           trim_speed=args.trim_speed, subsample=args.subsample,
@@ -288,28 +297,33 @@ def cmd_fit(args) -> int:
     return 0
 
 
-def _load_any_model(path: str, attractor=None):
+def _max_bytes(args, default: int) -> int:
+    """The size limit of input files: ``--max-file-mb`` if given, else the library's default."""
+    mb = getattr(args, "max_file_mb", None)
+    return default if mb is None else int(mb * 2**20)
+
+
+def _load_any_model(path: str, attractor=None, args=None):
     from .model import DSModel, load_model
 
-    if not Path(path).exists():
-        raise SystemExit(f"seds-opt: model file {path!r} does not exist")
+    limit = _max_bytes(args, MAX_MODEL_BYTES)
     if path.lower().endswith(".mat"):
-        return DSModel.from_mat(path, attractor=attractor)
+        return DSModel.from_mat(path, attractor=attractor, max_bytes=limit)
     if attractor is not None:
-        raise ValueError("--attractor applies to .mat models only (a JSON model stores its attractor)")
-    return load_model(path)
+        raise UsageError("--attractor applies to .mat models only (a JSON model stores its attractor)")
+    return load_model(path, max_bytes=limit)
 
 
-def _catching_model(path: str):
+def _catching_model(path: str, args=None):
     """A relative-state catching model from a file: state [x, x_dot] of 4 (2-D) or 6 (3-D) dimensions.
 
     A model that fails the SEDS stability condition is still returned (to study it) with a warning.
     """
     from .certify import symmetric_part_eigenvalues
 
-    model = _load_any_model(path)
+    model = _load_any_model(path, args=args)
     if model.n_dims not in (4, 6):
-        raise ValueError(f"{path}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) dimensions, "
+        raise InvalidValueError(f"{path}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) dimensions, "
                          f"this model has {model.n_dims} (a LASA model? use seds-opt analyze)")
     worst = float(np.max(symmetric_part_eigenvalues(model.A)[:, -1]))
     if worst >= 0:
@@ -320,15 +334,28 @@ def _catching_model(path: str):
 
 def _floats(value: str):
     try:
-        return [float(v) for v in value.split(",")]
+        values = [float(v) for v in value.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {value!r}") from None
+    if not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {value!r}")
+    return values
+
+
+def _positive_mb(value: str) -> float:
+    try:
+        mb = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of MiB, got {value!r}") from None
+    if not (np.isfinite(mb) and mb > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of MiB, got {value!r}")
+    return mb
 
 
 def cmd_analyze(args) -> int:
     from .analysis.stability import analyze_model, write_report
 
-    model = _load_any_model(args.model, args.attractor)
+    model = _load_any_model(args.model, args.attractor, args)
     report = analyze_model(model, margin=args.margin, n_samples=args.samples, n_rollouts=args.rollouts)
     summary = report.summary()
     if args.report:
@@ -345,9 +372,9 @@ def cmd_katana(args) -> int:
     from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment
 
     if args.latency < 0:
-        raise SystemExit(f"seds-opt: --latency must be >= 0 seconds, got {args.latency}")
+        raise UsageError(f"--latency must be >= 0 seconds, got {args.latency}")
     if args.seed < 0:
-        raise SystemExit(f"seds-opt: --seed must be >= 0, got {args.seed}")
+        raise UsageError(f"--seed must be >= 0, got {args.seed}")
     cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=args.seed, gui=args.gui,
                            model=args.model)
     names = EXPERIMENTS if args.experiment == "all" else (args.experiment,)
@@ -355,7 +382,7 @@ def cmd_katana(args) -> int:
     if args.out is not None and args.experiment == "all":
         from .sim.experiments import write_report
 
-        write_report(results, Path(args.out) / "katana.md")
+        write_report(results, Path(args.out) / "katana.md", command=args.command_line)
     data = results[names[0]] if len(names) == 1 else results
     if args.json is not None or args.out is None:
         _emit(data, args.json)
@@ -378,22 +405,26 @@ def cmd_reproduce(args) -> int:
         cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
         report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
         speed = bench_gmr_evaluation()
-        (out / "gmr_speed.json").write_text(dumps(speed, indent=1))
-        print((out / "lasa" / "lasa_benchmark.md").read_text())
+        write_text(out / "gmr_speed.json", dumps(speed, indent=1))
+        print(read_back(out / "lasa" / "lasa_benchmark.md"))
         summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
-        stability_models.update({p.stem: load_model(p) for p in sorted((out / "lasa" / "models").glob("*.json"))})
+        # this run's models only (a reused folder may hold models of other shapes)
+        stability_models.update({row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
+                                 for row in report["shapes"] if row["seds"]["ok"]})
+        checkpoint()  # an interrupt in a later part keeps this one
     if "catching" in parts:
         from .catching.grid import default_catching_model
         from .catching.report import write_catching_report
 
         print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
         catching = write_catching_report(out / "catching")
-        print((out / "catching" / "catching.md").read_text())
+        print(read_back(out / "catching" / "catching.md"))
         grid = catching["grid"]
         summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
                                "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
         for dims in (2, 3):
             stability_models[f"catching_{dims}d"] = default_catching_model(dims)
+        checkpoint()
     if "timing" in parts:
         from .analysis.timing_gains import write_timing_report
 
@@ -402,6 +433,7 @@ def cmd_reproduce(args) -> int:
         summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
                              "fig4_catch_point": timing["fig4_catch_point"],
                              "default_gains": timing["default_gains"]}
+        checkpoint()
     if "katana" in parts:
         from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment, write_report
 
@@ -412,24 +444,95 @@ def cmd_reproduce(args) -> int:
         from .sim.experiments import default_model_path
 
         stability_models["katana_catching_3d"] = load_model(default_model_path())
-        (out / "katana" / "katana.json").write_text(dumps(results, indent=1))
+        write_text(out / "katana" / "katana.json", dumps(results, indent=1))
         summary["katana"] = results
+        checkpoint()
     if stability_models:
         stability = analyze_models(stability_models, out / "stability")
-        print((out / "stability" / "summary.md").read_text())
+        print(read_back(out / "stability" / "summary.md"))
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
     print(dumps(summary, indent=1))
     print(f"results written under {out}/", file=sys.stderr)
     return 0
 
 
+def _file_plan(args) -> tuple[dict, dict, dict]:
+    """The files a command reads and writes, keyed by the option naming them.
+
+    Returns
+    -------
+    inputs : dict of option to path
+    outputs : dict of option to path (output files)
+    folders : dict of option to (folder, names): output folders and the report files always written there
+    """
+    command = f"bench {args.bench}" if args.command == "bench" else args.command
+    model = getattr(args, "model", None)
+    json_out = getattr(args, "json", None)
+    if command == "fit":
+        return {"--demos": args.demos}, {"--out": args.out, "--mat": args.mat, "--json": json_out}, {}
+    if command == "analyze":
+        return {"MODEL": model}, {"--json": json_out}, {"--report": (args.report, ("report.md",))}
+    if command == "catch":
+        return {"MODEL": model}, {"--figure": args.figure, "--json": json_out}, {}
+    if command in ("bench catch", "bench timing"):
+        return {"--model": model}, {"--json": json_out}, {}
+    if command in ("bench gmr", "bench fit"):
+        return {}, {"--json": json_out}, {}
+    if command == "bench lasa":
+        return {}, {"--json": json_out}, {"--out": (args.out, ("lasa_benchmark.md", "lasa_benchmark.json"))}
+    if command == "timing-report":
+        return ({"--model": model}, {"--json": json_out},
+                {"--out": (args.out, ("timing_report.md", "timing_report.json"))})
+    if command == "catching-report":
+        return {"--model": model}, {"--json": json_out}, {"--out": (args.out, ("catching.md", "catching.json"))}
+    if command == "figure":
+        return {"--model": model, "--demos": args.demos}, {}, {"--out": (args.out, ())}
+    if command == "katana":
+        names = [f"katana_{n}.png" for n in (("1", "2", "roll") if args.experiment == "all" else (args.experiment,))]
+        names += ["katana.md"] if args.experiment == "all" else []
+        names += ["katana.json"] if json_out is None else []
+        return {"--model": model}, {"--json": json_out}, {"--out": (args.out, tuple(names))}
+    if command == "record":
+        return {}, {"OUT": args.out}, {}
+    if command == "reproduce":
+        return {}, {}, {"--out": (args.out, ())}
+    raise AssertionError(f"no file plan for command {command!r}")  # a new command must declare its files
+
+
+def _check_files(args) -> list:
+    """Before any work: outputs writable, no output is an input or another output. Returns the inputs."""
+    inputs, outputs, folders = _file_plan(args)
+    outputs = {flag: path for flag, path in outputs.items() if path not in (None, "-")}
+    for flag, path in outputs.items():
+        check_output_file(path, what=flag)
+    for flag, (folder, names) in folders.items():
+        if folder is None:
+            continue
+        target = resolved(folder)
+        if target.exists() and not target.is_dir():
+            raise OutputFileError(f"{flag} {folder!r} is a file, not a folder")
+        for name in names:
+            outputs[f"{flag} {folder!r} (its {name})"] = Path(folder) / name
+    check_distinct_paths(inputs, outputs)
+    return [path for path in inputs.values() if path is not None]
+
+
 REPRODUCE_PARTS = ("lasa", "catching", "timing", "katana")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="seds-opt", description="SEDS in CasADi/IPOPT: learn stable dynamical systems "
-                                "from demonstrations and benchmark them.")
+    p = _Parser(prog="seds-opt", description="SEDS in CasADi/IPOPT: learn stable dynamical systems "
+                "from demonstrations and benchmark them.",
+                epilog="Exit codes: 0 done; 1 the work failed on its inputs (bad or unreadable file, refused value, "
+                       "failed solve); 2 wrong command line; 3 a result that is not good (not certified stable, "
+                       "failed fits); 130 / 143 interrupted by SIGINT / SIGTERM (nothing half-written).")
+    p.add_argument("--version", action="version", version=f"seds-opt {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
+    # every command that reads a model or demonstration file takes the size limit
+    limit = _Parser(add_help=False)
+    limit.add_argument("--max-file-mb", type=_positive_mb, metavar="MB",
+                       help=f"largest input file read, in MiB (default {MAX_MODEL_BYTES // 2**20} for models, "
+                            f"{MAX_DEMO_BYTES // 2**20} for demonstrations)")
 
     r = sub.add_parser("reproduce", help="the main job: LASA benchmark, catching grid and Figs. 1-3, "
                        "timing controller (Fig. 4), pybullet Katana experiments, stability of every model")
@@ -452,7 +555,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
-    bl.add_argument("--out", default="analysis/lasa", help="folder of the markdown table and figures")
+    bl.add_argument("--out", default="results/lasa", help="folder of the markdown table, models and figures "
+                    "(default results/lasa; the committed report is regenerated with --out analysis/lasa)")
     bl.add_argument("--no-figures", action="store_true")
     bl.add_argument("--no-peer", action="store_true", help="skip the gmr peer")
     bl.add_argument("--quiet", action="store_true")
@@ -471,7 +575,8 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
 
-    a = sub.add_parser("analyze", help="stability analysis of a model (JSON or original-toolbox .mat); "
+    a = sub.add_parser("analyze", parents=[limit],
+                       help="stability analysis of a model (JSON or original-toolbox .mat); "
                        "exit code 3 when it is not certified stable")
     a.add_argument("model", help="model file: seds_opt JSON, or .mat with Priors, Mu, Sigma")
     a.add_argument("--report", help="folder for the markdown report and figures")
@@ -482,7 +587,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--attractor", type=_floats, help=".mat only: the target, e.g. 0,0 (default: xT or origin)")
     a.set_defaults(func=cmd_analyze)
 
-    bc = bsub.add_parser("catch", help="grid of catching scenarios: learned catcher vs position-only baseline")
+    bc = bsub.add_parser("catch", parents=[limit],
+                         help="grid of catching scenarios: learned catcher vs position-only baseline")
     bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
     bc.add_argument("--noise-velocity", type=float, default=0.01, help="std of velocity measurements [m/s]")
@@ -491,7 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", default="-")
     bc.set_defaults(func=cmd_bench_catch)
 
-    c = sub.add_parser("catch", help="simulate one catch with the learned catcher (or the position-only baseline)")
+    c = sub.add_parser("catch", parents=[limit],
+                       help="simulate one catch with the learned catcher (or the position-only baseline)")
     c.add_argument("model", nargs="?", help="relative-state model (default: the shipped catching model of the "
                    "object's dimension)")
     c.add_argument("--object-start", type=_floats, default=[0.0, 0.4], help="object start, e.g. 0,0.4 [m]")
@@ -521,7 +628,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "radius around the catcher start [m]")
     c.set_defaults(func=cmd_catch)
 
-    bt = bsub.add_parser("timing", help="duration-prediction speed: numpy, CasADi VM and compiled C against "
+    bt = bsub.add_parser("timing", parents=[limit],
+                         help="duration-prediction speed: numpy, CasADi VM and compiled C against "
                          "DSModel.predict, ratios from the same run")
     bt.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     bt.add_argument("--n", type=int, default=20, help="number of start states")
@@ -530,24 +638,29 @@ def build_parser() -> argparse.ArgumentParser:
     bt.add_argument("--json", default="-")
     bt.set_defaults(func=cmd_bench_timing)
 
-    tr = sub.add_parser("timing-report", help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
+    tr = sub.add_parser("timing-report", parents=[limit],
+                        help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
                         "and prediction benchmark: markdown, JSON and PNGs")
-    tr.add_argument("--out", default="analysis/timing", help="output folder (default: analysis/timing)")
+    tr.add_argument("--out", default="results/timing", help="output folder (default results/timing; the committed "
+                    "report is regenerated with --out analysis/timing)")
     tr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     tr.add_argument("--no-bench", action="store_true", help="skip the prediction benchmark")
     tr.add_argument("--json", default="-")
     tr.set_defaults(func=cmd_timing_report)
 
-    fg = sub.add_parser("figure", help="regenerate a catching figure of the paper as PNG (Figs. 1-3, catch time)")
+    fg = sub.add_parser("figure", parents=[limit],
+                        help="regenerate a catching figure of the paper as PNG (Figs. 1-3, catch time)")
     fg.add_argument("which", choices=["1", "2", "3", "catch-time"])
-    fg.add_argument("--out", default="analysis/catching", help="output folder")
+    fg.add_argument("--out", default="results/catching", help="output folder (default results/catching)")
     fg.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     fg.add_argument("--demos", help="demonstrations for Figs. 1-2 (default: the shipped synthetic ones)")
     fg.set_defaults(func=cmd_figure)
 
-    cr = sub.add_parser("catching-report", help="scenario grid vs baseline, catch time vs speed, streamlines, "
+    cr = sub.add_parser("catching-report", parents=[limit],
+                        help="scenario grid vs baseline, catch time vs speed, streamlines, "
                         "closed-loop analysis and Figs. 1-3 (markdown + PNG + JSON)")
-    cr.add_argument("--out", default="analysis/catching")
+    cr.add_argument("--out", default="results/catching", help="output folder (default results/catching; the "
+                    "committed report is regenerated with --out analysis/catching)")
     cr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     cr.add_argument("--json", help="also write the full summary as JSON here ('-' for stdout)")
     cr.set_defaults(func=cmd_catching_report)
@@ -562,7 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--include-missed", action="store_true", help="also save trials without a catch")
     rec.set_defaults(func=cmd_record)
 
-    f = sub.add_parser("fit", help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
+    f = sub.add_parser("fit", parents=[limit],
+                       help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
     f.add_argument("--lasa", help="LASA shape name")
     f.add_argument("--demos", help="recorded demonstrations: .npz (pos_i, t_i) or .csv (demo,t,x_0,...)")
     f.add_argument("--smooth", type=int, help="--demos: Savitzky-Golay window (odd) for positions and velocities")
@@ -598,17 +712,99 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors: ``seds-opt fit: error: ...`` and exit code 2, no usage block."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every layer stops the same way (exit code 143)."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated()
+
+
+def _value_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string (of the parser and its subcommands) that takes exactly one value."""
+    found = set()
+    for action in parser._actions:  # argparse exposes no public walk over its actions
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                found |= _value_options(sub)
+        elif action.option_strings and action.nargs is None:
+            found.update(action.option_strings)
+    return found
+
+
+_NEGATIVE_VALUE = re.compile(r"-(\.?\d|inf|nan).*", re.IGNORECASE)
+
+
+def _join_negative_values(argv: list[str], options: set[str]) -> list[str]:
+    """``--flag -0.2,0.1`` as ``--flag=-0.2,0.1``: argparse would take ``-0.2,0.1`` for an option."""
+    out, i = [], 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            out.extend(argv[i:])
+            break
+        if token in options and i + 1 < len(argv) and _NEGATIVE_VALUE.fullmatch(argv[i + 1]):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
+def _interrupted_message(exc: KeyboardInterrupt, kept: list[Path]) -> str:
+    name = "SIGTERM" if isinstance(exc, _Terminated) else "SIGINT"
+    if not kept:
+        return f"seds-opt: interrupted ({name}); nothing was written"
+    shown = ", ".join(str(p) for p in kept[:5]) + (f" and {len(kept) - 5} more" if len(kept) > 5 else "")
+    return (f"seds-opt: interrupted ({name}); kept the {len(kept)} file(s) finished before it ({shown}), "
+            "nothing else was written")
+
+
 def main(argv=None) -> int:
-    """Entry point of the ``seds-opt`` console script."""
+    """Entry point of the ``seds-opt`` console script; returns the exit code.
+
+    Exit codes: 0 success; 1 the work failed on its inputs (an unreadable or invalid file, a value the
+    library refuses, a failed solve), one line on stderr; 2 the command line is wrong (unknown option,
+    bad or conflicting values, an output that is an input), one line on stderr; 3 a result that is not
+    good (a model not certified stable, failed LASA fits); 130 interrupted by SIGINT (Ctrl-C), 143 by
+    SIGTERM, with nothing half-written. Anything else is a bug and shows its traceback.
+    """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        return int(args.func(args) or 0)
-    except (ValueError, TypeError, OSError, RuntimeError) as exc:
-        # bad input (the library's typed errors subclass these builtins), unreadable files, failed
-        # solves: one clear line, exit code 1, no traceback
+        args = parser.parse_args(_join_negative_values(argv, _value_options(parser)))
+    except SystemExit as exc:  # usage errors (2), --help and --version (0)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    args.command_line = "seds-opt " + shlex.join(argv)  # named in the reports it writes
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous_term = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
+    stage = None
+    try:
+        inputs = _check_files(args)
+        with protect_inputs(inputs), staged_outputs() as stage:
+            code = int(args.func(args) or 0)
+        return code
+    except KeyboardInterrupt as exc:
+        print(_interrupted_message(exc, stage.committed if stage is not None else []), file=sys.stderr)
+        return 143 if isinstance(exc, _Terminated) else 130
+    except UsageError as exc:
+        print(f"seds-opt: error: {exc}", file=sys.stderr)
+        return 2
+    except (SEDSError, OSError) as exc:
+        # the library's errors for bad input, unreadable or unwritable files, failed solves: one line
         print(f"seds-opt: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
 
 
 if __name__ == "__main__":

@@ -14,11 +14,51 @@ __all__ = [
     "NotFittedError",
     "SolverError",
     "StabilityCertificateError",
+    "InvalidValueError",
+    "InvalidTypeError",
+    "InputFileError",
+    "InputFileNotFoundError",
+    "FileTooLargeError",
+    "OutputFileError",
+    "FileConflictError",
+    "UsageError",
 ]
 
 
 class SEDSError(Exception):
     """Base class of all seds_opt errors."""
+
+
+class InvalidValueError(SEDSError, ValueError):
+    """An argument has a value the library refuses: non-finite, out of range, not one of the choices."""
+
+
+class InvalidTypeError(SEDSError, TypeError):
+    """An argument has the wrong type (a string or bool where a number is needed, a complex array, ...)."""
+
+
+class InputFileError(SEDSError, OSError):
+    """An input path cannot be read as a file: missing, a folder, a device, a FIFO or a socket, unreadable."""
+
+
+class InputFileNotFoundError(InputFileError, FileNotFoundError):
+    """An input file does not exist."""
+
+
+class FileTooLargeError(SEDSError, ValueError):
+    """An input file is larger than the size limit for its kind (checked before it is read)."""
+
+
+class OutputFileError(SEDSError, OSError):
+    """An output path cannot be written: a folder, a device or FIFO, or a folder without write permission."""
+
+
+class FileConflictError(SEDSError, ValueError):
+    """An output path is one of the command's inputs or another of its outputs (after resolving links)."""
+
+
+class UsageError(SEDSError, ValueError):
+    """The command line itself is wrong: a missing, conflicting or malformed option (exit code 2)."""
 
 
 class DimensionError(SEDSError, ValueError):

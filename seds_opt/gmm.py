@@ -26,7 +26,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from ._validation import as_2d_float, check_int
-from .exceptions import DimensionError
+from .exceptions import DimensionError, InvalidValueError
 
 __all__ = [
     "GMM",
@@ -84,20 +84,20 @@ class GMM:
             )
         for name, arr in (("priors", priors), ("means", means), ("covariances", covs)):
             if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} holds non-finite values")
+                raise InvalidValueError(f"{name} holds non-finite values")
         if np.any(priors < 0) or abs(priors.sum() - 1.0) > 1e-8:
-            raise ValueError(f"priors must be non-negative and sum to 1, got {priors} (sum {priors.sum()})")
+            raise InvalidValueError(f"priors must be non-negative and sum to 1, got {priors} (sum {priors.sum()})")
         chol = np.empty_like(covs)
         for k in range(n_components):
             scale = max(1.0, float(np.max(np.abs(covs[k]))))
             asym = float(np.max(np.abs(covs[k] - covs[k].T)))
             if asym > 1e-9 * scale:
-                raise ValueError(f"covariance of component {k} is not symmetric (max asymmetry {asym:.3g})")
+                raise InvalidValueError(f"covariance of component {k} is not symmetric (max asymmetry {asym:.3g})")
             try:
                 chol[k] = np.linalg.cholesky(0.5 * (covs[k] + covs[k].T))
             except np.linalg.LinAlgError:
                 eig = np.linalg.eigvalsh(0.5 * (covs[k] + covs[k].T)).min()
-                raise ValueError(
+                raise InvalidValueError(
                     f"covariance of component {k} is not positive definite (smallest eigenvalue {eig:.3g})"
                 ) from None
         for arr in (priors, means, covs, chol):
@@ -240,7 +240,8 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     """
     X = as_2d_float(X, "X", n_cols=terms.mean_in.shape[1])
     XT = np.ascontiguousarray(X.T)
-    gates = _log_gates_t(terms, XT)
+    with np.errstate(over="ignore", invalid="ignore"):  # far states overflow here; handled just below
+        gates = _log_gates_t(terms, XT)
     top = gates.max(axis=0)
     far = ~np.isfinite(top)
     if far.any():
@@ -256,6 +257,24 @@ def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     np.exp(gates, out=gates)
     gates /= gates.sum(axis=0)
     K, m, d = terms.gain.shape
+    # Far from the data A_k x overflows where a gate is exactly 0, and 0 * inf is NaN. The local
+    # models are affine, so evaluate them on x / s (s = max(1, max|x|)) and scale the mixture back:
+    # the result is exact up to rounding, NaN never appears, and it overflows only where the true
+    # velocity is beyond the float64 range.
+    scale = np.maximum(1.0, np.max(np.abs(XT), axis=0)) if XT.size else np.ones(XT.shape[1])
+    scaled = scale > 1e150
+    if scaled.any():
+        Y = np.empty((m, XT.shape[1]))
+        for cols, s in ((~scaled, None), (scaled, scale[scaled])):
+            if not cols.any():
+                continue
+            Xc = XT[:, cols] if s is None else XT[:, cols] / s
+            off = terms.offset.reshape(K * m, 1) if s is None else terms.offset.reshape(K * m, 1) / s
+            local = (terms.gain.reshape(K * m, d) @ Xc + off).reshape(K, m, Xc.shape[1])
+            Yc = np.einsum("kn,kmn->mn", gates[:, cols], local)
+            with np.errstate(over="ignore"):
+                Y[:, cols] = Yc if s is None else Yc * s
+        return Y.T
     local = (terms.gain.reshape(K * m, d) @ XT + terms.offset.reshape(K * m, 1)).reshape(K, m, XT.shape[1])
     Y = np.einsum("kn,kmn->mn", gates, local)
     return Y.T

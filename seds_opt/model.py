@@ -26,19 +26,22 @@ definiteness, and raises :class:`~seds_opt.exceptions.ModelFileError` naming the
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
+from ._io import MAX_MODEL_BYTES, atomic_write, check_input_file, read_input_bytes, write_text
 from ._validation import as_1d_float, as_2d_float
-from .exceptions import DimensionError, ModelFileError
+from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, ModelFileError
 from .gmm import GMM, gmr_predict, gmr_terms
 
 __all__ = ["DSModel", "load_model", "FORMAT_NAME", "FORMAT_VERSION"]
 
 FORMAT_NAME = "seds_opt.model"
 FORMAT_VERSION = 1
+#: Largest state dimension and number of components a model file may declare (checked before reading arrays).
+MAX_DIMS = 64
+MAX_COMPONENTS = 256
 
 
 class DSModel:
@@ -56,7 +59,7 @@ class DSModel:
 
     def __init__(self, gmm: GMM, attractor, metadata: dict | None = None):
         if not isinstance(gmm, GMM):
-            raise TypeError(f"gmm must be a seds_opt.GMM, got {type(gmm).__name__}")
+            raise InvalidTypeError(f"gmm must be a seds_opt.GMM, got {type(gmm).__name__}")
         if gmm.n_features % 2:
             raise DimensionError(f"the GMM must be over [xi, xi_dot] (even dimension), got {gmm.n_features}")
         d = gmm.n_features // 2
@@ -96,8 +99,21 @@ class DSModel:
         Returns
         -------
         X_dot : ndarray of shape (n_samples, d)
+
+        Raises
+        ------
+        InvalidValueError
+            If a velocity is beyond the float64 range (states near 1e307 and beyond), naming the
+            first such row, instead of returning ``inf``.
         """
-        return gmr_predict(self._terms, X)
+        Y = gmr_predict(self._terms, X)
+        finite = np.isfinite(Y).all(axis=1)
+        if not finite.all():
+            row = int(np.flatnonzero(~finite)[0])
+            x = np.asarray(X, dtype=float)[row]
+            raise InvalidValueError(f"X row {row} (max |x| = {np.max(np.abs(x)):.3g}) is so far from the model's "
+                                    "data that its velocity is beyond the float64 range")
+        return Y
 
     __call__ = predict
 
@@ -124,11 +140,14 @@ class DSModel:
         }
 
     def save(self, path) -> Path:
-        """Write the model to a JSON file and return its path."""
-        path = Path(path)
+        """Write the model to a JSON file atomically and return its path.
+
+        The file is written to a temporary name in the same folder and renamed over ``path``: a
+        reader sees the old model or the new one, never a part, and a failed save leaves the old
+        file as it was.
+        """
         text = json.dumps(self.to_dict(), indent=1, allow_nan=False)
-        path.write_text(text + "\n")
-        return path
+        return write_text(path, text + "\n", what="model file")
 
     @classmethod
     def from_dict(cls, data: dict, *, source: str = "model") -> DSModel:
@@ -150,6 +169,7 @@ class DSModel:
         d, K = data["n_dims"], data["n_components"]
         if not (type(d) is int and d >= 1 and type(K) is int and K >= 1):  # bool is an int subclass
             raise ModelFileError(f"{source}: n_dims and n_components must be positive integers, got {d!r}, {K!r}")
+        _check_model_size(d, K, source, "n_dims", "n_components")
         expected = {"attractor": (d,), "priors": (K,), "means": (K, 2 * d), "covariances": (K, 2 * d, 2 * d)}
         arrays = {}
         for key, shape in expected.items():
@@ -183,19 +203,20 @@ class DSModel:
         mu = self.gmm.means.copy()
         mu[:, : self.n_dims] -= self.attractor
         path = Path(path)
-        savemat(
-            path,
-            {
-                "Priors": self.gmm.priors.reshape(1, -1),
-                "Mu": mu.T,
-                "Sigma": np.transpose(self.gmm.covariances, (1, 2, 0)),
-                "xT": self.attractor.reshape(-1, 1),
-            },
-        )
+        with atomic_write(path, what=".mat file") as fh:
+            savemat(
+                fh,
+                {
+                    "Priors": self.gmm.priors.reshape(1, -1),
+                    "Mu": mu.T,
+                    "Sigma": np.transpose(self.gmm.covariances, (1, 2, 0)),
+                    "xT": self.attractor.reshape(-1, 1),
+                },
+            )
         return path
 
     @classmethod
-    def from_mat(cls, path, attractor=None) -> DSModel:
+    def from_mat(cls, path, attractor=None, *, max_bytes: int | None = MAX_MODEL_BYTES) -> DSModel:
         """Import a model in the original toolbox's layout (``Priors``, ``Mu``, ``Sigma``).
 
         Parameters
@@ -205,9 +226,22 @@ class DSModel:
             optionally ``xT`` (the target; the toolbox's default is the origin).
         attractor : array-like of shape (d,), optional
             Overrides ``xT``.
+        max_bytes : int or None
+            Largest file accepted (default :data:`seds_opt._io.MAX_MODEL_BYTES`, 16 MiB); None for no limit.
+
+        Raises
+        ------
+        InputFileError
+            If ``path`` is missing or not a regular file.
+        FileTooLargeError
+            If it is larger than ``max_bytes``.
+        ModelFileError
+            If it is not a valid model: missing or non-numeric variables, wrong shapes, priors not on the
+            simplex (the same rule as for JSON models: non-negative, summing to 1 within 1e-8).
         """
         from scipy.io import loadmat
 
+        path = check_input_file(path, what="model file", max_bytes=max_bytes)
         try:
             raw = loadmat(path)
         except Exception as exc:  # scipy raises several types for unreadable files
@@ -227,6 +261,7 @@ class DSModel:
                 f"got {mu.shape} and {sigma.shape}"
             )
         d = mu.shape[0] // 2
+        _check_model_size(d, K, str(path), "Mu rows / 2", "Priors")
         if attractor is None and "xT" in raw:
             xT = _mat_numeric(raw, "xT", path)
             if xT.size != d:
@@ -238,11 +273,9 @@ class DSModel:
         attractor = as_1d_float(attractor, "attractor", length=d)
         means = mu.T.copy()
         means[:, :d] += attractor
-        psum = priors.sum()
-        if not math.isfinite(psum) or psum <= 0:
-            raise ModelFileError(f"{path}: Priors must be positive, got {priors}")
+        # no renormalisation: priors that do not sum to 1 are an error here as in a JSON model
         try:
-            gmm = GMM(priors / psum, means, np.transpose(sigma, (2, 0, 1)))
+            gmm = GMM(priors, means, np.transpose(sigma, (2, 0, 1)))
         except ValueError as exc:
             raise ModelFileError(f"{path}: invalid GMM parameters: {exc}") from None
         return cls(gmm, attractor, {"source": str(path)})
@@ -251,26 +284,50 @@ class DSModel:
         return f"DSModel(n_dims={self.n_dims}, n_components={self.n_components}, attractor={self.attractor})"
 
 
-def load_model(path) -> DSModel:
+def load_model(path, *, max_bytes: int | None = MAX_MODEL_BYTES) -> DSModel:
     """Load a model saved with :meth:`DSModel.save` (JSON), validating it.
+
+    Parameters
+    ----------
+    path : path-like
+        A regular file (a folder, device or FIFO is refused before it is opened).
+    max_bytes : int or None
+        Largest file accepted (default :data:`seds_opt._io.MAX_MODEL_BYTES`, 16 MiB); None for no limit.
+        The state dimension is limited to :data:`MAX_DIMS` and the number of components to
+        :data:`MAX_COMPONENTS`.
 
     Raises
     ------
+    InputFileNotFoundError
+        If the file does not exist (also a ``FileNotFoundError``).
+    InputFileError
+        If the path is not a regular file (also an ``OSError``).
+    FileTooLargeError
+        If the file is larger than ``max_bytes``.
     ModelFileError
         If the file is not valid JSON or not a valid model.
-    FileNotFoundError
-        If the file does not exist.
     """
+    data_bytes = read_input_bytes(path, what="model file", max_bytes=max_bytes)
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = data_bytes.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ModelFileError(f"{path}: not a UTF-8 text file, so not JSON ({exc})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise ModelFileError(f"{path}: JSON nested too deeply to be a model") from None
     return DSModel.from_dict(data, source=str(path))
+
+
+def _check_model_size(d: int, K: int, source: str, d_name: str, k_name: str) -> None:
+    """Refuse absurd sizes before any array is built (a 50 MB file of numbers would take minutes)."""
+    if d > MAX_DIMS:
+        raise ModelFileError(f"{source}: {d_name} = {d} is above the limit of {MAX_DIMS} state dimensions")
+    if K > MAX_COMPONENTS:
+        raise ModelFileError(f"{source}: {k_name} = {K} is above the limit of {MAX_COMPONENTS} components")
 
 
 def _check_json_types(data, source: str) -> None:
@@ -288,15 +345,23 @@ def _check_json_types(data, source: str) -> None:
             _check_json_numbers(data[key], source, key, key)
 
 
-def _check_json_numbers(value, source: str, key: str, where: str) -> None:
-    """Raise ModelFileError if a leaf of the nested lists ``value`` is not an int or float (bool excluded)."""
-    if isinstance(value, list):
-        for i, item in enumerate(value):
-            _check_json_numbers(item, source, key, f"{where}[{i}]")
-    elif isinstance(value, bool) or not isinstance(value, int | float):
-        shown = json.dumps(value)
-        shown = shown if len(shown) <= 60 else shown[:57] + "..."
-        raise ModelFileError(f"{source}: '{key}' must be a (nested) list of numbers, got {shown} at {where}")
+def _check_json_numbers(value, source: str, key: str, where: str, max_depth: int = 4) -> None:
+    """Raise ModelFileError if a leaf of the nested lists ``value`` is not an int or float (bool excluded).
+
+    Iterative, with the nesting limited to ``max_depth``: deeply nested input is refused with the field
+    named instead of a RecursionError.
+    """
+    stack = [(value, where, 0)]
+    while stack:
+        item, at, depth = stack.pop()
+        if isinstance(item, list):
+            if depth >= max_depth:
+                raise ModelFileError(f"{source}: '{key}' is nested deeper than {max_depth} levels at {at}")
+            stack.extend((x, f"{at}[{i}]", depth + 1) for i, x in reversed(list(enumerate(item))))
+        elif isinstance(item, bool) or not isinstance(item, int | float):
+            shown = json.dumps(item)
+            shown = shown if len(shown) <= 60 else shown[:57] + "..."
+            raise ModelFileError(f"{source}: '{key}' must be a (nested) list of numbers, got {shown} at {at}")
 
 
 def _mat_numeric(raw: dict, key: str, path) -> np.ndarray:

@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ._io import save_figure as _save_figure_atomic
 from ._validation import as_1d_float, as_2d_float, check_int, check_positive
-from .exceptions import DimensionError
+from .exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from .gmm import GMM
 
 __all__ = [
@@ -43,7 +44,7 @@ def _curves(curves, name: str) -> list[np.ndarray]:
     try:
         items = list(curves)
     except TypeError:
-        raise TypeError(
+        raise InvalidTypeError(
             f"{name} must be a sequence of (T_i, 2) arrays, got {type(curves).__name__}"
         ) from None
     return [as_2d_float(c, f"{name}[{i}]", n_cols=2) for i, c in enumerate(items)]
@@ -124,7 +125,7 @@ def _bounds(bounds) -> tuple[float, float, float, float]:
     b = as_1d_float(bounds, "bounds", length=4)
     xmin, xmax, ymin, ymax = (float(v) for v in b)
     if not (xmin < xmax and ymin < ymax):
-        raise ValueError(
+        raise InvalidValueError(
             f"bounds must be (xmin, xmax, ymin, ymax) with xmin < xmax and ymin < ymax, got {bounds}"
         )
     return xmin, xmax, ymin, ymax
@@ -245,7 +246,7 @@ def plot_gmm_ellipses(gmm, dims=(0, 1), ax=None, n_std: float = 1.0, **style) ->
     if not isinstance(gmm, GMM):
         inner = getattr(gmm, "gmm", None)
         if not isinstance(inner, GMM):
-            raise TypeError(f"gmm must be a seds_opt.GMM or a DSModel, got {type(gmm).__name__}")
+            raise InvalidTypeError(f"gmm must be a seds_opt.GMM or a DSModel, got {type(gmm).__name__}")
         gmm = inner
     dims_arr = np.asarray(dims)
     if (
@@ -408,12 +409,11 @@ def save_figure(fig, path, dpi: int = 120) -> Path:
     if isinstance(fig, SubFigure):
         fig = fig.figure  # the root figure holding the subfigure
     if not isinstance(fig, Figure):
-        raise TypeError(f"fig must be a matplotlib Figure or Axes, got {type(fig).__name__}")
+        raise InvalidTypeError(f"fig must be a matplotlib Figure or Axes, got {type(fig).__name__}")
     dpi = check_int(dpi, "dpi")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        fig.savefig(path, dpi=dpi, bbox_inches="tight")
+        _save_figure_atomic(fig, path, dpi=dpi, bbox_inches="tight")
     finally:
         plt.close(fig)
     return path

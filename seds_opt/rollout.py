@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
+from .exceptions import InvalidValueError
 
 __all__ = ["RolloutResult", "rollout", "converge_adaptive", "escape_radius"]
 
@@ -114,7 +115,7 @@ def rollout(
     max_steps = check_int(max_steps, "max_steps")
     method = check_choice(method, "method", {"rk4", "euler"})
     if pos_tol is None and vel_tol is None:
-        raise ValueError("at least one of pos_tol and vel_tol must be given")
+        raise InvalidValueError("at least one of pos_tol and vel_tol must be given")
     if pos_tol is not None:
         pos_tol = check_positive(pos_tol, "pos_tol")
     if vel_tol is not None:

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
-from .exceptions import DimensionError
+from .exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from .gmm import casadi_logsumexp_rows, gmr_terms
 from .model import DSModel
 
@@ -70,11 +70,11 @@ def _check_lambda_bounds(value) -> tuple[float, float]:
     try:
         lo, hi = value
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"lambda_bounds must be a pair (lambda_min, lambda_max), got {value!r}") from exc
+        raise InvalidTypeError(f"lambda_bounds must be a pair (lambda_min, lambda_max), got {value!r}") from exc
     lo = check_positive(lo, "lambda_bounds[0] (lambda_min)")
     hi = check_positive(hi, "lambda_bounds[1] (lambda_max)")
     if lo > hi:
-        raise ValueError(f"lambda_bounds must satisfy lambda_min <= lambda_max, got {value!r}")
+        raise InvalidValueError(f"lambda_bounds must satisfy lambda_min <= lambda_max, got {value!r}")
     return lo, hi
 
 
@@ -141,7 +141,7 @@ class TimingConfig:
 
     def __post_init__(self):
         if (self.target_time is None) == (self.target_position is None):
-            raise ValueError("give exactly one of target_time and target_position")
+            raise InvalidValueError("give exactly one of target_time and target_position")
         if self.target_time is not None:
             object.__setattr__(self, "target_time", check_positive(self.target_time, "target_time"))
         if self.target_position is not None:
@@ -155,7 +155,7 @@ class TimingConfig:
         if self.kp is not None:
             kp = check_finite(self.kp, "kp")
             if kp <= 0:  # Jury: the sampled loop is unstable for every kp <= 0 (timing_gains docstring)
-                raise ValueError(f"kp must be > 0 (the loop is unstable for kp <= 0; None chooses it "
+                raise InvalidValueError(f"kp must be > 0 (the loop is unstable for kp <= 0; None chooses it "
                                  f"automatically), got {self.kp!r}")
             object.__setattr__(self, "kp", kp)
         if self.kd is not None:  # negative kd is stable for g kd > -1 (timing_gains docstring): finite only
@@ -163,18 +163,18 @@ class TimingConfig:
         check_positive(self.lambda_min, "lambda_min")
         check_positive(self.lambda_max, "lambda_max")
         if not self.lambda_min <= 1.0 <= self.lambda_max:
-            raise ValueError(f"need lambda_min <= 1 <= lambda_max (lambda_0 = 1), got "
+            raise InvalidValueError(f"need lambda_min <= 1 <= lambda_max (lambda_0 = 1), got "
                              f"[{self.lambda_min}, {self.lambda_max}]")
         for name in ("period", "step", "horizon"):
             check_positive(getattr(self, name), name)
         if self.step > self.horizon:
-            raise ValueError(f"step ({self.step}) must not exceed horizon ({self.horizon})")
+            raise InvalidValueError(f"step ({self.step}) must not exceed horizon ({self.horizon})")
         check_choice(self.method, "method", {"auto", *PREDICTION_METHODS})
         check_positive(self.target_smoothing, "target_smoothing")
         if self.target_smoothing > 1:
-            raise ValueError(f"target_smoothing must be in (0, 1], got {self.target_smoothing}")
+            raise InvalidValueError(f"target_smoothing must be in (0, 1], got {self.target_smoothing}")
         if not isinstance(self.predict_acceleration, bool):
-            raise TypeError(f"predict_acceleration must be a bool, got {self.predict_acceleration!r}")
+            raise InvalidTypeError(f"predict_acceleration must be a bool, got {self.predict_acceleration!r}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -408,9 +408,9 @@ class DurationPredictor:
     def __init__(self, model: DSModel, *, position_threshold: float = 0.01, velocity_threshold: float = 0.02,
                  step: float = 0.02, horizon: float = 30.0, method: str = "auto", chunk: int = 128):
         if not isinstance(model, DSModel):
-            raise TypeError(f"model must be a DSModel, got {type(model).__name__}")
+            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
         if model.n_dims % 2:
-            raise ValueError(f"model must be over [x, x_dot] (even state dimension), got {model.n_dims}")
+            raise InvalidValueError(f"model must be over [x, x_dot] (even state dimension), got {model.n_dims}")
         self.model = model
         self.p = check_positive(position_threshold, "position_threshold")
         self.v = check_positive(velocity_threshold, "velocity_threshold")
@@ -486,7 +486,7 @@ class DurationPredictor:
         lam = check_positive(lam, "lam")
         rel_step = check_positive(rel_step, "rel_step")
         if rel_step >= 1:
-            raise ValueError(f"rel_step must be < 1 (lam - rel_step lam must stay > 0), got {rel_step!r}")
+            raise InvalidValueError(f"rel_step must be < 1 (lam - rel_step lam must stay > 0), got {rel_step!r}")
         dl = rel_step * lam
         return -(self.remaining_time(xi, lam + dl) - self.remaining_time(xi, lam - dl)) / (2 * dl)
 
@@ -555,14 +555,14 @@ class TimingController:
 
     def __init__(self, predictor: DurationPredictor, config: TimingConfig):
         if not isinstance(config, TimingConfig):
-            raise TypeError(f"config must be a seds_opt.timing.TimingConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a seds_opt.timing.TimingConfig, got {type(config).__name__}")
         # a DurationPredictor, or any object with its remaining_time (and plant_gain for automatic gains)
         needs = ("remaining_time",)
         if config.kp is None or config.kd is None:
             needs += ("plant_gain",)
         missing = [name for name in needs if not callable(getattr(predictor, name, None))]
         if missing:
-            raise TypeError(f"predictor must be a seds_opt.timing.DurationPredictor (or provide "
+            raise InvalidTypeError(f"predictor must be a seds_opt.timing.DurationPredictor (or provide "
                             f"{', '.join(needs)}), got {type(predictor).__name__} without {', '.join(missing)}")
         self.predictor = predictor
         self.config = config
@@ -606,7 +606,7 @@ class TimingController:
             kd = kd_auto if kd is None else kd
         remaining = float(self.predictor.remaining_time(xi, self.lam))
         if not np.isfinite(remaining):
-            raise ValueError(f"the predictor's remaining time is not finite ({remaining}) at t = {t}")
+            raise InvalidValueError(f"the predictor's remaining time is not finite ({remaining}) at t = {t}")
         self.kp, self.kd, self.plant_gain0 = kp, kd, plant_gain0
         t_hat = t + remaining
         self.history["t"].append(t)

@@ -111,26 +111,27 @@ def test_fit_checks_its_outputs_before_fitting(tmp_path, capsys):
     blocker.write_text("x")
     assert main(["fit", "--lasa", "Line", "--out", str(blocker / "m.json")]) == 1
     err = capsys.readouterr().err
-    assert "--out: cannot write" in err and "[seds]" not in err  # refused before any fit stage ran
+    assert "--out" in err and "is a file, not a folder" in err and "[seds]" not in err  # refused before any fit
     assert main(["fit", "--lasa", "Line", "--out", str(tmp_path / "m.json"), "--mat", str(blocker / "m.mat")]) == 1
-    assert "--mat: cannot write" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--mat" in err and "is a file, not a folder" in err
     assert not (tmp_path / "m.json").exists()  # nothing half-written
     assert main(["fit", "--lasa", "Line", "--out", str(tmp_path)]) == 1
-    assert "is a directory" in capsys.readouterr().err
+    assert "is a folder" in capsys.readouterr().err
 
 
 def test_flags_that_would_be_ignored_are_refused(tmp_path, capsys):
-    assert main(["fit", "--lasa", "Line", "--smooth", "5", "--out", str(tmp_path / "m.json")]) == 1
+    assert main(["fit", "--lasa", "Line", "--smooth", "5", "--out", str(tmp_path / "m.json")]) == 2
     assert "--smooth: only for --demos" in capsys.readouterr().err
     model = tmp_path / "m.json"
     assert main(["fit", "--lasa", "Line", "--K", "1", "--out", str(model)]) == 0
     capsys.readouterr()
     assert load_model(model).n_components == 1
-    assert main(["analyze", str(model), "--attractor", "0,0,0"]) == 1
+    assert main(["analyze", str(model), "--attractor", "0,0,0"]) == 2
     assert "--attractor applies to .mat models only" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match=r"--shapes names \['Line'\] more than once"):
-        main(["bench", "lasa", "--shapes", "Line", "Line"])
-    assert main(["catch", "--target-position", "a,b"]) == 1
+    assert main(["bench", "lasa", "--shapes", "Line", "Line"]) == 2
+    assert "--shapes names ['Line'] more than once" in capsys.readouterr().err
+    assert main(["catch", "--target-position", "a,b"]) == 2
     assert "--target-position: expected comma-separated numbers" in capsys.readouterr().err
 
 

@@ -45,15 +45,16 @@ def test_bench_lasa_reports_both_methods(tmp_path):
     assert (tmp_path / "lasa" / "lasa_benchmark.md").read_text().startswith("# LASA benchmark")
 
 
-def test_unknown_shape_is_rejected_with_the_valid_names():
-    with pytest.raises(SystemExit, match="unknown LASA shape.*Angle"):
-        main(["bench", "lasa", "--shapes", "NoSuchShape", "--no-figures"])
+def test_unknown_shape_is_rejected_with_the_valid_names(capsys):
+    assert main(["bench", "lasa", "--shapes", "NoSuchShape", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown LASA shape" in err and "Angle" in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_components_argument_exits_with_usage_error(capsys):
-    with pytest.raises(SystemExit):
-        main(["fit", "--lasa", "Line", "--K", "zero", "--out", "x.json"])
-    assert "--K must be a positive integer or 'auto'" in capsys.readouterr().err
+    assert main(["fit", "--lasa", "Line", "--K", "zero", "--out", "x.json"]) == 2
+    err = capsys.readouterr().err
+    assert "--K must be a positive integer or 'auto'" in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_input_gives_one_line_error_and_exit_code_1(tmp_path, capsys):
@@ -61,7 +62,7 @@ def test_bad_input_gives_one_line_error_and_exit_code_1(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "did you mean 'Angle'" in err and "Traceback" not in err
     assert main(["analyze", str(tmp_path)]) == 1
-    assert "IsADirectoryError" in capsys.readouterr().err
+    assert "is a folder, not a regular file" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("suffix", [".npz", ".csv"])
@@ -90,9 +91,9 @@ def test_fit_recorded_demonstrations_in_their_own_frame(tmp_path, capsys, suffix
     assert np.allclose(model.predict(x), (A @ (x - goal).T).T, rtol=0.05, atol=0.05)
 
 
-def test_fit_needs_exactly_one_source(tmp_path):
-    with pytest.raises(SystemExit, match="exactly one of --lasa NAME and --demos FILE"):
-        main(["fit", "--out", str(tmp_path / "m.json")])
+def test_fit_needs_exactly_one_source(tmp_path, capsys):
+    assert main(["fit", "--out", str(tmp_path / "m.json")]) == 2
+    assert "exactly one of --lasa NAME and --demos FILE" in capsys.readouterr().err
     bad = tmp_path / "bad.npz"
     np.savez(bad, x=np.zeros(3))
     assert main(["fit", "--demos", str(bad), "--out", str(tmp_path / "m.json")]) == 1

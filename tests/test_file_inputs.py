@@ -238,7 +238,7 @@ def test_from_mat_bad_variables_name_file_and_variable(tmp_path, mat_vars, key, 
 
 def test_from_mat_attractor_argument_overrides_a_bad_xT(tmp_path, mat_vars):
     path = tmp_path / "m.mat"
-    savemat(path, {**mat_vars, "xT": np.zeros((3, 1)), "Priors": mat_vars["Priors"].astype(np.int64) + 1})
+    savemat(path, {**mat_vars, "xT": np.zeros((3, 1)), "Priors": np.array([[1, 0]], dtype=np.int64)})
     model = DSModel.from_mat(path, attractor=[1.0, 2.0])  # integer Priors are numbers too
     np.testing.assert_array_equal(model.attractor, [1.0, 2.0])
-    np.testing.assert_allclose(model.gmm.priors, [0.5, 0.5])
+    np.testing.assert_allclose(model.gmm.priors, [1.0, 0.0])

@@ -228,11 +228,18 @@ def test_from_mat_attractor_override_and_default(model, tmp_path):
     np.testing.assert_allclose(origin.predict(X), model.predict(X + ATTRACTOR), rtol=1e-10, atol=1e-12)
 
 
-def test_from_mat_renormalises_unnormalised_priors(model, tmp_path):
+@pytest.mark.parametrize("factor", [4.0, 7.0, 2.0, 0.5])
+def test_priors_not_summing_to_one_are_refused_in_mat_and_json_alike(model, tmp_path, factor):
+    # one rule for both formats: no silent renormalisation of .mat priors
     raw = loadmat(model.export_mat(tmp_path / "m.mat"))
-    savemat(tmp_path / "scaled.mat", {**{k: raw[k] for k in ("Mu", "Sigma", "xT")}, "Priors": 4.0 * raw["Priors"]})
-    back = DSModel.from_mat(tmp_path / "scaled.mat")
-    np.testing.assert_allclose(back.gmm.priors, model.gmm.priors, rtol=1e-14)
+    savemat(tmp_path / "scaled.mat", {**{k: raw[k] for k in ("Mu", "Sigma", "xT")}, "Priors": factor * raw["Priors"]})
+    with pytest.raises(ModelFileError, match="priors must be non-negative and sum to 1"):
+        DSModel.from_mat(tmp_path / "scaled.mat")
+    data = model.to_dict()
+    data["priors"] = (factor * np.asarray(data["priors"])).tolist()
+    (tmp_path / "scaled.json").write_text(json.dumps(data))
+    with pytest.raises(ModelFileError, match="priors must be non-negative and sum to 1"):
+        load_model(tmp_path / "scaled.json")
 
 
 @pytest.mark.parametrize("missing", ["Priors", "Mu", "Sigma"])
@@ -254,7 +261,7 @@ def test_from_mat_errors(model, tmp_path):
     with pytest.raises(ModelFileError, match=r"expected Mu of shape \(2d, K\)"):
         DSModel.from_mat(tmp_path / "shape.mat")
     savemat(tmp_path / "zero.mat", {"Priors": 0 * raw["Priors"], "Mu": raw["Mu"], "Sigma": raw["Sigma"]})
-    with pytest.raises(ModelFileError, match="Priors must be positive"):
+    with pytest.raises(ModelFileError, match="priors must be non-negative and sum to 1"):
         DSModel.from_mat(tmp_path / "zero.mat")
     sigma = raw["Sigma"].copy()
     sigma[:, :, 0] *= -1

@@ -119,7 +119,5 @@ def test_bad_arguments_give_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="velocity_threshold"):
         ExperimentConfig(velocity_threshold=0.0)
     assert main(["katana", "--experiment", "1", "--model", str(tmp_path / "missing.json")]) == 1
-    with pytest.raises(SystemExit):
-        main(["katana", "--experiment", "9"])
-    with pytest.raises(SystemExit, match="latency"):
-        main(["katana", "--experiment", "1", "--latency", "-1"])
+    assert main(["katana", "--experiment", "9"]) == 2
+    assert main(["katana", "--experiment", "1", "--latency", "-1"]) == 2

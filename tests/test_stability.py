@@ -135,8 +135,8 @@ def test_cli_analyze_rejects_malformed_files(tmp_path, capsys):
     notjson.write_text("not json")
     assert main(["analyze", str(notjson)]) == 1
     assert "not valid JSON" in capsys.readouterr().err
-    with pytest.raises(SystemExit, match="does not exist"):
-        main(["analyze", str(tmp_path / "missing.json")])
+    assert main(["analyze", str(tmp_path / "missing.json")]) == 1
+    assert "does not exist" in capsys.readouterr().err
     badmat = tmp_path / "bad.mat"
     scipy.io.savemat(badmat, {"Priors": np.ones((1, 2))})
     assert main(["analyze", str(badmat)]) == 1

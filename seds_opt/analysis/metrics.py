@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from .._validation import as_1d_float, as_2d_float
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, InvalidValueError
 
 __all__ = [
     "velocity_rmse",
@@ -192,7 +192,7 @@ def direction_error_floor(X, measured, attractor=None, P=None) -> float:
         if P.shape != (D, D):
             raise DimensionError(f"P must have shape ({D}, {D}), got {P.shape}")
         if not np.allclose(P, P.T, rtol=1e-10, atol=1e-12 * np.abs(P).max()) or np.linalg.eigvalsh(P)[0] <= 0:
-            raise ValueError("P must be symmetric positive definite")
+            raise InvalidValueError("P must be symmetric positive definite")
     offset = X - attractor
     # positive rescalings of the offsets and of P keep every normal's direction and avoid
     # under/overflow in the product

@@ -24,8 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import write_text
 from .._validation import check_int, check_positive
 from ..certify import certify, symmetric_part_eigenvalues
+from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
 
@@ -170,7 +172,7 @@ def analyze_model(
     StabilityReport
     """
     if not isinstance(model, DSModel):
-        raise TypeError(f"model must be a DSModel, got {type(model).__name__}")
+        raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
     margin = check_positive(margin, "margin", allow_zero=True)
     n_samples = check_int(n_samples, "n_samples", minimum=100)
     n_rollouts = check_int(n_rollouts, "n_rollouts", minimum=1)
@@ -178,7 +180,7 @@ def analyze_model(
     d, xs = model.n_dims, model.attractor
     bounds = analysis_region(model) if region is None else np.asarray(region, dtype=float)
     if bounds.shape != (d, 2) or not np.all(bounds[:, 1] > bounds[:, 0]):
-        raise ValueError(f"region must have shape ({d}, 2) with lower < upper bounds, got {bounds.tolist()}")
+        raise InvalidValueError(f"region must have shape ({d}, 2) with lower < upper bounds, got {bounds.tolist()}")
     reasons = []
 
     # 1. the SEDS condition
@@ -287,7 +289,6 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
     from ..rollout import rollout
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     d, xs = model.n_dims, model.attractor
     figs = []
     # rollouts for the figure (fixed step on a subset of the starts)
@@ -349,7 +350,7 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
               f"{s['rollouts_converged']} of {s['rollouts']} rollouts from a grid over the region and beyond reached "
               f"‖ξ − ξ*‖ < {report.rollout_tolerance:.3g}; worst time {s['worst_time_to_converge']:.4g}.", ""]
     lines += [f"![{f}]({f})" for f in figs] + [""]
-    (out / "report.md").write_text("\n".join(lines))
+    write_text(out / "report.md", "\n".join(lines))
     return out / "report.md"
 
 
@@ -398,7 +399,6 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict
                   f"{sum(s['vdot_positive_samples'] for s in rows)} samples with V̇ ≥ 0 in all; "
                   f"{sum(s['rollouts_converged'] for s in rows)} of {sum(s['rollouts'] for s in rows)} rollouts "
                   "converged.", ""]
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text("\n".join(lines))
-    (out / "summary.json").write_text(dumps(rows, indent=1))
+    write_text(out / "summary.md", "\n".join(lines))
+    write_text(out / "summary.json", dumps(rows, indent=1))
     return rows

@@ -28,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._interrupt import signals_raised_after
+from .._io import MAX_DEMO_BYTES, atomic_write, check_input_file
 from .._validation import as_1d_float, as_2d_float, check_int, check_positive
-from ..exceptions import DemonstrationError, DimensionError, SolverError
+from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, InvalidValueError, SolverError
 
 __all__ = [
     "CatchDemonstration",
@@ -177,13 +179,13 @@ def minimum_jerk_catch(
     beta = check_positive(approach_rate, "approach_rate")
     r_end = check_positive(end_distance, "end_distance")
     if r_pre > 0 and r_end >= r_pre:
-        raise ValueError(f"end_distance ({r_end}) must be smaller than approach_distance ({r_pre})")
+        raise InvalidValueError(f"end_distance ({r_end}) must be smaller than approach_distance ({r_pre})")
     N = check_int(n_intervals, "n_intervals", minimum=4)
     rate = check_positive(rate, "rate")
     after = check_positive(after, "after", allow_zero=True)
     max_duration = check_positive(max_duration, "max_duration")
     if r_pre > 0 and np.linalg.norm(o0 - c0) <= r_pre:
-        raise ValueError(f"the object starts within approach_distance ({r_pre} m) of the catcher")
+        raise InvalidValueError(f"the object starts within approach_distance ({r_pre} m) of the catcher")
 
     dist = float(np.linalg.norm(o0 - c0)) + 1e-9
     T_guess = min(max_duration, max(0.5, dist / max(float(np.linalg.norm(vo)), 0.5 * dist)))
@@ -255,7 +257,8 @@ def _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_init, fre
         opti.set_initial(J, J_init * T_init**3)
     opti.solver("ipopt", {"print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0})
     try:
-        sol = opti.solve()
+        with signals_raised_after():  # Ctrl-C inside IPOPT stops the program, not only this solve
+            sol = opti.solve()
     except RuntimeError as exc:
         raise SolverError(f"the catching OCP failed: {exc}") from None
     T_num = float(sol.value(T))
@@ -293,7 +296,7 @@ def demonstrations_fan(
         units = as_2d_float(directions, "directions", n_cols=o0.size)
         norms = np.linalg.norm(units, axis=1)
         if np.any(norms == 0):
-            raise ValueError("directions must be non-zero vectors")
+            raise InvalidValueError("directions must be non-zero vectors")
         units = units / norms[:, None]
     out = []
     for s in as_1d_float(speeds, "speeds"):
@@ -330,11 +333,11 @@ def relative_states(demo: CatchDemonstration, *, smoothing_window: int | None = 
 
 # ------------------------------------------------------------------------------------------ files
 def save_demonstrations(path, demos) -> Path:
-    """Write demonstrations to ``.npz`` or ``.csv`` (see the module docstring)."""
+    """Write demonstrations to ``.npz`` or ``.csv`` (see the module docstring), atomically."""
     path = Path(path)
     demos = list(demos)
     if not demos or not all(isinstance(dm, CatchDemonstration) for dm in demos):
-        raise TypeError("demos must be a non-empty sequence of CatchDemonstration")
+        raise InvalidTypeError("demos must be a non-empty sequence of CatchDemonstration")
     d = demos[0].n_dims
     if any(dm.n_dims != d for dm in demos):
         raise DimensionError("all demonstrations must have the same dimension")
@@ -343,35 +346,47 @@ def save_demonstrations(path, demos) -> Path:
         for i, dm in enumerate(demos):
             arrays[f"t_{i}"], arrays[f"catcher_{i}"], arrays[f"object_{i}"] = dm.t, dm.catcher, dm.object
         meta = {"format": FORMAT_NAME, "format_version": FORMAT_VERSION, "n_demos": len(demos), "n_dims": d}
-        np.savez(path, meta=np.array(json.dumps(meta)), **arrays)
+        with atomic_write(path, what="demonstration file") as fh:  # a file object: savez adds no suffix
+            np.savez(fh, meta=np.array(json.dumps(meta)), **arrays)
     elif path.suffix == ".csv":
         header = ",".join(["demo", "t"] + [f"c_{k}" for k in range(d)] + [f"o_{k}" for k in range(d)])
         rows = [np.column_stack([np.full(dm.t.size, i), dm.t, dm.catcher, dm.object]) for i, dm in enumerate(demos)]
-        np.savetxt(path, np.vstack(rows), delimiter=",", header=header, comments="", fmt="%.10g")
+        with atomic_write(path, what="demonstration file") as fh:
+            np.savetxt(fh, np.vstack(rows), delimiter=",", header=header, comments="", fmt="%.10g")
     else:
-        raise ValueError(f"path must end in .npz or .csv, got {path.name!r}")
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
     return path
 
 
-def load_demonstrations(path) -> list[CatchDemonstration]:
+def load_demonstrations(path, *, max_bytes: int | None = MAX_DEMO_BYTES) -> list[CatchDemonstration]:
     """Read demonstrations written by :func:`save_demonstrations` (or recorded), validating them.
+
+    Parameters
+    ----------
+    path : path-like
+        A regular ``.npz`` or ``.csv`` file.
+    max_bytes : int or None
+        Largest file (and unpacked ``.npz`` arrays) accepted; default 128 MiB, None for no limit.
 
     Raises
     ------
+    InputFileError
+        If ``path`` is missing (``InputFileNotFoundError``), a folder, a device or a FIFO.
+    FileTooLargeError
+        If it is above ``max_bytes``.
     DemonstrationError
         On a wrong format tag or version, missing arrays, bad columns, non-finite values, too few
         samples or time stamps that do not increase (the message names the demonstration).
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist")
+    if path.suffix not in (".npz", ".csv"):
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
+    check_input_file(path, what="demonstration file", max_bytes=max_bytes)
     demos = []
     if path.suffix == ".npz":
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:  # numpy raises several types for corrupt archives
-            raise DemonstrationError(f"{path}: not a readable .npz file ({exc})") from None
-        from ..data.files import check_all_demo_arrays_read, npz_numeric_array
+        from ..data.files import check_all_demo_arrays_read, npz_numeric_array, open_npz
+
+        data = open_npz(path, max_bytes)
 
         if "meta" not in data:
             raise DemonstrationError(f"{path}: missing 'meta' (not a seds_opt demonstration file)")
@@ -412,7 +427,7 @@ def load_demonstrations(path) -> list[CatchDemonstration]:
             d = (rows.shape[1] - 2) // 2
             demos.append(_checked(path, i, rows[:, 1], rows[:, 2:2 + d], rows[:, 2 + d:]))
     else:
-        raise ValueError(f"path must end in .npz or .csv, got {path.name!r}")
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
     if len({dm.n_dims for dm in demos}) > 1:
         raise DemonstrationError(f"{path}: demonstrations have different dimensions")
     return demos

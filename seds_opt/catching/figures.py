@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..exceptions import InvalidValueError
 from ..plotting import _get_ax, save_figure
 
 __all__ = [
@@ -165,7 +166,7 @@ def streamline_starts(model, *, dy: float = -0.4, n: int = 9, x_range=None, xdot
     ndarray of shape (n * n, 4)
     """
     if model.n_dims != 4:
-        raise ValueError(f"streamlines are defined for the 2-D catching model (4-D state), got {model.n_dims}-D")
+        raise InvalidValueError(f"streamlines are defined for the 2-D catching model (4-D state), got {model.n_dims}-D")
     x_range = x_range or (-0.4, 0.4)
     xdot_range = xdot_range or (-0.6, 0.6)
     gx, gv = np.meshgrid(np.linspace(*x_range, n), np.linspace(*xdot_range, n))

@@ -7,6 +7,7 @@ import sys
 import numpy as np
 
 from .._validation import check_int, check_positive
+from ..exceptions import InvalidValueError
 from .simulation import LAWS, CatcherConfig, ObjectLaw, simulate_catch
 
 __all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "scenario_grid"]
@@ -22,7 +23,7 @@ def default_catching_model(n_space_dims: int = 2):
     from ..model import load_model
 
     if n_space_dims not in (2, 3):
-        raise ValueError(f"shipped catching models exist for 2-D and 3-D space, not {n_space_dims}-D")
+        raise InvalidValueError(f"shipped catching models exist for 2-D and 3-D space, not {n_space_dims}-D")
     return load_model(files("seds_opt") / "resources" / f"catching_{n_space_dims}d.json")
 
 
@@ -45,12 +46,12 @@ def scenario_grid(*, speeds=(0.0, 0.15, 0.3, 0.45, 0.6), n_directions: int = 8,
     n_directions = check_int(n_directions, "n_directions")
     lo, hi = (float(v) for v in distance_range)
     if not 0 < lo <= hi:
-        raise ValueError(f"distance_range must satisfy 0 < low <= high, got {distance_range}")
+        raise InvalidValueError(f"distance_range must satisfy 0 < low <= high, got {distance_range}")
     unknown = [law for law in laws if law not in LAWS]
     if unknown:
-        raise ValueError(f"laws must be among {LAWS}, got {unknown}")
+        raise InvalidValueError(f"laws must be among {LAWS}, got {unknown}")
     if n_space_dims not in (2, 3):
-        raise ValueError(f"n_space_dims must be 2 or 3, got {n_space_dims}")
+        raise InvalidValueError(f"n_space_dims must be 2 or 3, got {n_space_dims}")
     k = np.arange(n_directions)
     if n_space_dims == 2:
         units = np.column_stack([np.cos(2 * np.pi * k / n_directions), np.sin(2 * np.pi * k / n_directions)])

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
-from ..exceptions import DemonstrationError
+from ..exceptions import DemonstrationError, InvalidTypeError, InvalidValueError
 from .demonstrations import CatchDemonstration, save_demonstrations
 
 __all__ = [
@@ -64,7 +64,7 @@ def _pair(value, name: str) -> tuple[float, float]:
 def _interval(value, name: str) -> tuple[float, float]:
     lo, hi = _pair(value, name)
     if not lo < hi:
-        raise ValueError(f"{name} must be an increasing pair (low, high), got {value!r}")
+        raise InvalidValueError(f"{name} must be an increasing pair (low, high), got {value!r}")
     return lo, hi
 
 
@@ -139,10 +139,11 @@ class RecorderConfig:
         rate = check_positive(self.rate, "rate")
         if rate > 1000.0:
             # canvas timers count whole milliseconds
-            raise ValueError(f"rate must be <= 1000 Hz, got {self.rate!r}")
+            raise InvalidValueError(f"rate must be <= 1000 Hz, got {self.rate!r}")
         max_duration = check_positive(self.max_duration, "max_duration")
         if max_duration * rate < 2:
-            raise ValueError(f"max_duration * rate must allow at least 3 samples, got {max_duration} s at {rate} Hz")
+            raise InvalidValueError(f"max_duration * rate must allow at least 3 samples, got {max_duration} s "
+                                    f"at {rate} Hz")
         values = {
             "rate": rate,
             "max_duration": max_duration,
@@ -164,7 +165,7 @@ class RecorderConfig:
         if self.directions_deg is not None:
             dirs = as_1d_float(self.directions_deg, "directions_deg")
             if dirs.size == 0:
-                raise ValueError("directions_deg must be None or a non-empty sequence of angles")
+                raise InvalidValueError("directions_deg must be None or a non-empty sequence of angles")
             values["directions_deg"] = tuple(float(a) for a in dirs)
         if self.rendezvous_speed is not None:
             values["rendezvous_speed"] = check_positive(self.rendezvous_speed, "rendezvous_speed")
@@ -174,7 +175,7 @@ class RecorderConfig:
         for name in ("object_start", "catcher_start"):
             px, py = values[name]
             if not (x0 <= px <= x1 and y0 <= py <= y1):
-                raise ValueError(f"{name} = {values[name]} lies outside the workspace xlim={values['xlim']}, "
+                raise InvalidValueError(f"{name} = {values[name]} lies outside the workspace xlim={values['xlim']}, "
                                  f"ylim={values['ylim']}")
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -203,7 +204,7 @@ def object_law(config: RecorderConfig, direction_deg: float) -> Callable[[np.nda
         ``position(t)`` for ``t`` of shape (T,) (or a scalar), returning an array of shape (T, 2).
     """
     if not isinstance(config, RecorderConfig):
-        raise TypeError(f"config must be a RecorderConfig, got {type(config).__name__}")
+        raise InvalidTypeError(f"config must be a RecorderConfig, got {type(config).__name__}")
     o0 = np.asarray(config.object_start, dtype=float)
     ang = np.radians(float(direction_deg))
     v = config.object_speed * np.array([np.cos(ang), np.sin(ang)])
@@ -278,9 +279,9 @@ class MouseRecorder:
     def __init__(self, config: RecorderConfig | None = None, *, fig=None, clock: Callable[[], float] | None = None):
         config = RecorderConfig() if config is None else config
         if not isinstance(config, RecorderConfig):
-            raise TypeError(f"config must be a RecorderConfig or None, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a RecorderConfig or None, got {type(config).__name__}")
         if clock is not None and not callable(clock):
-            raise TypeError(f"clock must be a callable returning seconds, got {type(clock).__name__}")
+            raise InvalidTypeError(f"clock must be a callable returning seconds, got {type(clock).__name__}")
         if fig is None:
             import matplotlib.pyplot as plt
 
@@ -289,7 +290,7 @@ class MouseRecorder:
             from matplotlib.figure import Figure
 
             if not isinstance(fig, Figure):
-                raise TypeError(f"fig must be a matplotlib Figure or None, got {type(fig).__name__}")
+                raise InvalidTypeError(f"fig must be a matplotlib Figure or None, got {type(fig).__name__}")
         self.config = config
         self.fig = fig
         self._clock = time.perf_counter if clock is None else clock
@@ -598,11 +599,11 @@ def record_demonstrations(path, config: RecorderConfig | None = None, *, include
     path = Path(path)
     # check the output up front: a session is lost if saving fails once the window is closed
     if path.suffix not in (".npz", ".csv"):
-        raise ValueError(f"path must end in .npz or .csv, got {path.name!r}")
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
     if not path.parent.is_dir():
         raise FileNotFoundError(f"the directory of path does not exist: {path.parent}")
     if config is not None and not isinstance(config, RecorderConfig):
-        raise TypeError(f"config must be a RecorderConfig or None, got {type(config).__name__}")
+        raise InvalidTypeError(f"config must be a RecorderConfig or None, got {type(config).__name__}")
     _require_interactive_backend()
     import matplotlib.pyplot as plt
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._validation import as_1d_float, check_choice, check_finite, check_positive
+from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..timing import object_arrival_time
 
@@ -244,13 +245,13 @@ def simulate_catch(
     c = np.zeros(d) if catcher_start is None else as_1d_float(catcher_start, "catcher_start", length=d).copy()
     if model is not None:
         if not isinstance(model, DSModel):
-            raise TypeError(f"model must be a DSModel or None, got {type(model).__name__}")
+            raise InvalidTypeError(f"model must be a DSModel or None, got {type(model).__name__}")
         if model.n_dims != 2 * d:
-            raise ValueError(f"the model's state dimension {model.n_dims} is not 2 x the space dimension {d}")
+            raise InvalidValueError(f"the model's state dimension {model.n_dims} is not 2 x the space dimension {d}")
     controller = None
     if timing is not None:
         if model is None:
-            raise ValueError("timing needs the learned catcher (model is None: the baseline has no lambda)")
+            raise InvalidValueError("timing needs the learned catcher (model is None: the baseline has no lambda)")
         controller, rhs, per_period = _timing_setup(model, timing, cfg, d)
         lam, target = 1.0, None
         lams = []
@@ -405,12 +406,13 @@ def _timing_setup(model, timing, cfg, d):
     from ..timing import DurationPredictor, TimingConfig, TimingController
 
     if not isinstance(timing, TimingConfig):
-        raise TypeError(f"timing must be a seds_opt.timing.TimingConfig or None, got {type(timing).__name__}")
+        raise InvalidTypeError(f"timing must be a seds_opt.timing.TimingConfig or None, got {type(timing).__name__}")
     if timing.target_position is not None and len(timing.target_position) != d:
-        raise ValueError(f"timing.target_position has {len(timing.target_position)} components, the space has {d}")
+        raise InvalidValueError(f"timing.target_position has {len(timing.target_position)} components, the "
+                                f"space has {d}")
     per_period = int(round(timing.period / cfg.dt))
     if per_period < 1 or abs(per_period * cfg.dt - timing.period) > 1e-9 * max(1.0, timing.period):
-        raise ValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt ({cfg.dt})")
+        raise InvalidValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt ({cfg.dt})")
     predictor = DurationPredictor(model, position_threshold=cfg.position_threshold,
                                   velocity_threshold=cfg.velocity_threshold, step=timing.step,
                                   horizon=timing.horizon, method=timing.method)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_1d_float, as_2d_float, check_int, check_positive
-from ..exceptions import DemonstrationError, DimensionError
+from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "Demonstrations",
@@ -68,7 +68,7 @@ class Demonstrations:
         if X_dot.shape != X.shape:
             raise DimensionError(f"X_dot must have the shape of X {X.shape}, got {X_dot.shape}")
         if isinstance(self.lengths, str | bytes) or not isinstance(self.lengths, Sequence | np.ndarray):
-            raise TypeError(f"lengths must be a sequence of int, got {type(self.lengths).__name__}")
+            raise InvalidTypeError(f"lengths must be a sequence of int, got {type(self.lengths).__name__}")
         lengths = tuple(check_int(n, f"lengths[{i}]", minimum=1) for i, n in enumerate(self.lengths))
         if not lengths:
             raise DemonstrationError("lengths must name at least one demonstration, got an empty sequence")
@@ -129,7 +129,7 @@ class Demonstrations:
             Read-only view of the velocities.
         """
         if isinstance(i, bool) or not isinstance(i, int | np.integer):
-            raise TypeError(f"demo index must be an integer, got {i!r}")
+            raise InvalidTypeError(f"demo index must be an integer, got {i!r}")
         i = int(i)
         if not -self.n_demos <= i < self.n_demos:
             raise IndexError(f"demo index must be in [-{self.n_demos}, {self.n_demos}), got {i}")
@@ -166,7 +166,7 @@ class SavitzkyGolay:
         for name in ("window_length", "polyorder"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer):
-                raise TypeError(f"SavitzkyGolay.{name} must be an integer, got {value!r}")
+                raise InvalidTypeError(f"SavitzkyGolay.{name} must be an integer, got {value!r}")
         if self.polyorder < 0:
             raise DemonstrationError(f"SavitzkyGolay.polyorder must be >= 0, got {self.polyorder}")
         if self.window_length < 1 or self.window_length % 2 == 0:
@@ -249,7 +249,7 @@ def _time_steps(dt, times, n_demos: int, lengths: list[int]) -> list[np.ndarray]
             try:
                 step = float(step)
             except (TypeError, ValueError):
-                raise TypeError(f"dt for demo {i} must be a number, got {step!r}") from None
+                raise InvalidTypeError(f"dt for demo {i} must be a number, got {step!r}") from None
             if not math.isfinite(step) or step <= 0:
                 raise DemonstrationError(f"dt for demo {i} must be finite and > 0, got {step!r}")
             out.append(step * np.arange(n, dtype=float))
@@ -403,13 +403,13 @@ def preprocess_demonstrations(
             f"velocity_method must be one of {list(VELOCITY_METHODS)}, got {velocity_method!r}"
         )
     if smoothing is not None and not isinstance(smoothing, SavitzkyGolay):
-        raise TypeError(f"smoothing must be None or a SavitzkyGolay, got {type(smoothing).__name__}")
+        raise InvalidTypeError(f"smoothing must be None or a SavitzkyGolay, got {type(smoothing).__name__}")
     if trim_speed is not None:
         trim_speed = check_positive(trim_speed, "trim_speed", allow_zero=True)
     if end_tolerance is not None:
         end_tolerance = check_positive(end_tolerance, "end_tolerance", allow_zero=True)
     if attractor is not None and shift_each:
-        raise ValueError("give an attractor or shift_each=True, not both")
+        raise InvalidValueError("give an attractor or shift_each=True, not both")
 
     pos = [_demo_array(p, "positions", i) for i, p in enumerate(pos_list)]
     d = pos[0].shape[1]

@@ -13,9 +13,37 @@ from pathlib import Path
 
 import numpy as np
 
-from ..exceptions import DemonstrationError
+from .._io import MAX_DEMO_BYTES, check_input_file
+from ..exceptions import DemonstrationError, FileTooLargeError, InvalidValueError
 
-__all__ = ["load_position_demonstrations", "read_demo_csv"]
+__all__ = ["load_position_demonstrations", "read_demo_csv", "open_npz"]
+
+
+def open_npz(path: Path, max_bytes: int | None):
+    """Open an ``.npz`` archive without pickle, refusing one whose arrays unpack beyond ``max_bytes``.
+
+    The file size is checked by :func:`~seds_opt._io.check_input_file` before; a compressed archive
+    can still unpack to far more, so the members' uncompressed sizes are checked too.
+
+    Raises
+    ------
+    DemonstrationError
+        If the archive is unreadable.
+    FileTooLargeError
+        If its arrays add up to more than ``max_bytes``.
+    """
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:  # numpy raises several types for corrupt archives
+        raise DemonstrationError(f"{path}: not a readable .npz file ({exc})") from None
+    if not hasattr(data, "zip"):  # a plain .npy renamed: np.load returned an array
+        raise DemonstrationError(f"{path}: not an .npz archive")
+    unpacked = sum(info.file_size for info in data.zip.infolist())
+    if max_bytes is not None and unpacked > max_bytes:
+        data.close()
+        raise FileTooLargeError(f"{path}: its arrays unpack to {unpacked / 2**20:.1f} MiB, above the limit of "
+                                f"{max_bytes / 2**20:.1f} MiB (raise it with max_bytes= or --max-file-mb)")
+    return data
 
 def check_all_demo_arrays_read(path: Path, data, prefixes, read, hint: str) -> None:
     """Refuse an ``.npz`` archive holding ``<prefix>_<i>`` arrays that the reader did not read.
@@ -86,8 +114,17 @@ def read_demo_csv(path: Path, header_ok, expected: str) -> dict[int, np.ndarray]
     return {int(i): table[ids == i] for i in np.unique(ids)}
 
 
-def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def load_position_demonstrations(path, *, max_bytes: int | None = MAX_DEMO_BYTES
+                                 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Positions and time stamps of each demonstration in ``path``.
+
+    Parameters
+    ----------
+    path : path-like
+        A regular ``.npz`` or ``.csv`` file.
+    max_bytes : int or None
+        Largest file (and, for ``.npz``, unpacked arrays) accepted; default
+        :data:`seds_opt._io.MAX_DEMO_BYTES` (128 MiB), None for no limit.
 
     Returns
     -------
@@ -98,16 +135,18 @@ def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarra
     ------
     DemonstrationError
         If the file lacks the arrays or columns described in the module docstring.
+    InputFileError
+        If ``path`` is missing (``InputFileNotFoundError``), a folder, a device or a FIFO.
+    FileTooLargeError
+        If it is above ``max_bytes``.
     """
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path} does not exist")
+    if path.suffix not in (".npz", ".csv"):
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
+    check_input_file(path, what="demonstration file", max_bytes=max_bytes)
     positions, times = [], []
     if path.suffix == ".npz":
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:  # numpy raises several types for corrupt archives
-            raise DemonstrationError(f"{path}: not a readable .npz file ({exc})") from None
+        data = open_npz(path, max_bytes)
         i = 0
         while f"pos_{i}" in data:
             if f"t_{i}" not in data:
@@ -125,5 +164,5 @@ def load_position_demonstrations(path) -> tuple[list[np.ndarray], list[np.ndarra
             positions.append(rows[:, 2:])
             times.append(rows[:, 1])
     else:
-        raise ValueError(f"path must end in .npz or .csv, got {path.name!r}")
+        raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
     return positions, times

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..exceptions import DemonstrationError, DimensionError
+from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, InvalidValueError
 from .demos import Demonstrations
 
 __all__ = [
@@ -151,13 +151,13 @@ def _dataset():
 
 def _check_name(name) -> str:
     if not isinstance(name, str):
-        raise TypeError(f"LASA shape name must be a string, got {type(name).__name__}")
+        raise InvalidTypeError(f"LASA shape name must be a string, got {type(name).__name__}")
     if name in LASA_SHAPES:
         return name
     by_lower = {n.lower(): n for n in LASA_SHAPES}
     close = [by_lower[m] for m in difflib.get_close_matches(name.lower(), list(by_lower), n=3, cutoff=0.6)]
     hint = f"did you mean {' or '.join(repr(c) for c in close)}? " if close else ""
-    raise ValueError(f"unknown LASA shape {name!r}; {hint}valid names are: {', '.join(LASA_SHAPES)}")
+    raise InvalidValueError(f"unknown LASA shape {name!r}; {hint}valid names are: {', '.join(LASA_SHAPES)}")
 
 
 @functools.cache
@@ -227,36 +227,36 @@ def lasa_demonstrations(name: str, demo_indices=None, *, subsample: int = 2) -> 
     """
     shape = load_lasa(name)
     if isinstance(subsample, bool) or not isinstance(subsample, int | np.integer):
-        raise TypeError(f"subsample must be an integer, got {subsample!r}")
+        raise InvalidTypeError(f"subsample must be an integer, got {subsample!r}")
     if subsample < 1:
-        raise ValueError(f"subsample must be >= 1, got {subsample}")
+        raise InvalidValueError(f"subsample must be >= 1, got {subsample}")
     n = shape.n_demos
     if demo_indices is None:
         demo_indices = range(n)
     if isinstance(demo_indices, int | np.integer) and not isinstance(demo_indices, bool):
-        raise TypeError(f"demo_indices must be a sequence of int such as [{demo_indices}], got an int")
+        raise InvalidTypeError(f"demo_indices must be a sequence of int such as [{demo_indices}], got an int")
     try:
         indices = list(demo_indices)
     except TypeError:
-        raise TypeError(
+        raise InvalidTypeError(
             f"demo_indices must be a sequence of int, got {type(demo_indices).__name__}"
         ) from None
     if not indices:
-        raise ValueError("demo_indices is empty: give at least one demo index")
+        raise InvalidValueError("demo_indices is empty: give at least one demo index")
     for k in indices:
         if isinstance(k, bool) or not isinstance(k, int | np.integer):
-            raise TypeError(f"demo_indices must hold integers, got {k!r}")
+            raise InvalidTypeError(f"demo_indices must hold integers, got {k!r}")
         if not 0 <= k < n:
-            raise ValueError(f"demo index {k} of shape {name!r} is out of range: valid are 0 to {n - 1}")
+            raise InvalidValueError(f"demo index {k} of shape {name!r} is out of range: valid are 0 to {n - 1}")
     if len(set(indices)) != len(indices):
-        raise ValueError(f"demo_indices must be distinct, got {indices}")
+        raise InvalidValueError(f"demo_indices must be distinct, got {indices}")
     demos = [shape.demos[int(k)] for k in indices]
     for k, demo in zip(indices, demos, strict=True):
         if not np.all(demo.pos[-1] == 0.0):
             raise DemonstrationError(f"LASA {name!r} demo {k} ends at {demo.pos[-1]}, not at the origin")
     shortest = min(d.pos.shape[0] for d in demos)
     if -(-shortest // subsample) < 2:
-        raise ValueError(f"subsample={subsample} leaves fewer than 2 samples of a {shortest}-sample demo; "
+        raise InvalidValueError(f"subsample={subsample} leaves fewer than 2 samples of a {shortest}-sample demo; "
                          f"use subsample <= {shortest - 1}")
     X = np.vstack([d.pos[::subsample] for d in demos])
     X_dot = np.vstack([d.vel[::subsample] for d in demos])

@@ -10,7 +10,15 @@ import numpy as np
 
 from .._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
 from ..certify import certify, symmetric_part_eigenvalues
-from ..exceptions import DemonstrationError, DimensionError, NotFittedError, SolverError, StabilityCertificateError
+from ..exceptions import (
+    DemonstrationError,
+    DimensionError,
+    InvalidTypeError,
+    InvalidValueError,
+    NotFittedError,
+    SolverError,
+    StabilityCertificateError,
+)
 from ..gmm import GMM
 from ..model import DSModel
 from .problem import OBJECTIVES, ProblemKey, bucket_size, get_problem
@@ -115,7 +123,8 @@ def demonstration_phase(groups) -> np.ndarray:
     if groups.ndim != 1:
         raise DimensionError(f"groups must be 1-D, got shape {groups.shape}")
     if groups.dtype.kind in "fc" and not np.all(np.isfinite(groups)):
-        raise ValueError(f"groups holds a non-finite value at index {int(np.flatnonzero(~np.isfinite(groups))[0])}")
+        raise InvalidValueError(f"groups holds a non-finite value at index "
+                                f"{int(np.flatnonzero(~np.isfinite(groups))[0])}")
     phase = np.empty(groups.shape[0])
     for g in np.unique(groups):
         idx = np.flatnonzero(groups == g)
@@ -373,20 +382,21 @@ class SEDS:
         pm = check_positive(self.prior_min, "prior_min")
         K = self.n_components if isinstance(self.n_components, int) else 1
         if pm * K >= 1:
-            raise ValueError(f"prior_min * n_components must be < 1, got {pm} * {K}")
+            raise InvalidValueError(f"prior_min * n_components must be < 1, got {pm} * {K}")
         check_int(self.max_iter, "max_iter")
         check_positive(self.tol, "tol")
         check_int(self.max_components, "max_components")
         if self.coarse_samples is not None:
             check_int(self.coarse_samples, "coarse_samples", minimum=10)
         if self.ipopt_options is not None and not isinstance(self.ipopt_options, dict):
-            raise TypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
+            raise InvalidTypeError(f"ipopt_options must be a dict, got {type(self.ipopt_options).__name__}")
         if not isinstance(self.verbose, int | np.integer) or self.verbose < 0:
-            raise TypeError(f"verbose must be an integer >= 0, got {self.verbose!r}")
+            raise InvalidTypeError(f"verbose must be an integer >= 0, got {self.verbose!r}")
         rs = self.random_state
         if not (rs is None or isinstance(rs, np.random.RandomState)
                 or (isinstance(rs, int | np.integer) and not isinstance(rs, bool) and 0 <= rs < 2**32)):
-            raise ValueError(f"random_state must be None, a numpy RandomState or an integer in [0, 2**32), got {rs!r}")
+            raise InvalidValueError(f"random_state must be None, a numpy RandomState or an integer in [0, "
+                                    f"2**32), got {rs!r}")
 
     # ------------------------------------------------------------------ fit
     def fit(self, X, X_dot, *, sample_weight=None, starts=None, groups=None) -> SEDS:
@@ -447,7 +457,7 @@ class SEDS:
         else:
             weight = as_1d_float(sample_weight, "sample_weight", length=n)
             if np.any(weight < 0) or weight.sum() <= 0:
-                raise ValueError("sample_weight must be non-negative with a positive sum")
+                raise InvalidValueError("sample_weight must be non-negative with a positive sum")
             weight = weight / weight.sum()
         attractor = np.zeros(d) if self.attractor is None else as_1d_float(self.attractor, "attractor", length=d)
 
@@ -456,7 +466,7 @@ class SEDS:
         s_x = float(np.sqrt(np.mean(Xs**2)))
         s_v = float(np.sqrt(np.mean(X_dot**2)))
         if s_x <= 0 or s_v <= 0:
-            raise ValueError("X and X_dot must not be identically zero (all states at the attractor?)")
+            raise InvalidValueError("X and X_dot must not be identically zero (all states at the attractor?)")
         Xn, Vn = Xs / s_x, X_dot / s_v
         Z = np.hstack([Xn, Vn])
         if groups is not None:
@@ -467,7 +477,8 @@ class SEDS:
             starts = as_2d_float(starts, "starts", n_cols=d)
         init = ("time" if groups is not None else "kmeans") if self.init == "auto" else self.init
         if init == "time" and groups is None:
-            raise ValueError("init='time' needs groups= (the demonstration index of each sample, in time order); "
+            raise InvalidValueError("init='time' needs groups= (the demonstration index of each sample, in "
+                                    "time order); "
                              "pass init='kmeans' to start EM without it")
         phase = demonstration_phase(groups) if init == "time" else None
 
@@ -478,7 +489,8 @@ class SEDS:
             self._log(f"BIC selected K = {K} (tried 1..{len(selection_scores)})")
         elif self.n_components == "auto":
             if groups is None:
-                raise ValueError("n_components='auto' with selection='validation' needs groups= (the demonstration "
+                raise InvalidValueError("n_components='auto' with selection='validation' needs groups= (the "
+                                        "demonstration "
                                  "index of each sample); pass selection='bic' to select without it")
             K, selection_scores = self._select_by_validation(X, X_dot, groups)
         else:
@@ -486,7 +498,7 @@ class SEDS:
 
         check_components_supported(n, K, d)
         if self.prior_min * K >= 1:
-            raise ValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
+            raise InvalidValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
 
         ipopt_opts = {
             "max_iter": int(self.max_iter),
@@ -518,7 +530,7 @@ class SEDS:
                 if not self.ipopt_options:
                     raise
                 lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-                raise ValueError(f"ipopt_options {dict(self.ipopt_options or {})} were refused by IPOPT: "
+                raise InvalidValueError(f"ipopt_options {dict(self.ipopt_options or {})} were refused by IPOPT: "
                                  f"{lines[-1] if lines else exc}") from exc
             if was_built:
                 built_time += prob.build_time
@@ -658,7 +670,7 @@ class SEDS:
         """K with the lowest velocity RMSE on the held-out last demonstration (smallest K within 2 %)."""
         labels = list(dict.fromkeys(groups.tolist()))
         if len(labels) < 2:
-            raise ValueError("selection='validation' needs at least 2 demonstrations in groups")
+            raise InvalidValueError("selection='validation' needs at least 2 demonstrations in groups")
         held = groups == labels[-1]
         Xt, Vt, Xv, Vv = X[~held], X_dot[~held], X[held], X_dot[held]
         stride = max(1, int(np.ceil(Xt.shape[0] / 1000)))  # thinned: selection only ranks K
@@ -837,7 +849,7 @@ class SEDS:
         valid = self.get_params()
         for name, value in params.items():
             if name not in valid:
-                raise ValueError(f"unknown parameter {name!r}; valid: {sorted(valid)}")
+                raise InvalidValueError(f"unknown parameter {name!r}; valid: {sorted(valid)}")
             setattr(self, name, value)
         return self
 

@@ -55,6 +55,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from .._interrupt import signals_raised_after
+from ..exceptions import InvalidValueError
 from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
 from .hessian import StructuredHessian
 
@@ -244,7 +246,7 @@ class SEDSProblem:
             opts["ipopt.hessian_approximation"] = "limited-memory"
         elif key.hessian == "gauss-newton":
             if residual is None:
-                raise ValueError("hessian='gauss-newton' needs the least-squares objective 'mse'")
+                raise InvalidValueError("hessian='gauss-newton' needs the least-squares objective 'mse'")
             # Lagrangian Hessian with the objective's Gauss-Newton term 2 J^T J (positive
             # semidefinite, so IPOPT needs no inertia correction for it) and the exact
             # constraint curvature.
@@ -357,7 +359,9 @@ class SEDSProblem:
         with self.lock:  # a casadi solver object is not re-entrant
             t0 = time.perf_counter()
             extra = {} if multipliers is None else {"lam_x0": multipliers[0], "lam_g0": multipliers[1]}
-            sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
+            # Ctrl-C inside IPOPT ends the solve as NonIpopt_Exception_Thrown; raise it from here instead
+            with signals_raised_after():
+                sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
             elapsed = time.perf_counter() - t0
             stats = dict(self.solver.stats())
         stats["multipliers"] = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 
 from .._validation import check_int
+from ..exceptions import InvalidValueError
 from .camera import Camera, CameraConfig, invert_transform, transform_points
 from .detection import BallDetector, BallTracker, DetectorConfig, TrackerConfig
 from .scene import Scene, SceneConfig, circle_path, direct_client, line_path
@@ -54,7 +55,7 @@ def _path_setup(name: str, scene: Scene):
         vel = np.array([-0.7, -0.45, 0.0])
         scene.place_ball((1.0, 0.35, r), vel, rolling_normal=(0.0, 0.0, 1.0))
         return 1.5, None
-    raise ValueError(f"unknown path {name!r}; choose from {PATHS}")
+    raise InvalidValueError(f"unknown path {name!r}; choose from {PATHS}")
 
 
 def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: SceneConfig | None = None,
@@ -87,7 +88,7 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
     """
     for name in paths:
         if name not in PATHS:
-            raise ValueError(f"unknown path {name!r}; choose from {PATHS}")
+            raise InvalidValueError(f"unknown path {name!r}; choose from {PATHS}")
     check_int(warmup_frames, "warmup_frames", minimum=0)
     scene_config = scene_config or SceneConfig()
     camera_config = replace(camera_config or CameraConfig(), seed=seed)
@@ -98,7 +99,7 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
         tracker_configs = {"ca": TrackerConfig(model="ca"), "cv": TrackerConfig(model="cv", process_noise=0.5)}
     steps_per_frame = scene_config.physics_hz / camera_config.fps
     if abs(steps_per_frame - round(steps_per_frame)) > 1e-9:
-        raise ValueError(f"physics_hz={scene_config.physics_hz} must be a multiple of fps={camera_config.fps}")
+        raise InvalidValueError(f"physics_hz={scene_config.physics_hz} must be a multiple of fps={camera_config.fps}")
     steps_per_frame = int(round(steps_per_frame))
     dt = scene_config.dt
 

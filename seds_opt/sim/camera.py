@@ -52,7 +52,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .._validation import as_1d_float, as_2d_float, check_finite, check_positive
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "Camera",
@@ -87,11 +87,11 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     up = as_1d_float(up, "up", length=3)
     forward = target - eye
     if np.linalg.norm(forward) < 1e-9:
-        raise ValueError(f"target must differ from eye, both are {eye}")
+        raise InvalidValueError(f"target must differ from eye, both are {eye}")
     forward /= np.linalg.norm(forward)
     right = np.cross(forward, up)
     if np.linalg.norm(right) < 1e-9:
-        raise ValueError(f"up={up} is parallel to the viewing direction {forward}")
+        raise InvalidValueError(f"up={up} is parallel to the viewing direction {forward}")
     right /= np.linalg.norm(right)
     down = np.cross(forward, right)
     T = np.eye(4)
@@ -105,10 +105,10 @@ def _check_transform(T, name: str) -> np.ndarray:
     if T.shape != (4, 4):
         raise DimensionError(f"{name} must be a 4x4 homogeneous transform, got shape {T.shape}")
     if not np.all(np.isfinite(T)):
-        raise ValueError(f"{name} holds non-finite values")
+        raise InvalidValueError(f"{name} holds non-finite values")
     R = T[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
-        raise ValueError(f"{name} must be a rigid transform (orthonormal rotation, last row [0, 0, 0, 1])")
+        raise InvalidValueError(f"{name} must be a rigid transform (orthonormal rotation, last row [0, 0, 0, 1])")
     return T
 
 
@@ -169,7 +169,7 @@ def depth_buffer_to_z(buffer, near: float, far: float) -> np.ndarray:
     near = check_positive(near, "near")
     far = check_positive(far, "far")
     if far <= near:
-        raise ValueError(f"far must be > near, got near={near}, far={far}")
+        raise InvalidValueError(f"far must be > near, got near={near}, far={far}")
     d = np.asarray(buffer, dtype=float)
     return far * near / (far - (far - near) * d)
 
@@ -199,7 +199,7 @@ class CameraIntrinsics:
         for name in ("width", "height"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+                raise InvalidValueError(f"{name} must be a positive integer, got {v!r}")
         check_positive(self.fx, "fx")
         check_positive(self.fy, "fy")
         for name in ("cx", "cy"):
@@ -222,7 +222,7 @@ class CameraIntrinsics:
         """
         for v, name in ((hfov_deg, "hfov_deg"), (vfov_deg, "vfov_deg")):
             if not 0.0 < float(v) < 180.0:
-                raise ValueError(f"{name} must be in (0, 180) degrees, got {v!r}")
+                raise InvalidValueError(f"{name} must be in (0, 180) degrees, got {v!r}")
         fx = (width / 2) / np.tan(np.radians(hfov_deg) / 2)
         fy = (height / 2) / np.tan(np.radians(vfov_deg) / 2)
         return cls(width, height, float(fx), float(fy), width / 2, height / 2 - 1.0)
@@ -247,7 +247,7 @@ class CameraIntrinsics:
         """
         pts = as_2d_float(points, "points", n_cols=3)
         if np.any(pts[:, 2] <= 0):
-            raise ValueError("points must lie in front of the camera (z > 0)")
+            raise InvalidValueError("points must lie in front of the camera (z > 0)")
         return np.column_stack([self.fx * pts[:, 0] / pts[:, 2] + self.cx, self.fy * pts[:, 1] / pts[:, 2] + self.cy])
 
     def backproject(self, u, v, z) -> np.ndarray:
@@ -392,17 +392,17 @@ class CameraConfig:
         for name in ("width", "height"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+                raise InvalidValueError(f"{name} must be a positive integer, got {v!r}")
         for name in ("hfov_deg", "vfov_deg"):
             if not 0.0 < float(getattr(self, name)) < 180.0:
-                raise ValueError(f"{name} must be in (0, 180) degrees, got {getattr(self, name)!r}")
+                raise InvalidValueError(f"{name} must be in (0, 180) degrees, got {getattr(self, name)!r}")
         for name in ("fps", "near", "far", "max_range", "edge_jump"):
             check_positive(getattr(self, name), name)
         if self.far <= self.near:
-            raise ValueError(f"far must be > near, got near={self.near}, far={self.far}")
+            raise InvalidValueError(f"far must be > near, got near={self.near}, far={self.far}")
         check_positive(self.min_range, "min_range", allow_zero=True)
         if self.max_range <= self.min_range:
-            raise ValueError(f"max_range must be > min_range, got {self.min_range}, {self.max_range}")
+            raise InvalidValueError(f"max_range must be > min_range, got {self.min_range}, {self.max_range}")
         for name in ("eye", "target", "up"):
             object.__setattr__(self, name, tuple(as_1d_float(getattr(self, name), name, length=3).tolist()))
         look_at(self.eye, self.target, self.up)  # raises for a degenerate placement
@@ -412,11 +412,11 @@ class CameraConfig:
         for name in ("dropout_prob", "edge_dropout_prob"):
             v = float(getattr(self, name))
             if not 0.0 <= v < 1.0:
-                raise ValueError(f"{name} must be a probability in [0, 1), got {getattr(self, name)!r}")
+                raise InvalidValueError(f"{name} must be a probability in [0, 1), got {getattr(self, name)!r}")
         if not (self.invalid_value == 0.0 or np.isnan(self.invalid_value)):
-            raise ValueError(f"invalid_value must be 0.0 or nan, got {self.invalid_value!r}")
+            raise InvalidValueError(f"invalid_value must be 0.0 or nan, got {self.invalid_value!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)):
-            raise TypeError(f"seed must be an int or None, got {self.seed!r}")
+            raise InvalidTypeError(f"seed must be an int or None, got {self.seed!r}")
 
     @property
     def frame_period(self) -> float:
@@ -456,11 +456,11 @@ class Camera:
 
     def __init__(self, client: int, config: CameraConfig | None = None, *, robot_pose=None):
         if isinstance(client, bool) or not isinstance(client, int | np.integer):
-            raise TypeError(f"client must be a pybullet physicsClientId (int), got {client!r}")
+            raise InvalidTypeError(f"client must be a pybullet physicsClientId (int), got {client!r}")
         if config is None:
             config = CameraConfig()
         if not isinstance(config, CameraConfig):
-            raise TypeError(f"config must be a CameraConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a CameraConfig, got {type(config).__name__}")
         import pybullet as p
 
         self._p = p
@@ -517,11 +517,11 @@ class Camera:
         try:
             static = sorted({int(b) for b in body_ids})
         except (TypeError, ValueError) as exc:
-            raise TypeError(f"body_ids must be a sequence of int body ids, got {body_ids!r}") from exc
+            raise InvalidTypeError(f"body_ids must be a sequence of int body ids, got {body_ids!r}") from exc
         bodies = [p.getBodyUniqueId(i, physicsClientId=cid) for i in range(p.getNumBodies(physicsClientId=cid))]
         missing = sorted(set(static) - set(bodies))
         if missing:
-            raise ValueError(f"body_ids {missing} are not bodies of client {cid}")
+            raise InvalidValueError(f"body_ids {missing} are not bodies of client {cid}")
         shapes = {b: p.getVisualShapeData(b, physicsClientId=cid) for b in bodies}
 
         def show(body: int, visible: bool) -> None:
@@ -660,7 +660,7 @@ class Camera:
             Invalid where no frame was valid.
         """
         if isinstance(n_frames, bool) or not isinstance(n_frames, int | np.integer) or n_frames < 1:
-            raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")
+            raise InvalidValueError(f"n_frames must be a positive integer, got {n_frames!r}")
         z = self.true_depth()
         frames = np.stack([self.apply_sensor_model(z) for _ in range(int(n_frames))])
         frames = np.where(frames > 0, frames, np.nan)

@@ -55,7 +55,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .._validation import check_choice, check_finite, check_int, check_positive
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
 from .camera import CameraIntrinsics, _check_transform, transform_points
 
 __all__ = ["BallDetector", "BallTracker", "Detection", "DetectorConfig", "TrackerConfig"]
@@ -116,12 +116,12 @@ class DetectorConfig:
                      "fit_rms_sigmas"):
             check_positive(getattr(self, name), name, allow_zero=True)
         if self.connectivity not in (4, 8):
-            raise ValueError(f"connectivity must be 4 or 8, got {self.connectivity!r}")
+            raise InvalidValueError(f"connectivity must be 4 or 8, got {self.connectivity!r}")
         check_int(self.min_pixels, "min_pixels", minimum=1)
         for name in ("min_fill", "min_iou"):
             v = getattr(self, name)
             if not 0.0 <= float(v) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
+                raise InvalidValueError(f"{name} must be in [0, 1], got {v!r}")
         check_choice(self.position_method, "position_method", {"sphere", "topmost"})
 
     def noise_std(self, z) -> np.ndarray:
@@ -224,11 +224,11 @@ class BallDetector:
 
     def __init__(self, intrinsics: CameraIntrinsics, T_robot_camera, background, config: DetectorConfig | None = None):
         if not isinstance(intrinsics, CameraIntrinsics):
-            raise TypeError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
+            raise InvalidTypeError(f"intrinsics must be a CameraIntrinsics, got {type(intrinsics).__name__}")
         if config is None:
             config = DetectorConfig()
         if not isinstance(config, DetectorConfig):
-            raise TypeError(f"config must be a DetectorConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a DetectorConfig, got {type(config).__name__}")
         self.intrinsics = intrinsics
         self.config = config
         self.T_robot_camera = _check_transform(T_robot_camera, "T_robot_camera")
@@ -258,7 +258,7 @@ class BallDetector:
         try:
             z = np.asarray(depth, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name} must be a numeric array, got {type(depth).__name__}") from exc
+            raise InvalidTypeError(f"{name} must be a numeric array, got {type(depth).__name__}") from exc
         if z.shape != self._shape:
             raise DimensionError(f"{name} must have shape {self._shape} (H, W), got {z.shape}")
         return z
@@ -523,7 +523,7 @@ class BallTracker:
         if config is None:
             config = TrackerConfig()
         if not isinstance(config, TrackerConfig):
-            raise TypeError(f"config must be a TrackerConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a TrackerConfig, got {type(config).__name__}")
         self.config = config
         self._order = 3 if config.model == "ca" else 2
         self.reset()
@@ -608,9 +608,9 @@ class BallTracker:
             if z.shape != (3,):
                 raise DimensionError(f"position must have shape (3,), got {z.shape}")
             if not np.all(np.isfinite(z)):
-                raise ValueError(f"position must be finite, got {z}")
+                raise InvalidValueError(f"position must be finite, got {z}")
         if self._t is not None and t <= self._t:
-            raise ValueError(f"t must increase between updates: got t={t} after t={self._t}")
+            raise InvalidValueError(f"t must increase between updates: got t={t} after t={self._t}")
         cfg = self.config
         if self._x is None:
             if z is None:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import save_figure
+
 __all__ = ["plot_experiment"]
 
 _TITLES = {"1": "Experiment 1: ball on a stick, constant direction, noisy hand (cf. Fig. 7)",
@@ -82,6 +84,8 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
             a.axvline(5.0, color="k", lw=0.6, ls="-.")
     fig.suptitle(_TITLES.get(name, name))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
     return path

@@ -55,7 +55,7 @@ import numpy as np
 import pybullet as p
 
 from .._validation import as_1d_float, check_int, check_positive
-from ..exceptions import DimensionError
+from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "ARM_JOINT_NAMES",
@@ -397,11 +397,12 @@ class ArmConfig:
         check_positive(self.singular_threshold, "singular_threshold")
         check_positive(self.nullspace_gain, "nullspace_gain", allow_zero=True)
         if not 0.0 < check_positive(self.speed_scale, "speed_scale") <= 1.0:
-            raise ValueError(f"speed_scale must be in (0, 1] (a fraction of the public limits), got {self.speed_scale}")
+            raise InvalidValueError(f"speed_scale must be in (0, 1] (a fraction of the public limits), got "
+                                    f"{self.speed_scale}")
         check_positive(self.accel_scale, "accel_scale")
         half_range = 0.5 * float(np.min(JOINT_UPPER_LIMITS - JOINT_LOWER_LIMITS))
         if not 0.0 <= check_positive(self.limit_margin, "limit_margin", allow_zero=True) < half_range:
-            raise ValueError(f"limit_margin must be in [0, {half_range:.3f}) rad, got {self.limit_margin}")
+            raise InvalidValueError(f"limit_margin must be in [0, {half_range:.3f}) rad, got {self.limit_margin}")
         if self.max_tcp_speed is not None:
             check_positive(self.max_tcp_speed, "max_tcp_speed")
         check_int(self.latency_steps, "latency_steps", minimum=0)
@@ -409,15 +410,15 @@ class ArmConfig:
             object.__setattr__(self, "rest_posture", _as_float_tuple(self.rest_posture, "rest_posture", N_ARM_JOINTS))
         forces = _as_float_tuple(self.max_force, "max_force", N_ARM_JOINTS)
         if min(forces) <= 0:
-            raise ValueError(f"max_force must be positive, got {self.max_force}")
+            raise InvalidValueError(f"max_force must be positive, got {self.max_force}")
         object.__setattr__(self, "_max_force", forces)
         if not -0.44 <= float(self.gripper_opening) <= 0.30:
-            raise ValueError(f"gripper_opening must be in [-0.44, 0.30] rad, got {self.gripper_opening}")
+            raise InvalidValueError(f"gripper_opening must be in [-0.44, 0.30] rad, got {self.gripper_opening}")
         check_positive(self.gripper_force, "gripper_force")
         if not isinstance(self.predict_latency, bool):
-            raise TypeError(f"predict_latency must be a bool, got {self.predict_latency!r}")
+            raise InvalidTypeError(f"predict_latency must be a bool, got {self.predict_latency!r}")
         if not isinstance(self.gravity_compensation, bool):
-            raise TypeError(f"gravity_compensation must be a bool, got {self.gravity_compensation!r}")
+            raise InvalidTypeError(f"gravity_compensation must be a bool, got {self.gravity_compensation!r}")
 
     @property
     def control_period(self) -> float:
@@ -517,19 +518,20 @@ class KatanaArm:
         q0=None,
     ):
         if isinstance(client_id, bool) or not isinstance(client_id, int | np.integer):
-            raise TypeError(f"client_id must be an int (a pybullet client id), got {client_id!r}")
+            raise InvalidTypeError(f"client_id must be an int (a pybullet client id), got {client_id!r}")
         if not p.isConnected(physicsClientId=int(client_id)):
-            raise ValueError(f"client_id {client_id} is not a connected pybullet client; call pybullet.connect first")
+            raise InvalidValueError(f"client_id {client_id} is not a connected pybullet client; call "
+                                    f"pybullet.connect first")
         config = ArmConfig() if config is None else config
         if not isinstance(config, ArmConfig):
-            raise TypeError(f"config must be an ArmConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be an ArmConfig, got {type(config).__name__}")
         self.client_id = int(client_id)
         self.config = config
         base_position = as_1d_float(base_position, "base_position", length=3)
         base_orientation = as_1d_float(base_orientation, "base_orientation", length=4)
         norm = float(np.linalg.norm(base_orientation))
         if not 0.5 < norm < 2.0:
-            raise ValueError(f"base_orientation must be a unit quaternion (x, y, z, w), got norm {norm:.3g}")
+            raise InvalidValueError(f"base_orientation must be a unit quaternion (x, y, z, w), got norm {norm:.3g}")
         self._check_time_step()
 
         self.body_id = p.loadURDF(
@@ -582,7 +584,7 @@ class KatanaArm:
         ratio = self.config.control_period / dt
         n = round(ratio)
         if n < 1 or abs(ratio - n) > 1e-6 * ratio:
-            raise ValueError(
+            raise InvalidValueError(
                 f"the physics rate {1 / dt:.6g} Hz is not an integer multiple of config.control_rate "
                 f"{self.config.control_rate:.6g} Hz; set pybullet.setTimeStep or ArmConfig(control_rate=...)"
             )
@@ -604,7 +606,7 @@ class KatanaArm:
         q = as_1d_float(READY_POSE if q is None else q, "q", length=N_ARM_JOINTS)
         if np.any(q < self.lower_limits) or np.any(q > self.upper_limits):
             bad = int(np.argmax((q < self.lower_limits) | (q > self.upper_limits)))
-            raise ValueError(
+            raise InvalidValueError(
                 f"q[{bad}] = {q[bad]:.4f} is outside the joint limits "
                 f"[{self.lower_limits[bad]:.4f}, {self.upper_limits[bad]:.4f}]"
             )

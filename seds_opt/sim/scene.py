@@ -41,6 +41,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from .._validation import as_1d_float, check_finite, check_positive
+from ..exceptions import InvalidTypeError, InvalidValueError
 
 __all__ = [
     "BALL_MASS",
@@ -136,7 +137,7 @@ class SceneConfig:
             check_positive(v, name)
         angle = check_positive(self.ramp_angle_deg, "ramp_angle_deg")
         if angle >= 60.0:
-            raise ValueError(f"ramp_angle_deg must be in (0, 60) degrees, got {self.ramp_angle_deg!r}")
+            raise InvalidValueError(f"ramp_angle_deg must be in (0, 60) degrees, got {self.ramp_angle_deg!r}")
         check_finite(self.ramp_yaw_deg, "ramp_yaw_deg")
         for name in ("ramp_length", "ramp_width", "ramp_thickness", "ball_radius", "ball_mass", "air_density",
                      "stick_radius", "stick_length"):
@@ -145,7 +146,7 @@ class SceneConfig:
             check_positive(getattr(self, name), name, allow_zero=True)
         stall = self.ball_radius * np.tan(np.radians(self.ramp_angle_deg))
         if self.ball_rolling_friction >= stall:
-            raise ValueError(
+            raise InvalidValueError(
                 f"ball_rolling_friction={self.ball_rolling_friction!r} m would stall the ball on the ramp "
                 f"(stall at r tan(theta) = {stall:.2e} m); use a value around 1e-4"
             )
@@ -222,13 +223,13 @@ class Scene:
 
     def __init__(self, client: int, config: SceneConfig | None = None):
         if isinstance(client, bool) or not isinstance(client, int | np.integer):
-            raise TypeError(f"client must be a pybullet physicsClientId (int), got {client!r}")
+            raise InvalidTypeError(f"client must be a pybullet physicsClientId (int), got {client!r}")
         if not p.isConnected(physicsClientId=int(client)):
-            raise ValueError(f"client={client} is not a connected pybullet client")
+            raise InvalidValueError(f"client={client} is not a connected pybullet client")
         if config is None:
             config = SceneConfig()
         if not isinstance(config, SceneConfig):
-            raise TypeError(f"config must be a SceneConfig, got {type(config).__name__}")
+            raise InvalidTypeError(f"config must be a SceneConfig, got {type(config).__name__}")
         self.client = int(client)
         self.config = config
         self._held = False
@@ -308,7 +309,7 @@ class Scene:
         """
         half = as_1d_float(half_extents, "half_extents", length=3)
         if np.any(half <= 0):
-            raise ValueError(f"half_extents must be positive, got {half}")
+            raise InvalidValueError(f"half_extents must be positive, got {half}")
         body = self._static_box(half, as_1d_float(position, "position", length=3),
                                 as_1d_float(quat, "quat", length=4), rgba=[0.2, 0.4, 0.8, 1.0])
         self._extra_ids.append(body)
@@ -317,7 +318,7 @@ class Scene:
     def remove_body(self, body_id: int) -> None:
         """Remove a body added with :meth:`add_box`."""
         if body_id not in self._extra_ids:
-            raise ValueError(f"body_id={body_id} was not added with add_box (added: {self._extra_ids})")
+            raise InvalidValueError(f"body_id={body_id} was not added with add_box (added: {self._extra_ids})")
         p.removeBody(body_id, physicsClientId=self.client)
         self._extra_ids.remove(body_id)
 
@@ -339,9 +340,9 @@ class Scene:
         cfg = self.config
         distance = float(distance)
         if not 0.0 <= distance <= cfg.ramp_length:
-            raise ValueError(f"distance must be in [0, ramp_length={cfg.ramp_length}], got {distance!r}")
+            raise InvalidValueError(f"distance must be in [0, ramp_length={cfg.ramp_length}], got {distance!r}")
         if abs(float(lateral)) > cfg.ramp_width / 2:
-            raise ValueError(f"lateral must be within +-ramp_width/2 = {cfg.ramp_width / 2}, got {lateral!r}")
+            raise InvalidValueError(f"lateral must be within +-ramp_width/2 = {cfg.ramp_width / 2}, got {lateral!r}")
         across = np.cross(self.ramp_normal, self.ramp_up)
         return (np.asarray(cfg.ramp_bottom) + distance * self.ramp_up + float(lateral) * across
                 + cfg.ball_radius * self.ramp_normal)
@@ -367,7 +368,7 @@ class Scene:
             n = as_1d_float(rolling_normal, "rolling_normal", length=3)
             norm = np.linalg.norm(n)
             if norm == 0:
-                raise ValueError("rolling_normal must not be the zero vector")
+                raise InvalidValueError("rolling_normal must not be the zero vector")
             omega = np.cross(n / norm, vel) / self.config.ball_radius
         self._park_stick()
         p.resetBasePositionAndOrientation(self.ball_id, pos.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
@@ -436,9 +437,9 @@ class Scene:
             gravity compensation exactly once per physics step.
         """
         if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 1:
-            raise ValueError(f"n_steps must be a positive integer, got {n_steps!r}")
+            raise InvalidValueError(f"n_steps must be a positive integer, got {n_steps!r}")
         if before_step is not None and not callable(before_step):
-            raise TypeError(f"before_step must be callable or None, got {before_step!r}")
+            raise InvalidTypeError(f"before_step must be callable or None, got {before_step!r}")
         cfg, cid = self.config, self.client
         area = np.pi * cfg.ball_radius**2
         for _ in range(int(n_steps)):
@@ -509,7 +510,7 @@ def circle_path(centre, radius: float, period: float, *, normal=(0.0, 1.0, 0.0),
     period = check_positive(period, "period")
     n = as_1d_float(normal, "normal", length=3)
     if np.linalg.norm(n) == 0:
-        raise ValueError("normal must not be the zero vector")
+        raise InvalidValueError("normal must not be the zero vector")
     n = n / np.linalg.norm(n)
     helper = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     e1 = np.cross(n, helper)

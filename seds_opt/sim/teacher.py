@@ -42,7 +42,7 @@ import numpy as np
 
 from .._validation import check_positive
 from ..catching.demonstrations import CatchDemonstration, relative_states
-from ..exceptions import DemonstrationError
+from ..exceptions import DemonstrationError, InvalidValueError
 from .robot import ArmConfig
 from .world import CatchWorld, ramp_release
 
@@ -107,7 +107,7 @@ class TeacherConfig:
                      "max_tracking_error"):
             check_positive(getattr(self, name), name)
         if self.end_distance >= self.approach_distance:
-            raise ValueError(f"end_distance ({self.end_distance}) must be below approach_distance "
+            raise InvalidValueError(f"end_distance ({self.end_distance}) must be below approach_distance "
                              f"({self.approach_distance})")
 
 
@@ -195,7 +195,7 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
             c0 = world.arm.tcp_position()
             plan = _plan(c0, O, V, A, T, cfg)
             if plan is None:
-                raise ValueError(f"releases[{i}] = {rel}: no meeting within max_accel={cfg.max_accel} m/s² "
+                raise InvalidValueError(f"releases[{i}] = {rel}: no meeting within max_accel={cfg.max_accel} m/s² "
                                  f"before x = {cfg.min_meet_x} m (ball too fast for the arm)")
             P, Vp = plan
             C = np.empty((n, 3))

@@ -23,6 +23,7 @@ import pybullet as p
 from scipy.optimize import least_squares
 
 from .._validation import as_1d_float
+from ..exceptions import InvalidTypeError, InvalidValueError
 from .camera import Camera, CameraConfig
 from .detection import BallDetector, DetectorConfig
 from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, READY_POSE, ArmConfig, KatanaArm, forward_kinematics
@@ -73,7 +74,8 @@ def solve_ik(target, *, q_rest=None) -> np.ndarray:
     sol = least_squares(residual, sol.x, bounds=(lo, hi), args=(1e-5,), xtol=1e-14, ftol=1e-14)
     err = float(np.linalg.norm(forward_kinematics(sol.x) - target))
     if err > 1e-3:
-        raise ValueError(f"target={target.tolist()} is out of the arm's reach (closest TCP {err * 1e3:.1f} mm away)")
+        raise InvalidValueError(f"target={target.tolist()} is out of the arm's reach "
+                                f"(closest TCP {err * 1e3:.1f} mm away)")
     return sol.x
 
 
@@ -114,13 +116,13 @@ class CatchWorld:
                  camera_config: CameraConfig | None = None, detector_config: DetectorConfig | None = None,
                  q0=None, gui: bool = False, with_camera: bool = True):
         if not isinstance(gui, bool):
-            raise TypeError(f"gui must be a bool, got {gui!r}")
+            raise InvalidTypeError(f"gui must be a bool, got {gui!r}")
         arm_config = arm_config or ArmConfig()
         scene_config = scene_config or SceneConfig()
         if with_camera:
             camera_config = camera_config or CameraConfig()
             if abs(camera_config.fps - arm_config.control_rate) > 1e-9:
-                raise ValueError(f"arm_config.control_rate ({arm_config.control_rate} Hz) must equal the camera "
+                raise InvalidValueError(f"arm_config.control_rate ({arm_config.control_rate} Hz) must equal the camera "
                                  f"frame rate camera_config.fps ({camera_config.fps} Hz)")
         self.q0 = solve_ik(CATCH_START_TCP) if q0 is None else as_1d_float(q0, "q0", length=5)
         self.client = p.connect(p.GUI if gui else p.DIRECT)
@@ -180,7 +182,7 @@ class CatchWorld:
             ``(centre (3,), velocity (3,))`` of a free ball rolling on the ramp (rolling without slip).
         """
         if (held is None) == (release is None):
-            raise ValueError("give exactly one of held (a stick path) or release (centre, velocity)")
+            raise InvalidValueError("give exactly one of held (a stick path) or release (centre, velocity)")
         self.arm.reset(self.q0)
         self.time = 0.0
         self._held = held
@@ -234,5 +236,5 @@ def ramp_release(scene: Scene, distance: float, lateral: float = 0.0, speed: flo
     across = np.cross(scene.ramp_normal, scene.ramp_up)
     velocity = -float(speed) * scene.ramp_up + float(lateral_speed) * across
     if not math.isfinite(float(np.sum(velocity))):
-        raise ValueError("speed and lateral_speed must be finite")
+        raise InvalidValueError("speed and lateral_speed must be finite")
     return scene.ramp_point(distance, lateral), velocity
