@@ -2,11 +2,12 @@
 
 Usage::
 
-    python scripts/analyze_lasa_models.py [--models analysis/lasa/models] [--out analysis/stability]
+    python scripts/analyze_lasa_models.py [--models analysis/lasa/models] [--out results/stability]
                                           [--no-catching]
 
 Models are read from ``--models`` (``<shape>.json``, as written by ``seds-opt bench lasa``); a
-missing one is fitted with the benchmark's settings (K = 6, MSE, seed 0, demos 1-4) and saved there.
+missing one is fitted with the benchmark's settings (K = 6, MSE, seed 0, demos 1-4) and saved in
+``<out>/models`` (the committed reports: ``--out analysis/stability``).
 The shipped catching models (2-D and 3-D relative state, and the Katana one) are analysed too.
 Each model gets ``<out>/<name>/report.md`` with figures; ``<out>/summary.md`` and
 ``<out>/summary.json`` collect the verdicts.
@@ -26,15 +27,15 @@ from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from seds_opt.seds import SEDS
 
 
-def model_for(shape: str, models: Path):
+def model_for(shape: str, models: Path, out: Path):
     path = models / f"{shape}.json"
     if path.exists():
         return load_model(path)
+    path = out / "models" / f"{shape}.json"
     demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
     groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
     est = SEDS(6, random_state=0).fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
     est.model_.metadata.update({"lasa_shape": shape, "units": "mm, mm/s"})
-    models.mkdir(parents=True, exist_ok=True)
     est.save(path)
     return est.model_
 
@@ -42,11 +43,11 @@ def model_for(shape: str, models: Path):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--models", default="analysis/lasa/models")
-    p.add_argument("--out", default="analysis/stability")
+    p.add_argument("--out", default="results/stability")
     p.add_argument("--shapes", nargs="*", default=list(LASA_SINGLE_PATTERN_SHAPES))
     p.add_argument("--no-catching", action="store_true", help="skip the shipped catching models")
     args = p.parse_args(argv)
-    models = {s: model_for(s, Path(args.models)) for s in args.shapes}
+    models = {s: model_for(s, Path(args.models), Path(args.out)) for s in args.shapes}
     if not args.no_catching:
         resources = files("seds_opt") / "resources"
         for name in ("catching_2d", "catching_3d", "katana_catching_3d"):

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python scripts/bench_nlp_structure.py [--shape Angle] [--K 6] [--out analysis/nlp_structure.md]
+    python scripts/bench_nlp_structure.py [--shape Angle] [--K 6] [--out results/nlp_structure.md]
 
 Each variant is a full ``SEDS.fit`` (EM start, gains-only stage, coarse and full joint solves) on
 the LPV-DS training set (demos 1-4, every 2nd sample: 2000 points). "fit [s]" is the wall time of
@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+from seds_opt._io import write_text
 from seds_opt.analysis.metrics import velocity_rmse
 from seds_opt.data.lasa import lasa_demonstrations
 from seds_opt.exceptions import SEDSError
@@ -130,13 +131,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--shape", default="Angle")
     p.add_argument("--K", type=int, default=6)
-    p.add_argument("--out", default="analysis/nlp_structure.md")
+    p.add_argument("--out", default="results/nlp_structure.md",
+                   help="markdown table, and JSON beside it (the committed one: --out analysis/nlp_structure.md)")
     args = p.parse_args(argv)
     rows = run(args.shape, args.K)
     hess_rows = hessian_cost(args.shape, args.K)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(table(rows, args.shape, args.K, hess_rows))
-    Path(args.out).with_suffix(".json").write_text(json.dumps({"variants": rows, "hessian_ms": hess_rows}, indent=1))
+    write_text(args.out, table(rows, args.shape, args.K, hess_rows))
+    write_text(Path(args.out).with_suffix(".json"), json.dumps({"variants": rows, "hessian_ms": hess_rows}, indent=1))
     print(table(rows, args.shape, args.K, hess_rows))
     return 0
 

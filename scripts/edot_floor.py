@@ -2,7 +2,7 @@
 
 Usage::
 
-    python scripts/edot_floor.py [--out analysis/lasa/edot_floor.md] [--json FILE]
+    python scripts/edot_floor.py [--out results/lasa/edot_floor.md] [--json FILE]
 
 For every single-pattern shape and the benchmark's train/test split, prints the floor of ė for
 V = ‖ξ − ξ*‖² (every SEDS model) and for the best V = ξᵀPξ over a grid of P (eigenvalue ratio
@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 
+from seds_opt._io import write_text
 from seds_opt.analysis.lasa_bench import TEST_DEMOS, TRAIN_DEMOS
 from seds_opt.analysis.metrics import direction_error_floor
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
@@ -33,7 +33,8 @@ def p_grid():
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="analysis/lasa/edot_floor.md")
+    p.add_argument("--out", default="results/lasa/edot_floor.md",
+                   help="markdown table (the committed one: --out analysis/lasa/edot_floor.md)")
     p.add_argument("--json", help="also write the rows as JSON here ('-' for stdout)")
     args = p.parse_args(argv)
     grid = list(p_grid())
@@ -48,22 +49,22 @@ def main(argv=None) -> int:
         rows.append(row)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "shape"}
     lines = ["# Floor of the LASA direction error ė for quadratic Lyapunov functions", "",
-             "`python scripts/edot_floor.py`: the smallest ė any DS with a decreasing V can reach on the data "
+             f"`python scripts/edot_floor.py --out {args.out}`: the smallest ė any DS with a decreasing V can reach "
+             "on the data "
              "(LPV-DS protocol split, every 2nd sample). P = I is every SEDS model; best P is the lowest floor "
              f"over {len(grid)} SPD matrices.", "",
              "| shape | train, P = I | train, best P | test, P = I | test, best P |", "|---|---|---|---|---|"]
     for r in rows + [{"shape": "**mean**", **mean}]:
         lines.append(f"| {r['shape']} | {r['train_identity']:.3f} | {r['train_best_p']:.3f} | "
                      f"{r['test_identity']:.3f} | {r['test_best_p']:.3f} |")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text("\n".join(lines) + "\n")
+    write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     if args.json:
         text = json.dumps({"rows": rows, "mean": mean}, indent=1)
         if args.json == "-":
             print(text)
         else:
-            Path(args.json).write_text(text)
+            write_text(args.json, text)
     return 0
 
 

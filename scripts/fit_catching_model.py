@@ -18,6 +18,7 @@ import json
 
 import numpy as np
 
+from seds_opt._io import check_distinct_paths
 from seds_opt.catching import demonstrations_fan, relative_states, save_demonstrations
 from seds_opt.seds import SEDS
 
@@ -25,8 +26,10 @@ from seds_opt.seds import SEDS
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dims", type=int, choices=(2, 3), default=2, help="space dimension (state: 2 x dims)")
-    p.add_argument("--out", help="model file (default: seds_opt/resources/catching_<dims>d.json)")
-    p.add_argument("--demos", help="demonstrations file (default: seds_opt/resources/catching_demos_<dims>d.npz)")
+    # the shipped files are regenerated with --out seds_opt/resources/catching_<dims>d.json
+    # --demos seds_opt/resources/catching_demos_<dims>d.npz; by default nothing committed is touched
+    p.add_argument("--out", help="model file (default: results/catching_<dims>d.json)")
+    p.add_argument("--demos", help="demonstrations file written (default: results/catching_demos_<dims>d.npz)")
     p.add_argument("--K", type=int, default=4)
     p.add_argument("--rate", type=float, default=25.0, help="sampling rate of the demonstrations [Hz]")
     p.add_argument("--approach-rate", type=float, default=0.7, help="beta of the closing phase [1/s]")
@@ -37,8 +40,9 @@ def main(argv=None) -> int:
     p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact-ad",
                    help="SEDS Hessian (default exact-ad: the setting the shipped models were made with)")
     args = p.parse_args(argv)
-    args.out = args.out or f"seds_opt/resources/catching_{args.dims}d.json"
-    args.demos = args.demos or f"seds_opt/resources/catching_demos_{args.dims}d.npz"
+    args.out = args.out or f"results/catching_{args.dims}d.json"
+    args.demos = args.demos or f"results/catching_demos_{args.dims}d.npz"
+    check_distinct_paths({}, {"--demos": args.demos, "--out": args.out})
     azimuths = np.radians(np.arange(0, 360, 45))
     if args.dims == 2:
         directions = np.column_stack([np.cos(azimuths), np.sin(azimuths)])

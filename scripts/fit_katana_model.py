@@ -26,14 +26,17 @@ import json
 
 import numpy as np
 
+from seds_opt._io import check_distinct_paths
 from seds_opt.catching import save_demonstrations
 from seds_opt.sim.teacher import DEMO_RELEASES, TeacherConfig, fit_catching_model, record_demonstrations
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--demos", default="seds_opt/resources/katana_demos_3d.npz", help="demonstrations file (.npz)")
-    p.add_argument("--out", default="seds_opt/resources/katana_catching_3d.json", help="model file (.json)")
+    # the shipped files are regenerated with --demos seds_opt/resources/katana_demos_3d.npz
+    # --out seds_opt/resources/katana_catching_3d.json; by default nothing committed is touched
+    p.add_argument("--demos", default="results/katana_demos_3d.npz", help="demonstrations file written (.npz)")
+    p.add_argument("--out", default="results/katana_catching_3d.json", help="model file (.json)")
     p.add_argument("--K", type=int, default=4, help="number of Gaussian components")
     p.add_argument("--contact-weight", type=float, default=5.0, help="extra weight of the samples near contact")
     p.add_argument("--subsample", type=int, default=4, help="keep every n-th 90 Hz sample")
@@ -44,6 +47,7 @@ def main(argv=None) -> int:
         raise SystemExit("--contact-weight must be >= 0 and --subsample >= 1")
     if args.K < 1:
         raise SystemExit(f"--K must be >= 1, got {args.K}")
+    check_distinct_paths({}, {"--demos": args.demos, "--out": args.out})
     teacher = TeacherConfig()
     demos = record_demonstrations(DEMO_RELEASES, config=teacher)
     save_demonstrations(args.demos, demos)

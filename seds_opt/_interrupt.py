@@ -14,7 +14,7 @@ import signal
 import threading
 from collections.abc import Iterator
 
-__all__ = ["signals_raised_after"]
+__all__ = ["signals_raised_after", "StopOnSignals"]
 
 _SIGNALS = tuple(s for s in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None)) if s is not None)
 
@@ -53,3 +53,60 @@ def signals_raised_after() -> Iterator[None]:
             signal.signal(sig, handler)
         if raised:
             raise raised[0]
+
+
+class StopOnSignals:
+    """For a command-line program: SIGINT and SIGTERM stop it, even through code that swallows them.
+
+    The handler raises ``KeyboardInterrupt`` (SIGINT) or ``terminated`` (SIGTERM). Compiled code that
+    checks for signals (CasADi while it builds a function, for one) can catch that exception and go
+    on; so after the first signal a thread delivers it again every ``resend`` seconds until
+    :meth:`stop` (called where the program handles the interrupt). A signal that was ignored when the
+    program started (a shell's background job) stays ignored.
+
+    Parameters
+    ----------
+    terminated : type
+        Exception raised for SIGTERM, a subclass of KeyboardInterrupt.
+    resend : float
+        Seconds between deliveries after the first one.
+    """
+
+    def __init__(self, terminated: type[KeyboardInterrupt], resend: float = 0.25):
+        self.terminated = terminated
+        self.resend = resend
+        self.signum: int | None = None
+        self._stopped = threading.Event()
+        self._previous: dict = {}
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> StopOnSignals:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        self._main = threading.main_thread().ident
+        for sig in _SIGNALS:
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self._stopped.is_set():
+            return
+        if self.signum is None:
+            self.signum = signum
+            self._thread = threading.Thread(target=self._redeliver, name="seds-opt-stop", daemon=True)
+            self._thread.start()
+        raise self.terminated() if self.signum == getattr(signal, "SIGTERM", None) else KeyboardInterrupt()
+
+    def _redeliver(self):
+        while not self._stopped.wait(self.resend):
+            signal.pthread_kill(self._main, self.signum)
+
+    def stop(self) -> None:
+        """No more deliveries; further signals are ignored until the block ends."""
+        self._stopped.set()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)

@@ -380,9 +380,14 @@ def atomic_write(path, *, what: str = "output") -> Iterator:
         stage = _STAGE[-1] if _STAGE else None
     if stage is not None:
         stage.add(target, tmp)
-    else:
+        return
+    try:
         with _signals_held():
             os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
 
 
 def write_bytes(path, data: bytes, *, what: str = "output") -> Path:

@@ -5,14 +5,13 @@ from __future__ import annotations
 import argparse
 import re
 import shlex
-import signal
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from ._interrupt import StopOnSignals
 from ._io import (
     MAX_DEMO_BYTES,
     MAX_MODEL_BYTES,
@@ -26,7 +25,7 @@ from ._io import (
     write_text,
 )
 from ._json import dumps
-from .exceptions import InvalidValueError, OutputFileError, SEDSError, UsageError
+from .exceptions import FileConflictError, InvalidValueError, OutputFileError, SEDSError, UsageError
 
 #: Largest magnitude of a position [m] or velocity [m/s] given to ``seds-opt catch``.
 MAX_PHYSICAL_VALUE = 1e6
@@ -723,10 +722,6 @@ class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised like Ctrl-C so that every layer stops the same way (exit code 143)."""
 
 
-def _raise_terminated(signum, frame):
-    raise _Terminated()
-
-
 def _value_options(parser: argparse.ArgumentParser) -> set[str]:
     """Every option string (of the parser and its subcommands) that takes exactly one value."""
     found = set()
@@ -784,27 +779,24 @@ def main(argv=None) -> int:
     except SystemExit as exc:  # usage errors (2), --help and --version (0)
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     args.command_line = "seds-opt " + shlex.join(argv)  # named in the reports it writes
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous_term = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
     stage = None
-    try:
-        inputs = _check_files(args)
-        with protect_inputs(inputs), staged_outputs() as stage:
-            code = int(args.func(args) or 0)
-        return code
-    except KeyboardInterrupt as exc:
-        print(_interrupted_message(exc, stage.committed if stage is not None else []), file=sys.stderr)
-        return 143 if isinstance(exc, _Terminated) else 130
-    except UsageError as exc:
-        print(f"seds-opt: error: {exc}", file=sys.stderr)
-        return 2
-    except (SEDSError, OSError) as exc:
-        # the library's errors for bad input, unreadable or unwritable files, failed solves: one line
-        print(f"seds-opt: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        if previous_term is not None:
-            signal.signal(signal.SIGTERM, previous_term)
+    with StopOnSignals(_Terminated) as stop:
+        try:
+            inputs = _check_files(args)
+            with protect_inputs(inputs), staged_outputs() as stage:
+                code = int(args.func(args) or 0)
+            return code
+        except KeyboardInterrupt as exc:
+            stop.stop()
+            print(_interrupted_message(exc, stage.committed if stage is not None else []), file=sys.stderr)
+            return 143 if isinstance(exc, _Terminated) else 130
+        except (UsageError, FileConflictError) as exc:  # the command line asks for something wrong
+            print(f"seds-opt: error: {exc}", file=sys.stderr)
+            return 2
+        except (SEDSError, OSError) as exc:
+            # the library's errors for bad input, unreadable or unwritable files, failed solves: one line
+            print(f"seds-opt: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
 
 
 if __name__ == "__main__":

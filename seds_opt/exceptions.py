@@ -22,6 +22,8 @@ __all__ = [
     "OutputFileError",
     "FileConflictError",
     "UsageError",
+    "InvalidIndexError",
+    "UnavailableError",
 ]
 
 
@@ -55,6 +57,14 @@ class OutputFileError(SEDSError, OSError):
 
 class FileConflictError(SEDSError, ValueError):
     """An output path is one of the command's inputs or another of its outputs (after resolving links)."""
+
+
+class InvalidIndexError(SEDSError, IndexError):
+    """An index is out of range (a demonstration number, say)."""
+
+
+class UnavailableError(SEDSError, RuntimeError):
+    """Something this machine lacks: an interactive display, a C compiler, a pybullet connection."""
 
 
 class UsageError(SEDSError, ValueError):

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
-from .exceptions import DimensionError, InvalidTypeError, InvalidValueError
+from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, UnavailableError
 from .gmm import casadi_logsumexp_rows, gmr_terms
 from .model import DSModel
 
@@ -287,7 +287,7 @@ def _compiled_chunk(model: DSModel, h: float, n_steps: int):
 
     cc = _compiler()
     if cc is None:
-        raise RuntimeError("no C compiler found (set CC or install cc/gcc)")
+        raise UnavailableError("no C compiler found (set CC or install cc/gcc)")
     key = hashlib.sha256()
     for arr in (model.gmm.priors, model.gmm.means, model.gmm.covariances, model.attractor):
         key.update(np.ascontiguousarray(arr).tobytes())

@@ -99,7 +99,7 @@ def test_catch_command_json(tmp_path, capsys):
 def test_catch_command_baseline_and_bad_input(capsys):
     assert main(["catch", "--baseline", "--json", "-"]) == 0
     assert json.loads(capsys.readouterr().out)["catcher"] == "baseline"
-    assert main(["catch", "--object-start", "0,0.4", "--object-velocity", "1,2,3"]) == 1
+    assert main(["catch", "--object-start", "0,0.4", "--object-velocity", "1,2,3"]) == 2
     assert "--object-velocity has 3 components" in capsys.readouterr().err
     assert main(["catch", "--latency", "-1"]) == 1
     assert "latency" in capsys.readouterr().err

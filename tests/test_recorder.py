@@ -361,8 +361,9 @@ def test_record_demonstrations_checks_before_opening_a_window(tmp_path):
 
     with pytest.raises(ValueError, match="path must end in .npz or .csv"):
         record_demonstrations(tmp_path / "demos.txt")
-    with pytest.raises(FileNotFoundError, match="directory"):
-        record_demonstrations(tmp_path / "missing" / "demos.npz")
+    (tmp_path / "blocker").write_text("a file, not a folder")
+    with pytest.raises(OSError, match="is a file, not a folder"):
+        record_demonstrations(tmp_path / "blocker" / "demos.npz")
     with pytest.raises(TypeError, match="config"):
         record_demonstrations(tmp_path / "demos.npz", config={"rate": 10})
     with pytest.raises(RuntimeError, match="interactive matplotlib backend"):

@@ -318,11 +318,11 @@ def test_cli_catch_reports_catch_position_and_lambda(tmp_path):
     data = json.loads(out.read_text())
     assert data["catch_position"] == pytest.approx([0.6, 0.4], abs=3e-3)
     assert 0.25 <= data["lambda"] <= 3.0 and data["timing"]["dt"] == 0.001
-    assert main(["catch", "--baseline", "--target-time", "2.0"]) == 1
+    assert main(["catch", "--baseline", "--target-time", "2.0"]) == 2
     braking = tmp_path / "brake.json"
     assert main(["catch", "--law", "brake", "--object-velocity", "0.4,0", "--target-position", "0.6,0.4",
                  "--predict-acceleration", "--noise-position", "0.002", "--noise-velocity", "0.01", "--latency", "0.02",
                  "--t-max", "3.0", "--json", str(braking)]) == 0
     data = json.loads(braking.read_text())
     assert data["rendezvous"] and data["timing"]["catch_position_error"] < 0.01
-    assert main(["catch", "--predict-acceleration"]) == 1
+    assert main(["catch", "--predict-acceleration"]) == 2

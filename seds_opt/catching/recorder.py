@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .._io import check_output_file
 from .._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
-from ..exceptions import DemonstrationError, InvalidTypeError, InvalidValueError
+from ..exceptions import DemonstrationError, InvalidTypeError, InvalidValueError, UnavailableError
 from .demonstrations import CatchDemonstration, save_demonstrations
 
 __all__ = [
@@ -558,7 +559,7 @@ def _require_interactive_backend() -> None:
 
     backend = matplotlib.get_backend()
     if backend.lower() in _NON_INTERACTIVE_BACKENDS:
-        raise RuntimeError(f"recording needs an interactive matplotlib backend (e.g. TkAgg or QtAgg), got "
+        raise UnavailableError(f"recording needs an interactive matplotlib backend (e.g. TkAgg or QtAgg), got "
                            f"{backend!r}; set MPLBACKEND or run where a display is available")
 
 
@@ -600,8 +601,7 @@ def record_demonstrations(path, config: RecorderConfig | None = None, *, include
     # check the output up front: a session is lost if saving fails once the window is closed
     if path.suffix not in (".npz", ".csv"):
         raise InvalidValueError(f"path must end in .npz or .csv, got {path.name!r}")
-    if not path.parent.is_dir():
-        raise FileNotFoundError(f"the directory of path does not exist: {path.parent}")
+    check_output_file(path, what="path")  # a missing folder is created at the save; a file in the way is not
     if config is not None and not isinstance(config, RecorderConfig):
         raise InvalidTypeError(f"config must be a RecorderConfig or None, got {type(config).__name__}")
     _require_interactive_backend()

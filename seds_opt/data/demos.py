@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import as_1d_float, as_2d_float, check_int, check_positive
-from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, InvalidValueError
+from ..exceptions import DemonstrationError, DimensionError, InvalidIndexError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "Demonstrations",
@@ -132,7 +132,7 @@ class Demonstrations:
             raise InvalidTypeError(f"demo index must be an integer, got {i!r}")
         i = int(i)
         if not -self.n_demos <= i < self.n_demos:
-            raise IndexError(f"demo index must be in [-{self.n_demos}, {self.n_demos}), got {i}")
+            raise InvalidIndexError(f"demo index must be in [-{self.n_demos}, {self.n_demos}), got {i}")
         if i < 0:
             i += self.n_demos
         a = int(self.offsets[i])

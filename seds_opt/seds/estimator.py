@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .._interrupt import signals_raised_after
 from .._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
 from ..certify import certify, symmetric_part_eigenvalues
 from ..exceptions import (
@@ -436,7 +437,9 @@ class SEDS:
 
         # Every matrix here is tiny (d x d, K x K); multi-threaded BLAS only adds contention, which
         # doubled the fit time on a 2-core machine with another process running.
-        with threadpool_limits(limits=1, user_api="blas"):
+        # signals_raised_after: a Ctrl-C that compiled code swallowed anywhere in the fit is raised
+        # at its end at the latest (the NLP builds and IPOPT solves raise it as soon as they return)
+        with threadpool_limits(limits=1, user_api="blas"), signals_raised_after():
             return self._fit(X, X_dot, sample_weight=sample_weight, starts=starts, groups=groups)
 
     def _fit(self, X, X_dot, *, sample_weight, starts, groups) -> SEDS:
@@ -525,7 +528,8 @@ class SEDS:
             key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
                              getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())))
             try:
-                prob, was_built = get_problem(key)
+                with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
+                    prob, was_built = get_problem(key)
             except RuntimeError as exc:  # CasADi rejects unknown or mistyped IPOPT options here
                 if not self.ipopt_options:
                     raise

@@ -61,7 +61,7 @@ import numpy as np
 
 from .._io import write_text
 from .._validation import check_choice, check_int, check_positive
-from ..exceptions import InvalidTypeError, InvalidValueError
+from ..exceptions import InputFileNotFoundError, InvalidTypeError, InvalidValueError
 from ..model import DSModel, load_model
 from .camera import CameraConfig
 from .detection import BallTracker, TrackerConfig
@@ -101,7 +101,7 @@ def default_model_path() -> Path:
 
     path = Path(str(importlib.resources.files("seds_opt") / "resources" / "katana_catching_3d.json"))
     if not path.is_file():
-        raise FileNotFoundError(f"the Katana catching model is missing at {path}; run scripts/fit_katana_model.py")
+        raise InputFileNotFoundError(f"the Katana catching model is missing at {path}; run scripts/fit_katana_model.py")
     return path
 
 

@@ -55,7 +55,7 @@ import numpy as np
 import pybullet as p
 
 from .._validation import as_1d_float, check_int, check_positive
-from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
+from ..exceptions import DimensionError, InputFileNotFoundError, InvalidTypeError, InvalidValueError
 
 __all__ = [
     "ARM_JOINT_NAMES",
@@ -128,7 +128,7 @@ def katana_urdf_path() -> Path:
     """
     path = importlib.resources.files("seds_opt") / "resources" / "katana" / "katana_6m180.urdf"
     if not path.is_file():
-        raise FileNotFoundError(
+        raise InputFileNotFoundError(
             f"the Katana URDF is missing at {path}; the package data 'resources/katana/*' was not installed"
         )
     # pybullet needs a real file name; a zipped install would need importlib.resources.as_file.

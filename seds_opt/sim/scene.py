@@ -41,7 +41,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from .._validation import as_1d_float, check_finite, check_positive
-from ..exceptions import InvalidTypeError, InvalidValueError
+from ..exceptions import InvalidTypeError, InvalidValueError, UnavailableError
 
 __all__ = [
     "BALL_MASS",
@@ -195,7 +195,7 @@ def direct_client() -> Iterator[int]:
     """
     client = p.connect(p.DIRECT)
     if client < 0:
-        raise RuntimeError("pybullet.connect(DIRECT) failed")
+        raise UnavailableError("pybullet.connect(DIRECT) failed")
     try:
         yield client
     finally:

@@ -23,7 +23,7 @@ import pybullet as p
 from scipy.optimize import least_squares
 
 from .._validation import as_1d_float
-from ..exceptions import InvalidTypeError, InvalidValueError
+from ..exceptions import InvalidTypeError, InvalidValueError, UnavailableError
 from .camera import Camera, CameraConfig
 from .detection import BallDetector, DetectorConfig
 from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, READY_POSE, ArmConfig, KatanaArm, forward_kinematics
@@ -127,7 +127,7 @@ class CatchWorld:
         self.q0 = solve_ik(CATCH_START_TCP) if q0 is None else as_1d_float(q0, "q0", length=5)
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         if self.client < 0:
-            raise RuntimeError("pybullet.connect failed" + (" (GUI mode needs a display)" if gui else ""))
+            raise UnavailableError("pybullet.connect failed" + (" (GUI mode needs a display)" if gui else ""))
         try:
             self.scene = Scene(self.client, scene_config)
             self.arm = KatanaArm(self.client, config=arm_config, q0=self.q0)
