@@ -184,8 +184,7 @@ def _catch_timing(args, model, cfg):
                                     lambda_bounds=(TimingConfig.lambda_min, 1.5))
         if not choice["feasible"]:
             raise InvalidValueError(f"no catch point inside the workspace (radius {args.workspace_radius} m) "
-                                    f"is reachable "
-                             f"in the feasible window {choice['feasible_window']} s")
+                                    f"is reachable in the feasible window {choice['feasible_window']} s")
         target = tuple(choice["catch_position"])
     else:
         try:

@@ -54,7 +54,7 @@ def model_file(tmp_path, model) -> Path:
 def demo_files(tmp_path):
     """The same three exponential demonstrations as .csv and .npz."""
     t = np.linspace(0, 6, 120)
-    demos = [np.column_stack([s * np.exp(-t), 0.5 * s * np.exp(-t)]) for s in (1.0, -2.0, 3.0)]
+    demos = [np.column_stack([s, 0.5 * s]) * (np.exp(-t) - np.exp(-t[-1]))[:, None] for s in (1.0, -2.0, 3.0)]
     rows = np.vstack([np.column_stack([np.full(t.size, i), t, p]) for i, p in enumerate(demos)])
     csv = tmp_path / "d.csv"
     np.savetxt(csv, rows, delimiter=",", header="demo,t,x_0,x_1", comments="")

@@ -60,8 +60,10 @@ def attractor_jacobian(model: DSModel) -> np.ndarray:
 
     from ..gmm import gmr_function
 
-    f = gmr_function(model.gmm, model.n_dims, 1)
-    x = ca.MX.sym("x", model.n_dims)
+    # expanded to SX: for one state the scalar graph differentiates ~3x faster than the MX one
+    # (31 s -> 11 s for a K = 64, d = 45 model)
+    f = gmr_function(model.gmm, model.n_dims, 1).expand()
+    x = ca.SX.sym("x", model.n_dims)
     jacobian = ca.Function("field_jacobian", [x], [ca.jacobian(f(x), x)])
     return np.asarray(jacobian(model.attractor))
 

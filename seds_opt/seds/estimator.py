@@ -481,8 +481,7 @@ class SEDS:
         init = ("time" if groups is not None else "kmeans") if self.init == "auto" else self.init
         if init == "time" and groups is None:
             raise InvalidValueError("init='time' needs groups= (the demonstration index of each sample, in "
-                                    "time order); "
-                             "pass init='kmeans' to start EM without it")
+                                    "time order); pass init='kmeans' to start EM without it")
         phase = demonstration_phase(groups) if init == "time" else None
 
         selection_scores = None
@@ -493,8 +492,8 @@ class SEDS:
         elif self.n_components == "auto":
             if groups is None:
                 raise InvalidValueError("n_components='auto' with selection='validation' needs groups= (the "
-                                        "demonstration "
-                                 "index of each sample); pass selection='bic' to select without it")
+                                        "demonstration index of each sample); pass selection='bic' to select "
+                                        "without it")
             K, selection_scores = self._select_by_validation(X, X_dot, groups)
         else:
             K = int(self.n_components)
