@@ -401,10 +401,10 @@ def cmd_reproduce(args) -> int:
     stability_models = {}
     if "lasa" in parts:
         cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
-        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True)
+        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True, command=args.command_line)
         speed = bench_gmr_evaluation()
         write_text(out / "gmr_speed.json", dumps(speed, indent=1))
-        print(read_back(out / "lasa" / "lasa_benchmark.md"))
+        print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
         summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
         # this run's models only (a reused folder may hold models of other shapes)
         stability_models.update({row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
@@ -416,7 +416,7 @@ def cmd_reproduce(args) -> int:
 
         print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
         catching = write_catching_report(out / "catching")
-        print(read_back(out / "catching" / "catching.md"))
+        print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
         grid = catching["grid"]
         summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
                                "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
@@ -447,7 +447,7 @@ def cmd_reproduce(args) -> int:
         checkpoint()
     if stability_models:
         stability = analyze_models(stability_models, out / "stability")
-        print(read_back(out / "stability" / "summary.md"))
+        print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
     print(dumps(summary, indent=1))
     print(f"results written under {out}/", file=sys.stderr)
