@@ -1,10 +1,15 @@
 """The stability certificate every fitted model must pass.
 
-SEDS' sufficient condition for global asymptotic stability of ``xi*`` with the Lyapunov
-function ``V = (xi - xi*)^T (xi - xi*)`` is, for every component k,
+The sufficient condition for global asymptotic stability of ``xi*`` with the Lyapunov function
+``V = (xi - xi*)^T P (xi - xi*)`` (``P`` the model's own, the identity for classic SEDS) is, for
+every component k,
 
 * ``b_k + A_k xi* = 0`` (every local model vanishes at the attractor), and
-* ``(A_k + A_k^T)/2`` negative definite; we require its largest eigenvalue ``<= -margin``.
+* ``(A_k^T P + P A_k)/2`` negative definite relative to ``P``: we require the largest eigenvalue of
+  ``P^-1/2 (A_k^T P + P A_k)/2 P^-1/2`` to be ``<= -margin``. It is the slowest decay rate of
+  ``sqrt(V)`` under component k alone; with ``P = I`` it is the largest eigenvalue of
+  ``(A_k + A_k^T)/2``, SEDS' condition. Since V is a common Lyapunov function of every local model,
+  it decreases along the GMR mixture too (the responsibilities are non-negative and sum to 1).
 
 The certificate recomputes ``A_k`` and ``b_k`` from the stored GMM (so it applies equally to
 loaded or imported models) and adds numerical evidence: rollouts from given starts must
@@ -22,13 +27,29 @@ from .exceptions import InvalidTypeError, InvalidValueError
 from .model import DSModel
 from .rollout import converge_adaptive
 
-__all__ = ["StabilityCertificate", "certify", "symmetric_part_eigenvalues"]
+__all__ = ["StabilityCertificate", "certify", "symmetric_part_eigenvalues", "lyapunov_rate_eigenvalues"]
 
 
 def symmetric_part_eigenvalues(A: np.ndarray) -> np.ndarray:
     """Eigenvalues of ``(A_k + A_k^T)/2`` for each k, ascending; shape (K, d)."""
     A = np.asarray(A, dtype=float)
     return np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, -1, -2)))
+
+
+def lyapunov_rate_eigenvalues(A: np.ndarray, P=None) -> np.ndarray:
+    """Eigenvalues of ``P^-1/2 (A_k^T P + P A_k)/2 P^-1/2`` for each k, ascending; shape (K, d).
+
+    Computed as the generalised symmetric eigenproblem ``(A^T P + P A)/2 v = lambda P v``. With
+    ``P`` None (or the identity) these are the eigenvalues of ``(A_k + A_k^T)/2``.
+    """
+    A = np.asarray(A, dtype=float)
+    if P is None:
+        return symmetric_part_eigenvalues(A)
+    from scipy.linalg import eigh
+
+    P = np.asarray(P, dtype=float)
+    M = 0.5 * (np.swapaxes(A, -1, -2) @ P + P @ A)
+    return np.stack([eigh(0.5 * (m + m.T), P, eigvals_only=True) for m in M])
 
 
 @dataclass(frozen=True)
@@ -40,9 +61,9 @@ class StabilityCertificate:
     passed : bool
         Every check holds.
     margin : float
-        Required bound: ``max eig((A_k + A_k^T)/2) <= -margin`` (units of 1/time).
+        Required bound: ``max eig(P^-1/2 (A_k^T P + P A_k)/2 P^-1/2) <= -margin`` (units of 1/time).
     max_sym_eigenvalues : ndarray of shape (K,)
-        Largest eigenvalue of the symmetric part of each ``A_k``.
+        That largest eigenvalue for each ``A_k`` (with ``P = I``: of the symmetric part of ``A_k``).
     b_residuals : ndarray of shape (K,)
         ``||b_k + A_k xi*||`` (units of velocity).
     b_tolerance : float
@@ -69,6 +90,10 @@ class StabilityCertificate:
     rollout_tolerance: float
     rollout_time_to_converge: np.ndarray = field(default_factory=lambda: np.zeros(0))
     reasons: tuple = field(default=())
+    lyapunov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """``P`` of the certified ``V = (xi - xi*)^T P (xi - xi*)``."""
+    lyapunov_condition: float = 1.0
+    """Condition number of ``P``."""
 
     @property
     def worst_eigenvalue(self) -> float:
@@ -89,6 +114,9 @@ class StabilityCertificate:
             "max_rollout_final_distance": float(np.max(self.rollout_final_distance, initial=0.0)),
             "rollout_tolerance": self.rollout_tolerance,
             "max_time_to_converge": float(np.max(self.rollout_time_to_converge, initial=0.0)),
+            "lyapunov": "identity" if self.lyapunov.size and np.array_equal(self.lyapunov, np.eye(len(self.lyapunov)))
+            else self.lyapunov.tolist(),
+            "lyapunov_condition": self.lyapunov_condition,
             "reasons": list(self.reasons),
         }
 
@@ -140,8 +168,8 @@ def certify(
     starts : array-like of shape (n_starts, d), optional
         Initial states (e.g. the demonstration starts) whose rollouts must reach the attractor.
     margin : float
-        Required ``max eig((A_k + A_k^T)/2) <= -margin``; 0 checks plain negative definiteness
-        (the eigenvalue must then be strictly negative).
+        Required ``max eig(P^-1/2 (A_k^T P + P A_k)/2 P^-1/2) <= -margin`` with the model's ``P``
+        (``model.lyapunov``); 0 checks plain negative definiteness (strictly negative eigenvalue).
     tol : float, optional
         Distance to the attractor that counts as converged; default ``1e-3`` times the largest
         distance of a start to the attractor.
@@ -149,8 +177,9 @@ def certify(
         Tolerance on ``||b_k + A_k xi*||``; default ``1e-8`` times a velocity scale of the model.
     t_max : float, optional
         Integration horizon of the rollouts (adaptive LSODA). Default: 1.5 times the time the
-        Lyapunov bound guarantees, ``ln(r0 / tol) / rate`` with the guaranteed decay rate
-        ``rate = max(margin, -max_k max eig((A_k + A_k^T)/2))`` of ``||xi - xi*||``.
+        Lyapunov bound guarantees, ``ln(sqrt(cond P) r0 / tol) / rate`` with the guaranteed decay
+        rate ``rate = max(margin, -max_k max eig(...))`` of ``sqrt(V)`` (``||xi - xi*|| <=
+        sqrt(cond P) ||xi_0 - xi*|| exp(-rate t)``).
 
     Returns
     -------
@@ -160,7 +189,11 @@ def certify(
         raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
     margin = check_positive(margin, "margin", allow_zero=True)
     A, b, xs = model.A, model.b, model.attractor
-    max_eig = symmetric_part_eigenvalues(A)[:, -1]
+    P = np.asarray(model.lyapunov)
+    identity = bool(np.array_equal(P, np.eye(model.n_dims)))
+    max_eig = lyapunov_rate_eigenvalues(A, None if identity else P)[:, -1]
+    p_eigs = np.linalg.eigvalsh(P)
+    cond = float(p_eigs[-1] / p_eigs[0])
     b_res = np.linalg.norm(b + np.einsum("kij,j->ki", A, xs), axis=1)
     norm_A = float(np.max(np.linalg.norm(A, ord=2, axis=(1, 2))))
     spread = float(np.max(np.linalg.norm(model.gmm.means[:, : model.n_dims] - xs, axis=1), initial=0.0))
@@ -172,8 +205,9 @@ def certify(
     bad_eig = max_eig > -margin if margin > 0 else max_eig >= 0
     bad_b = b_res > b_tol
     failing = tuple(int(k) for k in np.flatnonzero(bad_eig | bad_b))
+    what = "max eig((A+A^T)/2)" if identity else "max eig(P^-1/2 (A^T P + P A)/2 P^-1/2)"
     for k in np.flatnonzero(bad_eig):
-        reasons.append(f"component {k}: max eig((A+A^T)/2) = {max_eig[k]:.6g} > -margin = {-margin:.6g}")
+        reasons.append(f"component {k}: {what} = {max_eig[k]:.6g} > -margin = {-margin:.6g}")
     for k in np.flatnonzero(bad_b):
         reasons.append(f"component {k}: ||b + A xi*|| = {b_res[k]:.3g} > {b_tol:.3g}")
 
@@ -188,7 +222,9 @@ def certify(
         tol_used = check_positive(tol, "tol") if tol is not None else max(1e-3 * reach, 1e-12)
         rate = max(margin, -float(np.max(max_eig)))
         if t_max is None:
-            t_max = 1.5 * np.log(max(reach, tol_used * 1.0001) / tol_used) / rate if rate > 0 else 1e3
+            # ||x(t)|| <= sqrt(cond P) ||x0|| exp(-rate t): the bound's time to reach tol, and half again
+            overshoot = np.sqrt(cond)
+            t_max = 1.5 * np.log(max(overshoot * reach, tol_used * 1.0001) / tol_used) / rate if rate > 0 else 1e3
         converged, final, t_conv = converge_adaptive(_single_state_field(model), starts, attractor=xs,
                                                      tol=tol_used, t_max=float(t_max))
         n_bad = int(np.sum(~converged))
@@ -209,4 +245,6 @@ def certify(
         rollout_tolerance=tol_used,
         rollout_time_to_converge=t_conv,
         reasons=tuple(reasons),
+        lyapunov=P.copy(),
+        lyapunov_condition=cond,
     )

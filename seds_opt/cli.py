@@ -73,7 +73,7 @@ def cmd_bench_lasa(args) -> int:
         raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
                           init=args.init, random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
-                          peer=not args.no_peer)
+                          peer=not args.no_peer, lyapunov=args.lyapunov)
     report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet, command=args.command_line)
     print(read_back(Path(args.out) / "lasa_benchmark.md"), file=sys.stderr)
     if args.json:
@@ -96,7 +96,8 @@ def cmd_bench_gmr(args) -> int:
 def cmd_bench_fit(args) -> int:
     from .analysis.speed import bench_fit_speed
 
-    _emit(bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats), args.json)
+    _emit(bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats,
+                          lyapunov=args.lyapunov), args.json)
     return 0
 
 
@@ -282,7 +283,7 @@ def cmd_fit(args) -> int:
                                           shift_each=args.shift_each)
     # fit in the data's own frame: the model's attractor is where the demonstrations end
     est = SEDS(args.K, objective=args.objective, attractor=demos.attractor, verbose=2 if args.verbose else 1,
-               init=args.init, random_state=args.seed)
+               init=args.init, random_state=args.seed, lyapunov=args.lyapunov)
     est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
             groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
@@ -317,15 +318,16 @@ def _catching_model(path: str, args=None):
 
     A model that fails the SEDS stability condition is still returned (to study it) with a warning.
     """
-    from .certify import symmetric_part_eigenvalues
+    from .certify import lyapunov_rate_eigenvalues
 
     model = _load_any_model(path, args=args)
     if model.n_dims not in (4, 6):
         raise InvalidValueError(f"{path}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) dimensions, "
                          f"this model has {model.n_dims} (a LASA model? use seds-opt analyze)")
-    worst = float(np.max(symmetric_part_eigenvalues(model.A)[:, -1]))
+    worst = float(np.max(lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]))
     if worst >= 0:
-        print(f"seds-opt: warning: {path} is not certified stable (max eig sym(A_k) = {worst:.3g} >= 0)",
+        print(f"seds-opt: warning: {path} is not certified stable (max eig of the condition with its P = "
+              f"{worst:.3g} >= 0)",
               file=sys.stderr)
     return model
 
@@ -550,6 +552,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="components, or 'auto' (held-out-demo validation, K <= 10)")
     bl.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
+    bl.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
+                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
@@ -570,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--shapes", nargs="*", help="LASA shapes")
     bf.add_argument("--K", type=int, default=6)
     bf.add_argument("--repeats", type=int, default=1)
+    bf.add_argument("--lyapunov", choices=["identity", "learned"], default="identity")
     bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
 
@@ -688,6 +693,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                    help="EM start: split of each demo in time (auto) or seeded k-means")
     f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
+    f.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
+                   help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")
     f.add_argument("--out", required=True, help="model file (.json)")
     f.add_argument("--mat", help="also export the original toolbox layout to this .mat file")
     f.add_argument("--json", default="-")

@@ -5,17 +5,21 @@ A :class:`DSModel` is GMR on a joint GMM over ``[xi, xi_dot]`` with a point attr
 elsewhere (or the unconstrained GMR peer) may carry non-zero ``b_k + A_k xi*`` residuals,
 which the stability certificate reports.
 
-JSON model format (``format_version`` 1)::
+A model carries the matrix ``P`` of its Lyapunov function ``V = (xi - xi*)^T P (xi - xi*)``: the
+identity for classic SEDS, a learned symmetric positive-definite matrix for ``SEDS(lyapunov="learned")``.
+
+JSON model format (``format_version`` 2; version-1 files have no ``lyapunov`` and mean ``P = I``)::
 
     {
       "format": "seds_opt.model",
-      "format_version": 1,
+      "format_version": 2,
       "n_dims": d,                         # state dimension (GMM dimension is 2 d)
       "n_components": K,
       "attractor": [d floats],
       "priors": [K floats],                # on the simplex
       "means": [[2 d floats] x K],         # [mu_x (absolute), mu_xdot]
       "covariances": [[[2 d floats] x 2 d] x K],   # symmetric positive definite
+      "lyapunov": [[d floats] x d],        # P of V, symmetric positive definite
       "metadata": {...}                    # free-form, JSON values only
     }
 
@@ -35,10 +39,12 @@ from ._validation import as_1d_float, as_2d_float
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, ModelFileError
 from .gmm import GMM, gmr_predict, gmr_terms
 
-__all__ = ["DSModel", "load_model", "FORMAT_NAME", "FORMAT_VERSION"]
+__all__ = ["DSModel", "load_model", "check_lyapunov_matrix", "FORMAT_NAME", "FORMAT_VERSION", "READ_VERSIONS"]
 
 FORMAT_NAME = "seds_opt.model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this seds_opt reads (1: no ``lyapunov`` field, P = I).
+READ_VERSIONS = (1, 2)
 #: Largest state dimension and number of components a model file may declare (checked before reading arrays).
 MAX_DIMS = 64
 MAX_COMPONENTS = 256
@@ -55,9 +61,12 @@ class DSModel:
         The target ``xi*``.
     metadata : dict, optional
         JSON-serialisable information (how it was fitted, units, ...).
+    lyapunov : array-like of shape (d, d), optional
+        ``P`` of the Lyapunov function ``V = (xi - xi*)^T P (xi - xi*)`` the model is certified with;
+        symmetric positive definite. Default: the identity (classic SEDS).
     """
 
-    def __init__(self, gmm: GMM, attractor, metadata: dict | None = None):
+    def __init__(self, gmm: GMM, attractor, metadata: dict | None = None, lyapunov=None):
         if not isinstance(gmm, GMM):
             raise InvalidTypeError(f"gmm must be a seds_opt.GMM, got {type(gmm).__name__}")
         if gmm.n_features % 2:
@@ -67,6 +76,8 @@ class DSModel:
         self.attractor = as_1d_float(attractor, "attractor", length=d)
         self.attractor.setflags(write=False)
         self.metadata = dict(metadata or {})
+        self.lyapunov = np.eye(d) if lyapunov is None else check_lyapunov_matrix(lyapunov, d, "lyapunov")
+        self.lyapunov.setflags(write=False)
         self._terms = gmr_terms(gmm, d)
 
     @property
@@ -136,6 +147,7 @@ class DSModel:
             "priors": self.gmm.priors.tolist(),
             "means": self.gmm.means.tolist(),
             "covariances": self.gmm.covariances.tolist(),
+            "lyapunov": self.lyapunov.tolist(),
             "metadata": self.metadata,
         }
 
@@ -158,9 +170,10 @@ class DSModel:
             raise ModelFileError(f"{source}: 'format' must be {FORMAT_NAME!r}, got {data.get('format')!r}")
         _check_json_types(data, source)
         version = data.get("format_version")
-        if version != FORMAT_VERSION:
+        if version not in READ_VERSIONS:
             raise ModelFileError(
-                f"{source}: unsupported format_version {version!r}; this seds_opt reads version {FORMAT_VERSION}"
+                f"{source}: unsupported format_version {version!r}; this seds_opt reads versions "
+                f"{', '.join(map(str, READ_VERSIONS))}"
             )
         missing = [k for k in ("n_dims", "n_components", "attractor", "priors", "means", "covariances")
                    if k not in data]
@@ -185,18 +198,29 @@ class DSModel:
         metadata = data.get("metadata", {})
         if not isinstance(metadata, dict):
             raise ModelFileError(f"{source}: 'metadata' must be an object, got {type(metadata).__name__}")
+        lyapunov = None
+        if version >= 2:
+            if "lyapunov" not in data:
+                raise ModelFileError(f"{source}: missing field(s) ['lyapunov'] (format_version 2)")
+            _check_json_numbers(data["lyapunov"], source, "lyapunov", "lyapunov")
+            try:
+                lyapunov = check_lyapunov_matrix(np.array(data["lyapunov"], dtype=float), d, "'lyapunov'")
+            except ValueError as exc:
+                raise ModelFileError(f"{source}: {exc}") from None
+        elif "lyapunov" in data:
+            raise ModelFileError(f"{source}: 'lyapunov' needs format_version 2, the file says 1")
         try:
             gmm = GMM(arrays["priors"], arrays["means"], arrays["covariances"])
         except ValueError as exc:
             raise ModelFileError(f"{source}: invalid GMM parameters: {exc}") from None
-        return cls(gmm, arrays["attractor"], metadata)
+        return cls(gmm, arrays["attractor"], metadata, lyapunov=lyapunov)
 
     def export_mat(self, path) -> Path:
         """Export in the original SEDS toolbox layout (``Priors``, ``Mu``, ``Sigma``) as a ``.mat`` file.
 
         The toolbox works with data shifted so that the target is the origin, so ``Mu`` holds
         ``[mu_x - xi*; mu_xdot]`` column-wise (2d x K), ``Sigma`` is 2d x 2d x K, ``Priors`` is 1 x K,
-        and ``xT`` holds the attractor (d x 1).
+        ``xT`` holds the attractor (d x 1) and ``P`` the Lyapunov matrix (d x d).
         """
         from scipy.io import savemat
 
@@ -211,6 +235,7 @@ class DSModel:
                     "Mu": mu.T,
                     "Sigma": np.transpose(self.gmm.covariances, (1, 2, 0)),
                     "xT": self.attractor.reshape(-1, 1),
+                    "P": np.asarray(self.lyapunov),
                 },
             )
         return path
@@ -223,7 +248,8 @@ class DSModel:
         ----------
         path : path-like
             ``.mat`` file with ``Priors`` (1 x K), ``Mu`` (2d x K), ``Sigma`` (2d x 2d x K) and
-            optionally ``xT`` (the target; the toolbox's default is the origin).
+            optionally ``xT`` (the target; the toolbox's default is the origin) and ``P`` (the
+            Lyapunov matrix, d x d; the toolbox's files have none, which means the identity).
         attractor : array-like of shape (d,), optional
             Overrides ``xT``.
         max_bytes : int or None
@@ -273,15 +299,54 @@ class DSModel:
         attractor = as_1d_float(attractor, "attractor", length=d)
         means = mu.T.copy()
         means[:, :d] += attractor
+        lyapunov = None
+        if "P" in raw:
+            try:
+                lyapunov = check_lyapunov_matrix(_mat_numeric(raw, "P", path), d, "variable 'P'")
+            except ValueError as exc:
+                raise ModelFileError(f"{path}: {exc}") from None
         # no renormalisation: priors that do not sum to 1 are an error here as in a JSON model
         try:
             gmm = GMM(priors, means, np.transpose(sigma, (2, 0, 1)))
         except ValueError as exc:
             raise ModelFileError(f"{path}: invalid GMM parameters: {exc}") from None
-        return cls(gmm, attractor, {"source": str(path)})
+        return cls(gmm, attractor, {"source": str(path)}, lyapunov=lyapunov)
 
     def __repr__(self) -> str:
         return f"DSModel(n_dims={self.n_dims}, n_components={self.n_components}, attractor={self.attractor})"
+
+
+def check_lyapunov_matrix(P, d: int, name: str = "lyapunov") -> np.ndarray:
+    """``P`` as a float (d, d) array after checking it is symmetric positive definite.
+
+    Symmetry is required to 1e-10 relative to the largest entry (the stored matrix is then made
+    exactly symmetric); positive definiteness by a Cholesky factorisation.
+
+    Raises
+    ------
+    DimensionError
+        If ``P`` is not (d, d).
+    InvalidValueError
+        If it holds non-finite values, is not symmetric or not positive definite (message names ``name``).
+    """
+    if isinstance(P, np.ndarray) and P.dtype.kind in "bc":
+        raise InvalidValueError(f"{name} must hold real numbers, got dtype {P.dtype}")
+    P = np.array(P, dtype=float)
+    if P.shape != (d, d):
+        raise DimensionError(f"{name} must have shape ({d}, {d}), got {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise InvalidValueError(f"{name} holds non-finite values")
+    scale = float(np.max(np.abs(P))) if P.size else 0.0
+    asym = float(np.max(np.abs(P - P.T))) if P.size else 0.0
+    if asym > 1e-10 * max(scale, 1e-300):
+        raise InvalidValueError(f"{name} must be symmetric, got |P - P^T| up to {asym:.3g}")
+    P = 0.5 * (P + P.T)
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        raise InvalidValueError(f"{name} must be positive definite, its smallest eigenvalue is "
+                                f"{float(np.linalg.eigvalsh(P)[0]):.3g}") from None
+    return P
 
 
 def load_model(path, *, max_bytes: int | None = MAX_MODEL_BYTES) -> DSModel:
@@ -338,9 +403,9 @@ def _check_json_types(data, source: str) -> None:
         return
     version = data.get("format_version")
     if "format_version" in data and type(version) is not int:  # true == 1 and 1.0 == 1, but neither is a version
-        raise ModelFileError(f"{source}: unsupported format_version {version!r}; this seds_opt reads version "
-                             f"{FORMAT_VERSION}, an integer (got JSON {json.dumps(version)})")
-    for key in ("attractor", "priors", "means", "covariances"):
+        raise ModelFileError(f"{source}: unsupported format_version {version!r}; this seds_opt reads versions "
+                             f"{', '.join(map(str, READ_VERSIONS))}, integers (got JSON {json.dumps(version)})")
+    for key in ("attractor", "priors", "means", "covariances", "lyapunov"):
         if key in data:
             _check_json_numbers(data[key], source, key, key)
 

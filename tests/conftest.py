@@ -78,9 +78,18 @@ def check_certified(est) -> None:
     eig = np.asarray(cert.max_sym_eigenvalues)
     assert eig.shape == (est.model_.n_components,)
     assert np.all(eig <= -cert.margin), (eig, cert.margin)
-    # The certificate recomputes the eigenvalues from the stored GMM: they must be those of A_.
+    # The certificate recomputes the eigenvalues from the stored GMM: they must be those of A_ with the
+    # model's P, i.e. of L^-1 (A^T P + P A)/2 L^-T for P = L L^T (of (A + A^T)/2 when P = I).
     A = est.model_.A
-    np.testing.assert_allclose(eig, np.linalg.eigvalsh(0.5 * (A + np.swapaxes(A, 1, 2)))[:, -1], atol=1e-12)
+    L = np.linalg.cholesky(est.model_.lyapunov)
+    Li = np.linalg.inv(L)
+    M = 0.5 * (np.swapaxes(A, 1, 2) @ est.model_.lyapunov + est.model_.lyapunov @ A)
+    by_hand = np.linalg.eigvalsh(Li @ M @ Li.T)[:, -1]
+    np.testing.assert_allclose(eig, by_hand, atol=1e-12)
+    P = est.model_.lyapunov
+    assert abs(np.linalg.det(P) - 1.0) < 1e-6  # the gauge (P = I for the identity learner)
+    p_eig = np.linalg.eigvalsh(P)
+    assert p_eig[-1] / p_eig[0] <= getattr(est, "max_condition", 100.0) * (1 + 1e-6)
     # b_k = -A_k xi* up to round-off of the joint-covariance algebra.
     xs = est.model_.attractor
     spread = float(np.max(np.linalg.norm(est.model_.gmm.means[:, : est.model_.n_dims] - xs, axis=1)))

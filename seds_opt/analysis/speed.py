@@ -69,7 +69,8 @@ def bench_gmr_evaluation(n_states: int = 10_000, shape: str = "Angle", n_compone
     return out
 
 
-def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, repeats: int = 1) -> dict:
+def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, repeats: int = 1,
+                    lyapunov: str = "identity") -> dict:
     """Fit time of SEDS (EM init + IPOPT + certificate) against ``gmr``'s plain EM on the same data.
 
     SEDS is fitted as the LASA benchmark fits it: with the demonstrations' ``groups``, so EM starts
@@ -86,7 +87,8 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
         groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
         for rep in range(repeats):
             t0 = time.perf_counter()
-            est = SEDS(n_components, random_state=rep).fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
+            est = SEDS(n_components, random_state=rep, lyapunov=lyapunov).fit(demos.X, demos.X_dot,
+                                                                               starts=demos.starts, groups=groups)
             t_seds = time.perf_counter() - t0
             t0 = time.perf_counter()
             fit_gmr_peer(demos.X, demos.X_dot, n_components, rep)

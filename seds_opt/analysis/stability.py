@@ -2,9 +2,10 @@
 
 Five parts, each reported separately and combined into one verdict:
 
-1. the SEDS sufficient condition per component: eigenvalues of ``(A_k + A_k^T)/2``, the margin and
-   the ``b_k + A_k xi*`` residual;
-2. the Lyapunov function ``V = ||xi - xi*||^2``: ``V_dot = 2 (xi - xi*)^T f(xi)`` on dense samples of
+1. the sufficient condition per component with the model's own ``P`` (``model.lyapunov``; the
+   identity for classic SEDS): eigenvalues of ``P^-1/2 (A_k^T P + P A_k)/2 P^-1/2`` (of
+   ``(A_k + A_k^T)/2`` when ``P = I``), the margin and the ``b_k + A_k xi*`` residual;
+2. the Lyapunov function ``V = (xi - xi*)^T P (xi - xi*)``: ``V_dot = 2 (xi - xi*)^T P f(xi)`` on dense samples of
    the region that matters (the GMM's support enlarged, plus far-away shells), the worst ratio
    ``V_dot / V`` (a decay-rate bound where it is negative) and every sample with ``V_dot >= 0``;
 3. the linearisation at the attractor (Jacobian by CasADi AD), its eigenvalues, the quadratic
@@ -26,7 +27,7 @@ import numpy as np
 
 from .._io import write_text
 from .._validation import check_int, check_positive
-from ..certify import certify, symmetric_part_eigenvalues
+from ..certify import certify, lyapunov_rate_eigenvalues
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
@@ -150,13 +151,14 @@ def analyze_model(
     rollout_tol: float | None = None,
     random_state: int = 0,
 ) -> StabilityReport:
-    """Analyse the stability of ``model`` (see the module docstring).
+    """Analyse the stability of ``model`` with its own Lyapunov function (see the module docstring).
 
     Parameters
     ----------
     model : DSModel
     margin : float
-        Required ``max eig((A_k + A_k^T)/2) <= -margin`` (0: strictly negative).
+        Required ``max eig(P^-1/2 (A_k^T P + P A_k)/2 P^-1/2) <= -margin`` (0: strictly negative);
+        with ``P = I`` that is ``max eig((A_k + A_k^T)/2)``.
     region : array-like of shape (d, 2), optional
         Box of interest; default :func:`analysis_region`.
     n_samples : int
@@ -185,12 +187,14 @@ def analyze_model(
         raise InvalidValueError(f"region must have shape ({d}, 2) with lower < upper bounds, got {bounds.tolist()}")
     reasons = []
 
-    # 1. the SEDS condition
+    # 1. the condition with the model's own P
+    PL = np.asarray(model.lyapunov)
+    identity = bool(np.array_equal(PL, np.eye(d)))
     cert = certify(model, None, margin=margin)
-    eigs = symmetric_part_eigenvalues(model.A)
+    eigs = lyapunov_rate_eigenvalues(model.A, None if identity else PL)
     reasons += list(cert.reasons)
 
-    # 2. V = ||xi - xi*||^2 on dense samples
+    # 2. V = (xi - xi*)^T P (xi - xi*) on dense samples
     half_diag = 0.5 * float(np.linalg.norm(bounds[:, 1] - bounds[:, 0]))
     if d == 2:
         inner = _grid(bounds, int(np.sqrt(n_samples)))
@@ -200,11 +204,11 @@ def analyze_model(
                             max(1, n_samples // 4), xs)
     S = np.vstack([inner, shells])
     E = S - xs
-    V = np.sum(E * E, axis=1)
-    keep = V > (1e-6 * half_diag) ** 2  # away from the attractor, where V_dot/V is well defined
+    V = np.einsum("ni,ij,nj->n", E, PL, E)
+    keep = np.sum(E * E, axis=1) > (1e-6 * half_diag) ** 2  # away from the attractor: V_dot/V well defined
     S, E, V = S[keep], E[keep], V[keep]
     F = model.predict(S)
-    Vdot = 2.0 * np.sum(E * F, axis=1)
+    Vdot = 2.0 * np.einsum("ni,ij,nj->n", E, PL, F)
     ratio = Vdot / V
     pos = Vdot >= 0
     if np.any(pos):
@@ -243,7 +247,9 @@ def analyze_model(
     starts = np.vstack([starts, _shell_samples(rng, d, [10 * half_diag], max(4, 2 * d), xs)])
     tol = float(rollout_tol) if rollout_tol is not None else 2e-3 * half_diag
     rate = -float(np.max(eigs))
-    reach = float(np.max(np.linalg.norm(starts - xs, axis=1)))
+    # ||e(t)|| <= sqrt(cond P) ||e(0)|| exp(-rate t)
+    p_eigs = np.linalg.eigvalsh(PL)
+    reach = float(np.sqrt(p_eigs[-1] / p_eigs[0]) * np.max(np.linalg.norm(starts - xs, axis=1)))
     if rate > 0:
         t_max = 1.5 * np.log(max(reach, 1.0001 * tol) / tol) / rate
     else:  # no decay guarantee: give the system 1000 of its fastest time constants
@@ -276,7 +282,9 @@ def analyze_model(
         rollouts_converged=conv,
         rollout_time_to_converge=np.where(conv, t_conv, np.inf),
         rollout_tolerance=tol,
-        extra={"rollout_horizon": float(t_max)},
+        extra={"rollout_horizon": float(t_max),
+               "lyapunov": "identity" if identity else PL.tolist(),
+               "lyapunov_condition": float(p_eigs[-1] / p_eigs[0])},
     )
 
 
@@ -331,15 +339,22 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
              f"**Verdict: {'stable' if report.stable else 'NOT certified stable'}**", ""]
     if report.reasons:
         lines += ["Reasons:", ""] + [f"- {r}" for r in report.reasons] + [""]
-    lines += ["## 1. SEDS condition per component", "",
-              "| k | prior | eigenvalues of (A+Aᵀ)/2 | ‖b + A ξ*‖ | holds |", "|---|---|---|---|---|"]
+    PL = np.asarray(model.lyapunov)
+    identity = bool(np.array_equal(PL, np.eye(model.n_dims)))
+    v_text = "V = ‖ξ − ξ*‖²" if identity else "V = (ξ − ξ*)ᵀP(ξ − ξ*) with the model's learned P"
+    matrix = "(A+Aᵀ)/2" if identity else "P^-½ (AᵀP + PA)/2 P^-½"
+    lines += [f"Certified Lyapunov function: {v_text}"
+              + ("" if identity else f", P = {np.round(PL, 4).tolist()} (condition number "
+                                     f"{s.get('lyapunov_condition', float('nan')):.3g})") + ".", "",
+              "## 1. Stability condition per component", "",
+              f"| k | prior | eigenvalues of {matrix} | ‖b + A ξ*‖ | holds |", "|---|---|---|---|---|"]
     for k in range(model.n_components):
         ev = ", ".join(f"{v:.4g}" for v in report.sym_eigenvalues[k])
         ok = k not in report.failing_components
         holds = "yes" if ok else "**no**"
         lines.append(f"| {k} | {model.gmm.priors[k]:.3g} | {ev} | {report.b_residuals[k]:.2g} | {holds} |")
     lines += ["", f"Required margin: {report.margin:g}. Largest eigenvalue: {report.max_sym_eigenvalue:.4g}.", "",
-              "## 2. Lyapunov function V = ‖ξ − ξ*‖²", "",
+              f"## 2. Lyapunov function {v_text}", "",
               f"{s['vdot_samples']} samples (region box and shells at 2, 10, 100, 1000 × its half-diagonal); "
               f"samples with V̇ ≥ 0: **{s['vdot_positive_samples']}**; worst V̇/V = {s['worst_vdot_over_v']:.4g}"
               + (" (a guaranteed exponential decay rate of V on the samples)." if s["worst_vdot_over_v"] < 0 else "."),
@@ -386,7 +401,7 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict
                   f"lyap residual {s['lyap_residual']:.1e}, rollouts {s['rollouts_converged']}/{s['rollouts']}",
                   file=sys.stderr, flush=True)
     lines = ["# Stability of the models", "", "One report per model in `<name>/report.md`.", "",
-             "| model | verdict | max eig (A+Aᵀ)/2 | V̇ ≥ 0 samples | worst V̇/V | control.lyap residual |"
+             "| model | verdict | max eig (model's P) | V̇ ≥ 0 samples | worst V̇/V | control.lyap residual |"
              " quadratic region radius | rollouts converged | worst time [s] |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in rows:

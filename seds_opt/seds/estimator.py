@@ -10,7 +10,7 @@ import numpy as np
 
 from .._interrupt import signals_raised_after
 from .._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
-from ..certify import certify, symmetric_part_eigenvalues
+from ..certify import certify, lyapunov_rate_eigenvalues
 from ..exceptions import (
     DemonstrationError,
     DimensionError,
@@ -22,7 +22,7 @@ from ..exceptions import (
 )
 from ..gmm import GMM
 from ..model import DSModel
-from .problem import OBJECTIVES, ProblemKey, bucket_size, get_problem
+from .problem import LYAPUNOV, OBJECTIVES, ProblemKey, bucket_size, get_problem
 
 __all__ = ["SEDS", "SEDSResult", "select_n_components", "demonstration_phase", "ACCEPTED_STATUSES", "INITS"]
 
@@ -224,6 +224,23 @@ def _chol_params(C: np.ndarray, lo: float, hi: float):
     return logdiag, off
 
 
+def _identity_lyapunov_start(w0, lay, kappa: float) -> None:
+    """Set the learned-P block of ``w0`` to P = I with strictly feasible condition slacks.
+
+    ``t = 1 / sqrt(kappa)`` puts P = I in the middle (in log scale) of ``t I <= P <= kappa t I``, so
+    ``T = sqrt(1 - t) I`` and ``S = sqrt(kappa t - 1) I``. With P = I the gains' stability slack is
+    the identity learner's, so the start is feasible for both.
+    """
+    t = 1.0 / np.sqrt(kappa)
+    w0[lay.offsets[("P", "lyap_logdiag")]] = 0.0
+    w0[lay.offsets[("P", "lyap_off")]] = 0.0
+    w0[lay.offsets[("P", "cond_logt")]] = np.log(t)
+    w0[lay.offsets[("P", "cond_lo_logdiag")]] = 0.5 * np.log(1.0 - t)
+    w0[lay.offsets[("P", "cond_lo_off")]] = 0.0
+    w0[lay.offsets[("P", "cond_hi_logdiag")]] = 0.5 * np.log(kappa * t - 1.0)
+    w0[lay.offsets[("P", "cond_hi_off")]] = 0.0
+
+
 def _tri_from(logdiag, off, d):
     L = np.zeros((d, d))
     pos = 0
@@ -240,8 +257,10 @@ class SEDS:
 
     Learns ``xi_dot = sum_k h_k(xi) A_k (xi - xi*)`` from demonstrations, with the explicit
     constraints ``(A_k + A_k^T)/2 <= -margin I`` and ``b_k = -A_k xi*`` that make ``xi*``
-    globally asymptotically stable (Lyapunov function ``||xi - xi*||^2``). Works in any
-    dimension d.
+    globally asymptotically stable (Lyapunov function ``||xi - xi*||^2``). With
+    ``lyapunov="learned"`` the Lyapunov function is ``(xi - xi*)^T P (xi - xi*)`` with ``P`` a
+    decision variable of the same NLP, and the constraints are ``(A_k^T P + P A_k)/2 <= -margin P``.
+    Works in any dimension d.
 
     Parameters
     ----------
@@ -254,7 +273,16 @@ class SEDS:
     stability_margin : float
         Margin ``eps`` of the stability constraint, relative to the data's characteristic rate
         ``s_v / s_x`` (RMS speed over RMS distance to the attractor): the fit guarantees
-        ``max eig((A_k + A_k^T)/2) <= -eps s_v / s_x``.
+        ``max eig((A_k + A_k^T)/2) <= -eps s_v / s_x`` (with a learned P: of
+        ``P^-1/2 (A_k^T P + P A_k)/2 P^-1/2``, the decay rate of ``sqrt(V)``).
+    lyapunov : {"identity", "learned"}
+        ``"identity"``: classic SEDS, ``V = ||xi - xi*||^2``. ``"learned"``: ``V = (xi - xi*)^T P
+        (xi - xi*)`` with ``P = L L^T`` (log-diagonal), ``log det P = 0`` and ``cond(P) <=
+        max_condition`` as explicit constraints, optimised jointly with the mixture and the gains;
+        it can learn motions along which the distance to the target grows for a while.
+    max_condition : float
+        ``lyapunov="learned"``: bound on the condition number of P (default 100: V's level sets
+        at most 10 times longer than wide; a nearly singular P would make V meaningless).
     gating_weight : float
         MSE objective only: weight of the position log-likelihood ``-mean log p(x)`` added to the
         velocity MSE. The MSE alone is invariant to a common quadratic added to all gating logits
@@ -340,6 +368,8 @@ class SEDS:
         max_iter: int = 1000,
         tol: float = 1e-6,
         hessian: str = "exact",
+        lyapunov: str = "identity",
+        max_condition: float = 100.0,
         check_rollouts: bool = True,
         ipopt_options: dict | None = None,
         init: str = "auto",
@@ -358,6 +388,8 @@ class SEDS:
         self.max_iter = max_iter
         self.tol = tol
         self.hessian = hessian
+        self.lyapunov = lyapunov
+        self.max_condition = max_condition
         self.check_rollouts = check_rollouts
         self.ipopt_options = ipopt_options
         self.init = init
@@ -372,6 +404,12 @@ class SEDS:
     def _validate_params(self, d: int, n: int):
         check_choice(self.objective, "objective", set(OBJECTIVES))
         check_choice(self.hessian, "hessian", {"exact", "exact-ad", "gauss-newton", "limited-memory"})
+        check_choice(self.lyapunov, "lyapunov", set(LYAPUNOV))
+        if check_positive(self.max_condition, "max_condition") <= 1:
+            raise InvalidValueError(f"max_condition must be > 1 (the condition number of P), got "
+                                    f"{self.max_condition!r}")
+        if self.lyapunov == "learned" and getattr(self, "_constraint", "cholesky") != "cholesky":
+            raise InvalidValueError("lyapunov='learned' needs the Cholesky-slack stability constraint")
         check_choice(self.init, "init", set(INITS))
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
@@ -525,7 +563,8 @@ class SEDS:
             nonlocal built_time
             opts = {**ipopt_opts, **(extra or {})}
             key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
-                             getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())))
+                             getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())),
+                             self.lyapunov, float(self.max_condition) if self.lyapunov == "learned" else 0.0)
             try:
                 with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
                     prob, was_built = get_problem(key)
@@ -600,7 +639,7 @@ class SEDS:
         model, max_eig, build_error = None, np.full(K, np.nan), None
         try:
             model = self._to_model(self._unpack(problem, w), Xn, Vn, s_x, s_v, attractor)
-            max_eig = symmetric_part_eigenvalues(model.A)[:, -1]
+            max_eig = lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]
         except (ValueError, np.linalg.LinAlgError) as exc:
             build_error = f"solution is not a valid GMM ({exc})"
         success = ok_status and not_worse and build_error is None
@@ -652,6 +691,7 @@ class SEDS:
                 "objective": self.objective,
                 "n_components": K,
                 "stability_margin": margin_phys,
+                "lyapunov": self.lyapunov,
                 "ipopt_status": status,
                 "ipopt_iterations": n_iter,
                 "scaling": [s_x, s_v],
@@ -746,6 +786,8 @@ class SEDS:
                     ld, off = _chol_params(-0.5 * (A + A.T) - eps * np.eye(d), np.log(1e-5), np.log(1e3))
                     w0[lay.offsets[(k, "slack_logdiag")]] = ld
                     w0[lay.offsets[(k, "slack_off")]] = off
+            if ("P", "lyap_logdiag") in lay.offsets:
+                _identity_lyapunov_start(w0, lay, float(self.max_condition))
             obj = problem.objective(w0, p_num)
             if obj < best_obj:
                 best, best_obj = w0, obj
@@ -769,6 +811,12 @@ class SEDS:
                 out["vchol"].append(
                     _tri_from(w[lay.offsets[(k, "vchol_logdiag")]], w[lay.offsets[(k, "vchol_off")]], d)
                 )
+        if ("P", "lyap_logdiag") in lay.offsets:
+            L = _tri_from(w[lay.offsets[("P", "lyap_logdiag")]], w[lay.offsets[("P", "lyap_off")]], d)
+            P = L @ L.T
+            # the scaled frame's P is the physical one: x_n = x / s_x scales V by 1 / s_x^2 only,
+            # and the gauge det P = 1 takes that factor out
+            out["lyapunov"] = 0.5 * (P + P.T) / np.linalg.det(P) ** (1.0 / d)
         return out
 
     def _to_model(self, params, Xn, Vn, s_x, s_v, attractor) -> DSModel:
@@ -823,7 +871,7 @@ class SEDS:
         for k in range(K):
             A_read = np.linalg.solve(covs[k, :d, :d], covs[k, :d, d:]).T
             means[k, d:] = A_read @ (means[k, :d] - attractor)
-        return DSModel(GMM(priors, means, covs), attractor)
+        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.get("lyapunov"))
 
     # ------------------------------------------------------------------ use
     def _check_fitted(self):

@@ -20,6 +20,10 @@ block           size                 meaning
                                      conditional velocity covariance
 ==============  ===================  ==============================================
 
+With ``lyapunov="learned"`` one global block follows the components: the Cholesky factor
+``L_P`` of the Lyapunov matrix ``P = L_P L_P^T`` (log-diagonal and strict lower part), the log of
+a scalar ``t`` and two Cholesky slacks ``T``, ``S`` of the condition-number bound.
+
 Constraints:
 
 * ``sum_k pi_k = 1`` (priors on the simplex; also removes the softmax gauge freedom);
@@ -27,6 +31,12 @@ Constraints:
   i.e. ``(A_k + A_k^T)/2 = -(eps I + R_k R_k^T) <= -eps I``. ``A_k`` is a free decision
   variable; the negative-definiteness with margin ``eps`` is a constraint IPOPT must satisfy,
   valid in any dimension and free of eigenvalues or determinants.
+* with ``lyapunov="learned"`` instead, for every k, **explicitly**,
+  ``(A_k^T P + P A_k)/2 + eps P + R_k R_k^T = 0`` (lower triangle), i.e. ``V = x^T P x`` decays at
+  rate at least ``eps`` under every local model; the scale gauge ``log det P = sum log diag L_P = 0``
+  (linear); and ``cond(P) <= kappa`` exactly as ``t I <= P <= kappa t I``:
+  ``P - t I - T T^T = 0`` and ``kappa t I - P - S S^T = 0``. P is a decision variable optimised
+  jointly with the mixture and the gains. With ``P = I`` the constraint is the identity one.
 * the attractor condition ``b_k = -A_k xi*`` holds by construction: the local models are
   ``A_k (xi - xi*)`` (``mu_xdot^k := A_k mu_x^k`` in the joint GMM).
 
@@ -60,9 +70,10 @@ from ..exceptions import InvalidValueError
 from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
 from .hessian import StructuredHessian
 
-__all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES"]
+__all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES", "LYAPUNOV"]
 
 OBJECTIVES = ("mse", "likelihood")
+LYAPUNOV = ("identity", "learned")
 GAIN_BOUND = 50.0  # bound on every entry of A_k in the scaled frame
 _BUCKET = 256
 
@@ -84,6 +95,9 @@ class ProblemKey:
     constraint: str = "cholesky"
     ipopt_options: tuple = ()
     """Sorted ``(name, value)`` pairs passed to IPOPT (without the ``ipopt.`` prefix)."""
+    lyapunov: str = "identity"
+    max_condition: float = 0.0
+    """``lyapunov="learned"``: the bound kappa on cond(P)."""
 
 
 def _n_tri(d: int) -> int:
@@ -93,8 +107,9 @@ def _n_tri(d: int) -> int:
 class _Layout:
     """Index bookkeeping of the decision vector."""
 
-    def __init__(self, d: int, K: int, objective: str, constraint: str):
+    def __init__(self, d: int, K: int, objective: str, constraint: str, lyapunov: str = "identity"):
         self.d, self.K = d, K
+        self.lyapunov = lyapunov
         sizes = [
             ("prior", 1),
             ("mean", d),
@@ -115,6 +130,15 @@ class _Layout:
             for name, n in sizes:
                 self.offsets[(k, name)] = slice(pos, pos + n)
                 pos += n
+        if lyapunov == "learned":  # one global block after the components ("P" in place of k)
+            pos = self.n_var
+            tri_off = d * (d - 1) // 2
+            for name, n in (("lyap_logdiag", d), ("lyap_off", tri_off), ("cond_logt", 1),
+                            ("cond_lo_logdiag", d), ("cond_lo_off", tri_off),
+                            ("cond_hi_logdiag", d), ("cond_hi_off", tri_off)):
+                self.offsets[("P", name)] = slice(pos, pos + n)
+                pos += n
+            self.n_var = pos
 
     def get(self, vec, k, name):
         return vec[self.offsets[(k, name)]]
@@ -165,7 +189,14 @@ class SEDSProblem:
         t0 = time.perf_counter()
         self.key = key
         d, K, N = key.n_dims, key.n_components, key.n_points
-        self.layout = lay = _Layout(d, K, key.objective, key.constraint)
+        if key.lyapunov not in LYAPUNOV:
+            raise InvalidValueError(f"lyapunov must be one of {list(LYAPUNOV)}, got {key.lyapunov!r}")
+        learned = key.lyapunov == "learned"
+        if learned and key.constraint != "cholesky":
+            raise InvalidValueError("lyapunov='learned' needs the Cholesky-slack stability constraint")
+        if learned and not key.max_condition > 1:
+            raise InvalidValueError(f"max_condition must be > 1, got {key.max_condition!r}")
+        self.layout = lay = _Layout(d, K, key.objective, key.constraint, key.lyapunov)
         w = ca.MX.sym("w", lay.n_var)
         X = ca.MX.sym("X", d, N)
         V = ca.MX.sym("V", d, N)
@@ -176,6 +207,11 @@ class SEDSProblem:
 
         log_priors, means, chols, gains, g = [], [], [], [], []
         prior_sum = 0
+        P = None
+        if learned:
+            P_chol = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "lyap_logdiag")]],
+                                               w[lay.offsets[("P", "lyap_off")]], d))
+            P = ca.mtimes(P_chol, P_chol.T)
         for k in range(K):
             prior = lay.get(w, k, "prior")
             prior_sum = prior_sum + prior
@@ -187,12 +223,30 @@ class SEDSProblem:
             gains.append(A)
             if key.constraint == "cholesky":
                 R = _rows_to_matrix(_tri_rows(lay.get(w, k, "slack_logdiag"), lay.get(w, k, "slack_off"), d))
-                residual = 0.5 * (A + A.T) + eps * ca.MX.eye(d) + ca.mtimes(R, R.T)
+                if learned:
+                    PA = ca.mtimes(P, A)
+                    residual = 0.5 * (PA + PA.T) + eps * P + ca.mtimes(R, R.T)
+                else:
+                    residual = 0.5 * (A + A.T) + eps * ca.MX.eye(d) + ca.mtimes(R, R.T)
                 g += [residual[i, j] for i in range(d) for j in range(i + 1)]
             else:
                 g += _leading_minors(-0.5 * (A + A.T) - eps * ca.MX.eye(d))
+        if learned:
+            # scale gauge: V and c V certify the same; log det P = 2 sum log diag L_P = 0
+            gauge = [ca.sum1(w[lay.offsets[("P", "lyap_logdiag")]])]
+            t = ca.exp(w[lay.offsets[("P", "cond_logt")]])
+            T = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_lo_logdiag")]],
+                                          w[lay.offsets[("P", "cond_lo_off")]], d))
+            S = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_hi_logdiag")]],
+                                          w[lay.offsets[("P", "cond_hi_off")]], d))
+            low = P - t * ca.MX.eye(d) - ca.mtimes(T, T.T)  # t I <= P
+            high = key.max_condition * t * ca.MX.eye(d) - P - ca.mtimes(S, S.T)  # P <= kappa t I
+            cond = [m[i, j] for m in (low, high) for i in range(d) for j in range(i + 1)]
+            g = gauge + g + cond
         g = [prior_sum] + g
         self.n_equalities = 1 + (K * _n_tri(d) if key.constraint == "cholesky" else 0)
+        if learned:
+            self.n_equalities += 1 + 2 * _n_tri(d)
 
         residual = None
         if key.objective == "mse":
@@ -327,6 +381,18 @@ class SEDSProblem:
             # leaves every demonstrated motion reachable.
             lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
             ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
+        if lay.lyapunov == "learned":
+            kappa = self.key.max_condition
+            # with det P = 1 the eigenvalues of P lie in [1/kappa, kappa]: log diag L_P within +-log kappa
+            lbx[lay.offsets[("P", "lyap_logdiag")]] = -np.log(kappa)
+            ubx[lay.offsets[("P", "lyap_logdiag")]] = np.log(kappa)
+            lbx[lay.offsets[("P", "lyap_off")]] = -kappa
+            ubx[lay.offsets[("P", "lyap_off")]] = kappa
+            lbx[lay.offsets[("P", "cond_logt")]] = -np.log(kappa)  # t <= lambda_min(P) <= 1 <= kappa t
+            ubx[lay.offsets[("P", "cond_logt")]] = 0.0
+            for name in ("cond_lo_logdiag", "cond_hi_logdiag"):
+                lbx[lay.offsets[("P", name)]] = np.log(1e-6)
+                ubx[lay.offsets[("P", name)]] = np.log(kappa)
         lbg = np.zeros(self.n_constraints)
         ubg = np.zeros(self.n_constraints)
         ubg[self.n_equalities:] = np.inf  # leading principal minors >= 0
