@@ -73,7 +73,7 @@ def cmd_bench_lasa(args) -> int:
         raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
                           init=args.init, random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
-                          peer=not args.no_peer, lyapunov=args.lyapunov)
+                          peer=not args.no_peer, lyapunov=args.lyapunov, max_condition=args.max_condition)
     report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet, command=args.command_line)
     print(read_back(Path(args.out) / "lasa_benchmark.md"), file=sys.stderr)
     if args.json:
@@ -283,7 +283,7 @@ def cmd_fit(args) -> int:
                                           shift_each=args.shift_each)
     # fit in the data's own frame: the model's attractor is where the demonstrations end
     est = SEDS(args.K, objective=args.objective, attractor=demos.attractor, verbose=2 if args.verbose else 1,
-               init=args.init, random_state=args.seed, lyapunov=args.lyapunov)
+               init=args.init, random_state=args.seed, lyapunov=args.lyapunov, max_condition=args.max_condition)
     est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
             groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
@@ -554,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
     bl.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                     help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned")
+    bl.add_argument("--max-condition", type=float, default=100.0, help="--lyapunov learned: bound on cond(P)")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
@@ -692,6 +693,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
     f.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                    help="EM start: split of each demo in time (auto) or seeded k-means")
+    f.add_argument("--max-condition", type=float, default=100.0, help="--lyapunov learned: bound on cond(P)")
     f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
     f.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")

@@ -40,6 +40,7 @@ class LasaBenchConfig:
     n_components: int | str = 6
     init: str = "auto"
     lyapunov: str = "identity"
+    max_condition: float = 100.0
     random_state: int = 0
     repeats: int = 1
     figures: bool = True
@@ -161,7 +162,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, com
             seed = cfg.random_state + rep
             t0 = time.perf_counter()
             est = SEDS(cfg.n_components, objective=cfg.objective, init=cfg.init, lyapunov=cfg.lyapunov,
-                       random_state=seed)
+                       max_condition=cfg.max_condition, random_state=seed)
             try:
                 est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
                 fit_time = time.perf_counter() - t0
@@ -184,6 +185,11 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, com
                 peer_runs.append({"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm})
         # the e_dot no SEDS model can go below on this data (V = ||xi - xi*||^2 must decrease)
         floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
+        if first is not None and not np.array_equal(first[0].model_.lyapunov, np.eye(train_d.n_dims)):
+            # the floor for the learned V of the first repetition's model, next to the one for P = I
+            P = first[0].model_.lyapunov
+            floor.update({f"{split}_learned_p": direction_error_floor(d.X, d.X_dot, P=P)
+                          for split, d in (("train", train_d), ("test", test_d))})
         row = {"shape": name, "edot_floor": floor, "seds": _average_runs(seds_runs)}
         if cfg.peer:
             row["gmr"] = _average_runs(peer_runs)
@@ -269,6 +275,9 @@ def summarize(rows) -> dict:
     if rows and all("edot_floor" in r for r in rows):
         out["edot_floor"] = {f"{split}_mean": float(np.mean([r["edot_floor"][split] for r in rows]))
                              for split in ("train", "test")}
+        if all("test_learned_p" in r["edot_floor"] for r in rows):
+            out["edot_floor"].update({f"{split}_learned_p_mean": float(np.mean(
+                [r["edot_floor"][f"{split}_learned_p"] for r in rows])) for split in ("train", "test")})
     for method in ("seds", "gmr"):
         sel = [r[method] for r in rows if method in r and r[method].get("ok", True)]
         n_failed = sum(1 for r in rows if method in r and not r[method].get("ok", True))
@@ -313,13 +322,15 @@ def markdown_table(report: dict) -> str:
              "RMSE in mm/s (LPV-DS definition), e_dot dimensionless, DTWD unnormalised (classic DTW). "
              "`conv` = reproductions from the 7 demo starts (per repetition) ending within 1 mm of the target. "
              "`ė floor te` = the smallest test ė any model with a decreasing V = ‖ξ − ξ*‖² (every SEDS model) "
-             "can reach on that data (`direction_error_floor`).", "",
+             "can reach on that data (`direction_error_floor`); with a learned P, `P = I / learned P`.", "",
              "| shape | K | SEDS fit [s] | SEDS RMSE tr/te | SEDS ė tr/te | ė floor te | SEDS DTWD te | SEDS conv |"
-             " max eig sym(A) | gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
+             " max eig (model V) | gmr fit [s] | gmr RMSE te | gmr ė te | gmr conv |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["shapes"]:
         s, g = r["seds"], r.get("gmr")
         fl = f"{r['edot_floor']['test']:.3f}" if "edot_floor" in r else "-"
+        if "test_learned_p" in r.get("edot_floor", {}):
+            fl += f" / {r['edot_floor']['test_learned_p']:.3f}"
         if s["ok"]:
             left = (f"| {r['shape']} | {s['K']:g} | {s['fit_time']:.2f} |"
                     f" {s['train']['rmse']:.2f} / {s['test']['rmse']:.2f}"
@@ -334,7 +345,9 @@ def markdown_table(report: dict) -> str:
         else:
             right = " | | | |"
         lines.append(left + right)
-    lines += ["", "## Summary", "", "| | SEDS (ours) | gmr (peer) | SEDS published (ds-opt) |", "|---|---|---|---|"]
+    lines += ["", "## Summary", "",
+              "| | SEDS (ours) | gmr (peer) | SEDS published (ds-opt) | PC-GMM LPV-DS O2 published (ds-opt) |",
+              "|---|---|---|---|---|"]
     S, G = report["summary"].get("seds", {}), report["summary"].get("gmr", {})
 
     def fmt(d, key, p=2):
@@ -342,16 +355,20 @@ def markdown_table(report: dict) -> str:
 
     pub = {"test_rmse_mean": "6.34", "test_edot_mean": "0.099", "test_dtwd_mean": "3954", "train_rmse_mean": "3.58",
            "train_edot_mean": "0.066"}
+    # the strongest stable-DS result on this protocol: a learned quadratic Lyapunov function (P-QLF)
+    lpv = {"test_rmse_mean": "5.19", "test_edot_mean": "0.062", "test_dtwd_mean": "1749"}
     for key, p in (("train_rmse_mean", 2), ("test_rmse_mean", 2), ("test_rmse_median", 2), ("train_edot_mean", 3),
                    ("test_edot_mean", 3), ("test_dtwd_mean", 0), ("fit_time_median", 2), ("fit_time_mean", 2)):
-        lines.append(f"| {key} | {fmt(S, key, p)} | {fmt(G, key, p)} | {pub.get(key, '-')} |")
+        lines.append(f"| {key} | {fmt(S, key, p)} | {fmt(G, key, p)} | {pub.get(key, '-')} | {lpv.get(key, '-')} |")
     lines.append(f"| converged within 1 mm | {S.get('converged_within_1mm', '-')}/{S.get('starts', '-')} |"
-                 f" {G.get('converged_within_1mm', '-')}/{G.get('starts', '-')} | |")
-    lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('runs', '-')} fits | n/a | |")
-    lines.append(f"| failed fits | {S.get('n_failed_fits', '-')} | {G.get('n_failed_fits', '-')} | |")
+                 f" {G.get('converged_within_1mm', '-')}/{G.get('starts', '-')} | | |")
+    lines.append(f"| certificates passed | {S.get('certificates_passed', '-')}/{S.get('runs', '-')} fits | n/a | | |")
+    lines.append(f"| failed fits | {S.get('n_failed_fits', '-')} | {G.get('n_failed_fits', '-')} | | |")
     F = report["summary"].get("edot_floor")
     if F:
-        lines.append(f"| test ė floor of any SEDS model (mean) | {F['test_mean']:.3f} | | |")
+        lines.append(f"| test ė floor of any SEDS model (mean) | {F['test_mean']:.3f} | | | |")
+        if "test_learned_p_mean" in F:
+            lines.append(f"| test ė floor with the learned P (mean) | {F['test_learned_p_mean']:.3f} | | | |")
     lines += ["", f"Wall time {report['wall_time']:.0f} s.", ""]
     return "\n".join(lines)
 
