@@ -96,8 +96,13 @@ def cmd_bench_gmr(args) -> int:
 def cmd_bench_fit(args) -> int:
     from .analysis.speed import bench_fit_speed
 
-    _emit(bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats,
-                          lyapunov=args.lyapunov), args.json)
+    report = bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats,
+                             lyapunov=args.lyapunov)
+    _emit(report, args.json)
+    if report["failed_fits"]:
+        print(f"seds-opt: {len(report['failed_fits'])} SEDS fit(s) failed: {'; '.join(report['failed_fits'])}",
+              file=sys.stderr)
+        return 3
     return 0
 
 
@@ -342,6 +347,16 @@ def _floats(value: str):
     return values
 
 
+def _condition_bound(value: str) -> float:
+    try:
+        bound = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
+    if not (np.isfinite(bound) and bound > 1):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 1 (a condition number), got {value!r}")
+    return bound
+
+
 def _positive_mb(value: str) -> float:
     try:
         mb = float(value)
@@ -554,7 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
     bl.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                     help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned")
-    bl.add_argument("--max-condition", type=float, default=100.0, help="--lyapunov learned: bound on cond(P)")
+    bl.add_argument("--max-condition", type=_condition_bound, default=100.0,
+                    help="--lyapunov learned: bound on cond(P), > 1")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
@@ -693,7 +709,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
     f.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                    help="EM start: split of each demo in time (auto) or seeded k-means")
-    f.add_argument("--max-condition", type=float, default=100.0, help="--lyapunov learned: bound on cond(P)")
+    f.add_argument("--max-condition", type=_condition_bound, default=100.0,
+                    help="--lyapunov learned: bound on cond(P), > 1")
     f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
     f.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")

@@ -191,3 +191,9 @@ def test_cli_fit_with_a_learned_p(tmp_path, capsys):
     model = load_model(out)
     assert not np.allclose(model.lyapunov, np.eye(2))
     assert main(["analyze", str(out), "--samples", "2500", "--rollouts", "16"]) == 0
+    capsys.readouterr()
+    for bad in ("1", "0.5", "nan", "x"):
+        assert main(["fit", "--lasa", "Line", "--lyapunov", "learned", "--max-condition", bad, "--out",
+                     str(tmp_path / "y.json")]) == 2
+        assert "argument --max-condition" in capsys.readouterr().err
+    assert main(["fit", "--lasa", "Line", "--lyapunov", "quadratic", "--out", str(tmp_path / "y.json")]) == 2

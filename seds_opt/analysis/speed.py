@@ -77,6 +77,7 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
     from the split of every demonstration in time.
     """
     from .._validation import check_int
+    from ..exceptions import SEDSError
     from ..seds import SEDS
     from .lasa_bench import fit_gmr_peer
 
@@ -87,21 +88,30 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
         groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
         for rep in range(repeats):
             t0 = time.perf_counter()
-            est = SEDS(n_components, random_state=rep, lyapunov=lyapunov).fit(demos.X, demos.X_dot,
-                                                                               starts=demos.starts, groups=groups)
+            est = SEDS(n_components, random_state=rep, lyapunov=lyapunov)
+            try:
+                est.fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
+                error = None
+            except SEDSError as exc:  # a failed fit is a row of the benchmark (its time counts), not a crash
+                error = f"{type(exc).__name__}: {exc}"
             t_seds = time.perf_counter() - t0
             t0 = time.perf_counter()
             fit_gmr_peer(demos.X, demos.X_dot, n_components, rep)
             t_gmr = time.perf_counter() - t0
-            r = est.result_
-            rows.append({"shape": name, "repeat": rep, "n_samples": demos.n_samples, "seds_fit_s": t_seds,
-                         "seds_ipopt_s": r.solve_time, "seds_init_s": r.init_time, "seds_iterations": r.n_iter,
+            r = getattr(est, "result_", None)
+            rows.append({"shape": name, "repeat": rep, "n_samples": demos.n_samples, "ok": error is None,
+                         "error": error, "seds_fit_s": t_seds,
+                         "seds_ipopt_s": None if r is None else r.solve_time,
+                         "seds_init_s": None if r is None else r.init_time,
+                         "seds_iterations": None if r is None else r.n_iter,
                          "gmr_em_s": t_gmr, "ratio_seds_over_gmr": t_seds / t_gmr})
-            print(f"{name} rep {rep}: SEDS {t_seds:.2f} s ({r.n_iter} it, IPOPT {r.solve_time:.2f} s) | "
-                  f"gmr EM {t_gmr:.2f} s", file=sys.stderr, flush=True)
+            what = error if error else f"{r.n_iter} it, IPOPT {r.solve_time:.2f} s"
+            print(f"{name} rep {rep}: SEDS {t_seds:.2f} s ({what}) | gmr EM {t_gmr:.2f} s", file=sys.stderr,
+                  flush=True)
     return {
         "rows": rows,
         "seds_fit_median_s": float(np.median([r["seds_fit_s"] for r in rows])),
         "gmr_em_median_s": float(np.median([r["gmr_em_s"] for r in rows])),
+        "failed_fits": [f"{r['shape']} rep {r['repeat']}: {r['error']}" for r in rows if not r["ok"]],
         "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rows])),
     }
