@@ -506,3 +506,34 @@ def test_exact_ad_hessian_gives_the_same_fit(demos2, assert_certified):
     assert_certified(a)
     assert_certified(b)
     assert abs(a.result_.objective - b.result_.objective) <= 1e-6 * max(1.0, abs(b.result_.objective))
+
+
+def test_a_stage_that_ends_without_an_accepted_status_is_retried_with_the_adaptive_barrier(monkeypatch):
+    """A stalled coarse stage (LASA Spoon did, 1000 iterations at twice the optimum) gets one more solve."""
+    import seds_opt.seds.problem as problem
+
+    keys, original = [], problem.SEDSProblem.solve
+    failed_once = []
+
+    def solve(self, w0, p_num, **kwargs):
+        keys.append(dict(self.key.ipopt_options))
+        w, f, stats, t = original(self, w0, p_num, **kwargs)
+        if not kwargs.get("fix_gating") and not failed_once:  # the first coarse stage "stalls"
+            failed_once.append(True)
+            stats = {**stats, "return_status": "Maximum_Iterations_Exceeded"}
+        return w, f, stats, t
+
+    monkeypatch.setattr(problem.SEDSProblem, "solve", solve)
+    from seds_opt.data.lasa import lasa_demonstrations
+
+    d = lasa_demonstrations("Angle", [0, 1, 2, 3], subsample=2)
+    est = SEDS(4).fit(d.X, d.X_dot, starts=d.starts, groups=np.repeat(np.arange(d.n_demos), d.lengths))
+    assert est.result_.success and est.certificate_.passed
+    assert [k.get("mu_strategy") for k in keys[1:3]] == [None, "adaptive"]  # coarse stage, then its retry
+    # a user's own barrier strategy is left alone: no retry, the failure is reported
+    failed_once.clear()
+    keys.clear()
+    with pytest.raises(SolverError):
+        SEDS(4, ipopt_options={"mu_strategy": "monotone"}, coarse_samples=None).fit(d.X, d.X_dot)
+    # (without a coarse level the first solve after the gains stage is the final one: it "failed")
+    assert all(k.get("mu_strategy") == "monotone" for k in keys)

@@ -583,6 +583,9 @@ class SEDS:
         # Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
         # iterations from the EM start, so most of the path is walked on an evenly thinned subset
         # and only the last iterations on all samples.
+        # a stage that ends without an accepted status is solved once more with IPOPT's adaptive barrier
+        # update (unless the user chose the barrier strategy)
+        retry = None if "mu_strategy" in (self.ipopt_options or {}) else {"mu_strategy": "adaptive"}
         levels = [weighted[::stride]] if stride > 1 else []
         levels.append(np.arange(n))
         init_obj = None
@@ -612,7 +615,17 @@ class SEDS:
                         w0 = w1
             if last:
                 break
-            w0, obj_l, st_l, t_l = problem.solve(w0, p_num, prior_min=float(self.prior_min))
+            w_start = w0
+            w0, obj_l, st_l, t_l = problem.solve(w_start, p_num, prior_min=float(self.prior_min))
+            if st_l.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
+                # IPOPT's monotone barrier update can stall on this stage (LASA Spoon: 1000 iterations at
+                # twice the objective the adaptive update reaches in ~100); one retry from the same start
+                stage_time += t_l
+                stage_iter += int(st_l.get("iter_count", 0))
+                self._log(f"coarse stage: {st_l['return_status']} after {st_l['iter_count']} iterations; retrying "
+                          f"with {retry}")
+                w0, obj_l, st_l, t_l = problem_for(idx.size, {**(warm or {}), **retry}).solve(
+                    w_start, p_num, prior_min=float(self.prior_min))
             multipliers = st_l["multipliers"]
             stage_time += t_l
             stage_iter += int(st_l.get("iter_count", 0))
@@ -626,6 +639,13 @@ class SEDS:
         self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
         warm_mult = multipliers if len(levels) > 1 else None
         w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult)
+        if stats.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
+            # the same one retry for the full-data stage, from its start without the warm start
+            self._log(f"full-data stage: {stats['return_status']} after {stats['iter_count']} iterations; "
+                      f"retrying with {retry}")
+            stage_time += solve_time
+            stage_iter += int(stats.get("iter_count", 0))
+            w, obj, stats, solve_time = problem_for(n, retry).solve(w0, p_num, prior_min=float(self.prior_min))
         stats.pop("multipliers", None)
         solve_time += stage_time
         status = str(stats.get("return_status", "unknown"))
