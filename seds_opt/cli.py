@@ -71,14 +71,26 @@ def cmd_bench_lasa(args) -> int:
 
     if args.repeats < 1:
         raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
-    cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
-                          init=args.init, random_state=args.seed, repeats=args.repeats, figures=not args.no_figures,
-                          peer=not args.no_peer, lyapunov=args.lyapunov, max_condition=args.max_condition)
-    report = run_lasa_benchmark(cfg, out_dir=args.out, progress=not args.quiet, command=args.command_line)
-    print(read_back(Path(args.out) / "lasa_benchmark.md"), file=sys.stderr)
+    learners = list(dict.fromkeys(args.lyapunov))  # several: one run, one sub-folder each, the peer once
+    reports = {}
+    for i, lyapunov in enumerate(learners):
+        cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
+                              init=args.init, random_state=args.seed, repeats=args.repeats,
+                              figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
+                              max_condition=args.max_condition)
+        out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
+        reports[lyapunov] = run_lasa_benchmark(cfg, out_dir=out, progress=not args.quiet, command=args.command_line)
+        print(read_back(out / "lasa_benchmark.md"), file=sys.stderr)
+    if len(learners) > 1:
+        from .analysis.lasa_bench import comparison_table
+
+        table = comparison_table(reports, command=args.command_line)
+        write_text(Path(args.out) / "comparison.md", table)
+        print(table, file=sys.stderr)
     if args.json:
-        _emit(report, args.json)
-    failed = [r["shape"] for r in report["shapes"] if not r["seds"]["ok"]]
+        _emit(reports[learners[0]] if len(learners) == 1 else reports, args.json)
+    failed = [f"{r['shape']}" + (f" ({ly})" if len(learners) > 1 else "")
+              for ly, rep in reports.items() for r in rep["shapes"] if not r["seds"]["ok"]]
     if failed:
         print(f"seds-opt: SEDS fits failed on {len(failed)} shape(s): {', '.join(failed)}", file=sys.stderr)
         return 3
@@ -494,7 +506,11 @@ def _file_plan(args) -> tuple[dict, dict, dict]:
     if command in ("bench gmr", "bench fit"):
         return {}, {"--json": json_out}, {}
     if command == "bench lasa":
-        return {}, {"--json": json_out}, {"--out": (args.out, ("lasa_benchmark.md", "lasa_benchmark.json"))}
+        learners = list(dict.fromkeys(args.lyapunov))
+        names = ("lasa_benchmark.md", "lasa_benchmark.json")
+        if len(learners) > 1:
+            names = ("comparison.md", *(f"{ly}/{name}" for ly in learners for name in names))
+        return {}, {"--json": json_out}, {"--out": (args.out, names)}
     if command == "timing-report":
         return ({"--model": model}, {"--json": json_out},
                 {"--out": (args.out, ("timing_report.md", "timing_report.json"))})
@@ -567,8 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="components, or 'auto' (held-out-demo validation, K <= 10)")
     bl.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
-    bl.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
-                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned")
+    bl.add_argument("--lyapunov", nargs="+", choices=["identity", "learned"], default=["identity"],
+                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned; "
+                         "both: one run, a sub-folder each, the peer once, and comparison.md")
     bl.add_argument("--max-condition", type=_condition_bound, default=100.0,
                     help="--lyapunov learned: bound on cond(P), > 1")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")

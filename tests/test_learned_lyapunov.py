@@ -197,3 +197,25 @@ def test_cli_fit_with_a_learned_p(tmp_path, capsys):
                      str(tmp_path / "y.json")]) == 2
         assert "argument --max-condition" in capsys.readouterr().err
     assert main(["fit", "--lasa", "Line", "--lyapunov", "quadratic", "--out", str(tmp_path / "y.json")]) == 2
+
+
+def test_bench_lasa_runs_both_learners_in_one_run(tmp_path, capsys):
+    from seds_opt.cli import main
+
+    out = tmp_path / "bl"
+    js = tmp_path / "r.json"
+    assert main(["bench", "lasa", "--shapes", "BendedLine", "--K", "3", "--lyapunov", "identity", "learned",
+                 "--no-figures", "--quiet", "--out", str(out), "--json", str(js)]) == 0
+    reports = json.loads(js.read_text())
+    assert sorted(reports) == ["identity", "learned"]
+    assert "gmr" in reports["identity"]["shapes"][0] and "gmr" not in reports["learned"]["shapes"][0]  # peer once
+    for ly in ("identity", "learned"):
+        assert reports[ly]["config"]["lyapunov"] == ly
+        assert (out / ly / "lasa_benchmark.md").is_file() and (out / ly / "models" / "BendedLine.json").is_file()
+    table = (out / "comparison.md").read_text()
+    assert "SEDS, identity | SEDS, learned | gmr (peer)" in table and "5.19" in table
+    capsys.readouterr()
+    # the --json file may not be one of the run's own files
+    assert main(["bench", "lasa", "--shapes", "Line", "--lyapunov", "identity", "learned", "--no-figures", "--quiet",
+                 "--out", str(out), "--json", str(out / "learned" / "lasa_benchmark.json")]) == 2
+    assert "--json" in capsys.readouterr().err
