@@ -219,3 +219,13 @@ def test_bench_lasa_runs_both_learners_in_one_run(tmp_path, capsys):
     assert main(["bench", "lasa", "--shapes", "Line", "--lyapunov", "identity", "learned", "--no-figures", "--quiet",
                  "--out", str(out), "--json", str(out / "learned" / "lasa_benchmark.json")]) == 2
     assert "--json" in capsys.readouterr().err
+
+
+def test_get_params_has_the_new_parameters_and_clone_keeps_them():
+    from sklearn.base import clone
+
+    est = SEDS(3, lyapunov="learned", max_condition=7.0)
+    params = est.get_params()
+    assert params["lyapunov"] == "learned" and params["max_condition"] == 7.0
+    copy = clone(est)
+    assert copy.lyapunov == "learned" and copy.max_condition == 7.0

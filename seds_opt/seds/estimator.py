@@ -910,9 +910,10 @@ class SEDS:
 
     def get_params(self, deep: bool = True) -> dict:
         """Hyperparameters, as scikit-learn expects."""
-        names = ["n_components", "objective", "attractor", "stability_margin", "gating_weight", "prior_min",
-                 "max_components", "selection", "coarse_samples", "max_iter", "tol", "hessian", "check_rollouts",
-                 "ipopt_options", "init", "random_state", "verbose"]
+        import inspect
+
+        # every argument of __init__, so a new one cannot be forgotten here (sklearn's clone relies on it)
+        names = [name for name in inspect.signature(type(self).__init__).parameters if name != "self"]
         return {name: getattr(self, name) for name in names}
 
     def set_params(self, **params) -> SEDS:
