@@ -359,24 +359,23 @@ def _floats(value: str):
     return values
 
 
-def _condition_bound(value: str) -> float:
-    try:
-        bound = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {value!r}") from None
-    if not (np.isfinite(bound) and bound > 1):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 1 (a condition number), got {value!r}")
-    return bound
+def _number_above(low: float, what: str, *, inclusive: bool = False):
+    """An argparse type: a finite float ``> low`` (``>= low`` if inclusive), ``what`` naming it in messages."""
+
+    def parse(value: str) -> float:
+        try:
+            number = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value!r}") from None
+        if not (np.isfinite(number) and (number >= low if inclusive else number > low)):
+            raise argparse.ArgumentTypeError(f"must be {what} {'>=' if inclusive else '>'} {low:g}, got {value!r}")
+        return number
+
+    return parse
 
 
-def _positive_mb(value: str) -> float:
-    try:
-        mb = float(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of MiB, got {value!r}") from None
-    if not (np.isfinite(mb) and mb > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of MiB, got {value!r}")
-    return mb
+_condition_bound = _number_above(1.0, "a finite condition number")
+_positive_mb = _number_above(0.0, "a finite number of MiB")
 
 
 def cmd_analyze(args) -> int:
