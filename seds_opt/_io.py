@@ -278,10 +278,6 @@ class OutputStage:
                                     "them different paths")
         self._pending[target] = tmp
 
-    @property
-    def pending(self) -> list[Path]:
-        return list(self._pending)
-
     def commit(self) -> list[Path]:
         """Rename every staged file over its target (signals held meanwhile); return the targets."""
         done = []

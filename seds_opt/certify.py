@@ -40,10 +40,10 @@ def lyapunov_rate_eigenvalues(A: np.ndarray, P=None) -> np.ndarray:
     """Eigenvalues of ``P^-1/2 (A_k^T P + P A_k)/2 P^-1/2`` for each k, ascending; shape (K, d).
 
     Computed as the generalised symmetric eigenproblem ``(A^T P + P A)/2 v = lambda P v``. With
-    ``P`` None (or the identity) these are the eigenvalues of ``(A_k + A_k^T)/2``.
+    ``P`` None or the identity these are exactly the eigenvalues of ``(A_k + A_k^T)/2``.
     """
     A = np.asarray(A, dtype=float)
-    if P is None:
+    if P is None or np.array_equal(P, np.eye(A.shape[-1])):
         return symmetric_part_eigenvalues(A)
     from scipy.linalg import eigh
 
@@ -92,6 +92,7 @@ class StabilityCertificate:
     reasons: tuple = field(default=())
     lyapunov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     """``P`` of the certified ``V = (xi - xi*)^T P (xi - xi*)``."""
+    lyapunov_is_identity: bool = True
     lyapunov_condition: float = 1.0
     """Condition number of ``P``."""
 
@@ -114,8 +115,7 @@ class StabilityCertificate:
             "max_rollout_final_distance": float(np.max(self.rollout_final_distance, initial=0.0)),
             "rollout_tolerance": self.rollout_tolerance,
             "max_time_to_converge": float(np.max(self.rollout_time_to_converge, initial=0.0)),
-            "lyapunov": "identity" if self.lyapunov.size and np.array_equal(self.lyapunov, np.eye(len(self.lyapunov)))
-            else self.lyapunov.tolist(),
+            "lyapunov": "identity" if self.lyapunov_is_identity else self.lyapunov.tolist(),
             "lyapunov_condition": self.lyapunov_condition,
             "reasons": list(self.reasons),
         }
@@ -190,8 +190,8 @@ def certify(
     margin = check_positive(margin, "margin", allow_zero=True)
     A, b, xs = model.A, model.b, model.attractor
     P = np.asarray(model.lyapunov)
-    identity = bool(np.array_equal(P, np.eye(model.n_dims)))
-    max_eig = lyapunov_rate_eigenvalues(A, None if identity else P)[:, -1]
+    identity = model.lyapunov_is_identity
+    max_eig = lyapunov_rate_eigenvalues(A, P)[:, -1]
     p_eigs = np.linalg.eigvalsh(P)
     cond = float(p_eigs[-1] / p_eigs[0])
     b_res = np.linalg.norm(b + np.einsum("kij,j->ki", A, xs), axis=1)
@@ -246,5 +246,6 @@ def certify(
         rollout_time_to_converge=t_conv,
         reasons=tuple(reasons),
         lyapunov=P.copy(),
+        lyapunov_is_identity=identity,
         lyapunov_condition=cond,
     )

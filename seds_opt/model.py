@@ -86,6 +86,11 @@ class DSModel:
         return self.attractor.shape[0]
 
     @property
+    def lyapunov_is_identity(self) -> bool:
+        """Whether the model's Lyapunov function is classic SEDS' ``||xi - xi*||^2`` (``P = I``)."""
+        return bool(np.array_equal(self.lyapunov, np.eye(self.n_dims)))
+
+    @property
     def n_components(self) -> int:
         """Number of Gaussian components K."""
         return self.gmm.n_components

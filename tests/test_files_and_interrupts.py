@@ -405,7 +405,7 @@ def test_large_files_are_refused_before_they_are_read(tmp_path, capsys):
     assert "FileTooLargeError" in one_line(capsys.readouterr().err)
     # the limit is an option: above it the file is read (and here refused for what it holds)
     assert main(["analyze", str(big), "--max-file-mb", "64"]) == 1
-    assert "not a UTF-8 text file" in capsys.readouterr().err or True
+    assert "ModelFileError" in one_line(capsys.readouterr().err)  # read, then refused as not valid JSON
     with pytest.raises(ModelFileError):
         load_model(big, max_bytes=None)
 

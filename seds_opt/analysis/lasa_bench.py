@@ -185,7 +185,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, com
                 peer_runs.append({"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm})
         # the e_dot no SEDS model can go below on this data (V = ||xi - xi*||^2 must decrease)
         floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
-        if first is not None and not np.array_equal(first[0].model_.lyapunov, np.eye(train_d.n_dims)):
+        if first is not None and not first[0].model_.lyapunov_is_identity:
             # the floor for the learned V of the first repetition's model, next to the one for P = I
             P = first[0].model_.lyapunov
             floor.update({f"{split}_learned_p": direction_error_floor(d.X, d.X_dot, P=P)

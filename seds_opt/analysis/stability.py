@@ -189,9 +189,8 @@ def analyze_model(
 
     # 1. the condition with the model's own P
     PL = np.asarray(model.lyapunov)
-    identity = bool(np.array_equal(PL, np.eye(d)))
     cert = certify(model, None, margin=margin)
-    eigs = lyapunov_rate_eigenvalues(model.A, None if identity else PL)
+    eigs = lyapunov_rate_eigenvalues(model.A, PL)
     reasons += list(cert.reasons)
 
     # 2. V = (xi - xi*)^T P (xi - xi*) on dense samples
@@ -283,7 +282,7 @@ def analyze_model(
         rollout_time_to_converge=np.where(conv, t_conv, np.inf),
         rollout_tolerance=tol,
         extra={"rollout_horizon": float(t_max),
-               "lyapunov": "identity" if identity else PL.tolist(),
+               "lyapunov": "identity" if model.lyapunov_is_identity else PL.tolist(),
                "lyapunov_condition": float(p_eigs[-1] / p_eigs[0])},
     )
 
@@ -340,7 +339,7 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
     if report.reasons:
         lines += ["Reasons:", ""] + [f"- {r}" for r in report.reasons] + [""]
     PL = np.asarray(model.lyapunov)
-    identity = bool(np.array_equal(PL, np.eye(model.n_dims)))
+    identity = model.lyapunov_is_identity
     v_text = "V = ‖ξ − ξ*‖²" if identity else "V = (ξ − ξ*)ᵀP(ξ − ξ*) with the model's learned P"
     matrix = "(A+Aᵀ)/2" if identity else "P^-½ (AᵀP + PA)/2 P^-½"
     lines += [f"Certified Lyapunov function: {v_text}"
