@@ -52,6 +52,16 @@ def _components(value: str):
     return k
 
 
+def _positive_int(value: str) -> int:
+    try:
+        k = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {value!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {k}")
+    return k
+
+
 def _shapes(values):
     from .data.lasa import LASA_SHAPES, LASA_SINGLE_PATTERN_SHAPES
 
@@ -75,9 +85,10 @@ def cmd_bench_lasa(args) -> int:
     reports = {}
     for i, lyapunov in enumerate(learners):
         cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
+                              max_components=args.max_components,
                               init=args.init, random_state=args.seed, repeats=args.repeats,
                               figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
-                              max_condition=args.max_condition)
+                              max_condition=args.max_condition, gating=args.gating)
         out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
         reports[lyapunov] = run_lasa_benchmark(cfg, out_dir=out, progress=not args.quiet, command=args.command_line)
         print(read_back(out / "lasa_benchmark.md"), file=sys.stderr)
@@ -109,7 +120,7 @@ def cmd_bench_fit(args) -> int:
     from .analysis.speed import bench_fit_speed
 
     report = bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats,
-                             lyapunov=args.lyapunov)
+                             lyapunov=args.lyapunov, cold=not args.no_cold)
     _emit(report, args.json)
     if report["failed_fits"]:
         print(f"seds-opt: {len(report['failed_fits'])} SEDS fit(s) failed: {'; '.join(report['failed_fits'])}",
@@ -299,8 +310,9 @@ def cmd_fit(args) -> int:
                                           trim_speed=args.trim_speed, subsample=args.subsample,
                                           shift_each=args.shift_each)
     # fit in the data's own frame: the model's attractor is where the demonstrations end
-    est = SEDS(args.K, objective=args.objective, attractor=demos.attractor, verbose=2 if args.verbose else 1,
-               init=args.init, random_state=args.seed, lyapunov=args.lyapunov, max_condition=args.max_condition)
+    est = SEDS(args.K, max_components=args.max_components, objective=args.objective, attractor=demos.attractor,
+               verbose=2 if args.verbose else 1, init=args.init, random_state=args.seed, lyapunov=args.lyapunov,
+               max_condition=args.max_condition, gating=args.gating)
     est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
             groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
@@ -579,7 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
     bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     bl.add_argument("--K", type=_components, default=6,
-                    help="components, or 'auto' (held-out-demo validation, K <= 10)")
+                    help="components, or 'auto' (held-out-demo validation, K <= --max-components)")
+    bl.add_argument("--max-components", type=_positive_int, default=10, help="largest K tried by --K auto")
     bl.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
     bl.add_argument("--lyapunov", nargs="+", choices=["identity", "learned"], default=["identity"],
@@ -587,6 +600,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "both: one run, a sub-folder each, the peer once, and comparison.md")
     bl.add_argument("--max-condition", type=_condition_bound, default=100.0,
                     help="--lyapunov learned: bound on cond(P), > 1")
+    bl.add_argument("--gating", choices=["joint", "em"], default=None,
+                    help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
+                         "joint for --lyapunov identity, em for learned")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
@@ -607,7 +623,10 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--shapes", nargs="*", help="LASA shapes")
     bf.add_argument("--K", type=int, default=6)
     bf.add_argument("--repeats", type=int, default=1)
-    bf.add_argument("--lyapunov", choices=["identity", "learned"], default="identity")
+    bf.add_argument("--lyapunov", nargs="+", choices=["identity", "learned"], default=["identity"],
+                    help="learners timed in the same run, each beside gmr's EM (both: also their ratio)")
+    bf.add_argument("--no-cold", action="store_true",
+                    help="skip the first fit in a fresh process (cold start) per learner")
     bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
 
@@ -719,7 +738,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--trim-speed", type=float, help="--demos: trim quiet start/end below this speed")
     f.add_argument("--shift-each", action="store_true",
                    help="--demos: shift each demo by its own end point (as the original toolbox does)")
-    f.add_argument("--K", type=_components, default=6)
+    f.add_argument("--K", type=_components, default=6, help="components, or 'auto' (held-out-demo validation)")
+    f.add_argument("--max-components", type=_positive_int, default=10, help="largest K tried by --K auto")
     f.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
     f.add_argument("--subsample", type=int, default=2)
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
@@ -727,6 +747,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="EM start: split of each demo in time (auto) or seeded k-means")
     f.add_argument("--max-condition", type=_condition_bound, default=100.0,
                     help="--lyapunov learned: bound on cond(P), > 1")
+    f.add_argument("--gating", choices=["joint", "em"], default=None,
+                    help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
+                         "joint for --lyapunov identity, em for learned")
     f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
     f.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")

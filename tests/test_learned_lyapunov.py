@@ -229,3 +229,63 @@ def test_get_params_has_the_new_parameters_and_clone_keeps_them():
     assert params["lyapunov"] == "learned" and params["max_condition"] == 7.0
     copy = clone(est)
     assert copy.lyapunov == "learned" and copy.max_condition == 7.0
+
+
+# ------------------------------------------------------------------ gating="em": the EM mixture held fixed
+def test_em_gating_keeps_the_em_mixture_and_fits_the_gains(assert_certified):
+    from seds_opt.data.lasa import lasa_demonstrations
+    from seds_opt.seds.estimator import _fit_em
+
+    d = lasa_demonstrations("JShape", [0, 1, 2, 3], subsample=2)
+    groups = np.repeat(np.arange(d.n_demos), d.lengths)
+    fits = {g: SEDS(4, lyapunov="learned", gating=g).fit(d.X, d.X_dot, starts=d.starts, groups=groups)
+            for g in ("joint", "em")}
+    default = SEDS(4, lyapunov="learned").fit(d.X, d.X_dot, starts=d.starts, groups=groups)
+    em, joint = fits["em"], fits["joint"]
+    for est in (em, joint, default):
+        assert_certified(est)
+    assert em.model_.metadata["gating"] == "em" and joint.model_.metadata["gating"] == "joint"
+    assert default.model_.metadata["gating"] == "em"  # the learned P's default
+    np.testing.assert_allclose(default.model_.A, em.model_.A)
+    # the position part of the mixture is EM's on the scaled data, mapped back to physical units
+    s_x, s_v = em.scaling_
+    Z = np.hstack([(d.X - em.attractor_) / s_x, d.X_dot / s_v])
+    gm = _fit_em(Z, 4, 0, np.concatenate([np.arange(n) / n for n in d.lengths]))
+    order = np.argsort(gm.means_[:, 0])
+    got = np.argsort(em.means_[:, 0])
+    np.testing.assert_allclose(em.means_[got, :2], gm.means_[order, :2] * s_x + em.attractor_, rtol=1e-6,
+                               atol=1e-6 * s_x)
+    np.testing.assert_allclose(em.covariances_[got, :2, :2], gm.covariances_[order, :2, :2] * s_x**2,
+                               rtol=1e-5, atol=1e-8 * s_x**2)
+    # the joint fit moves the gating and fits the training velocities at least as well
+    assert not np.allclose(joint.means_[:, :2], em.means_[:, :2], atol=1e-3 * s_x)
+    assert velocity_rmse(joint, d.X, d.X_dot) <= velocity_rmse(em, d.X, d.X_dot) * (1 + 1e-6)
+
+
+def test_gating_is_validated_and_identity_keeps_the_joint_fit(spiral_demos):
+    X, V, starts, groups = spiral_demos
+    with pytest.raises(InvalidValueError, match="gating must be one of"):
+        SEDS(1, gating="fixed").fit(X, V)
+    est = SEDS(1).fit(X, V, starts=starts, groups=groups)
+    assert est.model_.metadata["gating"] == "joint"
+    assert SEDS(1).get_params()["gating"] is None
+
+
+def test_bench_fit_times_both_learners_in_one_run_with_a_cold_start(tmp_path, capsys):
+    from seds_opt.cli import main
+
+    js = tmp_path / "fit.json"
+    assert main(["bench", "fit", "--shapes", "Line", "--K", "2", "--lyapunov", "identity", "learned",
+                 "--json", str(js)]) == 0
+    report = json.loads(js.read_text())
+    assert sorted(report["learners"]) == ["identity", "learned"]
+    assert [r["lyapunov"] for r in report["rows"]] == ["identity", "learned"]
+    assert all(r["ok"] and r["seds_fit_s"] > 0 and r["gmr_em_s"] > 0 for r in report["rows"])
+    ident, learned = (r["seds_fit_s"] for r in report["rows"])
+    assert report["median_ratio_learned_over_identity"] == pytest.approx(learned / ident)
+    for ly in ("identity", "learned"):
+        cold = report["cold_start"][ly]
+        assert cold["shape"] == "Line" and cold["cold_fit_s"] > 0 and cold["warm_fit_s"] > 0
+        assert cold["cold_over_warm"] == pytest.approx(cold["cold_fit_s"] / cold["warm_fit_s"])
+    assert report["blas_threads"] and report["failed_fits"] == []
+    capsys.readouterr()

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..data.lasa import lasa_demonstrations
 
-__all__ = ["bench_gmr_evaluation", "bench_fit_speed"]
+__all__ = ["bench_gmr_evaluation", "bench_fit_speed", "cold_start"]
 
 
 def _best_of(fn, repeats: int) -> float:
@@ -69,49 +69,134 @@ def bench_gmr_evaluation(n_states: int = 10_000, shape: str = "Angle", n_compone
     return out
 
 
+_COLD_START_CODE = """
+import json, sys, time
+t0 = time.perf_counter()
+import numpy as np
+from seds_opt import SEDS
+from seds_opt.data.lasa import lasa_demonstrations
+t_import = time.perf_counter() - t0
+shape, K, lyapunov = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+d = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
+groups = np.repeat(np.arange(d.n_demos), d.lengths)
+times = []
+for _ in range(3):
+    t0 = time.perf_counter()
+    SEDS(K, lyapunov=lyapunov).fit(d.X, d.X_dot, starts=d.starts, groups=groups)
+    times.append(time.perf_counter() - t0)
+print(json.dumps({"import_s": t_import, "fits_s": times}))
+"""
+
+
+def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "identity") -> dict:
+    """Time the first fit in a fresh Python process (what every ``seds-opt fit`` pays) against later ones.
+
+    A child process imports ``seds_opt`` (timed apart), then fits ``shape`` three times; the first fit
+    is the cold one, the median of the other two the warm one. The child inherits this environment
+    (``OPENBLAS_NUM_THREADS`` included).
+    """
+    import json
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _COLD_START_CODE, shape, str(n_components), lyapunov],
+                         capture_output=True, text=True, check=True)
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    cold, warm = r["fits_s"][0], float(np.median(r["fits_s"][1:]))
+    return {"shape": shape, "lyapunov": lyapunov, "import_s": r["import_s"], "cold_fit_s": cold,
+            "warm_fit_s": warm, "cold_over_warm": cold / warm}
+
+
+def _blas_threads() -> dict:
+    """BLAS/OpenMP libraries loaded in this process and their thread counts (threadpoolctl)."""
+    from threadpoolctl import threadpool_info
+
+    return {f"{i['internal_api']} ({i.get('user_api')})": i["num_threads"] for i in threadpool_info()}
+
+
 def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, repeats: int = 1,
-                    lyapunov: str = "identity") -> dict:
+                    lyapunov=("identity",), cold: bool = True) -> dict:
     """Fit time of SEDS (EM init + IPOPT + certificate) against ``gmr``'s plain EM on the same data.
 
     SEDS is fitted as the LASA benchmark fits it: with the demonstrations' ``groups``, so EM starts
-    from the split of every demonstration in time.
+    from the split of every demonstration in time. Every learner in ``lyapunov`` is timed on every
+    shape in the same run, next to one ``gmr`` EM fit of the same data, so their ratios share the
+    machine's state.
+
+    Parameters
+    ----------
+    shapes : sequence of str
+    n_components : int
+    repeats : int
+        Fits per shape and learner (seeds 0, 1, ...).
+    lyapunov : str or sequence of {"identity", "learned"}
+    cold : bool
+        Also time the first fit in a fresh process (:func:`cold_start`, first shape) per learner.
+
+    Returns
+    -------
+    report : dict
+        ``rows`` (one per shape, repeat and learner), per-learner medians and ratios, the BLAS
+        thread counts, and ``cold_start`` per learner.
     """
-    from .._validation import check_int
+    from .._validation import check_choice, check_int
     from ..exceptions import SEDSError
     from ..seds import SEDS
     from .lasa_bench import fit_gmr_peer
 
     check_int(repeats, "repeats")
+    learners = [lyapunov] if isinstance(lyapunov, str) else list(dict.fromkeys(lyapunov))
+    for ly in learners:
+        check_choice(ly, "lyapunov", {"identity", "learned"})
     rows = []
     for name in shapes:
         demos = lasa_demonstrations(name, [0, 1, 2, 3], subsample=2)
         groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
         for rep in range(repeats):
             t0 = time.perf_counter()
-            est = SEDS(n_components, random_state=rep, lyapunov=lyapunov)
-            try:
-                est.fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
-                error = None
-            except SEDSError as exc:  # a failed fit is a row of the benchmark (its time counts), not a crash
-                error = f"{type(exc).__name__}: {exc}"
-            t_seds = time.perf_counter() - t0
-            t0 = time.perf_counter()
             fit_gmr_peer(demos.X, demos.X_dot, n_components, rep)
             t_gmr = time.perf_counter() - t0
-            r = getattr(est, "result_", None)
-            rows.append({"shape": name, "repeat": rep, "n_samples": demos.n_samples, "ok": error is None,
-                         "error": error, "seds_fit_s": t_seds,
-                         "seds_ipopt_s": None if r is None else r.solve_time,
-                         "seds_init_s": None if r is None else r.init_time,
-                         "seds_iterations": None if r is None else r.n_iter,
-                         "gmr_em_s": t_gmr, "ratio_seds_over_gmr": t_seds / t_gmr})
-            what = error if error else f"{r.n_iter} it, IPOPT {r.solve_time:.2f} s"
-            print(f"{name} rep {rep}: SEDS {t_seds:.2f} s ({what}) | gmr EM {t_gmr:.2f} s", file=sys.stderr,
-                  flush=True)
-    return {
+            for ly in learners:
+                t0 = time.perf_counter()
+                est = SEDS(n_components, random_state=rep, lyapunov=ly)
+                try:
+                    est.fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
+                    error = None
+                except SEDSError as exc:  # a failed fit is a row of the benchmark (its time counts), not a crash
+                    error = f"{type(exc).__name__}: {exc}"
+                t_seds = time.perf_counter() - t0
+                r = getattr(est, "result_", None)
+                rows.append({"shape": name, "repeat": rep, "lyapunov": ly, "n_samples": demos.n_samples,
+                             "ok": error is None, "error": error, "seds_fit_s": t_seds,
+                             "seds_ipopt_s": None if r is None else r.solve_time,
+                             "seds_init_s": None if r is None else r.init_time,
+                             "seds_build_s": None if r is None else r.build_time,
+                             "seds_iterations": None if r is None else r.n_iter,
+                             "gmr_em_s": t_gmr, "ratio_seds_over_gmr": t_seds / t_gmr})
+                what = error if error else f"{r.n_iter} it, IPOPT {r.solve_time:.2f} s"
+                print(f"{name} rep {rep} {ly}: SEDS {t_seds:.2f} s ({what}) | gmr EM {t_gmr:.2f} s", file=sys.stderr,
+                      flush=True)
+    per = {}
+    for ly in learners:
+        rs = [r for r in rows if r["lyapunov"] == ly]
+        per[ly] = {"seds_fit_median_s": float(np.median([r["seds_fit_s"] for r in rs])),
+                   "seds_ipopt_median_s": float(np.median([r["seds_ipopt_s"] or 0.0 for r in rs])),
+                   "seds_init_median_s": float(np.median([r["seds_init_s"] or 0.0 for r in rs])),
+                   "seds_iterations_median": float(np.median([r["seds_iterations"] or 0 for r in rs])),
+                   "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rs]))}
+    report = {
         "rows": rows,
-        "seds_fit_median_s": float(np.median([r["seds_fit_s"] for r in rows])),
+        "learners": per,
         "gmr_em_median_s": float(np.median([r["gmr_em_s"] for r in rows])),
-        "failed_fits": [f"{r['shape']} rep {r['repeat']}: {r['error']}" for r in rows if not r["ok"]],
-        "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rows])),
+        "failed_fits": [f"{r['shape']} rep {r['repeat']} {r['lyapunov']}: {r['error']}" for r in rows if not r["ok"]],
+        "blas_threads": _blas_threads(),
     }
+    # the first learner's numbers at the top level, as before (one learner: the whole report)
+    report["seds_fit_median_s"] = per[learners[0]]["seds_fit_median_s"]
+    report["median_ratio_seds_over_gmr"] = per[learners[0]]["median_ratio_seds_over_gmr"]
+    if "identity" in per and "learned" in per:
+        pairs = {(r["shape"], r["repeat"]): r["seds_fit_s"] for r in rows if r["lyapunov"] == "identity"}
+        report["median_ratio_learned_over_identity"] = float(np.median(
+            [r["seds_fit_s"] / pairs[(r["shape"], r["repeat"])] for r in rows if r["lyapunov"] == "learned"]))
+    if cold and shapes:
+        report["cold_start"] = {ly: cold_start(shapes[0], n_components, ly) for ly in learners}
+    return report

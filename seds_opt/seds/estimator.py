@@ -24,7 +24,8 @@ from ..gmm import GMM
 from ..model import DSModel
 from .problem import LYAPUNOV, OBJECTIVES, ProblemKey, bucket_size, get_problem
 
-__all__ = ["SEDS", "SEDSResult", "select_n_components", "demonstration_phase", "ACCEPTED_STATUSES", "INITS"]
+__all__ = ["SEDS", "SEDSResult", "select_n_components", "demonstration_phase", "ACCEPTED_STATUSES", "INITS",
+           "GATINGS"]
 
 ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _WARM_START = {"mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
@@ -111,6 +112,17 @@ INITS = ("auto", "time", "kmeans")
 #: stronger density term keeps the gating from overfitting the training demonstrations, which a free P
 #: otherwise exploits. The identity learner keeps 0.01 (5.55 / 2715; 1.0 gave 5.65 / 2550).
 DEFAULT_GATING_WEIGHT = {"identity": 1e-2, "learned": 1.0}
+
+GATINGS = ("joint", "em")
+"""Accepted values of ``SEDS(gating=...)``."""
+
+#: ``gating`` when it is None, per Lyapunov choice. Chosen by leave-one-demonstration-out validation on
+#: the LASA training demonstrations only (``scripts/tune_lasa_defaults.py``, report
+#: ``analysis/lasa/defaults_cv.md``): with a learned P, moving the gating jointly with the gains fits
+#: the training velocities better but bends the field off the demonstrations (held-out reproductions
+#: run away), while the EM gating keeps it a density model of the data. The identity learner keeps
+#: the joint fit it always had.
+DEFAULT_GATING = {"identity": "joint", "learned": "em"}
 
 
 def demonstration_phase(groups) -> np.ndarray:
@@ -296,6 +308,12 @@ class SEDS:
         (exact flat directions that make IPOPT crawl); a small weight removes them and keeps the
         GMM a density model of the data. 0 gives the plain SEDS-MSE objective. None (default): 0.01
         for ``lyapunov="identity"``, 1.0 for ``"learned"`` (:data:`DEFAULT_GATING_WEIGHT`, measured).
+    gating : {"joint", "em"} or None
+        ``"joint"``: the gating (priors, means and position covariances) is optimised with the gains,
+        as in SEDS. ``"em"``: the gating is the EM mixture, held fixed, and the NLP optimises the
+        gains (and P) only, as LPV-DS does with its mixture. None (default): ``"joint"`` for
+        ``lyapunov="identity"``, ``"em"`` for ``"learned"`` (:data:`DEFAULT_GATING`, chosen by
+        validation on training demonstrations).
     prior_min : float
         Lower bound of every prior (the original toolbox lets priors collapse to 0).
     max_components : int
@@ -369,6 +387,7 @@ class SEDS:
         attractor=None,
         stability_margin: float = 1e-2,
         gating_weight: float | None = None,
+        gating: str | None = None,
         prior_min: float = 1e-3,
         max_components: int = 10,
         selection: str = "validation",
@@ -389,6 +408,7 @@ class SEDS:
         self.attractor = attractor
         self.stability_margin = stability_margin
         self.gating_weight = gating_weight
+        self.gating = gating
         self.prior_min = prior_min
         self.max_components = max_components
         self.selection = selection
@@ -427,6 +447,8 @@ class SEDS:
         check_positive(self.stability_margin, "stability_margin")
         if self.gating_weight is not None:
             check_positive(self.gating_weight, "gating_weight", allow_zero=True)
+        if self.gating is not None:
+            check_choice(self.gating, "gating", set(GATINGS))
         pm = check_positive(self.prior_min, "prior_min")
         K = self.n_components if isinstance(self.n_components, int) else 1
         if pm * K >= 1:
@@ -451,6 +473,10 @@ class SEDS:
         if self.gating_weight is not None:
             return float(self.gating_weight)
         return DEFAULT_GATING_WEIGHT[self.lyapunov]
+
+    def _gating(self) -> str:
+        """``gating``, or its default for the Lyapunov choice (see the class docstring)."""
+        return DEFAULT_GATING[self.lyapunov] if self.gating is None else self.gating
 
     # ------------------------------------------------------------------ fit
     def fit(self, X, X_dot, *, sample_weight=None, starts=None, groups=None) -> SEDS:
@@ -601,6 +627,8 @@ class SEDS:
         # a stage that ends without an accepted status is solved once more with IPOPT's adaptive barrier
         # update (unless the user chose the barrier strategy)
         retry = None if "mu_strategy" in (self.ipopt_options or {}) else {"mu_strategy": "adaptive"}
+        # gating="em": every stage solves for the gains (and P) with the EM gating held fixed
+        fixed_gating = self._gating() == "em"
         levels = [weighted[::stride]] if stride > 1 else []
         levels.append(np.arange(n))
         init_obj = None
@@ -618,7 +646,7 @@ class SEDS:
                 w0 = self._initial_guess(problem, gm, Xn[idx], Vn[idx], wl, p_num, eps_nlp)
                 if last:
                     init_obj = problem.objective(w0, p_num)
-                if self.objective == "mse" and getattr(self, "_staged", True):
+                if self.objective == "mse" and getattr(self, "_staged", True) and not fixed_gating:
                     # Gains only, gating frozen at EM: a convex problem that converges in a few
                     # iterations and starts the joint problem far better than projected EM gains.
                     w1, obj1, st1, t1 = problem.solve(w0, p_num, prior_min=float(self.prior_min), fix_gating=True)
@@ -631,7 +659,8 @@ class SEDS:
             if last:
                 break
             w_start = w0
-            w0, obj_l, st_l, t_l = problem.solve(w_start, p_num, prior_min=float(self.prior_min))
+            w0, obj_l, st_l, t_l = problem.solve(w_start, p_num, prior_min=float(self.prior_min),
+                                                 fix_gating=fixed_gating)
             if st_l.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
                 # IPOPT's monotone barrier update can stall on this stage (LASA Spoon: 1000 iterations at
                 # twice the objective the adaptive update reaches in ~100); one retry from the same start
@@ -640,7 +669,7 @@ class SEDS:
                 self._log(f"coarse stage: {st_l['return_status']} after {st_l['iter_count']} iterations; retrying "
                           f"with {retry}")
                 w0, obj_l, st_l, t_l = problem_for(idx.size, {**(warm or {}), **retry}).solve(
-                    w_start, p_num, prior_min=float(self.prior_min))
+                    w_start, p_num, prior_min=float(self.prior_min), fix_gating=fixed_gating)
             multipliers = st_l["multipliers"]
             stage_time += t_l
             stage_iter += int(st_l.get("iter_count", 0))
@@ -653,14 +682,16 @@ class SEDS:
             init_obj = problem.objective(self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp), p_num)
         self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
         warm_mult = multipliers if len(levels) > 1 else None
-        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult)
+        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult,
+                                                  fix_gating=fixed_gating)
         if stats.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
             # the same one retry for the full-data stage, from its start without the warm start
             self._log(f"full-data stage: {stats['return_status']} after {stats['iter_count']} iterations; "
                       f"retrying with {retry}")
             stage_time += solve_time
             stage_iter += int(stats.get("iter_count", 0))
-            w, obj, stats, solve_time = problem_for(n, retry).solve(w0, p_num, prior_min=float(self.prior_min))
+            w, obj, stats, solve_time = problem_for(n, retry).solve(w0, p_num, prior_min=float(self.prior_min),
+                                                                    fix_gating=fixed_gating)
         stats.pop("multipliers", None)
         solve_time += stage_time
         status = str(stats.get("return_status", "unknown"))
@@ -727,6 +758,7 @@ class SEDS:
                 "n_components": K,
                 "stability_margin": margin_phys,
                 "lyapunov": self.lyapunov,
+                "gating": self._gating(),
                 "ipopt_status": status,
                 "ipopt_iterations": n_iter,
                 "scaling": [s_x, s_v],
