@@ -106,6 +106,19 @@ def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "ide
             "warm_fit_s": warm, "cold_over_warm": cold / warm}
 
 
+def _where_the_time_went(result, fit_s: float) -> dict:
+    """A fit's wall time by part: per IPOPT stage kind, the NLP callbacks and IPOPT's own work, and the rest."""
+    stages = result.extra.get("stages", [])
+    out = {}
+    for st in stages:
+        kind = st["stage"].replace(" retry", "")
+        for part in ("hessian", "gradient", "objective", "constraints", "jacobian", "ipopt_internal"):
+            key = f"{kind}: {part}"
+            out[key] = out.get(key, 0.0) + st[f"{part}_s"]
+    out["outside IPOPT (EM, build, certificate, Python)"] = max(0.0, fit_s - sum(st["wall_s"] for st in stages))
+    return out
+
+
 def _blas_threads() -> dict:
     """BLAS/OpenMP libraries loaded in this process and their thread counts (threadpoolctl)."""
     from threadpoolctl import threadpool_info
@@ -171,18 +184,23 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
                              "seds_init_s": None if r is None else r.init_time,
                              "seds_build_s": None if r is None else r.build_time,
                              "seds_iterations": None if r is None else r.n_iter,
-                             "gmr_em_s": t_gmr, "ratio_seds_over_gmr": t_seds / t_gmr})
+                             "gmr_em_s": t_gmr, "ratio_seds_over_gmr": t_seds / t_gmr,
+                             "where_s": None if r is None else _where_the_time_went(r, t_seds)})
                 what = error if error else f"{r.n_iter} it, IPOPT {r.solve_time:.2f} s"
                 print(f"{name} rep {rep} {ly}: SEDS {t_seds:.2f} s ({what}) | gmr EM {t_gmr:.2f} s", file=sys.stderr,
                       flush=True)
     per = {}
     for ly in learners:
         rs = [r for r in rows if r["lyapunov"] == ly]
+        parts = [r["where_s"] for r in rs if r["where_s"]]
+        total = sum(sum(w.values()) for w in parts)
         per[ly] = {"seds_fit_median_s": float(np.median([r["seds_fit_s"] for r in rs])),
                    "seds_ipopt_median_s": float(np.median([r["seds_ipopt_s"] or 0.0 for r in rs])),
                    "seds_init_median_s": float(np.median([r["seds_init_s"] or 0.0 for r in rs])),
                    "seds_iterations_median": float(np.median([r["seds_iterations"] or 0 for r in rs])),
-                   "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rs]))}
+                   "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rs])),
+                   # share of all fit time, summed over the fits
+                   "time_share": {k: sum(w[k] for w in parts) / total for k in parts[0]} if parts else {}}
     report = {
         "rows": rows,
         "learners": per,

@@ -175,14 +175,29 @@ def _time_split_start(Z: np.ndarray, phase: np.ndarray, n_components: int):
 
 
 def _fit_em(Z: np.ndarray, n_components: int, random_state, phase=None):
-    """EM joint GMM from k-means (``phase=None``) or from a split of every demonstration in time."""
+    """EM joint GMM from k-means (``phase=None``) or from a split of every demonstration in time.
+
+    The split start runs our numpy EM (:mod:`seds_opt.em`, scikit-learn's algorithm step for step)
+    and so does not import scikit-learn, whose import was most of a cold fit; k-means is
+    scikit-learn's.
+    """
+    if phase is not None:
+        from ..em import fit_gaussian_mixture
+
+        w, m, p = _time_split_start(Z, phase, n_components)
+        return fit_gaussian_mixture(Z, w, m, p, reg_covar=1e-6, max_iter=500)
+    return _sklearn_mixture(Z, n_components, random_state).fit(Z)
+
+
+def _sklearn_mixture(Z: np.ndarray, n_components: int, random_state, phase=None):
+    """scikit-learn's GaussianMixture with SEDS's settings (k-means start, or the split in time)."""
     from sklearn.mixture import GaussianMixture
 
     start = {}
     if phase is not None:
         w, m, p = _time_split_start(Z, phase, n_components)
         start = {"weights_init": w, "means_init": m, "precisions_init": p}
-    gm = GaussianMixture(
+    return GaussianMixture(
         n_components=n_components,
         covariance_type="full",
         reg_covar=1e-6,
@@ -192,8 +207,6 @@ def _fit_em(Z: np.ndarray, n_components: int, random_state, phase=None):
         random_state=random_state,
         **start,
     )
-    gm.fit(Z)
-    return gm
 
 
 def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=None) -> tuple[int, list[float]]:
@@ -223,8 +236,26 @@ def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=No
     k_max = max(1, min(check_int(max_components, "max_components"), n // (2 * per_component)))
     bic = []
     for k in range(1, k_max + 1):
-        bic.append(float(_fit_em(Z, k, random_state, phase).bic(Z)))
+        bic.append(float(_sklearn_mixture(Z, k, random_state, phase).fit(Z).bic(Z)))
     return int(np.argmin(bic)) + 1, bic
+
+
+#: IPOPT callbacks CasADi times (``solver.stats()["t_wall_nlp_*"]``), by what they compute
+_CALLBACKS = {"hessian": "t_wall_nlp_hess_l", "gradient": "t_wall_nlp_grad_f", "objective": "t_wall_nlp_f",
+              "constraints": "t_wall_nlp_g", "jacobian": "t_wall_nlp_jac_g"}
+
+
+def _stage_record(stage: str, n_points: int, stats: dict, elapsed: float) -> dict:
+    """One IPOPT run: its status and iterations, and its wall time split into the NLP callbacks and the rest.
+
+    ``ipopt_internal_s`` is the solve's wall time minus every callback: IPOPT's own work, almost all of
+    it the MUMPS factorisation of the KKT system.
+    """
+    callbacks = {name: float(stats.get(key, 0.0)) for name, key in _CALLBACKS.items()}
+    return {"stage": stage, "n_samples": int(n_points), "status": str(stats.get("return_status", "unknown")),
+            "iterations": int(stats.get("iter_count", 0)), "wall_s": float(elapsed),
+            **{f"{name}_s": t for name, t in callbacks.items()},
+            "ipopt_internal_s": max(0.0, float(elapsed) - sum(callbacks.values()))}
 
 
 def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
@@ -634,6 +665,10 @@ class SEDS:
         init_obj = None
         w0 = None
         stage_time, stage_iter = 0.0, 0
+        stages = []  # where the solve time went, per IPOPT run (result_.extra["stages"])
+
+        def record(stage, n_points, stats, elapsed):
+            stages.append(_stage_record(stage, n_points, stats, elapsed))
         for level, idx in enumerate(levels):
             last = level == len(levels) - 1
             wl = weight[idx] / weight[idx].sum()
@@ -650,6 +685,7 @@ class SEDS:
                     # Gains only, gating frozen at EM: a convex problem that converges in a few
                     # iterations and starts the joint problem far better than projected EM gains.
                     w1, obj1, st1, t1 = problem.solve(w0, p_num, prior_min=float(self.prior_min), fix_gating=True)
+                    record("gains only", idx.size, st1, t1)
                     stage_time += t1
                     stage_iter += int(st1.get("iter_count", 0))
                     self._log(f"gains-only stage: {st1['return_status']}, {st1['iter_count']} iterations, "
@@ -661,6 +697,7 @@ class SEDS:
             w_start = w0
             w0, obj_l, st_l, t_l = problem.solve(w_start, p_num, prior_min=float(self.prior_min),
                                                  fix_gating=fixed_gating)
+            record("coarse", idx.size, st_l, t_l)
             if st_l.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
                 # IPOPT's monotone barrier update can stall on this stage (LASA Spoon: 1000 iterations at
                 # twice the objective the adaptive update reaches in ~100); one retry from the same start
@@ -670,6 +707,7 @@ class SEDS:
                           f"with {retry}")
                 w0, obj_l, st_l, t_l = problem_for(idx.size, {**(warm or {}), **retry}).solve(
                     w_start, p_num, prior_min=float(self.prior_min), fix_gating=fixed_gating)
+                record("coarse retry", idx.size, st_l, t_l)
             multipliers = st_l["multipliers"]
             stage_time += t_l
             stage_iter += int(st_l.get("iter_count", 0))
@@ -684,6 +722,7 @@ class SEDS:
         warm_mult = multipliers if len(levels) > 1 else None
         w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult,
                                                   fix_gating=fixed_gating)
+        record("full", n, stats, solve_time)
         if stats.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
             # the same one retry for the full-data stage, from its start without the warm start
             self._log(f"full-data stage: {stats['return_status']} after {stats['iter_count']} iterations; "
@@ -692,6 +731,7 @@ class SEDS:
             stage_iter += int(stats.get("iter_count", 0))
             w, obj, stats, solve_time = problem_for(n, retry).solve(w0, p_num, prior_min=float(self.prior_min),
                                                                     fix_gating=fixed_gating)
+            record("full retry", n, stats, solve_time)
         stats.pop("multipliers", None)
         solve_time += stage_time
         status = str(stats.get("return_status", "unknown"))
@@ -735,7 +775,7 @@ class SEDS:
             n_samples=n,
             extra={"selection_scores": selection_scores,
                    "selection": self.selection if self.n_components == "auto" else None,
-                   "scaling": [s_x, s_v]},
+                   "scaling": [s_x, s_v], "stages": stages},
         )
         self.result_ = result
         if not success:

@@ -1,0 +1,140 @@
+"""EM for a full-covariance Gaussian mixture from a given start, in numpy.
+
+This is scikit-learn's ``GaussianMixture(covariance_type="full")`` EM for the case where the start
+(weights, means, precisions) is given, step for step: the same E-step, M-step, covariance floor and
+stopping rule, so the two agree to round-off (``tests/test_em.py`` checks it against scikit-learn).
+It exists because importing ``sklearn.mixture`` costs about 1 s (most of it ``scipy.stats``), which
+was most of the cost of the first SEDS fit in a fresh process, i.e. of every ``seds-opt fit``; the
+k-means start and BIC still use scikit-learn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import cholesky, solve_triangular
+from scipy.special import logsumexp
+
+from ._validation import as_2d_float, check_int, check_positive
+from .exceptions import DimensionError, InvalidValueError
+
+__all__ = ["GaussianMixtureFit", "fit_gaussian_mixture"]
+
+
+@dataclass(frozen=True)
+class GaussianMixtureFit:
+    """A fitted mixture; the attribute names are scikit-learn's, so either can start a SEDS fit.
+
+    Attributes
+    ----------
+    weights_ : ndarray of shape (K,)
+    means_ : ndarray of shape (K, D)
+    covariances_ : ndarray of shape (K, D, D)
+    n_iter_ : int
+        EM iterations run.
+    converged_ : bool
+        The mean log-likelihood changed by less than ``tol`` in the last iteration.
+    lower_bound_ : float
+        Mean log-likelihood of the data before the last M-step (scikit-learn's definition).
+    """
+
+    weights_: np.ndarray
+    means_: np.ndarray
+    covariances_: np.ndarray
+    n_iter_: int
+    converged_: bool
+    lower_bound_: float
+
+
+def _precision_cholesky(covariances: np.ndarray) -> np.ndarray:
+    """Upper factors U_k with U_k U_k^T = inv(Sigma_k) (scikit-learn's ``precisions_cholesky_``)."""
+    D = covariances.shape[1]
+    out = np.empty_like(covariances)
+    for k, cov in enumerate(covariances):
+        try:
+            chol = cholesky(cov, lower=True)
+        except np.linalg.LinAlgError:
+            raise InvalidValueError(f"EM: the covariance of component {k} is not positive definite; increase "
+                                    "reg_covar or use fewer components") from None
+        out[k] = solve_triangular(chol, np.eye(D), lower=True).T
+    return out
+
+
+def _e_step(Z, log_weights, means, prec_chol):
+    n, D = Z.shape
+    log_prob = np.empty((n, means.shape[0]))
+    for k in range(means.shape[0]):
+        y = Z @ prec_chol[k] - means[k] @ prec_chol[k]
+        log_prob[:, k] = np.sum(y**2, axis=1)
+    log_det = np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
+    weighted = -0.5 * (D * np.log(2 * np.pi) + log_prob) + log_det + log_weights
+    norm = logsumexp(weighted, axis=1)
+    return float(np.mean(norm)), weighted - norm[:, None]
+
+
+def _m_step(Z, log_resp, reg_covar):
+    n, D = Z.shape
+    resp = np.exp(log_resp)
+    nk = resp.sum(axis=0) + 10 * np.finfo(resp.dtype).eps
+    means = resp.T @ Z / nk[:, None]
+    covariances = np.empty((means.shape[0], D, D))
+    for k in range(means.shape[0]):
+        diff = Z - means[k]
+        covariances[k] = (resp[:, k] * diff.T) @ diff / nk[k]
+        covariances[k].flat[:: D + 1] += reg_covar
+    weights = nk / n
+    return weights / weights.sum(), means, covariances
+
+
+def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e-6, max_iter: int = 500,
+                         tol: float = 1e-3) -> GaussianMixtureFit:
+    """EM from the given start until the mean log-likelihood changes by less than ``tol``.
+
+    Parameters
+    ----------
+    Z : array-like of shape (n_samples, D)
+    weights : array-like of shape (K,)
+        Start weights (positive, summing to 1).
+    means : array-like of shape (K, D)
+    precisions : array-like of shape (K, D, D)
+        Start precision matrices (inverse covariances), symmetric positive definite.
+    reg_covar : float
+        Added to every covariance's diagonal in each M-step.
+    max_iter : int
+    tol : float
+
+    Returns
+    -------
+    GaussianMixtureFit
+    """
+    Z = as_2d_float(Z, "Z")
+    n, D = Z.shape
+    means = np.array(means, dtype=float)
+    K = means.shape[0]
+    weights = np.array(weights, dtype=float)
+    precisions = np.array(precisions, dtype=float)
+    if means.shape != (K, D) or weights.shape != (K,) or precisions.shape != (K, D, D):
+        raise DimensionError(f"EM start: weights {weights.shape}, means {means.shape} and precisions "
+                             f"{precisions.shape} must have shapes ({K},), ({K}, {D}) and ({K}, {D}, {D})")
+    if np.any(weights <= 0) or abs(weights.sum() - 1) > 1e-8:
+        raise InvalidValueError("EM start: weights must be positive and sum to 1")
+    check_int(max_iter, "max_iter")
+    check_positive(tol, "tol")
+    check_positive(reg_covar, "reg_covar", allow_zero=True)
+    try:
+        prec_chol = np.array([cholesky(p, lower=True) for p in precisions])
+    except np.linalg.LinAlgError:
+        raise InvalidValueError("EM start: every precision matrix must be positive definite") from None
+    lower_bound, converged, n_iter = -np.inf, False, 0
+    covariances = np.array([np.linalg.inv(p) for p in precisions])
+    for it in range(1, max_iter + 1):
+        n_iter = it
+        previous = lower_bound
+        lower_bound, log_resp = _e_step(Z, np.log(weights), means, prec_chol)
+        weights, means, covariances = _m_step(Z, log_resp, reg_covar)
+        prec_chol = _precision_cholesky(covariances)
+        if abs(lower_bound - previous) < tol:
+            converged = True
+            break
+    return GaussianMixtureFit(weights, means, covariances, n_iter, converged, float(lower_bound))
