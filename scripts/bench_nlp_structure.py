@@ -27,20 +27,20 @@ from seds_opt.seds import SEDS
 
 VARIANTS = [
     ("default: structured exact Hessian, 250-sample coarse solve, then all samples warm-started (multipliers, "
-     "mu_init 1e-6)", {}, {}),
+     "mu_init 1e-6)", {}),
     ("default with CasADi's AD Hessian graph instead of the structured one (hessian='exact-ad')",
-     {"hessian": "exact-ad"}, {}),
-    ("single level: all 2000 samples from the EM start", {"coarse_samples": None}, {}),
-    ("single level, plain MSE (gating_weight 0)", {"coarse_samples": None, "gating_weight": 0.0}, {}),
-    ("single level, leading-minor constraints instead of Cholesky slack", {"coarse_samples": None},
-     {"_constraint": "minors"}),
-    ("single level, Gauss-Newton Hessian", {"coarse_samples": None, "hessian": "gauss-newton"}, {}),
+     {"hessian": "exact-ad"}),
+    ("single level: all 2000 samples from the EM start", {"coarse_samples": None}),
+    ("single level, plain MSE (gating_weight 0)", {"coarse_samples": None, "gating_weight": 0.0}),
+    ("single level, leading-minor constraints instead of Cholesky slack",
+     {"coarse_samples": None, "stability_constraint": "minors"}),
+    ("single level, Gauss-Newton Hessian", {"coarse_samples": None, "hessian": "gauss-newton"}),
     ("single level, limited-memory (L-BFGS) Hessian", {"coarse_samples": None, "hessian": "limited-memory",
-                                                       "max_iter": 3000}, {}),
-    ("single level, mu_strategy adaptive", {"coarse_samples": None, "ipopt_options": {"mu_strategy": "adaptive"}}, {}),
-    ("coarse 125 samples", {"coarse_samples": 125}, {}),
-    ("coarse 500 samples", {"coarse_samples": 500}, {}),
-    ("default without the gains-only first stage", {}, {"_staged": False}),
+                                                       "max_iter": 3000}),
+    ("single level, mu_strategy adaptive", {"coarse_samples": None, "ipopt_options": {"mu_strategy": "adaptive"}}),
+    ("coarse 125 samples", {"coarse_samples": 125}),
+    ("coarse 500 samples", {"coarse_samples": 500}),
+    ("default without the gains-only first stage", {"gains_first": False}),
 ]
 
 
@@ -48,10 +48,8 @@ def run(shape: str, K: int) -> list[dict]:
     demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
     SEDS(2).fit(demos.X[:300], demos.X_dot[:300])  # warm up imports and scikit-learn
     rows = []
-    for name, params, private in VARIANTS:
+    for name, params in VARIANTS:
         est = SEDS(K, **params)
-        for attr, value in private.items():
-            setattr(est, attr, value)
         t0 = time.perf_counter()
         row = {"variant": name}
         try:

@@ -22,6 +22,8 @@ from seds_opt.certify import certify
 from seds_opt.exceptions import (
     DemonstrationError,
     DimensionError,
+    InvalidTypeError,
+    InvalidValueError,
     NotFittedError,
     SolverError,
     StabilityCertificateError,
@@ -537,3 +539,33 @@ def test_a_stage_that_ends_without_an_accepted_status_is_retried_with_the_adapti
         SEDS(4, ipopt_options={"mu_strategy": "monotone"}, coarse_samples=None).fit(d.X, d.X_dot)
     # (without a coarse level the first solve after the gains stage is the final one: it "failed")
     assert all(k.get("mu_strategy") == "monotone" for k in keys)
+
+
+# ------------------------------------------------------------------ the documented NLP switches
+def test_minor_constraints_and_no_gains_first_stage_fit_certified_models_and_survive_k_selection(linear_demos,
+                                                                                                 assert_certified):
+    from seds_opt.seds import problem as problem_module
+
+    A = np.array([[-1.0, 0.5], [-0.5, -1.5]])
+    X, V, starts = linear_demos(A, np.array([[1.0, 0.5], [-0.8, 1.0], [0.5, -1.0]]), dt=0.05, T=80)
+    groups = np.repeat(np.arange(3), 80)
+    reference = SEDS(2).fit(X, V, starts=starts, groups=groups)
+    for params in ({"stability_constraint": "minors"}, {"gains_first": False}):
+        est = SEDS(2, **params).fit(X, V, starts=starts, groups=groups)
+        assert_certified(est)
+        # the same convex-enough problem: the same optimum within IPOPT's tolerance
+        np.testing.assert_allclose(est.predict(X), reference.predict(X), atol=2e-3 * np.abs(V).max())
+    # K selection passes the switch on to every trial fit (it was silently dropped when it was a hidden attribute)
+    problem_module._CACHE.clear()
+    SEDS("auto", max_components=2, stability_constraint="minors").fit(X, V, starts=starts, groups=groups)
+    assert {key.constraint for key in problem_module._CACHE} == {"minors"}
+
+
+def test_switches_are_validated():
+    X = np.random.default_rng(0).normal(size=(60, 2))
+    with pytest.raises(InvalidValueError, match="stability_constraint must be one of"):
+        SEDS(1, stability_constraint="sdp").fit(X, -X)
+    with pytest.raises(InvalidValueError, match="lyapunov='learned' needs stability_constraint='cholesky'"):
+        SEDS(1, lyapunov="learned", stability_constraint="minors").fit(X, -X)
+    with pytest.raises(InvalidTypeError, match="gains_first must be True or False"):
+        SEDS(1, gains_first="no").fit(X, -X)

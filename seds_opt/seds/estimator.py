@@ -315,7 +315,8 @@ class SEDS:
     Parameters
     ----------
     n_components : int or "auto"
-        Number of Gaussians K; ``"auto"`` picks K by BIC of an EM-fitted joint GMM.
+        Number of Gaussians K; ``"auto"`` picks K as ``selection`` says (default: validation on the
+        held-out last demonstration).
     objective : {"mse", "likelihood"}
         SEDS-MSE (velocity error) or SEDS-Likelihood (negative log-likelihood of the joint GMM).
     attractor : array-like of shape (d,), optional
@@ -370,6 +371,15 @@ class SEDS:
         :mod:`seds_opt.seds.hessian`, ~4x cheaper than AD, otherwise CasADi AD), the same exact
         Hessian always by CasADi AD (``"exact-ad"``), a Gauss-Newton Hessian for the MSE objective,
         or IPOPT's L-BFGS.
+    stability_constraint : {"cholesky", "minors"}
+        How ``(A_k + A_k^T)/2 <= -margin I`` enters the NLP: ``"cholesky"`` (default) as
+        ``(A_k + A_k^T)/2 + margin I + R_k R_k^T = 0`` with a Cholesky slack ``R_k``, or ``"minors"`` as
+        leading principal minors of ``-(A_k + A_k^T)/2 - margin I`` that are ``>= 0`` (slower and less
+        robust in ``scripts/bench_nlp_structure.py``; identity learner only).
+    gains_first : bool
+        MSE objective with ``gating="joint"``: before the joint solve, solve for the gains alone with the
+        gating frozen at EM (a convex problem of a few iterations that starts the joint solve far better
+        than projected EM gains). False skips it (``scripts/bench_nlp_structure.py`` measures both).
     check_rollouts : bool
         Include rollouts from the starts in the certificate.
     ipopt_options : dict, optional
@@ -428,6 +438,8 @@ class SEDS:
         hessian: str = "exact",
         lyapunov: str = "identity",
         max_condition: float = 100.0,
+        stability_constraint: str = "cholesky",
+        gains_first: bool = True,
         check_rollouts: bool = True,
         ipopt_options: dict | None = None,
         init: str = "auto",
@@ -449,6 +461,8 @@ class SEDS:
         self.hessian = hessian
         self.lyapunov = lyapunov
         self.max_condition = max_condition
+        self.stability_constraint = stability_constraint
+        self.gains_first = gains_first
         self.check_rollouts = check_rollouts
         self.ipopt_options = ipopt_options
         self.init = init
@@ -467,8 +481,12 @@ class SEDS:
         if check_positive(self.max_condition, "max_condition") <= 1:
             raise InvalidValueError(f"max_condition must be > 1 (the condition number of P), got "
                                     f"{self.max_condition!r}")
-        if self.lyapunov == "learned" and getattr(self, "_constraint", "cholesky") != "cholesky":
-            raise InvalidValueError("lyapunov='learned' needs the Cholesky-slack stability constraint")
+        check_choice(self.stability_constraint, "stability_constraint", {"cholesky", "minors"})
+        if self.lyapunov == "learned" and self.stability_constraint != "cholesky":
+            raise InvalidValueError("lyapunov='learned' needs stability_constraint='cholesky' (the Cholesky-slack "
+                                    "constraint)")
+        if not isinstance(self.gains_first, bool | np.bool_):
+            raise InvalidTypeError(f"gains_first must be True or False, got {self.gains_first!r}")
         check_choice(self.init, "init", set(INITS))
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
@@ -635,7 +653,7 @@ class SEDS:
             nonlocal built_time
             opts = {**ipopt_opts, **(extra or {})}
             key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
-                             getattr(self, "_constraint", "cholesky"), tuple(sorted(opts.items())),
+                             self.stability_constraint, tuple(sorted(opts.items())),
                              self.lyapunov, float(self.max_condition) if self.lyapunov == "learned" else 0.0)
             try:
                 with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
@@ -681,7 +699,7 @@ class SEDS:
                 w0 = self._initial_guess(problem, gm, Xn[idx], Vn[idx], wl, p_num, eps_nlp)
                 if last:
                     init_obj = problem.objective(w0, p_num)
-                if self.objective == "mse" and getattr(self, "_staged", True) and not fixed_gating:
+                if self.objective == "mse" and self.gains_first and not fixed_gating:
                     # Gains only, gating frozen at EM: a convex problem that converges in a few
                     # iterations and starts the joint problem far better than projected EM gains.
                     w1, obj1, st1, t1 = problem.solve(w0, p_num, prior_min=float(self.prior_min), fix_gating=True)
