@@ -19,8 +19,6 @@ import argparse
 from importlib.resources import files
 from pathlib import Path
 
-import numpy as np
-
 from seds_opt import load_model
 from seds_opt.analysis.stability import analyze_models
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
@@ -33,7 +31,7 @@ def model_for(shape: str, models: Path, out: Path):
         return load_model(path)
     path = out / "models" / f"{shape}.json"
     demos = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
-    groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
+    groups = demos.groups
     est = SEDS(6, random_state=0).fit(demos.X, demos.X_dot, starts=demos.starts, groups=groups)
     est.model_.metadata.update({"lasa_shape": shape, "units": "mm, mm/s"})
     est.save(path)

@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     for shape in args.shapes:
         train = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
         test = lasa_demonstrations(shape, [4, 5, 6], subsample=2)
-        groups = np.repeat(np.arange(train.n_demos), train.lengths)
+        groups = train.groups
         row = {"shape": shape}
         for path, extra in (("grouped", {"groups": groups}), ("ungrouped", {})):
             try:

@@ -57,7 +57,7 @@ def _score_one(task):
     fit_demos = [i for i in TRAIN_DEMOS if i != fold]
     fit = lasa_demonstrations(shape, fit_demos, subsample=2)
     held = lasa_demonstrations(shape, [fold], subsample=2)
-    groups = np.repeat(np.arange(fit.n_demos), fit.lengths)
+    groups = fit.groups
     t0 = time.perf_counter()
     try:
         est = SEDS(**{"lyapunov": lyapunov, **config}).fit(fit.X, fit.X_dot, starts=fit.starts, groups=groups)

@@ -314,7 +314,7 @@ def cmd_fit(args) -> int:
                verbose=2 if args.verbose else 1, init=args.init, random_state=args.seed, lyapunov=args.lyapunov,
                max_condition=args.max_condition, gating=args.gating)
     est.fit(demos.X + demos.attractor, demos.X_dot, starts=demos.starts + demos.attractor,
-            groups=np.repeat(np.arange(demos.n_demos), demos.lengths))
+            groups=demos.groups)
     est.model_.metadata.update({"lasa_shape": args.lasa, "units": "mm, mm/s"} if args.lasa else
                                {"demonstrations": str(args.demos)})
     path = est.save(args.out)

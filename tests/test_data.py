@@ -193,10 +193,11 @@ def test_demonstrations_container():
     assert isinstance(demos, Demonstrations)
     assert (demos.n_demos, demos.n_dims, demos.n_samples) == (2, 2, 12)
     np.testing.assert_array_equal(demos.offsets, [0, 5])
+    np.testing.assert_array_equal(demos.groups, [0] * 5 + [1] * 7)
     np.testing.assert_allclose(demos.demo(-1)[0], xs[1])
     with pytest.raises(IndexError, match="demo index"):
         demos.demo(2)
-    for arr in (demos.X, demos.X_dot, demos.attractor, demos.starts):
+    for arr in (demos.X, demos.X_dot, demos.attractor, demos.starts, demos.groups):
         with pytest.raises(ValueError, match="read-only"):
             arr[0] = 1.0
     with pytest.raises(AttributeError):

@@ -45,7 +45,7 @@ def test_the_seds_start_is_sklearns_on_lasa():
     from seds_opt.data.lasa import lasa_demonstrations
 
     d = lasa_demonstrations("GShape", [0, 1, 2, 3], subsample=2)
-    groups = np.repeat(np.arange(d.n_demos), d.lengths)
+    groups = d.groups
     Z = np.hstack([d.X / np.sqrt(np.mean(d.X**2)), d.X_dot / np.sqrt(np.mean(d.X_dot**2))])
     phase = demonstration_phase(groups)
     ours = _fit_em(Z, 6, 0, phase)

@@ -78,7 +78,7 @@ def test_learned_on_lasa_is_certified_and_not_worse(assert_certified):
     from seds_opt.data.lasa import lasa_demonstrations
 
     d = lasa_demonstrations("BendedLine", [0, 1, 2, 3], subsample=2)
-    groups = np.repeat(np.arange(d.n_demos), d.lengths)
+    groups = d.groups
     fits = {ly: SEDS(6, lyapunov=ly).fit(d.X, d.X_dot, starts=d.starts, groups=groups)
             for ly in ("identity", "learned")}
     for est in fits.values():
@@ -237,7 +237,7 @@ def test_em_gating_keeps_the_em_mixture_and_fits_the_gains(assert_certified):
     from seds_opt.seds.estimator import _fit_em
 
     d = lasa_demonstrations("JShape", [0, 1, 2, 3], subsample=2)
-    groups = np.repeat(np.arange(d.n_demos), d.lengths)
+    groups = d.groups
     fits = {g: SEDS(4, lyapunov="learned", gating=g).fit(d.X, d.X_dot, starts=d.starts, groups=groups)
             for g in ("joint", "em")}
     default = SEDS(4, lyapunov="learned").fit(d.X, d.X_dot, starts=d.starts, groups=groups)

@@ -529,7 +529,7 @@ def test_a_stage_that_ends_without_an_accepted_status_is_retried_with_the_adapti
     from seds_opt.data.lasa import lasa_demonstrations
 
     d = lasa_demonstrations("Angle", [0, 1, 2, 3], subsample=2)
-    est = SEDS(4).fit(d.X, d.X_dot, starts=d.starts, groups=np.repeat(np.arange(d.n_demos), d.lengths))
+    est = SEDS(4).fit(d.X, d.X_dot, starts=d.starts, groups=d.groups)
     assert est.result_.success and est.certificate_.passed
     assert [k.get("mu_strategy") for k in keys[1:3]] == [None, "adaptive"]  # coarse stage, then its retry
     # a user's own barrier strategy is left alone: no retry, the failure is reported

@@ -158,7 +158,7 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, com
         train_d = lasa_demonstrations(name, list(TRAIN_DEMOS), subsample=2)
         test_d = lasa_demonstrations(name, list(TEST_DEMOS), subsample=2)
         train, test = _demos_of(train_d), _demos_of(test_d)
-        groups = np.repeat(np.arange(train_d.n_demos), train_d.lengths)
+        groups = train_d.groups
         seds_runs, peer_runs, first = [], [], None
         for rep in range(cfg.repeats):
             seed = cfg.random_state + rep

@@ -78,7 +78,7 @@ from seds_opt.data.lasa import lasa_demonstrations
 t_import = time.perf_counter() - t0
 shape, K, lyapunov = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 d = lasa_demonstrations(shape, [0, 1, 2, 3], subsample=2)
-groups = np.repeat(np.arange(d.n_demos), d.lengths)
+groups = d.groups
 times = []
 for _ in range(3):
     t0 = time.perf_counter()
@@ -163,7 +163,7 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
     rows = []
     for name in shapes:
         demos = lasa_demonstrations(name, [0, 1, 2, 3], subsample=2)
-        groups = np.repeat(np.arange(demos.n_demos), demos.lengths)
+        groups = demos.groups
         for rep in range(repeats):
             t0 = time.perf_counter()
             fit_gmr_peer(demos.X, demos.X_dot, n_components, rep)

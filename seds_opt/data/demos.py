@@ -105,6 +105,13 @@ class Demonstrations:
         return off
 
     @property
+    def groups(self) -> np.ndarray:
+        """Demonstration index of every sample, int array of shape (N,): ``SEDS.fit(..., groups=)``."""
+        out = np.repeat(np.arange(self.n_demos), self.lengths)
+        out.setflags(write=False)
+        return out
+
+    @property
     def starts(self) -> np.ndarray:
         """First position of each demo (shifted frame), shape (n_demos, d)."""
         out = self.X[self.offsets]
