@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cholesky, solve_triangular
-from scipy.special import logsumexp
 
 from ._validation import as_2d_float, check_int, check_positive
 from .exceptions import DimensionError, InvalidValueError
+from .gmm import logsumexp
 
 __all__ = ["GaussianMixtureFit", "fit_gaussian_mixture"]
 

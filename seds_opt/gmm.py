@@ -23,7 +23,6 @@ from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
-from scipy.special import logsumexp
 
 from ._validation import as_2d_float, check_int
 from .exceptions import DimensionError, InvalidValueError
@@ -34,6 +33,7 @@ __all__ = [
     "gmr_terms",
     "gmr_predict",
     "log_responsibilities",
+    "logsumexp",
     "casadi_log_gaussian",
     "casadi_gmr",
     "gmr_function",
@@ -214,6 +214,30 @@ def _log_gates_t(terms: GMRTerms, XT: np.ndarray) -> np.ndarray:
     shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d, 1)
     Z = (W @ XT - shift).reshape(K, d, XT.shape[1])
     return terms.log_weight[:, None] - 0.5 * np.einsum("kin,kin->kn", Z, Z)
+
+
+def logsumexp(a, axis=None, keepdims: bool = False) -> np.ndarray:
+    """``log(sum(exp(a), axis))`` without overflow: scipy.special.logsumexp for real arrays.
+
+    Written here because importing ``scipy.special`` was about 60 % of ``import seds_opt``; tested
+    against scipy's. Rows of all ``-inf`` give ``-inf``, a ``+inf`` gives ``+inf``, NaN propagates.
+
+    Parameters
+    ----------
+    a : array-like
+    axis : int or None
+    keepdims : bool
+
+    Returns
+    -------
+    ndarray (a float when ``axis`` is None and ``keepdims`` is False)
+    """
+    a = np.asarray(a, dtype=float)
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)  # all -inf, or a +inf: shift by 0, exp/log give the limit
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return out if keepdims else (np.squeeze(out, axis=axis) if axis is not None else out.reshape(()))[()]
 
 
 def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:

@@ -323,3 +323,32 @@ def test_gmr_predict_rejects_wrong_input_width():
         gmr_predict(terms, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         gmr_predict(terms, [[0.0, np.nan]])
+
+
+# ------------------------------------------------------------------ logsumexp, against scipy's
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_logsumexp_matches_scipy(data):
+    from scipy.special import logsumexp as scipy_logsumexp
+
+    from seds_opt.gmm import logsumexp
+
+    shape = data.draw(st.tuples(st.integers(1, 5), st.integers(1, 5)))
+    values = st.one_of(st.floats(-800, 800), st.just(-np.inf))
+    a = np.array(data.draw(st.lists(values, min_size=shape[0] * shape[1], max_size=shape[0] * shape[1]))).reshape(shape)
+    axis = data.draw(st.sampled_from([None, 0, 1]))
+    keepdims = data.draw(st.booleans())
+    with np.errstate(all="ignore"):
+        expected = scipy_logsumexp(a, axis=axis, keepdims=keepdims)
+    got = logsumexp(a, axis=axis, keepdims=keepdims)
+    assert np.shape(got) == np.shape(expected)
+    np.testing.assert_allclose(got, expected, rtol=1e-13, atol=1e-12)
+
+
+def test_logsumexp_limits():
+    from seds_opt.gmm import logsumexp
+
+    assert logsumexp([-np.inf, -np.inf]) == -np.inf
+    assert logsumexp([1.0, np.inf]) == np.inf
+    assert np.isnan(logsumexp([1.0, np.nan]))
+    np.testing.assert_allclose(logsumexp([[1000.0, 1000.0]], axis=1), [1000.0 + np.log(2.0)])
