@@ -9,6 +9,13 @@ import numpy as np
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
 
+def readonly_float_copy(arr) -> np.ndarray:
+    """A float64 copy of ``arr`` that cannot be written to (the arrays of frozen value types)."""
+    out = np.array(arr, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
 def _check_real_dtype(value, name: str) -> None:
     """Refuse booleans and complex numbers, which ``np.asarray(value, dtype=float)`` would accept or warn on."""
     kind = np.asarray(value).dtype.kind if not isinstance(value, np.ndarray) else value.dtype.kind

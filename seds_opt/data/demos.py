@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import as_1d_float, as_2d_float, check_int, check_positive
+from .._validation import as_1d_float, as_2d_float, check_int, check_positive, readonly_float_copy
 from ..exceptions import DemonstrationError, DimensionError, InvalidIndexError, InvalidTypeError, InvalidValueError
 
 __all__ = [
@@ -29,12 +29,6 @@ __all__ = [
 
 VELOCITY_METHODS = ("forward", "central", "savgol")
 """Accepted values of ``velocity_method`` in :func:`preprocess_demonstrations`."""
-
-
-def _readonly(arr: np.ndarray) -> np.ndarray:
-    arr = np.array(arr, dtype=float, copy=True)
-    arr.setflags(write=False)
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,10 +71,10 @@ class Demonstrations:
                 f"lengths must sum to the number of rows of X ({X.shape[0]}), got sum {sum(lengths)}"
             )
         attractor = as_1d_float(self.attractor, "attractor", length=X.shape[1])
-        object.__setattr__(self, "X", _readonly(X))
-        object.__setattr__(self, "X_dot", _readonly(X_dot))
+        object.__setattr__(self, "X", readonly_float_copy(X))
+        object.__setattr__(self, "X_dot", readonly_float_copy(X_dot))
         object.__setattr__(self, "lengths", lengths)
-        object.__setattr__(self, "attractor", _readonly(attractor))
+        object.__setattr__(self, "attractor", readonly_float_copy(attractor))
 
     @property
     def n_demos(self) -> int:

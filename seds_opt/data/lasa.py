@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validation import readonly_float_copy
 from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, InvalidValueError
 from .demos import Demonstrations
 
@@ -53,12 +54,6 @@ LASA_SINGLE_PATTERN_SHAPES: tuple[str, ...] = tuple(
 """The 26 single-pattern shapes, usually meant by "the LASA benchmark"."""
 
 
-def _readonly(arr) -> np.ndarray:
-    arr = np.array(arr, dtype=float, copy=True)
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True, eq=False)
 class LasaDemo:
     """One LASA demonstration, one row per sample.
@@ -84,17 +79,17 @@ class LasaDemo:
     dt: float
 
     def __post_init__(self):
-        pos = _readonly(self.pos)
+        pos = readonly_float_copy(self.pos)
         if pos.ndim != 2 or pos.shape[1] != 2:
             raise DimensionError(f"LasaDemo.pos must have shape (T, 2), got {pos.shape}")
         for name in ("vel", "acc"):
-            arr = _readonly(getattr(self, name))
+            arr = readonly_float_copy(getattr(self, name))
             if arr.shape != pos.shape:
                 raise DimensionError(
                     f"LasaDemo.{name} must have the shape of pos {pos.shape}, got {arr.shape}"
                 )
             object.__setattr__(self, name, arr)
-        t = _readonly(self.t)
+        t = readonly_float_copy(self.t)
         if t.shape != (pos.shape[0],):
             raise DimensionError(f"LasaDemo.t must have shape ({pos.shape[0]},), got {t.shape}")
         object.__setattr__(self, "pos", pos)
