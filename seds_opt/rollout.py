@@ -19,7 +19,36 @@ import numpy as np
 from ._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
 from .exceptions import InvalidValueError
 
-__all__ = ["RolloutResult", "rollout", "converge_adaptive", "escape_radius"]
+__all__ = ["RolloutResult", "rollout", "rk4_step", "converge_adaptive", "escape_radius"]
+
+
+def rk4_step(f, x, h, k1=None):
+    """One classical Runge-Kutta (RK4) step of ``x' = f(x)`` with step ``h``.
+
+    The one RK4 of the package: rollouts, the timing predictor (numpy and its CasADi twin) and the
+    catcher's reference all step with it. Works on numpy arrays (one state or a batch, as ``f``
+    takes) and on CasADi expressions alike.
+
+    Parameters
+    ----------
+    f : callable
+        The vector field.
+    x : ndarray or casadi expression
+    h : float
+        Step (for a time-scaled field ``lam f``, pass ``h = dt * lam``).
+    k1 : optional
+        ``f(x)``, when the caller already has it.
+
+    Returns
+    -------
+    x_next : same type as ``x``
+    """
+    if k1 is None:
+        k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 @dataclass(frozen=True)
@@ -147,11 +176,7 @@ def rollout(
             if method == "euler":
                 x_new = xa + dt * v[idx]
             else:
-                k1 = v[idx]
-                k2 = f(xa + 0.5 * dt * k1)
-                k3 = f(xa + 0.5 * dt * k2)
-                k4 = f(xa + dt * k3)
-                x_new = xa + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x_new = rk4_step(f, xa, dt, k1=v[idx])
             bad = ~np.all(np.isfinite(x_new), axis=1) | (
                 np.linalg.norm(x_new - attractor, axis=1) > divergence_radius
             )

@@ -49,6 +49,7 @@ from ._validation import as_1d_float, check_choice, check_finite, check_int, che
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, UnavailableError
 from .gmm import casadi_logsumexp_rows, gmr_terms
 from .model import DSModel
+from .rollout import rk4_step
 
 __all__ = [
     "TimingConfig",
@@ -265,10 +266,7 @@ def _casadi_chunk(model: DSModel, h: float, n_steps: int):
 
     fs = ca.Function("rhs", [X], [rhs(X)])
     k1 = fs(X)
-    k2 = fs(X + 0.5 * h * k1)
-    k3 = fs(X + 0.5 * h * k2)
-    k4 = fs(X + h * k3)
-    x_next = X + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    x_next = rk4_step(fs, X, h, k1=k1)
     norms = ca.vertcat(ca.norm_2(X[:half]), ca.norm_2(k1[:half]))
     step = ca.Function("rk4_step", [X], [x_next, norms]).expand()
     return step.mapaccum("predict_chunk", n_steps)
@@ -335,10 +333,7 @@ def rk4_model_time(f, x, *, lam: float, step: float, horizon: float, p: float, v
         if hit is not None:
             return 0.0 if prev is None else (i - 1 + hit[1]) * step
         prev = (a[0], b[0])
-        k2 = f(x + 0.5 * step * k1)
-        k3 = f(x + 0.5 * step * k2)
-        k4 = f(x + step * k3)
-        x = x + (step / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(f, x, step, k1=k1)
     return horizon
 
 

@@ -40,6 +40,7 @@ import numpy as np
 from .._validation import as_1d_float, check_choice, check_finite, check_positive
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
+from ..rollout import rk4_step
 from ..timing import object_arrival_time
 
 __all__ = ["ObjectLaw", "CatcherConfig", "CatchResult", "simulate_catch", "LAWS"]
@@ -320,7 +321,7 @@ def simulate_catch(
                                                       ao_est if timing.predict_acceleration else None)[0]
                     target = arrival if target is None else target + timing.target_smoothing * (arrival - target)
                 lam = controller.update(t, xi_r, target)
-            xi_next = _rk4(rhs, xi_r, cfg.dt, lam)
+            xi_next = rk4_step(rhs, xi_r, cfg.dt * lam)  # x' = lam f(x)
             f_next = rhs(xi_next)
             cd = om - xi_r[:d]
             vd = vm - lam * f_r[:d]
@@ -390,15 +391,6 @@ def simulate_catch(
         lam=None if controller is None else np.array(lams),
         timing=timing_summary,
     )
-
-
-def _rk4(f, x, dt, lam):
-    """One RK4 step of ``x' = lam f(x)``."""
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * lam * k1)
-    k3 = f(x + 0.5 * dt * lam * k2)
-    k4 = f(x + dt * lam * k3)
-    return x + (dt * lam / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _timing_setup(model, timing, cfg, d):
