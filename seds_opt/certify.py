@@ -124,29 +124,20 @@ class StabilityCertificate:
 def _single_state_field(model: DSModel):
     """``model.predict`` for one state at a time, as the adaptive rollouts call it.
 
-    The same GMR (log-sum-exp gates, local linear models from the model's own terms) without the
-    batch machinery and input validation, which cost more than the arithmetic for a single state:
-    ~20 us instead of ~45 us per call, ~1200 calls per certificate on LASA. A non-finite state
-    raises ValueError like ``predict`` does (the rollout counts it as not converged).
+    :func:`seds_opt.gmm.gmr_single_state` (~20 us instead of ~45 us per call, ~1200 calls per
+    certificate on LASA) with the state shape the integrator passes. A non-finite state raises
+    ValueError like ``predict`` does (the rollout counts it as not converged).
     """
-    terms = model._terms
-    K, d = terms.mean_in.shape
-    whiten = terms.whiten.reshape(K * d, d)
-    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
-    gain = terms.gain.reshape(-1, d)
-    m = terms.gain.shape[1]
-    offset = terms.offset.reshape(K * m)
-    log_weight = terms.log_weight
+    from .gmm import gmr_single_state
+
+    d = model.n_dims
+    field = gmr_single_state(model._terms)
 
     def f(x):
         x = np.asarray(x, dtype=float).reshape(d)
         if not np.all(np.isfinite(x)):
             raise InvalidValueError("non-finite state in a rollout")
-        z = (whiten @ x - shift).reshape(K, d)
-        gates = log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
-        gates = np.exp(np.maximum(gates - gates.max(), -700.0))  # see gmm.gmr_predict
-        local = (gain @ x + offset).reshape(K, m)
-        return (gates @ local / gates.sum())[None]
+        return field(x)[None]
 
     return f
 

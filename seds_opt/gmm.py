@@ -33,6 +33,9 @@ __all__ = [
     "gmr_terms",
     "gmr_predict",
     "log_responsibilities",
+    "responsibilities_from_cholesky",
+    "gmr_single_state",
+    "casadi_gmr_of_terms",
     "logsumexp",
     "casadi_log_gaussian",
     "casadi_gmr",
@@ -249,6 +252,60 @@ def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:
     return (log_comp - logsumexp(log_comp, axis=0, keepdims=True)).T
 
 
+def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols) -> np.ndarray:
+    """GMR responsibilities h_k(x) of a mixture given by priors, input means and Cholesky factors.
+
+    The form the SEDS estimator needs (its decision variables are Cholesky factors); the same
+    responsibilities as :func:`log_responsibilities` (tested).
+
+    Parameters
+    ----------
+    X : ndarray of shape (n_samples, d)
+    priors : sequence of K floats
+    means : sequence of K arrays of shape (d,)
+    chols : sequence of K lower-triangular arrays of shape (d, d), ``L_k L_k^T = Sigma_k``
+
+    Returns
+    -------
+    h : ndarray of shape (n_samples, K)
+    """
+    K = len(priors)
+    logp = np.empty((X.shape[0], K))
+    for k in range(K):
+        L = chols[k]
+        z = np.linalg.solve(L, (X - means[k]).T)
+        logp[:, k] = np.log(priors[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L)))
+    logp -= logp.max(1, keepdims=True)
+    h = np.exp(logp)
+    h /= h.sum(1, keepdims=True)
+    return h
+
+
+def gmr_single_state(terms: GMRTerms):
+    """GMR of one state at a time, every constant precomputed: ``f(x)`` of shape (n_out,) for x (n_in,).
+
+    For integrators that call the field once per state (adaptive rollouts, the timing predictor):
+    no batch machinery and no input checks, which cost more than the arithmetic for one state. The
+    same log-sum-exp gates (clipped at e^-700 as in :func:`gmr_predict`) and local models; it agrees
+    with :func:`gmr_predict` to round-off (tested).
+    """
+    K, d = terms.mean_in.shape
+    m = terms.gain.shape[1]
+    whiten = terms.whiten.reshape(K * d, d)
+    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
+    gain = terms.gain.reshape(K * m, d)
+    offset = terms.offset.reshape(K * m)
+    log_weight = terms.log_weight
+
+    def f(x: np.ndarray) -> np.ndarray:
+        z = (whiten @ x - shift).reshape(K, d)
+        q = log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
+        h = np.exp(np.maximum(q - q.max(), -700.0))
+        return (h / h.sum()) @ (gain @ x + offset).reshape(K, m)
+
+    return f
+
+
 def gmr_predict(terms: GMRTerms, X) -> np.ndarray:
     """GMR: E[y | x] for a batch of inputs.
 
@@ -389,6 +446,24 @@ def casadi_gmr(X, log_priors, means_in, chols_in, gains, offsets=None):
             local = local + ca.repmat(offsets[k], 1, n_cols)
         Y = Y + ca.repmat(h[k], local.shape[0], 1) * local
     return Y, h
+
+
+def casadi_gmr_of_terms(terms: GMRTerms, x):
+    """Symbolic GMR of one state ``x`` (casadi column of length n_in) from numeric :class:`GMRTerms`.
+
+    The CasADi twin of :func:`gmr_single_state` (tested against it): the numbers are constants of
+    the graph, so CasADi can expand it into a small SX function.
+    """
+    K = terms.mean_in.shape[0]
+    rows = []
+    for k in range(K):
+        z = ca.mtimes(ca.DM(terms.whiten[k]), x - ca.DM(terms.mean_in[k]))
+        rows.append(float(terms.log_weight[k]) - 0.5 * ca.sumsqr(z))
+    _, weights = casadi_logsumexp_rows(rows)  # the log-sum-exp shift, so far states never give 0/0
+    y = 0
+    for k in range(K):
+        y = y + weights[k] * (ca.mtimes(ca.DM(terms.gain[k]), x) + ca.DM(terms.offset[k]))
+    return y
 
 
 def gmr_function(gmm: GMM, n_in: int, n_points: int = 1) -> ca.Function:

@@ -47,7 +47,7 @@ import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, UnavailableError
-from .gmm import casadi_logsumexp_rows, gmr_terms
+from .gmm import casadi_gmr_of_terms, gmr_single_state, gmr_terms
 from .model import DSModel
 from .rollout import rk4_step
 
@@ -219,26 +219,6 @@ def lambda_update(lam: float, t_hat: float, t_hat_prev: float, target: float, kp
 # ----------------------------------------------------------------------------------------------
 
 
-class _NumpyRHS:
-    """GMR of one state with every constant precomputed: a handful of small matmuls, no checks."""
-
-    def __init__(self, model: DSModel):
-        terms = gmr_terms(model.gmm, model.n_dims)
-        K, d = terms.mean_in.shape
-        self.K, self.d = K, d
-        self.W = terms.whiten.reshape(K * d, d)
-        self.shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
-        self.G = terms.gain.reshape(K * d, d)
-        self.off = terms.offset.reshape(K * d)
-        self.log_weight = terms.log_weight
-
-    def __call__(self, x: np.ndarray) -> np.ndarray:
-        z = (self.W @ x - self.shift).reshape(self.K, self.d)
-        q = self.log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
-        h = np.exp(q - q.max())
-        return (h / h.sum()) @ (self.G @ x + self.off).reshape(self.K, self.d)
-
-
 def _casadi_chunk(model: DSModel, h: float, n_steps: int):
     """CasADi Function ``x0 -> (X, N)``: ``n_steps`` RK4 steps of size ``h`` of the model.
 
@@ -252,19 +232,7 @@ def _casadi_chunk(model: DSModel, h: float, n_steps: int):
     half = d // 2
     X = ca.SX.sym("x", d)
 
-    def rhs(x):
-        # the log-sum-exp shift of the numpy GMR, so far states never give 0/0
-        rows = []
-        for k in range(K):
-            z = ca.mtimes(ca.DM(terms.whiten[k]), x - ca.DM(terms.mean_in[k]))
-            rows.append(float(terms.log_weight[k]) - 0.5 * ca.sumsqr(z))
-        _, weights = casadi_logsumexp_rows(rows)
-        y = 0
-        for k in range(K):
-            y = y + weights[k] * (ca.mtimes(ca.DM(terms.gain[k]), x) + ca.DM(terms.offset[k]))
-        return y
-
-    fs = ca.Function("rhs", [X], [rhs(X)])
+    fs = ca.Function("rhs", [X], [casadi_gmr_of_terms(terms, X)])
     k1 = fs(X)
     x_next = rk4_step(fs, X, h, k1=k1)
     norms = ca.vertcat(ca.norm_2(X[:half]), ca.norm_2(k1[:half]))
@@ -413,7 +381,7 @@ class DurationPredictor:
         self.horizon = check_positive(horizon, "horizon")
         self.chunk = check_int(chunk, "chunk", minimum=2)
         check_choice(method, "method", {"auto", *PREDICTION_METHODS})
-        self._rhs = _NumpyRHS(model)
+        self._rhs = gmr_single_state(gmr_terms(model.gmm, model.n_dims))
         self._fn = None
         if method == "auto":
             try:

@@ -90,11 +90,34 @@ def test_casadi_twin_matches_numpy(problem):
 @SETTINGS
 @given(gmm_problems())
 def test_gmr_matches_direct_evaluation_of_the_equations(problem):
+    """Every form of the one GMR kernel (batch, single state, CasADi batch, CasADi single state) against
+    the paper's equations evaluated point by point."""
+    import casadi as ca
+
+    from seds_opt.gmm import casadi_gmr_of_terms, gmr_single_state
+
     gmm, n_in, X = problem
     Y_ref = gmr_reference(gmm, n_in, X)
     tol = 1e-10 * scale_of(Y_ref)
-    np.testing.assert_allclose(gmr_predict(gmr_terms(gmm, n_in), X), Y_ref, rtol=1e-9, atol=tol)
+    terms = gmr_terms(gmm, n_in)
+    np.testing.assert_allclose(gmr_predict(terms, X), Y_ref, rtol=1e-9, atol=tol)
     np.testing.assert_allclose(casadi_predict(gmm, n_in, X), Y_ref, rtol=1e-9, atol=tol)
+    single = gmr_single_state(terms)
+    np.testing.assert_allclose(np.array([single(x) for x in X]), Y_ref, rtol=1e-9, atol=tol)
+    xs = ca.SX.sym("x", n_in)
+    f = ca.Function("f", [xs], [casadi_gmr_of_terms(terms, xs)])
+    np.testing.assert_allclose(np.array([np.asarray(f(x)).ravel() for x in X]), Y_ref, rtol=1e-9, atol=tol)
+
+
+@SETTINGS
+@given(gmm_problems())
+def test_responsibilities_from_cholesky_factors_are_the_kernels(problem):
+    from seds_opt.gmm import responsibilities_from_cholesky
+
+    gmm, n_in, X = problem
+    chols = [np.linalg.cholesky(gmm.covariances[k, :n_in, :n_in]) for k in range(gmm.n_components)]
+    h = responsibilities_from_cholesky(X, gmm.priors, gmm.means[:, :n_in], chols)
+    np.testing.assert_allclose(h, np.exp(log_responsibilities(gmr_terms(gmm, n_in), X)), rtol=1e-10, atol=1e-12)
 
 
 @SETTINGS

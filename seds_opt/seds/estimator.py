@@ -20,7 +20,7 @@ from ..exceptions import (
     SolverError,
     StabilityCertificateError,
 )
-from ..gmm import GMM
+from ..gmm import GMM, responsibilities_from_cholesky
 from ..model import DSModel
 from .problem import LYAPUNOV, OBJECTIVES, ProblemKey, bucket_size, get_problem
 
@@ -889,13 +889,7 @@ class SEDS:
             # Least-squares gains for the EM responsibilities: usually a much better start for MSE.
             L = [_tri_from(base[lay.offsets[(k, "chol_logdiag")]], base[lay.offsets[(k, "chol_off")]], d)
                  for k in range(K)]
-            logp = np.empty((Xn.shape[0], K))
-            for k in range(K):
-                z = np.linalg.solve(L[k], (Xn - gm.means_[k, :d]).T)
-                logp[:, k] = np.log(pri[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L[k])))
-            logp -= logp.max(1, keepdims=True)
-            h = np.exp(logp)
-            h /= h.sum(1, keepdims=True)
+            h = responsibilities_from_cholesky(Xn, pri, gm.means_[:, :d], L)
             Phi = (h[:, :, None] * Xn[:, None, :]).reshape(Xn.shape[0], K * d)
             sw = np.sqrt(weight)[:, None]
             G = (Phi * sw).T @ (Phi * sw) + 1e-8 * np.eye(K * d)
@@ -956,14 +950,7 @@ class SEDS:
         if not params["vchol"]:
             # MSE does not determine the velocity spread: estimate each component's conditional
             # velocity covariance from its responsibility-weighted residuals.
-            logp = np.empty((Xn.shape[0], K))
-            for k in range(K):
-                L = params["chol"][k]
-                z = np.linalg.solve(L, (Xn - params["means"][k]).T)
-                logp[:, k] = np.log(priors[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L)))
-            logp -= logp.max(1, keepdims=True)
-            h = np.exp(logp)
-            h /= h.sum(1, keepdims=True)
+            h = responsibilities_from_cholesky(Xn, priors, params["means"], params["chol"])
         for k in range(K):
             L = params["chol"][k]
             A = params["gains"][k]
