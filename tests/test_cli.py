@@ -121,3 +121,36 @@ def test_json_default_handles_numpy_complex_and_paths():
                                 "n": [0, 1, 2]}
     with pytest.raises(TypeError, match="not JSON serialisable: object"):
         json.dumps(object(), default=json_default)
+
+
+def test_a_missing_optional_dependency_names_its_extra(monkeypatch, capsys):
+    from seds_opt import cli
+
+    def needs_gmr(args):
+        raise ModuleNotFoundError("No module named 'gmr'", name="gmr")
+
+    monkeypatch.setattr(cli, "cmd_bench_gmr", needs_gmr)
+    assert cli.main(["bench", "gmr"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == ("seds-opt: error: bench gmr needs gmr, which is not installed: pip install 'seds-opt[bench]' "
+                   "(or 'seds-opt[all]')")
+
+    def broken(args):
+        raise ModuleNotFoundError("No module named 'numpy.core.fake'", name="numpy.core.fake")
+
+    monkeypatch.setattr(cli, "cmd_bench_gmr", broken)
+    with pytest.raises(ModuleNotFoundError):  # a core module missing is a broken install: its traceback
+        cli.main(["bench", "gmr"])
+
+
+def test_every_optional_import_has_an_extra():
+    import tomllib
+    from pathlib import Path
+
+    from seds_opt.cli import OPTIONAL_EXTRAS
+
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    for module, extra in OPTIONAL_EXTRAS.items():
+        assert extra in extras, (module, extra)
+    assert {"plot", "sim", "lasa", "bench", "all", "test"} <= set(extras)
