@@ -518,12 +518,14 @@ def test_a_stage_that_ends_without_an_accepted_status_is_retried_with_the_adapti
     failed_once = []
 
     def solve(self, w0, p_num, **kwargs):
+        from dataclasses import replace
+
         keys.append(dict(self.key.ipopt_options))
-        w, f, stats, t = original(self, w0, p_num, **kwargs)
+        sol = original(self, w0, p_num, **kwargs)
         if not kwargs.get("fix_gating") and not failed_once:  # the first coarse stage "stalls"
             failed_once.append(True)
-            stats = {**stats, "return_status": "Maximum_Iterations_Exceeded"}
-        return w, f, stats, t
+            sol = replace(sol, status="Maximum_Iterations_Exceeded")
+        return sol
 
     monkeypatch.setattr(problem.SEDSProblem, "solve", solve)
     from seds_opt.data.lasa import lasa_demonstrations
@@ -532,6 +534,9 @@ def test_a_stage_that_ends_without_an_accepted_status_is_retried_with_the_adapti
     est = SEDS(4).fit(d.X, d.X_dot, starts=d.starts, groups=d.groups)
     assert est.result_.success and est.certificate_.passed
     assert [k.get("mu_strategy") for k in keys[1:3]] == [None, "adaptive"]  # coarse stage, then its retry
+    assert [st["stage"] for st in est.result_.extra["stages"]] == ["gains-only", "coarse", "coarse retry", "full"]
+    assert est.result_.extra["stages"][1]["status"] == "Maximum_Iterations_Exceeded"
+    assert est.result_.n_iter == sum(st["iterations"] for st in est.result_.extra["stages"])
     # a user's own barrier strategy is left alone: no retry, the failure is reported
     failed_once.clear()
     keys.clear()

@@ -22,12 +22,21 @@ from ..exceptions import (
 )
 from ..gmm import GMM, responsibilities_from_cholesky
 from ..model import DSModel
-from .problem import LYAPUNOV, OBJECTIVES, ProblemKey, bucket_size, get_problem
+from .problem import (
+    ACCEPTED_STATUSES,
+    LYAPUNOV,
+    OBJECTIVES,
+    ProblemKey,
+    SEDSParameters,
+    SolveResult,
+    bucket_size,
+    get_problem,
+    lower_triangular,
+)
 
 __all__ = ["SEDS", "SEDSResult", "select_n_components", "demonstration_phase", "ACCEPTED_STATUSES", "INITS",
            "GATINGS"]
 
-ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _WARM_START = {"mu_init": 1e-6, "warm_start_init_point": "yes", "warm_start_bound_push": 1e-9,
                "warm_start_mult_bound_push": 1e-9}
 
@@ -101,6 +110,39 @@ class SEDSResult:
             "n_samples": self.n_samples,
             **self.extra,
         }
+
+
+@dataclass(frozen=True)
+class _FitData:
+    """The validated inputs of one fit and their scaled frame (``Xn = (X - attractor) / s_x``, ``Vn = X_dot / s_v``)."""
+
+    X: np.ndarray
+    X_dot: np.ndarray
+    weight: np.ndarray
+    attractor: np.ndarray
+    s_x: float
+    s_v: float
+    Xn: np.ndarray
+    Vn: np.ndarray
+    Z: np.ndarray
+    groups: np.ndarray | None
+    starts: np.ndarray
+    init: str
+    phase: np.ndarray | None
+    t_start: float
+
+
+@dataclass(frozen=True)
+class _Solved:
+    """The last IPOPT stage of a fit, with what the assessment needs from the ones before it."""
+
+    problem: object
+    p_num: np.ndarray
+    solution: SolveResult
+    initial_objective: float
+    init_time: float
+    build_time: float
+    stages: list
 
 
 INITS = ("auto", "time", "kmeans")
@@ -245,17 +287,16 @@ _CALLBACKS = {"hessian": "t_wall_nlp_hess_l", "gradient": "t_wall_nlp_grad_f", "
               "constraints": "t_wall_nlp_g", "jacobian": "t_wall_nlp_jac_g"}
 
 
-def _stage_record(stage: str, n_points: int, stats: dict, elapsed: float) -> dict:
+def _stage_record(stage: str, n_points: int, sol: SolveResult) -> dict:
     """One IPOPT run: its status and iterations, and its wall time split into the NLP callbacks and the rest.
 
     ``ipopt_internal_s`` is the solve's wall time minus every callback: IPOPT's own work, almost all of
     it the MUMPS factorisation of the KKT system.
     """
-    callbacks = {name: float(stats.get(key, 0.0)) for name, key in _CALLBACKS.items()}
-    return {"stage": stage, "n_samples": int(n_points), "status": str(stats.get("return_status", "unknown")),
-            "iterations": int(stats.get("iter_count", 0)), "wall_s": float(elapsed),
-            **{f"{name}_s": t for name, t in callbacks.items()},
-            "ipopt_internal_s": max(0.0, float(elapsed) - sum(callbacks.values()))}
+    callbacks = {name: float(sol.stats.get(key, 0.0)) for name, key in _CALLBACKS.items()}
+    return {"stage": stage, "n_samples": int(n_points), "status": sol.status, "iterations": sol.iterations,
+            "wall_s": sol.elapsed, **{f"{name}_s": t for name, t in callbacks.items()},
+            "ipopt_internal_s": max(0.0, sol.elapsed - sum(callbacks.values()))}
 
 
 def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
@@ -289,17 +330,6 @@ def _identity_lyapunov_start(w0, lay, kappa: float) -> None:
     w0[lay.offsets[("P", "cond_lo_off")]] = 0.0
     w0[lay.offsets[("P", "cond_hi_logdiag")]] = 0.5 * np.log(kappa * t - 1.0)
     w0[lay.offsets[("P", "cond_hi_off")]] = 0.0
-
-
-def _tri_from(logdiag, off, d):
-    L = np.zeros((d, d))
-    pos = 0
-    for i in range(d):
-        for j in range(i):
-            L[i, j] = off[pos]
-            pos += 1
-        L[i, i] = np.exp(logdiag[i])
-    return L
 
 
 class SEDS:
@@ -571,12 +601,51 @@ class SEDS:
             return self._fit(X, X_dot, sample_weight=sample_weight, starts=starts, groups=groups)
 
     def _fit(self, X, X_dot, *, sample_weight, starts, groups) -> SEDS:
-        from ..data.demos import check_components_supported
-
+        """prepare -> choose K -> EM start -> solve the levels -> assess -> certify -> set attributes."""
         # A refit replaces the previous fit; a failed one must not leave the old model usable.
         for name in ("model_", "attractor_", "n_components_", "priors_", "means_", "covariances_", "A_",
                      "scaling_", "n_iter_", "result_", "certificate_"):
             self.__dict__.pop(name, None)
+        data = self._prepare(X, X_dot, sample_weight, starts, groups)
+        K, selection_scores = self._choose_n_components(data)
+        gm = _fit_em(data.Z, K, self.random_state, data.phase)
+        self._log(f"EM start: {data.init}")
+        solved = self._solve_levels(data, K, gm)
+        model, result = self._assess(data, K, solved, selection_scores)
+        self.result_ = result
+        if not result.success:
+            raise SolverError(f"SEDS fit failed: {result.message}", result)
+        cert = certify(model, data.starts if self.check_rollouts else None, margin=result.margin)
+        self.certificate_ = cert
+        if not cert.passed:
+            raise StabilityCertificateError(
+                "SEDS fit failed its stability certificate: " + "; ".join(cert.reasons), cert
+            )
+        model.metadata.update({
+            "fitted_by": "seds_opt.SEDS",
+            "objective": self.objective,
+            "n_components": K,
+            "stability_margin": result.margin,
+            "lyapunov": self.lyapunov,
+            "gating": self._gating(),
+            "ipopt_status": result.status,
+            "ipopt_iterations": result.n_iter,
+            "scaling": [data.s_x, data.s_v],
+        })
+        self.model_ = model
+        self.attractor_ = data.attractor
+        self.n_components_ = K
+        self.priors_ = model.gmm.priors
+        self.means_ = model.gmm.means
+        self.covariances_ = model.gmm.covariances
+        self.A_ = model.A
+        self.scaling_ = (data.s_x, data.s_v)
+        self.n_iter_ = result.n_iter
+        return self
+
+    def _prepare(self, X, X_dot, sample_weight, starts, groups) -> _FitData:
+        """Validate the inputs and the parameters; scale the data (checked before any solve)."""
+        t_start = time.perf_counter()
         X = as_2d_float(X, "X")
         n, d = X.shape
         X_dot = as_2d_float(X_dot, "X_dot")
@@ -591,46 +660,53 @@ class SEDS:
                 raise InvalidValueError("sample_weight must be non-negative with a positive sum")
             weight = weight / weight.sum()
         attractor = np.zeros(d) if self.attractor is None else as_1d_float(self.attractor, "attractor", length=d)
-
-        t_init = time.perf_counter()
         Xs = X - attractor
         s_x = float(np.sqrt(np.mean(Xs**2)))
         s_v = float(np.sqrt(np.mean(X_dot**2)))
         if s_x <= 0 or s_v <= 0:
             raise InvalidValueError("X and X_dot must not be identically zero (all states at the attractor?)")
         Xn, Vn = Xs / s_x, X_dot / s_v
-        Z = np.hstack([Xn, Vn])
         if groups is not None:
             groups = np.asarray(groups)
             if groups.shape != (n,):
                 raise DimensionError(f"groups must have shape ({n},), got {groups.shape}")
-        if starts is not None:  # checked before the solve, not after it
-            starts = as_2d_float(starts, "starts", n_cols=d)
+        if starts is None:  # the certificate's rollouts: 20 spread samples and the farthest one
+            idx = np.unique(np.r_[np.linspace(0, n - 1, min(n, 20)).astype(int), np.argmax(np.sum(Xs**2, 1))])
+            starts = X[idx]
+        starts = as_2d_float(starts, "starts", n_cols=d)
         init = ("time" if groups is not None else "kmeans") if self.init == "auto" else self.init
         if init == "time" and groups is None:
             raise InvalidValueError("init='time' needs groups= (the demonstration index of each sample, in "
                                     "time order); pass init='kmeans' to start EM without it")
         phase = demonstration_phase(groups) if init == "time" else None
+        return _FitData(X, X_dot, weight, attractor, s_x, s_v, Xn, Vn, np.hstack([Xn, Vn]), groups, starts, init,
+                        phase, t_start)
 
-        selection_scores = None
+    def _choose_n_components(self, data: _FitData) -> tuple[int, list | None]:
+        """K, and the scores it was chosen by (None when ``n_components`` is a number)."""
+        from ..data.demos import check_components_supported
+
+        n, d = data.X.shape
+        scores = None
         if self.n_components == "auto" and self.selection == "bic":
-            K, selection_scores = select_n_components(Z, self.max_components, random_state=self.random_state,
-                                                      phase=phase)
-            self._log(f"BIC selected K = {K} (tried 1..{len(selection_scores)})")
+            K, scores = select_n_components(data.Z, self.max_components, random_state=self.random_state,
+                                            phase=data.phase)
+            self._log(f"BIC selected K = {K} (tried 1..{len(scores)})")
         elif self.n_components == "auto":
-            if groups is None:
+            if data.groups is None:
                 raise InvalidValueError("n_components='auto' with selection='validation' needs groups= (the "
                                         "demonstration index of each sample); pass selection='bic' to select "
                                         "without it")
-            K, selection_scores = self._select_by_validation(X, X_dot, groups)
+            K, scores = self._select_by_validation(data.X, data.X_dot, data.groups)
         else:
             K = int(self.n_components)
-
         check_components_supported(n, K, d)
         if self.prior_min * K >= 1:
             raise InvalidValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
+        return K, scores
 
-        ipopt_opts = {
+    def _ipopt_options(self) -> dict:
+        return {
             "max_iter": int(self.max_iter),
             "tol": float(self.tol),
             "acceptable_tol": float(self.tol) * 100,
@@ -639,199 +715,147 @@ class SEDS:
             "print_level": 5 if self.verbose >= 2 else 0,
             **dict(self.ipopt_options or {}),
         }
+
+    def _problem(self, d: int, K: int, n_points: int, extra: dict | None, built: list):
+        """The cached NLP for this fit's settings and ``n_points`` samples; its build time is appended to ``built``."""
+        opts = {**self._ipopt_options(), **(extra or {})}
+        key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian, self.stability_constraint,
+                         tuple(sorted(opts.items())), self.lyapunov,
+                         float(self.max_condition) if self.lyapunov == "learned" else 0.0)
+        try:
+            with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
+                prob, was_built = get_problem(key)
+        except RuntimeError as exc:  # CasADi rejects unknown or mistyped IPOPT options here
+            if not self.ipopt_options:
+                raise
+            lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+            raise InvalidValueError(f"ipopt_options {dict(self.ipopt_options or {})} were refused by IPOPT: "
+                                    f"{lines[-1] if lines else exc}") from exc
+        if was_built:
+            built.append(prob.build_time)
+        self._log(f"NLP d={d} K={K} objective={self.objective} N={n_points} (bucket {key.n_points}): "
+                  + (f"built in {prob.build_time:.2f} s" if was_built else "reused"))
+        return prob
+
+    def _solve_levels(self, data: _FitData, K: int, gm) -> _Solved:
+        """The IPOPT stages from the EM start: gains only (joint gating), coarse, all samples; one retry each.
+
+        Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
+        iterations from the EM start, so most of the path is walked on an evenly thinned subset and
+        only the last iterations on all samples. A stage that ends without an accepted status is
+        solved once more with IPOPT's adaptive barrier update (unless the user chose the barrier
+        strategy).
+        """
+        n, d = data.X.shape
+        Xn, Vn, weight = data.Xn, data.Vn, data.weight
         eps_nlp = 1.05 * float(self.stability_margin)
         gating = self._gating_weight() if self.objective == "mse" else 0.0
+        prior_min = float(self.prior_min)
         coarse = self.coarse_samples
         # the coarse level thins the samples that carry weight (zero-weight ones would leave it empty)
         weighted = np.flatnonzero(weight > 0)
         stride = int(np.ceil(weighted.size / coarse)) if coarse is not None and weighted.size >= 2 * coarse else 1
-        gm = _fit_em(Z, K, self.random_state, phase)
-        self._log(f"EM start: {init}")
-        built_time = 0.0
-
-        def problem_for(n_points, extra=None):
-            nonlocal built_time
-            opts = {**ipopt_opts, **(extra or {})}
-            key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian,
-                             self.stability_constraint, tuple(sorted(opts.items())),
-                             self.lyapunov, float(self.max_condition) if self.lyapunov == "learned" else 0.0)
-            try:
-                with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
-                    prob, was_built = get_problem(key)
-            except RuntimeError as exc:  # CasADi rejects unknown or mistyped IPOPT options here
-                if not self.ipopt_options:
-                    raise
-                lines = [ln for ln in str(exc).splitlines() if ln.strip()]
-                raise InvalidValueError(f"ipopt_options {dict(self.ipopt_options or {})} were refused by IPOPT: "
-                                 f"{lines[-1] if lines else exc}") from exc
-            if was_built:
-                built_time += prob.build_time
-            self._log(f"NLP d={d} K={K} objective={self.objective} N={n_points} (bucket {key.n_points}): "
-                      + (f"built in {prob.build_time:.2f} s" if was_built else "reused"))
-            return prob
-
-        # Coarse-to-fine: the exact Hessian costs ~linear in N and the joint problem needs ~200
-        # iterations from the EM start, so most of the path is walked on an evenly thinned subset
-        # and only the last iterations on all samples.
-        # a stage that ends without an accepted status is solved once more with IPOPT's adaptive barrier
-        # update (unless the user chose the barrier strategy)
         retry = None if "mu_strategy" in (self.ipopt_options or {}) else {"mu_strategy": "adaptive"}
         # gating="em": every stage solves for the gains (and P) with the EM gating held fixed
         fixed_gating = self._gating() == "em"
-        levels = [weighted[::stride]] if stride > 1 else []
-        levels.append(np.arange(n))
-        init_obj = None
-        w0 = None
-        stage_time, stage_iter = 0.0, 0
-        stages = []  # where the solve time went, per IPOPT run (result_.extra["stages"])
+        built: list[float] = []
+        stages: list[dict] = []  # where the solve time went, per IPOPT run (result_.extra["stages"])
 
-        def record(stage, n_points, stats, elapsed):
-            stages.append(_stage_record(stage, n_points, stats, elapsed))
-        for level, idx in enumerate(levels):
-            last = level == len(levels) - 1
-            wl = weight[idx] / weight[idx].sum()
-            # the full-data solve starts from the coarse primal-dual solution: with its multipliers
-            # and a small barrier parameter IPOPT needs ~10-20 iterations instead of ~60-100
-            warm = _WARM_START if level > 0 else None
-            problem = problem_for(idx.size, warm)
-            p_num = problem.pack_params(Xn[idx], Vn[idx], wl, eps_nlp, gating)
-            if w0 is None:
-                w0 = self._initial_guess(problem, gm, Xn[idx], Vn[idx], wl, p_num, eps_nlp)
-                if last:
-                    init_obj = problem.objective(w0, p_num)
-                if self.objective == "mse" and self.gains_first and not fixed_gating:
-                    # Gains only, gating frozen at EM: a convex problem that converges in a few
-                    # iterations and starts the joint problem far better than projected EM gains.
-                    w1, obj1, st1, t1 = problem.solve(w0, p_num, prior_min=float(self.prior_min), fix_gating=True)
-                    record("gains only", idx.size, st1, t1)
-                    stage_time += t1
-                    stage_iter += int(st1.get("iter_count", 0))
-                    self._log(f"gains-only stage: {st1['return_status']}, {st1['iter_count']} iterations, "
-                              f"{t1:.2f} s, objective {obj1:.6g}")
-                    if st1.get("return_status") in ACCEPTED_STATUSES and obj1 <= problem.objective(w0, p_num):
-                        w0 = w1
-            if last:
-                break
-            w_start = w0
-            w0, obj_l, st_l, t_l = problem.solve(w_start, p_num, prior_min=float(self.prior_min),
-                                                 fix_gating=fixed_gating)
-            record("coarse", idx.size, st_l, t_l)
-            if st_l.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
-                # IPOPT's monotone barrier update can stall on this stage (LASA Spoon: 1000 iterations at
-                # twice the objective the adaptive update reaches in ~100); one retry from the same start
-                stage_time += t_l
-                stage_iter += int(st_l.get("iter_count", 0))
-                self._log(f"coarse stage: {st_l['return_status']} after {st_l['iter_count']} iterations; retrying "
-                          f"with {retry}")
-                w0, obj_l, st_l, t_l = problem_for(idx.size, {**(warm or {}), **retry}).solve(
-                    w_start, p_num, prior_min=float(self.prior_min), fix_gating=fixed_gating)
-                record("coarse retry", idx.size, st_l, t_l)
-            multipliers = st_l["multipliers"]
-            stage_time += t_l
-            stage_iter += int(st_l.get("iter_count", 0))
-            self._log(f"coarse stage ({idx.size} samples): {st_l['return_status']}, {st_l['iter_count']} "
-                      f"iterations, {t_l:.2f} s, objective {obj_l:.6g}")
-        init_time = time.perf_counter() - t_init - stage_time
-        # the full-data problem's objective at its start is the reference a solution must not exceed
-        # (the feasible EM start re-evaluated on all samples when coarse stages ran)
-        if len(levels) > 1:
-            init_obj = problem.objective(self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp), p_num)
+        def run(stage, problem, w_start, p_num, n_points, *, fix=fixed_gating, warm_start=None):
+            sol = problem.solve(w_start, p_num, prior_min=prior_min, fix_gating=fix, warm_start=warm_start)
+            stages.append(_stage_record(stage, n_points, sol))
+            self._log(f"{stage} stage ({n_points} samples): {sol.status}, {sol.iterations} iterations, "
+                      f"{sol.elapsed:.2f} s, objective {sol.objective:.6g}")
+            return sol
+
+        def run_with_retry(stage, n_points, extra, w_start, p_num, warm_start=None):
+            sol = run(stage, self._problem(d, K, n_points, extra, built), w_start, p_num, n_points,
+                      warm_start=warm_start)
+            if sol.status not in ACCEPTED_STATUSES and retry is not None:
+                # IPOPT's monotone barrier update can stall (LASA Spoon: 1000 coarse iterations at twice
+                # the objective the adaptive update reaches in ~100); one retry from the same start,
+                # without the warm start
+                sol = run(f"{stage} retry", self._problem(d, K, n_points, retry, built), w_start, p_num, n_points)
+            return sol
+
+        coarse_idx = weighted[::stride] if stride > 1 else None
+        first = coarse_idx if coarse_idx is not None else np.arange(n)
+        wl = weight[first] / weight[first].sum()
+        problem = self._problem(d, K, first.size, None, built)
+        p_num = problem.pack_params(Xn[first], Vn[first], wl, eps_nlp, gating)
+        w0 = self._initial_guess(problem, gm, Xn[first], Vn[first], wl, p_num, eps_nlp)
+        w_em = w0
+        if self.objective == "mse" and self.gains_first and not fixed_gating:
+            # Gains only, gating frozen at EM: a convex problem that converges in a few iterations and
+            # starts the joint problem far better than projected EM gains.
+            sol = run("gains-only", problem, w0, p_num, first.size, fix=True)
+            if sol.status in ACCEPTED_STATUSES and sol.objective <= problem.objective(w0, p_num):
+                w0 = sol.x
+        warm = None
+        if coarse_idx is not None:
+            coarse_sol = run_with_retry("coarse", coarse_idx.size, None, w0, p_num)
+            w0, warm = coarse_sol.x, coarse_sol
+        init_time = time.perf_counter() - data.t_start - sum(st["wall_s"] for st in stages)
+        # the full-data solve starts from the coarse primal-dual solution: with its multipliers and a
+        # small barrier parameter IPOPT needs ~10-20 iterations instead of ~60-100
+        full_problem = self._problem(d, K, n, _WARM_START if warm is not None else None, built)
+        p_full = full_problem.pack_params(Xn, Vn, weight / weight.sum(), eps_nlp, gating)
+        # the objective a solution must not exceed: the feasible EM start on all samples
+        if coarse_idx is not None:
+            w_em = self._initial_guess(full_problem, gm, Xn, Vn, weight, p_full, eps_nlp)
+        init_obj = full_problem.objective(w_em, p_full)
         self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
-        warm_mult = multipliers if len(levels) > 1 else None
-        w, obj, stats, solve_time = problem.solve(w0, p_num, prior_min=float(self.prior_min), multipliers=warm_mult,
-                                                  fix_gating=fixed_gating)
-        record("full", n, stats, solve_time)
-        if stats.get("return_status") not in ACCEPTED_STATUSES and retry is not None:
-            # the same one retry for the full-data stage, from its start without the warm start
-            self._log(f"full-data stage: {stats['return_status']} after {stats['iter_count']} iterations; "
-                      f"retrying with {retry}")
-            stage_time += solve_time
-            stage_iter += int(stats.get("iter_count", 0))
-            w, obj, stats, solve_time = problem_for(n, retry).solve(w0, p_num, prior_min=float(self.prior_min),
-                                                                    fix_gating=fixed_gating)
-            record("full retry", n, stats, solve_time)
-        stats.pop("multipliers", None)
-        solve_time += stage_time
-        status = str(stats.get("return_status", "unknown"))
-        n_iter = int(stats.get("iter_count", -1)) + stage_iter
-        self._log(f"IPOPT {status} after {n_iter} iterations in all stages, {solve_time:.2f} s, objective {obj:.6g}")
-        viol = self._constraint_violation(problem, w, p_num)
+        sol = run_with_retry("full", n, _WARM_START if warm is not None else None, w0, p_full, warm_start=warm)
+        return _Solved(full_problem, p_full, sol, init_obj, init_time, float(sum(built)), stages)
 
-        ok_status = status in ACCEPTED_STATUSES and bool(np.isfinite(obj))
+    def _assess(self, data: _FitData, K: int, solved: _Solved, selection_scores) -> tuple[DSModel | None, SEDSResult]:
+        """The model of the solution and the result that says whether the fit succeeded."""
+        sol = solved.solution
+        n_iter = sum(st["iterations"] for st in solved.stages)
+        solve_time = float(sum(st["wall_s"] for st in solved.stages))
+        obj, init_obj = sol.objective, solved.initial_objective
+        self._log(f"IPOPT {sol.status} after {n_iter} iterations in all stages, {solve_time:.2f} s, "
+                  f"objective {obj:.6g}")
+        viol = self._constraint_violation(solved.problem, sol.x, solved.p_num)
         not_worse = obj <= init_obj + 1e-9 * max(1.0, abs(init_obj))
-        margin_phys = float(self.stability_margin) * s_v / s_x
+        margin_phys = float(self.stability_margin) * data.s_v / data.s_x
         model, max_eig, build_error = None, np.full(K, np.nan), None
         try:
-            model = self._to_model(self._unpack(problem, w), Xn, Vn, s_x, s_v, attractor)
+            model = self._to_model(solved.problem.unpack(sol.x), data.Xn, data.Vn, data.s_x, data.s_v,
+                                   data.attractor)
             max_eig = lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]
         except (ValueError, np.linalg.LinAlgError) as exc:
             build_error = f"solution is not a valid GMM ({exc})"
-        success = ok_status and not_worse and build_error is None
+        success = sol.accepted and not_worse and build_error is None
         if success:
             message = "converged"
-        elif not ok_status:
-            message = f"IPOPT returned {status}"
+        elif not sol.accepted:
+            message = f"IPOPT returned {sol.status}"
         elif not not_worse:
             message = f"objective {obj:.6g} is worse than the initial guess {init_obj:.6g}"
         else:
             message = build_error
         result = SEDSResult(
             success=success,
-            status=status,
+            status=sol.status,
             message=message,
             n_iter=n_iter,
             objective=obj,
             initial_objective=init_obj,
             solve_time=solve_time,
-            build_time=built_time,
-            init_time=init_time,
+            build_time=solved.build_time,
+            init_time=solved.init_time,
             constraint_violation=viol,
             max_sym_eigenvalues=max_eig,
             margin=margin_phys,
             n_components=K,
             objective_name=self.objective,
-            n_samples=n,
+            n_samples=data.X.shape[0],
             extra={"selection_scores": selection_scores,
                    "selection": self.selection if self.n_components == "auto" else None,
-                   "scaling": [s_x, s_v], "stages": stages},
+                   "scaling": [data.s_x, data.s_v], "stages": solved.stages},
         )
-        self.result_ = result
-        if not success:
-            raise SolverError(f"SEDS fit failed: {message}", result)
-
-        if starts is None:
-            idx = np.unique(np.r_[np.linspace(0, n - 1, min(n, 20)).astype(int), np.argmax(np.sum(Xs**2, 1))])
-            starts = X[idx]
-        starts = as_2d_float(starts, "starts", n_cols=d)
-        cert = certify(model, starts if self.check_rollouts else None, margin=margin_phys)
-        self.certificate_ = cert
-        if not cert.passed:
-            raise StabilityCertificateError(
-                "SEDS fit failed its stability certificate: " + "; ".join(cert.reasons), cert
-            )
-        model.metadata.update(
-            {
-                "fitted_by": "seds_opt.SEDS",
-                "objective": self.objective,
-                "n_components": K,
-                "stability_margin": margin_phys,
-                "lyapunov": self.lyapunov,
-                "gating": self._gating(),
-                "ipopt_status": status,
-                "ipopt_iterations": n_iter,
-                "scaling": [s_x, s_v],
-            }
-        )
-        self.model_ = model
-        self.attractor_ = attractor
-        self.n_components_ = K
-        self.priors_ = model.gmm.priors
-        self.means_ = model.gmm.means
-        self.covariances_ = model.gmm.covariances
-        self.A_ = model.A
-        self.scaling_ = (s_x, s_v)
-        self.n_iter_ = n_iter
-        return self
+        return model, result
 
     # ------------------------------------------------------------------ internals
     def _select_by_validation(self, X, X_dot, groups):
@@ -887,7 +911,7 @@ class SEDS:
         candidates = [gains_em]
         if self.objective == "mse":
             # Least-squares gains for the EM responsibilities: usually a much better start for MSE.
-            L = [_tri_from(base[lay.offsets[(k, "chol_logdiag")]], base[lay.offsets[(k, "chol_off")]], d)
+            L = [lower_triangular(base[lay.offsets[(k, "chol_logdiag")]], base[lay.offsets[(k, "chol_off")]], d)
                  for k in range(K)]
             h = responsibilities_from_cholesky(Xn, pri, gm.means_[:, :d], L)
             Phi = (h[:, :, None] * Xn[:, None, :]).reshape(Xn.shape[0], K * d)
@@ -916,48 +940,26 @@ class SEDS:
     def _constraint_violation(problem, w, p_num) -> float:
         return problem.constraint_violation(w, p_num)
 
-    @staticmethod
-    def _unpack(problem, w):
-        lay = problem.layout
-        d, K = lay.d, lay.K
-        out = {"priors": [], "means": [], "chol": [], "gains": [], "vchol": []}
-        for k in range(K):
-            out["priors"].append(float(w[lay.offsets[(k, "prior")]][0]))
-            out["means"].append(w[lay.offsets[(k, "mean")]].copy())
-            out["chol"].append(_tri_from(w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]], d))
-            out["gains"].append(w[lay.offsets[(k, "gain")]].reshape(d, d).copy())
-            if (k, "vchol_logdiag") in lay.offsets:
-                out["vchol"].append(
-                    _tri_from(w[lay.offsets[(k, "vchol_logdiag")]], w[lay.offsets[(k, "vchol_off")]], d)
-                )
-        if ("P", "lyap_logdiag") in lay.offsets:
-            L = _tri_from(w[lay.offsets[("P", "lyap_logdiag")]], w[lay.offsets[("P", "lyap_off")]], d)
-            P = L @ L.T
-            # the scaled frame's P is the physical one: x_n = x / s_x scales V by 1 / s_x^2 only,
-            # and the gauge det P = 1 takes that factor out
-            out["lyapunov"] = 0.5 * (P + P.T) / np.linalg.det(P) ** (1.0 / d)
-        return out
-
-    def _to_model(self, params, Xn, Vn, s_x, s_v, attractor) -> DSModel:
+    def _to_model(self, params: SEDSParameters, Xn, Vn, s_x, s_v, attractor) -> DSModel:
         """Physical-unit joint GMM ``[xi, xi_dot]`` of the solution."""
-        K = len(params["priors"])
+        K = len(params.priors)
         d = Xn.shape[1]
-        priors = np.asarray(params["priors"])
+        priors = np.asarray(params.priors)
         priors = priors / priors.sum()
         rate = s_v / s_x
         means = np.empty((K, 2 * d))
         covs = np.empty((K, 2 * d, 2 * d))
-        if not params["vchol"]:
+        if not params.vchol:
             # MSE does not determine the velocity spread: estimate each component's conditional
             # velocity covariance from its responsibility-weighted residuals.
-            h = responsibilities_from_cholesky(Xn, priors, params["means"], params["chol"])
+            h = responsibilities_from_cholesky(Xn, priors, params.means, params.chol)
         for k in range(K):
-            L = params["chol"][k]
-            A = params["gains"][k]
+            L = params.chol[k]
+            A = params.gains[k]
             Sx = s_x**2 * (L @ L.T)
             Ap = rate * A
-            if params["vchol"]:
-                M = params["vchol"][k]
+            if params.vchol:
+                M = params.vchol[k]
                 Cv = s_v**2 * (M @ M.T)
             else:
                 r = Vn - Xn @ A.T
@@ -968,7 +970,7 @@ class SEDS:
             explained = Ap @ Sx @ Ap.T
             floor = max(1e-6 * s_v**2, 1e-9 * float(np.trace(explained)))
             Cv = 0.5 * (Cv + Cv.T) + floor * np.eye(d)
-            mu_rel = s_x * params["means"][k]
+            mu_rel = s_x * params.means[k]
             means[k, :d] = mu_rel + attractor
             means[k, d:] = Ap @ mu_rel
             covs[k, :d, :d] = Sx
@@ -983,7 +985,7 @@ class SEDS:
         for k in range(K):
             A_read = np.linalg.solve(covs[k, :d, :d], covs[k, :d, d:]).T
             means[k, d:] = A_read @ (means[k, :d] - attractor)
-        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.get("lyapunov"))
+        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.lyapunov)
 
     # ------------------------------------------------------------------ use
     def _check_fitted(self):

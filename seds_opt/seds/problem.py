@@ -100,6 +100,83 @@ class ProblemKey:
     """``lyapunov="learned"``: the bound kappa on cond(P)."""
 
 
+#: IPOPT statuses a fit accepts
+ACCEPTED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One IPOPT run: the primal-dual point it ended at and how it got there.
+
+    Attributes
+    ----------
+    x : ndarray of shape (n_var,)
+        Decision vector.
+    objective : float
+    status : str
+        IPOPT ``return_status``.
+    iterations : int
+    elapsed : float
+        Wall time of the solve in seconds.
+    lam_x, lam_g : ndarray
+        Bound and constraint multipliers (to warm-start the next solve).
+    stats : dict
+        CasADi's ``solver.stats()`` (callback timings ``t_wall_nlp_*``, counts, ...).
+    """
+
+    x: np.ndarray
+    objective: float
+    status: str
+    iterations: int
+    elapsed: float
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    stats: dict
+
+    @property
+    def accepted(self) -> bool:
+        """IPOPT ended with a status a fit accepts (:data:`ACCEPTED_STATUSES`) and a finite objective."""
+        return self.status in ACCEPTED_STATUSES and bool(np.isfinite(self.objective))
+
+
+@dataclass(frozen=True)
+class SEDSParameters:
+    """The decision vector read back in the scaled frame (:meth:`SEDSProblem.unpack`).
+
+    Attributes
+    ----------
+    priors : list of float
+    means : list of ndarray of shape (d,)
+        Input (position) means.
+    chol : list of ndarray of shape (d, d)
+        Lower Cholesky factors of the input covariances.
+    gains : list of ndarray of shape (d, d)
+    vchol : list of ndarray of shape (d, d)
+        Likelihood objective: Cholesky factors of the conditional velocity covariances (else empty).
+    lyapunov : ndarray of shape (d, d) or None
+        Learned P with ``det P = 1`` (None for the identity learner).
+    """
+
+    priors: list
+    means: list
+    chol: list
+    gains: list
+    vchol: list
+    lyapunov: np.ndarray | None
+
+
+def lower_triangular(logdiag, off, d: int) -> np.ndarray:
+    """The lower-triangular factor with ``exp(logdiag)`` on the diagonal and ``off`` below it, row by row."""
+    L = np.zeros((d, d))
+    pos = 0
+    for i in range(d):
+        for j in range(i):
+            L[i, j] = off[pos]
+            pos += 1
+        L[i, i] = np.exp(logdiag[i])
+    return L
+
+
 def _n_tri(d: int) -> int:
     return d * (d + 1) // 2
 
@@ -399,18 +476,21 @@ class SEDSProblem:
         lbg[0] = ubg[0] = 1.0
         return lbx, ubx, lbg, ubg
 
-    def solve(self, w0, p_num, *, prior_min, fix_gating=False, multipliers=None):
+    def solve(self, w0, p_num, *, prior_min, fix_gating=False, warm_start: SolveResult | None = None) -> SolveResult:
         """Run IPOPT from ``w0``.
 
-        Returns
-        -------
-        w : ndarray
-            Solution vector.
-        objective : float
-        stats : dict
-            ``solver.stats()`` (``success``, ``return_status``, ``iter_count``, ...).
-        elapsed : float
-            Wall time of the solve in seconds.
+        Parameters
+        ----------
+        w0 : ndarray of shape (n_var,)
+            Start (clipped to the bounds).
+        p_num : ndarray
+            From :meth:`pack_params`.
+        prior_min : float
+            Lower bound of every prior.
+        fix_gating : bool
+            Hold the gating (priors, means, input covariances) at ``w0``.
+        warm_start : SolveResult, optional
+            A previous solve whose multipliers start this one.
         """
         lbx, ubx, lbg, ubg = self.bounds(prior_min)
         w0 = np.clip(w0, lbx, ubx)
@@ -424,14 +504,37 @@ class SEDSProblem:
                     lbx[sl] = ubx[sl] = w0[sl]
         with self.lock:  # a casadi solver object is not re-entrant
             t0 = time.perf_counter()
-            extra = {} if multipliers is None else {"lam_x0": multipliers[0], "lam_g0": multipliers[1]}
+            extra = {} if warm_start is None else {"lam_x0": warm_start.lam_x, "lam_g0": warm_start.lam_g}
             # Ctrl-C inside IPOPT ends the solve as NonIpopt_Exception_Thrown; raise it from here instead
             with signals_raised_after():
                 sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
             elapsed = time.perf_counter() - t0
             stats = dict(self.solver.stats())
-        stats["multipliers"] = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        return np.asarray(sol["x"]).ravel(), float(sol["f"]), stats, elapsed
+        return SolveResult(np.asarray(sol["x"]).ravel(), float(sol["f"]), str(stats.get("return_status", "unknown")),
+                           int(stats.get("iter_count", 0)), elapsed, np.asarray(sol["lam_x"]).ravel(),
+                           np.asarray(sol["lam_g"]).ravel(), stats)
+
+    def unpack(self, w) -> SEDSParameters:
+        """The mixture, gains and P of a decision vector (scaled frame)."""
+        lay = self.layout
+        d, K = lay.d, lay.K
+        priors, means, chol, gains, vchol = [], [], [], [], []
+        for k in range(K):
+            priors.append(float(w[lay.offsets[(k, "prior")]][0]))
+            means.append(w[lay.offsets[(k, "mean")]].copy())
+            chol.append(lower_triangular(w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]], d))
+            gains.append(w[lay.offsets[(k, "gain")]].reshape(d, d).copy())
+            if (k, "vchol_logdiag") in lay.offsets:
+                vchol.append(lower_triangular(w[lay.offsets[(k, "vchol_logdiag")]],
+                                              w[lay.offsets[(k, "vchol_off")]], d))
+        lyapunov = None
+        if ("P", "lyap_logdiag") in lay.offsets:
+            L = lower_triangular(w[lay.offsets[("P", "lyap_logdiag")]], w[lay.offsets[("P", "lyap_off")]], d)
+            P = L @ L.T
+            # the scaled frame's P is the physical one: x_n = x / s_x scales V by 1 / s_x^2 only,
+            # and the gauge det P = 1 takes that factor out
+            lyapunov = 0.5 * (P + P.T) / np.linalg.det(P) ** (1.0 / d)
+        return SEDSParameters(priors, means, chol, gains, vchol, lyapunov)
 
 
 _CACHE: OrderedDict[ProblemKey, SEDSProblem] = OrderedDict()
