@@ -2,7 +2,8 @@
 
 This is scikit-learn's ``GaussianMixture(covariance_type="full")`` EM for the case where the start
 (weights, means, precisions) is given, step for step: the same E-step, M-step, covariance floor and
-stopping rule, so the two agree to round-off (``tests/test_em.py`` checks it against scikit-learn).
+stopping rule, the same operation order and array layouts, so the two agree bit for bit
+(``tests/test_em.py`` checks it against scikit-learn 1.9).
 It exists because importing ``sklearn.mixture`` costs about 1 s (most of it ``scipy.stats``), which
 was most of the cost of the first SEDS fit in a fresh process, i.e. of every ``seds-opt fit``; the
 k-means start and BIC still use scikit-learn.
@@ -10,6 +11,7 @@ k-means start and BIC still use scikit-learn.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +19,6 @@ from scipy.linalg import cholesky, solve_triangular
 
 from ._validation import as_2d_float, check_int, check_positive
 from .exceptions import DimensionError, InvalidValueError
-from .gmm import logsumexp
 
 __all__ = ["GaussianMixtureFit", "fit_gaussian_mixture"]
 
@@ -61,6 +62,23 @@ def _precision_cholesky(covariances: np.ndarray) -> np.ndarray:
     return out
 
 
+def _logsumexp_rows(a: np.ndarray) -> np.ndarray:
+    """Row-wise log-sum-exp, computed as scikit-learn's mixture code computes it, so EM agrees bit for bit.
+
+    ``log1p(s / m) + log(m) + max``, with ``m`` the count of entries equal to the row maximum and
+    ``s`` the sum of ``exp(a - max)`` over the others.
+    """
+    top = np.max(a, axis=1, keepdims=True)
+    at_top = a == top
+    rest = a.copy()
+    rest[at_top] = -np.inf
+    m = np.sum(at_top.astype(a.dtype), axis=1, keepdims=True, dtype=a.dtype)
+    shift = np.where(np.isfinite(top), top, 0)
+    total = np.sum(np.exp(rest - shift), axis=1, keepdims=True, dtype=a.dtype)
+    total = np.where(total == 0, total, total / m)
+    return np.squeeze(np.log1p(total) + np.log(m) + top, axis=1)
+
+
 def _e_step(Z, log_weights, means, prec_chol):
     n, D = Z.shape
     log_prob = np.empty((n, means.shape[0]))
@@ -68,13 +86,13 @@ def _e_step(Z, log_weights, means, prec_chol):
         y = Z @ prec_chol[k] - means[k] @ prec_chol[k]
         log_prob[:, k] = np.sum(y**2, axis=1)
     log_det = np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
-    weighted = -0.5 * (D * np.log(2 * np.pi) + log_prob) + log_det + log_weights
-    norm = logsumexp(weighted, axis=1)
+    weighted = -0.5 * (D * math.log(2 * math.pi) + log_prob) + log_det + log_weights
+    norm = _logsumexp_rows(weighted)
     return float(np.mean(norm)), weighted - norm[:, None]
 
 
 def _m_step(Z, log_resp, reg_covar):
-    n, D = Z.shape
+    D = Z.shape[1]
     resp = np.exp(log_resp)
     nk = resp.sum(axis=0) + 10 * np.finfo(resp.dtype).eps
     means = resp.T @ Z / nk[:, None]
@@ -83,8 +101,7 @@ def _m_step(Z, log_resp, reg_covar):
         diff = Z - means[k]
         covariances[k] = (resp[:, k] * diff.T) @ diff / nk[k]
         covariances[k].flat[:: D + 1] += reg_covar
-    weights = nk / n
-    return weights / weights.sum(), means, covariances
+    return nk / np.sum(nk), means, covariances
 
 
 def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e-6, max_iter: int = 500,
@@ -123,7 +140,11 @@ def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e
     check_positive(tol, "tol")
     check_positive(reg_covar, "reg_covar", allow_zero=True)
     try:
-        prec_chol = np.array([cholesky(p, lower=True) for p in precisions])
+        # the upper factor U with U U^T = P that the M-step's precisions have too (scikit-learn's
+        # flip-Cholesky-flip), not P's lower Cholesky factor: the same quadratic form, other rounding;
+        # np.stack keeps LAPACK's column-major layout of each factor, as scikit-learn's arrays have it,
+        # so the matrix products below round as theirs do
+        prec_chol = np.stack([cholesky(p[::-1, ::-1], lower=True)[::-1, ::-1] for p in precisions])
     except np.linalg.LinAlgError:
         raise InvalidValueError("EM start: every precision matrix must be positive definite") from None
     lower_bound, converged, n_iter = -np.inf, False, 0

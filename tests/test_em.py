@@ -35,10 +35,11 @@ def test_matches_sklearn_from_the_same_start(seed, D, K):
     theirs = GaussianMixture(K, covariance_type="full", reg_covar=1e-6, max_iter=200, tol=1e-3,
                              weights_init=w, means_init=m, precisions_init=p, random_state=0).fit(Z)
     assert ours.n_iter_ == theirs.n_iter_ and ours.converged_ == theirs.converged_
-    np.testing.assert_allclose(ours.weights_, theirs.weights_, rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(ours.means_, theirs.means_, rtol=1e-8, atol=1e-9)
-    np.testing.assert_allclose(ours.covariances_, theirs.covariances_, rtol=1e-8, atol=1e-9)
-    assert ours.lower_bound_ == pytest.approx(theirs.lower_bound_, rel=1e-10)
+    # bit for bit: the same operations in the same order on arrays of the same memory layout
+    np.testing.assert_array_equal(ours.weights_, theirs.weights_)
+    np.testing.assert_array_equal(ours.means_, theirs.means_)
+    np.testing.assert_array_equal(ours.covariances_, theirs.covariances_)
+    assert ours.lower_bound_ == theirs.lower_bound_
 
 
 def test_the_seds_start_is_sklearns_on_lasa():
@@ -50,9 +51,9 @@ def test_the_seds_start_is_sklearns_on_lasa():
     phase = demonstration_phase(groups)
     ours = _fit_em(Z, 6, 0, phase)
     theirs = _sklearn_mixture(Z, 6, 0, phase).fit(Z)
-    np.testing.assert_allclose(ours.means_, theirs.means_, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(ours.covariances_, theirs.covariances_, rtol=1e-7, atol=1e-9)
-    np.testing.assert_allclose(ours.weights_, theirs.weights_, rtol=1e-7)
+    np.testing.assert_array_equal(ours.means_, theirs.means_)
+    np.testing.assert_array_equal(ours.covariances_, theirs.covariances_)
+    np.testing.assert_array_equal(ours.weights_, theirs.weights_)
 
 
 def test_bad_starts_are_refused():
