@@ -44,12 +44,10 @@ def _components(value: str):
     if value == "auto":
         return "auto"
     try:
-        k = int(value)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--K must be a positive integer or 'auto', got {value!r}") from None
-    if k < 1:
-        raise argparse.ArgumentTypeError(f"--K must be >= 1, got {k}")
-    return k
+        return _positive_int(value)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"--K {exc}" if "integer" not in str(exc) else
+                                         f"--K must be a positive integer or 'auto', got {value!r}") from None
 
 
 #: Optional dependencies (imported only where used) and the extra of pyproject.toml that installs each
