@@ -574,3 +574,33 @@ def test_switches_are_validated():
         SEDS(1, lyapunov="learned", stability_constraint="minors").fit(X, -X)
     with pytest.raises(InvalidTypeError, match="gains_first must be True or False"):
         SEDS(1, gains_first="no").fit(X, -X)
+
+
+def test_pack_and_unpack_are_inverse_on_the_mixture_and_gains():
+    """The problem module owns the layout: what pack writes, unpack reads back."""
+    from seds_opt.seds.problem import ProblemKey, cholesky_parameters, get_problem
+
+    rng = np.random.default_rng(3)
+    for objective, lyapunov in (("mse", "identity"), ("likelihood", "identity"), ("mse", "learned")):
+        key = ProblemKey(2, 3, objective, 64, "exact", "cholesky", (("print_level", 0),), lyapunov,
+                         50.0 if lyapunov == "learned" else 0.0)
+        prob, _ = get_problem(key)
+        priors = np.array([0.2, 0.3, 0.5])
+        means = rng.normal(size=(3, 2))
+        covs = [np.eye(2) * s + 0.1 for s in (0.5, 1.0, 2.0)]
+        chol = [cholesky_parameters(C, np.log(1e-4), np.log(1e2)) for C in covs]
+        gains = [np.array([[-1.0, 0.3], [-0.2, -2.0]]) * s for s in (1.0, 0.5, 2.0)]
+        vchol = None
+        if objective == "likelihood":
+            vchol = [cholesky_parameters(0.3 * np.eye(2), np.log(1e-3), np.log(1e2))] * 3
+        params = prob.unpack(prob.pack(priors, means, chol, gains, 0.01, vchol=vchol))
+        np.testing.assert_allclose(params.priors, priors)
+        np.testing.assert_allclose(params.means, means)
+        for k in range(3):
+            np.testing.assert_allclose(params.chol[k] @ params.chol[k].T, covs[k], rtol=1e-12)
+            np.testing.assert_array_equal(params.gains[k], gains[k])
+        assert len(params.vchol) == (3 if objective == "likelihood" else 0)
+        if lyapunov == "learned":
+            np.testing.assert_allclose(params.lyapunov, np.eye(2))  # the start: P = I
+        else:
+            assert params.lyapunov is None

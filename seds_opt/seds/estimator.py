@@ -30,6 +30,7 @@ from .problem import (
     SEDSParameters,
     SolveResult,
     bucket_size,
+    cholesky_parameters,
     get_problem,
     lower_triangular,
 )
@@ -305,31 +306,6 @@ def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
     W = 0.5 * (A - A.T)
     lam, Q = np.linalg.eigh(S)
     return (Q * np.minimum(lam, -eps)) @ Q.T + W
-
-
-def _chol_params(C: np.ndarray, lo: float, hi: float):
-    L = np.linalg.cholesky(0.5 * (C + C.T))
-    d = C.shape[0]
-    logdiag = np.clip(np.log(np.diag(L)), lo + 1e-3, hi - 1e-3)
-    off = np.array([L[i, j] for i in range(d) for j in range(i)])
-    return logdiag, off
-
-
-def _identity_lyapunov_start(w0, lay, kappa: float) -> None:
-    """Set the learned-P block of ``w0`` to P = I with strictly feasible condition slacks.
-
-    ``t = 1 / sqrt(kappa)`` puts P = I in the middle (in log scale) of ``t I <= P <= kappa t I``, so
-    ``T = sqrt(1 - t) I`` and ``S = sqrt(kappa t - 1) I``. With P = I the gains' stability slack is
-    the identity learner's, so the start is feasible for both.
-    """
-    t = 1.0 / np.sqrt(kappa)
-    w0[lay.offsets[("P", "lyap_logdiag")]] = 0.0
-    w0[lay.offsets[("P", "lyap_off")]] = 0.0
-    w0[lay.offsets[("P", "cond_logt")]] = np.log(t)
-    w0[lay.offsets[("P", "cond_lo_logdiag")]] = 0.5 * np.log(1.0 - t)
-    w0[lay.offsets[("P", "cond_lo_off")]] = 0.0
-    w0[lay.offsets[("P", "cond_hi_logdiag")]] = 0.5 * np.log(kappa * t - 1.0)
-    w0[lay.offsets[("P", "cond_hi_off")]] = 0.0
 
 
 class SEDS:
@@ -887,32 +863,23 @@ class SEDS:
 
     def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps):
         """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
-        lay = problem.layout
-        d, K = lay.d, lay.K
+        d, K = problem.layout.d, problem.layout.K
         lo, hi = np.log(1e-4), np.log(1e2)
         pri = np.maximum(gm.weights_, 2 * self.prior_min)
         pri = pri / pri.sum()
-        base = np.zeros(lay.n_var)
-        gains_em = []
+        chol, vchol, gains_em = [], [], []
         for k in range(K):
             C = gm.covariances_[k]
             Cx, Cvx, Cv = C[:d, :d], C[d:, :d], C[d:, d:]
-            base[lay.offsets[(k, "prior")]] = pri[k]
-            base[lay.offsets[(k, "mean")]] = gm.means_[k, :d]
-            ld, off = _chol_params(Cx, lo, hi)
-            base[lay.offsets[(k, "chol_logdiag")]] = ld
-            base[lay.offsets[(k, "chol_off")]] = off
+            chol.append(cholesky_parameters(Cx, lo, hi))
             gains_em.append(np.linalg.solve(Cx, Cvx.T).T)
-            if (k, "vchol_logdiag") in lay.offsets:
+            if self.objective == "likelihood":
                 cond = Cv - Cvx @ np.linalg.solve(Cx, Cvx.T) + 1e-6 * np.eye(d)
-                ld, off = _chol_params(cond, np.log(1e-3), hi)
-                base[lay.offsets[(k, "vchol_logdiag")]] = ld
-                base[lay.offsets[(k, "vchol_off")]] = off
+                vchol.append(cholesky_parameters(cond, np.log(1e-3), hi))
         candidates = [gains_em]
         if self.objective == "mse":
             # Least-squares gains for the EM responsibilities: usually a much better start for MSE.
-            L = [lower_triangular(base[lay.offsets[(k, "chol_logdiag")]], base[lay.offsets[(k, "chol_off")]], d)
-                 for k in range(K)]
+            L = [lower_triangular(ld, off, d) for ld, off in chol]
             h = responsibilities_from_cholesky(Xn, pri, gm.means_[:, :d], L)
             Phi = (h[:, :, None] * Xn[:, None, :]).reshape(Xn.shape[0], K * d)
             sw = np.sqrt(weight)[:, None]
@@ -921,16 +888,8 @@ class SEDS:
             candidates.append([B[k * d:(k + 1) * d].T for k in range(K)])
         best, best_obj = None, np.inf
         for gains in candidates:
-            w0 = base.copy()
-            for k in range(K):
-                A = _project_gain(gains[k], 2 * eps)
-                w0[lay.offsets[(k, "gain")]] = A.ravel()  # row-major
-                if (k, "slack_logdiag") in lay.offsets:
-                    ld, off = _chol_params(-0.5 * (A + A.T) - eps * np.eye(d), np.log(1e-5), np.log(1e3))
-                    w0[lay.offsets[(k, "slack_logdiag")]] = ld
-                    w0[lay.offsets[(k, "slack_off")]] = off
-            if ("P", "lyap_logdiag") in lay.offsets:
-                _identity_lyapunov_start(w0, lay, float(self.max_condition))
+            w0 = problem.pack(pri, gm.means_[:, :d], chol, [_project_gain(A, 2 * eps) for A in gains], eps,
+                              vchol=vchol or None)
             obj = problem.objective(w0, p_num)
             if obj < best_obj:
                 best, best_obj = w0, obj

@@ -177,6 +177,32 @@ def lower_triangular(logdiag, off, d: int) -> np.ndarray:
     return L
 
 
+def cholesky_parameters(C: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Log-diagonal (clipped strictly inside ``(lo, hi)``) and strict lower part of the Cholesky factor of ``C``."""
+    L = np.linalg.cholesky(0.5 * (C + C.T))
+    d = C.shape[0]
+    logdiag = np.clip(np.log(np.diag(L)), lo + 1e-3, hi - 1e-3)
+    off = np.array([L[i, j] for i in range(d) for j in range(i)])
+    return logdiag, off
+
+
+def _identity_lyapunov_start(w0, lay, kappa: float) -> None:
+    """Set the learned-P block of ``w0`` to P = I with strictly feasible condition slacks.
+
+    ``t = 1 / sqrt(kappa)`` puts P = I in the middle (in log scale) of ``t I <= P <= kappa t I``, so
+    ``T = sqrt(1 - t) I`` and ``S = sqrt(kappa t - 1) I``. With P = I the gains' stability slack is
+    the identity learner's, so the start is feasible for both.
+    """
+    t = 1.0 / np.sqrt(kappa)
+    w0[lay.offsets[("P", "lyap_logdiag")]] = 0.0
+    w0[lay.offsets[("P", "lyap_off")]] = 0.0
+    w0[lay.offsets[("P", "cond_logt")]] = np.log(t)
+    w0[lay.offsets[("P", "cond_lo_logdiag")]] = 0.5 * np.log(1.0 - t)
+    w0[lay.offsets[("P", "cond_lo_off")]] = 0.0
+    w0[lay.offsets[("P", "cond_hi_logdiag")]] = 0.5 * np.log(kappa * t - 1.0)
+    w0[lay.offsets[("P", "cond_hi_off")]] = 0.0
+
+
 def _n_tri(d: int) -> int:
     return d * (d + 1) // 2
 
@@ -513,6 +539,47 @@ class SEDSProblem:
         return SolveResult(np.asarray(sol["x"]).ravel(), float(sol["f"]), str(stats.get("return_status", "unknown")),
                            int(stats.get("iter_count", 0)), elapsed, np.asarray(sol["lam_x"]).ravel(),
                            np.asarray(sol["lam_g"]).ravel(), stats)
+
+    def pack(self, priors, means, chol, gains, eps: float, *, vchol=None) -> np.ndarray:
+        """A decision vector from a mixture and gains (scaled frame), with its slacks and P set feasibly.
+
+        Parameters
+        ----------
+        priors : array-like of shape (K,)
+        means : array-like of shape (K, d)
+            Input (position) means.
+        chol : sequence of K ``(logdiag, off)`` pairs
+            Cholesky parameters of the input covariances (:func:`cholesky_parameters`).
+        gains : sequence of K arrays of shape (d, d)
+            Gains with ``(A + A^T)/2 < -eps I`` (the Cholesky slack is set from them).
+        eps : float
+            The stability margin of :meth:`pack_params`.
+        vchol : sequence of K ``(logdiag, off)`` pairs, optional
+            Likelihood objective: the conditional velocity covariances.
+
+        Returns
+        -------
+        w : ndarray of shape (n_var,)
+            With a learned P: P = I, strictly inside its condition bound.
+        """
+        lay = self.layout
+        d = lay.d
+        w = np.zeros(lay.n_var)
+        for k in range(lay.K):
+            w[lay.offsets[(k, "prior")]] = priors[k]
+            w[lay.offsets[(k, "mean")]] = means[k]
+            w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]] = chol[k]
+            if (k, "vchol_logdiag") in lay.offsets:
+                w[lay.offsets[(k, "vchol_logdiag")]], w[lay.offsets[(k, "vchol_off")]] = vchol[k]
+            A = gains[k]
+            w[lay.offsets[(k, "gain")]] = A.ravel()  # row-major
+            if (k, "slack_logdiag") in lay.offsets:
+                ld, off = cholesky_parameters(-0.5 * (A + A.T) - eps * np.eye(d), np.log(1e-5), np.log(1e3))
+                w[lay.offsets[(k, "slack_logdiag")]] = ld
+                w[lay.offsets[(k, "slack_off")]] = off
+        if ("P", "lyap_logdiag") in lay.offsets:
+            _identity_lyapunov_start(w, lay, float(self.key.max_condition))
+        return w
 
     def unpack(self, w) -> SEDSParameters:
         """The mixture, gains and P of a decision vector (scaled frame)."""
