@@ -14,12 +14,12 @@ velocity RMSE, and whether the certificate passed. A failed variant is a row of 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
 from seds_opt._io import write_text
+from seds_opt._json import dumps
 from seds_opt.analysis.metrics import velocity_rmse
 from seds_opt.data.lasa import lasa_demonstrations
 from seds_opt.exceptions import SEDSError
@@ -65,7 +65,7 @@ def run(shape: str, K: int) -> list[dict]:
                        s_per_iter=res.solve_time / max(res.n_iter, 1), build_s=res.build_time,
                        fit_s=row["wall"] - res.build_time)
         rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        print(dumps(row), file=sys.stderr, flush=True)
     return rows
 
 
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     rows = run(args.shape, args.K)
     hess_rows = hessian_cost(args.shape, args.K)
     write_text(args.out, table(rows, args.shape, args.K, hess_rows))
-    write_text(Path(args.out).with_suffix(".json"), json.dumps({"variants": rows, "hessian_ms": hess_rows}, indent=1))
+    write_text(Path(args.out).with_suffix(".json"), dumps({"variants": rows, "hessian_ms": hess_rows}, indent=1))
     print(table(rows, args.shape, args.K, hess_rows))
     return 0
 

@@ -13,12 +13,12 @@ both paths over the shapes that both fitted, and the failed fits.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import numpy as np
 
 from seds_opt import SEDS, SEDSError
+from seds_opt._json import dumps
 from seds_opt.analysis.metrics import velocity_rmse
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 
@@ -41,12 +41,12 @@ def main(argv=None) -> int:
                 row[path] = velocity_rmse(est.predict(test.X), test.X_dot)
             except SEDSError as exc:
                 failed.append(f"{shape} {path}: {type(exc).__name__}: {exc}")
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        print(dumps(row), file=sys.stderr, flush=True)
         rows.append(row)
     both = [r for r in rows if "grouped" in r and "ungrouped" in r]
     grouped = float(np.mean([r["grouped"] for r in both])) if both else float("nan")
     ungrouped = float(np.mean([r["ungrouped"] for r in both])) if both else float("nan")
-    print(json.dumps({"lyapunov": args.lyapunov, "K": args.K, "shapes_compared": len(both),
+    print(dumps({"lyapunov": args.lyapunov, "K": args.K, "shapes_compared": len(both),
                       "test_rmse_mean_grouped": grouped, "test_rmse_mean_ungrouped": ungrouped,
                       "ungrouped_over_grouped": ungrouped / grouped, "failed_fits": failed}, indent=1))
     return 0

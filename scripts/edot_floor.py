@@ -13,11 +13,11 @@ of LPV-DS) leaves that no SEDS model has. ``seds_opt.analysis.metrics.direction_
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from seds_opt._io import write_text
+from seds_opt._json import dumps
 from seds_opt.analysis.lasa_bench import TEST_DEMOS, TRAIN_DEMOS
 from seds_opt.analysis.metrics import direction_error_floor
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     write_text(args.out, "\n".join(lines) + "\n")
     print("\n".join(lines))
     if args.json:
-        text = json.dumps({"rows": rows, "mean": mean}, indent=1)
+        text = dumps({"rows": rows, "mean": mean}, indent=1)
         if args.json == "-":
             print(text)
         else:

@@ -14,11 +14,11 @@ sampled at ``--rate``. Model: SEDS (MSE, K = 4 as in the paper) on the relative 
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from seds_opt._io import check_distinct_paths
+from seds_opt._json import dumps
 from seds_opt.catching import demonstrations_fan, relative_states, save_demonstrations
 from seds_opt.seds import SEDS
 
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
                                 "demonstrations": args.demos, "n_demos": len(demos),
                                 "hessian": args.hessian})
     est.save(args.out)
-    print(json.dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+    print(dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))
     return 0
 

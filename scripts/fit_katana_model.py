@@ -22,11 +22,11 @@ stability certificate.
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from seds_opt._io import check_distinct_paths
+from seds_opt._json import dumps
 from seds_opt.catching import save_demonstrations
 from seds_opt.sim.teacher import DEMO_RELEASES, TeacherConfig, fit_catching_model, record_demonstrations
 
@@ -62,7 +62,7 @@ def main(argv=None) -> int:
         "contact_weight": args.contact_weight, "subsample": args.subsample, "hessian": args.hessian,
     })
     est.save(args.out)
-    print(json.dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),
+    print(dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),
                       "durations_s": [float(d.t[-1]) for d in demos],
                       "result": est.result_.summary(), "certificate": est.certificate_.summary()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))

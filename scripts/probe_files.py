@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import os
 import shutil
 import signal
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from seds_opt._io import write_text  # this process writes with the installed package; the probed runs use --code
+from seds_opt._json import dumps
 
 SAVER = ("import sys\nfrom seds_opt.catching.grid import default_catching_model\n"
          "m = default_catching_model(int(sys.argv[2]))\nfor _ in range(int(sys.argv[3])):\n    m.save(sys.argv[1])\n")
@@ -70,7 +70,7 @@ class Probe:
         row = {"case": case, "exit": code, "seconds": round(time.perf_counter() - t0, 2), "stderr": last_line(err),
                "changed": [f for f in watched if digest(self.work / f) != before[f]]}
         self.rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        print(dumps(row), file=sys.stderr, flush=True)
         return row
 
     def interrupt(self, case: str, args: list[str], sig, *, marker: str | None = None, delay: float = 3.0):
@@ -96,7 +96,7 @@ class Probe:
         row = {"case": case, "exit": code, "seconds": round(time.perf_counter() - t0, 2), "stderr": last_line(out),
                "changed": sorted(str(p.relative_to(scratch)) for p in scratch.rglob("*") if p.is_file())}
         self.rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        print(dumps(row), file=sys.stderr, flush=True)
 
     def concurrent_saves(self, trials: int = 40, saves: int = 40) -> None:
         failed = reads = corrupt = 0
@@ -119,7 +119,7 @@ class Probe:
                "exit": "", "seconds": "", "stderr": f"{failed} of {reads} reads failed (empty or partial file); "
                f"{corrupt} of {trials} files corrupt at the end", "changed": []}
         self.rows.append(row)
-        print(json.dumps(row), file=sys.stderr, flush=True)
+        print(dumps(row), file=sys.stderr, flush=True)
 
 
 def make_inputs(probe: Probe) -> None:
@@ -142,7 +142,7 @@ def make_inputs(probe: Probe) -> None:
     big = {"format": "seds_opt.model", "format_version": 1, "n_dims": d, "n_components": K, "attractor": [0.0] * d,
            "priors": [1.0 / K] * K, "means": rng.normal(size=(K, 2 * d)).tolist(),
            "covariances": (root @ np.transpose(root, (0, 2, 1))).tolist(), "metadata": {}}
-    (w / "big.json").write_text(json.dumps(big, indent=1))
+    (w / "big.json").write_text(dumps(big, indent=1))
     from scipy.io import loadmat, savemat
 
     raw = loadmat(w / "base.mat")
@@ -214,7 +214,7 @@ def main(argv=None) -> int:
         lines.append(f"| `{r['case']}` | {r['exit']} | {r['seconds']} | {r['stderr'].replace('|', '/')} | "
                      f"{', '.join(r['changed']) or '—'} |")
     write_text(out / "probe.md", "\n".join(lines) + "\n")
-    write_text(out / "probe.json", json.dumps(probe.rows, indent=1))
+    write_text(out / "probe.json", dumps(probe.rows, indent=1))
     print("\n".join(lines))
     return 0
 

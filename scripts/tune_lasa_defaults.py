@@ -153,7 +153,7 @@ def main(argv=None) -> int:
               "chosen": choice["config"] if choice else None, "command": command.strip()}
     write_text(out / "defaults_cv.md", "\n".join(lines) + "\n")
     write_text(out / "defaults_cv.json", dumps(report, indent=1))
-    print(json.dumps({"chosen": report["chosen"], "out": str(out)}))
+    print(dumps({"chosen": report["chosen"], "out": str(out)}))
     return 0
 
 
