@@ -140,6 +140,11 @@ class TimingConfig:
     target_smoothing: float = 0.2
     predict_acceleration: bool = False
 
+    @property
+    def lambda_bounds(self) -> tuple[float, float]:
+        """``(lambda_min, lambda_max)``: the one pair the loop analysis and the controller share."""
+        return (self.lambda_min, self.lambda_max)
+
     def __post_init__(self):
         if (self.target_time is None) == (self.target_position is None):
             raise InvalidValueError("give exactly one of target_time and target_position")
@@ -181,6 +186,10 @@ class TimingConfig:
 # ----------------------------------------------------------------------------------------------
 # the update law
 # ----------------------------------------------------------------------------------------------
+
+
+#: ``(lambda_min, lambda_max)`` of :class:`TimingConfig`'s defaults, for the functions that take bounds alone
+DEFAULT_LAMBDA_BOUNDS = (TimingConfig.lambda_min, TimingConfig.lambda_max)
 
 
 def lambda_update(lam: float, t_hat: float, t_hat_prev: float, target: float, kp: float, kd: float,
@@ -476,7 +485,8 @@ def default_gains(g_max: float, normalised=DEFAULT_NORMALISED_GAINS, safety: flo
     return normalised[0] / (safety * g_max), normalised[1] / (safety * g_max)
 
 
-def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float, lambda_bounds=(0.25, 3.0)) -> float:
+def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float,
+                       lambda_bounds=None) -> float:
     """The largest plant gain ``g = -dR/dlambda`` expected over a catch that starts at ``(t, xi)``.
 
     ``g`` is about ``R / lambda``: it shrinks as the remaining time ``R`` shrinks, so its maximum is
@@ -486,7 +496,7 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     stability is decided at ``lambda*`` (``seds_opt.analysis.timing_gains.operating_point``); the
     maximum with ``lambda = 1`` keeps the first move from overshooting.
     """
-    lo, hi = _check_lambda_bounds(lambda_bounds)
+    lo, hi = _check_lambda_bounds(DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds)
     t, target = check_finite(t, "t"), check_finite(target, "target")
     gains = []
     r1 = predictor.remaining_time(xi, 1.0)
@@ -563,7 +573,7 @@ class TimingController:
         # everything that can fail runs before the state changes
         kp, kd, plant_gain0 = self.kp, self.kd, self.plant_gain0
         if kp is None or kd is None:
-            plant_gain0 = largest_plant_gain(self.predictor, xi, t, target, (cfg.lambda_min, cfg.lambda_max))
+            plant_gain0 = largest_plant_gain(self.predictor, xi, t, target, cfg.lambda_bounds)
             kp_auto, kd_auto = default_gains(plant_gain0)
             kp = kp_auto if kp is None else kp
             kd = kd_auto if kd is None else kd
@@ -656,7 +666,7 @@ def object_arrival_time(position, velocity, target, acceleration=None, *, horizo
 
 
 def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, workspace_radius: float,
-                       lambda_bounds=(0.25, 3.0), acceleration=None, horizon: float = 20.0,
+                       lambda_bounds=DEFAULT_LAMBDA_BOUNDS, acceleration=None, horizon: float = 20.0,
                        resolution: float = 0.01, center=None) -> dict:
     """The catch point on the object's predicted path that leaves the most time after the approach.
 

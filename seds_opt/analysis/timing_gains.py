@@ -181,17 +181,18 @@ def critical_gain(g: float, kd_ratio: float = 0.0, period: float = 0.01, k_max: 
 
 
 def _sim(model, target_time=None, target_position=None, *, velocity=FIG4_VELOCITY, start=FIG4_START, kp=None,
-         kd=None, t_max=None, dt=0.001, lambda_bounds=(0.25, 3.0)):
+         kd=None, t_max=None, dt=0.001, lambda_bounds=None):
     from ..catching.simulation import CatcherConfig, simulate_catch
-    from ..timing import TimingConfig
+    from ..timing import DEFAULT_LAMBDA_BOUNDS, TimingConfig
 
+    lo, hi = DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds
     timing = TimingConfig(target_time=target_time, target_position=target_position, kp=kp, kd=kd,
-                          lambda_min=lambda_bounds[0], lambda_max=lambda_bounds[1])
+                          lambda_min=lo, lambda_max=hi)
     horizon = t_max or (max(6.0, (target_time or 0.0) + 2.0))
     return simulate_catch(model, start, velocity, config=CatcherConfig(dt=dt, t_max=horizon), timing=timing)
 
 
-def operating_point(predictor, xi, t: float, target: float, lambda_bounds=(0.25, 3.0)) -> dict:
+def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) -> dict:
     """The equilibrium of the lambda loop at ``(t, xi)`` and the plant gain there.
 
     The loop settles where the prediction meets the target, ``R(xi, lambda*) = T - t``; that, not the
@@ -210,7 +211,8 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=(0.25,
         Elapsed time [s].
     target : float
         Desired catch time [s].
-    lambda_bounds : (float, float)
+    lambda_bounds : (float, float), optional
+        Default: :data:`seds_opt.timing.DEFAULT_LAMBDA_BOUNDS`.
 
     Returns
     -------
@@ -221,6 +223,10 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=(0.25,
     """
     from scipy.optimize import brentq
 
+    from ..timing import DEFAULT_LAMBDA_BOUNDS
+
+    if lambda_bounds is None:
+        lambda_bounds = DEFAULT_LAMBDA_BOUNDS
     lo, hi = float(lambda_bounds[0]), float(lambda_bounds[1])
     if not 0 < lo <= hi:
         raise InvalidValueError(f"lambda_bounds must satisfy 0 < min <= max, got {lambda_bounds!r}")
@@ -362,10 +368,10 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     -------
     dict
     """
-    from ..timing import DurationPredictor
+    from ..timing import DEFAULT_LAMBDA_BOUNDS, DurationPredictor
 
     pred = DurationPredictor(model)
-    bounds = sim_kwargs.get("lambda_bounds", (0.25, 3.0))
+    bounds = sim_kwargs.get("lambda_bounds") or DEFAULT_LAMBDA_BOUNDS
     xi0 = np.r_[sim_kwargs.get("start", FIG4_START), sim_kwargs.get("velocity", FIG4_VELOCITY)]
     op = operating_point(pred, xi0, 0.0, target_time, bounds)
     g_star = op["g_star"]
