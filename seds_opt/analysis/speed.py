@@ -98,8 +98,14 @@ def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "ide
     import json
     import subprocess
 
+    from ..exceptions import UnavailableError
+
     out = subprocess.run([sys.executable, "-c", _COLD_START_CODE, shape, str(n_components), lyapunov],
-                         capture_output=True, text=True, check=True)
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise UnavailableError(f"the cold-start child process ({lyapunov}, {shape}) exited with code "
+                               f"{out.returncode}: {tail}")
     r = json.loads(out.stdout.strip().splitlines()[-1])
     cold, warm = r["fits_s"][0], float(np.median(r["fits_s"][1:]))
     return {"shape": shape, "lyapunov": lyapunov, "import_s": r["import_s"], "cold_fit_s": cold,
