@@ -136,12 +136,13 @@ def main(argv=None) -> int:
         "demos 1-4 (every 2nd sample), score on the 4th. The benchmark's test demos 5-7 are never used. "
         "Values are means over shapes and folds; `score` is the mean over RMSE, ė and DTWD of the ratio to the "
         "best configuration (1.0 = best on all three). Fit time: median per fit, one BLAS thread, "
-        f"{args.workers} worker process(es).", "",
+        f"{args.workers} worker process(es). The package's defaults are read off at equal K: the gating "
+        "(`DEFAULT_GATING`) by the gating rows; K itself stays 6, or `--K auto`.", "",
         "| configuration | RMSE [mm/s] | ė | DTWD | score | fit [s] | failed fits |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        mark = " **(chosen)**" if r is choice else ""
+        mark = " **(best score)**" if r is choice else ""
         score = f"{r['score']:.3f}" if r["score"] is not None else "-"
         lines.append(f"| {_label(r['config'])}{mark} | {r['rmse']:.2f} | {r['edot']:.4f} | {r['dtwd']:.0f} | "
                      f"{score} | {r['fit_time_median']:.2f} | {len(r['failed'])} |")
