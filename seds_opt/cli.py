@@ -229,7 +229,7 @@ def _catch_timing(args, model, cfg):
 
 
 def cmd_bench_timing(args) -> int:
-    from .analysis.timing_gains import bench_duration_prediction
+    from .analysis.timing_bench import bench_duration_prediction
 
     model = _catching_model(args.model, args) if args.model else None
     _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step), args.json)
@@ -237,7 +237,7 @@ def cmd_bench_timing(args) -> int:
 
 
 def cmd_timing_report(args) -> int:
-    from .analysis.timing_gains import write_timing_report
+    from .analysis.timing_report import write_timing_report
 
     model = _catching_model(args.model, args) if args.model else None
     report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line)
@@ -467,7 +467,7 @@ def cmd_reproduce(args) -> int:
             stability_models[f"catching_{dims}d"] = default_catching_model(dims)
         checkpoint()
     if "timing" in parts:
-        from .analysis.timing_gains import write_timing_report
+        from .analysis.timing_report import write_timing_report
 
         print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
         timing = write_timing_report(out / "timing")

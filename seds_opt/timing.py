@@ -101,7 +101,7 @@ class TimingConfig:
         loop analysis (:func:`default_gains`): the largest plant gain ``g_max`` of the catch is
         computed from the first state (at ``lambda = 1`` and at the scaling that meets the target)
         and ``kP = 1 / g_max``, ``kD = 0``: at the equilibrium a real pole ``1 - g* / g_max`` in
-        ``[0, 1)`` with a gain margin of at least 2 (see ``seds_opt.analysis.timing_gains``). A given
+        ``[0, 1)`` with a gain margin of at least 2 (see ``seds_opt.analysis.timing_loop``). A given
         ``kp`` must be > 0 (the loop is unstable for ``kp <= 0``); ``kd`` may be negative (stable for
         ``g kD > -1``).
     lambda_min, lambda_max : float
@@ -160,11 +160,11 @@ class TimingConfig:
             object.__setattr__(self, "target_position", tuple(position.tolist()))
         if self.kp is not None:
             kp = check_finite(self.kp, "kp")
-            if kp <= 0:  # Jury: the sampled loop is unstable for every kp <= 0 (timing_gains docstring)
+            if kp <= 0:  # Jury: the sampled loop is unstable for every kp <= 0 (timing_loop docstring)
                 raise InvalidValueError(f"kp must be > 0 (the loop is unstable for kp <= 0; None chooses it "
                                  f"automatically), got {self.kp!r}")
             object.__setattr__(self, "kp", kp)
-        if self.kd is not None:  # negative kd is stable for g kd > -1 (timing_gains docstring): finite only
+        if self.kd is not None:  # negative kd is stable for g kd > -1 (timing_loop docstring): finite only
             object.__setattr__(self, "kd", check_finite(self.kd, "kd"))
         check_positive(self.lambda_min, "lambda_min")
         check_positive(self.lambda_max, "lambda_max")
@@ -468,7 +468,7 @@ class DurationPredictor:
 # ----------------------------------------------------------------------------------------------
 
 #: normalised default gains ``(g kP, g kD)`` at the largest plant gain of the catch (chosen in
-#: ``seds_opt.analysis.timing_gains``): ``g kP <= 1`` from ``lambda_0 = 1`` to the equilibrium
+#: ``seds_opt.analysis.timing_loop``): ``g kP <= 1`` from ``lambda_0 = 1`` to the equilibrium
 #: ``lambda*`` (no overshoot), and there a real pole ``1 - g* / g_max`` in ``[0, 1)`` (deadbeat when
 #: ``g* = g_max``, i.e. for a target later than the unmodified catch), gain margin ``>= 2``
 DEFAULT_NORMALISED_GAINS = (1.0, 0.0)
@@ -493,7 +493,7 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     at the start, either at ``lambda_0 = 1`` or at the scaling ``lambda*`` that meets the target
     (``lambda* = R(1) / (T - t)`` for a fixed crossing point, clipped to the bounds), whichever is
     larger (``g ~ s* / lambda^2``: slowing down raises it, speeding up lowers it). The loop's
-    stability is decided at ``lambda*`` (``seds_opt.analysis.timing_gains.operating_point``); the
+    stability is decided at ``lambda*`` (``seds_opt.analysis.timing_loop.operating_point``); the
     maximum with ``lambda = 1`` keeps the first move from overshooting.
     """
     lo, hi = _check_lambda_bounds(DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds)

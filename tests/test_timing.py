@@ -89,7 +89,7 @@ def test_controller_on_linear_plant_follows_the_closed_loop_poles():
 
 
 def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
-    from seds_opt.analysis.timing_gains import _reference_model_time
+    from seds_opt.analysis.timing_bench import _reference_model_time
 
     rng = np.random.default_rng(1)
     states = np.hstack([rng.uniform(-0.3, 0.3, (6, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (6, 2))])
@@ -214,7 +214,7 @@ def test_catch_at_target_times_within_10ms(model, predictor, xi0):
 
 
 def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it(model):
-    from seds_opt.analysis.timing_gains import fig4_with_noise, reference_catch
+    from seds_opt.analysis.timing_experiments import fig4_with_noise, reference_catch
 
     rows = fig4_with_noise(model, targets=(3.0,), seeds=(0, 1))
     for r in rows:
@@ -227,7 +227,7 @@ def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it
 
 
 def test_braking_object_caught_at_the_point_with_noise(model):
-    from seds_opt.analysis.timing_gains import braking_catch_point
+    from seds_opt.analysis.timing_experiments import braking_catch_point
 
     rows = braking_catch_point(model, seeds=(0, 1))
     assert rows[0]["seed"] is None and abs(rows[0]["catch_time_error_ms"]) <= 5 and rows[0]["position_error_mm"] < 1

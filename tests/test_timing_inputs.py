@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from seds_opt.analysis.timing_gains import bench_duration_prediction
+from seds_opt.analysis.timing_bench import bench_duration_prediction
 from seds_opt.catching.grid import default_catching_model
 from seds_opt.exceptions import DimensionError
 from seds_opt.timing import (

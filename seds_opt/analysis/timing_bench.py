@@ -1,0 +1,138 @@
+r"""Benchmark of the duration prediction R(xi, lambda): numpy RK4 against generated C (CasADi) and
+CVODES, against a fine-step reference, timed in the same run.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .._validation import check_positive
+
+__all__ = [
+    "bench_duration_prediction",
+]
+
+
+def _reference_model_time(rhs, xi, lam, p, v, h=0.001, horizon=30.0):
+    """Accurate model time to the thresholds (RK4 at 1 ms with interpolation) for the error column."""
+    from ..timing import rk4_model_time
+
+    return rk4_model_time(rhs, xi, lam=lam, step=h, horizon=horizon, p=p, v=v)
+
+
+def _cvodes_model_time(model, step: float, chunk: int):
+    """Peer: CasADi's CVODES integrator on the same sample grid, chunk by chunk (no events in CasADi)."""
+    import casadi as ca
+
+    from ..gmm import gmr_function
+    from ..timing import _first_crossing
+
+    d = model.n_dims
+    x = ca.MX.sym("x", d)
+    f = gmr_function(model.gmm, d, 1)
+    grid = step * np.arange(1, chunk + 1)
+    integ = ca.integrator("pred", "cvodes", {"x": x, "ode": f(x)}, 0.0, grid, {"abstol": 1e-10, "reltol": 1e-8})
+    half = d // 2
+
+    def model_time(xi, lam=1.0, horizon=30.0):
+        x0, prev = np.asarray(xi, float), None
+        for c in range(int(np.ceil(horizon / (step * chunk)))):
+            X = np.hstack([x0[:, None], np.asarray(integ(x0=x0)["xf"])])  # (d, chunk + 1)
+            a = np.linalg.norm(X[:half, :-1], axis=0)
+            b = np.linalg.norm(model.predict(X[:, :-1].T)[:, :half], axis=1)
+            hit = _first_crossing(a, b, lam, 0.01, 0.02, prev)
+            if hit is not None:
+                j, theta = hit
+                return ((c * chunk + j - 1) + theta) * step if (j or prev is not None) else 0.0
+            prev, x0 = (a[-1], b[-1]), X[:, -1]
+        return horizon
+
+    return model_time
+
+
+def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 3, seed: int = 0,
+                              step: float = 0.02) -> dict:
+    """Time one duration prediction per back-end on the same start states; JSON-ready.
+
+    The states are the first relative states of catches from random object starts and velocities
+    (the longest predictions of a catch). Back-ends: ``generic`` (RK4 calling ``DSModel.predict``
+    per stage, the peer), ``casadi_cvodes`` (CasADi's CVODES integrator on the same sample grid,
+    adaptive, a second peer), ``numpy`` (specialised single-state GMR), ``casadi`` (SX ``mapaccum``
+    chunk on CasADi's virtual machine), ``c`` (the same chunk as compiled generated C) and ``c``
+    with shorter and longer chunks. Each
+    time is the best of ``repeats`` passes over all states, divided by the number of states; all
+    run on one thread. Ratios are against the fastest back-end measured in the same run.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Unless ``n_states`` and ``repeats`` are integers >= 1 and ``step`` is finite and > 0.
+    """
+    import subprocess
+
+    from .._validation import check_int
+    from ..catching.grid import default_catching_model
+    from ..timing import DurationPredictor
+
+    n_states = check_int(n_states, "n_states", minimum=1)
+    repeats = check_int(repeats, "repeats", minimum=1)
+    step = check_positive(step, "step")
+    model = model or default_catching_model(2)
+    rng = np.random.default_rng(seed)
+    half = model.n_dims // 2
+    starts = rng.uniform(-0.3, 0.3, size=(n_states, half)) + np.r_[0.0, 0.4][:half]
+    vels = rng.uniform(-0.3, 0.3, size=(n_states, half))
+    states = np.hstack([starts, vels])
+    preds = {}
+    build = {}
+    for method in ("numpy", "casadi", "c"):
+        t0 = time.perf_counter()
+        try:
+            preds[method] = DurationPredictor(model, method=method, step=step)
+        except (RuntimeError, OSError, ImportError, subprocess.CalledProcessError) as exc:
+            # no compiler (or CasADi cannot load the library): report and go on; input errors propagate
+            build[method] = f"unavailable: {exc}"
+            continue
+        build[method] = time.perf_counter() - t0
+    ref_rhs = preds["numpy"].rhs
+
+    def generic(xi):
+        from ..timing import rk4_model_time
+
+        # the peer: RK4 through the public batch API, one state per stage
+        return rk4_model_time(lambda x: model.predict(x[None])[0], xi, lam=1.0, step=step, horizon=30.0,
+                              p=0.01, v=0.02)
+
+    cvodes = _cvodes_model_time(model, step, preds["numpy"].chunk)
+    variants = {}
+    if "c" in preds:  # the chunk length trades wasted steps past the crossing against call overhead
+        for chunk in (16, 48):
+            variants[f"c_chunk{chunk}"] = DurationPredictor(model, method="c", step=step, chunk=chunk).model_time
+    truth = np.array([_reference_model_time(ref_rhs, s, 1.0, 0.01, 0.02) for s in states])
+    methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}, **variants}
+    rows = {}
+    for name, fn in methods.items():
+        sub = states if name not in ("generic", "casadi_cvodes") else states[: max(3, n_states // 4)]  # slow peers
+        best = np.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            vals = [fn(s) for s in sub]
+            best = min(best, time.perf_counter() - t0)
+        err = np.abs(np.array(vals) - truth[: len(sub)])
+        rows[name] = {"ms_per_prediction": 1e3 * best / len(sub), "n_states": len(sub),
+                      "max_abs_error_ms": 1e3 * float(err.max()), "median_abs_error_ms": 1e3 * float(np.median(err))}
+    fastest = min(rows, key=lambda k: rows[k]["ms_per_prediction"])
+    for row in rows.values():
+        row["ratio_to_fastest"] = row["ms_per_prediction"] / rows[fastest]["ms_per_prediction"]
+    chosen = DurationPredictor(model, step=step).method
+    return {
+        "model_dims": model.n_dims, "n_components": model.n_components, "step": step,
+        "mean_predicted_time_s": float(truth.mean()), "max_predicted_time_s": float(truth.max()),
+        "methods": rows, "build_s": build, "fastest": fastest, "auto_method": chosen,
+        "auto_ms_per_prediction": rows[chosen]["ms_per_prediction"],
+        "requirement_ms": 1.0, "meets_requirement": rows[chosen]["ms_per_prediction"] <= 1.0,
+        "speedup_auto_vs_generic": rows["generic"]["ms_per_prediction"] / rows[chosen]["ms_per_prediction"],
+        "timing": f"best of {repeats} passes, single thread",
+    }
