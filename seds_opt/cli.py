@@ -17,7 +17,6 @@ from ._io import (
     MAX_MODEL_BYTES,
     check_distinct_paths,
     check_output_file,
-    checkpoint,
     protect_inputs,
     read_back,
     resolved,
@@ -26,6 +25,7 @@ from ._io import (
 )
 from ._json import dumps
 from .exceptions import FileConflictError, InvalidValueError, OutputFileError, SEDSError, UsageError
+from .reproduce import PARTS as REPRODUCE_PARTS
 
 #: Largest magnitude of a position [m] or velocity [m/s] given to ``seds-opt catch``.
 MAX_PHYSICAL_VALUE = 1e6
@@ -433,67 +433,11 @@ def cmd_katana(args) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
-    from .analysis.speed import bench_gmr_evaluation
-    from .analysis.stability import analyze_models
-    from .model import load_model
+    from .reproduce import run
 
-    out = Path(args.out)
-    parts = set(args.parts)
-    summary = {}
-    stability_models = {}
-    if "lasa" in parts:
-        cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective="mse", n_components=args.K)
-        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True, command=args.command_line)
-        speed = bench_gmr_evaluation()
-        write_text(out / "gmr_speed.json", dumps(speed, indent=1))
-        print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
-        summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
-        # this run's models only (a reused folder may hold models of other shapes)
-        stability_models.update({row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
-                                 for row in report["shapes"] if row["seds"]["ok"]})
-        checkpoint()  # an interrupt in a later part keeps this one
-    if "catching" in parts:
-        from .catching.grid import default_catching_model
-        from .catching.report import write_catching_report
-
-        print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
-        catching = write_catching_report(out / "catching")
-        print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
-        grid = catching["grid"]
-        summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
-                               "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
-        for dims in (2, 3):
-            stability_models[f"catching_{dims}d"] = default_catching_model(dims)
-        checkpoint()
-    if "timing" in parts:
-        from .analysis.timing_report import write_timing_report
-
-        print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
-        timing = write_timing_report(out / "timing")
-        summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
-                             "fig4_catch_point": timing["fig4_catch_point"],
-                             "default_gains": timing["default_gains"]}
-        checkpoint()
-    if "katana" in parts:
-        from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment, write_report
-
-        print("[reproduce] pybullet Katana experiments", file=sys.stderr)
-        results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
-                   for name in EXPERIMENTS}
-        write_report(results, out / "katana" / "katana.md")
-        from .sim.experiments import default_model_path
-
-        stability_models["katana_catching_3d"] = load_model(default_model_path())
-        write_text(out / "katana" / "katana.json", dumps(results, indent=1))
-        summary["katana"] = results
-        checkpoint()
-    if stability_models:
-        stability = analyze_models(stability_models, out / "stability")
-        print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
-        summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
+    summary = run(args.parts, args.out, shapes=_shapes(args.shapes), n_components=args.K, command=args.command_line)
     print(dumps(summary, indent=1))
-    print(f"results written under {out}/", file=sys.stderr)
+    print(f"results written under {args.out}/", file=sys.stderr)
     return 0
 
 
@@ -562,7 +506,6 @@ def _check_files(args) -> list:
     return [path for path in inputs.values() if path is not None]
 
 
-REPRODUCE_PARTS = ("lasa", "catching", "timing", "katana")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -154,3 +154,13 @@ def test_every_optional_import_has_an_extra():
     for module, extra in OPTIONAL_EXTRAS.items():
         assert extra in extras, (module, extra)
     assert {"plot", "sim", "lasa", "bench", "all", "test"} <= set(extras)
+
+
+def test_reproduce_is_a_library_function_that_checks_its_parts(tmp_path):
+    from seds_opt.exceptions import InvalidValueError
+    from seds_opt.reproduce import PARTS, run
+
+    assert PARTS == ("lasa", "catching", "timing", "katana")
+    with pytest.raises(InvalidValueError, match="parts must be one of"):
+        run(["lasa", "everything"], tmp_path)
+    assert not any(tmp_path.iterdir())  # refused before any work

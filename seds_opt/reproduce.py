@@ -1,0 +1,106 @@
+"""``seds-opt reproduce``: every part of the paper's evaluation, one after the other, into one folder.
+
+Each part writes its report, JSON and figures under ``out`` and commits them (:func:`seds_opt._io.checkpoint`)
+before the next starts, so an interrupted run keeps the parts it finished; the models of every part
+then get a stability analysis. Progress goes to stderr.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ._io import checkpoint, read_back, write_text
+from ._json import dumps
+
+__all__ = ["PARTS", "run"]
+
+#: The parts, in the order they run
+PARTS = ("lasa", "catching", "timing", "katana")
+
+
+def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str | None = None) -> dict:
+    """Run the chosen parts and the stability analysis of their models.
+
+    Parameters
+    ----------
+    parts : iterable of {"lasa", "catching", "timing", "katana"}
+    out : path-like
+        Folder of the results (a sub-folder per part, and ``stability/``).
+    shapes : sequence of str, optional
+        LASA shapes of the ``lasa`` part (default: the 26 single-pattern shapes).
+    n_components : int or "auto"
+    command : str, optional
+        The command line, named in the reports.
+
+    Returns
+    -------
+    summary : dict
+        JSON-ready: each part's headline numbers and the stability count.
+    """
+    from ._validation import check_choice
+
+    out = Path(out)
+    parts = set(parts)
+    for part in parts:
+        check_choice(part, "parts", set(PARTS))
+    summary = {}
+    stability_models = {}
+    if "lasa" in parts:
+        from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
+        from .analysis.speed import bench_gmr_evaluation
+        from .data.lasa import LASA_SINGLE_PATTERN_SHAPES
+        from .model import load_model
+
+        cfg = LasaBenchConfig(shapes=tuple(shapes or LASA_SINGLE_PATTERN_SHAPES), objective="mse",
+                              n_components=n_components)
+        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True, command=command)
+        speed = bench_gmr_evaluation()
+        write_text(out / "gmr_speed.json", dumps(speed, indent=1))
+        print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
+        summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
+        # this run's models only (a reused folder may hold models of other shapes)
+        stability_models.update({row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
+                                 for row in report["shapes"] if row["seds"]["ok"]})
+        checkpoint()  # an interrupt in a later part keeps this one
+    if "catching" in parts:
+        from .catching.grid import default_catching_model
+        from .catching.report import write_catching_report
+
+        print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
+        catching = write_catching_report(out / "catching")
+        print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
+        grid = catching["grid"]
+        summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
+                               "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
+        for dims in (2, 3):
+            stability_models[f"catching_{dims}d"] = default_catching_model(dims)
+        checkpoint()
+    if "timing" in parts:
+        from .analysis.timing_report import write_timing_report
+
+        print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
+        timing = write_timing_report(out / "timing")
+        summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
+                             "fig4_catch_point": timing["fig4_catch_point"],
+                             "default_gains": timing["default_gains"]}
+        checkpoint()
+    if "katana" in parts:
+        from .model import load_model
+        from .sim.experiments import EXPERIMENTS, ExperimentConfig, default_model_path, run_experiment, write_report
+
+        print("[reproduce] pybullet Katana experiments", file=sys.stderr)
+        results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
+                   for name in EXPERIMENTS}
+        write_report(results, out / "katana" / "katana.md")
+        stability_models["katana_catching_3d"] = load_model(default_model_path())
+        write_text(out / "katana" / "katana.json", dumps(results, indent=1))
+        summary["katana"] = results
+        checkpoint()
+    if stability_models:
+        from .analysis.stability import analyze_models
+
+        stability = analyze_models(stability_models, out / "stability")
+        print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
+        summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
+    return summary
