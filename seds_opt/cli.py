@@ -509,6 +509,10 @@ def _check_files(args) -> list:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .catching.simulation import LAWS
+    from .seds.estimator import GATINGS, INITS
+    from .seds.problem import LYAPUNOV, OBJECTIVES
+
     p = _Parser(prog="seds-opt", description="SEDS in CasADi/IPOPT: learn stable dynamical systems "
                 "from demonstrations and benchmark them.",
                 epilog="Exit codes: 0 done; 1 the work failed on its inputs (bad or unreadable file, refused value, "
@@ -535,18 +539,18 @@ def build_parser() -> argparse.ArgumentParser:
     bsub = b.add_subparsers(dest="bench", required=True)
     bl = bsub.add_parser("lasa", help="LASA benchmark (LPV-DS protocol) against the gmr peer")
     bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
-    bl.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
+    bl.add_argument("--objective", choices=OBJECTIVES, default="mse")
     bl.add_argument("--K", type=_components, default=6,
                     help="components, or 'auto' (held-out-demo validation, K <= --max-components)")
     bl.add_argument("--max-components", type=_positive_int, default=10, help="largest K tried by --K auto")
-    bl.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
+    bl.add_argument("--init", choices=INITS, default="auto",
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
-    bl.add_argument("--lyapunov", nargs="+", choices=["identity", "learned"], default=["identity"],
+    bl.add_argument("--lyapunov", nargs="+", choices=LYAPUNOV, default=["identity"],
                     help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned; "
                          "both: one run, a sub-folder each, the peer once, and comparison.md")
     bl.add_argument("--max-condition", type=_condition_bound, default=100.0,
                     help="--lyapunov learned: bound on cond(P), > 1")
-    bl.add_argument("--gating", choices=["joint", "em"], default=None,
+    bl.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
     bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
@@ -569,7 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--shapes", nargs="*", help="LASA shapes")
     bf.add_argument("--K", type=int, default=6)
     bf.add_argument("--repeats", type=int, default=1)
-    bf.add_argument("--lyapunov", nargs="+", choices=["identity", "learned"], default=["identity"],
+    bf.add_argument("--lyapunov", nargs="+", choices=LYAPUNOV, default=["identity"],
                     help="learners timed in the same run, each beside gmr's EM (both: also their ratio)")
     bf.add_argument("--no-cold", action="store_true",
                     help="skip the first fit in a fresh process (cold start) per learner")
@@ -605,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--object-start", type=_floats, default=[0.0, 0.4], help="object start, e.g. 0,0.4 [m]")
     c.add_argument("--object-velocity", type=_floats, default=[0.2, 0.0], help="object velocity [m/s]")
     c.add_argument("--catcher-start", type=_floats, help="catcher start, at rest (default: origin) [m]")
-    c.add_argument("--law", choices=["constant", "rest", "turn", "accelerate", "brake", "uphill"], default="constant")
+    c.add_argument("--law", choices=LAWS, default="constant")
     c.add_argument("--turn-time", type=float, default=1.0, help="turn: time of the change of direction [s]")
     c.add_argument("--turn-velocity", type=_floats, help="turn: velocity after the turn (default: rotated 90 deg)")
     c.add_argument("--accel", type=float, default=0.1, help="accelerate: acceleration along the motion [m/s^2]")
@@ -686,18 +690,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--demos: shift each demo by its own end point (as the original toolbox does)")
     f.add_argument("--K", type=_components, default=6, help="components, or 'auto' (held-out-demo validation)")
     f.add_argument("--max-components", type=_positive_int, default=10, help="largest K tried by --K auto")
-    f.add_argument("--objective", choices=["mse", "likelihood"], default="mse")
+    f.add_argument("--objective", choices=OBJECTIVES, default="mse")
     f.add_argument("--subsample", type=int, default=2)
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")
-    f.add_argument("--init", choices=["auto", "time", "kmeans"], default="auto",
+    f.add_argument("--init", choices=INITS, default="auto",
                    help="EM start: split of each demo in time (auto) or seeded k-means")
     f.add_argument("--max-condition", type=_condition_bound, default=100.0,
                     help="--lyapunov learned: bound on cond(P), > 1")
-    f.add_argument("--gating", choices=["joint", "em"], default=None,
+    f.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
     f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
-    f.add_argument("--lyapunov", choices=["identity", "learned"], default="identity",
+    f.add_argument("--lyapunov", choices=LYAPUNOV, default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")
     f.add_argument("--out", required=True, help="model file (.json)")
     f.add_argument("--mat", help="also export the original toolbox layout to this .mat file")
