@@ -126,7 +126,7 @@ def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e
     GaussianMixtureFit
     """
     Z = as_2d_float(Z, "Z")
-    n, D = Z.shape
+    D = Z.shape[1]
     means = np.array(means, dtype=float)
     K = means.shape[0]
     weights = np.array(weights, dtype=float)
@@ -148,8 +148,7 @@ def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e
     except np.linalg.LinAlgError:
         raise InvalidValueError("EM start: every precision matrix must be positive definite") from None
     lower_bound, converged, n_iter = -np.inf, False, 0
-    covariances = np.array([np.linalg.inv(p) for p in precisions])
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # max_iter >= 1: the loop sets weights, means and covariances
         n_iter = it
         previous = lower_bound
         lower_bound, log_resp = _e_step(Z, np.log(weights), means, prec_chol)

@@ -486,7 +486,7 @@ def default_gains(g_max: float, normalised=DEFAULT_NORMALISED_GAINS, safety: flo
 
 
 def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float,
-                       lambda_bounds=None) -> float:
+                       lambda_bounds=DEFAULT_LAMBDA_BOUNDS) -> float:
     """The largest plant gain ``g = -dR/dlambda`` expected over a catch that starts at ``(t, xi)``.
 
     ``g`` is about ``R / lambda``: it shrinks as the remaining time ``R`` shrinks, so its maximum is
@@ -496,7 +496,7 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     stability is decided at ``lambda*`` (``seds_opt.analysis.timing_loop.operating_point``); the
     maximum with ``lambda = 1`` keeps the first move from overshooting.
     """
-    lo, hi = _check_lambda_bounds(DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds)
+    lo, hi = _check_lambda_bounds(lambda_bounds)
     t, target = check_finite(t, "t"), check_finite(target, "target")
     gains = []
     r1 = predictor.remaining_time(xi, 1.0)

@@ -206,7 +206,9 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
                    "seds_iterations_median": float(np.median([r["seds_iterations"] or 0 for r in rs])),
                    "median_ratio_seds_over_gmr": float(np.median([r["ratio_seds_over_gmr"] for r in rs])),
                    # share of all fit time, summed over the fits
-                   "time_share": {k: sum(w[k] for w in parts) / total for k in parts[0]} if parts else {}}
+                   # (a key a fit lacks, e.g. no coarse stage on few samples, counts 0 for it)
+                   "time_share": {k: sum(w.get(k, 0.0) for w in parts) / total
+                                  for k in dict.fromkeys(k for w in parts for k in w)} if parts else {}}
     report = {
         "rows": rows,
         "learners": per,

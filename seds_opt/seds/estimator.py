@@ -765,7 +765,7 @@ class SEDS:
             # Gains only, gating frozen at EM: a convex problem that converges in a few iterations and
             # starts the joint problem far better than projected EM gains.
             sol = run("gains-only", problem, w0, p_num, first.size, fix=True)
-            if sol.status in ACCEPTED_STATUSES and sol.objective <= problem.objective(w0, p_num):
+            if sol.accepted and sol.objective <= problem.objective(w0, p_num):
                 w0 = sol.x
         warm = None
         if coarse_idx is not None:
