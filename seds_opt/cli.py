@@ -162,7 +162,7 @@ def cmd_catch(args) -> int:
     timing, cfg = _catch_timing(args, model, cfg)
     result = simulate_catch(model, args.object_start, args.object_velocity, catcher_start=args.catcher_start,
                             law=law, config=cfg, timing=timing)
-    summary = {"catcher": "baseline" if model is None else "seds", **result.summary()}
+    summary = {"catcher": "baseline" if model is None else "seds", **result.to_dict()}
     if args.figure:
         from .catching.figures import write_catch_figure
 
@@ -175,9 +175,9 @@ def cmd_catch(args) -> int:
               f"(object {result.object_speed:.3f} m/s); final errors {result.final_position_error:.4f} m, "
               f"{result.final_velocity_error:.4f} m/s")
         if timing is not None:
-            print(f"target {result.timing['target_time']:.3f} s, caught at {result.catch_time:.3f} s at "
+            print(f"target {result.timing.target_time:.3f} s, caught at {result.catch_time:.3f} s at "
                   f"{np.round(result.catch_position, 4).tolist() if result.catch_position is not None else None}; "
-                  f"final lambda {result.timing['lambda']:.3f}")
+                  f"final lambda {result.timing.lam:.3f}")
     return 0
 
 

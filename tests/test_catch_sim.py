@@ -54,7 +54,7 @@ def test_bad_arguments(model):
         simulate_catch(model, [0, 0, 0], [0, 0, 0])
     with pytest.raises(ValueError, match="dt must be"):
         CatcherConfig(dt=0)
-    with pytest.raises(TypeError, match="DSModel or None"):
+    with pytest.raises(TypeError, match="DSModel, a seds_opt.catching.Controller or None"):
         simulate_catch("model", [0, 0], [0, 0])
 
 

@@ -121,3 +121,29 @@ def test_bad_arguments_give_clear_errors(tmp_path):
     assert main(["katana", "--experiment", "1", "--model", str(tmp_path / "missing.json")]) == 1
     assert main(["katana", "--experiment", "9"]) == 2
     assert main(["katana", "--experiment", "1", "--latency", "-1"]) == 2
+
+
+@pytest.mark.slow
+def test_a_controller_instance_runs_in_the_arm_world_as_the_named_one():
+    """One catching law serves both worlds: the point world's LearnedCatcher, handed to the arm, is the "learned" run."""
+    from dataclasses import replace
+
+    from seds_opt.catching.control import LearnedCatcher
+
+    cfg = ExperimentConfig(noise=False, t_max=1.5)
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+    model = load_model(default_model_path())
+    episodes = []
+    for controller in ("learned", LearnedCatcher(model, arm_cfg.control_period)):
+        with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
+            episodes.append(run_episode(world, "roll", controller, cfg, model))
+    named, given = episodes
+    assert given.controller == "LearnedCatcher" and named.controller == "learned"
+    np.testing.assert_array_equal(named.qd_command, given.qd_command)
+    np.testing.assert_array_equal(named.reference, given.reference)
+    # the reference started, and the arm moved towards the ball
+    assert np.isfinite(named.reference[:, 0]).sum() > 50
+    assert named.position_error[-1] < named.position_error[0]
+    with pytest.raises(ValueError, match="stop_on"):
+        with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
+            run_episode(world, "roll", "learned", cfg, model, stop_on="never")

@@ -206,11 +206,11 @@ def test_catch_at_target_times_within_10ms(model, predictor, xi0):
         assert lo < T < hi
         r = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=T))
         assert r.rendezvous and abs(r.catch_time - T) <= 0.010, (T, r.catch_time)
-        assert r.timing["feasible"] and not r.timing["saturated"]
+        assert r.timing.feasible and not r.timing.saturated
         assert 0.25 <= r.lam.min() and r.lam.max() <= 3.0
-        assert r.summary()["lambda"] == r.timing["lambda"]
+        assert r.to_dict()["lambda"] == r.timing.lam
         if abs(T - unmodified.catch_time) > 0.05:  # slower than unmodified means lambda < 1 and vice versa
-            assert (r.timing["lambda"] < 1.0) == (T > unmodified.catch_time)
+            assert (r.timing.lam < 1.0) == (T > unmodified.catch_time)
 
 
 def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it(model):
@@ -250,7 +250,7 @@ def test_catch_time_and_point_in_3d():
     for T in (2.5, 3.5):
         r = simulate_catch(model3, start, velocity, config=FINE, timing=TimingConfig(target_time=T))
         assert r.rendezvous and abs(r.catch_time - T) <= 0.010, (T, r.catch_time)
-        assert r.timing["feasible"] and not r.timing["saturated"]
+        assert r.timing.feasible and not r.timing.saturated
     target = np.array([0.6, 0.4, -0.05])  # on the object's path, reached at t = 3 s
     r = simulate_catch(model3, start, velocity, config=FINE, timing=TimingConfig(target_position=target))
     assert r.rendezvous and abs(r.catch_time - 3.0) <= 0.010
@@ -271,14 +271,14 @@ def test_infeasible_targets_saturate_without_divergence(model, predictor, xi0):
     fastest, unmodified = predictor.remaining_time(xi0, 3.0), predictor.remaining_time(xi0, 1.0)
     cfg = CatcherConfig(dt=0.01, t_max=unmodified + 1.0)
     early = simulate_catch(model, START, VELOCITY, config=cfg, timing=TimingConfig(target_time=0.5 * fastest))
-    assert early.rendezvous and early.timing["lambda"] == 3.0 and early.timing["saturated"]
-    assert not early.timing["feasible"] and early.catch_time < unmodified
+    assert early.rendezvous and early.timing.lam == 3.0 and early.timing.saturated
+    assert not early.timing.feasible and early.catch_time < unmodified
     slowest = predictor.remaining_time(xi0, 0.5)
     late = simulate_catch(model, START, VELOCITY, config=CatcherConfig(dt=0.01, t_max=slowest + 1.0),
                           timing=TimingConfig(target_time=2.0 * slowest, lambda_min=0.5))
-    assert late.rendezvous and late.timing["lambda"] == 0.5 and not late.timing["feasible"]
+    assert late.rendezvous and late.timing.lam == 0.5 and not late.timing.feasible
     # caught at the bound's time (the tracker lags the reference by a few steps at most)
-    assert late.timing["predicted_catch_time"] == pytest.approx(slowest, abs=0.01)
+    assert late.timing.predicted_catch_time == pytest.approx(slowest, abs=0.01)
     assert slowest - 0.01 <= late.catch_time <= slowest + 0.05 and np.all(np.isfinite(late.catcher))
 
 
@@ -300,7 +300,7 @@ def test_bad_timing_arguments(model):
         TimingConfig()
     with pytest.raises(ValueError, match="lambda_min <= 1 <= lambda_max"):
         TimingConfig(target_time=1.0, lambda_min=1.5)
-    with pytest.raises(ValueError, match="needs the learned catcher"):
+    with pytest.raises(ValueError, match="timing needs a DSModel"):
         simulate_catch(None, START, VELOCITY, timing=TimingConfig(target_time=2.0))
     with pytest.raises(TypeError, match="TimingConfig"):
         simulate_catch(model, START, VELOCITY, timing={"target_time": 2.0})

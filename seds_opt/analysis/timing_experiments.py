@@ -57,7 +57,7 @@ def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs
 
     res = _sim(model, target_time, **sim_kwargs)
     pred = DurationPredictor(model)
-    idx = np.arange(0, res.t.size, int(round(res.timing["period"] / res.timing["dt"])) * every)
+    idx = np.arange(0, res.t.size, int(round(res.timing.period / res.timing.dt)) * every)
     rows = {"t": [], "R": [], "lambda": [], "g": []}
     for i in idx:
         lam = float(res.lam[i])
@@ -69,7 +69,7 @@ def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs
         rows["lambda"].append(lam)
         rows["g"].append(pred.plant_gain(res.reference[i], lam))
     op = operating_point(pred, res.reference[0], 0.0, target_time)
-    return {**rows, "kp": res.timing["kp"], "kd": res.timing["kd"], "g0": res.timing["plant_gain0"],
+    return {**rows, "kp": res.timing.kp, "kd": res.timing.kd, "g0": res.timing.plant_gain0,
             "g_star": op["g_star"], "lambda_star": op["lambda_star"], "g_start": op["g_start"],
             "catch_time": res.catch_time}
 
@@ -163,10 +163,10 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     res = _sim(model, target_time, kp=kp, kd=kd, **sim_kwargs)
     if not np.allclose(res.reference[0], xi0):
         raise RuntimeError("the simulation's first reference state differs from the analysed one")
-    per = int(round(res.timing["period"] / res.timing["dt"]))
+    per = int(round(res.timing.period / res.timing.dt))
     lam_after = res.lam[::per]
     lam_before = np.r_[1.0, lam_after[:-1]]
-    n = min(lam_after.size, int(np.floor(window / res.timing["period"] + 1e-9)) + 1)
+    n = min(lam_after.size, int(np.floor(window / res.timing.period + 1e-9)) + 1)
     e = []
     for k in range(n):  # T_hat_k as the controller saw it: reference at t_k, lambda before the update
         R = pred.remaining_time(res.reference[k * per], lam_before[k])
@@ -193,7 +193,7 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     tail = inside[-hold:] if e.size >= hold else np.array([False])
     outside_idx = np.flatnonzero(~inside)
     settle_k = 0 if outside_idx.size == 0 else int(outside_idx[-1]) + 1
-    first_second = lam_after[: int(round(1.0 / res.timing["period"]))]
+    first_second = lam_after[: int(round(1.0 / res.timing.period))]
     dl = np.diff(first_second)
     # reversals of real moves only: once settled, lambda keeps correcting the prediction's jitter
     dl = dl[np.abs(dl) > 1e-2]
@@ -212,7 +212,7 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
         "rho_linear_start": rho_start, "stable_linear_start": rho_start < 1.0,
         "unstable_until": unstable_until(g_star, kp, kd, target_time), "window": window,
         "rho_sim": rho_sim, "linear_run": run, "rho_linear_run": rho_run,
-        "settled": bool(np.all(tail)), "settle_time": None if settle_k >= e.size else settle_k * res.timing["period"],
+        "settled": bool(np.all(tail)), "settle_time": None if settle_k >= e.size else settle_k * res.timing.period,
         "residual": float(np.max(np.abs(e[-hold:]))) if e.size else float("nan"),
         "lambda_sign_changes_first_second": sign_changes,
         "hit_bounds": bool(np.any(np.isclose(lam_after, bounds[0]) | np.isclose(lam_after, bounds[1]))),
@@ -347,7 +347,7 @@ def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seed
                             seed=seed or 0, accel_window=accel_window)
         r = simulate_catch(model, FIG4_START, speed * direction, law=ObjectLaw("brake", friction=friction), config=cfg,
                            timing=TimingConfig(target_position=tuple(target), predict_acceleration=True))
-        err = r.timing["catch_position_error"]
+        err = r.timing.catch_position_error
         rows.append({"seed": seed, "arrival": arrival, "catch_time": r.catch_time,
                      "catch_time_error_ms": 1e3 * (r.catch_time - arrival),
                      "position_error_mm": None if err is None else 1e3 * err})

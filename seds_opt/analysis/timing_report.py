@@ -76,8 +76,8 @@ def write_timing_report(out_dir="results/timing", model=None, *, bench: bool = T
             axes[0].axvline(T, ls=":", c="grey", lw=0.8)
         rows.append({"case": label, "desired": T, "paper": PAPER_FIG4.get(T), "catch_time": r.catch_time,
                      "error_ms": None if T is None else 1e3 * (r.catch_time - T),
-                     "lambda": None if r.timing is None else r.timing["lambda"],
-                     "kp": None if r.timing is None else r.timing["kp"],
+                     "lambda": None if r.timing is None else r.timing.lam,
+                     "kp": None if r.timing is None else r.timing.kp,
                      "contact_relative_speed": r.contact_relative_speed})
     axes[0].set(xlabel="t [s]", ylabel="|object - catcher| [m]", title="Fig. 4(a): distance", yscale="log")
     axes[0].legend(fontsize=8)
@@ -112,8 +112,8 @@ def write_timing_report(out_dir="results/timing", model=None, *, bench: bool = T
                             ("too late (1.25 R(lambda_min))", round(1.25 * r_slow, 3), r_slow + 1.0)):
         r = _sim(model, T, t_max=t_max)
         hard.append({"case": label, "desired": T, "catch_time": r.catch_time,
-                     "predicted": r.timing["predicted_catch_time"], "lambda": r.timing["lambda"],
-                     "reached_target": r.timing["feasible"], "saturated": r.timing["saturated"]})
+                     "predicted": r.timing.predicted_catch_time, "lambda": r.timing.lam,
+                     "reached_target": r.timing.feasible, "saturated": r.timing.saturated})
     report["hard_targets"] = hard
     md += ["Targets near and beyond the λ bounds (the law clips λ; nothing diverges). 'reference' is the last "
            "prediction with time left, i.e. when the reference reached the thresholds:", "",
@@ -150,11 +150,11 @@ def write_timing_report(out_dir="results/timing", model=None, *, bench: bool = T
         axes[0].plot(r.catcher[:, 0], r.catcher[:, 1], label=f"catcher, object {s:g} m/s")
         axes[0].plot(r.object[:, 0], r.object[:, 1], c="grey", lw=0.6)
         axes[1].plot(r.t, r.lam, label=f"{s:g} m/s")
-        prow.append({"speed": s, "target_time": r.timing["target_time"], "catch_time": r.catch_time,
+        prow.append({"speed": s, "target_time": r.timing.target_time, "catch_time": r.catch_time,
                      "catch_position": None if r.catch_position is None else r.catch_position.tolist(),
-                     "position_error_mm": None if r.timing["catch_position_error"] is None
-                     else 1e3 * r.timing["catch_position_error"], "lambda": r.timing["lambda"]})
-    axes[0].plot(*pruns[0][1].timing["target_position"], "k*", ms=12, label="desired catch point")
+                     "position_error_mm": None if r.timing.catch_position_error is None
+                     else 1e3 * r.timing.catch_position_error, "lambda": r.timing.lam})
+    axes[0].plot(*pruns[0][1].timing.target_position, "k*", ms=12, label="desired catch point")
     axes[0].set(xlabel="x [m]", ylabel="y [m]", title="Fig. 4(c): paths (grey: object)", aspect="equal",
                 xlim=(-0.05, 0.8), ylim=(-0.05, 0.5))
     axes[0].legend(fontsize=7)
@@ -162,7 +162,7 @@ def write_timing_report(out_dir="results/timing", model=None, *, bench: bool = T
     axes[1].legend(fontsize=8)
     save_figure(fig, out / "fig4cd_catch_point.png")
     report["fig4_catch_point"] = prow
-    tgt = pruns[0][1].timing["target_position"]
+    tgt = pruns[0][1].timing.target_position
     md += ["## Fig. 4(c)-(d): catch at a desired position", "",
            f"Same start, object along +x at several speeds, desired catch point {tuple(tgt)} m. The target "
            "time is re-derived every period from the measured object state (closest approach of the "

@@ -4,6 +4,15 @@ position-only baseline, scenario grids, figures and the mouse recorder.
 matplotlib is imported only inside the figure and recorder functions.
 """
 
+from .control import (
+    Controller,
+    InterceptBaseline,
+    LearnedCatcher,
+    ObjectObserver,
+    Observation,
+    Setpoint,
+    TimingOutcome,
+)
 from .demonstrations import (
     CatchDemonstration,
     demonstrations_fan,
@@ -17,6 +26,13 @@ from .recorder import MouseRecorder, RecorderConfig, record_demonstrations
 from .simulation import LAWS, CatcherConfig, CatchResult, ObjectLaw, simulate_catch
 
 __all__ = [
+    "Controller",
+    "LearnedCatcher",
+    "InterceptBaseline",
+    "ObjectObserver",
+    "Observation",
+    "Setpoint",
+    "TimingOutcome",
     "CatchDemonstration",
     "minimum_jerk_catch",
     "demonstrations_fan",

@@ -272,7 +272,7 @@ def figure_3(model, path, *, config=None, object_start=(0.0, 0.4)) -> tuple[Path
             if r.rendezvous:
                 k = int(round(r.catch_time / (r.t[1] - r.t[0])))
                 ax.plot(r.catcher[k, 0], r.catcher[k, 1], "kx", ms=7)
-            rows.append({"case": case, "label": label, **r.summary()})
+            rows.append({"case": case, "label": label, **r.to_dict()})
         ax.set_title(title)
         ax.legend(fontsize="x-small")
     return save_figure(fig, path), rows

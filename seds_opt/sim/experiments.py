@@ -61,6 +61,7 @@ import numpy as np
 
 from .._io import write_text
 from .._validation import check_choice, check_int, check_positive
+from ..catching.control import Controller, InterceptBaseline, LearnedCatcher, Observation, Setpoint, compensate_latency
 from ..exceptions import InputFileNotFoundError, InvalidTypeError, InvalidValueError
 from ..model import DSModel, load_model
 from .camera import CameraConfig
@@ -193,7 +194,7 @@ class Episode:
     Attributes
     ----------
     controller : str
-        ``"learned"`` or ``"baseline"``.
+        ``"learned"``, ``"baseline"`` or the class name of another controller.
     t : ndarray of shape (n,)
     tcp, tcp_velocity : ndarray of shape (n, 3)
     ball, ball_velocity : ndarray of shape (n, 3)
@@ -357,83 +358,61 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
 
 
 # ---------------------------------------------------------------------------- controllers
-def _min_jerk(s: float) -> tuple[float, float]:
-    s = min(max(s, 0.0), 1.0)
-    return s**3 * (10 - 15 * s + 6 * s * s), 30 * s * s * (1 - s) ** 2
+def _catch_controller(kind: str, model: DSModel | None, T: float) -> Controller:
+    """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits."""
+    if kind == "learned":
+        return LearnedCatcher(model, T)
+    # the intercept must lie in front of the arm (x >= 0.3 m), reached within the teacher's acceleration
+    return InterceptBaseline(T, accel_limit=TeacherConfig().max_accel, intercept_times=np.arange(0.3, 6.0, T),
+                             lower_bound=(0.3, -np.inf, -np.inf))
 
 
-class _Learned:
-    """The Fig. 5 loop: reference of the learned model, tracked by the arm."""
-
-    def __init__(self, model: DSModel, T: float, tau: float):
-        self.model, self.T, self.tau = model, T, tau
-        self.xi_r = None
-
-    def command(self, arm, o_p, v_p, a_m):
-        if self.xi_r is None:
-            tcp, tcp_v = arm.tcp_position(), arm.tcp_velocity()
-            self.xi_r = np.r_[o_p - (tcp + tcp_v * self.tau), v_p - tcp_v]
-        f = self.model.predict(self.xi_r[None])[0]
-        c_d = o_p - self.xi_r[:3]
-        v_d = v_p - f[:3]
-        a_d = a_m - f[3:]
-        arm.command(v_d + 0.5 * self.T * a_d, c_d)
-        ref = self.xi_r.copy()
-        self.xi_r = self.xi_r + self.T * f
-        return ref
-
-
-class _Baseline:
-    """Position-only intercept: a minimum-jerk move arriving at rest where the ball is predicted to be."""
-
-    def __init__(self, T: float, tau: float, max_accel: float, min_x: float = 0.3):
-        self.T, self.tau, self.max_accel, self.min_x = T, tau, max_accel, min_x
-        self.start = None
-
-    def command(self, arm, o_p, v_p, a_m, t):
-        t_apply = t + self.tau
-        if self.start is None:
-            c_s = arm.tcp_position()
-            taus = np.arange(0.3, 6.0, self.T)
-            P = o_p[None] + np.outer(taus, v_p)
-            ok = (5.77 * np.linalg.norm(P - c_s, axis=1) / taus**2 <= self.max_accel) & (P[:, 0] >= self.min_x)
-            t_i = float(taus[np.flatnonzero(ok)[0]]) if ok.any() else float(taus[-1])
-            self.start, self.t0, self.t_i, self.target = c_s, t_apply, t_i, None
-        remaining = self.t0 + self.t_i - t_apply
-        if remaining > 0:
-            self.target = o_p + v_p * remaining
-        s, ds = _min_jerk((t_apply - self.t0) / self.t_i)
-        arm.command((self.target - self.start) * ds / self.t_i, self.start + (self.target - self.start) * s)
-        return np.full(6, np.nan)
+def _arm_command(arm, setpoint: Setpoint, T: float) -> None:
+    """Track a setpoint with the arm's resolved-rate control: the mean velocity over the period, and its position."""
+    arm.command(setpoint.velocity + 0.5 * T * setpoint.acceleration, setpoint.position)
 
 
 # ---------------------------------------------------------------------------- episode
-def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentConfig, model: DSModel | None = None,
-                *, t_max: float | None = None) -> Episode:
-    """Run one episode of experiment ``name`` with the ``"learned"`` or ``"baseline"`` controller.
+def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg: ExperimentConfig,
+                model: DSModel | None = None, *, t_max: float | None = None, stop_on: str | None = None) -> Episode:
+    """Run one episode of experiment ``name`` with the ``"learned"`` or ``"baseline"`` controller, or any other.
 
     Parameters
     ----------
     world : CatchWorld
         With a camera; its arm's ``latency_steps`` sets the latency.
     name : {"1", "2", "roll"}
-    controller : {"learned", "baseline"}
+    controller : {"learned", "baseline"} or Controller
+        ``"learned"``: :class:`~seds_opt.catching.control.LearnedCatcher` of ``model``;
+        ``"baseline"``: :class:`~seds_opt.catching.control.InterceptBaseline` within the arm's
+        workspace and the teacher's acceleration; a :class:`~seds_opt.catching.control.Controller`
+        runs as it is (reset first), its observations at the time its command acts.
     cfg : ExperimentConfig
     model : DSModel, optional
         Required for ``"learned"``.
     t_max : float, optional
         Overrides the experiment's episode length.
+    stop_on : {"rendezvous", "contact"}, optional
+        The event after which the episode runs ``cfg.hold_after`` more (not in experiment 2).
+        Default: ``"contact"`` for the baseline (it does not match velocities), else ``"rendezvous"``.
 
     Returns
     -------
     Episode
     """
     check_choice(name, "name", set(EXPERIMENTS))
-    check_choice(controller, "controller", {"learned", "baseline"})
-    if controller == "learned" and not isinstance(model, DSModel):
-        raise InvalidTypeError(f"model must be a DSModel for the learned controller, got {type(model).__name__}")
-    if controller == "learned" and model.n_dims != 6:
-        raise InvalidValueError(f"model must be over the 6-D relative state [x, x_dot], got n_dims={model.n_dims}")
+    if isinstance(controller, Controller):
+        ctrl, label = controller, type(controller).__name__
+        ctrl.reset()
+    else:
+        check_choice(controller, "controller", {"learned", "baseline"})
+        if controller == "learned" and not isinstance(model, DSModel):
+            raise InvalidTypeError(f"model must be a DSModel for the learned controller, got {type(model).__name__}")
+        if controller == "learned" and model.n_dims != 6:
+            raise InvalidValueError(f"model must be over the 6-D relative state [x, x_dot], got n_dims={model.n_dims}")
+        ctrl, label = None, controller
+    stop_on = check_choice(stop_on or ("contact" if label == "baseline" else "rendezvous"), "stop_on",
+                           {"rendezvous", "contact"})
     if world.camera is None:
         raise InvalidValueError("world has no camera (build it with with_camera=True)")
     t_max = _t_max(name, cfg) if t_max is None else check_positive(t_max, "t_max")
@@ -441,7 +420,7 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
     tau = world.arm.config.latency_steps * T
     world.reset(**_scenario(name, world, cfg, t_max))
     tracker = BallTracker(cfg.tracker)
-    ctrl = _Learned(model, T, tau) if controller == "learned" else _Baseline(T, tau, TeacherConfig().max_accel)
+    ctrl = ctrl or _catch_controller(label, model, T)
     n = int(round(t_max / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
         ("tcp", 3), ("tcp_velocity", 3), ("ball", 3), ("ball_velocity", 3), ("estimate", 3),
@@ -495,11 +474,13 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
             if tracked:
                 last, vel_last = (pos, vel, t), vel
             started = True
-            o_p, v_p = pos + vel * tau + 0.5 * acc * tau**2, vel + acc * tau
-            if controller == "learned":
-                rows["reference"][k] = ctrl.command(world.arm, o_p, v_p, acc)
-            else:
-                ctrl.command(world.arm, o_p, v_p, acc, t)
+            # the command acts tau later: bring the ball's estimate and the TCP to that time
+            o_p, v_p = compensate_latency(pos, vel, acc, tau)
+            tcp, tcp_v = world.arm.tcp_position(), world.arm.tcp_velocity()
+            setpoint = ctrl.command(Observation(t + tau, o_p, v_p, acc, tcp + tcp_v * tau, tcp_v))
+            if setpoint.reference is not None:
+                rows["reference"][k] = setpoint.reference
+            _arm_command(world.arm, setpoint, T)
             cmd = world.arm.last_commanded_velocity
         else:
             cmd = world.arm.hold().qd_commanded
@@ -510,7 +491,7 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
         if stop_at is None and name != "2":
             dx = np.linalg.norm(rows["ball"][k] - rows["tcp"][k])
             dv = np.linalg.norm(rows["ball_velocity"][k] - rows["tcp_velocity"][k])
-            hit = (dx < cfg.position_threshold and dv < cfg.velocity_threshold) if controller == "learned" \
+            hit = (dx < cfg.position_threshold and dv < cfg.velocity_threshold) if stop_on == "rendezvous" \
                 else dx < cfg.contact_radius
             if hit:
                 stop_at = t + cfg.hold_after
@@ -519,7 +500,7 @@ def run_episode(world: CatchWorld, name: str, controller: str, cfg: ExperimentCo
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     m = k + 1
     data = {key: (v[:m, 0] if v.shape[1] == 1 else v[:m]) for key, v in rows.items()}
-    return Episode(controller=controller, t=np.arange(m) * T, wall_time=wall, cpu_time=cpu,
+    return Episode(controller=label, t=np.arange(m) * T, wall_time=wall, cpu_time=cpu,
                    speed_limits=world.arm.speed_limits, accel_limits=world.arm.accel_limits, control_period=T, **data)
 
 

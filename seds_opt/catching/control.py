@@ -1,0 +1,462 @@
+"""The catcher's loop, written once: what it observes, the controllers, and how a plant tracks them.
+
+Every world (the 2-D/3-D point catcher of :func:`~seds_opt.catching.simulation.simulate_catch`, the
+Katana arm of :func:`~seds_opt.sim.experiments.run_episode`) runs the same three pieces:
+
+* an :class:`Observation`: the object's estimated position, velocity and acceleration and the
+  catcher's state, all brought to the time at which the command acts (:func:`compensate_latency`);
+  the point world gets it from :class:`ObjectObserver` (noisy, delayed samples of the true object),
+  the arm from the camera's ball tracker;
+* a :class:`Controller` (``reset``, ``command``): :class:`LearnedCatcher` or
+  :class:`InterceptBaseline`, turning an observation into a :class:`Setpoint`, the desired catcher
+  position, velocity and acceleration at that time;
+* the world's plant tracking the setpoint: :func:`point_tracking_acceleration` for the point catcher
+  (a double integrator with an acceleration limit), the arm's resolved-rate control for the Katana.
+
+A new catching law is one class with ``reset`` and ``command``; both worlds run it unchanged.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from .._validation import check_positive
+from ..exceptions import InvalidTypeError, InvalidValueError
+from ..gmm import gmr_single_state, gmr_terms
+from ..model import DSModel
+from ..rollout import rk4_step
+
+__all__ = ["Observation", "Setpoint", "Controller", "ObjectObserver", "compensate_latency", "LearnedCatcher",
+           "InterceptBaseline", "TimingOutcome", "point_tracking_acceleration"]
+
+# peak speed and peak acceleration of a minimum-jerk move of length D over T: 1.875 D / T, 5.7735 D / T^2
+MIN_JERK_PEAK_SPEED = 1.875
+MIN_JERK_PEAK_ACCEL = 5.77
+
+
+class Observation(NamedTuple):
+    """What a controller knows at time ``t`` (the time at which its command acts).
+
+    An immutable tuple (built every control step; a named tuple costs a fraction of a frozen
+    dataclass there).
+
+    Attributes
+    ----------
+    t : float
+        Time, s.
+    object_position, object_velocity, object_acceleration : ndarray of shape (d,)
+        The object's estimated state, brought to ``t``.
+    catcher_position, catcher_velocity : ndarray of shape (d,)
+        The catcher's state at ``t``.
+    """
+
+    t: float
+    object_position: np.ndarray
+    object_velocity: np.ndarray
+    object_acceleration: np.ndarray
+    catcher_position: np.ndarray
+    catcher_velocity: np.ndarray
+
+    @property
+    def relative_state(self) -> np.ndarray:
+        """``[x, x_dot]`` with ``x = object - catcher``, shape (2 d,)."""
+        return np.r_[self.object_position - self.catcher_position, self.object_velocity - self.catcher_velocity]
+
+
+class Setpoint(NamedTuple):
+    """The desired catcher motion at the observation's time.
+
+    Attributes
+    ----------
+    position, velocity, acceleration : ndarray of shape (d,)
+        Desired position (m), velocity (m/s) and feed-forward acceleration (m/s^2). A pure
+        acceleration command is the catcher's own position and velocity with that acceleration.
+    reference : ndarray of shape (2 d,) or None
+        The controller's internal reference state (the learned catcher's ``xi_r``), for logging.
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    reference: np.ndarray | None = None
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A catching law: ``reset`` before an episode, then ``command`` once per control step."""
+
+    def reset(self) -> None:
+        """Forget the previous episode."""
+
+    def command(self, observation: Observation) -> Setpoint:
+        """The setpoint for ``observation`` (called once per control step, in time order)."""
+
+
+def compensate_latency(position, velocity, acceleration, tau: float):
+    """Bring an object estimate ``tau`` seconds ahead at constant acceleration.
+
+    A known latency of 20 ms at 0.6 m/s is otherwise a 12 mm position lag.
+
+    Returns
+    -------
+    position, velocity : ndarray of shape (d,)
+    """
+    return position + velocity * tau + 0.5 * acceleration * tau**2, velocity + acceleration * tau
+
+
+def point_tracking_acceleration(setpoint: Setpoint, position, velocity, *, kp: float, kv: float,
+                                max_accel: float) -> np.ndarray:
+    """Acceleration of a point catcher tracking ``setpoint``: ``a + K_v (v_d - v) + K_p (p_d - p)``, limited.
+
+    The norm is capped at ``max_accel`` (the direction kept). With exact feed-forward the tracking
+    error obeys ``e'' + K_v e' + K_p e = 0``.
+    """
+    u = setpoint.acceleration + kv * (setpoint.velocity - velocity) + kp * (setpoint.position - position)
+    norm = float(np.linalg.norm(u))
+    return u * (max_accel / norm) if norm > max_accel else u
+
+
+class ObjectObserver:
+    """The point world's object estimate: noisy samples, a latency, an acceleration estimate.
+
+    Every call to :meth:`update` samples the true object with Gaussian noise, returns the sample
+    from ``latency`` ago, estimates the object's acceleration from the returned velocities and
+    brings the delayed sample to the present with :func:`compensate_latency` (the latency is known).
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    latency : float
+        Measurement delay, s (rounded to whole samples).
+    noise_position, noise_velocity : float
+        Standard deviations of the measurement noise, m and m/s.
+    accel_window : float or None
+        Span (s) of the least-squares slope of the measured velocities that estimates the
+        acceleration; ``None``: an exponential average (weight 0.1) of per-step differences.
+    rng : numpy.random.Generator
+    """
+
+    def __init__(self, dt: float, *, latency: float = 0.0, noise_position: float = 0.0, noise_velocity: float = 0.0,
+                 accel_window: float | None = 0.2, rng: np.random.Generator | None = None):
+        self.dt = check_positive(dt, "dt")
+        self.delay = int(round(check_positive(latency, "latency", allow_zero=True) / dt))
+        self.noise_position = check_positive(noise_position, "noise_position", allow_zero=True)
+        self.noise_velocity = check_positive(noise_velocity, "noise_velocity", allow_zero=True)
+        self.n_window = None if accel_window is None else max(2, int(round(accel_window / dt)) + 1)
+        self.rng = np.random.default_rng(0) if rng is None else rng
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every sample."""
+        self._history = []
+        self._recent_v = None if self.n_window is None else deque(maxlen=self.n_window)
+        self._prev_v = None
+        self.acceleration = None
+
+    def update(self, position, velocity):
+        """Sample the true object state; return the estimate ``(position, velocity, acceleration)`` now."""
+        d = position.size
+        if self.acceleration is None:
+            self.acceleration = np.zeros(d)
+        self._history.append((position + self.rng.normal(0, self.noise_position, d),
+                              velocity + self.rng.normal(0, self.noise_velocity, d)))
+        om, vm = self._history[max(0, len(self._history) - 1 - self.delay)]
+        if self.n_window is not None:
+            self._recent_v.append(vm)
+            if len(self._recent_v) >= 2:
+                V = np.asarray(self._recent_v)
+                k = np.arange(V.shape[0]) - 0.5 * (V.shape[0] - 1)
+                self.acceleration = (k @ (V - V.mean(axis=0))) / (self.dt * float(k @ k))
+        elif self._prev_v is not None:
+            self.acceleration = 0.9 * self.acceleration + 0.1 * (vm - self._prev_v) / self.dt
+        self._prev_v = vm
+        om, vm = compensate_latency(om, vm, self.acceleration, self.delay * self.dt)
+        return om, vm, self.acceleration
+
+
+@dataclass(frozen=True)
+class TimingOutcome:
+    """What the timing loop of a :class:`LearnedCatcher` did in one episode.
+
+    Attributes
+    ----------
+    lam : float
+        Final temporal scaling.
+    target_time : float or None
+        Last desired catch time, s.
+    catch_time_error : float or None
+        Physical catch time minus ``target_time``, s (``nan`` without a catch).
+    predicted_catch_time : float or None
+        Last prediction ``T_hat`` with time left, s.
+    feasible : bool
+        The last prediction met the last target within half a period.
+    saturated : bool
+        ``lam`` ended at a bound.
+    kp, kd, plant_gain0 : float
+        Gains in use and the plant gain they were chosen for (``None`` with given gains).
+    period, dt : float
+        Timing period and control step, s.
+    predictor : str
+        Duration predictor's method.
+    target_position : tuple or None
+        Desired catch point (catch-point control), m.
+    catch_position_error : float or None
+        Distance of the object at the catch from ``target_position``, m.
+    """
+
+    lam: float
+    target_time: float | None
+    catch_time_error: float | None
+    predicted_catch_time: float | None
+    feasible: bool
+    saturated: bool
+    kp: float
+    kd: float
+    plant_gain0: float | None
+    period: float
+    dt: float
+    predictor: str
+    target_position: tuple | None
+    catch_position_error: float | None
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``lam`` under the key ``"lambda"``)."""
+        out = {"lambda": self.lam}
+        out.update({k: getattr(self, k) for k in self.__dataclass_fields__ if k != "lam"})
+        if self.target_position is not None:
+            out["target_position"] = list(self.target_position)
+        return out
+
+
+class LearnedCatcher:
+    """The learned catcher: a reference of the learned system, tracked by the plant (the paper's Fig. 5).
+
+    The reference relative state ``xi_r`` starts at the first observed relative state and follows
+    ``xi_r' = lam f(xi_r)`` (RK4 at ``dt``; ``lam = 1`` without timing). The setpoint is
+    ``c_d = o - x_r``, ``c_d' = o' - lam f_x(xi_r)`` and feed-forward ``o'' - lam (f_x(xi_r+) - f_x(xi_r)) / dt``,
+    the change of the desired velocity's model part over the step (the exact derivative along the
+    reference; the model's ``f_v`` is not that derivative: SEDS models over ``[x, x_dot]`` are not
+    kinematically consistent).
+
+    Parameters
+    ----------
+    model : DSModel
+        Over ``[x, x_dot]``, dimension ``2 d``.
+    dt : float
+        Control step, s: :meth:`command` is called once per step.
+    timing : seds_opt.timing.TimingConfig, optional
+        Catch-time or catch-point control: ``lam`` is updated every ``timing.period`` by eq. (11).
+    position_threshold, velocity_threshold : float
+        Rendezvous thresholds of the duration predictor (timing only).
+    """
+
+    def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
+                 velocity_threshold: float = 0.02):
+        if not isinstance(model, DSModel):
+            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
+        if model.n_dims % 2:
+            raise InvalidValueError(f"model must be over a relative state [x, x_dot] of even dimension, got "
+                                    f"n_dims={model.n_dims}")
+        self.model = model
+        self.dt = check_positive(dt, "dt")
+        self.d = model.n_dims // 2
+        self.timing = timing
+        self.position_threshold = position_threshold
+        self.velocity_threshold = velocity_threshold
+        if timing is None:
+            self._rhs = gmr_single_state(gmr_terms(model.gmm, model.n_dims))
+            self._per_period = None
+        else:
+            self._setup_timing()
+        self.reset()
+
+    def _setup_timing(self):
+        from ..timing import DurationPredictor, TimingConfig
+
+        timing = self.timing
+        if not isinstance(timing, TimingConfig):
+            raise InvalidTypeError(f"timing must be a seds_opt.timing.TimingConfig or None, got "
+                                   f"{type(timing).__name__}")
+        if timing.target_position is not None and len(timing.target_position) != self.d:
+            raise InvalidValueError(f"timing.target_position has {len(timing.target_position)} components, the "
+                                    f"space has {self.d}")
+        per_period = int(round(timing.period / self.dt))
+        if per_period < 1 or abs(per_period * self.dt - timing.period) > 1e-9 * max(1.0, timing.period):
+            raise InvalidValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt "
+                                    f"({self.dt})")
+        self._predictor = DurationPredictor(self.model, position_threshold=self.position_threshold,
+                                            velocity_threshold=self.velocity_threshold, step=timing.step,
+                                            horizon=timing.horizon, method=timing.method)
+        self._rhs = self._predictor.rhs
+        self._per_period = per_period
+
+    def reset(self) -> None:
+        """Start a new episode: no reference, ``lam = 1``, a fresh timing controller."""
+        self.reference = None
+        self._f_r = None
+        self.lam = 1.0
+        self.lambdas = []
+        self._step = 0
+        self._target = None
+        if self.timing is not None:
+            from ..timing import TimingController
+
+            self.controller = TimingController(self._predictor, self.timing)
+        else:
+            self.controller = None
+
+    def _target_time(self, obs: Observation) -> float:
+        from ..timing import object_arrival_time
+
+        timing = self.timing
+        if timing.target_time is not None:
+            return timing.target_time
+        # catch point: when the object's predicted path reaches it, from the measurement
+        arrival = obs.t + object_arrival_time(obs.object_position, obs.object_velocity, timing.target_position,
+                                              obs.object_acceleration if timing.predict_acceleration else None)[0]
+        return arrival if self._target is None else self._target + timing.target_smoothing * (arrival - self._target)
+
+    def command(self, observation: Observation) -> Setpoint:
+        """The setpoint of this step; advances the reference by ``dt``."""
+        obs, d = observation, self.d
+        if self.reference is None:
+            self.reference = obs.relative_state
+            self._f_r = self._rhs(self.reference)
+        xi_r, f_r = self.reference, self._f_r
+        if self.controller is not None and self._step % self._per_period == 0 and not self.controller.frozen:
+            self._target = self._target_time(obs)
+            self.lam = self.controller.update(obs.t, xi_r, self._target)
+        lam = self.lam
+        xi_next = rk4_step(self._rhs, xi_r, self.dt * lam, k1=f_r)
+        f_next = self._rhs(xi_next)
+        setpoint = Setpoint(position=obs.object_position - xi_r[:d],
+                            velocity=obs.object_velocity - lam * f_r[:d],
+                            acceleration=obs.object_acceleration - lam * (f_next[:d] - f_r[:d]) / self.dt,
+                            reference=xi_r.copy())
+        if self.controller is not None:
+            self.lambdas.append(lam)
+        self.reference, self._f_r = xi_next, f_next
+        self._step += 1
+        return setpoint
+
+    def timing_outcome(self, catch_time: float, catch_position) -> TimingOutcome | None:
+        """The timing loop's summary of the episode (``None`` without timing)."""
+        ctrl = self.controller
+        if ctrl is None:
+            return None
+        hist, timing = ctrl.history, self.timing
+        target = float(hist["target"][-1]) if hist["target"] else None
+        position_error = None
+        if timing.target_position is not None and catch_position is not None:
+            position_error = float(np.linalg.norm(catch_position - np.asarray(timing.target_position)))
+        return TimingOutcome(
+            lam=float(self.lam), target_time=target,
+            catch_time_error=None if target is None else float(catch_time - target),
+            predicted_catch_time=None if ctrl.last_prediction is None else float(ctrl.last_prediction[0]),
+            feasible=ctrl.reached_target(), saturated=ctrl.saturated(), kp=float(ctrl.kp), kd=float(ctrl.kd),
+            plant_gain0=ctrl.plant_gain0, period=timing.period, dt=self.dt, predictor=ctrl.predictor.method,
+            target_position=None if timing.target_position is None else tuple(timing.target_position),
+            catch_position_error=position_error)
+
+
+def _positive_limit(value, name: str) -> float:
+    """A limit: a positive float, or ``inf`` for none."""
+    v = float(value) if isinstance(value, int | float | np.floating | np.integer) else None
+    if v is None or np.isnan(v) or v <= 0:
+        raise InvalidValueError(f"{name} must be a positive number or inf (no limit), got {value!r}")
+    return v
+
+
+class InterceptBaseline:
+    """Position-only catcher (in the manner of Kim et al. 2010): intercept the object, arriving at rest.
+
+    At the first step it picks the earliest catch time ``t_i`` (after the first step) among
+    ``intercept_times`` at which a minimum-jerk move from the catcher reaches the object's predicted
+    point ``o + v t_i`` within the speed and acceleration limits and inside the workspace bounds.
+    Every step it re-predicts the intercept point from the observed object and re-plans a quintic
+    from the plan's current state to it, arriving at rest at ``t_i`` (receding horizon); the plan
+    starts at the catcher's state and is the setpoint. Within ``hold_steps`` steps of ``t_i`` and
+    after it, it holds the object's predicted point. It drives the
+    relative position to zero at the planned time without regard to the relative velocity: the
+    object meets a standing catcher.
+
+    Parameters
+    ----------
+    dt : float
+        Control step, s.
+    speed_limit, accel_limit : float
+        Limits on the minimum-jerk move's peak speed (m/s) and peak acceleration (m/s^2).
+    intercept_times : array-like of shape (n,)
+        Candidate intercept times after the first step, s, increasing; the last is taken when none is
+        feasible.
+    lower_bound : array-like of shape (d,), optional
+        Lowest admissible intercept point per axis (the workspace's near side), m.
+    hold_steps : int
+        Steps before ``t_i`` from which the plan is no longer re-made (the quintic's coefficients
+        blow up as the horizon shrinks).
+    """
+
+    def __init__(self, dt: float, *, speed_limit: float = np.inf, accel_limit: float = np.inf,
+                 intercept_times=None, lower_bound=None, hold_steps: int = 5):
+        self.dt = check_positive(dt, "dt")
+        self.speed_limit = _positive_limit(speed_limit, "speed_limit")
+        self.accel_limit = _positive_limit(accel_limit, "accel_limit")
+        times = np.linspace(0.3, 10.0, 971) if intercept_times is None else np.asarray(intercept_times, float)
+        if times.ndim != 1 or times.size == 0 or not np.all(np.isfinite(times)) or np.any(times <= 0) \
+                or np.any(np.diff(times) <= 0):
+            raise InvalidValueError(f"intercept_times must be a non-empty increasing vector of positive times, got "
+                                    f"{intercept_times!r}")
+        self.intercept_times = times
+        self.lower_bound = None if lower_bound is None else np.asarray(lower_bound, dtype=float)
+        self.hold_steps = int(hold_steps)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the plan."""
+        self.intercept_time = None
+        self._plan = None
+
+    def _choose_intercept_time(self, o, v, c) -> float:
+        taus = self.intercept_times
+        points = o[None] + np.outer(taus, v)
+        dist = np.linalg.norm(points - c[None], axis=1)
+        ok = (dist * MIN_JERK_PEAK_SPEED <= self.speed_limit * taus) & \
+            (MIN_JERK_PEAK_ACCEL * dist <= self.accel_limit * taus**2)
+        if self.lower_bound is not None:
+            ok &= np.all(points >= self.lower_bound, axis=1)
+        idx = np.flatnonzero(ok)
+        return float(taus[idx[0]]) if idx.size else float(taus[-1])
+
+    def command(self, observation: Observation) -> Setpoint:
+        """The plan's setpoint for this step; advances the plan by ``dt``."""
+        obs = observation
+        o, v = obs.object_position, obs.object_velocity
+        if self.intercept_time is None:
+            self.intercept_time = obs.t + self._choose_intercept_time(o, v, obs.catcher_position)
+            self._plan = (obs.catcher_position.copy(), obs.catcher_velocity.copy(), np.zeros_like(o))
+        remaining = self.intercept_time - obs.t
+        target = o + v * max(remaining, 0.0)
+        if remaining <= self.hold_steps * self.dt:  # too close to re-plan: hold the intercept point
+            zero = np.zeros_like(o)
+            return Setpoint(position=target, velocity=zero, acceleration=zero)
+        (c, vc, ac), T, dt = self._plan, remaining, self.dt
+        # quintic through the plan's state (c, vc, ac) -> (target, 0, 0) over T; its jerk at s = 0
+        # advances the plan by dt
+        dp = target - c - vc * T - 0.5 * ac * T**2
+        dv = -vc - ac * T
+        da = -ac
+        c3 = (10 * dp - 4 * dv * T + 0.5 * da * T**2) / T**3
+        c4 = (-15 * dp + 7 * dv * T - da * T**2) / T**4
+        c5 = (6 * dp - 3 * dv * T + 0.5 * da * T**2) / T**5
+        a_next = ac + 6 * c3 * dt + 12 * c4 * dt**2 + 20 * c5 * dt**3
+        u = 0.5 * (ac + a_next)  # the mean acceleration over the step
+        # the plan advances as a double integrator under u, exactly as a point catcher does: tracking
+        # it exactly leaves no feedback, and a lagging plant (the arm) tracks a smooth plan instead of
+        # re-planning from its own lag
+        self._plan = (c + vc * dt + 0.5 * u * dt**2, vc + u * dt, a_next)
+        return Setpoint(position=c, velocity=vc, acceleration=u)

@@ -1,0 +1,163 @@
+"""The catcher's loop pieces (seds_opt.catching.control), each against an oracle, and a new law run unchanged."""
+
+from __future__ import annotations
+
+from importlib.resources import files
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from seds_opt import load_model
+from seds_opt.catching.control import (
+    Controller,
+    InterceptBaseline,
+    LearnedCatcher,
+    ObjectObserver,
+    Observation,
+    Setpoint,
+    compensate_latency,
+    point_tracking_acceleration,
+)
+from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+from seds_opt.rollout import rk4_step
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model(files("seds_opt") / "resources" / "catching_2d.json")
+
+
+def _obs(t, o, v, a=(0.0, 0.0), c=(0.0, 0.0), vc=(0.0, 0.0)):
+    return Observation(t, *(np.asarray(x, dtype=float) for x in (o, v, a, c, vc)))
+
+
+def test_both_laws_are_controllers(model):
+    assert isinstance(LearnedCatcher(model, 0.01), Controller)
+    assert isinstance(InterceptBaseline(0.01), Controller)
+    assert not isinstance(model, Controller)
+
+
+def test_learned_catcher_reference_is_rk4_of_the_model(model):
+    dt = 0.01
+    ctrl = LearnedCatcher(model, dt)
+    o, v, a = np.array([0.1, 0.5]), np.array([0.15, 0.05]), np.array([0.02, -0.01])
+    f = lambda xi: model.predict(xi[None])[0]  # noqa: E731 - the oracle is the public predict
+    xi = np.r_[o, v]  # catcher at rest at the origin
+    for k in range(30):
+        sp = ctrl.command(_obs(k * dt, o, v, a))
+        xi_next = rk4_step(f, xi, dt)
+        np.testing.assert_allclose(sp.reference, xi, atol=1e-12)
+        np.testing.assert_allclose(sp.position, o - xi[:2], atol=1e-12)
+        np.testing.assert_allclose(sp.velocity, v - f(xi)[:2], atol=1e-12)
+        np.testing.assert_allclose(sp.acceleration, a - (f(xi_next)[:2] - f(xi)[:2]) / dt, atol=1e-9)
+        xi = xi_next
+    # reset starts a new reference from the next observation
+    ctrl.reset()
+    sp = ctrl.command(_obs(0.0, [0.3, 0.0], [0.0, 0.0]))
+    np.testing.assert_array_equal(sp.reference, [0.3, 0.0, 0.0, 0.0])
+
+
+def test_learned_catcher_rejects_odd_models():
+    from seds_opt.gmm import GMM
+    from seds_opt.model import DSModel
+
+    gmm = GMM(priors=[1.0], means=np.zeros((1, 6)), covariances=np.eye(6)[None])
+    odd = DSModel(gmm=gmm, attractor=np.zeros(3))
+    with pytest.raises(ValueError, match="even dimension"):
+        LearnedCatcher(odd, 0.01)
+    with pytest.raises(TypeError, match="DSModel"):
+        LearnedCatcher("model", 0.01)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-2, 2), min_size=6, max_size=6), st.floats(0.0, 0.1))
+def test_latency_compensation_is_exact_at_constant_acceleration(values, tau):
+    p, v, a = (np.array(values[i:i + 2]) for i in (0, 2, 4))
+    p1, v1 = compensate_latency(p, v, a, tau)
+    np.testing.assert_allclose(p1, p + v * tau + 0.5 * a * tau**2, atol=1e-12)
+    np.testing.assert_allclose(v1, v + a * tau, atol=1e-12)
+
+
+def test_observer_recovers_a_constant_acceleration_and_removes_the_latency():
+    dt, latency, a = 0.01, 0.05, np.array([0.3, -0.2])
+    obs = ObjectObserver(dt, latency=latency, accel_window=0.2)
+    p0, v0 = np.array([0.1, 0.2]), np.array([0.4, 0.0])
+    for k in range(60):
+        t = k * dt
+        p, v = p0 + v0 * t + 0.5 * a * t**2, v0 + a * t
+        est_p, est_v, est_a = obs.update(p, v)
+    # the delayed sample brought forward at the estimated (exact) acceleration is the present state
+    np.testing.assert_allclose(est_a, a, atol=1e-9)
+    np.testing.assert_allclose(est_v, v, atol=1e-9)
+    np.testing.assert_allclose(est_p, p, atol=1e-9)
+
+
+def test_observer_noise_has_the_configured_spread():
+    obs = ObjectObserver(0.01, noise_position=0.002, noise_velocity=0.01, rng=np.random.default_rng(1))
+    samples = np.array([obs.update(np.zeros(2), np.zeros(2))[0] for _ in range(4000)])
+    assert samples.std() == pytest.approx(0.002, rel=0.05)
+
+
+def test_point_tracking_limits_the_norm_and_keeps_the_direction():
+    sp = Setpoint(np.array([1.0, 0.0]), np.zeros(2), np.array([0.0, 3.0]))
+    u = point_tracking_acceleration(sp, np.zeros(2), np.zeros(2), kp=25.0, kv=10.0, max_accel=5.0)
+    assert np.linalg.norm(u) == pytest.approx(5.0)
+    np.testing.assert_allclose(u / np.linalg.norm(u), np.array([25.0, 3.0]) / np.hypot(25.0, 3.0))
+    # a pure acceleration command (the setpoint is the catcher's own state) passes through exactly
+    c, vc, a = np.array([0.2, -0.1]), np.array([0.3, 0.4]), np.array([1.0, -2.0])
+    u = point_tracking_acceleration(Setpoint(c, vc, a), c, vc, kp=25.0, kv=10.0, max_accel=20.0)
+    np.testing.assert_array_equal(u, a)
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.2])
+def test_baseline_meets_the_object_at_rest_at_its_planned_time(speed):
+    r = simulate_catch(None, [0.3, 0.2], [0.0, speed], config=CatcherConfig(t_max=4.0))
+    ctrl = InterceptBaseline(0.01, speed_limit=1.0)
+    ctrl.command(_obs(0.0, [0.3, 0.2], [0.0, speed]))
+    k = int(round(ctrl.intercept_time / 0.01))
+    # the earliest feasible time of the minimum-jerk speed rule
+    dist = np.linalg.norm(np.array([0.3, 0.2 + speed * ctrl.intercept_time]))
+    assert 1.875 * dist <= 1.0 * ctrl.intercept_time < 1.875 * dist + 0.011
+    # at the planned time the catcher is at the object and nearly at rest (against the move's peak speed)
+    speed_c = np.linalg.norm(np.diff(r.catcher, axis=0) / 0.01, axis=1)
+    assert np.linalg.norm(r.object[k] - r.catcher[k]) < 2e-3
+    assert speed_c[k] < 0.1 * speed_c.max() and speed_c.max() <= 1.0
+
+
+def test_baseline_respects_the_workspace_bound_and_acceleration_limit():
+    ctrl = InterceptBaseline(0.01, accel_limit=2.0, lower_bound=(0.5, -np.inf))
+    ctrl.command(_obs(0.0, [0.2, 0.0], [0.1, 0.0]))
+    t_i = ctrl.intercept_time
+    point = 0.2 + 0.1 * t_i
+    assert point >= 0.5 - 1e-12 and 5.77 * point <= 2.0 * t_i**2
+    with pytest.raises(ValueError, match="intercept_times"):
+        InterceptBaseline(0.01, intercept_times=[1.0, 0.5])
+    with pytest.raises(ValueError, match="speed_limit"):
+        InterceptBaseline(0.01, speed_limit=-1.0)
+
+
+class _ChaseObject:
+    """A new catching law, written once: a PD chase of the observed object (no model)."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def reset(self):
+        self.calls = 0
+
+    def command(self, observation):
+        self.calls += 1
+        return Setpoint(observation.object_position, observation.object_velocity, observation.object_acceleration)
+
+
+def test_a_new_controller_runs_in_the_point_world_unchanged():
+    ctrl = _ChaseObject()
+    r = simulate_catch(ctrl, [0.3, 0.2], [0.1, 0.0], config=CatcherConfig(t_max=3.0))
+    assert ctrl.calls == r.t.size and r.rendezvous
+    assert r.final_position_error < 1e-3
+    with pytest.raises(ValueError, match="timing needs a DSModel"):
+        from seds_opt.timing import TimingConfig
+
+        simulate_catch(ctrl, [0.3, 0.2], [0.1, 0.0], timing=TimingConfig(target_time=2.0))
