@@ -24,7 +24,7 @@ import numpy as np
 
 from ._validation import as_2d_float, check_positive
 from .exceptions import InvalidTypeError, InvalidValueError
-from .model import DSModel
+from .model import STRUCTURE_TOLERANCE, DSModel
 from .rollout import converge_adaptive
 
 __all__ = ["StabilityCertificate", "certify", "symmetric_part_eigenvalues", "lyapunov_rate_eigenvalues"]
@@ -95,6 +95,13 @@ class StabilityCertificate:
     lyapunov_is_identity: bool = True
     lyapunov_condition: float = 1.0
     """Condition number of ``P``."""
+    structure: str = "first_order"
+    """The model's structure (:data:`seds_opt.model.STRUCTURES`)."""
+    consistency_residual: float = float("nan")
+    """Second order: ``max |f(xi)[:m] - (x_dot - x_dot*)| / max(1, |x_dot|)`` over the checked states
+    (the rollout starts and the GMM's means, each with velocity-perturbed copies); NaN for first order."""
+    position_gain_deviation: float = float("nan")
+    """Second order: deviation of the stored gains' position rows from ``[0, I]`` (relative)."""
 
     @property
     def worst_eigenvalue(self) -> float:
@@ -117,6 +124,9 @@ class StabilityCertificate:
             "max_time_to_converge": float(np.max(self.rollout_time_to_converge, initial=0.0)),
             "lyapunov": "identity" if self.lyapunov_is_identity else self.lyapunov.tolist(),
             "lyapunov_condition": self.lyapunov_condition,
+            "structure": self.structure,
+            **({"consistency_residual": self.consistency_residual,
+                "position_gain_deviation": self.position_gain_deviation} if self.structure == "second_order" else {}),
             "reasons": list(self.reasons),
         }
 
@@ -131,7 +141,7 @@ def _single_state_field(model: DSModel):
     from .gmm import gmr_single_state
 
     d = model.n_dims
-    field = gmr_single_state(model._terms)
+    field = gmr_single_state(model.terms)
 
     def f(x):
         x = np.asarray(x, dtype=float).reshape(d)
@@ -140,6 +150,10 @@ def _single_state_field(model: DSModel):
         return field(x)[None]
 
     return f
+
+
+#: Largest relative ``|f[:m] - x_dot|`` a second-order model may show (round-off of the GMR sum).
+CONSISTENCY_TOLERANCE = 1e-12
 
 
 def certify(
@@ -202,6 +216,16 @@ def certify(
     for k in np.flatnonzero(bad_b):
         reasons.append(f"component {k}: ||b + A xi*|| = {b_res[k]:.3g} > {b_tol:.3g}")
 
+    consistency, deviation = float("nan"), float("nan")
+    if model.structure == "second_order":
+        consistency, deviation = _consistency(model, starts)
+        if not consistency <= CONSISTENCY_TOLERANCE:
+            reasons.append(f"second-order model: its position outputs differ from x_dot by {consistency:.3g} "
+                           f"(relative) > {CONSISTENCY_TOLERANCE:g}")
+        if not deviation <= STRUCTURE_TOLERANCE:
+            reasons.append(f"second-order model: the stored gains' position rows differ from [0, I] by "
+                           f"{deviation:.3g} > {STRUCTURE_TOLERANCE:g}")
+
     if starts is None:
         converged = np.zeros(0, dtype=bool)
         final = np.zeros(0)
@@ -239,4 +263,32 @@ def certify(
         lyapunov=P.copy(),
         lyapunov_is_identity=identity,
         lyapunov_condition=cond,
+        structure=model.structure,
+        consistency_residual=consistency,
+        position_gain_deviation=deviation,
     )
+
+
+def _consistency(model: DSModel, starts) -> tuple[float, float]:
+    """Kinematic consistency of a second-order model, measured on states rather than assumed.
+
+    Evaluates ``predict`` (the kernel every user of the model calls) on the rollout starts and the
+    GMM's means, each also with its velocity half replaced by random velocities of the data's
+    scale, and returns the largest ``|f[:m] - (x_dot - x_dot*)| / max(1, |x_dot|)`` and the stored
+    gains' deviation from ``[0, I]``.
+    """
+    d = model.n_dims
+    m = d // 2
+    states = [model.gmm.means[:, :d]]
+    if starts is not None:
+        states.append(as_2d_float(starts, "starts", n_cols=d))
+    S = np.vstack(states)
+    rng = np.random.default_rng(0)
+    scale = max(float(np.max(np.abs(S[:, m:]))), 1e-3)
+    perturbed = S.copy()
+    perturbed[:, m:] = rng.normal(0.0, scale, size=(S.shape[0], m))
+    S = np.vstack([S, perturbed])
+    F = model.predict(S)
+    velocity = S[:, m:] - model.attractor[m:]
+    residual = np.max(np.abs(F[:, :m] - velocity), axis=1) / np.maximum(1.0, np.max(np.abs(velocity), axis=1))
+    return float(np.max(residual)), model.position_gain_deviation

@@ -8,11 +8,17 @@ which the stability certificate reports.
 A model carries the matrix ``P`` of its Lyapunov function ``V = (xi - xi*)^T P (xi - xi*)``: the
 identity for classic SEDS, a learned symmetric positive-definite matrix for ``SEDS(lyapunov="learned")``.
 
-JSON model format (``format_version`` 2; version-1 files have no ``lyapunov`` and mean ``P = I``)::
+A model has a ``structure``: ``"first_order"`` (any gains) or ``"second_order"``: the state is
+``xi = [x, x_dot]`` (d = 2 m) and every gain is ``A_k = [[0, I], [K_k, D_k]]``, so the model's
+first m outputs are ``x_dot`` itself (kinematic consistency, ``SEDS(structure="second_order")``).
+
+JSON model format (``format_version`` 2; version-1 files have no ``lyapunov`` and mean ``P = I``;
+version 3 adds ``structure`` and is written only for second-order models, so every first-order file
+stays readable by earlier versions)::
 
     {
       "format": "seds_opt.model",
-      "format_version": 2,
+      "format_version": 2,                 # 3 with "structure"
       "n_dims": d,                         # state dimension (GMM dimension is 2 d)
       "n_components": K,
       "attractor": [d floats],
@@ -20,6 +26,7 @@ JSON model format (``format_version`` 2; version-1 files have no ``lyapunov`` an
       "means": [[2 d floats] x K],         # [mu_x (absolute), mu_xdot]
       "covariances": [[[2 d floats] x 2 d] x K],   # symmetric positive definite
       "lyapunov": [[d floats] x d],        # P of V, symmetric positive definite
+      "structure": "second_order",         # version 3 only ("first_order" when absent)
       "metadata": {...}                    # free-form, JSON values only
     }
 
@@ -39,12 +46,20 @@ from ._validation import as_1d_float, as_2d_float
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, ModelFileError
 from .gmm import GMM, gmr_predict, gmr_terms
 
-__all__ = ["DSModel", "load_model", "check_lyapunov_matrix", "FORMAT_NAME", "FORMAT_VERSION", "READ_VERSIONS"]
+__all__ = ["DSModel", "load_model", "check_lyapunov_matrix", "FORMAT_NAME", "FORMAT_VERSION", "READ_VERSIONS",
+           "STRUCTURES", "STRUCTURE_TOLERANCE"]
 
 FORMAT_NAME = "seds_opt.model"
+#: Version written for first-order models (second-order ones need version 3, which adds ``structure``).
 FORMAT_VERSION = 2
-#: Versions this seds_opt reads (1: no ``lyapunov`` field, P = I).
-READ_VERSIONS = (1, 2)
+#: Versions this seds_opt reads (1: no ``lyapunov`` field, P = I; 3: ``structure``).
+READ_VERSIONS = (1, 2, 3)
+#: Accepted values of ``DSModel(structure=...)`` and ``SEDS(structure=...)``.
+STRUCTURES = ("first_order", "second_order")
+#: Largest deviation of a second-order model's position rows of ``A_k`` from ``[0, I]`` (and of its
+#: attractor's velocity half from 0), relative to the largest gain entry: the stored covariances
+#: reproduce the gains to round-off amplified by their condition number, far below this.
+STRUCTURE_TOLERANCE = 1e-6
 #: Largest state dimension and number of components a model file may declare (checked before reading arrays).
 MAX_DIMS = 64
 MAX_COMPONENTS = 256
@@ -64,9 +79,20 @@ class DSModel:
     lyapunov : array-like of shape (d, d), optional
         ``P`` of the Lyapunov function ``V = (xi - xi*)^T P (xi - xi*)`` the model is certified with;
         symmetric positive definite. Default: the identity (classic SEDS).
+    structure : {"first_order", "second_order"}
+        ``"second_order"``: ``xi = [x, x_dot]`` and every ``A_k = [[0, I], [K_k, D_k]]``. The gains read
+        from the covariances must match that within :data:`STRUCTURE_TOLERANCE` (and the attractor's
+        velocity half must be 0); the position rows are then set to exactly ``[0, I]``, so
+        :meth:`predict` returns ``x_dot`` as its first m outputs to round-off.
+
+    Raises
+    ------
+    ValueError
+        A structure the gains do not have.
     """
 
-    def __init__(self, gmm: GMM, attractor, metadata: dict | None = None, lyapunov=None):
+    def __init__(self, gmm: GMM, attractor, metadata: dict | None = None, lyapunov=None, *,
+                 structure: str = "first_order"):
         if not isinstance(gmm, GMM):
             raise InvalidTypeError(f"gmm must be a seds_opt.GMM, got {type(gmm).__name__}")
         if gmm.n_features % 2:
@@ -78,7 +104,30 @@ class DSModel:
         self.metadata = dict(metadata or {})
         self.lyapunov = np.eye(d) if lyapunov is None else check_lyapunov_matrix(lyapunov, d, "lyapunov")
         self.lyapunov.setflags(write=False)
-        self._terms = gmr_terms(gmm, d)
+        if structure not in STRUCTURES:
+            raise InvalidValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
+        self.structure = structure
+        terms = gmr_terms(gmm, d)
+        if structure == "second_order":
+            terms = _second_order_terms(terms, self.attractor)
+        for array in terms:
+            array.setflags(write=False)
+        self._terms = terms
+
+    @property
+    def terms(self):
+        """The GMR constants every kernel evaluates (:class:`~seds_opt.gmm.GMRTerms`, read-only)."""
+        return self._terms
+
+    @property
+    def position_gain_deviation(self) -> float:
+        """Largest ``|A_k[:m] - [0, I]|`` of the gains stored in the covariances (second-order check), or NaN.
+
+        For a second-order model, the deviation of the position rows read back from the mixture
+        before they were set exactly; NaN for a first-order model with an odd dimension.
+        """
+        return _position_gain_deviation(gmr_terms(self.gmm, self.n_dims).gain) if self.n_dims % 2 == 0 \
+            else float("nan")
 
     @property
     def n_dims(self) -> int:
@@ -143,9 +192,11 @@ class DSModel:
     # ------------------------------------------------------------------ files
     def to_dict(self) -> dict:
         """The model as a JSON-ready dict (see the module docstring for the format)."""
-        return {
+        second_order = self.structure == "second_order"
+        out = {
             "format": FORMAT_NAME,
-            "format_version": FORMAT_VERSION,
+            # the lowest version that holds the model: first-order files stay readable by older readers
+            "format_version": 3 if second_order else FORMAT_VERSION,
             "n_dims": self.n_dims,
             "n_components": self.n_components,
             "attractor": self.attractor.tolist(),
@@ -153,8 +204,11 @@ class DSModel:
             "means": self.gmm.means.tolist(),
             "covariances": self.gmm.covariances.tolist(),
             "lyapunov": self.lyapunov.tolist(),
-            "metadata": self.metadata,
         }
+        if second_order:
+            out["structure"] = self.structure
+        out["metadata"] = self.metadata
+        return out
 
     def save(self, path) -> Path:
         """Write the model to a JSON file atomically and return its path.
@@ -214,11 +268,22 @@ class DSModel:
                 raise ModelFileError(f"{source}: {exc}") from None
         elif "lyapunov" in data:
             raise ModelFileError(f"{source}: 'lyapunov' needs format_version 2, the file says 1")
+        structure = "first_order"
+        if version >= 3:
+            structure = data.get("structure")
+            if structure not in STRUCTURES:
+                raise ModelFileError(f"{source}: 'structure' must be one of {list(STRUCTURES)} (format_version 3), "
+                                     f"got {structure!r}")
+        elif "structure" in data:
+            raise ModelFileError(f"{source}: 'structure' needs format_version 3, the file says {version}")
         try:
             gmm = GMM(arrays["priors"], arrays["means"], arrays["covariances"])
         except ValueError as exc:
             raise ModelFileError(f"{source}: invalid GMM parameters: {exc}") from None
-        return cls(gmm, arrays["attractor"], metadata, lyapunov=lyapunov)
+        try:
+            return cls(gmm, arrays["attractor"], metadata, lyapunov=lyapunov, structure=structure)
+        except ValueError as exc:  # a recorded structure the gains do not have
+            raise ModelFileError(f"{source}: {exc}") from None
 
     def export_mat(self, path) -> Path:
         """Export in the original SEDS toolbox layout (``Priors``, ``Mu``, ``Sigma``) as a ``.mat`` file.
@@ -319,6 +384,34 @@ class DSModel:
 
     def __repr__(self) -> str:
         return f"DSModel(n_dims={self.n_dims}, n_components={self.n_components}, attractor={self.attractor})"
+
+
+def _position_gain_deviation(gain: np.ndarray) -> float:
+    """``max |A_k[:m] - [0, I]|`` over the components, relative to ``max(1, max |A_k|)``."""
+    d = gain.shape[-1]
+    m = d // 2
+    target = np.hstack([np.zeros((m, m)), np.eye(m)])
+    return float(np.max(np.abs(gain[:, :m, :] - target)) / max(1.0, float(np.max(np.abs(gain)))))
+
+
+def _second_order_terms(terms, attractor: np.ndarray):
+    """GMR terms with the position rows set exactly to ``x_dot``, after checking the gains have that structure."""
+    d = attractor.shape[0]
+    if d % 2:
+        raise InvalidValueError(f"structure='second_order' needs a state [x, x_dot] of even dimension, got {d}")
+    m = d // 2
+    scale = max(1.0, float(np.max(np.abs(terms.gain))))
+    if np.max(np.abs(attractor[m:])) > STRUCTURE_TOLERANCE * scale:
+        raise InvalidValueError(f"structure='second_order' needs an attractor at rest (its velocity half 0), got "
+                                f"{attractor[m:].tolist()}")
+    deviation = _position_gain_deviation(terms.gain)
+    if deviation > STRUCTURE_TOLERANCE:
+        raise InvalidValueError(f"structure='second_order' does not match the gains: their position rows differ "
+                                f"from [0, I] by {deviation:.3g} (relative; tolerance {STRUCTURE_TOLERANCE:g})")
+    gain, offset = terms.gain.copy(), terms.offset.copy()
+    gain[:, :m, :] = np.hstack([np.zeros((m, m)), np.eye(m)])
+    offset[:, :m] = -attractor[m:]  # b_k = -A_k xi*: the position rows give -x_dot* (= 0, checked above)
+    return terms._replace(gain=gain, offset=offset)
 
 
 def check_lyapunov_matrix(P, d: int, name: str = "lyapunov") -> np.ndarray:

@@ -47,7 +47,7 @@ import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, UnavailableError
-from .gmm import casadi_gmr_of_terms, gmr_single_state, gmr_terms
+from .gmm import casadi_gmr_of_terms, gmr_single_state
 from .model import DSModel
 from .rollout import rk4_step
 
@@ -236,7 +236,7 @@ def _casadi_chunk(model: DSModel, h: float, n_steps: int):
     """
     import casadi as ca
 
-    terms = gmr_terms(model.gmm, model.n_dims)
+    terms = model.terms
     K, d = terms.mean_in.shape
     half = d // 2
     X = ca.SX.sym("x", d)
@@ -266,7 +266,8 @@ def _compiled_chunk(model: DSModel, h: float, n_steps: int):
     key = hashlib.sha256()
     for arr in (model.gmm.priors, model.gmm.means, model.gmm.covariances, model.attractor):
         key.update(np.ascontiguousarray(arr).tobytes())
-    key.update(f"{h!r}-{n_steps}-{ca.__version__}".encode())
+    # the structure changes the kernel (second order: exact position rows), not the stored mixture
+    key.update(f"{h!r}-{n_steps}-{ca.__version__}-{model.structure}".encode())
     cache = os.path.join(tempfile.gettempdir(), f"seds_opt_timing_{os.getuid() if hasattr(os, 'getuid') else 0}")
     os.makedirs(cache, exist_ok=True)
     stem = os.path.join(cache, "chunk_" + key.hexdigest()[:16])
@@ -390,7 +391,7 @@ class DurationPredictor:
         self.horizon = check_positive(horizon, "horizon")
         self.chunk = check_int(chunk, "chunk", minimum=2)
         check_choice(method, "method", {"auto", *PREDICTION_METHODS})
-        self._rhs = gmr_single_state(gmr_terms(model.gmm, model.n_dims))
+        self._rhs = gmr_single_state(model.terms)
         self._fn = None
         if method == "auto":
             try:

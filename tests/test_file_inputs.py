@@ -179,7 +179,7 @@ def test_load_model_not_utf8_names_the_file(tmp_path):
 def test_load_model_format_version_must_be_an_int(tmp_path, model_dict, version, shown):
     path = tmp_path / "m.json"
     path.write_text(json.dumps({**model_dict, "format_version": version}))  # true == 1.0 == 1 in Python
-    with pytest.raises(ModelFileError, match=_where(path) + r": unsupported format_version .*reads versions 1, 2, "
+    with pytest.raises(ModelFileError, match=_where(path) + r": unsupported format_version .*reads versions 1, 2, 3, "
                                              r"integers \(got JSON " + re.escape(shown) + r"\)"):
         load_model(path)
 

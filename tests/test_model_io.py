@@ -113,7 +113,7 @@ def _make_non_pd(data):
 CASES = [
     (_set("format", "something.else"), r"'format' must be 'seds_opt.model', got 'something.else'"),
     (_drop("format"), r"'format' must be 'seds_opt.model', got None"),
-    (_set("format_version", 3), r"unsupported format_version 3; this seds_opt reads versions 1, 2"),
+    (_set("format_version", 4), r"unsupported format_version 4; this seds_opt reads versions 1, 2, 3"),
     (_set("format_version", "1"), r"unsupported format_version '1'"),
     (_drop("format_version"), r"unsupported format_version None"),
     (_drop("priors"), r"missing field\(s\) \['priors'\]"),

@@ -125,7 +125,7 @@ def test_bad_arguments_give_clear_errors(tmp_path):
 
 @pytest.mark.slow
 def test_a_controller_instance_runs_in_the_arm_world_as_the_named_one():
-    """One catching law serves both worlds: the point world's LearnedCatcher, handed to the arm, is the "learned" run."""
+    """One catching law serves both worlds: the point world's LearnedCatcher, given to the arm, is the "learned" run."""
     from dataclasses import replace
 
     from seds_opt.catching.control import LearnedCatcher

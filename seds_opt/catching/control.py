@@ -26,12 +26,12 @@ import numpy as np
 
 from .._validation import check_positive
 from ..exceptions import InvalidTypeError, InvalidValueError
-from ..gmm import gmr_single_state, gmr_terms
+from ..gmm import gmr_single_state
 from ..model import DSModel
 from ..rollout import rk4_step
 
 __all__ = ["Observation", "Setpoint", "Controller", "ObjectObserver", "compensate_latency", "LearnedCatcher",
-           "InterceptBaseline", "TimingOutcome", "point_tracking_acceleration"]
+           "ConsistentCatcher", "InterceptBaseline", "TimingOutcome", "point_tracking_acceleration"]
 
 # peak speed and peak acceleration of a minimum-jerk move of length D over T: 1.875 D / T, 5.7735 D / T^2
 MIN_JERK_PEAK_SPEED = 1.875
@@ -269,7 +269,7 @@ class LearnedCatcher:
         self.position_threshold = position_threshold
         self.velocity_threshold = velocity_threshold
         if timing is None:
-            self._rhs = gmr_single_state(gmr_terms(model.gmm, model.n_dims))
+            self._rhs = gmr_single_state(model.terms)
             self._per_period = None
         else:
             self._setup_timing()
@@ -370,6 +370,52 @@ def _positive_limit(value, name: str) -> float:
     if v is None or np.isnan(v) or v <= 0:
         raise InvalidValueError(f"{name} must be a positive number or inf (no limit), got {value!r}")
     return v
+
+
+class ConsistentCatcher:
+    """The learned system *is* the closed loop: a second-order model's acceleration drives the catcher.
+
+    For a kinematically consistent model (``structure="second_order"``: the first half of ``f`` is
+    ``x_dot`` itself) the relative state obeys ``x'' = o'' - c''``, so commanding
+    ``c'' = o'' - f_v(xi)`` from the observed relative state ``xi`` makes ``xi' = f(xi)`` exactly:
+    the certified system, disturbed only by the observation's noise and latency. The setpoint is the
+    catcher's own state with that acceleration (no tracking feedback is needed or added).
+
+    Parameters
+    ----------
+    model : DSModel
+        With ``structure="second_order"``.
+    dt : float
+        Control step, s.
+
+    Raises
+    ------
+    ValueError
+        A first-order model (its velocity output is not ``x_dot``: feeding only its acceleration
+        output to the plant can be unstable even when the model is certified).
+    """
+
+    def __init__(self, model: DSModel, dt: float):
+        if not isinstance(model, DSModel):
+            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
+        if model.structure != "second_order":
+            raise InvalidValueError(f"the consistent catcher needs a model with structure='second_order', got "
+                                    f"{model.structure!r} (use LearnedCatcher for first-order models)")
+        self.model = model
+        self.dt = check_positive(dt, "dt")
+        self.d = model.n_dims // 2
+        self._rhs = gmr_single_state(model.terms)
+
+    def reset(self) -> None:
+        """Nothing to forget: the law is static."""
+
+    def command(self, observation: Observation) -> Setpoint:
+        """The catcher's own state with acceleration ``o'' - f_v(xi)``."""
+        obs = observation
+        xi = obs.relative_state
+        f = self._rhs(xi)
+        return Setpoint(position=obs.catcher_position, velocity=obs.catcher_velocity,
+                        acceleration=obs.object_acceleration - f[self.d:], reference=xi)
 
 
 class InterceptBaseline:

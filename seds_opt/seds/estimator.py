@@ -21,7 +21,7 @@ from ..exceptions import (
     StabilityCertificateError,
 )
 from ..gmm import GMM, responsibilities_from_cholesky
-from ..model import DSModel
+from ..model import STRUCTURES, DSModel
 from .problem import (
     ACCEPTED_STATUSES,
     LYAPUNOV,
@@ -131,6 +131,8 @@ class _FitData:
     init: str
     phase: np.ndarray | None
     t_start: float
+    fixed_gains: np.ndarray | None = None
+    """Second order: the fixed position rows of every A_k in the scaled frame (NaN: free)."""
 
 
 @dataclass(frozen=True)
@@ -308,6 +310,89 @@ def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
     return (Q * np.minimum(lam, -eps)) @ Q.T + W
 
 
+#: Largest relative RMS mismatch between ``X_dot[:, :m]`` and ``X[:, m:]`` a second-order fit accepts.
+SECOND_ORDER_DATA_TOLERANCE = 0.05
+
+
+def _check_second_order_data(X: np.ndarray, X_dot: np.ndarray, attractor: np.ndarray) -> None:
+    """A second-order model outputs x_dot as d/dt x: the data's first half of X_dot must be that."""
+    m = X.shape[1] // 2
+    if np.max(np.abs(attractor[m:])) > 0:
+        raise InvalidValueError(f"structure='second_order' needs an attractor at rest (its velocity half 0), got "
+                                f"attractor[{m}:] = {attractor[m:].tolist()}")
+    scale = float(np.sqrt(np.mean(X[:, m:] ** 2)))
+    mismatch = float(np.sqrt(np.mean((X_dot[:, :m] - X[:, m:]) ** 2))) / max(scale, 1e-300)
+    if not mismatch <= SECOND_ORDER_DATA_TOLERANCE:
+        raise InvalidValueError(
+            f"structure='second_order' models d/dt x = x_dot exactly, so X_dot[:, :{m}] must be the velocity half "
+            f"X[:, {m}:] of the states; their relative RMS mismatch is {mismatch:.3g} > "
+            f"{SECOND_ORDER_DATA_TOLERANCE} (pass the states' own velocities, e.g. relative_states())")
+
+
+def _lyapunov_margin(A: np.ndarray, P: np.ndarray) -> float:
+    """Decay rate of ``sqrt(V)``: ``-max eig(P^-1/2 (A^T P + P A)/2 P^-1/2)``."""
+    return -float(lyapunov_rate_eigenvalues(A[None], P)[0, -1])
+
+
+def _second_order_start(candidates, fixed_gains, Xn, Vn, weight, eps: float, kappa: float):
+    """Feasible second-order starts: gains with the fixed position rows and one P that certifies them all.
+
+    A single gain ``A_g = [[0, r I], [-a I, -b I]]`` (``a, b > 0`` by weighted least squares on all
+    samples, clamped, and sped up until ``sqrt(V)`` decays at 3 eps) gets ``P`` from the Lyapunov
+    equation with the ``Q = diag(q I, I)`` of smallest condition number (python-control's ``lyap``).
+    Each candidate's gains (position rows fixed) are then pulled towards ``A_g`` just enough,
+    ``A_g + alpha (A_k - A_g)`` with the largest ``alpha`` in 1, 1/2, ..., 0, that this P certifies
+    every component at margin 2 eps.
+
+    Returns
+    -------
+    candidates : list of lists of (d, d) arrays
+    P : ndarray of shape (d, d)
+        det 1, condition number below ``kappa``.
+    """
+    import control
+
+    d = Xn.shape[1]
+    m = d // 2
+    r = float(fixed_gains[0, m])
+    # ddot x_n ~ -a x_n - b x_dot_n, one (a, b) for every axis
+    w = np.sqrt(weight)[:, None]
+    F = np.column_stack([Xn[:, :m].ravel(), Xn[:, m:].ravel()]) * np.repeat(w, m, axis=0)
+    y = (Vn[:, m:] * w).ravel()
+    coef = np.linalg.lstsq(F, y, rcond=None)[0]
+    a, b = max(-float(coef[0]), 0.05 / r), max(-float(coef[1]), 0.1)
+    I, Z = np.eye(m), np.zeros((m, m))
+    best = None
+    for _ in range(12):
+        A_g = np.block([[Z, r * I], [-a * I, -b * I]])
+        for q in np.geomspace(1e-3, 1e3, 25):
+            P = np.asarray(control.lyap(A_g.T, np.block([[q * I, Z], [Z, I]])))
+            P = 0.5 * (P + P.T)
+            lam = np.linalg.eigvalsh(P)
+            if lam[0] <= 0:
+                continue
+            P = P / np.prod(lam) ** (1.0 / d)
+            cond = float(lam[-1] / lam[0])
+            if cond < 0.5 * kappa and _lyapunov_margin(A_g, P) >= 3 * eps and (best is None or cond < best[0]):
+                best = (cond, P, A_g)
+        if best is not None:
+            break
+        a, b = 4 * a, 2 * b  # twice as fast (time scaling by 2): the margin doubles, P's shape is kept
+    if best is None:
+        raise SolverError(f"no second-order start: no P with condition number below {0.5 * kappa:g} certifies a "
+                          f"linear model of the data at margin {3 * eps:g} (raise max_condition?)")
+    _, P, A_g = best
+    starts = []
+    for gains in candidates:
+        fixed = [np.where(np.isfinite(fixed_gains), fixed_gains, A) for A in gains]
+        for alpha in [1.0 / 2**i for i in range(11)] + [0.0]:
+            pulled = [A_g + alpha * (A - A_g) for A in fixed]
+            if min(_lyapunov_margin(A, P) for A in pulled) >= 2 * eps:
+                break
+        starts.append(pulled)
+    return starts, P
+
+
 class SEDS:
     """Stable Estimator of Dynamical Systems (Khansari-Zadeh & Billard, 2011) in CasADi/IPOPT.
 
@@ -340,6 +425,13 @@ class SEDS:
     max_condition : float
         ``lyapunov="learned"``: bound on the condition number of P (default 100: V's level sets
         at most 10 times longer than wide; a nearly singular P would make V meaningless).
+    structure : {"first_order", "second_order"}
+        ``"second_order"``: the state is ``xi = [x, x_dot]`` (d = 2 m) and every gain is
+        ``A_k = [[0, I], [K_k, D_k]]`` with ``K_k, D_k`` the decision variables, so the model's first
+        m outputs are ``x_dot`` itself (kinematically consistent; the position rows are fixed in the
+        NLP). Needs ``lyapunov="learned"`` (the symmetric part of such a gain has a zero diagonal
+        block, so ``P = I`` can never certify it), an attractor at rest, and ``X_dot[:, :m]`` equal
+        to ``X[:, m:]`` (relative RMS mismatch at most :data:`SECOND_ORDER_DATA_TOLERANCE`).
     gating_weight : float or None
         MSE objective only: weight of the position log-likelihood ``-mean log p(x)`` added to the
         velocity MSE. The MSE alone is invariant to a common quadratic added to all gating logits
@@ -444,6 +536,7 @@ class SEDS:
         hessian: str = "exact",
         lyapunov: str = "identity",
         max_condition: float = 100.0,
+        structure: str = "first_order",
         stability_constraint: str = "cholesky",
         gains_first: bool = True,
         check_rollouts: bool = True,
@@ -467,6 +560,7 @@ class SEDS:
         self.hessian = hessian
         self.lyapunov = lyapunov
         self.max_condition = max_condition
+        self.structure = structure
         self.stability_constraint = stability_constraint
         self.gains_first = gains_first
         self.check_rollouts = check_rollouts
@@ -487,6 +581,15 @@ class SEDS:
         if check_positive(self.max_condition, "max_condition") <= 1:
             raise InvalidValueError(f"max_condition must be > 1 (the condition number of P), got "
                                     f"{self.max_condition!r}")
+        check_choice(self.structure, "structure", set(STRUCTURES))
+        if self.structure == "second_order":
+            if d % 2:
+                raise InvalidValueError(f"structure='second_order' needs a state [x, x_dot] of even dimension, "
+                                        f"got d={d}")
+            if self.lyapunov != "learned":
+                raise InvalidValueError("structure='second_order' needs lyapunov='learned': the gains [[0, I], "
+                                        "[K, D]] have a symmetric part with a zero diagonal block, never negative "
+                                        "definite, so V = |xi - xi*|^2 cannot certify them")
         check_choice(self.stability_constraint, "stability_constraint", {"cholesky", "minors"})
         if self.lyapunov == "learned" and self.stability_constraint != "cholesky":
             raise InvalidValueError("lyapunov='learned' needs stability_constraint='cholesky' (the Cholesky-slack "
@@ -603,6 +706,7 @@ class SEDS:
             "n_components": K,
             "stability_margin": result.margin,
             "lyapunov": self.lyapunov,
+            "structure": self.structure,
             "gating": self._gating(),
             "ipopt_status": result.status,
             "ipopt_iterations": result.n_iter,
@@ -636,6 +740,8 @@ class SEDS:
                 raise InvalidValueError("sample_weight must be non-negative with a positive sum")
             weight = weight / weight.sum()
         attractor = np.zeros(d) if self.attractor is None else as_1d_float(self.attractor, "attractor", length=d)
+        if self.structure == "second_order":
+            _check_second_order_data(X, X_dot, attractor)
         Xs = X - attractor
         s_x = float(np.sqrt(np.mean(Xs**2)))
         s_v = float(np.sqrt(np.mean(X_dot**2)))
@@ -655,8 +761,14 @@ class SEDS:
             raise InvalidValueError("init='time' needs groups= (the demonstration index of each sample, in "
                                     "time order); pass init='kmeans' to start EM without it")
         phase = demonstration_phase(groups) if init == "time" else None
+        fixed_gains = None
+        if self.structure == "second_order":
+            # the position rows of every A_k in the scaled frame: x_dot / s_v = (s_x / s_v) x_dot_n
+            m = d // 2
+            fixed_gains = np.full((d, d), np.nan)
+            fixed_gains[:m] = np.hstack([np.zeros((m, m)), (s_x / s_v) * np.eye(m)])
         return _FitData(X, X_dot, weight, attractor, s_x, s_v, Xn, Vn, np.hstack([Xn, Vn]), groups, starts, init,
-                        phase, t_start)
+                        phase, t_start, fixed_gains)
 
     def _choose_n_components(self, data: _FitData) -> tuple[int, list | None]:
         """K, and the scores it was chosen by (None when ``n_components`` is a number)."""
@@ -738,7 +850,8 @@ class SEDS:
         stages: list[dict] = []  # where the solve time went, per IPOPT run (result_.extra["stages"])
 
         def run(stage, problem, w_start, p_num, n_points, *, fix=fixed_gating, warm_start=None):
-            sol = problem.solve(w_start, p_num, prior_min=prior_min, fix_gating=fix, warm_start=warm_start)
+            sol = problem.solve(w_start, p_num, prior_min=prior_min, fix_gating=fix, warm_start=warm_start,
+                                fixed_gains=data.fixed_gains)
             stages.append(_stage_record(stage, n_points, sol))
             self._log(f"{stage} stage ({n_points} samples): {sol.status}, {sol.iterations} iterations, "
                       f"{sol.elapsed:.2f} s, objective {sol.objective:.6g}")
@@ -759,7 +872,7 @@ class SEDS:
         wl = weight[first] / weight[first].sum()
         problem = self._problem(d, K, first.size, None, built)
         p_num = problem.pack_params(Xn[first], Vn[first], wl, eps_nlp, gating)
-        w0 = self._initial_guess(problem, gm, Xn[first], Vn[first], wl, p_num, eps_nlp)
+        w0 = self._initial_guess(problem, gm, Xn[first], Vn[first], wl, p_num, eps_nlp, data.fixed_gains)
         w_em = w0
         if self.objective == "mse" and self.gains_first and not fixed_gating:
             # Gains only, gating frozen at EM: a convex problem that converges in a few iterations and
@@ -778,7 +891,7 @@ class SEDS:
         p_full = full_problem.pack_params(Xn, Vn, weight / weight.sum(), eps_nlp, gating)
         # the objective a solution must not exceed: the feasible EM start on all samples
         if coarse_idx is not None:
-            w_em = self._initial_guess(full_problem, gm, Xn, Vn, weight, p_full, eps_nlp)
+            w_em = self._initial_guess(full_problem, gm, Xn, Vn, weight, p_full, eps_nlp, data.fixed_gains)
         init_obj = full_problem.objective(w_em, p_full)
         self._log(f"initialisation {init_time:.2f} s, objective at the full-data start {init_obj:.6g}")
         sol = run_with_retry("full", n, _WARM_START if warm is not None else None, w0, p_full, warm_start=warm)
@@ -861,7 +974,7 @@ class SEDS:
         self._log(f"validation selected K = {K}")
         return K, scores
 
-    def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps):
+    def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps, fixed_gains=None):
         """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
         d, K = problem.layout.d, problem.layout.K
         lo, hi = np.log(1e-4), np.log(1e2)
@@ -886,10 +999,15 @@ class SEDS:
             G = (Phi * sw).T @ (Phi * sw) + 1e-8 * np.eye(K * d)
             B = np.linalg.solve(G, (Phi * sw).T @ (Vn * sw))
             candidates.append([B[k * d:(k + 1) * d].T for k in range(K)])
+        P0 = None
+        if fixed_gains is not None:
+            candidates, P0 = _second_order_start(candidates, fixed_gains, Xn, Vn, weight, eps,
+                                                 float(self.max_condition))
         best, best_obj = None, np.inf
         for gains in candidates:
-            w0 = problem.pack(pri, gm.means_[:, :d], chol, [_project_gain(A, 2 * eps) for A in gains], eps,
-                              vchol=vchol or None)
+            if P0 is None:
+                gains = [_project_gain(A, 2 * eps) for A in gains]
+            w0 = problem.pack(pri, gm.means_[:, :d], chol, gains, eps, vchol=vchol or None, lyapunov=P0)
             obj = problem.objective(w0, p_num)
             if obj < best_obj:
                 best, best_obj = w0, obj
@@ -917,6 +1035,9 @@ class SEDS:
             A = params.gains[k]
             Sx = s_x**2 * (L @ L.T)
             Ap = rate * A
+            if self.structure == "second_order":  # exactly x_dot, not rate * (s_x / s_v) * I
+                m = d // 2
+                Ap[:m] = np.hstack([np.zeros((m, m)), np.eye(m)])
             if params.vchol:
                 M = params.vchol[k]
                 Cv = s_v**2 * (M @ M.T)
@@ -944,7 +1065,7 @@ class SEDS:
         for k in range(K):
             A_read = np.linalg.solve(covs[k, :d, :d], covs[k, :d, d:]).T
             means[k, d:] = A_read @ (means[k, :d] - attractor)
-        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.lyapunov)
+        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.lyapunov, structure=self.structure)
 
     # ------------------------------------------------------------------ use
     def _check_fitted(self):

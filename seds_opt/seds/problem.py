@@ -203,6 +203,27 @@ def _identity_lyapunov_start(w0, lay, kappa: float) -> None:
     w0[lay.offsets[("P", "cond_hi_off")]] = 0.0
 
 
+def _lyapunov_start(w0, lay, kappa: float, P: np.ndarray) -> None:
+    """Set the learned-P block of ``w0`` to a given ``P`` (det 1, cond < kappa) with strictly feasible slacks.
+
+    ``t = sqrt(lambda_min lambda_max / kappa)`` lies strictly between ``lambda_max / kappa`` and
+    ``lambda_min`` (in log scale in the middle), so ``P - t I`` and ``kappa t I - P`` are positive definite.
+    """
+    d = lay.d
+    lam = np.linalg.eigvalsh(P)
+    if not lam[-1] < kappa * lam[0]:
+        raise InvalidValueError(f"the start's P has condition number {lam[-1] / lam[0]:.4g} >= max_condition {kappa}")
+    t = float(np.sqrt(lam[0] * lam[-1] / kappa))
+    lo, hi = np.log(1e-6), np.log(kappa)
+    w0[lay.offsets[("P", "lyap_logdiag")]], w0[lay.offsets[("P", "lyap_off")]] = cholesky_parameters(
+        P, -np.log(kappa), np.log(kappa))
+    w0[lay.offsets[("P", "cond_logt")]] = np.log(t)
+    w0[lay.offsets[("P", "cond_lo_logdiag")]], w0[lay.offsets[("P", "cond_lo_off")]] = cholesky_parameters(
+        P - t * np.eye(d), lo, hi)
+    w0[lay.offsets[("P", "cond_hi_logdiag")]], w0[lay.offsets[("P", "cond_hi_off")]] = cholesky_parameters(
+        kappa * t * np.eye(d) - P, lo, hi)
+
+
 def _n_tri(d: int) -> int:
     return d * (d + 1) // 2
 
@@ -502,7 +523,8 @@ class SEDSProblem:
         lbg[0] = ubg[0] = 1.0
         return lbx, ubx, lbg, ubg
 
-    def solve(self, w0, p_num, *, prior_min, fix_gating=False, warm_start: SolveResult | None = None) -> SolveResult:
+    def solve(self, w0, p_num, *, prior_min, fix_gating=False, warm_start: SolveResult | None = None,
+              fixed_gains: np.ndarray | None = None) -> SolveResult:
         """Run IPOPT from ``w0``.
 
         Parameters
@@ -517,8 +539,18 @@ class SEDSProblem:
             Hold the gating (priors, means, input covariances) at ``w0``.
         warm_start : SolveResult, optional
             A previous solve whose multipliers start this one.
+        fixed_gains : ndarray of shape (d, d), optional
+            Entries of every ``A_k`` held at the given value (NaN: free), e.g. the position rows
+            ``[0, r I]`` of a second-order model. IPOPT removes fixed variables from the problem.
         """
         lbx, ubx, lbg, ubg = self.bounds(prior_min)
+        if fixed_gains is not None:
+            lay = self.layout
+            fixed = np.asarray(fixed_gains, dtype=float).ravel()  # row-major, like the gain block
+            which = np.flatnonzero(np.isfinite(fixed))
+            for k in range(lay.K):
+                idx = np.arange(lay.n_var)[lay.offsets[(k, "gain")]][which]
+                lbx[idx] = ubx[idx] = fixed[which]
         w0 = np.clip(w0, lbx, ubx)
         if fix_gating:
             # Gating (priors, means, input covariances) held at w0: the problem in the gains alone
@@ -540,7 +572,7 @@ class SEDSProblem:
                            int(stats.get("iter_count", 0)), elapsed, np.asarray(sol["lam_x"]).ravel(),
                            np.asarray(sol["lam_g"]).ravel(), stats)
 
-    def pack(self, priors, means, chol, gains, eps: float, *, vchol=None) -> np.ndarray:
+    def pack(self, priors, means, chol, gains, eps: float, *, vchol=None, lyapunov=None) -> np.ndarray:
         """A decision vector from a mixture and gains (scaled frame), with its slacks and P set feasibly.
 
         Parameters
@@ -556,11 +588,14 @@ class SEDSProblem:
             The stability margin of :meth:`pack_params`.
         vchol : sequence of K ``(logdiag, off)`` pairs, optional
             Likelihood objective: the conditional velocity covariances.
+        lyapunov : ndarray of shape (d, d), optional
+            Learned P only: the start's P (det 1, condition number below the bound); the gains must
+            then satisfy ``(A^T P + P A)/2 < -eps P``. Default: ``P = I``.
 
         Returns
         -------
         w : ndarray of shape (n_var,)
-            With a learned P: P = I, strictly inside its condition bound.
+            With a learned P: that P (default I), strictly inside its condition bound.
         """
         lay = self.layout
         d = lay.d
@@ -574,11 +609,21 @@ class SEDSProblem:
             A = gains[k]
             w[lay.offsets[(k, "gain")]] = A.ravel()  # row-major
             if (k, "slack_logdiag") in lay.offsets:
-                ld, off = cholesky_parameters(-0.5 * (A + A.T) - eps * np.eye(d), np.log(1e-5), np.log(1e3))
+                if lyapunov is None:
+                    rate = -0.5 * (A + A.T) - eps * np.eye(d)
+                else:
+                    PA = lyapunov @ A
+                    rate = -0.5 * (PA + PA.T) - eps * lyapunov
+                ld, off = cholesky_parameters(rate, np.log(1e-5), np.log(1e3))
                 w[lay.offsets[(k, "slack_logdiag")]] = ld
                 w[lay.offsets[(k, "slack_off")]] = off
         if ("P", "lyap_logdiag") in lay.offsets:
-            _identity_lyapunov_start(w, lay, float(self.key.max_condition))
+            if lyapunov is None:
+                _identity_lyapunov_start(w, lay, float(self.key.max_condition))
+            else:
+                _lyapunov_start(w, lay, float(self.key.max_condition), np.asarray(lyapunov, dtype=float))
+        elif lyapunov is not None:
+            raise InvalidValueError("lyapunov= needs a problem with lyapunov='learned'")
         return w
 
     def unpack(self, w) -> SEDSParameters:

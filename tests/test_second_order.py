@@ -1,0 +1,170 @@
+"""SEDS(structure="second_order"): kinematically consistent models over [x, x_dot], with a learned P."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from seds_opt import SEDS, load_model
+from seds_opt.catching.control import ConsistentCatcher
+from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+from seds_opt.certify import certify
+from seds_opt.exceptions import ModelFileError
+from seds_opt.model import DSModel
+
+# a damped oscillator per axis, different on each axis and coupled, in the relative state [x, x_dot]
+K_TRUE = np.array([[-4.0, 0.5], [0.0, -2.0]])
+D_TRUE = np.array([[-3.0, 0.0], [0.3, -2.5]])
+A_TRUE = np.block([[np.zeros((2, 2)), np.eye(2)], [K_TRUE, D_TRUE]])
+
+
+def _demos(A, starts, t_end=5.0, n=200):
+    X, V, g = [], [], []
+    for i, x0 in enumerate(starts):
+        t = np.linspace(0.0, t_end, n)
+        sol = solve_ivp(lambda _, x: A @ x, (0.0, t_end), x0, t_eval=t, rtol=1e-10, atol=1e-12)
+        X.append(sol.y.T)
+        V.append(sol.y.T @ A.T)
+        g.append(np.full(n, i))
+    return np.vstack(X), np.vstack(V), np.concatenate(g)
+
+
+@pytest.fixture(scope="module")
+def oscillator():
+    starts = [(0.4, 0.1, 0.0, 0.0), (-0.3, 0.2, 0.2, -0.1), (0.1, -0.4, -0.3, 0.2), (-0.2, -0.2, 0.1, 0.3)]
+    X, V, g = _demos(A_TRUE, starts)
+    est = SEDS(1, lyapunov="learned", structure="second_order").fit(X, V, groups=g)
+    return est, X, V
+
+
+def test_a_known_linear_second_order_system_is_recovered_with_a_certifying_p(oscillator):
+    est, X, V = oscillator
+    np.testing.assert_allclose(est.A_[0], A_TRUE, atol=1e-3)
+    P = est.model_.lyapunov
+    assert np.linalg.eigvalsh(P).min() > 0 and est.certificate_.passed
+    # the learned P certifies the true system too (it is the same system)
+    assert np.linalg.eigvalsh(A_TRUE.T @ P + P @ A_TRUE).max() < 0
+    np.testing.assert_allclose(est.predict(X), V, atol=1e-3 * np.abs(V).max())
+    assert est.model_.structure == "second_order" and est.model_.metadata["structure"] == "second_order"
+
+
+def test_the_position_half_is_x_dot_on_random_states(oscillator):
+    est, _, _ = oscillator
+    S = np.random.default_rng(3).normal(scale=2.0, size=(5000, 4))
+    F = est.predict(S)
+    np.testing.assert_allclose(F[:, :2], S[:, 2:], rtol=0, atol=1e-12 * np.abs(S).max())
+    cert = est.certificate_
+    assert cert.structure == "second_order" and cert.consistency_residual <= 1e-12
+    assert cert.summary()["consistency_residual"] == cert.consistency_residual
+
+
+def test_a_multi_component_fit_is_consistent_and_certified():
+    # stiff far away, soft near the target: a nonlinear field, two components, one common P
+    def field(x):
+        return np.array([x[1], -(1.0 + 3.0 * x[0] ** 2 / (x[0] ** 2 + 0.04)) * x[0] - 2.0 * x[1]])
+
+    X, V, g = [], [], []
+    for i, x0 in enumerate([(0.5, 0.0), (-0.4, 0.2), (0.3, -0.5)]):
+        t = np.linspace(0.0, 6.0, 150)
+        sol = solve_ivp(lambda _, x: field(x), (0.0, 6.0), x0, t_eval=t, rtol=1e-10, atol=1e-12)
+        X.append(sol.y.T)
+        V.append(np.array([field(x) for x in sol.y.T]))
+        g.append(np.full(t.size, i))
+    est = SEDS(2, lyapunov="learned", structure="second_order").fit(np.vstack(X), np.vstack(V),
+                                                                     groups=np.concatenate(g))
+    assert est.certificate_.passed and est.certificate_.consistency_residual <= 1e-12
+    S = np.random.default_rng(0).normal(size=(1000, 2))
+    np.testing.assert_allclose(est.predict(S)[:, 0], S[:, 1], rtol=0, atol=1e-12 * np.abs(S).max())
+    P = est.model_.lyapunov
+    for A in est.A_:
+        assert np.linalg.eigvalsh(A.T @ P + P @ A).max() < 0
+
+
+def test_the_model_file_records_the_structure_and_old_files_stay_first_order(oscillator, tmp_path):
+    est, _, _ = oscillator
+    path = est.save(tmp_path / "so.json")
+    data = json.loads(path.read_text())
+    assert data["format_version"] == 3 and data["structure"] == "second_order"
+    loaded = load_model(path)
+    assert loaded.structure == "second_order"
+    S = np.random.default_rng(1).normal(size=(200, 4))
+    np.testing.assert_array_equal(loaded.predict(S), est.predict(S))
+    # a first-order model is written as before (version 2, no structure field)
+    first = DSModel(loaded.gmm, loaded.attractor, lyapunov=loaded.lyapunov)
+    assert first.to_dict()["format_version"] == 2 and "structure" not in first.to_dict()
+    assert first.structure == "first_order"
+
+
+def test_a_file_whose_structure_does_not_match_its_gains_is_refused(oscillator, tmp_path):
+    est, _, _ = oscillator
+    # a valid joint GMM whose gain's position rows are not [0, I] (x' = 1.05 x_dot + 0.1 x)
+    from seds_opt.gmm import GMM
+
+    A = A_TRUE.copy()
+    A[:2] = [[0.1, 0.0, 1.05, 0.0], [0.0, 0.0, 0.0, 1.0]]
+    Sx = est.model_.gmm.covariances[0, :4, :4]
+    mu = est.model_.gmm.means[0, :4]
+    cov = np.block([[Sx, Sx @ A.T], [A @ Sx, A @ Sx @ A.T + 1e-4 * np.eye(4)]])
+    data = DSModel(GMM([1.0], np.r_[mu, A @ mu][None], cov[None]), np.zeros(4),
+                   lyapunov=est.model_.lyapunov).to_dict()
+    data["format_version"], data["structure"] = 3, "second_order"
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelFileError, match="does not match the gains"):
+        load_model(path)
+    data = est.model_.to_dict()
+    data["format_version"] = 2
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelFileError, match="'structure' needs format_version 3"):
+        load_model(path)
+    data["format_version"], data["structure"] = 3, "third_order"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ModelFileError, match="'structure' must be one of"):
+        load_model(path)
+
+
+def test_bad_arguments_say_why(oscillator):
+    _, X, V = oscillator
+    with pytest.raises(ValueError, match="even dimension"):
+        SEDS(1, lyapunov="learned", structure="second_order").fit(X[:, :3], V[:, :3])
+    with pytest.raises(ValueError, match="needs lyapunov='learned'.*zero diagonal block"):
+        SEDS(1, structure="second_order").fit(X, V)
+    with pytest.raises(ValueError, match="structure must be one of"):
+        SEDS(1, lyapunov="learned", structure="third").fit(X, V)
+    bad = V.copy()
+    bad[:, :2] *= 1.5  # velocities that are not the states' velocities
+    with pytest.raises(ValueError, match="X_dot\\[:, :2\\] must be the velocity half"):
+        SEDS(1, lyapunov="learned", structure="second_order").fit(X, bad)
+    with pytest.raises(ValueError, match="attractor at rest"):
+        SEDS(1, lyapunov="learned", structure="second_order", attractor=[0, 0, 0.1, 0]).fit(X, V)
+
+
+def test_the_consistent_catcher_closes_the_loop_through_the_model(oscillator):
+    """The plant driven by the model's acceleration is the certified system: 50 noisy starts converge."""
+    est, _, _ = oscillator
+    rng = np.random.default_rng(7)
+    cfg_base = dict(t_max=8.0, noise_position=0.002, noise_velocity=0.01, latency=0.02)
+    finals = []
+    for i in range(50):
+        o0, v0 = rng.uniform(-0.5, 0.5, 2), rng.uniform(-0.3, 0.3, 2)
+        r = simulate_catch(ConsistentCatcher(est.model_, 0.01), o0, v0, config=CatcherConfig(seed=i, **cfg_base))
+        finals.append(r.final_position_error)
+    # noise-limited: within a few noise standard deviations of the object
+    assert np.max(finals) < 0.01
+    with pytest.raises(ValueError, match="structure='second_order'"):
+        ConsistentCatcher(DSModel(est.model_.gmm, est.model_.attractor), 0.01)
+
+
+def test_the_noise_free_consistent_loop_is_the_learned_system(oscillator):
+    est, _, _ = oscillator
+    o0, v0 = np.array([0.3, -0.2]), np.array([0.1, 0.05])
+    r = simulate_catch(ConsistentCatcher(est.model_, 0.001), o0, v0, config=CatcherConfig(dt=0.001, t_max=2.0))
+    # the physical relative state follows xi' = f(xi) from xi_0 = [o0, v0] (catcher at rest at the origin)
+    sol = solve_ivp(lambda _, x: est.predict(x[None])[0], (0.0, 2.0), np.r_[o0, v0], t_eval=r.t, rtol=1e-9,
+                    atol=1e-12)
+    x_rel = r.object - r.catcher
+    assert np.max(np.abs(x_rel - sol.y[:2].T)) < 1e-3 * np.max(np.abs(o0))
+    assert certify(est.model_).passed
