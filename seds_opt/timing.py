@@ -54,6 +54,7 @@ from .rollout import rk4_step
 __all__ = [
     "TimingConfig",
     "DurationPredictor",
+    "time_scaled_field",
     "TimingController",
     "lambda_update",
     "default_gains",
@@ -349,6 +350,39 @@ def _first_crossing(a: np.ndarray, b: np.ndarray, lam: float, p: float, v: float
     return j + offset, float(lo[j])
 
 
+def time_scaled_field(f, lam: float, *, second_order: bool):
+    """The field of the learned system run ``lam`` times faster, ``x~(t) = x(lam t)``.
+
+    First order (any model over ``xi``): ``xi~' = lam f(xi~)``. Second order (``xi = [x, v]`` with
+    ``f = [v, f_v]``): ``x~' = lam x'`` and ``x~'' = lam^2 x''``, so the scaled state is
+    ``[x~, v~] = [x(lam t), lam v(lam t)]`` and its field is ``[v~, lam^2 f_v(x~, v~ / lam)]``. That
+    keeps ``d/dt x~ = v~``; ``lam f`` would not (it would scale the position rate but not the
+    state's velocity).
+
+    Parameters
+    ----------
+    f : callable
+        ``(2 d,) -> (2 d,)``.
+    lam : float
+        ``> 0``.
+    second_order : bool
+
+    Returns
+    -------
+    callable
+        ``(2 d,) -> (2 d,)``.
+    """
+    lam = check_positive(lam, "lam")
+    if not second_order:
+        return lambda xi: lam * f(xi)
+
+    def scaled(xi):
+        half = xi.shape[0] // 2
+        return np.r_[xi[half:], lam * lam * f(np.r_[xi[:half], xi[half:] / lam])[half:]]
+
+    return scaled
+
+
 class DurationPredictor:
     """Remaining time of the (scaled) learned system to the rendezvous thresholds.
 
@@ -413,6 +447,12 @@ class DurationPredictor:
     def model_time(self, xi, lam: float = 1.0) -> float:
         """Model time ``s*`` to the thresholds at scaling ``lam`` (``horizon`` if not reached).
 
+        A first-order model scaled by ``lam`` runs ``xi' = lam f(xi)``: the same path, ``lam`` times
+        faster, so ``s*`` is the unscaled model's time from ``xi``. A second-order model scales
+        consistently (:func:`time_scaled_field`): its scaled path from ``[x, v]`` is
+        ``[x(lam t), lam x'(lam t)]`` for the unscaled path from ``[x, v / lam]``, so ``s*`` is
+        measured from that state. Either way the velocity test is ``lam |f_x| < v``.
+
         Parameters
         ----------
         xi : array-like of shape (2 d,)
@@ -424,6 +464,9 @@ class DurationPredictor:
         """
         x = as_1d_float(xi, "xi", length=self.model.n_dims)
         lam = check_positive(lam, "lam")
+        if self.model.structure == "second_order" and lam != 1.0:
+            half = x.shape[0] // 2
+            x = np.r_[x[:half], x[half:] / lam]
         if self.method == "numpy":
             return self._model_time_numpy(x, lam)
         half = x.shape[0] // 2

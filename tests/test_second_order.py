@@ -168,3 +168,60 @@ def test_the_noise_free_consistent_loop_is_the_learned_system(oscillator):
     x_rel = r.object - r.catcher
     assert np.max(np.abs(x_rel - sol.y[:2].T)) < 1e-3 * np.max(np.abs(o0))
     assert certify(est.model_).passed
+
+
+def test_consistent_time_scaling_is_the_time_stretched_original(oscillator):
+    """x~(t) = x(lam t): the scaled second-order field's path is [x(lam t), lam x'(lam t)], to 1e-9."""
+    from scipy.linalg import expm
+
+    from seds_opt.timing import time_scaled_field
+
+    est, _, _ = oscillator
+    f = lambda xi: est.predict(xi[None])[0]  # noqa: E731 - the model's public field
+    xi0 = np.array([0.3, -0.2, 0.1, 0.05])
+    A = est.A_[0]
+    for lam in (0.6, 1.0, 1.7):
+        g = time_scaled_field(f, lam, second_order=True)
+        t = np.linspace(0.0, 3.0, 31)
+        sol = solve_ivp(lambda _, x, g=g: g(x), (0.0, 3.0), xi0, t_eval=t, rtol=1e-12, atol=1e-14)
+        # the unscaled linear model from [x0, v0 / lam], evaluated at lam t, velocity times lam
+        start = np.r_[xi0[:2], xi0[2:] / lam]
+        expected = np.array([expm(A * lam * tk) @ start for tk in t])
+        expected[:, 2:] *= lam
+        np.testing.assert_allclose(sol.y.T, expected, rtol=0, atol=1e-9)
+        # its first half is its own velocity: the scaling kept the model consistent
+        np.testing.assert_allclose(g(sol.y[:, 5])[:2], sol.y[2:, 5], atol=1e-15)
+    # the first-order scaling of the same field would not be consistent
+    h = time_scaled_field(f, 1.7, second_order=False)
+    assert not np.allclose(h(xi0)[:2], xi0[2:])
+
+
+def test_the_duration_predictor_scales_a_second_order_model_consistently(oscillator):
+    from seds_opt.timing import DurationPredictor
+
+    est, _, _ = oscillator
+    pred = DurationPredictor(est.model_, method="numpy", step=0.005, position_threshold=0.01,
+                             velocity_threshold=0.02)
+    xi0 = np.array([0.3, -0.2, 0.1, 0.05])
+    for lam in (0.7, 1.4):
+        # the scaled path from xi0 reaches the thresholds when the unscaled one from [x0, v0/lam] does
+        # (|x| < p and lam |x_dot| < v), lam times sooner
+        x, v = xi0[:2], xi0[2:] / lam
+        t, dt = 0.0, 1e-4
+        xi = np.r_[x, v]
+        while not (np.linalg.norm(xi[:2]) < 0.01 and lam * np.linalg.norm(xi[2:]) < 0.02):
+            xi = xi + dt * (est.A_[0] @ xi)
+            t += dt
+        assert pred.remaining_time(xi0, lam) == pytest.approx(t / lam, abs=5e-3)
+
+
+def test_the_consistent_catcher_meets_a_catch_time_with_timing(oscillator):
+    from seds_opt.timing import TimingConfig
+
+    est, _, _ = oscillator
+    cfg = CatcherConfig(dt=0.001, t_max=6.0)
+    free = simulate_catch(est.model_, (0.3, -0.2), (0.05, 0.0), config=cfg)
+    for target in (free.catch_time - 0.4, free.catch_time + 0.6):
+        r = simulate_catch(est.model_, (0.3, -0.2), (0.05, 0.0), config=cfg, timing=TimingConfig(target_time=target))
+        assert r.rendezvous and abs(r.catch_time - target) <= 0.01, (target, r.catch_time)
+        assert (r.timing.lam > 1.0) == (target < free.catch_time)

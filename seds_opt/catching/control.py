@@ -31,7 +31,7 @@ from ..model import DSModel
 from ..rollout import rk4_step
 
 __all__ = ["Observation", "Setpoint", "Controller", "ObjectObserver", "compensate_latency", "LearnedCatcher",
-           "ConsistentCatcher", "InterceptBaseline", "TimingOutcome", "point_tracking_acceleration"]
+           "ConsistentCatcher", "InterceptBaseline", "TimingLoop", "TimingOutcome", "point_tracking_acceleration"]
 
 # peak speed and peak acceleration of a minimum-jerk move of length D over T: 1.875 D / T, 5.7735 D / T^2
 MIN_JERK_PEAK_SPEED = 1.875
@@ -233,82 +233,50 @@ class TimingOutcome:
         return out
 
 
-class LearnedCatcher:
-    """The learned catcher: a reference of the learned system, tracked by the plant (the paper's Fig. 5).
+class TimingLoop:
+    """Eq. (11) inside a catcher: the duration predictor, the lambda controller and its period.
 
-    The reference relative state ``xi_r`` starts at the first observed relative state and follows
-    ``xi_r' = lam f(xi_r)`` (RK4 at ``dt``; ``lam = 1`` without timing). The setpoint is
-    ``c_d = o - x_r``, ``c_d' = o' - lam f_x(xi_r)`` and feed-forward ``o'' - lam (f_x(xi_r+) - f_x(xi_r)) / dt``,
-    the change of the desired velocity's model part over the step (the exact derivative along the
-    reference; the model's ``f_v`` is not that derivative: SEDS models over ``[x, x_dot]`` are not
-    kinematically consistent).
+    Shared by :class:`LearnedCatcher` (it predicts from its reference state) and
+    :class:`ConsistentCatcher` (from the observed relative state).
 
     Parameters
     ----------
     model : DSModel
-        Over ``[x, x_dot]``, dimension ``2 d``.
+    timing : seds_opt.timing.TimingConfig
     dt : float
-        Control step, s: :meth:`command` is called once per step.
-    timing : seds_opt.timing.TimingConfig, optional
-        Catch-time or catch-point control: ``lam`` is updated every ``timing.period`` by eq. (11).
+        Control step, s; ``timing.period`` must be a whole multiple of it.
     position_threshold, velocity_threshold : float
-        Rendezvous thresholds of the duration predictor (timing only).
+        Rendezvous thresholds of the duration predictor.
     """
 
-    def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
+    def __init__(self, model: DSModel, timing, dt: float, *, position_threshold: float = 0.01,
                  velocity_threshold: float = 0.02):
-        if not isinstance(model, DSModel):
-            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
-        if model.n_dims % 2:
-            raise InvalidValueError(f"model must be over a relative state [x, x_dot] of even dimension, got "
-                                    f"n_dims={model.n_dims}")
-        self.model = model
-        self.dt = check_positive(dt, "dt")
-        self.d = model.n_dims // 2
-        self.timing = timing
-        self.position_threshold = position_threshold
-        self.velocity_threshold = velocity_threshold
-        if timing is None:
-            self._rhs = gmr_single_state(model.terms)
-            self._per_period = None
-        else:
-            self._setup_timing()
-        self.reset()
-
-    def _setup_timing(self):
         from ..timing import DurationPredictor, TimingConfig
 
-        timing = self.timing
         if not isinstance(timing, TimingConfig):
             raise InvalidTypeError(f"timing must be a seds_opt.timing.TimingConfig or None, got "
                                    f"{type(timing).__name__}")
-        if timing.target_position is not None and len(timing.target_position) != self.d:
+        d = model.n_dims // 2
+        if timing.target_position is not None and len(timing.target_position) != d:
             raise InvalidValueError(f"timing.target_position has {len(timing.target_position)} components, the "
-                                    f"space has {self.d}")
-        per_period = int(round(timing.period / self.dt))
-        if per_period < 1 or abs(per_period * self.dt - timing.period) > 1e-9 * max(1.0, timing.period):
-            raise InvalidValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt "
-                                    f"({self.dt})")
-        self._predictor = DurationPredictor(self.model, position_threshold=self.position_threshold,
-                                            velocity_threshold=self.velocity_threshold, step=timing.step,
-                                            horizon=timing.horizon, method=timing.method)
-        self._rhs = self._predictor.rhs
-        self._per_period = per_period
+                                    f"space has {d}")
+        per_period = int(round(timing.period / dt))
+        if per_period < 1 or abs(per_period * dt - timing.period) > 1e-9 * max(1.0, timing.period):
+            raise InvalidValueError(f"timing.period ({timing.period}) must be a whole multiple of config.dt ({dt})")
+        self.timing, self.dt, self.per_period = timing, dt, per_period
+        self.predictor = DurationPredictor(model, position_threshold=position_threshold,
+                                           velocity_threshold=velocity_threshold, step=timing.step,
+                                           horizon=timing.horizon, method=timing.method)
+        self.reset()
 
     def reset(self) -> None:
-        """Start a new episode: no reference, ``lam = 1``, a fresh timing controller."""
-        self.reference = None
-        self._f_r = None
+        """A fresh controller: ``lam = 1``, no target yet."""
+        from ..timing import TimingController
+
+        self.controller = TimingController(self.predictor, self.timing)
         self.lam = 1.0
-        self.lambdas = []
         self._step = 0
         self._target = None
-        if self.timing is not None:
-            from ..timing import TimingController
-
-            self.controller = TimingController(self._predictor, self.timing)
-        else:
-            self.controller = None
 
     def _target_time(self, obs: Observation) -> float:
         from ..timing import object_arrival_time
@@ -321,35 +289,18 @@ class LearnedCatcher:
                                               obs.object_acceleration if timing.predict_acceleration else None)[0]
         return arrival if self._target is None else self._target + timing.target_smoothing * (arrival - self._target)
 
-    def command(self, observation: Observation) -> Setpoint:
-        """The setpoint of this step; advances the reference by ``dt``."""
-        obs, d = observation, self.d
-        if self.reference is None:
-            self.reference = obs.relative_state
-            self._f_r = self._rhs(self.reference)
-        xi_r, f_r = self.reference, self._f_r
-        if self.controller is not None and self._step % self._per_period == 0 and not self.controller.frozen:
+    def update(self, obs: Observation, xi) -> float:
+        """``lam`` for this step: re-predicted from state ``xi`` at every period start (until frozen)."""
+        if self._step % self.per_period == 0 and not self.controller.frozen:
             self._target = self._target_time(obs)
-            self.lam = self.controller.update(obs.t, xi_r, self._target)
-        lam = self.lam
-        xi_next = rk4_step(self._rhs, xi_r, self.dt * lam, k1=f_r)
-        f_next = self._rhs(xi_next)
-        setpoint = Setpoint(position=obs.object_position - xi_r[:d],
-                            velocity=obs.object_velocity - lam * f_r[:d],
-                            acceleration=obs.object_acceleration - lam * (f_next[:d] - f_r[:d]) / self.dt,
-                            reference=xi_r.copy())
-        if self.controller is not None:
-            self.lambdas.append(lam)
-        self.reference, self._f_r = xi_next, f_next
+            self.lam = self.controller.update(obs.t, xi, self._target)
         self._step += 1
-        return setpoint
+        return self.lam
 
-    def timing_outcome(self, catch_time: float, catch_position) -> TimingOutcome | None:
-        """The timing loop's summary of the episode (``None`` without timing)."""
-        ctrl = self.controller
-        if ctrl is None:
-            return None
-        hist, timing = ctrl.history, self.timing
+    def outcome(self, catch_time: float, catch_position) -> TimingOutcome:
+        """The loop's summary of the episode."""
+        ctrl, timing = self.controller, self.timing
+        hist = ctrl.history
         target = float(hist["target"][-1]) if hist["target"] else None
         position_error = None
         if timing.target_position is not None and catch_position is not None:
@@ -364,15 +315,97 @@ class LearnedCatcher:
             catch_position_error=position_error)
 
 
-def _positive_limit(value, name: str) -> float:
-    """A limit: a positive float, or ``inf`` for none."""
-    v = float(value) if isinstance(value, int | float | np.floating | np.integer) else None
-    if v is None or np.isnan(v) or v <= 0:
-        raise InvalidValueError(f"{name} must be a positive number or inf (no limit), got {value!r}")
-    return v
+class _TimedCatcher:
+    """What the learned catchers share: the model, the field, an optional :class:`TimingLoop`."""
+
+    def __init__(self, model: DSModel, dt: float, timing, position_threshold: float, velocity_threshold: float):
+        if not isinstance(model, DSModel):
+            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
+        if model.n_dims % 2:
+            raise InvalidValueError(f"model must be over a relative state [x, x_dot] of even dimension, got "
+                                    f"n_dims={model.n_dims}")
+        self.model = model
+        self.dt = check_positive(dt, "dt")
+        self.d = model.n_dims // 2
+        self.timing = timing
+        self.timing_loop = None if timing is None else TimingLoop(
+            model, timing, self.dt, position_threshold=position_threshold, velocity_threshold=velocity_threshold)
+        # the predictor's field is the same kernel; sharing it keeps the reference and the prediction equal
+        self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
+        self.lam = 1.0
+        self.lambdas = []
+
+    def _reset_timing(self) -> None:
+        self.lam = 1.0
+        self.lambdas = []
+        if self.timing_loop is not None:
+            self.timing_loop.reset()
+
+    def _update_timing(self, obs: Observation, xi) -> float:
+        if self.timing_loop is not None:
+            self.lam = self.timing_loop.update(obs, xi)
+            self.lambdas.append(self.lam)
+        return self.lam
+
+    def timing_outcome(self, catch_time: float, catch_position) -> TimingOutcome | None:
+        """The timing loop's summary of the episode (``None`` without timing)."""
+        return None if self.timing_loop is None else self.timing_loop.outcome(catch_time, catch_position)
 
 
-class ConsistentCatcher:
+class LearnedCatcher(_TimedCatcher):
+    """The learned catcher: a reference of the learned system, tracked by the plant (the paper's Fig. 5).
+
+    The reference relative state ``xi_r`` starts at the first observed relative state and follows
+    ``xi_r' = lam f(xi_r)`` (RK4 at ``dt``; ``lam = 1`` without timing). The setpoint is
+    ``c_d = o - x_r``, ``c_d' = o' - lam f_x(xi_r)`` and feed-forward ``o'' - lam (f_x(xi_r+) - f_x(xi_r)) / dt``,
+    the change of the desired velocity's model part over the step (the exact derivative along the
+    reference; the model's ``f_v`` is not that derivative: SEDS models over ``[x, x_dot]`` are not
+    kinematically consistent). Any model works; for a second-order one :class:`ConsistentCatcher`
+    closes the loop through the model itself.
+
+    Parameters
+    ----------
+    model : DSModel
+        Over ``[x, x_dot]``, dimension ``2 d``.
+    dt : float
+        Control step, s: :meth:`command` is called once per step.
+    timing : seds_opt.timing.TimingConfig, optional
+        Catch-time or catch-point control: ``lam`` is updated every ``timing.period`` by eq. (11),
+        predicted from the reference state.
+    position_threshold, velocity_threshold : float
+        Rendezvous thresholds of the duration predictor (timing only).
+    """
+
+    def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
+                 velocity_threshold: float = 0.02):
+        super().__init__(model, dt, timing, position_threshold, velocity_threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode: no reference, ``lam = 1``, a fresh timing controller."""
+        self.reference = None
+        self._f_r = None
+        self._reset_timing()
+
+    def command(self, observation: Observation) -> Setpoint:
+        """The setpoint of this step; advances the reference by ``dt``."""
+        obs, d = observation, self.d
+        if self.reference is None:
+            self.reference = obs.relative_state
+            self._f_r = self._rhs(self.reference)
+        xi_r, f_r = self.reference, self._f_r
+        lam = self._update_timing(obs, xi_r)
+        xi_next = rk4_step(self._rhs, xi_r, self.dt * lam, k1=f_r)
+        f_next = self._rhs(xi_next)
+        setpoint = Setpoint(position=obs.object_position - xi_r[:d],
+                            velocity=obs.object_velocity - lam * f_r[:d],
+                            acceleration=obs.object_acceleration - lam * (f_next[:d] - f_r[:d]) / self.dt,
+                            reference=xi_r.copy())
+        self.reference, self._f_r = xi_next, f_next
+        return setpoint
+
+
+class ConsistentCatcher(_TimedCatcher):
     """The learned system *is* the closed loop: a second-order model's acceleration drives the catcher.
 
     For a kinematically consistent model (``structure="second_order"``: the first half of ``f`` is
@@ -381,12 +414,20 @@ class ConsistentCatcher:
     the certified system, disturbed only by the observation's noise and latency. The setpoint is the
     catcher's own state with that acceleration (no tracking feedback is needed or added).
 
+    With timing, the loop follows the consistently time-scaled system ``x~(t) = x(lam t)``:
+    ``x~' = lam x'`` and ``x~'' = lam^2 x''``, so ``c'' = o'' - lam^2 f_v(x, x_dot / lam)``
+    (:func:`seds_opt.timing.time_scaled_field`), and the duration is predicted from the observed
+    state (:class:`~seds_opt.timing.DurationPredictor` scales a second-order model the same way).
+
     Parameters
     ----------
     model : DSModel
         With ``structure="second_order"``.
     dt : float
         Control step, s.
+    timing : seds_opt.timing.TimingConfig, optional
+    position_threshold, velocity_threshold : float
+        Rendezvous thresholds of the duration predictor (timing only).
 
     Raises
     ------
@@ -395,27 +436,36 @@ class ConsistentCatcher:
         output to the plant can be unstable even when the model is certified).
     """
 
-    def __init__(self, model: DSModel, dt: float):
-        if not isinstance(model, DSModel):
-            raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
-        if model.structure != "second_order":
+    def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
+                 velocity_threshold: float = 0.02):
+        if isinstance(model, DSModel) and model.structure != "second_order":
             raise InvalidValueError(f"the consistent catcher needs a model with structure='second_order', got "
                                     f"{model.structure!r} (use LearnedCatcher for first-order models)")
-        self.model = model
-        self.dt = check_positive(dt, "dt")
-        self.d = model.n_dims // 2
-        self._rhs = gmr_single_state(model.terms)
+        super().__init__(model, dt, timing, position_threshold, velocity_threshold)
+        self.reset()
 
     def reset(self) -> None:
-        """Nothing to forget: the law is static."""
+        """Start a new episode: ``lam = 1``, a fresh timing controller."""
+        self._reset_timing()
 
     def command(self, observation: Observation) -> Setpoint:
-        """The catcher's own state with acceleration ``o'' - f_v(xi)``."""
-        obs = observation
+        """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam)``."""
+        obs, d = observation, self.d
         xi = obs.relative_state
-        f = self._rhs(xi)
+        lam = self._update_timing(obs, xi)
+        scaled = xi if lam == 1.0 else np.r_[xi[:d], xi[d:] / lam]
+        f = self._rhs(scaled)
         return Setpoint(position=obs.catcher_position, velocity=obs.catcher_velocity,
-                        acceleration=obs.object_acceleration - f[self.d:], reference=xi)
+                        acceleration=obs.object_acceleration - lam * lam * f[d:], reference=xi)
+
+
+def _positive_limit(value, name: str) -> float:
+    """A limit: a positive float, or ``inf`` for none."""
+    v = float(value) if isinstance(value, int | float | np.floating | np.integer) else None
+    if v is None or np.isnan(v) or v <= 0:
+        raise InvalidValueError(f"{name} must be a positive number or inf (no limit), got {value!r}")
+    return v
+
 
 
 class InterceptBaseline:

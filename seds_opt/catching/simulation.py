@@ -44,12 +44,14 @@ from .._validation import as_1d_float, check_choice, check_finite, check_positiv
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from .control import (
+    ConsistentCatcher,
     Controller,
     InterceptBaseline,
     LearnedCatcher,
     ObjectObserver,
     Observation,
     TimingOutcome,
+    _TimedCatcher,
     point_tracking_acceleration,
 )
 
@@ -201,7 +203,8 @@ def simulate_catch(
     ----------
     model : DSModel or Controller or None
         Relative-state model over ``[x, x_dot]`` (dimension ``2 d``), run by a
-        :class:`~seds_opt.catching.control.LearnedCatcher`; ``None`` runs the
+        :class:`~seds_opt.catching.control.LearnedCatcher` (first order) or a
+        :class:`~seds_opt.catching.control.ConsistentCatcher` (second order); ``None`` runs the
         :class:`~seds_opt.catching.control.InterceptBaseline`; a
         :class:`~seds_opt.catching.control.Controller` is run as it is (reset first).
     object_start, object_velocity : array-like of shape (d,)
@@ -264,7 +267,7 @@ def simulate_catch(
         o, vo, _ = law.step(o, vo, t, cfg.dt)
         t += cfg.dt
     x, xd = o - c, vo - vc
-    timed = timing is not None
+    timed = isinstance(controller, _TimedCatcher) and controller.timing_loop is not None
     return CatchResult(
         rendezvous=not np.isnan(catch_time),
         catch_time=catch_time,
@@ -298,5 +301,7 @@ def _controller(model, timing, cfg: CatcherConfig, d: int):
                                f"{type(model).__name__}")
     if model.n_dims != 2 * d:
         raise InvalidValueError(f"the model's state dimension {model.n_dims} is not 2 x the space dimension {d}")
-    return LearnedCatcher(model, cfg.dt, timing=timing, position_threshold=cfg.position_threshold,
-                          velocity_threshold=cfg.velocity_threshold)
+    # a kinematically consistent model closes the loop itself; any other is a reference to track
+    catcher = ConsistentCatcher if model.structure == "second_order" else LearnedCatcher
+    return catcher(model, cfg.dt, timing=timing, position_threshold=cfg.position_threshold,
+                   velocity_threshold=cfg.velocity_threshold)
