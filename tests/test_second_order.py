@@ -225,3 +225,27 @@ def test_the_consistent_catcher_meets_a_catch_time_with_timing(oscillator):
         r = simulate_catch(est.model_, (0.3, -0.2), (0.05, 0.0), config=cfg, timing=TimingConfig(target_time=target))
         assert r.rendezvous and abs(r.catch_time - target) <= 0.01, (target, r.catch_time)
         assert (r.timing.lam > 1.0) == (target < free.catch_time)
+
+
+def test_the_consistent_loop_analysis_predicts_the_simulated_noise_floor(oscillator):
+    """Linearised loop + exact noise model (delay, latency compensation, LS acceleration window) vs simulation."""
+    from seds_opt.catching.loop_analysis import consistent_loop_analysis
+
+    est, _, _ = oscillator
+    cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02, t_max=40.0)
+    an = consistent_loop_analysis(est.model_, cfg)
+    assert an.stable
+    np.testing.assert_allclose(np.sort_complex(an.model_poles), np.sort_complex(np.linalg.eigvals(est.A_[0])),
+                               atol=1e-8)
+    errs = []
+    for seed in range(3):
+        r = simulate_catch(est.model_, (0.0, 0.0), (0.0, 0.0), config=CatcherConfig(**{**cfg.__dict__, "seed": seed}))
+        errs.append((r.object - r.catcher)[500:])
+    simulated = float(np.sqrt(np.mean(np.sum(np.vstack(errs) ** 2, axis=1))))
+    assert an.stationary_position_rms == pytest.approx(simulated, rel=0.1)
+    assert np.abs(np.vstack(errs)).max() < an.position_error_bound
+    # without noise there is no floor; a first-order model is refused
+    assert consistent_loop_analysis(est.model_, CatcherConfig()).stationary_position_rms == 0.0
+    with pytest.raises(ValueError, match="structure='second_order'"):
+        consistent_loop_analysis(DSModel(est.model_.gmm, est.model_.attractor), cfg)
+    json.dumps(an.to_dict(), allow_nan=False)

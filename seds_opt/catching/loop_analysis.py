@@ -19,15 +19,22 @@ output), leaves ``w = J_x f - f_v != 0`` because SEDS cannot make ``f_v`` the de
 which this module measures. It also computes the naive loop (the measured relative state fed to the
 model and only ``f_v`` applied to the double integrator), which can be unstable for a certified
 model. Poles and gains come from python-control.
+
+A second-order (kinematically consistent) model needs no reference: the consistent catcher
+commands ``c'' = o'' - f_v(xi_hat)`` and the closed loop *is* the certified system plus bounded
+disturbances from the observation (:func:`consistent_loop_analysis`: its poles, disturbance gains
+and the exact noise floor of the linearised loop).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..model import DSModel
 
-__all__ = ["closed_loop_analysis", "naive_loop_poles"]
+__all__ = ["closed_loop_analysis", "naive_loop_poles", "consistent_loop_analysis", "ConsistentLoopAnalysis"]
 
 
 def _field_and_jacobian(model: DSModel):
@@ -144,3 +151,170 @@ def closed_loop_analysis(model: DSModel, kp: float = 25.0, kv: float = 10.0, *, 
         "naive_loop_poles": naive,
         "naive_loop_stable": bool(np.all(np.real(naive) < 0)),
     }
+
+
+@dataclass(frozen=True)
+class ConsistentLoopAnalysis:
+    """The loop of :class:`~seds_opt.catching.control.ConsistentCatcher`, linearised at the attractor.
+
+    With ``c'' = o_hat'' - f_v(xi_hat)`` and the observation ``xi_hat = xi + e`` (measurement and
+    latency-compensation error ``e = [e_x, e_v]``, acceleration-estimate error ``e_a = o_hat'' - o''``),
+    the relative state obeys ``xi' = f(xi) + [0; f_v(xi + e) - f_v(xi)] - [0; e_a]``: the learned
+    system plus bounded disturbances, linearly ``xi' = J xi + B_e e - B_a e_a`` with ``J`` the model's
+    Jacobian, ``B_e = [0; J_v]`` and ``B_a = [0; I]``.
+
+    Attributes
+    ----------
+    model_poles : ndarray of shape (2 d,)
+        Eigenvalues of ``J`` (the certified model's linearisation): the loop's poles, noise-free.
+    discrete_poles : ndarray of shape (2 d,)
+        Of the sampled loop at the control step (the plant integrates ``c''`` exactly over a step).
+    stable : bool
+        Every continuous pole in the left half plane and every discrete one inside the unit circle.
+    hinf_measurement : float
+        H-infinity gain from ``e`` to the relative position ``x`` (m per m or per m/s).
+    hinf_acceleration : float
+        H-infinity gain from ``e_a`` to ``x`` (m per m/s^2).
+    position_error_bound : float
+        ``hinf_measurement |e|_max + hinf_acceleration |e_a|_max`` with the given bounds, m: the
+        largest ``|x|`` bounded disturbances can sustain at the attractor in the worst case (each
+        one a sinusoid at its worst frequency), so far above what noise does (the RMS below).
+    stationary_position_rms : float
+        RMS of ``|x|`` at rest under white measurement noise of the given standard deviations per
+        sample (discrete Lyapunov equation, ``control.dlyap``), m.
+    """
+
+    model_poles: np.ndarray
+    discrete_poles: np.ndarray
+    stable: bool
+    hinf_measurement: float
+    hinf_acceleration: float
+    position_error_bound: float
+    stationary_position_rms: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (complex poles as ``[re, im]`` pairs)."""
+        def pairs(z):
+            return [[float(v.real), float(v.imag)] for v in np.asarray(z, dtype=complex)]
+
+        return {"model_poles": pairs(self.model_poles), "discrete_poles": pairs(self.discrete_poles),
+                "stable": self.stable, "hinf_measurement": self.hinf_measurement,
+                "hinf_acceleration": self.hinf_acceleration, "position_error_bound": self.position_error_bound,
+                "stationary_position_rms": self.stationary_position_rms}
+
+
+def _hinf_norm(sys, J) -> float:
+    """Largest singular value over frequency (``control.norm`` needs a square system; these are not).
+
+    Dense logarithmic grid around the system's pole magnitudes, plus DC, refined around the peak.
+    """
+    import control
+
+    mags = np.abs(np.linalg.eigvals(J))
+    lo, hi = np.log10(max(mags.min(), 1e-6)) - 3, np.log10(max(mags.max(), 1e-6)) + 3
+    omega = np.r_[0.0, np.logspace(lo, hi, 4000)]
+
+    def largest(w):
+        return np.asarray(control.singular_values_response(sys, w).frdata).real[0, 0]
+
+    sigma = largest(omega)
+    j = int(np.argmax(sigma))
+    fine = np.linspace(omega[max(j - 1, 0)], omega[min(j + 1, omega.size - 1)], 400)
+    return float(max(sigma.max(), largest(fine).max()))
+
+
+def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_error=None,
+                             max_acceleration_error=None) -> ConsistentLoopAnalysis:
+    """Poles, disturbance gains and noise floor of the consistent catcher's loop (python-control).
+
+    The noise floor is exact for the linearised loop: white measurement noise of the config's
+    standard deviations per sample, delayed by the latency, brought forward by the observer's
+    latency compensation with its least-squares acceleration estimate (a finite window of the same
+    delayed velocity samples, so the errors are correlated): the loop state is augmented with that
+    window of noise samples and ``control.dlyap`` gives the stationary covariance, for an object at
+    rest at the attractor.
+
+    Parameters
+    ----------
+    model : DSModel
+        ``structure="second_order"``.
+    config : CatcherConfig, optional
+        ``dt``, ``noise_position``, ``noise_velocity``, ``latency`` and ``accel_window`` (which must not
+        be None: the exponential average is not modelled).
+    max_measurement_error : float, optional
+        Bound on ``|e|`` for the error bound; default 3 times the RMS of ``e`` in the noise model.
+    max_acceleration_error : float, optional
+        Bound on ``|e_a|`` (m/s^2); default 3 times its RMS in the noise model.
+
+    Returns
+    -------
+    ConsistentLoopAnalysis
+    """
+    import control
+
+    from .._validation import check_positive
+    from ..exceptions import InvalidValueError
+    from .simulation import CatcherConfig
+
+    if not isinstance(model, DSModel) or model.structure != "second_order":
+        raise InvalidValueError("consistent_loop_analysis needs a DSModel with structure='second_order'")
+    cfg = CatcherConfig() if config is None else config
+    if cfg.accel_window is None:
+        raise InvalidValueError("consistent_loop_analysis models the least-squares acceleration window; "
+                                "config.accel_window is None")
+    dt, sp, sv = cfg.dt, cfg.noise_position, cfg.noise_velocity
+    n = model.n_dims
+    m = n // 2
+    J = np.asarray(_field_and_jacobian(model)(model.attractor)[1])
+    J_v = J[m:, :]
+    I, Z = np.eye(m), np.zeros((m, m))
+    C = np.hstack([I, Z])
+    G_e = control.ss(J, np.vstack([np.zeros((m, n)), J_v]), C, np.zeros((m, n)))
+    G_a = control.ss(J, -np.vstack([Z, I]), C, np.zeros((m, m)))
+    hinf_e, hinf_a = _hinf_norm(G_e, J), _hinf_norm(G_a, J)
+    # the sampled loop: x+ = x + v dt + dt^2/2 a, v+ = v + dt a with a = f_v(xi_hat) - a_hat held over
+    # the step (the plant integrates the command exactly)
+    B_d = np.vstack([0.5 * dt**2 * I, dt * I])
+    A_d = np.block([[I, dt * I], [Z, I]]) + B_d @ J_v
+    poles_d = np.linalg.eigvals(A_d)
+    # noise register R_k = [n_k, n_(k-1), ...], n = [n_p, n_v] (2 m each), as long as delay + window
+    delay = int(round(cfg.latency / dt))
+    n_win = max(2, int(round(cfg.accel_window / dt)) + 1)
+    L = delay + n_win
+    k = np.arange(n_win) - 0.5 * (n_win - 1)
+    weights = k[::-1] / (dt * float(k @ k))  # slope of the window, newest sample first
+    tau = delay * dt
+    Ex = np.zeros((m, 2 * m * L))  # e_x, e_v and a_hat as linear maps of the register
+    Ev = np.zeros((m, 2 * m * L))
+    Ea = np.zeros((m, 2 * m * L))
+    for j in range(n_win):
+        Ea[:, 2 * m * (delay + j) + m: 2 * m * (delay + j) + 2 * m] = weights[j] * I
+    Ex[:, 2 * m * delay: 2 * m * delay + m] = I
+    Ex[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = tau * I
+    Ex += 0.5 * tau**2 * Ea
+    Ev[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = I
+    Ev += tau * Ea
+    M = J_v @ np.vstack([Ex, Ev]) - Ea  # the disturbance of the command
+    shift = np.eye(2 * m * L, k=-2 * m)
+    new = np.vstack([np.eye(2 * m), np.zeros((2 * m * (L - 1), 2 * m))])
+    A_aug = np.block([[A_d, B_d @ M], [np.zeros((2 * m * L, n)), shift]])
+    G_aug = np.vstack([np.zeros((n, 2 * m)), new])
+    W = np.diag(np.r_[np.full(m, sp**2), np.full(m, sv**2)])
+    rms, e_rms, a_rms = 0.0, 0.0, 0.0
+    if sp > 0 or sv > 0:
+        S = np.asarray(control.dlyap(A_aug, G_aug @ W @ G_aug.T))
+        rms = float(np.sqrt(np.trace(S[:m, :m])))
+        R = S[n:, n:]  # the register's covariance: block-diagonal white noise
+        E = np.vstack([Ex, Ev])
+        e_rms = float(np.sqrt(np.trace(E @ R @ E.T)))
+        a_rms = float(np.sqrt(np.trace(Ea @ R @ Ea.T)))
+    e_max = 3.0 * e_rms if max_measurement_error is None else check_positive(
+        max_measurement_error, "max_measurement_error", allow_zero=True)
+    a_max = 3.0 * a_rms if max_acceleration_error is None else check_positive(
+        max_acceleration_error, "max_acceleration_error", allow_zero=True)
+    poles = np.linalg.eigvals(J)
+    return ConsistentLoopAnalysis(
+        model_poles=poles, discrete_poles=poles_d,
+        stable=bool(np.all(poles.real < 0) and np.all(np.abs(poles_d) < 1)),
+        hinf_measurement=hinf_e, hinf_acceleration=hinf_a,
+        position_error_bound=hinf_e * e_max + hinf_a * a_max, stationary_position_rms=rms)
