@@ -228,7 +228,7 @@ def cmd_bench_timing(args) -> int:
     from .analysis.timing_bench import bench_duration_prediction
 
     model = _catching_model(args.model, args) if args.model else None
-    _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step), args.json)
+    _emit(bench_duration_prediction(model, n_states=args.n, repeats=args.repeats, step=args.step).to_dict(), args.json)
     return 0
 
 
@@ -236,7 +236,7 @@ def cmd_timing_report(args) -> int:
     from .analysis.timing_report import write_timing_report
 
     model = _catching_model(args.model, args) if args.model else None
-    report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line)
+    report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line).to_dict()
     print(read_back(Path(args.out) / "timing_report.md"), file=sys.stderr)
     _emit({"out": args.out, "fig4_catch_time": report["fig4_catch_time"],
            "fig4_catch_point": report["fig4_catch_point"], "g0": report["g0"],

@@ -80,7 +80,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         from .analysis.timing_report import write_timing_report
 
         print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
-        timing = write_timing_report(out / "timing")
+        timing = write_timing_report(out / "timing").to_dict()
         summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
                              "fig4_catch_point": timing["fig4_catch_point"],
                              "default_gains": timing["default_gains"]}

@@ -60,6 +60,7 @@ __all__ = [
     "largest_plant_gain",
     "object_arrival_time",
     "choose_catch_point",
+    "first_crossing",
     "PREDICTION_METHODS",
 ]
 
@@ -298,7 +299,7 @@ def _below_interval(y0: np.ndarray, y1: np.ndarray, c: float) -> tuple[np.ndarra
 def rk4_model_time(f, x, *, lam: float, step: float, horizon: float, p: float, v: float) -> float:
     """Model time until ``|x| < p`` and ``lam |f_x| < v`` along RK4 steps of ``x' = f(x)``.
 
-    The crossing is interpolated between samples (see :func:`_first_crossing`); ``horizon`` if the
+    The crossing is interpolated between samples (see :func:`first_crossing`); ``horizon`` if the
     thresholds are not met within it. ``f`` maps a state (2 d,) to its derivative (2 d,).
     """
     x, prev = np.asarray(x, dtype=float), None
@@ -306,7 +307,7 @@ def rk4_model_time(f, x, *, lam: float, step: float, horizon: float, p: float, v
     for i in range(int(np.ceil(horizon / step)) + 1):
         k1 = f(x)
         a, b = np.array([np.linalg.norm(x[:half])]), np.array([np.linalg.norm(k1[:half])])
-        hit = _first_crossing(a, b, lam, p, v, prev)
+        hit = first_crossing(a, b, lam, p, v, prev)
         if hit is not None:
             return 0.0 if prev is None else (i - 1 + hit[1]) * step
         prev = (a[0], b[0])
@@ -314,14 +315,25 @@ def rk4_model_time(f, x, *, lam: float, step: float, horizon: float, p: float, v
     return horizon
 
 
-def _first_crossing(a: np.ndarray, b: np.ndarray, lam: float, p: float, v: float, prev):
+def first_crossing(a: np.ndarray, b: np.ndarray, lam: float, p: float, v: float, prev):
     """Index and fraction of the first threshold crossing in a block of samples, or None.
 
-    ``a``, ``b`` are ``|x|`` and ``|f_x|`` at consecutive samples, ``prev`` the sample before the
-    block (or None at the start of the prediction). Both signals are interpolated linearly between
+    The rendezvous test of every duration predictor (numpy, CasADi, C, and the CVODES peer of the
+    benchmark): ``|x| < p`` and ``lam |f_x| < v``. Both signals are interpolated linearly between
     samples and the crossing is the first ``theta`` at which both tests hold, so a window shorter
     than a step in which both hold (the velocity of a learned approach can dip below the threshold
     briefly as the position crosses its own) is not missed.
+
+    Parameters
+    ----------
+    a, b : ndarray of shape (n,)
+        ``|x|`` and ``|f_x|`` (the unscaled model's position rate) at consecutive samples.
+    lam : float
+        Temporal scaling; the velocity test is on ``lam |f_x|``.
+    p, v : float
+        Position [m] and velocity [m/s] thresholds.
+    prev : (float, float) or None
+        ``(|x|, |f_x|)`` at the sample before the block, or None at the start of the prediction.
 
     Returns
     -------
@@ -431,7 +443,7 @@ class DurationPredictor:
         for c in range(n_chunks):
             states, norms = self._fn(x)
             norms = np.asarray(norms)
-            hit = _first_crossing(norms[0], norms[1], lam, self.p, self.v, prev)
+            hit = first_crossing(norms[0], norms[1], lam, self.p, self.v, prev)
             if hit is not None:
                 j, theta = hit
                 return ((c * self.chunk + j - 1) + theta) * self.h if (j or prev is not None) else 0.0

@@ -89,13 +89,14 @@ def test_controller_on_linear_plant_follows_the_closed_loop_poles():
 
 
 def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
-    from seds_opt.analysis.timing_bench import _reference_model_time
+    from seds_opt.analysis.timing_bench import REFERENCE_STEP
+    from seds_opt.timing import rk4_model_time
 
     rng = np.random.default_rng(1)
     states = np.hstack([rng.uniform(-0.3, 0.3, (6, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (6, 2))])
     backends = [DurationPredictor(model, method=m) for m in ("numpy", "casadi", "c")]
     for s in states:
-        ref = _reference_model_time(predictor.rhs, s, 1.0, 0.01, 0.02)
+        ref = rk4_model_time(predictor.rhs, s, lam=1.0, step=REFERENCE_STEP, horizon=30.0, p=0.01, v=0.02)
         times = [b.model_time(s) for b in backends]
         np.testing.assert_allclose(times, times[0], atol=1e-9)  # same RK4 steps, three back-ends
         assert times[0] == pytest.approx(ref, abs=5e-3)  # 20 ms steps + interpolation vs 1 ms steps
@@ -143,12 +144,12 @@ def test_python_control_matches_the_analytic_loop():
                                    np.sort_complex(closed_loop_poles(g, kp, kd)), atol=1e-9)
     # P only at g kP = 1: L = 1/(z - 1) has gain margin 2 (|L(-1)| = 1/2) and phase margin 60 deg
     m = loop_margins(g, 1.0 / g, 0.0)
-    assert m["gain_margin"] == pytest.approx(2.0, rel=1e-3)
-    assert m["phase_margin_deg"] == pytest.approx(60.0, abs=0.5)
-    assert m["stability_margin"] == pytest.approx(0.5, abs=1e-3)  # min |1 + L| = 1 - 1/2 at z = -1
+    assert m.gain_margin == pytest.approx(2.0, rel=1e-3)
+    assert m.phase_margin_deg == pytest.approx(60.0, abs=0.5)
+    assert m.stability_margin == pytest.approx(0.5, abs=1e-3)  # min |1 + L| = 1 - 1/2 at z = -1
     crit = critical_gain(g, 0.0)
-    assert crit["analytic"] == pytest.approx(2.0 / g)
-    assert abs(crit["root_locus"] - crit["analytic"]) <= 2 * crit["resolution"]
+    assert crit.analytic == pytest.approx(2.0 / g)
+    assert abs(crit.root_locus - crit.analytic) <= 2 * crit.resolution
     rho = stable_region(g, [0.5 / g, 2.5 / g], [0.0])
     assert rho[0, 0] < 1 < rho[0, 1]
 
@@ -158,9 +159,9 @@ def test_python_control_matches_the_analytic_loop():
 def test_small_signal_growth_matches_the_linear_poles(model, norm_kp, norm_kd, known_rho):
     # z^2 + (a + b - 1) z - b with (a, b) = g* (kP, kD): roots 0.6 / -0.5, -0.8, -2.2, and |z|^2 = 1.8 (complex)
     out = small_signal_gain_pair(model, norm_kp, norm_kd)
-    assert out["rho_linear"] == pytest.approx(known_rho, rel=1e-9)
-    assert len(out["linear_run"]) >= 4  # enough periods in the linear range to measure a rate
-    assert out["rho_sim"] == pytest.approx(known_rho, rel=0.05), out["rho_sim"]
+    assert out.rho_linear == pytest.approx(known_rho, rel=1e-9)
+    assert len(out.linear_run) >= 4  # enough periods in the linear range to measure a rate
+    assert out.rho_sim == pytest.approx(known_rho, rel=0.05), out.rho_sim
 
 
 @pytest.mark.parametrize("norm_kp,norm_kd,stable", [(1.0, 0.0, True), (0.6, 0.3, True), (3.2, 0.0, False),
@@ -168,21 +169,21 @@ def test_small_signal_growth_matches_the_linear_poles(model, norm_kp, norm_kd, k
 def test_analysis_matches_simulation(model, norm_kp, norm_kd, stable):
     # a catch at T = 3 s from lambda_0 = 1, gains normalised by g* at the loop's equilibrium
     out = simulate_gain_pair(model, norm_kp, norm_kd, 3.0, normalised=True, window=1.0)
-    assert out["stable_linear"] is stable  # Jury: g kP > 0, g kD > -1, g (kP + 2 kD) < 2
+    assert out.stable_linear is stable  # Jury: g kP > 0, g kD > -1, g (kP + 2 kD) < 2
     if stable:
-        assert out["settled"] and out["rho_sim"] < 1.0
-        assert out["rho_sim"] == pytest.approx(out["rho_linear_run"], abs=0.1)
+        assert out.settled and out.rho_sim < 1.0
+        assert out.rho_sim == pytest.approx(out.rho_linear_run, abs=0.1)
     else:  # g* does not shrink back into the region within the window: lambda keeps swinging
-        assert out["unstable_until"] > out["window"]
-        assert not out["settled"] and out["residual"] > 0.1
-        assert out["lambda_sign_changes_first_second"] >= 2 and out["hit_bounds"]
+        assert out.unstable_until > out.window
+        assert not out.settled and out.residual > 0.1
+        assert out.lambda_sign_changes_first_second >= 2 and out.hit_bounds
 
 
 def test_gain_pair_outside_at_the_start_settles_only_after_reentering(model):
     # g* kP = 2.3 at t = 0: unstable until g* has shrunk by 2 / 2.3, at t = 3 (1 - 2 / 2.3) = 0.39 s
     out = simulate_gain_pair(model, 2.3, 0.0, 3.0, normalised=True)
-    assert out["unstable_until"] == pytest.approx(3.0 * (1 - 2 / 2.3))
-    assert out["settled"] and out["settle_time"] >= out["unstable_until"]
+    assert out.unstable_until == pytest.approx(3.0 * (1 - 2 / 2.3))
+    assert out.settled and out.settle_time >= out.unstable_until
 
 
 def test_linearising_at_the_start_is_not_predictive(model, predictor, xi0):
@@ -190,9 +191,9 @@ def test_linearising_at_the_start_is_not_predictive(model, predictor, xi0):
     target = predictor.remaining_time(xi0, 1.6)
     g1 = predictor.plant_gain(xi0, 1.0)
     out = simulate_gain_pair(model, 3.2 / g1, 0.0, target, window=1.0)
-    assert out["lambda_star"] == pytest.approx(1.6, rel=1e-3)
-    assert not out["stable_linear_start"]  # 1 - g(1) kP = -2.2
-    assert out["stable_linear"] and out["settled"]  # 1 - g* kP ~ -0.25: what happens
+    assert out.lambda_star == pytest.approx(1.6, rel=1e-3)
+    assert not out.stable_linear_start  # 1 - g(1) kP = -2.2
+    assert out.stable_linear and out.settled  # 1 - g* kP ~ -0.25: what happens
 
 
 # ------------------------------------------------------------------------------- closed-loop catches
@@ -218,9 +219,9 @@ def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it
 
     rows = fig4_with_noise(model, targets=(3.0,), seeds=(0, 1))
     for r in rows:
-        assert abs(r["reference_error_ms"]) <= 10.0
+        assert abs(r.reference_error_ms) <= 10.0
         # the closing phase enters the 1 cm ball at a few mm/s: 0.3 mm of tracking offset is ~70 ms
-        assert 1e-3 < r["reference_speed"] < 0.02 and abs(r["error_ms"]) <= 80.0
+        assert 1e-3 < r.reference_speed < 0.02 and abs(r.error_ms) <= 80.0
     clean = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=3.0))
     t_ref, _ = reference_catch(clean, FINE)
     assert abs(t_ref - clean.catch_time) <= 0.005
@@ -230,10 +231,10 @@ def test_braking_object_caught_at_the_point_with_noise(model):
     from seds_opt.analysis.timing_experiments import braking_catch_point
 
     rows = braking_catch_point(model, seeds=(0, 1))
-    assert rows[0]["seed"] is None and abs(rows[0]["catch_time_error_ms"]) <= 5 and rows[0]["position_error_mm"] < 1
+    assert rows[0].seed is None and abs(rows[0].catch_time_error_ms) <= 5 and rows[0].position_error_mm < 1
     for r in rows[1:]:
         # with the per-step average of velocity differences this was 0.44 s early and ~10 cm off
-        assert abs(r["catch_time_error_ms"]) <= 40 and r["position_error_mm"] <= 8
+        assert abs(r.catch_time_error_ms) <= 40 and r.position_error_mm <= 8
     with pytest.raises(ValueError, match="stops before the target"):
         braking_catch_point(model, speed=0.1, seeds=())
 

@@ -5,29 +5,111 @@ CVODES, against a fine-step reference, timed in the same run.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .._json import strict_json
 from .._validation import check_positive
 
 __all__ = [
+    "REFERENCE_STEP",
+    "REQUIREMENT_MS",
+    "MethodTiming",
+    "PredictionBenchmark",
     "bench_duration_prediction",
 ]
 
+#: RK4 step of the accurate prediction the error column is measured against [s]
+REFERENCE_STEP = 0.001
 
-def _reference_model_time(rhs, xi, lam, p, v, h=0.001, horizon=30.0):
-    """Accurate model time to the thresholds (RK4 at 1 ms with interpolation) for the error column."""
-    from ..timing import rk4_model_time
-
-    return rk4_model_time(rhs, xi, lam=lam, step=h, horizon=horizon, p=p, v=v)
+#: the time one prediction may take so that the loop can re-predict every period [ms]
+REQUIREMENT_MS = 1.0
 
 
-def _cvodes_model_time(model, step: float, chunk: int):
+@dataclass(frozen=True)
+class MethodTiming:
+    """Timing and error of one back-end in :func:`bench_duration_prediction`.
+
+    Attributes
+    ----------
+    ms_per_prediction : float
+        Best of the repeats, per state [ms].
+    n_states : int
+        States timed.
+    max_abs_error_ms, median_abs_error_ms : float
+        Against RK4 at :data:`REFERENCE_STEP` [ms].
+    ratio_to_fastest : float
+        ``ms_per_prediction`` over the fastest back-end's.
+    """
+
+    ms_per_prediction: float
+    n_states: int
+    max_abs_error_ms: float
+    median_abs_error_ms: float
+    ratio_to_fastest: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields."""
+        return strict_json({f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass(frozen=True)
+class PredictionBenchmark:
+    """Result of :func:`bench_duration_prediction`.
+
+    Attributes
+    ----------
+    model_dims, n_components : int
+        The model's state dimension and K.
+    step : float
+        RK4 step of the predictions [s].
+    mean_predicted_time_s, max_predicted_time_s : float
+        Over the start states (reference prediction) [s].
+    methods : dict of str to MethodTiming
+        Per back-end, in the order measured.
+    build_s : dict of str to float or str
+        Construction time per predictor back-end [s], or why it is unavailable.
+    fastest, auto_method : str
+        The fastest back-end and the one ``method="auto"`` picks.
+    auto_ms_per_prediction : float
+        [ms].
+    requirement_ms : float
+        :data:`REQUIREMENT_MS`.
+    meets_requirement : bool
+    speedup_auto_vs_generic : float
+    timing : str
+        How the times were taken.
+    """
+
+    model_dims: int
+    n_components: int
+    step: float
+    mean_predicted_time_s: float
+    max_predicted_time_s: float
+    methods: dict
+    build_s: dict
+    fastest: str
+    auto_method: str
+    auto_ms_per_prediction: float
+    requirement_ms: float
+    meets_requirement: bool
+    speedup_auto_vs_generic: float
+    timing: str
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``methods`` as nested dicts)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["methods"] = {k: m.to_dict() for k, m in self.methods.items()}
+        return strict_json(out)
+
+
+def _cvodes_model_time(model, step: float, chunk: int, p: float, v: float):
     """Peer: CasADi's CVODES integrator on the same sample grid, chunk by chunk (no events in CasADi)."""
     import casadi as ca
 
     from ..gmm import gmr_function
-    from ..timing import _first_crossing
+    from ..timing import first_crossing
 
     d = model.n_dims
     x = ca.MX.sym("x", d)
@@ -42,7 +124,7 @@ def _cvodes_model_time(model, step: float, chunk: int):
             X = np.hstack([x0[:, None], np.asarray(integ(x0=x0)["xf"])])  # (d, chunk + 1)
             a = np.linalg.norm(X[:half, :-1], axis=0)
             b = np.linalg.norm(model.predict(X[:, :-1].T)[:, :half], axis=1)
-            hit = _first_crossing(a, b, lam, 0.01, 0.02, prev)
+            hit = first_crossing(a, b, lam, p, v, prev)
             if hit is not None:
                 j, theta = hit
                 return ((c * chunk + j - 1) + theta) * step if (j or prev is not None) else 0.0
@@ -53,8 +135,8 @@ def _cvodes_model_time(model, step: float, chunk: int):
 
 
 def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 3, seed: int = 0,
-                              step: float = 0.02) -> dict:
-    """Time one duration prediction per back-end on the same start states; JSON-ready.
+                              step: float = 0.02) -> PredictionBenchmark:
+    """Time one duration prediction per back-end on the same start states.
 
     The states are the first relative states of catches from random object starts and velocities
     (the longest predictions of a catch). Back-ends: ``generic`` (RK4 calling ``DSModel.predict``
@@ -74,7 +156,7 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
 
     from .._validation import check_int
     from ..catching.grid import default_catching_model
-    from ..timing import DurationPredictor
+    from ..timing import DurationPredictor, rk4_model_time
 
     n_states = check_int(n_states, "n_states", minimum=1)
     repeats = check_int(repeats, "repeats", minimum=1)
@@ -96,21 +178,20 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
             build[method] = f"unavailable: {exc}"
             continue
         build[method] = time.perf_counter() - t0
-    ref_rhs = preds["numpy"].rhs
+    ref = preds["numpy"]  # every back-end tests the same (default) thresholds
+    p, v = ref.p, ref.v
 
     def generic(xi):
-        from ..timing import rk4_model_time
-
         # the peer: RK4 through the public batch API, one state per stage
-        return rk4_model_time(lambda x: model.predict(x[None])[0], xi, lam=1.0, step=step, horizon=30.0,
-                              p=0.01, v=0.02)
+        return rk4_model_time(lambda x: model.predict(x[None])[0], xi, lam=1.0, step=step, horizon=30.0, p=p, v=v)
 
-    cvodes = _cvodes_model_time(model, step, preds["numpy"].chunk)
+    cvodes = _cvodes_model_time(model, step, ref.chunk, p, v)
     variants = {}
     if "c" in preds:  # the chunk length trades wasted steps past the crossing against call overhead
         for chunk in (16, 48):
             variants[f"c_chunk{chunk}"] = DurationPredictor(model, method="c", step=step, chunk=chunk).model_time
-    truth = np.array([_reference_model_time(ref_rhs, s, 1.0, 0.01, 0.02) for s in states])
+    truth = np.array([rk4_model_time(ref.rhs, s, lam=1.0, step=REFERENCE_STEP, horizon=30.0, p=p, v=v)
+                      for s in states])
     methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}, **variants}
     rows = {}
     for name, fn in methods.items():
@@ -124,15 +205,15 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
         rows[name] = {"ms_per_prediction": 1e3 * best / len(sub), "n_states": len(sub),
                       "max_abs_error_ms": 1e3 * float(err.max()), "median_abs_error_ms": 1e3 * float(np.median(err))}
     fastest = min(rows, key=lambda k: rows[k]["ms_per_prediction"])
-    for row in rows.values():
-        row["ratio_to_fastest"] = row["ms_per_prediction"] / rows[fastest]["ms_per_prediction"]
+    methods = {name: MethodTiming(**row, ratio_to_fastest=row["ms_per_prediction"] / rows[fastest]["ms_per_prediction"])
+               for name, row in rows.items()}
     chosen = DurationPredictor(model, step=step).method
-    return {
-        "model_dims": model.n_dims, "n_components": model.n_components, "step": step,
-        "mean_predicted_time_s": float(truth.mean()), "max_predicted_time_s": float(truth.max()),
-        "methods": rows, "build_s": build, "fastest": fastest, "auto_method": chosen,
-        "auto_ms_per_prediction": rows[chosen]["ms_per_prediction"],
-        "requirement_ms": 1.0, "meets_requirement": rows[chosen]["ms_per_prediction"] <= 1.0,
-        "speedup_auto_vs_generic": rows["generic"]["ms_per_prediction"] / rows[chosen]["ms_per_prediction"],
-        "timing": f"best of {repeats} passes, single thread",
-    }
+    auto_ms = methods[chosen].ms_per_prediction
+    return PredictionBenchmark(
+        model_dims=model.n_dims, n_components=model.n_components, step=step,
+        mean_predicted_time_s=float(truth.mean()), max_predicted_time_s=float(truth.max()),
+        methods=methods, build_s=build, fastest=fastest, auto_method=chosen, auto_ms_per_prediction=auto_ms,
+        requirement_ms=REQUIREMENT_MS, meets_requirement=auto_ms <= REQUIREMENT_MS,
+        speedup_auto_vs_generic=methods["generic"].ms_per_prediction / auto_ms,
+        timing=f"best of {repeats} passes, single thread",
+    )

@@ -1,22 +1,49 @@
 r"""Simulated experiments of the timing loop: Fig. 4 of the paper (catch time and catch point, with
 noise, braking), the plant gain along simulated catches, and gain pairs checked against the
 linear analysis of :mod:`seds_opt.analysis.timing_loop`.
+
+Every experiment returns frozen result types with a ``to_dict()`` for JSON; the report
+(:mod:`seds_opt.analysis.timing_report`) formats them.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields, replace
+
 import numpy as np
 
+from .._json import strict_json
 from .._validation import check_positive
+from ..catching.simulation import CatcherConfig, CatchResult
 from ..exceptions import InvalidValueError
 from .timing_loop import closed_loop_poles, operating_point, unstable_until
 
 __all__ = [
     "PAPER_FIG4",
+    "FIG4_START",
+    "FIG4_VELOCITY",
+    "FIG4_CATCHER",
+    "FIG4_NOISY",
+    "SETTLE_TOLERANCE",
+    "SETTLE_HOLD",
+    "LINEAR_BAND",
+    "ERROR_FLOOR",
+    "PREDICTION_JITTER",
+    "REVERSAL_WINDOW",
+    "SMALL_SIGNAL_OFFSET",
+    "OperatingPoints",
+    "GainPairResult",
+    "SmallSignalResult",
+    "TimedCatch",
+    "HardTarget",
+    "NoisyCatch",
+    "BrakingCatch",
+    "CatchPointRun",
     "operating_points",
     "simulate_gain_pair",
     "small_signal_gain_pair",
     "fig4_catch_time",
+    "hard_targets",
     "reference_catch",
     "fig4_with_noise",
     "braking_catch_point",
@@ -27,29 +54,96 @@ __all__ = [
 #: paper Fig. 4(a)-(b): desired catch time -> catch time reported in the paper [s]
 PAPER_FIG4 = {2.5: 2.47, 3.0: 3.00, 3.5: 3.47}
 
-
+#: Fig. 4 start: object position [m] (the catcher starts at the origin at rest)
 FIG4_START = (0.0, 0.4)
 
-
+#: Fig. 4 object velocity [m/s]
 FIG4_VELOCITY = (0.2, 0.0)
+
+#: catcher of every experiment here: a 1 ms step, default thresholds and tracker (``t_max`` per run)
+FIG4_CATCHER = CatcherConfig(dt=0.001)
+
+#: the noisy catcher of :func:`fig4_with_noise` and :func:`braking_catch_point` (``seed`` per run)
+FIG4_NOISY = replace(FIG4_CATCHER, noise_position=0.002, noise_velocity=0.01, latency=0.02)
+
+#: :func:`simulate_gain_pair`: settled when ``|T_hat - T|`` stays below this [s] ...
+SETTLE_TOLERANCE = 1e-3
+#: ... over this many periods
+SETTLE_HOLD = 20
+#: linear range: ``|lambda / lambda* - 1|`` at most this
+LINEAR_BAND = 0.05
+#: growth measured while ``|e|`` is above this fraction of its value at the start of the run ...
+ERROR_FLOOR = 1e-2
+#: ... and above the prediction's own jitter along the 1 ms reference [s]
+PREDICTION_JITTER = 1e-5
+#: reversals of lambda are counted over the first this many seconds [s]
+REVERSAL_WINDOW = 1.0
+#: :func:`small_signal_gain_pair`: the target is this fraction earlier than the unscaled prediction
+SMALL_SIGNAL_OFFSET = 1e-3
+
+# moves of lambda smaller than this are the settled loop correcting the prediction's jitter,
+# not reversals of a swing
+_REAL_MOVE = 1e-2
 
 
 def _sim(model, target_time=None, target_position=None, *, velocity=FIG4_VELOCITY, start=FIG4_START, kp=None,
-         kd=None, t_max=None, dt=0.001, lambda_bounds=None):
-    from ..catching.simulation import CatcherConfig, simulate_catch
+         kd=None, t_max=None, catcher: CatcherConfig = FIG4_CATCHER, lambda_bounds=None) -> CatchResult:
+    from ..catching.simulation import simulate_catch
     from ..timing import DEFAULT_LAMBDA_BOUNDS, TimingConfig
 
     lo, hi = DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds
     timing = TimingConfig(target_time=target_time, target_position=target_position, kp=kp, kd=kd,
                           lambda_min=lo, lambda_max=hi)
     horizon = t_max or (max(6.0, (target_time or 0.0) + 2.0))
-    return simulate_catch(model, start, velocity, config=CatcherConfig(dt=dt, t_max=horizon), timing=timing)
+    return simulate_catch(model, start, velocity, config=replace(catcher, t_max=horizon), timing=timing)
 
 
-def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs) -> dict:
+def _fields_dict(obj, rename=None) -> dict:
+    """JSON-ready dict of a dataclass's fields in declaration order (``rename``: field -> key)."""
+    rename = rename or {}
+    return strict_json({rename.get(f.name, f.name): getattr(obj, f.name) for f in fields(obj)})
+
+
+@dataclass(frozen=True)
+class OperatingPoints:
+    """Plant gain along a controlled catch (:func:`operating_points`).
+
+    Attributes
+    ----------
+    t, R, lam, g : ndarray of shape (n,)
+        Time [s], remaining time ``R`` [s], ``lambda`` and plant gain ``g = -dR/dlambda`` [s] every
+        few controller periods, until ``R`` reaches 0.
+    kp, kd : float
+        The run's gains.
+    g0 : float
+        The gain they were designed for [s].
+    g_star, lambda_star, g_start : float
+        Equilibrium of the first state (:func:`~seds_opt.analysis.timing_loop.operating_point`).
+    catch_time : float
+        [s].
+    """
+
+    t: np.ndarray = field(repr=False)
+    R: np.ndarray = field(repr=False)
+    lam: np.ndarray = field(repr=False)
+    g: np.ndarray = field(repr=False)
+    kp: float
+    kd: float
+    g0: float
+    g_star: float
+    lambda_star: float
+    g_start: float
+    catch_time: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``lam`` under the key ``"lambda"``)."""
+        return _fields_dict(self, {"lam": "lambda"})
+
+
+def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs) -> OperatingPoints:
     """Plant gain ``g`` along a controlled catch to ``target_time`` (default gains).
 
-    Returns the time, remaining time ``R``, ``lambda`` and ``g = -dR/dlambda`` every ``every``
+    Samples the time, remaining time ``R``, ``lambda`` and ``g = -dR/dlambda`` every ``every``
     controller periods, with the run's ``kp``, ``kd``, the gain ``g0`` they were designed for and the
     equilibrium gain ``g_star`` of the first state (:func:`operating_point`).
     """
@@ -58,7 +152,7 @@ def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs
     res = _sim(model, target_time, **sim_kwargs)
     pred = DurationPredictor(model)
     idx = np.arange(0, res.t.size, int(round(res.timing.period / res.timing.dt)) * every)
-    rows = {"t": [], "R": [], "lambda": [], "g": []}
+    rows = {"t": [], "R": [], "lam": [], "g": []}
     for i in idx:
         lam = float(res.lam[i])
         R = pred.remaining_time(res.reference[i], lam)
@@ -66,12 +160,12 @@ def operating_points(model, target_time: float, *, every: int = 10, **sim_kwargs
             break
         rows["t"].append(float(res.t[i]))
         rows["R"].append(R)
-        rows["lambda"].append(lam)
+        rows["lam"].append(lam)
         rows["g"].append(pred.plant_gain(res.reference[i], lam))
     op = operating_point(pred, res.reference[0], 0.0, target_time)
-    return {**rows, "kp": res.timing.kp, "kd": res.timing.kd, "g0": res.timing.plant_gain0,
-            "g_star": op["g_star"], "lambda_star": op["lambda_star"], "g_start": op["g_start"],
-            "catch_time": res.catch_time}
+    return OperatingPoints(**{k: np.array(v, dtype=float) for k, v in rows.items()}, kp=res.timing.kp,
+                           kd=res.timing.kd, g0=res.timing.plant_gain0, g_star=op.g_star,
+                           lambda_star=op.lambda_star, g_start=op.g_start, catch_time=res.catch_time)
 
 
 def _growth_rate(e: np.ndarray, ok: np.ndarray) -> tuple[float, list]:
@@ -97,9 +191,133 @@ def _growth_rate(e: np.ndarray, ok: np.ndarray) -> tuple[float, list]:
     return float(np.exp(np.polyfit(run, y, 1)[0])), run.tolist()
 
 
+def _above_floor(e: np.ndarray, in_band: np.ndarray, floor: float) -> np.ndarray:
+    """``in_band`` where ``|e|`` is above ``floor`` times its value at the start of each in-band stretch.
+
+    A stretch ends at the first sample below the floor; the next in-band sample starts a new one.
+    """
+    ok = in_band.copy()
+    ref = None
+    for k in range(e.size):
+        if not in_band[k]:
+            ref = None
+            continue
+        ref = abs(e[k]) if ref is None else ref
+        ok[k] = abs(e[k]) > floor * ref
+        if not ok[k]:
+            ref = None
+    return ok
+
+
+def _reversals(lam: np.ndarray) -> int:
+    """Sign changes between consecutive moves of ``lam`` larger than the settled loop's jitter."""
+    dl = np.diff(lam)
+    dl = dl[np.abs(dl) > _REAL_MOVE]
+    return int(np.sum(np.sign(dl[1:]) * np.sign(dl[:-1]) < 0))
+
+
+_TRACES = ("error", "lambda", "t")
+
+
+@dataclass(frozen=True)
+class GainPairResult:
+    """A catch with fixed gains against the linear loop (:func:`simulate_gain_pair`).
+
+    Attributes
+    ----------
+    kp, kd : float
+        The gains used.
+    g_star, lambda_star, g_start : float
+        Equilibrium of the first state: its plant gain [s], ``lambda*``, and the gain at ``lambda = 1`` [s].
+    normalised : tuple of float
+        ``(g* kP, g* kD)``.
+    rho_linear, rho_linear_start : float
+        Spectral radius of the linear loop at ``g*`` and at ``g(lambda = 1)``.
+    stable_linear, stable_linear_start : bool
+        Those radii below one.
+    unstable_until : float
+        When the shrinking ``g*`` brings the pair back into the region [s] (0 if stable from the start).
+    window : float
+        Span of controller updates analysed [s].
+    rho_sim : float
+        Measured growth of ``|T_hat - T|`` per period in the linear range (``nan`` if never there).
+    linear_run : tuple of int
+        The periods it was measured over.
+    rho_linear_run : float
+        The linear loop's radius at ``g*`` of the middle of that run (``nan`` without a run).
+    settled : bool
+        ``|T_hat - T|`` within the tolerance over the last periods of the window.
+    settle_time : float or None
+        From when on it stays there [s].
+    residual : float
+        Largest ``|T_hat - T|`` over those periods [s].
+    lambda_sign_changes_first_second : int
+        Reversals of real moves of ``lambda`` in the first :data:`REVERSAL_WINDOW` seconds.
+    hit_bounds : bool
+        ``lambda`` touched a bound.
+    catch_time, catch_time_error : float
+        Physical catch time and its error against the target [s].
+    error : ndarray of shape (n_updates,)
+        ``T_hat_k - T`` per controller update [s].
+    lam, t : ndarray of shape (n_periods,)
+        ``lambda`` after each update and its time [s].
+    """
+
+    kp: float
+    kd: float
+    g_star: float
+    lambda_star: float
+    g_start: float
+    normalised: tuple[float, float]
+    rho_linear: float
+    stable_linear: bool
+    rho_linear_start: float
+    stable_linear_start: bool
+    unstable_until: float
+    window: float
+    rho_sim: float
+    linear_run: tuple[int, ...]
+    rho_linear_run: float
+    settled: bool
+    settle_time: float | None
+    residual: float
+    lambda_sign_changes_first_second: int
+    hit_bounds: bool
+    catch_time: float
+    catch_time_error: float
+    error: np.ndarray = field(repr=False)
+    lam: np.ndarray = field(repr=False)
+    t: np.ndarray = field(repr=False)
+
+    def to_dict(self, *, traces: bool = True) -> dict:
+        """JSON-ready dict (``lam`` under ``"lambda"``; non-finite values as ``None``).
+
+        ``traces=False`` leaves out the per-period ``error``, ``lambda`` and ``t``.
+        """
+        out = _fields_dict(self, {"lam": "lambda"})
+        return out if traces else {k: v for k, v in out.items() if k not in _TRACES}
+
+
+@dataclass(frozen=True)
+class SmallSignalResult(GainPairResult):
+    """:class:`GainPairResult` of :func:`small_signal_gain_pair`, with its target.
+
+    Attributes
+    ----------
+    target_time : float
+        ``(1 - offset)`` times the unscaled prediction [s].
+    offset : float
+        Relative distance of the start from the equilibrium.
+    """
+
+    target_time: float
+    offset: float
+
+
 def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, normalised: bool = False,
-                       window: float | None = None, settle_tolerance: float = 1e-3, hold: int = 20,
-                       linear_band: float = 0.05, floor: float = 1e-2, noise: float = 1e-5, **sim_kwargs) -> dict:
+                       window: float | None = None, settle_tolerance: float = SETTLE_TOLERANCE,
+                       hold: int = SETTLE_HOLD, linear_band: float = LINEAR_BAND, floor: float = ERROR_FLOOR,
+                       noise: float = PREDICTION_JITTER, **sim_kwargs) -> GainPairResult:
     """Run a catch with fixed gains and compare the error ``T_hat_k - T`` with the linear loop.
 
     The linear verdict is taken at the loop's equilibrium (:func:`operating_point`): spectral radius
@@ -143,11 +361,11 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     noise : float
         [s].
     **sim_kwargs
-        Passed to the simulation (``t_max``, ``start``, ``velocity``, ``dt``, ``lambda_bounds``).
+        Passed to the simulation (``t_max``, ``start``, ``velocity``, ``catcher``, ``lambda_bounds``).
 
     Returns
     -------
-    dict
+    GainPairResult
     """
     from ..timing import DEFAULT_LAMBDA_BOUNDS, DurationPredictor
 
@@ -155,7 +373,7 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     bounds = sim_kwargs.get("lambda_bounds") or DEFAULT_LAMBDA_BOUNDS
     xi0 = np.r_[sim_kwargs.get("start", FIG4_START), sim_kwargs.get("velocity", FIG4_VELOCITY)]
     op = operating_point(pred, xi0, 0.0, target_time, bounds)
-    g_star = op["g_star"]
+    g_star = op.g_star
     if normalised:
         kp, kd = kp / g_star, kd / g_star
     window = 0.8 * target_time if window is None else check_positive(window, "window")
@@ -176,53 +394,37 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     e = np.array(e)
     lam_k = lam_before[: e.size]
     at_bound = np.isclose(lam_k, bounds[0]) | np.isclose(lam_k, bounds[1])
-    in_band = (np.abs(lam_k / op["lambda_star"] - 1.0) <= linear_band) & ~at_bound & (np.abs(e) > noise)
-    # the floor is relative to the first sample of each in-band stretch
-    ok = in_band.copy()
-    ref = None
-    for k in range(e.size):
-        if not in_band[k]:
-            ref = None
-            continue
-        ref = abs(e[k]) if ref is None else ref
-        ok[k] = abs(e[k]) > floor * ref
-        if not ok[k]:
-            ref = None
-    rho_sim, run = _growth_rate(e, ok)
+    in_band = (np.abs(lam_k / op.lambda_star - 1.0) <= linear_band) & ~at_bound & (np.abs(e) > noise)
+    rho_sim, run = _growth_rate(e, _above_floor(e, in_band, floor))
     inside = np.abs(e) <= settle_tolerance
     tail = inside[-hold:] if e.size >= hold else np.array([False])
     outside_idx = np.flatnonzero(~inside)
     settle_k = 0 if outside_idx.size == 0 else int(outside_idx[-1]) + 1
-    first_second = lam_after[: int(round(1.0 / res.timing.period))]
-    dl = np.diff(first_second)
-    # reversals of real moves only: once settled, lambda keeps correcting the prediction's jitter
-    dl = dl[np.abs(dl) > 1e-2]
-    sign_changes = int(np.sum(np.sign(dl[1:]) * np.sign(dl[:-1]) < 0))
     rho_lin = float(np.max(np.abs(closed_loop_poles(g_star, kp, kd))))
-    rho_start = float(np.max(np.abs(closed_loop_poles(op["g_start"], kp, kd))))
+    rho_start = float(np.max(np.abs(closed_loop_poles(op.g_start, kp, kd))))
     rho_run = float("nan")
     if run and np.isfinite(rho_sim):
         k_mid = run[len(run) // 2]
-        g_run = pred.plant_gain(res.reference[k_mid * per], op["lambda_star"])
+        g_run = pred.plant_gain(res.reference[k_mid * per], op.lambda_star)
         rho_run = float(np.max(np.abs(closed_loop_poles(g_run, kp, kd))))
-    return {
-        "kp": kp, "kd": kd, "g_star": g_star, "lambda_star": op["lambda_star"], "g_start": op["g_start"],
-        "normalised": (g_star * kp, g_star * kd),
-        "rho_linear": rho_lin, "stable_linear": rho_lin < 1.0,
-        "rho_linear_start": rho_start, "stable_linear_start": rho_start < 1.0,
-        "unstable_until": unstable_until(g_star, kp, kd, target_time), "window": window,
-        "rho_sim": rho_sim, "linear_run": run, "rho_linear_run": rho_run,
-        "settled": bool(np.all(tail)), "settle_time": None if settle_k >= e.size else settle_k * res.timing.period,
-        "residual": float(np.max(np.abs(e[-hold:]))) if e.size else float("nan"),
-        "lambda_sign_changes_first_second": sign_changes,
-        "hit_bounds": bool(np.any(np.isclose(lam_after, bounds[0]) | np.isclose(lam_after, bounds[1]))),
-        "catch_time": res.catch_time, "catch_time_error": res.catch_time - target_time,
-        "error": e.tolist(), "lambda": lam_after.tolist(), "t": res.t[::per].tolist(),
-    }
+    return GainPairResult(
+        kp=kp, kd=kd, g_star=g_star, lambda_star=op.lambda_star, g_start=op.g_start,
+        normalised=(g_star * kp, g_star * kd),
+        rho_linear=rho_lin, stable_linear=rho_lin < 1.0,
+        rho_linear_start=rho_start, stable_linear_start=rho_start < 1.0,
+        unstable_until=unstable_until(g_star, kp, kd, target_time), window=window,
+        rho_sim=rho_sim, linear_run=tuple(run), rho_linear_run=rho_run,
+        settled=bool(np.all(tail)), settle_time=None if settle_k >= e.size else settle_k * res.timing.period,
+        residual=float(np.max(np.abs(e[-hold:]))) if e.size else float("nan"),
+        lambda_sign_changes_first_second=_reversals(lam_after[: int(round(REVERSAL_WINDOW / res.timing.period))]),
+        hit_bounds=bool(np.any(np.isclose(lam_after, bounds[0]) | np.isclose(lam_after, bounds[1]))),
+        catch_time=res.catch_time, catch_time_error=res.catch_time - target_time,
+        error=e, lam=np.asarray(lam_after, dtype=float), t=np.asarray(res.t[::per], dtype=float),
+    )
 
 
-def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: float = 1e-3, n_periods: int = 30,
-                           **sim_kwargs) -> dict:
+def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: float = SMALL_SIGNAL_OFFSET,
+                           n_periods: int = 30, **sim_kwargs) -> SmallSignalResult:
     """:func:`simulate_gain_pair` in the linear regime: a target ``offset`` earlier than the unscaled prediction.
 
     With ``T = (1 - offset) T_hat(lambda = 1)`` the loop starts a fraction ``offset`` from its
@@ -235,27 +437,118 @@ def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: flo
     check_positive(offset, "offset")
     xi0 = np.r_[sim_kwargs.get("start", FIG4_START), sim_kwargs.get("velocity", FIG4_VELOCITY)]
     target = (1.0 - offset) * DurationPredictor(model).remaining_time(xi0, 1.0)
-    window = n_periods * TimingConfig.__dataclass_fields__["period"].default  # _sim's period
+    window = n_periods * TimingConfig.period  # the period _sim's default TimingConfig runs at
     out = simulate_gain_pair(model, norm_kp, norm_kd, target, normalised=True, window=window,
-                             t_max=window + 0.01, hold=min(20, n_periods), **sim_kwargs)
-    return {**out, "target_time": target, "offset": offset}
+                             t_max=window + 0.01, hold=min(SETTLE_HOLD, n_periods), **sim_kwargs)
+    return SmallSignalResult(**{f.name: getattr(out, f.name) for f in fields(out)}, target_time=target,
+                             offset=offset)
 
 
-def fig4_catch_time(model, targets=(2.5, 3.0, 3.5)):
-    """Fig. 4(a)-(b): the unmodified catch, then catches at the desired times (1 ms simulation step).
+@dataclass(frozen=True)
+class TimedCatch:
+    """One run of :func:`fig4_catch_time`.
+
+    Attributes
+    ----------
+    label : str
+    target : float or None
+        Desired catch time [s] (None: the unmodified catch).
+    result : CatchResult
+    """
+
+    label: str
+    target: float | None
+    result: CatchResult = field(repr=False)
+
+    def to_dict(self) -> dict:
+        """The report's table row: desired, paper and achieved catch time, its error [ms], final λ, kP."""
+        r, T = self.result, self.target
+        return strict_json({"case": self.label, "desired": T, "paper": PAPER_FIG4.get(T), "catch_time": r.catch_time,
+                            "error_ms": None if T is None else 1e3 * (r.catch_time - T),
+                            "lambda": None if r.timing is None else r.timing.lam,
+                            "kp": None if r.timing is None else r.timing.kp,
+                            "contact_relative_speed": r.contact_relative_speed})
+
+
+def fig4_catch_time(model, targets=(2.5, 3.0, 3.5), *, catcher: CatcherConfig = FIG4_CATCHER
+                    ) -> tuple[TimedCatch, ...]:
+    """Fig. 4(a)-(b): the unmodified catch, then catches at the desired times.
 
     The horizon covers the targets and the unmodified catch (predicted from the first state).
     """
-    from ..catching.simulation import CatcherConfig, simulate_catch
+    from ..catching.simulation import simulate_catch
     from ..timing import DurationPredictor
 
     unmodified = DurationPredictor(model).remaining_time(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
     t_max = max(max(targets), unmodified) + 1.5
-    runs = [("unmodified", None, simulate_catch(model, FIG4_START, FIG4_VELOCITY,
-                                                config=CatcherConfig(dt=0.001, t_max=t_max)))]
+    runs = [TimedCatch("unmodified", None, simulate_catch(model, FIG4_START, FIG4_VELOCITY,
+                                                          config=replace(catcher, t_max=t_max)))]
     for T in targets:
-        runs.append((f"T = {T:g} s", T, _sim(model, T, t_max=max(targets) + 1.5)))
-    return runs
+        runs.append(TimedCatch(f"T = {T:g} s", T, _sim(model, T, t_max=max(targets) + 1.5, catcher=catcher)))
+    return tuple(runs)
+
+
+@dataclass(frozen=True)
+class HardTarget:
+    """A catch-time target near or beyond the λ bounds (:func:`hard_targets`).
+
+    Attributes
+    ----------
+    case : str
+    desired : float
+        Target [s].
+    catch_time : float
+        Physical catch [s].
+    predicted : float
+        Last prediction with time left, i.e. when the reference reached the thresholds [s].
+    lam : float
+        Final λ.
+    reached_target, saturated : bool
+        The timing loop's verdicts (:class:`~seds_opt.catching.control.TimingOutcome`).
+    """
+
+    case: str
+    desired: float
+    catch_time: float
+    predicted: float
+    lam: float
+    reached_target: bool
+    saturated: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (``lam`` under the key ``"lambda"``)."""
+        return _fields_dict(self, {"lam": "lambda"})
+
+
+def _fraction_words(f: float) -> str:
+    return "half of" if f == 0.5 else f"{f:g} ×"
+
+
+def hard_targets(model, *, fast_fraction: float = 0.9, early_fraction: float = 0.5, late_factor: float = 1.25,
+                 catcher: CatcherConfig = FIG4_CATCHER, lambda_bounds=None) -> tuple[HardTarget, ...]:
+    """Catch-time targets at and beyond the λ bounds, from the fastest and slowest catch of the model.
+
+    With ``R(λ)`` the predicted time from the Fig. 4 start: a feasible target ``R(fast_fraction λ_max)``,
+    a too early one ``early_fraction R(λ_max)`` and a too late one ``late_factor R(λ_min)`` (each
+    rounded to 1 ms).
+    """
+    from ..timing import DEFAULT_LAMBDA_BOUNDS, DurationPredictor
+
+    lo, hi = DEFAULT_LAMBDA_BOUNDS if lambda_bounds is None else lambda_bounds
+    pred = DurationPredictor(model)
+    xi0 = np.r_[FIG4_START, FIG4_VELOCITY]
+    r_fast, r_slow = pred.remaining_time(xi0, hi), pred.remaining_time(xi0, lo)
+    rows = []
+    for label, T, t_max in (
+            (f"fast (lambda* = {fast_fraction:g} lambda_max)", round(pred.remaining_time(xi0, fast_fraction * hi), 3),
+             r_fast + 1.5),
+            (f"too early ({_fraction_words(early_fraction)} R(lambda_max))", round(early_fraction * r_fast, 3),
+             r_fast + 1.5),
+            (f"too late ({late_factor:g} R(lambda_min))", round(late_factor * r_slow, 3), r_slow + 1.0)):
+        r = _sim(model, T, t_max=t_max, catcher=catcher, lambda_bounds=(lo, hi))
+        rows.append(HardTarget(case=label, desired=T, catch_time=r.catch_time, predicted=r.timing.predicted_catch_time,
+                               lam=r.timing.lam, reached_target=r.timing.feasible, saturated=r.timing.saturated))
+    return tuple(rows)
 
 
 def reference_catch(result, config) -> tuple[float, float]:
@@ -287,48 +580,100 @@ def reference_catch(result, config) -> tuple[float, float]:
     return float(result.t[i]), float(np.linalg.norm(R[i, d:]))
 
 
-def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), noise_position=0.002, noise_velocity=0.01,
-                    latency=0.02) -> list[dict]:
+@dataclass(frozen=True)
+class NoisyCatch:
+    """One noisy run of :func:`fig4_with_noise`.
+
+    Attributes
+    ----------
+    target : float
+        Desired catch time [s].
+    seed : int
+    catch_time : float
+        Physical catch [s].
+    reference_catch_time : float
+        When the reference met the thresholds [s] (NaN if never).
+    reference_speed : float
+        ``|x_dot_r|`` then [m/s].
+    error_ms, reference_error_ms : float
+        Both against the target [ms].
+    """
+
+    target: float
+    seed: int
+    catch_time: float
+    reference_catch_time: float
+    reference_speed: float
+    error_ms: float
+    reference_error_ms: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields (non-finite values as ``None``)."""
+        return _fields_dict(self)
+
+
+def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), *, noisy: CatcherConfig = FIG4_NOISY
+                    ) -> tuple[NoisyCatch, ...]:
     """Fig. 4(a) with measurement noise and latency: physical and reference catch times per seed.
 
-    Returns
-    -------
-    rows : list of dict
-        ``target``, ``seed``, ``catch_time`` (physical), ``reference_catch_time``,
-        ``reference_speed`` (m/s at the reference's catch) and the errors in ms.
+    ``noisy`` gives the noise, latency and step (its ``t_max`` and ``seed`` are set per run).
     """
-    from ..catching.simulation import CatcherConfig, simulate_catch
+    from ..catching.simulation import simulate_catch
     from ..timing import TimingConfig
 
     rows = []
     for T in targets:
         for seed in seeds:
-            cfg = CatcherConfig(dt=0.001, t_max=max(targets) + 1.5, noise_position=noise_position,
-                                noise_velocity=noise_velocity, latency=latency, seed=seed)
+            cfg = replace(noisy, t_max=max(targets) + 1.5, seed=seed)
             r = simulate_catch(model, FIG4_START, FIG4_VELOCITY, config=cfg, timing=TimingConfig(target_time=T))
             t_ref, speed = reference_catch(r, cfg)
-            rows.append({"target": T, "seed": int(seed), "catch_time": r.catch_time, "reference_catch_time": t_ref,
-                         "reference_speed": speed, "error_ms": 1e3 * (r.catch_time - T),
-                         "reference_error_ms": 1e3 * (t_ref - T)})
-    return rows
+            rows.append(NoisyCatch(target=T, seed=int(seed), catch_time=r.catch_time, reference_catch_time=t_ref,
+                                   reference_speed=speed, error_ms=1e3 * (r.catch_time - T),
+                                   reference_error_ms=1e3 * (t_ref - T)))
+    return tuple(rows)
 
 
-def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seeds=range(4), noise_position=0.002,
-                        noise_velocity=0.01, latency=0.02, accel_window=0.2) -> list[dict]:
+@dataclass(frozen=True)
+class BrakingCatch:
+    """One run of :func:`braking_catch_point`.
+
+    Attributes
+    ----------
+    seed : int or None
+        None for the noise-free run.
+    arrival : float
+        The object's true arrival at the target [s].
+    catch_time : float
+        [s].
+    catch_time_error_ms : float
+        Against ``arrival`` [ms].
+    position_error_mm : float or None
+        Distance of the object at the catch from the target [mm] (None without a catch).
+    """
+
+    seed: int | None
+    arrival: float
+    catch_time: float
+    catch_time_error_ms: float
+    position_error_mm: float | None
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields."""
+        return _fields_dict(self)
+
+
+def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seeds=range(4), *,
+                        noisy: CatcherConfig = FIG4_NOISY, accel_window: float | None = 0.2
+                        ) -> tuple[BrakingCatch, ...]:
     """Catch point for a braking object from the Fig. 4 start, noise-free and with noise per seed.
 
     The target time comes from the measured object state and its estimated acceleration
     (``TimingConfig(predict_acceleration=True)``). The object's true arrival at ``target`` is
-    solved from its constant deceleration ``friction * g``. ``accel_window`` is
+    solved from its constant deceleration ``friction * g``. ``noisy`` gives the noise and latency of
+    the seeded runs (the first run is ``noisy`` without them); ``accel_window`` replaces its
     :attr:`CatcherConfig.accel_window` (``None``: the earlier per-step estimate, for comparison).
-
-    Returns
-    -------
-    rows : list of dict
-        ``seed`` (None for the noise-free run), ``arrival`` (true, s), ``catch_time``,
-        ``catch_time_error_ms`` and ``position_error_mm``.
     """
-    from ..catching.simulation import CatcherConfig, G, ObjectLaw, simulate_catch
+    from ..catching.simulation import G, ObjectLaw, simulate_catch
     from ..timing import TimingConfig
 
     dec = friction * G
@@ -339,27 +684,50 @@ def braking_catch_point(model, target=(0.6, 0.4), speed=0.4, friction=0.01, seed
                                 f"(stopping distance {speed**2 / (2 * dec):.3f} m)")
     arrival = float((speed - np.sqrt(disc)) / dec)
     direction = np.subtract(target, FIG4_START) / gap
+    clean = replace(noisy, noise_position=0.0, noise_velocity=0.0, latency=0.0)
     rows = []
     for seed in [None, *seeds]:
-        noisy = seed is not None
-        cfg = CatcherConfig(dt=0.001, t_max=arrival + 2.0, noise_position=noise_position if noisy else 0.0,
-                            noise_velocity=noise_velocity if noisy else 0.0, latency=latency if noisy else 0.0,
-                            seed=seed or 0, accel_window=accel_window)
+        cfg = replace(clean if seed is None else noisy, t_max=arrival + 2.0, seed=seed or 0, accel_window=accel_window)
         r = simulate_catch(model, FIG4_START, speed * direction, law=ObjectLaw("brake", friction=friction), config=cfg,
                            timing=TimingConfig(target_position=tuple(target), predict_acceleration=True))
         err = r.timing.catch_position_error
-        rows.append({"seed": seed, "arrival": arrival, "catch_time": r.catch_time,
-                     "catch_time_error_ms": 1e3 * (r.catch_time - arrival),
-                     "position_error_mm": None if err is None else 1e3 * err})
-    return rows
+        rows.append(BrakingCatch(seed=seed, arrival=arrival, catch_time=r.catch_time,
+                                 catch_time_error_ms=1e3 * (r.catch_time - arrival),
+                                 position_error_mm=None if err is None else 1e3 * err))
+    return tuple(rows)
 
 
-def fig4_catch_point(model, target=(0.6, 0.4), speeds=(0.15, 0.2, 0.25, 0.3)):
+@dataclass(frozen=True)
+class CatchPointRun:
+    """One run of :func:`fig4_catch_point`.
+
+    Attributes
+    ----------
+    speed : float
+        Object speed along +x [m/s].
+    result : CatchResult
+    """
+
+    speed: float
+    result: CatchResult = field(repr=False)
+
+    def to_dict(self) -> dict:
+        """The report's table row: target and catch time [s], catch position [m], its error [mm], final λ."""
+        r = self.result
+        return strict_json({"speed": self.speed, "target_time": r.timing.target_time, "catch_time": r.catch_time,
+                            "catch_position": None if r.catch_position is None else r.catch_position.tolist(),
+                            "position_error_mm": None if r.timing.catch_position_error is None
+                            else 1e3 * r.timing.catch_position_error, "lambda": r.timing.lam})
+
+
+def fig4_catch_point(model, target=(0.6, 0.4), speeds=(0.15, 0.2, 0.25, 0.3), *,
+                     catcher: CatcherConfig = FIG4_CATCHER) -> tuple[CatchPointRun, ...]:
     """Fig. 4(c)-(d): same start, several object speeds, caught at the desired position."""
     from ..timing import object_arrival_time
 
     runs = []
     for s in speeds:
         arrival = object_arrival_time(FIG4_START, (s, 0.0), target)[0]
-        runs.append((s, _sim(model, target_position=tuple(target), velocity=(s, 0.0), t_max=max(6.0, arrival + 1.5))))
-    return runs
+        runs.append(CatchPointRun(s, _sim(model, target_position=tuple(target), velocity=(s, 0.0),
+                                          t_max=max(6.0, arrival + 1.5), catcher=catcher)))
+    return tuple(runs)

@@ -40,13 +40,18 @@ region, the critical gain, the operating point and when an unstable pair re-ente
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .._json import strict_json
 from .._validation import check_positive
 from ..exceptions import InvalidValueError
 
 __all__ = [
+    "LoopMargins",
+    "CriticalGain",
+    "OperatingPoint",
     "closed_loop_polynomial",
     "closed_loop_poles",
     "loop_transfer",
@@ -57,6 +62,86 @@ __all__ = [
     "operating_point",
     "unstable_until",
 ]
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    """Stability margins of the open loop ``L(z)`` (:func:`loop_margins`).
+
+    Attributes
+    ----------
+    gain_margin : float
+        Factor by which the loop gain can grow before instability (``inf`` if never).
+    phase_margin_deg : float
+        Phase margin [deg].
+    stability_margin : float
+        Smallest distance of the Nyquist curve from ``-1``.
+    phase_crossover_rad_s, gain_crossover_rad_s : float
+        Frequencies of the two margins [rad/s].
+    """
+
+    gain_margin: float
+    phase_margin_deg: float
+    stability_margin: float
+    phase_crossover_rad_s: float
+    gain_crossover_rad_s: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields (non-finite values as ``None``)."""
+        return strict_json({f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass(frozen=True)
+class CriticalGain:
+    """Largest stable ``kP`` along a ray ``kD = r kP`` (:func:`critical_gain`).
+
+    Attributes
+    ----------
+    analytic : float
+        Jury's bound ``2 / (g (1 + 2 r))`` (``nan`` for ``r < 0``).
+    root_locus : float
+        Largest gain of the root-locus grid with all poles inside the unit circle (``nan`` if none
+        leaves it).
+    resolution : float
+        Spacing of that grid.
+    """
+
+    analytic: float
+    root_locus: float
+    resolution: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields (non-finite values as ``None``)."""
+        return strict_json({f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """The equilibrium of the lambda loop at one state (:func:`operating_point`).
+
+    Attributes
+    ----------
+    lambda_star : float
+        Where ``R(xi, lambda*) = T - t``, clipped to the bounds when the target is infeasible.
+    g_star : float
+        Plant gain ``-dR/dlambda`` at ``lambda_star`` [s].
+    g_start : float
+        Plant gain at ``lambda = 1``, where the loop starts [s].
+    remaining : float
+        ``R`` at ``lambda_star`` [s].
+    saturated : bool
+        ``lambda_star`` is a bound (the target is infeasible).
+    """
+
+    lambda_star: float
+    g_star: float
+    g_start: float
+    remaining: float
+    saturated: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of the fields."""
+        return strict_json({f.name: getattr(self, f.name) for f in fields(self)})
 
 
 def closed_loop_polynomial(g: float, kp: float, kd: float) -> np.ndarray:
@@ -94,7 +179,7 @@ def control_poles(g: float, kp: float, kd: float, period: float = 0.01) -> np.nd
     return np.asarray(ct.feedback(loop_transfer(g, kp, kd, period), 1).poles(), dtype=complex)
 
 
-def loop_margins(g: float, kp: float, kd: float, period: float = 0.01) -> dict:
+def loop_margins(g: float, kp: float, kd: float, period: float = 0.01) -> LoopMargins:
     """Gain margin (ratio), phase margin [deg] and stability margin of ``L`` (``control.stability_margins``).
 
     This loop's phase crossover is at the Nyquist frequency (``z = -1``, where ``L`` is real), which
@@ -113,8 +198,8 @@ def loop_margins(g: float, kp: float, kd: float, period: float = 0.01) -> dict:
     at_nyquist = float(np.real(L(-1.0)))
     if at_nyquist < 0 and -1.0 / at_nyquist < gm:
         gm, wpc = -1.0 / at_nyquist, np.pi / period
-    return {"gain_margin": float(gm), "phase_margin_deg": float(pm), "stability_margin": float(sm),
-            "phase_crossover_rad_s": float(wpc), "gain_crossover_rad_s": float(wgc)}
+    return LoopMargins(gain_margin=float(gm), phase_margin_deg=float(pm), stability_margin=float(sm),
+                       phase_crossover_rad_s=float(wpc), gain_crossover_rad_s=float(wgc))
 
 
 def stable_region(g: float, kp_grid, kd_grid) -> np.ndarray:
@@ -130,7 +215,8 @@ def stable_region(g: float, kp_grid, kd_grid) -> np.ndarray:
     return np.maximum(np.abs((-b + disc) / 2), np.abs((-b - disc) / 2))
 
 
-def critical_gain(g: float, kd_ratio: float = 0.0, period: float = 0.01, k_max: float | None = None) -> dict:
+def critical_gain(g: float, kd_ratio: float = 0.0, period: float = 0.01, k_max: float | None = None
+                  ) -> CriticalGain:
     """Largest stable ``kP`` along the ray ``kD = kd_ratio kP``, analytically and from the root locus.
 
     Analytic (Jury): ``kP < 2 / (g (1 + 2 r))`` for ``r >= 0`` (the pole leaves through ``z = -1``).
@@ -147,10 +233,10 @@ def critical_gain(g: float, kd_ratio: float = 0.0, period: float = 0.01, k_max: 
     radius = np.max(np.abs(rl.loci), axis=1)
     out = np.flatnonzero(radius >= 1.0)
     numeric = float(gains[out[0] - 1]) if out.size and out[0] > 0 else float("nan")
-    return {"analytic": analytic, "root_locus": numeric, "resolution": float(gains[1] - gains[0])}
+    return CriticalGain(analytic=analytic, root_locus=numeric, resolution=float(gains[1] - gains[0]))
 
 
-def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) -> dict:
+def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) -> OperatingPoint:
     """The equilibrium of the lambda loop at ``(t, xi)`` and the plant gain there.
 
     The loop settles where the prediction meets the target, ``R(xi, lambda*) = T - t``; that, not the
@@ -174,10 +260,7 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) 
 
     Returns
     -------
-    dict
-        ``lambda_star`` (clipped to the bounds when the target is infeasible, then ``saturated``),
-        ``g_star`` (the plant gain at ``lambda_star``), ``g_start`` (at ``lambda = 1``, where the loop
-        starts) and ``remaining`` (``R`` at ``lambda_star``).
+    OperatingPoint
     """
     from scipy.optimize import brentq
 
@@ -197,8 +280,8 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) 
         lam = float(np.exp(brentq(lambda u: predictor.remaining_time(xi, float(np.exp(u))) - need,
                                   np.log(lo), np.log(hi), xtol=1e-10)))
         saturated = False
-    return {"lambda_star": lam, "g_star": predictor.plant_gain(xi, lam), "g_start": predictor.plant_gain(xi, 1.0),
-            "remaining": predictor.remaining_time(xi, lam), "saturated": saturated}
+    return OperatingPoint(lambda_star=lam, g_star=predictor.plant_gain(xi, lam), g_start=predictor.plant_gain(xi, 1.0),
+                          remaining=predictor.remaining_time(xi, lam), saturated=saturated)
 
 
 def unstable_until(g_star: float, kp: float, kd: float, target_time: float, t: float = 0.0) -> float:
