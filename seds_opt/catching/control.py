@@ -19,7 +19,7 @@ A new catching law is one class with ``reset`` and ``command``; both worlds run 
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -227,7 +227,7 @@ class TimingOutcome:
     def to_dict(self) -> dict:
         """JSON-ready dict (``lam`` under the key ``"lambda"``)."""
         out = {"lambda": self.lam}
-        out.update({k: getattr(self, k) for k in self.__dataclass_fields__ if k != "lam"})
+        out.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "lam"})
         if self.target_position is not None:
             out["target_position"] = list(self.target_position)
         return out
