@@ -1,20 +1,180 @@
-"""The catching report: scenario grid against the baseline, catch time vs speed, streamlines,
-closed-loop analysis and Figs. 1-3, written as markdown + PNG + JSON by one call."""
+"""The catching report, in three steps: compute a :class:`CatchingStudy`, draw it, write it.
+
+:func:`catching_study` runs every simulation the report rests on once (the scenario grids in 2-D
+and 3-D against the baseline, catch time against speed, the streamlines, the generalisation catches
+of Fig. 3, the closed-loop analysis); the figures of :mod:`seds_opt.catching.figures` draw its parts;
+:func:`catching_report_text` formats it, taking every number from the study and its configuration;
+:func:`write_catching_report` writes ``catching.md``, ``catching.json`` and the PNGs.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from .._io import write_text
 from .._json import dumps
 from ..exceptions import InvalidValueError
-from .simulation import CatcherConfig
+from .simulation import CatcherConfig, CatchResult, ObjectLaw
 
-__all__ = ["default_demonstrations", "write_catching_report", "make_figure"]
+__all__ = [
+    "REPORT_CONFIG",
+    "GENERALISATION_CASES",
+    "GridSettings",
+    "Streamlines",
+    "GeneralisationCatch",
+    "CatchingStudy",
+    "default_demonstrations",
+    "reproduce_demonstrations",
+    "streamline_starts",
+    "streamline_convergence",
+    "compute_streamlines",
+    "generalisation_catches",
+    "catching_study",
+    "catching_report_text",
+    "write_catching_report",
+    "make_figure",
+]
+
+REPORT_CONFIG = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02)
+"""The report's catcher: the default loop with measurement noise and a command latency."""
+
+FIGURE_FILES = {"1": "fig1_demonstrations.png", "2": "fig2_model_streamlines.png", "3": "fig3_generalisation.png",
+                "catch-time": "catch_time_vs_speed.png"}
 
 
+@dataclass(frozen=True)
+class GridSettings:
+    """The scenario grid of the report (keyword arguments of :func:`~seds_opt.catching.grid.scenario_grid`).
+
+    Parameters
+    ----------
+    speeds : tuple of float
+        Object speeds, m/s.
+    n_directions : int
+        Directions per speed (a circle in 2-D, a Fibonacci sphere in 3-D).
+    laws : tuple of str
+        Object laws (:data:`~seds_opt.catching.simulation.LAWS`).
+    distance_range : tuple of float
+        Range of the random object starts' distance to the catcher, m.
+    """
+
+    speeds: tuple = (0.0, 0.15, 0.3, 0.45, 0.6)
+    n_directions: int = 8
+    laws: tuple = ("constant", "turn", "accelerate", "brake", "uphill")
+    distance_range: tuple = (0.2, 0.8)
+
+    def kwargs(self) -> dict:
+        """The keyword arguments of :func:`~seds_opt.catching.grid.run_scenario_grid`."""
+        return {"speeds": self.speeds, "n_directions": self.n_directions, "laws": self.laws,
+                "distance_range": self.distance_range}
+
+
+@dataclass(frozen=True)
+class Streamlines:
+    """Fig. 2(b): rollouts of a 2-D catching model from a meshgrid of ``(dx, dx_dot)``.
+
+    Attributes
+    ----------
+    dy : float
+        The fixed relative position ``dy`` of the starts, m (``dy_dot = 0``).
+    starts : ndarray of shape (n * n, 4)
+    trajectories : tuple of ndarray of shape (T_i, 4)
+        Fixed-step rollouts (for the figure).
+    convergence : dict
+        :func:`streamline_convergence` of the starts (LSODA).
+    """
+
+    dy: float
+    starts: np.ndarray = field(repr=False)
+    trajectories: tuple = field(repr=False)
+    convergence: dict
+
+    def to_dict(self) -> dict:
+        """The convergence counts (JSON-ready)."""
+        return dict(self.convergence)
+
+
+@dataclass(frozen=True)
+class GeneralisationCatch:
+    """One catch of Fig. 3: its case (a key of :data:`GENERALISATION_CASES`), its label and result."""
+
+    case: str
+    label: str
+    result: CatchResult = field(repr=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: ``case``, ``label`` and :meth:`CatchResult.to_dict`."""
+        return {"case": self.case, "label": self.label, **self.result.to_dict()}
+
+
+def _case_titles() -> dict:
+    law = ObjectLaw()
+    return {"speeds": "slower and faster objects", "rest": "object at rest",
+            "turn": f"sudden turn at t = {law.turn_time:g} s",
+            "accelerate": f"accelerating (downhill, {law.accel:g} m/s²)",
+            "brake": f"braking (friction {law.friction:g})",
+            "uphill": f"strongly braking (uphill {law.slope_deg:g}°)"}
+
+
+GENERALISATION_CASES = _case_titles()
+"""Fig. 3's panels: case to title (the laws' parameters are :class:`ObjectLaw`'s defaults)."""
+
+
+@dataclass(frozen=True)
+class CatchingStudy:
+    """Everything the catching report shows, computed once by :func:`catching_study`.
+
+    Attributes
+    ----------
+    config : CatcherConfig
+        The catcher of every simulation.
+    grid_settings : GridSettings
+        The scenario grid (the same in 2-D and 3-D).
+    model, model_3d : DSModel
+        The 2-D and 3-D relative-state models.
+    demos : tuple of CatchDemonstration
+        The 2-D demonstrations (Figs. 1 and 2).
+    fastest_demonstration : float
+        The fastest object speed of the demonstrations, m/s.
+    grid, grid_3d : dict
+        :func:`~seds_opt.catching.grid.run_scenario_grid` in 2-D and 3-D.
+    catch_time_curve : dict
+        :func:`~seds_opt.catching.grid.catch_time_curve`.
+    reproductions : tuple of (t, catcher, object)
+        :func:`reproduce_demonstrations` of ``demos``.
+    streamlines : Streamlines
+    generalisation : tuple of GeneralisationCatch
+    closed_loop : dict
+        :func:`~seds_opt.catching.loop_analysis.closed_loop_analysis` with the config's gains.
+    """
+
+    config: CatcherConfig
+    grid_settings: GridSettings
+    model: object = field(repr=False)
+    model_3d: object = field(repr=False)
+    demos: tuple = field(repr=False)
+    fastest_demonstration: float
+    grid: dict = field(repr=False)
+    grid_3d: dict = field(repr=False)
+    catch_time_curve: dict = field(repr=False)
+    reproductions: tuple = field(repr=False)
+    streamlines: Streamlines = field(repr=False)
+    generalisation: tuple = field(repr=False)
+    closed_loop: dict = field(repr=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the figures' paths are added by :func:`write_catching_report`)."""
+        return {"grid": self.grid, "grid_3d": self.grid_3d, "catch_time_curve": self.catch_time_curve,
+                "streamlines": self.streamlines.to_dict(), "closed_loop": self.closed_loop,
+                "generalisation": [c.to_dict() for c in self.generalisation]}
+
+
+# --------------------------------------------------------------------------- compute
 def default_demonstrations(n_space_dims: int = 2):
     """The synthetic demonstrations the shipped model was learned from."""
     from importlib.resources import files
@@ -24,83 +184,183 @@ def default_demonstrations(n_space_dims: int = 2):
     return load_demonstrations(files("seds_opt") / "resources" / f"catching_demos_{n_space_dims}d.npz")
 
 
+def _fastest_object_speed(demos) -> float:
+    return max(float(np.max(np.linalg.norm(np.diff(d.object, axis=0) / np.diff(d.t)[:, None], axis=1)))
+               for d in demos)
 
 
-def make_figure(which: str, out_dir, model=None, demos=None, config: CatcherConfig | None = None) -> dict:
-    """Write one figure (``"1"``, ``"2"``, ``"3"`` or ``"catch-time"``) to ``out_dir``; returns its data."""
-    from . import figures
-    from .grid import catch_time_curve, default_catching_model
-
-    out_dir = Path(out_dir)
-    model = model if model is not None else default_catching_model(2)
-    if which == "1":
-        demos = demos if demos is not None else default_demonstrations(2)
-        return {"figure": figures.figure_1(demos, out_dir / "fig1_demonstrations.png")}
-    if which == "2":
-        demos = demos if demos is not None else default_demonstrations(2)
-        path, conv = figures.figure_2(model, demos, out_dir / "fig2_model_streamlines.png")
-        return {"figure": path, "streamlines": conv}
-    if which == "3":
-        path, rows = figures.figure_3(model, out_dir / "fig3_generalisation.png", config=config)
-        return {"figure": path, "catches": rows}
-    if which == "catch-time":
-        import matplotlib.pyplot as plt
-
-        from ..plotting import save_figure
-
-        curve = catch_time_curve(model, config)
-        fig, ax = plt.subplots(figsize=(5.5, 4))
-        figures.plot_catch_time_curve(curve, ax=ax)
-        ax.set_title("catch time against object speed (from the demonstrated start)")
-        return {"figure": save_figure(fig, out_dir / "catch_time_vs_speed.png"), "curve": curve}
-    raise InvalidValueError(f"figure must be one of '1', '2', '3', 'catch-time', got {which!r}")
-
-
-def write_catching_report(out_dir, model=None, config: CatcherConfig | None = None, *, demos=None,
-                          model_3d=None, progress: bool = True, command: str | None = None) -> dict:
-    """Run everything issue-level claims rest on and write ``catching.md``, ``catching.json`` and PNGs.
+def reproduce_demonstrations(model, demos, *, dt: float = 0.01, t_max: float | None = None) -> list:
+    """Roll the model out from each demonstration's first relative state.
 
     Parameters
     ----------
-    out_dir : str or os.PathLike
+    t_max : float, optional
+        Length of the rollouts (default: the longest demonstration).
+
+    Returns
+    -------
+    list of (t, catcher, object)
+        ``t`` of shape (T,); the reproduced catcher ``object - x_r`` and the object, each (T, d),
+        along the demonstration's object path (continued at its last velocity past its end).
+    """
+    if t_max is None:
+        t_max = max(float(d.t[-1]) for d in demos)
+    from ..rollout import rollout
+    from .demonstrations import relative_states
+
+    out = []
+    starts = np.array([relative_states(d)[0][0] for d in demos])
+    res = rollout(model.predict, starts, dt=dt, max_steps=int(t_max / dt), pos_tol=1e-3, vel_tol=None)
+    for i, d in enumerate(demos):
+        xr = res.trajectory(i)
+        t = np.arange(xr.shape[0]) * dt
+        v_end = (d.object[-1] - d.object[-2]) / (d.t[-1] - d.t[-2])
+        obj = np.array([np.interp(t, d.t, d.object[:, k]) for k in range(d.n_dims)]).T
+        late = t > d.t[-1]
+        obj[late] = d.object[-1] + np.outer(t[late] - d.t[-1], v_end)
+        out.append((t, obj - xr[:, : d.n_dims], obj))
+    return out
+
+
+def streamline_starts(model, *, dy: float = -0.4, n: int = 9, x_range=None, xdot_range=None) -> np.ndarray:
+    """Starts on a meshgrid of ``dx`` and ``dx_dot`` with ``dy`` fixed and ``dy_dot = 0`` (Fig. 2(b)).
+
+    Returns
+    -------
+    ndarray of shape (n * n, 4)
+    """
+    if model.n_dims != 4:
+        raise InvalidValueError(f"streamlines are defined for the 2-D catching model (4-D state), got {model.n_dims}-D")
+    x_range = x_range or (-0.4, 0.4)
+    xdot_range = xdot_range or (-0.6, 0.6)
+    gx, gv = np.meshgrid(np.linspace(*x_range, n), np.linspace(*xdot_range, n))
+    return np.column_stack([gx.ravel(), np.full(gx.size, dy), gv.ravel(), np.zeros(gx.size)])
+
+
+def streamline_convergence(model, starts, *, tol: float = 1e-3, t_max: float = 200.0) -> dict:
+    """Integrate every start (LSODA) and count those reaching ``|xi| <= tol``.
+
+    Returns
+    -------
+    dict
+        ``n_starts``, ``converged``, ``tolerance``, ``t_max``, ``max_final_distance``,
+        ``max_time_to_converge``.
+    """
+    from ..rollout import converge_adaptive
+
+    converged, final, t_conv = converge_adaptive(model.predict, starts, tol=tol, t_max=t_max)
+    return {"n_starts": int(len(starts)), "converged": int(converged.sum()), "tolerance": tol, "t_max": t_max,
+            "max_final_distance": float(final.max()), "max_time_to_converge": float(np.max(t_conv))}
+
+
+def compute_streamlines(model, *, dy: float = -0.4, n: int = 9, dt: float = 0.01, max_steps: int = 3000) -> Streamlines:
+    """:func:`streamline_starts`, their convergence (LSODA) and fixed-step rollouts for the figure."""
+    from ..rollout import rollout
+
+    starts = streamline_starts(model, dy=dy, n=n)
+    res = rollout(model.predict, starts, dt=dt, max_steps=max_steps, pos_tol=1e-3)
+    return Streamlines(dy=dy, starts=starts, trajectories=tuple(res.trajectory(i) for i in range(len(starts))),
+                       convergence=streamline_convergence(model, starts))
+
+
+def _generalisation_runs(case: str) -> list:
+    """``(label, object velocity, law)`` of each catch of one Fig. 3 case."""
+    if case == "speeds":
+        return [(f"{s:.2f} m/s", np.array([s, 0.0]), ObjectLaw("constant")) for s in (0.1, 0.3, 0.5, 0.6)]
+    if case == "rest":
+        return [("at rest", np.zeros(2), ObjectLaw("rest"))]
+    if case == "turn":
+        # at the law's turn time the velocity turns by each angle, keeping its speed
+        return [(f"turn to {ang}°", np.array([0.2, 0.0]),
+                 ObjectLaw("turn", turn_velocity=(0.2 * np.cos(np.radians(ang)), 0.2 * np.sin(np.radians(ang)))))
+                for ang in (90, -90, 180)]
+    return [(f"{case} from {s} m/s", np.array([s, 0.1]), ObjectLaw(case)) for s in (0.2, 0.4)]
+
+
+def generalisation_catches(model, config: CatcherConfig | None = None, *,
+                           object_start=(0.0, 0.4)) -> tuple[GeneralisationCatch, ...]:
+    """Fig. 3's catches: object speeds, at rest, sudden turns, accelerating, braking, uphill.
+
+    Returns
+    -------
+    tuple of GeneralisationCatch
+        In the order of :data:`GENERALISATION_CASES`.
+    """
+    from .simulation import simulate_catch
+
+    return tuple(GeneralisationCatch(case, label, simulate_catch(model, object_start, v, law=law, config=config))
+                 for case in GENERALISATION_CASES for label, v, law in _generalisation_runs(case))
+
+
+def catching_study(model=None, config: CatcherConfig | None = None, *, demos=None, model_3d=None,
+                   grid: GridSettings | None = None, progress: bool = True) -> CatchingStudy:
+    """Run every simulation of the catching report once.
+
+    Parameters
+    ----------
     model, model_3d : DSModel, optional
         Default: the shipped 2-D and 3-D models (the 3-D one runs the same grid in space).
     config : CatcherConfig, optional
-        Default: 2 mm / 1 cm/s measurement noise and 20 ms latency.
+        Default :data:`REPORT_CONFIG`.
+    demos : sequence of CatchDemonstration, optional
+        Default: the shipped 2-D demonstrations.
+    grid : GridSettings, optional
+    progress : bool
+        Print the grids' progress to stderr.
+
+    Returns
+    -------
+    CatchingStudy
     """
-    from .grid import default_catching_model, run_scenario_grid
+    from .grid import catch_time_curve, default_catching_model, run_scenario_grid
     from .loop_analysis import closed_loop_analysis
 
-    out_dir = Path(out_dir)
     model = model if model is not None else default_catching_model(2)
-    cfg = config or CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02)
+    model_3d = model_3d if model_3d is not None else default_catching_model(3)
+    demos = tuple(demos if demos is not None else default_demonstrations(2))
+    cfg = config or REPORT_CONFIG
+    grid = grid or GridSettings()
     t0 = time.perf_counter()
-    grid = run_scenario_grid(model, cfg, progress=progress)
+    grid_2d = run_scenario_grid(model, cfg, progress=progress, **grid.kwargs())
     if progress:
         print(f"[catching] grid done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    model_3d = model_3d if model_3d is not None else default_catching_model(3)
-    grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, n_space_dims=3, n_directions=8)
-    figs = {k: make_figure(k, out_dir, model, demos, cfg) for k in ("1", "2", "3", "catch-time")}
-    loop = closed_loop_analysis(model, cfg.kp, cfg.kv)
-    curve = figs["catch-time"]["curve"]
-    conv = figs["2"]["streamlines"]
+    grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, n_space_dims=3, **grid.kwargs())
+    return CatchingStudy(
+        config=cfg, grid_settings=grid, model=model, model_3d=model_3d, demos=demos,
+        fastest_demonstration=_fastest_object_speed(demos), grid=grid_2d, grid_3d=grid_3d,
+        catch_time_curve=catch_time_curve(model, cfg), reproductions=tuple(reproduce_demonstrations(model, demos)),
+        streamlines=compute_streamlines(model), generalisation=generalisation_catches(model, cfg),
+        closed_loop=closed_loop_analysis(model, cfg.kp, cfg.kv))
+
+
+# --------------------------------------------------------------------------- report
+def _range(values, unit: str, scale: float = 1.0) -> str:
+    return f"{min(values) * scale:g}-{max(values) * scale:g} {unit}"
+
+
+def catching_report_text(study: CatchingStudy, *, command: str) -> str:
+    """The markdown of the catching report: every number from ``study`` and its configuration."""
+    cfg, gs, conv, loop = study.config, study.grid_settings, study.streamlines.convergence, study.closed_loop
+    grid, g3 = study.grid, study.grid_3d
     s, b = grid["seds"], grid["baseline"]
+    n, n3 = grid["n_scenarios"], g3["n_scenarios"]
+    curve = study.catch_time_curve
     lines = [
         "# Catching: learned relative-state SEDS catcher vs position-only baseline",
         "",
-        f"Generated by `{command or f'seds-opt catching-report --out {out_dir}'}` (also part of "
-        "`seds-opt reproduce`).",
+        f"Generated by `{command}` (also part of `seds-opt reproduce`).",
         f"Measurement noise {cfg.noise_position * 1e3:.0f} mm / {cfg.noise_velocity * 1e2:.0f} cm/s, "
         f"latency {cfg.latency * 1e3:.0f} ms, rendezvous when |Δx| < {cfg.position_threshold * 1e3:.0f} mm and "
         f"|Δẋ| < {cfg.velocity_threshold * 1e3:.0f} mm/s; impulse per unit mass = |Δẋ| when |Δx| first drops "
         f"below the {cfg.contact_radius * 1e3:.0f} mm contact radius.",
         "",
-        f"## Scenario grid ({grid['n_scenarios']} scenarios: speeds 0-0.6 m/s = 2x the fastest demonstration, "
-        "8 directions, constant / turn / accelerate / brake / uphill, random starts 0.2-0.8 m away)",
+        f"## Scenario grid ({n} scenarios: speeds {_range(gs.speeds, 'm/s')} = "
+        f"{max(gs.speeds) / study.fastest_demonstration:.3g}x the fastest demonstration, {gs.n_directions} directions, "
+        f"{' / '.join(gs.laws)}, random starts {_range(gs.distance_range, 'm')} away)",
         "",
         "| | learned catcher | baseline (intercept, Kim et al. style) |",
         "|---|---|---|",
-        f"| rendezvous | {s['rendezvous']}/{grid['n_scenarios']} | {b['rendezvous']}/{grid['n_scenarios']} |",
+        f"| rendezvous | {s['rendezvous']}/{n} | {b['rendezvous']}/{n} |",
         f"| contacts | {s['contacts']} | {b['contacts']} |",
         f"| median ‖Δẋ‖ at contact / object speed | {s['median_contact_speed_ratio']:.3f} | "
         f"{b['median_contact_speed_ratio']:.3f} |",
@@ -117,27 +377,26 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
         "The baseline reaches 'rendezvous' only where the object comes to rest (at rest, braking) "
         "and it waits for it.",
         "",
-        f"### The same grid in 3-D (6-D relative state, shipped `catching_3d.json`, {grid_3d['n_scenarios']} "
-        "scenarios, directions on a Fibonacci sphere)",
+        f"### The same grid in 3-D (6-D relative state, {n3} scenarios, directions on a Fibonacci sphere)",
         "",
         "| | learned catcher | baseline |",
         "|---|---|---|",
-        f"| rendezvous | {grid_3d['seds']['rendezvous']}/{grid_3d['n_scenarios']} | "
-        f"{grid_3d['baseline']['rendezvous']}/{grid_3d['n_scenarios']} |",
-        f"| median ‖Δẋ‖ at contact / object speed | {grid_3d['seds']['median_contact_speed_ratio']:.3f} | "
-        f"{grid_3d['baseline']['median_contact_speed_ratio']:.3f} |",
-        f"| worst final position / velocity error | {grid_3d['seds']['worst_final_position_error']:.4f} m / "
-        f"{grid_3d['seds']['worst_final_velocity_error']:.4f} m/s | "
-        f"{grid_3d['baseline']['worst_final_position_error']:.4f} m / "
-        f"{grid_3d['baseline']['worst_final_velocity_error']:.4f} m/s |",
+        f"| rendezvous | {g3['seds']['rendezvous']}/{n3} | {g3['baseline']['rendezvous']}/{n3} |",
+        f"| median ‖Δẋ‖ at contact / object speed | {g3['seds']['median_contact_speed_ratio']:.3f} | "
+        f"{g3['baseline']['median_contact_speed_ratio']:.3f} |",
+        f"| worst final position / velocity error | {g3['seds']['worst_final_position_error']:.4f} m / "
+        f"{g3['seds']['worst_final_velocity_error']:.4f} m/s | "
+        f"{g3['baseline']['worst_final_position_error']:.4f} m / "
+        f"{g3['baseline']['worst_final_velocity_error']:.4f} m/s |",
         "",
-        "## Catch time against object speed (constant velocity, from the demonstrated start, 8 directions)",
+        f"## Catch time against object speed (constant velocity, from the demonstrated start, "
+        f"{len(curve['directions_deg'])} directions)",
         "",
         "| speed [m/s] | " + " | ".join(f"{v:.2f}" for v in curve["speeds"]) + " |",
         "|---|" + "---|" * len(curve["speeds"]),
         "| median catch time [s] | " + " | ".join(f"{v:.2f}" for v in curve["median_catch_time"]) + " |",
         "",
-        "![catch time](catch_time_vs_speed.png)",
+        f"![catch time]({FIGURE_FILES['catch-time']})",
         "",
         f"## Streamlines (Fig. 2(b)): {conv['converged']}/{conv['n_starts']} converge to ξ* = 0 "
         f"(|ξ| ≤ {conv['tolerance']}, LSODA, slowest {conv['max_time_to_converge']:.1f} s)",
@@ -159,15 +418,71 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
         "",
         "## Figures",
         "",
-        "![Fig. 1](fig1_demonstrations.png)",
-        "",
-        "![Fig. 2](fig2_model_streamlines.png)",
-        "",
-        "![Fig. 3](fig3_generalisation.png)",
-        "",
     ]
-    write_text(out_dir / "catching.md", "\n".join(lines))
-    summary = {"grid": grid, "grid_3d": grid_3d, "catch_time_curve": curve, "streamlines": conv, "closed_loop": loop,
-               "generalisation": figs["3"]["catches"], "figures": {k: v["figure"] for k, v in figs.items()}}
+    for which, label in (("1", "Fig. 1"), ("2", "Fig. 2"), ("3", "Fig. 3")):
+        lines += [f"![{label}]({FIGURE_FILES[which]})", ""]
+    return "\n".join(lines)
+
+
+def write_catching_report(out_dir, model=None, config: CatcherConfig | None = None, *, demos=None,
+                          model_3d=None, progress: bool = True, command: str | None = None) -> dict:
+    """Compute the :func:`catching_study` and write ``catching.md``, ``catching.json`` and the PNGs.
+
+    Parameters
+    ----------
+    out_dir : str or os.PathLike
+    model, model_3d, config, demos, progress
+        As in :func:`catching_study`.
+    command : str, optional
+        The command line quoted in the report.
+
+    Returns
+    -------
+    dict
+        :meth:`CatchingStudy.to_dict` with ``figures`` (figure key to PNG path); also ``catching.json``.
+    """
+    from .figures import write_figures
+
+    out_dir = Path(out_dir)
+    study = catching_study(model, config, demos=demos, model_3d=model_3d, progress=progress)
+    figures = write_figures(study, out_dir)
+    command = command or f"seds-opt catching-report --out {out_dir}"
+    write_text(out_dir / "catching.md", catching_report_text(study, command=command))
+    summary = {**study.to_dict(), "figures": figures}
     write_text(out_dir / "catching.json", dumps(summary, indent=1))
     return summary
+
+
+def make_figure(which: str, out_dir, model=None, demos=None, config: CatcherConfig | None = None) -> dict:
+    """Compute what one figure needs and write it to ``out_dir`` (``seds-opt figure``).
+
+    Parameters
+    ----------
+    which : {"1", "2", "3", "catch-time"}
+
+    Returns
+    -------
+    dict
+        ``figure`` (the PNG's path) and the figure's data: ``streamlines`` (Fig. 2), ``catches``
+        (Fig. 3), ``curve`` (catch time).
+    """
+    from . import figures
+    from .grid import catch_time_curve, default_catching_model
+
+    if which not in FIGURE_FILES:
+        raise InvalidValueError(f"figure must be one of {', '.join(map(repr, FIGURE_FILES))}, got {which!r}")
+    path = Path(out_dir) / FIGURE_FILES[which]
+    model = model if model is not None else default_catching_model(2)
+    if which in ("1", "2"):
+        demos = tuple(demos if demos is not None else default_demonstrations(2))
+    if which == "1":
+        return {"figure": figures.figure_1(demos, path)}
+    if which == "2":
+        streamlines = compute_streamlines(model)
+        path = figures.figure_2(model, demos, reproduce_demonstrations(model, demos), streamlines, path)
+        return {"figure": path, "streamlines": streamlines.to_dict()}
+    if which == "3":
+        catches = generalisation_catches(model, config)
+        return {"figure": figures.figure_3(catches, path), "catches": [c.to_dict() for c in catches]}
+    curve = catch_time_curve(model, config)
+    return {"figure": figures.figure_catch_time(curve, path), "curve": curve}
