@@ -70,8 +70,9 @@ from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS
 from .teacher import TeacherConfig, demo_arm_config
 from .world import CatchWorld, ramp_release
 
-__all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "ExperimentConfig", "arm_occlusion", "Episode", "run_episode",
-           "run_experiment", "default_model_path", "summarize", "write_report"]
+__all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "REVERSAL_TIME", "ExperimentConfig", "arm_occlusion", "Episode",
+           "run_episode", "run_experiment", "default_model_path", "summarize", "KatanaStudy", "katana_study",
+           "katana_report_text", "write_report"]
 
 EXPERIMENTS = ("1", "2", "roll")
 """Experiment names."""
@@ -510,12 +511,34 @@ def _t_max(name: str, cfg: ExperimentConfig) -> float:
     return {"1": 6.0, "2": 9.0, "roll": 4.5}[name]
 
 
-def _stats(v) -> dict:
+# ---------------------------------------------------------------------------- summaries and report
+REVERSAL_TIME = 5.0
+"""Time of experiment 2's x-velocity reversal, s (the scenario's; the summary's ``reversal_time``)."""
+
+
+def _finite(v) -> np.ndarray:
     v = np.asarray(v, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"n": 0, "median": None, "p95": None, "max": None}
-    return {"n": int(v.size), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+    return v[np.isfinite(v)]
+
+
+def _median(v):
+    v = _finite(v)
+    return float(np.median(v)) if v.size else None
+
+
+def _p95(v):
+    v = _finite(v)
+    return float(np.percentile(v, 95)) if v.size else None
+
+
+def _num(x: float):
+    return None if not np.isfinite(x) else float(x)
+
+
+def _first_contact(ep: Episode, cfg: ExperimentConfig) -> int | None:
+    """Index of the first frame with ``|Δx|`` below the contact radius (None without contact)."""
+    idx = np.flatnonzero(ep.position_error < cfg.contact_radius)
+    return int(idx[0]) if idx.size else None
 
 
 def _breakdown(ep: Episode) -> dict:
@@ -528,15 +551,45 @@ def _breakdown(ep: Episode) -> dict:
     return stages
 
 
-def _num(x: float):
-    return None if not np.isfinite(x) else float(x)
+def _after_rendezvous(learned: Episode, catch: float) -> dict:
+    if not np.isfinite(catch):
+        return {"median_velocity_error_after_rendezvous": None, "median_position_error_after_rendezvous": None}
+    after = learned.t >= catch
+    return {"median_velocity_error_after_rendezvous": float(np.median(learned.velocity_error[after])),
+            "median_position_error_after_rendezvous": float(np.median(learned.position_error[after]))}
+
+
+def _after_reversal(learned: Episode, cfg: ExperimentConfig) -> dict:
+    """Experiment 2: the largest errors after the reversal, and when the rendezvous holds again."""
+    after = learned.t > REVERSAL_TIME
+    ok = (learned.position_error < cfg.position_threshold) & (learned.velocity_error < cfg.velocity_threshold)
+    bad_after = np.flatnonzero(after & ~ok)
+    regain = np.flatnonzero(after & ok & (np.arange(learned.t.size) > (bad_after[0] if bad_after.size else 0)))
+    return {"reversal_time": REVERSAL_TIME,
+            "max_position_error_after_reversal": float(learned.position_error[after].max()) if after.any() else None,
+            "max_velocity_error_after_reversal": float(learned.velocity_error[after].max()) if after.any() else None,
+            "rendezvous_after_reversal": float(learned.t[regain[0]]) if regain.size else None}
 
 
 def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: ExperimentConfig, latency: float) -> dict:
-    """JSON summary of an experiment (see :func:`run_experiment`)."""
+    """JSON summary of an experiment (see :func:`run_experiment`).
+
+    Parameters
+    ----------
+    name : {"1", "2", "roll"}
+    learned, baseline : Episode
+        ``baseline`` may be None.
+    cfg : ExperimentConfig
+        Its thresholds define rendezvous and contact; they are repeated under ``settings``.
+    latency : float
+        The command latency applied (``cfg.latency`` rounded up to whole control periods), s.
+    """
     catch = learned.first_rendezvous(cfg)
     det_err = np.linalg.norm(learned.detection - learned.ball, axis=1)
     episodes = [learned] + ([baseline] if baseline is not None else [])
+    contact = _first_contact(learned, cfg)
+    baseline_contact = None if baseline is None else _first_contact(baseline, cfg)
+    duration = float(learned.t[-1] + learned.control_period)
     out = {
         "experiment": name,
         "rendezvous": bool(np.isfinite(catch)),
@@ -545,46 +598,27 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
         "final_velocity_error": float(learned.velocity_error[-1]),
         "contact_relative_speed": _num(learned.contact_speed(cfg)),
         "baseline_contact_relative_speed": None if baseline is None else _num(baseline.contact_speed(cfg)),
-        "baseline_contact_time": None,
-        "ball_speed_at_contact": None,
-        "detection_median_error": _num(_stats(det_err)["median"] or float("nan")),
-        "detection_p95_error": _num(_stats(det_err)["p95"] or float("nan")),
+        "baseline_contact_time": None if baseline_contact is None else float(baseline.t[baseline_contact]),
+        "ball_speed_at_contact": None if contact is None else float(np.linalg.norm(learned.ball_velocity[contact])),
+        "detection_median_error": _median(det_err),
+        "detection_p95_error": _p95(det_err),
         "detection_rate": float(np.mean(np.isfinite(learned.detection[:, 0]))),
         "detection_ms_per_frame": float(np.median(learned.detect_ms)),
         "render_ms_per_frame": float(np.median(learned.render_ms)),
-        "realtime_factor": float(learned.t[-1] + learned.control_period) / learned.wall_time,
-        "realtime_factor_cpu": float(learned.t[-1] + learned.control_period) / max(learned.cpu_time, 1e-9),
+        "realtime_factor": duration / learned.wall_time,
+        "realtime_factor_cpu": duration / max(learned.cpu_time, 1e-9),
         "time_breakdown_ms_per_frame": _breakdown(learned),
         "max_joint_limit_violation": max(e.joint_limit_violation() for e in episodes),
         "max_joint_speed_ratio": max(e.speed_ratio() for e in episodes),
         "max_joint_accel_ratio": max(e.accel_ratio() for e in episodes),
-        "duration": float(learned.t[-1] + learned.control_period),
+        "duration": duration,
         "settings": {"latency_s": latency, "latency_requested_s": cfg.latency, "noise": cfg.noise, "seed": cfg.seed,
                      "position_threshold": cfg.position_threshold, "velocity_threshold": cfg.velocity_threshold,
                      "contact_radius": cfg.contact_radius, "control_rate_hz": 1.0 / learned.control_period},
+        **_after_rendezvous(learned, catch),
     }
-    if baseline is not None:
-        idx = np.flatnonzero(baseline.position_error < cfg.contact_radius)
-        if idx.size:
-            out["baseline_contact_time"] = float(baseline.t[idx[0]])
-    idx = np.flatnonzero(learned.position_error < cfg.contact_radius)
-    if idx.size:
-        out["ball_speed_at_contact"] = float(np.linalg.norm(learned.ball_velocity[idx[0]]))
-    if np.isfinite(catch):
-        after = learned.t >= catch
-        out["median_velocity_error_after_rendezvous"] = float(np.median(learned.velocity_error[after]))
-        out["median_position_error_after_rendezvous"] = float(np.median(learned.position_error[after]))
-    else:
-        out["median_velocity_error_after_rendezvous"] = out["median_position_error_after_rendezvous"] = None
     if name == "2":
-        after = learned.t > 5.0
-        out["reversal_time"] = 5.0
-        out["max_position_error_after_reversal"] = float(learned.position_error[after].max()) if after.any() else None
-        out["max_velocity_error_after_reversal"] = float(learned.velocity_error[after].max()) if after.any() else None
-        ok = (learned.position_error < cfg.position_threshold) & (learned.velocity_error < cfg.velocity_threshold)
-        bad_after = np.flatnonzero(after & ~ok)
-        regain = np.flatnonzero(after & ok & (np.arange(learned.t.size) > (bad_after[0] if bad_after.size else 0)))
-        out["rendezvous_after_reversal"] = _num(float(learned.t[regain[0]]) if regain.size else float("nan"))
+        out.update(_after_reversal(learned, cfg))
     return out
 
 
@@ -630,33 +664,61 @@ def run_experiment(name: str, *, config: ExperimentConfig | None = None, out_dir
     return summary
 
 
-def write_report(results: dict, path, *, command: str | None = None) -> Path:
-    """Write the measured numbers of :func:`run_experiment` results as a short markdown table.
+@dataclass(frozen=True)
+class KatanaStudy:
+    """The Katana experiments of one configuration: what ``katana.json`` and ``katana.md`` show.
+
+    Attributes
+    ----------
+    config : ExperimentConfig
+    summaries : dict of str to dict
+        Experiment name to its :func:`summarize` (with ``figure`` when figures were written).
+    """
+
+    config: ExperimentConfig
+    summaries: dict
+
+    def to_dict(self) -> dict:
+        """Experiment name to summary (JSON-ready)."""
+        return dict(self.summaries)
+
+
+def katana_study(names=EXPERIMENTS, config: ExperimentConfig | None = None, *, out_dir=None) -> KatanaStudy:
+    """Run the experiments ``names`` (:func:`run_experiment`, figures into ``out_dir`` if given)."""
+    cfg = config or ExperimentConfig()
+    return KatanaStudy(cfg, {name: run_experiment(name, config=cfg, out_dir=out_dir) for name in names})
+
+
+def _fmt(v, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
+    return "—" if v is None else fmt.format(v * scale)
+
+
+def katana_report_text(results, *, command: str) -> str:
+    """The markdown of ``katana.md``: every number from the summaries, the settings from their ``settings``.
 
     Parameters
     ----------
-    results : dict of str to dict
-        Experiment name to summary.
-    path : str or Path
-        Markdown file.
-
-    Returns
-    -------
-    Path
+    results : KatanaStudy or dict of str to dict
+        Experiment name to :func:`run_experiment` summary, all with the same settings.
+    command : str
+        The command line quoted in the report.
     """
-    def f(v, scale=1.0, fmt="{:.1f}"):
-        return "—" if v is None else fmt.format(v * scale)
-
+    results = results.to_dict() if isinstance(results, KatanaStudy) else dict(results)
+    f = _fmt
+    st = next(iter(results.values()))["settings"]
+    frame_ms = 1e3 / st["control_rate_hz"]
+    noise = "on" if st["noise"] else "off"
     lines = [
         "# Katana catching experiments in pybullet (issue 6)",
         "",
-        f"Generated by `{command or f'seds-opt katana --experiment all --out {Path(path).parent}'}`. "
-        "Camera noise on, command latency "
-        f"{f(next(iter(results.values()))['settings']['latency_s'], 1e3)} ms (20 ms rounded up to whole 11.1 ms "
-        "control periods), rendezvous when |Δx| < 1.5 cm and |Δẋ| < 5 cm/s (true state). Contact speed: "
-        "|Δẋ| when |Δx| first drops below the ball's 2 cm radius. Baseline: position-only intercept arriving "
-        "at rest. Realtime factor: simulated time / time of the learned episode, rendering and detection "
-        "included, on wall-clock time and on this process's CPU time (one core; the machine may be shared).",
+        f"Generated by `{command}`. Camera noise {noise}, command latency {f(st['latency_s'], 1e3)} ms "
+        f"({f(st['latency_requested_s'], 1e3, '{:g}')} ms rounded up to whole {frame_ms:.1f} ms control periods), "
+        f"rendezvous when |Δx| < {f(st['position_threshold'], 1e2, '{:g}')} cm and "
+        f"|Δẋ| < {f(st['velocity_threshold'], 1e2, '{:g}')} cm/s (true state). Contact speed: "
+        f"|Δẋ| when |Δx| first drops below the ball's {f(st['contact_radius'], 1e2, '{:g}')} cm radius. Baseline: "
+        "position-only intercept arriving at rest. Realtime factor: simulated time / time of the learned episode, "
+        "rendering and detection included, on wall-clock time and on this process's CPU time (one core; the "
+        "machine may be shared).",
         "",
         "| experiment | rendezvous | catch time [s] | final \\|Δx\\| [mm] | final \\|Δẋ\\| [mm/s] | contact speed "
         "learned [m/s] | contact speed baseline [m/s] | detection median error [mm] | detection [ms/frame] | "
@@ -671,7 +733,7 @@ def write_report(results: dict, path, *, command: str | None = None) -> Path:
             f"{f(r['detection_median_error'], 1e3)} | {f(r['detection_ms_per_frame'], 1, '{:.2f}')} | "
             f"{f(r['render_ms_per_frame'], 1, '{:.2f}')} | {f(r['realtime_factor'], 1, '{:.2f}')} / "
             f"{f(r.get('realtime_factor_cpu'), 1, '{:.2f}')} | {r['max_joint_limit_violation']:.3g} |")
-    lines += ["", "Wall-clock time per 11.1 ms frame of the learned episode, mean [ms]:", "",
+    lines += ["", f"Wall-clock time per {frame_ms:.1f} ms frame of the learned episode, mean [ms]:", "",
               "| experiment | render | sensor model + self-filter | detection | tracking + model + arm command | "
               "physics | other (logging) | frame |", "|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
@@ -682,11 +744,22 @@ def write_report(results: dict, path, *, command: str | None = None) -> Path:
         f"{n} {f(r.get('median_velocity_error_after_rendezvous'), 1e3)} mm/s" for n, r in results.items()) + "."]
     if "2" in results:
         r = results["2"]
-        lines += ["", "Experiment 2 after the reversal at 5 s: largest |Δx| "
+        lines += ["", f"Experiment 2 after the reversal at {r['reversal_time']:g} s: largest |Δx| "
                   f"{f(r['max_position_error_after_reversal'], 1e3)} mm, largest |Δẋ| "
                   f"{f(r['max_velocity_error_after_reversal'], 1e3)} mm/s, rendezvous again at "
                   f"{f(r['rendezvous_after_reversal'], 1, '{:.2f}')} s."]
     lines += ["", "Figures: " + ", ".join(f"`katana_{n}.png`" for n in results), ""]
+    return "\n".join(lines)
+
+
+def write_report(results, path, *, command: str | None = None) -> Path:
+    """Write :func:`katana_report_text` of ``results`` (a :class:`KatanaStudy` or name to summary) to ``path``.
+
+    Returns
+    -------
+    Path
+    """
     path = Path(path)
-    write_text(path, "\n".join(lines))
+    command = command or f"seds-opt katana --experiment all --out {path.parent}"
+    write_text(path, katana_report_text(results, command=command))
     return path

@@ -1,4 +1,9 @@
-"""Figures of the Katana experiments (PNG, matplotlib imported lazily, Agg backend)."""
+"""Figures of the Katana experiments (PNG, matplotlib imported lazily, Agg backend).
+
+Each ``plot_*`` function draws one panel from logged :class:`~seds_opt.sim.experiments.Episode`
+objects, takes ``ax=None`` (a new figure when ``None``) and returns its artists;
+:func:`plot_experiment` composes the six panels of one experiment and writes the PNG.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +12,98 @@ from pathlib import Path
 import numpy as np
 
 from .._io import save_figure
+from ..plotting import _get_ax
 
-__all__ = ["plot_experiment"]
+__all__ = ["plot_positions", "plot_velocities", "plot_paths", "plot_reference", "plot_errors", "plot_experiment"]
 
-_TITLES = {"1": "Experiment 1: ball on a stick, constant direction, noisy hand (cf. Fig. 7)",
-           "2": "Experiment 2: far start, x-velocity reversed at t = 5 s (cf. Fig. 8)",
-           "roll": "Ball rolling down the 10° ramp"}
+_AXES = "xyz"
+_COLORS = ("C0", "C1", "C2")
+
+
+def _titles() -> dict:
+    from .experiments import REVERSAL_TIME
+
+    return {"1": "Experiment 1: ball on a stick, constant direction, noisy hand (cf. Fig. 7)",
+            "2": f"Experiment 2: far start, x-velocity reversed at t = {REVERSAL_TIME:g} s (cf. Fig. 8)",
+            "roll": "Ball rolling down the 10° ramp"}
+
+
+def plot_positions(episode, ax=None) -> list:
+    """Ball top (solid) and TCP (dashed) positions over time, per axis.
+
+    Parameters
+    ----------
+    episode : Episode
+        ``t`` (n,), ``ball`` and ``tcp`` (n, 3).
+    """
+    ax = _get_ax(ax)
+    artists = []
+    for i, lab in enumerate(_AXES):
+        artists += ax.plot(episode.t, episode.ball[:, i], color=_COLORS[i], label=f"ball {lab}")
+        artists += ax.plot(episode.t, episode.tcp[:, i], "--", color=_COLORS[i], label=f"TCP {lab}")
+    ax.set(xlabel="t [s]", ylabel="position [m]", title="positions (ball top, TCP)")
+    ax.legend(fontsize=7, ncol=2)
+    return artists
+
+
+def plot_velocities(episode, ax=None) -> list:
+    """The tracker's ball velocity (faint) and the TCP velocity (dashed) over time, per axis."""
+    ax = _get_ax(ax)
+    artists = []
+    for i, lab in enumerate(_AXES):
+        artists += ax.plot(episode.t, episode.estimate_velocity[:, i], color=_COLORS[i], alpha=0.45, lw=0.8,
+                           label=f"ball {lab} (tracker)")
+        artists += ax.plot(episode.t, episode.tcp_velocity[:, i], "--", color=_COLORS[i], label=f"TCP {lab}")
+    ax.set(xlabel="t [s]", ylabel="velocity [m/s]", title="velocities (measured ball, TCP)")
+    ax.legend(fontsize=7, ncol=2)
+    return artists
+
+
+def plot_paths(learned, baseline=None, dims=(0, 1), ax=None) -> list:
+    """Ball and TCP paths projected on two axes (``dims``), with the baseline's TCP if given."""
+    ax = _get_ax(ax)
+    i, j = dims
+    artists = ax.plot(learned.ball[:, i], learned.ball[:, j], color="k", label="ball")
+    artists += ax.plot(learned.tcp[:, i], learned.tcp[:, j], color="C3", label="TCP, learned")
+    if baseline is not None:
+        artists += ax.plot(baseline.tcp[:, i], baseline.tcp[:, j], color="C7", ls=":", label="TCP, baseline")
+    artists += ax.plot(*learned.tcp[0, [i, j]], "o", color="C3")
+    artists += ax.plot(*learned.ball[0, [i, j]], "o", color="k")
+    view = "top view" if tuple(dims) == (0, 1) else "side view" if tuple(dims) == (0, 2) else "view"
+    ax.set(xlabel=f"{_AXES[i]} [m]", ylabel=f"{_AXES[j]} [m]", title=f"paths, {view} ({_AXES[i]}-{_AXES[j]})")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7)
+    return artists
+
+
+def plot_reference(episode, ax=None) -> list:
+    """The model's reference ``xi_r`` (n, 6) over time, converging to 0."""
+    ax = _get_ax(ax)
+    artists = [ax.plot(episode.t, episode.reference[:, i], color=f"C{i}", label=f"{name}_r")[0]
+               for i, name in enumerate(("x", "y", "z", "ẋ", "ẏ", "ż"))]
+    artists.append(ax.axhline(0, color="k", lw=0.5))
+    ax.set(xlabel="t [s]", ylabel="[m], [m/s]", title="model variables ξ_r (reference) → 0")
+    ax.legend(fontsize=7, ncol=2)
+    return artists
+
+
+def plot_errors(learned, baseline, cfg, ax=None) -> list:
+    """True ``|Δx|`` and ``|Δẋ|`` (log scale) with the rendezvous thresholds and the rendezvous time."""
+    ax = _get_ax(ax)
+    artists = ax.semilogy(learned.t, learned.position_error, color="C3", label="|Δx| learned (position)")
+    artists += ax.semilogy(learned.t, learned.velocity_error, color="C3", ls="--", label="|Δẋ| learned (speed)")
+    if baseline is not None:
+        artists += ax.semilogy(baseline.t, baseline.position_error, color="C7", label="|Δx| baseline (position)")
+        artists += ax.semilogy(baseline.t, baseline.velocity_error, color="C7", ls="--",
+                               label="|Δẋ| baseline (speed)")
+    artists.append(ax.axhline(cfg.position_threshold, color="C3", lw=0.6, ls=":"))
+    artists.append(ax.axhline(cfg.velocity_threshold, color="C0", lw=0.6, ls=":"))
+    catch = learned.first_rendezvous(cfg)
+    if np.isfinite(catch):
+        artists.append(ax.axvline(catch, color="C2", lw=0.8, label=f"rendezvous {catch:.2f} s"))
+    ax.set(xlabel="t [s]", ylabel="[m], [m/s]", title="relative position / speed (true)")
+    ax.legend(fontsize=7)
+    return artists
 
 
 def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
@@ -37,52 +128,20 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .experiments import REVERSAL_TIME
+
     path = Path(path)
-    e = learned
     fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
-    colors = ("C0", "C1", "C2")
-    for i, lab in enumerate("xyz"):
-        ax[0, 0].plot(e.t, e.ball[:, i], color=colors[i], label=f"ball {lab}")
-        ax[0, 0].plot(e.t, e.tcp[:, i], "--", color=colors[i], label=f"TCP {lab}")
-        ax[0, 1].plot(e.t, e.estimate_velocity[:, i], color=colors[i], alpha=0.45, lw=0.8,
-                      label=f"ball {lab} (tracker)")
-        ax[0, 1].plot(e.t, e.tcp_velocity[:, i], "--", color=colors[i], label=f"TCP {lab}")
-    ax[0, 0].set(xlabel="t [s]", ylabel="position [m]", title="positions (ball top, TCP)")
-    ax[0, 1].set(xlabel="t [s]", ylabel="velocity [m/s]", title="velocities (measured ball, TCP)")
-    for a in ax[0, :2]:
-        a.legend(fontsize=7, ncol=2)
-    for a, (i, j), lab in ((ax[0, 2], (0, 1), "top view (x-y)"), (ax[1, 0], (0, 2), "side view (x-z)")):
-        a.plot(e.ball[:, i], e.ball[:, j], color="k", label="ball")
-        a.plot(e.tcp[:, i], e.tcp[:, j], color="C3", label="TCP, learned")
-        if baseline is not None:
-            a.plot(baseline.tcp[:, i], baseline.tcp[:, j], color="C7", ls=":", label="TCP, baseline")
-        a.plot(*e.tcp[0, [i, j]], "o", color="C3")
-        a.plot(*e.ball[0, [i, j]], "o", color="k")
-        a.set(xlabel="xyz"[i] + " [m]", ylabel="xyz"[j] + " [m]", title=f"paths, {lab}")
-        a.set_aspect("equal", adjustable="datalim")
-        a.legend(fontsize=7)
-    for i in range(6):
-        ax[1, 1].plot(e.t, e.reference[:, i], color=f"C{i}", label=("x", "y", "z", "ẋ", "ẏ", "ż")[i] + "_r")
-    ax[1, 1].axhline(0, color="k", lw=0.5)
-    ax[1, 1].set(xlabel="t [s]", ylabel="[m], [m/s]", title="model variables ξ_r (reference) → 0")
-    ax[1, 1].legend(fontsize=7, ncol=2)
-    a = ax[1, 2]
-    a.semilogy(e.t, e.position_error, color="C3", label="|Δx| learned (position)")
-    a.semilogy(e.t, e.velocity_error, color="C3", ls="--", label="|Δẋ| learned (speed)")
-    if baseline is not None:
-        a.semilogy(baseline.t, baseline.position_error, color="C7", label="|Δx| baseline (position)")
-        a.semilogy(baseline.t, baseline.velocity_error, color="C7", ls="--", label="|Δẋ| baseline (speed)")
-    a.axhline(cfg.position_threshold, color="C3", lw=0.6, ls=":")
-    a.axhline(cfg.velocity_threshold, color="C0", lw=0.6, ls=":")
-    catch = e.first_rendezvous(cfg)
-    if np.isfinite(catch):
-        a.axvline(catch, color="C2", lw=0.8, label=f"rendezvous {catch:.2f} s")
-    a.set(xlabel="t [s]", ylabel="[m], [m/s]", title="relative position / speed (true)")
-    a.legend(fontsize=7)
+    plot_positions(learned, ax=ax[0, 0])
+    plot_velocities(learned, ax=ax[0, 1])
+    plot_paths(learned, baseline, (0, 1), ax=ax[0, 2])
+    plot_paths(learned, baseline, (0, 2), ax=ax[1, 0])
+    plot_reference(learned, ax=ax[1, 1])
+    plot_errors(learned, baseline, cfg, ax=ax[1, 2])
     if name == "2":
         for a in (ax[0, 0], ax[0, 1], ax[1, 1], ax[1, 2]):
-            a.axvline(5.0, color="k", lw=0.6, ls="-.")
-    fig.suptitle(_TITLES.get(name, name))
+            a.axvline(REVERSAL_TIME, color="k", lw=0.6, ls="-.")
+    fig.suptitle(_titles().get(name, name))
     fig.tight_layout()
     try:
         save_figure(fig, path, dpi=110)
