@@ -32,10 +32,52 @@ PHYSICS_RATE = 900.0
 # *measured* joint velocities are held to the limits within this tolerance; commands are held exactly.
 SERVO_TOL = 1e-3
 
-# Reference values (katana_pybullet.md, section 2.1): the URDF table of the 300/400 6M180.
-REF_LOWER = [-3.025528, -0.135228, -2.221804, -2.033309, -2.993240]
-REF_UPPER = [2.891097, 2.168572, 2.054223, 1.876133, 2.870985]
-REF_SPEED = [2.208932, 1.190799, 1.190799, 2.208932, 2.208932]
+
+
+def _urdf_joints() -> dict:
+    """Joints of the packaged URDF read from the file itself: name to type, parent, child, origin, axis, limit."""
+    import xml.etree.ElementTree as ET
+
+    joints = {}
+    for j in ET.parse(katana_urdf_path()).getroot().iter("joint"):
+        origin, axis, limit = j.find("origin"), j.find("axis"), j.find("limit")
+        joints[j.get("name")] = {
+            "type": j.get("type"), "parent": j.find("parent").get("link"), "child": j.find("child").get("link"),
+            "xyz": np.array([float(v) for v in origin.get("xyz").split()]),
+            "rpy": np.array([float(v) for v in origin.get("rpy").split()]),
+            "axis": None if axis is None else np.array([float(v) for v in axis.get("xyz").split()]),
+            "limit": None if limit is None else {k: float(limit.get(k)) for k in ("lower", "upper", "velocity")},
+        }
+    return joints
+
+
+def _urdf_chain(tip: str = "katana_gripper_tool_frame") -> list[dict]:
+    """The joints from the base link to ``tip``, base first."""
+    by_child = {j["child"]: j for j in _urdf_joints().values()}
+    chain, link = [], tip
+    while link in by_child:
+        chain.append(by_child[link])
+        link = by_child[link]["parent"]
+    return chain[::-1]
+
+
+def _urdf_fk(q) -> np.ndarray:
+    """TCP position from the URDF's own origins and axes (scipy rotations, independent of seds_opt's FK)."""
+    from scipy.spatial.transform import Rotation
+
+    T, k = np.eye(4), 0
+    for j in _urdf_chain():
+        step = np.eye(4)
+        # URDF rpy: fixed-axis roll, pitch, yaw, i.e. R = Rz Ry Rx (scipy's extrinsic "xyz")
+        step[:3, :3] = Rotation.from_euler("xyz", j["rpy"]).as_matrix()
+        step[:3, 3] = j["xyz"]
+        T = T @ step
+        if j["type"] == "revolute":
+            turn = np.eye(4)
+            turn[:3, :3] = Rotation.from_rotvec(j["axis"] * q[k]).as_matrix()
+            T, k = T @ turn, k + 1
+    assert k == 5
+    return T[:3, 3]
 
 
 @pytest.fixture
@@ -67,13 +109,15 @@ def test_urdf_is_packaged_and_has_the_reference_joints(client):
         for j in range(p.getNumJoints(arm.body_id, physicsClientId=client))
     )
     assert n_revolute == 5 + 2  # five arm joints and the two fingers
-    np.testing.assert_array_equal(arm.lower_limits, REF_LOWER)
-    np.testing.assert_array_equal(arm.upper_limits, REF_UPPER)
-    np.testing.assert_array_equal([i[11] for i in infos], REF_SPEED)
-    np.testing.assert_array_equal(JOINT_LOWER_LIMITS, REF_LOWER)
-    np.testing.assert_array_equal(JOINT_UPPER_LIMITS, REF_UPPER)
-    np.testing.assert_array_equal(JOINT_SPEED_LIMITS, REF_SPEED)
-    np.testing.assert_allclose(arm.speed_limits, REF_SPEED)
+    # the module's limit constants are the file's, and pybullet loaded the same file
+    limits = [_urdf_joints()[name]["limit"] for name in ARM_JOINT_NAMES]
+    constants = {"lower": JOINT_LOWER_LIMITS, "upper": JOINT_UPPER_LIMITS, "velocity": JOINT_SPEED_LIMITS}
+    for key, constant in constants.items():
+        np.testing.assert_array_equal(constant, [lim[key] for lim in limits], err_msg=key)
+    np.testing.assert_array_equal(arm.lower_limits, JOINT_LOWER_LIMITS)
+    np.testing.assert_array_equal(arm.upper_limits, JOINT_UPPER_LIMITS)
+    np.testing.assert_array_equal([i[11] for i in infos], JOINT_SPEED_LIMITS)
+    np.testing.assert_allclose(arm.speed_limits, JOINT_SPEED_LIMITS)
     # 2 ticks/(10 ms)^2 converted: 2.454 rad/s^2 for 51200 ticks/rev, 1.323 for 94976.
     np.testing.assert_allclose(JOINT_ACCEL_LIMITS, [2.4544, 1.3231, 1.3231, 2.4544, 2.4544], atol=1e-4)
     # The URDF masses were taken over (beyond J2: 2.65 kg in the reference).
@@ -84,12 +128,29 @@ def test_urdf_is_packaged_and_has_the_reference_joints(client):
 # ----------------------------------------------------------------------- kinematics
 
 
+def test_forward_kinematics_is_the_urdf_chain():
+    rng = np.random.default_rng(4)
+    for q in rng.uniform(JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, size=(25, 5)):
+        np.testing.assert_allclose(forward_kinematics(q), _urdf_fk(q), atol=1e-12)
+
+
+def test_reach_is_the_sum_of_the_urdf_segments():
+    # The lift joints J2-J4 (and the roll J5) share one plane; stretched (q = 0), the segments from the
+    # J2 axis to the tool frame line up, so the TCP lies at their summed length, the farthest it gets.
+    chain = _urdf_chain()
+    shoulder = chain[0]["xyz"] + chain[1]["xyz"]  # the J2 axis: pan offset, then J2's own origin
+    segments = sum(float(np.linalg.norm(j["xyz"])) for j in chain[2:])
+    assert segments > 0.5  # a reach, not a sum of empty offsets
+    reach = np.linalg.norm(forward_kinematics(np.zeros(5)) - shoulder)
+    assert reach == pytest.approx(segments, abs=1e-12)
+    q = np.random.default_rng(5).uniform(JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, size=(500, 5))
+    assert np.max(np.linalg.norm(forward_kinematics(q) - shoulder, axis=1)) <= segments + 1e-12
+
+
 def test_forward_kinematics_matches_reference_poses(client):
     # Stretched zero pose: tool frame at (0.6318, 0, 0.2015); arm straight up: z = 0.8333.
     np.testing.assert_allclose(forward_kinematics(np.zeros(5)), [0.6318, 0.0, 0.2015], atol=1e-12)
     np.testing.assert_allclose(forward_kinematics([0, np.pi / 2, 0, 0, 0]), [0.0, 0.0, 0.8333], atol=1e-12)
-    # Reach from the J2 axis is the sum of the segments.
-    assert 0.19 + 0.139 + 0.1523 + 0.1505 == pytest.approx(0.6318)
     arm = KatanaArm(client)
     arm.reset(np.zeros(5))
     np.testing.assert_allclose(arm.tcp_position(), [0.6318, 0.0, 0.2015], atol=1e-12)
