@@ -23,11 +23,17 @@ def test_one_shape_report_is_complete_and_certified(line_report):
     seds, gmr = row["seds"], row["gmr"]
     assert seds["ok"] and seds["certificate"]["passed"] and seds["certificate"]["max_sym_eigenvalue"] < 0
     assert seds["train"]["n_starts"] == 4 and seds["test"]["n_starts"] == 3
-    # every SEDS reproduction ends within 1 mm; the peer's count is reported either way
+    # every SEDS reproduction ends within 1 mm
     assert seds["train"]["converged"] + seds["test"]["converged"] == 7
-    assert 0 <= gmr["train"]["converged"] + gmr["test"]["converged"] <= 7
-    S = report["summary"]["seds"]
+    tol = LasaBenchConfig().converge_tol
+    for method in (seds, gmr):
+        for split in ("train", "test"):
+            r = method[split]
+            # the count agrees with the final distances (taken where the event solver met tol, up to round-off)
+            assert (r["converged"] == r["n_starts"]) == (r["final_distance_max"] <= tol * (1 + 1e-9)), (split, r)
+    S, G = report["summary"]["seds"], report["summary"]["gmr"]
     assert S["certificates_passed"] == S["runs"] == 1 and S["converged_within_1mm"] == 7
+    assert G["converged_within_1mm"] == gmr["train"]["converged"] + gmr["test"]["converged"]
     written = json.loads((out / "lasa_benchmark.json").read_text())
     assert written["summary"]["seds"]["test_edot_mean"] == pytest.approx(S["test_edot_mean"])
     assert "| Line | 6 |" in (out / "lasa_benchmark.md").read_text()
