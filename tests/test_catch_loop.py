@@ -89,11 +89,24 @@ def test_catch_command_json(tmp_path, capsys):
     assert main(["catch", "--object-velocity", "0.25,0.05", "--noise-position", "0.001", "--latency", "0.02",
                  "--json", "-", "--figure", str(tmp_path / "c.png")]) == 0
     out = json.loads(capsys.readouterr().out)
-    for key in ("rendezvous", "catch_time", "contact_relative_speed", "object_speed", "final_position_error",
-                "final_velocity_error"):
-        assert key in out
+    # the command is the library call with the parser's defaults for everything not given
+    from seds_opt._json import dumps
+    from seds_opt.cli import build_parser
+
+    d = build_parser().parse_args(["catch"])
+    cfg = CatcherConfig(noise_position=0.001, noise_velocity=d.noise_velocity, latency=0.02, t_max=d.t_max,
+                        seed=d.seed)
+    law = ObjectLaw(d.law, turn_time=d.turn_time, turn_velocity=(-0.05, 0.25), accel=d.accel, friction=d.friction,
+                    slope_deg=d.slope)
+    result = simulate_catch(default_catching_model(2), d.object_start, [0.25, 0.05], catcher_start=d.catcher_start,
+                            law=law, config=cfg)
+    expected = json.loads(dumps({"catcher": "seds", **result.to_dict()}))
+    assert {k: v for k, v in out.items() if k != "figure"} == expected
     assert out["rendezvous"] is True and out["object_speed"] == pytest.approx(np.hypot(0.25, 0.05))
-    assert (tmp_path / "c.png").stat().st_size > 10_000
+    assert out["figure"] == str(tmp_path / "c.png")
+    import matplotlib.image
+
+    assert matplotlib.image.imread(out["figure"]).ndim == 3  # a readable image
 
 
 def test_catch_command_baseline_and_bad_input(capsys):
@@ -105,15 +118,40 @@ def test_catch_command_baseline_and_bad_input(capsys):
     assert "latency" in capsys.readouterr().err
 
 
-def test_figures_render(tmp_path):
-    from seds_opt.catching.report import make_figure
+def test_figures_draw_the_computed_data(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from seds_opt.catching import figures
+    from seds_opt.catching.report import GENERALISATION_CASES, compute_streamlines, generalisation_catches, make_figure
 
     model = default_catching_model(2)
-    out = make_figure("2", tmp_path, model)
-    assert out["streamlines"]["converged"] == out["streamlines"]["n_starts"] == 81
-    out3 = make_figure("3", tmp_path, model)
-    assert all(row["rendezvous"] for row in out3["catches"])
-    assert out3["figure"].stat().st_size > 20_000
+    streamlines = compute_streamlines(model)
+    assert streamlines.convergence["converged"] == streamlines.convergence["n_starts"] == 81
+    # Fig. 2(b): one line per start, carrying that rollout's (dx, dx_dot), then the starts and the attractor
+    artists = figures.plot_streamline_rollouts(streamlines)
+    ax = artists[0].axes
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("Δx [m]", "Δẋ [m/s]")
+    assert len(artists) == 81 + 2
+    np.testing.assert_array_equal(artists[7].get_xdata(), streamlines.trajectories[7][:, 0])
+    np.testing.assert_array_equal(artists[7].get_ydata(), streamlines.trajectories[7][:, 2])
+    np.testing.assert_array_equal(artists[81].get_xdata(), streamlines.starts[:, 0])
+    assert "81/81 converge" in ax.get_title()
+    # Fig. 3: a panel per case, titled from the laws' parameters, every catch drawn and ended in rendezvous
+    catches = generalisation_catches(model)
+    assert all(c.result.rendezvous for c in catches)
+    _, axes = plt.subplots(2, 3)
+    figures.plot_generalisation(catches, axes=axes)
+    assert [a.get_title() for a in axes.ravel()] == list(GENERALISATION_CASES.values())
+    assert "sudden turn at t = 1 s" in GENERALISATION_CASES.values()
+    for a, case in zip(axes.ravel(), GENERALISATION_CASES, strict=True):
+        labels = [t.get_text() for t in a.get_legend().get_texts()]
+        assert labels == [c.label for c in catches if c.case == case]
+        assert (a.get_xlabel(), a.get_ylabel()) == ("x [m]", "y [m]")
+    plt.close("all")
+    assert figures.figure_3(catches, tmp_path / "f3.png").is_file()
+    # the command's path (Fig. 1 needs no simulation): make_figure writes the PNG where it says
+    out1 = make_figure("1", tmp_path, model)
+    assert out1["figure"] == tmp_path / "fig1_demonstrations.png" and out1["figure"].is_file()
     with pytest.raises(ValueError, match="figure must be one of"):
         make_figure("4", tmp_path, model)
 

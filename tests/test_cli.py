@@ -26,10 +26,13 @@ def test_fit_writes_a_certified_model_and_mat(tmp_path, capsys):
     assert np.allclose(model.predict(np.zeros((1, 2))), 0.0, atol=1e-9)
     v = model.predict(demos.starts)
     assert np.all(np.sum(v * demos.starts, axis=1) < 0)
-    from scipy.io import loadmat
+    # the .mat file is the same model in the toolbox's layout: read back, it predicts the same field
+    from seds_opt.model import DSModel
 
-    raw = loadmat(mat)
-    assert raw["Mu"].shape == (4, 2) and raw["Sigma"].shape == (4, 4, 2) and raw["Priors"].shape == (1, 2)
+    back = DSModel.from_mat(mat)
+    assert back.n_components == model.n_components == 2
+    np.testing.assert_allclose(back.attractor, model.attractor, atol=1e-12)
+    np.testing.assert_allclose(back.predict(demos.X), model.predict(demos.X), rtol=1e-10, atol=1e-10)
 
 
 def test_bench_lasa_reports_both_methods(tmp_path):
@@ -41,8 +44,22 @@ def test_bench_lasa_reports_both_methods(tmp_path):
     row = report["shapes"][0]
     assert row["seds"]["ok"] and row["seds"]["certificate"]["passed"]
     assert row["seds"]["train"]["converged"] + row["seds"]["test"]["converged"] == 7
-    assert row["gmr"]["K"] == 2 and "rmse" in row["gmr"]["test"]
-    assert (tmp_path / "lasa" / "lasa_benchmark.md").read_text().startswith("# LASA benchmark")
+    # the reported test errors are those of the library's models on the held-out demonstrations:
+    # the saved SEDS model, and the gmr peer refitted with the benchmark's seed
+    from seds_opt.analysis.lasa_bench import TEST_DEMOS, TRAIN_DEMOS, fit_gmr_peer
+    from seds_opt.analysis.metrics import direction_error, velocity_rmse
+
+    test = lasa_demonstrations("Line", list(TEST_DEMOS), subsample=2)
+    train = lasa_demonstrations("Line", list(TRAIN_DEMOS), subsample=2)
+    seds = load_model(tmp_path / "lasa" / "models" / "Line.json")
+    peer = fit_gmr_peer(train.X, train.X_dot, 2, random_state=0)
+    for name, model in (("seds", seds), ("gmr", peer)):
+        P = model.predict(test.X)
+        assert row[name]["test"]["rmse"] == pytest.approx(velocity_rmse(P, test.X_dot), rel=1e-9), name
+        assert row[name]["test"]["edot"] == pytest.approx(direction_error(P, test.X_dot), rel=1e-9), name
+    assert row["gmr"]["K"] == seds.n_components == 2
+    table = (tmp_path / "lasa" / "lasa_benchmark.md").read_text()
+    assert table.startswith("# LASA benchmark") and "| Line | 2 |" in table
 
 
 def test_unknown_shape_is_rejected_with_the_valid_names(capsys):

@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import matplotlib
+import matplotlib.image
 import numpy as np
 import pytest
 
@@ -77,6 +78,8 @@ def test_plot_trajectories_dashed_and_3d_stack():
     stack = np.stack(_demos(4))  # (n, T, 2), like RolloutResult.trajectories
     lines = plot_trajectories(stack, ax=ax)
     assert len(lines) == 4 and all(line.get_linestyle() == "--" for line in lines)
+    for line, traj in zip(lines, stack, strict=True):
+        np.testing.assert_array_equal(line.get_xydata(), traj)
 
 
 def test_plot_streamlines_returns_streamplot_and_attractor():
@@ -169,10 +172,14 @@ def test_plot_lasa_result_optional_parts():
 
 
 def test_save_figure_accepts_axes(tmp_path):
-    fig, ax = plt.subplots()
+    fig, ax = plt.subplots(figsize=(3.0, 2.0))
     plot_demonstrations(_demos(1), ax=ax)
-    path = save_figure(ax, tmp_path / "a.png")
+    path = save_figure(ax, tmp_path / "a.png", dpi=50)
     assert path.read_bytes()[:8] == PNG_MAGIC
+    # the axes' own figure was written (at most its 150 x 100 pixels: the bounding box is tight), and closed
+    img = matplotlib.image.imread(path)
+    assert img.shape[0] <= 100 and img.shape[1] <= 150 and len(np.unique(img.reshape(-1, img.shape[-1]), axis=0)) > 2
+    assert not plt.fignum_exists(fig.number)
     with pytest.raises(TypeError, match="fig must be a matplotlib Figure"):
         save_figure("not a figure", tmp_path / "b.png")
 
@@ -185,3 +192,45 @@ def test_core_import_does_not_load_matplotlib():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
+
+
+# ------------------------------------------------------------------ the Katana experiment panels
+def _episode(n: int = 50):
+    pytest.importorskip("pybullet")  # the experiments module loads the simulated world
+    from seds_opt.sim.experiments import Episode
+
+    t = np.arange(n) / 90.0
+    ball = np.column_stack([0.4 - 0.1 * t, 0.05 * t, np.full(n, 0.02)])
+    tcp = ball + np.exp(-3 * t)[:, None] * np.array([0.05, -0.02, 0.03])
+    z3, z5 = np.zeros((n, 3)), np.zeros((n, 5))
+    ms = np.ones(n)
+    return Episode(controller="learned", t=t, tcp=tcp, tcp_velocity=np.gradient(tcp, t, axis=0), ball=ball,
+                   ball_velocity=np.gradient(ball, t, axis=0), estimate=ball, estimate_velocity=z3 + [-0.1, 0.05, 0],
+                   detection=ball, occlusion=np.zeros(n), reference=np.hstack([ball - tcp, z3]), q=z5,
+                   qd_command=z5, render_ms=ms, sensor_ms=ms, detect_ms=ms, control_ms=ms, physics_ms=ms,
+                   wall_time=0.5, cpu_time=0.5, speed_limits=np.ones(5), accel_limits=np.ones(5))
+
+
+def test_katana_panels_draw_the_episode_with_labelled_axes(tmp_path):
+    from seds_opt.sim import figures
+    from seds_opt.sim.experiments import ExperimentConfig
+
+    ep, cfg = _episode(), ExperimentConfig()
+    pos = figures.plot_positions(ep)
+    np.testing.assert_array_equal(pos[0].get_ydata(), ep.ball[:, 0])  # ball x, then TCP x, per axis
+    np.testing.assert_array_equal(pos[3].get_ydata(), ep.tcp[:, 1])
+    assert (pos[0].axes.get_xlabel(), pos[0].axes.get_ylabel()) == ("t [s]", "position [m]")
+    side = figures.plot_paths(ep, ep, dims=(0, 2))
+    np.testing.assert_array_equal(side[1].get_xydata(), ep.tcp[:, [0, 2]])
+    assert side[2].get_label() == "TCP, baseline"
+    assert (side[0].axes.get_xlabel(), side[0].axes.get_ylabel(), side[0].axes.get_title()) == (
+        "x [m]", "z [m]", "paths, side view (x-z)")
+    err = figures.plot_errors(ep, None, cfg)
+    np.testing.assert_allclose(err[0].get_ydata(), ep.position_error)
+    # the thresholds drawn are the config's
+    assert [a.get_ydata()[0] for a in err[2:4]] == [cfg.position_threshold, cfg.velocity_threshold]
+    assert err[0].axes.get_yscale() == "log"
+    ref = figures.plot_reference(ep)
+    assert [line.get_label() for line in ref[:6]] == ["x_r", "y_r", "z_r", "ẋ_r", "ẏ_r", "ż_r"]
+    path = figures.plot_experiment("2", ep, ep, cfg, tmp_path / "k.png")
+    assert path.read_bytes()[:8] == PNG_MAGIC
