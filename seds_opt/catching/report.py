@@ -19,10 +19,12 @@ import numpy as np
 from .._io import write_text
 from .._json import dumps
 from ..exceptions import InvalidValueError
+from ..model import DSModel
 from .simulation import CatcherConfig, CatchResult, ObjectLaw
 
 __all__ = [
     "REPORT_CONFIG",
+    "FIGURE_FILES",
     "GENERALISATION_CASES",
     "GridSettings",
     "Streamlines",
@@ -45,6 +47,7 @@ REPORT_CONFIG = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency
 
 FIGURE_FILES = {"1": "fig1_demonstrations.png", "2": "fig2_model_streamlines.png", "3": "fig3_generalisation.png",
                 "catch-time": "catch_time_vs_speed.png"}
+"""Figure key (``seds-opt figure WHICH``) to the PNG's file name in the report folder."""
 
 
 @dataclass(frozen=True)
@@ -155,8 +158,8 @@ class CatchingStudy:
 
     config: CatcherConfig
     grid_settings: GridSettings
-    model: object = field(repr=False)
-    model_3d: object = field(repr=False)
+    model: DSModel = field(repr=False)
+    model_3d: DSModel = field(repr=False)
     demos: tuple = field(repr=False)
     fastest_demonstration: float
     grid: dict = field(repr=False)
