@@ -352,9 +352,10 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
         direction = np.array([-1.0, 0.12, 0.0])
         velocity = cfg.stick_speed * direction / np.linalg.norm(direction)
         return {"held": _ou_path(start, velocity, t_max + 1.0, dt, cfg.stick_noise, 0.3, rng)}
-    if name == "2":  # beside and above the gripper, moving away sideways; vx reverses at 5 s
+    if name == "2":  # beside and above the gripper, moving away sideways; vx reverses at REVERSAL_TIME
         start = (0.36, -0.22, 0.22)
-        return {"held": _ou_path(start, (0.03, 0.025, 0.0), t_max + 1.0, dt, 0.0, 0.3, rng, reversal_time=5.0)}
+        return {"held": _ou_path(start, (0.03, 0.025, 0.0), t_max + 1.0, dt, 0.0, 0.3, rng,
+                                 reversal_time=REVERSAL_TIME)}
     return {"release": ramp_release(world.scene, 0.01, 0.03, 0.015, -0.01)}
 
 
