@@ -134,7 +134,7 @@ def cmd_bench_catch(args) -> int:
 
     model = _catching_model(args.model, args) if args.model else default_catching_model()
     cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency)
-    _emit(run_scenario_grid(model, cfg, seed=args.seed), args.json)
+    _emit(run_scenario_grid(model, cfg, seed=args.seed).to_dict(), args.json)
     return 0
 
 

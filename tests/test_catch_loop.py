@@ -40,13 +40,13 @@ def test_naive_loop_is_unstable_for_a_certified_model(counterexample):
 
 def test_cascade_loop_is_stable_for_the_same_model(counterexample):
     out = closed_loop_analysis(counterexample, kp=25.0, kv=10.0, t_max=5.0)
-    assert out["closed_loop_stable"] and out["fv_feedforward_stable"] and not out["naive_loop_stable"]
+    assert out.closed_loop_stable and out.fv_feedforward_stable and not out.naive_loop_stable
     # block-triangular: the closed-loop poles are the reference's and the tracker's
     expected = np.sort_complex(np.r_[np.linalg.eigvals(_per_axis([[-3.0, -1.0], [1.0, -0.1]])), [-5.0] * 4])
-    assert np.allclose(np.sort_complex(out["closed_loop_poles"]), expected, atol=1e-5)
+    assert np.allclose(np.sort_complex(out.closed_loop_poles), expected, atol=1e-5)
     # tracker 1 / (s^2 + 10 s + 25): DC gain 1/25 = its H-infinity norm (critically damped)
-    assert np.isclose(out["tracker_dc_gain"], 0.04) and np.isclose(out["tracker_hinf_gain"], 0.04, rtol=1e-4)
-    assert out["max_tracking_error"] <= out["tracking_error_bound"] + 1e-12
+    assert np.isclose(out.tracker_dc_gain, 0.04) and np.isclose(out.tracker_hinf_gain, 0.04, rtol=1e-4)
+    assert out.max_tracking_error <= out.tracking_error_bound + 1e-12
     # ... and simulation agrees: the loop built on this model converges
     r = simulate_catch(counterexample, [0.0, 0.4], [0.1, 0.0], config=CatcherConfig(t_max=15.0))
     assert r.rendezvous
@@ -81,8 +81,8 @@ def test_grid_learned_catcher_beats_the_baseline():
     model = default_catching_model(2)
     cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02)
     out = run_scenario_grid(model, cfg, speeds=(0.3, 0.6), n_directions=3, laws=("constant", "turn"))
-    assert out["seds"]["rendezvous"] == out["n_scenarios"] == 12
-    assert out["seds"]["median_contact_speed_ratio"] < 0.05 < 0.5 < out["baseline"]["median_contact_speed_ratio"]
+    assert out.seds.rendezvous == out.n_scenarios == 12
+    assert out.seds.median_contact_speed_ratio < 0.05 < 0.5 < out.baseline.median_contact_speed_ratio
 
 
 def test_catch_command_json(tmp_path, capsys):

@@ -62,9 +62,9 @@ def test_scenario_grid_reports_both_catchers(model):
     from seds_opt.catching.grid import run_scenario_grid
 
     out = run_scenario_grid(model, speeds=(0.2,), n_directions=2, laws=("constant", "accelerate"))
-    assert out["n_scenarios"] == 4
-    assert out["seds"]["rendezvous"] == 4
+    assert out.n_scenarios == 4
+    assert out.seds.rendezvous == 4
     # the position-only baseline lags a moving object (v / gain = 6.7 cm): no rendezvous, no contact
-    assert out["baseline"]["rendezvous"] < out["seds"]["rendezvous"]
-    base = out["baseline"]["median_contact_speed_ratio"]
-    assert base is None or out["seds"]["median_contact_speed_ratio"] < base
+    assert out.baseline.rendezvous < out.seds.rendezvous
+    base = out.baseline.median_contact_speed_ratio
+    assert base is None or out.seds.median_contact_speed_ratio < base

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from seds_opt.catching.grid import CatchTimeCurve, GridResult
+from seds_opt.catching.loop_analysis import CascadeLoopAnalysis
 from seds_opt.catching.report import (
     REPORT_CONFIG,
     CatchingStudy,
@@ -30,7 +32,7 @@ def committed_catching():
     """The committed report's computed parts (JSON: poles as [re, im] pairs, arrays as lists)."""
     data = json.loads((ANALYSIS / "catching" / "catching.json").read_text())
     loop = dict(data["closed_loop"])
-    for key in ("reference_poles", "tracker_poles", "naive_loop_poles"):
+    for key in ("reference_poles", "tracker_poles", "naive_loop_poles", "closed_loop_poles", "fv_feedforward_poles"):
         loop[key] = _complex(loop[key])
     return data, loop
 
@@ -40,9 +42,10 @@ def _study(committed, config, grid, fastest=0.3) -> CatchingStudy:
     streamlines = Streamlines(dy=-0.4, starts=np.zeros((0, 4)), trajectories=(), convergence=data["streamlines"])
     # only what the text reads: the models, demonstrations and trajectories are not needed for it
     return CatchingStudy(config=config, grid_settings=grid, model=None, model_3d=None, demos=(),
-                         fastest_demonstration=fastest, grid=data["grid"], grid_3d=data["grid_3d"],
-                         catch_time_curve=data["catch_time_curve"], reproductions=(), streamlines=streamlines,
-                         generalisation=(), closed_loop=loop)
+                         fastest_demonstration=fastest, grid=GridResult.from_dict(data["grid"]),
+                         grid_3d=GridResult.from_dict(data["grid_3d"]),
+                         catch_time_curve=CatchTimeCurve.from_dict(data["catch_time_curve"]), reproductions=(),
+                         streamlines=streamlines, generalisation=(), closed_loop=CascadeLoopAnalysis(**loop))
 
 
 def test_catching_text_takes_the_settings_from_the_config(committed_catching):

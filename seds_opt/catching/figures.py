@@ -235,10 +235,10 @@ def plot_catch_time_curve(curve: dict, ax=None) -> list:
         ``median_catch_time`` (S,).
     """
     ax = _get_ax(ax)
-    s, times = curve["speeds"], curve["catch_time"]
+    s, times = curve.speeds, curve.catch_time
     artists = [ax.fill_between(s, np.nanmin(times, axis=1), np.nanmax(times, axis=1), color="tab:blue", alpha=0.2,
                                label="range over directions")]
-    artists += ax.plot(s, curve["median_catch_time"], "o-", color="tab:blue", label="median")
+    artists += ax.plot(s, curve.median_catch_time, "o-", color="tab:blue", label="median")
     ax.set_xlabel("object speed [m/s]")
     ax.set_ylabel("catch time [s]")
     ax.legend(fontsize="small")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
@@ -10,7 +11,8 @@ from .._validation import check_int, check_positive
 from ..exceptions import InvalidValueError
 from .simulation import LAWS, CatcherConfig, ObjectLaw, simulate_catch
 
-__all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "scenario_grid"]
+__all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "scenario_grid", "GridResult",
+           "GridSummary", "CatchTimeCurve"]
 
 
 CURVE_SPEEDS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
@@ -75,66 +77,156 @@ def scenario_grid(*, speeds=(0.0, 0.15, 0.3, 0.45, 0.6), n_directions: int = 8,
     return out
 
 
-def _summary(results, scenarios) -> dict:
-    ratios = [r.contact_relative_speed / r.object_speed for r in results
-              if np.isfinite(r.contact_relative_speed) and r.object_speed > 0.01]
-    times = [r.catch_time for r in results if r.rendezvous]
-    worst = int(np.argmax([r.final_position_error for r in results]))
-    per_law = {}
-    for r, s in zip(results, scenarios, strict=True):
-        entry = per_law.setdefault(s["law"].kind, {"scenarios": 0, "rendezvous": 0})
-        entry["scenarios"] += 1
-        entry["rendezvous"] += int(r.rendezvous)
-    return {
-        "rendezvous": int(sum(r.rendezvous for r in results)),
-        "contacts": int(sum(np.isfinite(r.contact_relative_speed) for r in results)),
-        "worst_final_position_error": float(max(r.final_position_error for r in results)),
-        "worst_final_velocity_error": float(max(r.final_velocity_error for r in results)),
-        "worst_scenario": {"object_start": scenarios[worst]["object_start"].tolist(),
-                           "object_velocity": scenarios[worst]["object_velocity"].tolist(),
-                           "law": scenarios[worst]["law"].kind},
-        "median_contact_speed_ratio": float(np.median(ratios)) if ratios else None,
-        "p90_contact_speed_ratio": float(np.percentile(ratios, 90)) if ratios else None,
-        "median_contact_relative_speed": float(np.nanmedian([r.contact_relative_speed for r in results])),
-        "median_catch_time": float(np.median(times)) if times else None,
-        "max_catch_time": float(np.max(times)) if times else None,
-        "per_law": per_law,
-    }
+@dataclass(frozen=True)
+class GridSummary:
+    """One catcher over a scenario grid.
+
+    Attributes
+    ----------
+    rendezvous, contacts : int
+        Scenarios that reached the rendezvous thresholds / came within the contact radius.
+    worst_final_position_error, worst_final_velocity_error : float
+        m and m/s, over the grid.
+    worst_scenario : dict
+        ``object_start``, ``object_velocity`` (lists) and ``law`` of the largest final position error.
+    median_contact_speed_ratio, p90_contact_speed_ratio : float or None
+        ``|Δẋ|`` at contact over the object's speed, objects faster than 1 cm/s.
+    median_contact_relative_speed : float
+        m/s (NaN without contacts).
+    median_catch_time, max_catch_time : float or None
+        s, over the rendezvous.
+    per_law : dict
+        ``law -> {"scenarios": n, "rendezvous": n}``.
+    """
+
+    rendezvous: int
+    contacts: int
+    worst_final_position_error: float
+    worst_final_velocity_error: float
+    worst_scenario: dict
+    median_contact_speed_ratio: float | None
+    p90_contact_speed_ratio: float | None
+    median_contact_relative_speed: float
+    median_catch_time: float | None
+    max_catch_time: float | None
+    per_law: dict
+
+    @classmethod
+    def of(cls, results, scenarios) -> GridSummary:
+        """The summary of ``results`` (CatchResult per scenario of :func:`scenario_grid`)."""
+        ratios = [r.contact_relative_speed / r.object_speed for r in results
+                  if np.isfinite(r.contact_relative_speed) and r.object_speed > 0.01]
+        times = [r.catch_time for r in results if r.rendezvous]
+        worst = int(np.argmax([r.final_position_error for r in results]))
+        per_law = {}
+        for r, sc in zip(results, scenarios, strict=True):
+            entry = per_law.setdefault(sc["law"].kind, {"scenarios": 0, "rendezvous": 0})
+            entry["scenarios"] += 1
+            entry["rendezvous"] += int(r.rendezvous)
+        return cls(
+            rendezvous=int(sum(r.rendezvous for r in results)),
+            contacts=int(sum(np.isfinite(r.contact_relative_speed) for r in results)),
+            worst_final_position_error=float(max(r.final_position_error for r in results)),
+            worst_final_velocity_error=float(max(r.final_velocity_error for r in results)),
+            worst_scenario={"object_start": scenarios[worst]["object_start"].tolist(),
+                            "object_velocity": scenarios[worst]["object_velocity"].tolist(),
+                            "law": scenarios[worst]["law"].kind},
+            median_contact_speed_ratio=float(np.median(ratios)) if ratios else None,
+            p90_contact_speed_ratio=float(np.percentile(ratios, 90)) if ratios else None,
+            median_contact_relative_speed=float(np.nanmedian([r.contact_relative_speed for r in results])),
+            median_catch_time=float(np.median(times)) if times else None,
+            max_catch_time=float(np.max(times)) if times else None,
+            per_law=per_law,
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (the field names as keys, in order)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: bool = False, **grid) -> dict:
+@dataclass(frozen=True)
+class GridResult:
+    """:func:`run_scenario_grid`: the learned catcher and the baseline over the same scenarios."""
+
+    n_scenarios: int
+    config: CatcherConfig
+    seds: GridSummary
+    baseline: GridSummary
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict: ``n_scenarios``, ``config``, ``seds``, ``baseline``."""
+        return {"n_scenarios": self.n_scenarios, "config": asdict(self.config), "seds": self.seds.to_dict(),
+                "baseline": self.baseline.to_dict()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> GridResult:
+        """The result back from :meth:`to_dict`'s JSON."""
+        return cls(int(data["n_scenarios"]), CatcherConfig(**data["config"]), GridSummary(**data["seds"]),
+                   GridSummary(**data["baseline"]))
+
+
+@dataclass(frozen=True)
+class CatchTimeCurve:
+    """:func:`catch_time_curve`: catch time against object speed from the demonstrated start.
+
+    Attributes
+    ----------
+    speeds : ndarray of shape (S,)
+    directions_deg : ndarray of shape (D,)
+    catch_time : ndarray of shape (S, D)
+        NaN where there was no rendezvous, s.
+    median_catch_time : ndarray of shape (S,)
+    contact_speed_ratio : ndarray of shape (S, D)
+        NaN for objects at rest.
+    """
+
+    speeds: np.ndarray
+    directions_deg: np.ndarray
+    catch_time: np.ndarray
+    median_catch_time: np.ndarray
+    contact_speed_ratio: np.ndarray
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of arrays (the package's ``dumps`` writes NaN as null)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> CatchTimeCurve:
+        """The curve back from :meth:`to_dict`'s JSON (null read as NaN)."""
+        return cls(**{f.name: np.array(data[f.name], dtype=float) for f in fields(cls)})
+
+
+def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: bool = False,
+                      **grid) -> GridResult:
     """Simulate the :func:`scenario_grid` (keyword arguments pass through) for the model and the baseline.
 
     Returns
     -------
-    dict
-        ``n_scenarios``, ``config``, and for ``"seds"`` and ``"baseline"``: rendezvous count,
-        contacts, worst final errors (and the scenario), median and 90th-percentile ratio of the
-        relative speed at contact to the object's speed (objects faster than 1 cm/s), catch times,
-        rendezvous per law.
+    GridResult
+        For the learned catcher (``seds``) and the baseline: rendezvous count, contacts, worst final
+        errors (and the scenario), median and 90th-percentile ratio of the relative speed at contact
+        to the object's speed (objects faster than 1 cm/s), catch times, rendezvous per law.
     """
     cfg = config or CatcherConfig()
     scenarios = scenario_grid(**grid)
-    out = {"n_scenarios": len(scenarios), "config": cfg.__dict__}
+    summaries = {}
     for name, mdl in (("seds", model), ("baseline", None)):
         results = []
         for i, s in enumerate(scenarios):
             results.append(simulate_catch(mdl, s["object_start"], s["object_velocity"], law=s["law"], config=cfg))
             if progress and (i + 1) % 20 == 0:
                 print(f"[catch grid] {name}: {i + 1}/{len(scenarios)}", file=sys.stderr)
-        out[name] = _summary(results, scenarios)
-    return out
+        summaries[name] = GridSummary.of(results, scenarios)
+    return GridResult(len(scenarios), cfg, summaries["seds"], summaries["baseline"])
 
 
 def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE_SPEEDS,
-                     directions_deg=tuple(range(0, 360, 45)), object_start=(0.0, 0.4)) -> dict:
+                     directions_deg=tuple(range(0, 360, 45)), object_start=(0.0, 0.4)) -> CatchTimeCurve:
     """Catch time against object speed from the demonstrated start (constant-velocity objects).
 
     Returns
     -------
-    dict
-        ``speeds`` (S,), ``directions_deg`` (D,), ``catch_time`` (S, D) with ``nan`` where there was
-        no rendezvous, ``median_catch_time`` (S,), ``contact_speed_ratio`` (S, D).
+    CatchTimeCurve
     """
     cfg = config or CatcherConfig()
     speeds = np.asarray(speeds, dtype=float)
@@ -147,5 +239,4 @@ def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE
             times[i, j] = r.catch_time
             if s > 0.01:
                 ratio[i, j] = r.contact_relative_speed / r.object_speed
-    return {"speeds": speeds, "directions_deg": np.asarray(directions_deg, dtype=float), "catch_time": times,
-            "median_catch_time": np.nanmedian(times, axis=1), "contact_speed_ratio": ratio}
+    return CatchTimeCurve(speeds, np.asarray(directions_deg, dtype=float), times, np.nanmedian(times, axis=1), ratio)

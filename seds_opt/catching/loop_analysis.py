@@ -28,13 +28,14 @@ and the exact noise floor of the linearised loop).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from ..model import DSModel
 
-__all__ = ["closed_loop_analysis", "naive_loop_poles", "consistent_loop_analysis", "ConsistentLoopAnalysis"]
+__all__ = ["closed_loop_analysis", "CascadeLoopAnalysis", "naive_loop_poles", "consistent_loop_analysis",
+           "ConsistentLoopAnalysis"]
 
 
 def _field_and_jacobian(model: DSModel):
@@ -62,8 +63,57 @@ def naive_loop_poles(model: DSModel) -> np.ndarray:
     return np.linalg.eigvals(A)
 
 
+@dataclass(frozen=True)
+class CascadeLoopAnalysis:
+    """:func:`closed_loop_analysis`: the reference-plus-tracker loop of the learned catcher.
+
+    Attributes
+    ----------
+    kp, kv : float
+        Tracker gains.
+    reference_poles : ndarray of shape (2 d,)
+    tracker_poles : ndarray of shape (2 d,)
+    closed_loop_poles : ndarray of shape (4 d,)
+        Of the linearisation ``[xi_r, e, e']`` of the loop.
+    closed_loop_stable : bool
+    fv_feedforward_poles : ndarray
+        The loop had the feed-forward been the model's ``f_v`` (linearised).
+    fv_feedforward_stable : bool
+    tracker_hinf_gain, tracker_dc_gain : float
+        From the mismatch ``w`` to the tracking error ``e``.
+    max_mismatch : float
+        Max ``|w|`` of the ``f_v`` feed-forward along the rollouts, m/s^2.
+    tracking_error_bound : float
+        ``tracker_hinf_gain * max_mismatch``, m.
+    max_tracking_error : float
+        Simulated from the error ODE, m.
+    naive_loop_poles : ndarray of shape (2 d,)
+    naive_loop_stable : bool
+    """
+
+    kp: float
+    kv: float
+    reference_poles: np.ndarray
+    tracker_poles: np.ndarray
+    closed_loop_poles: np.ndarray
+    closed_loop_stable: bool
+    fv_feedforward_poles: np.ndarray
+    fv_feedforward_stable: bool
+    tracker_hinf_gain: float
+    tracker_dc_gain: float
+    max_mismatch: float
+    tracking_error_bound: float
+    max_tracking_error: float
+    naive_loop_poles: np.ndarray
+    naive_loop_stable: bool
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (the field names as keys; the package's ``dumps`` writes complex poles)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
 def closed_loop_analysis(model: DSModel, kp: float = 25.0, kv: float = 10.0, *, starts=None,
-                         t_max: float = 20.0, dt: float = 0.01) -> dict:
+                         t_max: float = 20.0, dt: float = 0.01) -> CascadeLoopAnalysis:
     """Linearised closed loop, tracker gain, and the mismatch ``w`` of the ``f_v`` feed-forward.
 
     Parameters
@@ -78,14 +128,7 @@ def closed_loop_analysis(model: DSModel, kp: float = 25.0, kv: float = 10.0, *, 
 
     Returns
     -------
-    dict
-        ``reference_poles`` (2 d,), ``tracker_poles`` (2 d,), ``closed_loop_poles`` (4 d,) of the
-        linearisation ``[xi_r, e, e']`` of our loop, ``closed_loop_stable``; for the ``f_v``
-        feed-forward: ``fv_feedforward_poles`` and ``fv_feedforward_stable`` (linearised),
-        ``tracker_hinf_gain`` and ``tracker_dc_gain`` from ``w`` to ``e``, ``max_mismatch`` (max
-        ``|w|`` over the rollouts), the bound ``tracking_error_bound = tracker_hinf_gain *
-        max_mismatch`` and ``max_tracking_error`` simulated from the error ODE; ``naive_loop_poles``
-        and ``naive_loop_stable``.
+    CascadeLoopAnalysis
     """
     import control
 
@@ -134,23 +177,12 @@ def closed_loop_analysis(model: DSModel, kp: float = 25.0, kv: float = 10.0, *, 
     naive = naive_loop_poles(model)
     poles = control.poles(closed)
     poles_fv = np.linalg.eigvals(A_fv)
-    return {
-        "kp": kp,
-        "kv": kv,
-        "reference_poles": np.linalg.eigvals(J),
-        "tracker_poles": control.poles(tracker),
-        "closed_loop_poles": poles,
-        "closed_loop_stable": bool(np.all(np.real(poles) < 0)),
-        "fv_feedforward_poles": poles_fv,
-        "fv_feedforward_stable": bool(np.all(np.real(poles_fv) < 0)),
-        "tracker_hinf_gain": hinf,
-        "tracker_dc_gain": dc,
-        "max_mismatch": max_w,
-        "tracking_error_bound": hinf * max_w,
-        "max_tracking_error": max_e,
-        "naive_loop_poles": naive,
-        "naive_loop_stable": bool(np.all(np.real(naive) < 0)),
-    }
+    return CascadeLoopAnalysis(
+        kp=kp, kv=kv, reference_poles=np.linalg.eigvals(J), tracker_poles=control.poles(tracker),
+        closed_loop_poles=poles, closed_loop_stable=bool(np.all(np.real(poles) < 0)),
+        fv_feedforward_poles=poles_fv, fv_feedforward_stable=bool(np.all(np.real(poles_fv) < 0)),
+        tracker_hinf_gain=hinf, tracker_dc_gain=dc, max_mismatch=max_w, tracking_error_bound=hinf * max_w,
+        max_tracking_error=max_e, naive_loop_poles=naive, naive_loop_stable=bool(np.all(np.real(naive) < 0)))
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,8 @@ from .._io import write_text
 from .._json import dumps
 from ..exceptions import InvalidValueError
 from ..model import DSModel
+from .grid import CatchTimeCurve, GridResult
+from .loop_analysis import CascadeLoopAnalysis
 from .simulation import CatcherConfig, CatchResult, ObjectLaw
 
 __all__ = [
@@ -144,15 +146,15 @@ class CatchingStudy:
         The 2-D demonstrations (Figs. 1 and 2).
     fastest_demonstration : float
         The fastest object speed of the demonstrations, m/s.
-    grid, grid_3d : dict
+    grid, grid_3d : GridResult
         :func:`~seds_opt.catching.grid.run_scenario_grid` in 2-D and 3-D.
-    catch_time_curve : dict
+    catch_time_curve : CatchTimeCurve
         :func:`~seds_opt.catching.grid.catch_time_curve`.
     reproductions : tuple of (t, catcher, object)
         :func:`reproduce_demonstrations` of ``demos``.
     streamlines : Streamlines
     generalisation : tuple of GeneralisationCatch
-    closed_loop : dict
+    closed_loop : CascadeLoopAnalysis
         :func:`~seds_opt.catching.loop_analysis.closed_loop_analysis` with the config's gains.
     """
 
@@ -162,18 +164,19 @@ class CatchingStudy:
     model_3d: DSModel = field(repr=False)
     demos: tuple = field(repr=False)
     fastest_demonstration: float
-    grid: dict = field(repr=False)
-    grid_3d: dict = field(repr=False)
-    catch_time_curve: dict = field(repr=False)
+    grid: GridResult = field(repr=False)
+    grid_3d: GridResult = field(repr=False)
+    catch_time_curve: CatchTimeCurve = field(repr=False)
     reproductions: tuple = field(repr=False)
     streamlines: Streamlines = field(repr=False)
     generalisation: tuple = field(repr=False)
-    closed_loop: dict = field(repr=False)
+    closed_loop: CascadeLoopAnalysis = field(repr=False)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the figures' paths are added by :func:`write_catching_report`)."""
-        return {"grid": self.grid, "grid_3d": self.grid_3d, "catch_time_curve": self.catch_time_curve,
-                "streamlines": self.streamlines.to_dict(), "closed_loop": self.closed_loop,
+        return {"grid": self.grid.to_dict(), "grid_3d": self.grid_3d.to_dict(),
+                "catch_time_curve": self.catch_time_curve.to_dict(),
+                "streamlines": self.streamlines.to_dict(), "closed_loop": self.closed_loop.to_dict(),
                 "generalisation": [c.to_dict() for c in self.generalisation]}
 
 
@@ -345,8 +348,8 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
     """The markdown of the catching report: every number from ``study`` and its configuration."""
     cfg, gs, conv, loop = study.config, study.grid_settings, study.streamlines.convergence, study.closed_loop
     grid, g3 = study.grid, study.grid_3d
-    s, b = grid["seds"], grid["baseline"]
-    n, n3 = grid["n_scenarios"], g3["n_scenarios"]
+    s, b = grid.seds, grid.baseline
+    n, n3 = grid.n_scenarios, g3.n_scenarios
     curve = study.catch_time_curve
     lines = [
         "# Catching: learned relative-state SEDS catcher vs position-only baseline",
@@ -363,19 +366,19 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         "",
         "| | learned catcher | baseline (intercept, Kim et al. style) |",
         "|---|---|---|",
-        f"| rendezvous | {s['rendezvous']}/{n} | {b['rendezvous']}/{n} |",
-        f"| contacts | {s['contacts']} | {b['contacts']} |",
-        f"| median ‖Δẋ‖ at contact / object speed | {s['median_contact_speed_ratio']:.3f} | "
-        f"{b['median_contact_speed_ratio']:.3f} |",
-        f"| 90th percentile of that ratio | {s['p90_contact_speed_ratio']:.3f} | {b['p90_contact_speed_ratio']:.3f} |",
-        f"| median ‖Δẋ‖ at contact [m/s] | {s['median_contact_relative_speed']:.4f} | "
-        f"{b['median_contact_relative_speed']:.4f} |",
-        f"| worst final position error [m] | {s['worst_final_position_error']:.4f} | "
-        f"{b['worst_final_position_error']:.4f} |",
-        f"| worst final velocity error [m/s] | {s['worst_final_velocity_error']:.4f} | "
-        f"{b['worst_final_velocity_error']:.4f} |",
-        f"| median / max catch time [s] | {s['median_catch_time']:.2f} / {s['max_catch_time']:.2f} | "
-        f"{b['median_catch_time']:.2f} / {b['max_catch_time']:.2f} |",
+        f"| rendezvous | {s.rendezvous}/{n} | {b.rendezvous}/{n} |",
+        f"| contacts | {s.contacts} | {b.contacts} |",
+        f"| median ‖Δẋ‖ at contact / object speed | {s.median_contact_speed_ratio:.3f} | "
+        f"{b.median_contact_speed_ratio:.3f} |",
+        f"| 90th percentile of that ratio | {s.p90_contact_speed_ratio:.3f} | {b.p90_contact_speed_ratio:.3f} |",
+        f"| median ‖Δẋ‖ at contact [m/s] | {s.median_contact_relative_speed:.4f} | "
+        f"{b.median_contact_relative_speed:.4f} |",
+        f"| worst final position error [m] | {s.worst_final_position_error:.4f} | "
+        f"{b.worst_final_position_error:.4f} |",
+        f"| worst final velocity error [m/s] | {s.worst_final_velocity_error:.4f} | "
+        f"{b.worst_final_velocity_error:.4f} |",
+        f"| median / max catch time [s] | {s.median_catch_time:.2f} / {s.max_catch_time:.2f} | "
+        f"{b.median_catch_time:.2f} / {b.max_catch_time:.2f} |",
         "",
         "The baseline reaches 'rendezvous' only where the object comes to rest (at rest, braking) "
         "and it waits for it.",
@@ -384,20 +387,20 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         "",
         "| | learned catcher | baseline |",
         "|---|---|---|",
-        f"| rendezvous | {g3['seds']['rendezvous']}/{n3} | {g3['baseline']['rendezvous']}/{n3} |",
-        f"| median ‖Δẋ‖ at contact / object speed | {g3['seds']['median_contact_speed_ratio']:.3f} | "
-        f"{g3['baseline']['median_contact_speed_ratio']:.3f} |",
-        f"| worst final position / velocity error | {g3['seds']['worst_final_position_error']:.4f} m / "
-        f"{g3['seds']['worst_final_velocity_error']:.4f} m/s | "
-        f"{g3['baseline']['worst_final_position_error']:.4f} m / "
-        f"{g3['baseline']['worst_final_velocity_error']:.4f} m/s |",
+        f"| rendezvous | {g3.seds.rendezvous}/{n3} | {g3.baseline.rendezvous}/{n3} |",
+        f"| median ‖Δẋ‖ at contact / object speed | {g3.seds.median_contact_speed_ratio:.3f} | "
+        f"{g3.baseline.median_contact_speed_ratio:.3f} |",
+        f"| worst final position / velocity error | {g3.seds.worst_final_position_error:.4f} m / "
+        f"{g3.seds.worst_final_velocity_error:.4f} m/s | "
+        f"{g3.baseline.worst_final_position_error:.4f} m / "
+        f"{g3.baseline.worst_final_velocity_error:.4f} m/s |",
         "",
         f"## Catch time against object speed (constant velocity, from the demonstrated start, "
-        f"{len(curve['directions_deg'])} directions)",
+        f"{len(curve.directions_deg)} directions)",
         "",
-        "| speed [m/s] | " + " | ".join(f"{v:.2f}" for v in curve["speeds"]) + " |",
-        "|---|" + "---|" * len(curve["speeds"]),
-        "| median catch time [s] | " + " | ".join(f"{v:.2f}" for v in curve["median_catch_time"]) + " |",
+        "| speed [m/s] | " + " | ".join(f"{v:.2f}" for v in curve.speeds) + " |",
+        "|---|" + "---|" * len(curve.speeds),
+        "| median catch time [s] | " + " | ".join(f"{v:.2f}" for v in curve.median_catch_time) + " |",
         "",
         f"![catch time]({FIGURE_FILES['catch-time']})",
         "",
@@ -406,18 +409,18 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         "",
         "## Closed loop (reference + tracker), linearised at the attractor",
         "",
-        f"- reference poles: {', '.join(f'{v.real:.3f}' for v in loop['reference_poles'])}",
-        f"- tracker poles (K_p = {loop['kp']}, K_v = {loop['kv']}): "
-        f"{', '.join(f'{v.real:.2f}' for v in loop['tracker_poles'])}",
-        f"- closed loop stable: {loop['closed_loop_stable']} (block-triangular: reference and tracker poles)",
+        f"- reference poles: {', '.join(f'{v.real:.3f}' for v in loop.reference_poles)}",
+        f"- tracker poles (K_p = {loop.kp}, K_v = {loop.kv}): "
+        f"{', '.join(f'{v.real:.2f}' for v in loop.tracker_poles)}",
+        f"- closed loop stable: {loop.closed_loop_stable} (block-triangular: reference and tracker poles)",
         "- our feed-forward is the exact derivative of the model's velocity output along the reference, "
         "so the tracking error is unforced: e'' + K_v e' + K_p e = 0",
         f"- had the feed-forward been the model's acceleration output f_v (stable too: "
-        f"{loop['fv_feedforward_stable']}), the mismatch w = J_x f − f_v would reach {loop['max_mismatch']:.3f} "
-        f"m/s² along rollouts; tracker H∞ gain w → e {loop['tracker_hinf_gain']:.4f} (DC "
-        f"{loop['tracker_dc_gain']:.4f}); simulated max tracking error {loop['max_tracking_error']:.4f} m",
+        f"{loop.fv_feedforward_stable}), the mismatch w = J_x f − f_v would reach {loop.max_mismatch:.3f} "
+        f"m/s² along rollouts; tracker H∞ gain w → e {loop.tracker_hinf_gain:.4f} (DC "
+        f"{loop.tracker_dc_gain:.4f}); simulated max tracking error {loop.max_tracking_error:.4f} m",
         f"- naive loop (only the model's acceleration fed to the double integrator) stable here: "
-        f"{loop['naive_loop_stable']}; poles {', '.join(f'{v.real:.3f}' for v in loop['naive_loop_poles'])}",
+        f"{loop.naive_loop_stable}; poles {', '.join(f'{v.real:.3f}' for v in loop.naive_loop_poles)}",
         "",
         "## Figures",
         "",
