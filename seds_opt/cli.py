@@ -185,7 +185,7 @@ def _catch_timing(args, model, cfg):
     """TimingConfig from ``--target-time`` / ``--target-position`` (None without them) and the config to use."""
     import dataclasses
 
-    from .timing import DurationPredictor, TimingConfig, choose_catch_point
+    from .timing import TimingConfig, auto_catch_point
 
     if args.target_time is None and args.target_position is None:
         if args.predict_acceleration:
@@ -201,19 +201,9 @@ def _catch_timing(args, model, cfg):
         return TimingConfig(target_time=args.target_time), cfg
     d = len(args.object_start)
     if args.target_position.strip().lower() == "auto":
-        catcher = np.zeros(d) if args.catcher_start is None else np.asarray(args.catcher_start, float)
-        xi0 = np.r_[np.asarray(args.object_start, float) - catcher, np.asarray(args.object_velocity, float)]
-        pred = DurationPredictor(model, position_threshold=cfg.position_threshold,
-                                 velocity_threshold=cfg.velocity_threshold)
-        # at most 1.5x the learned speed for the chosen point: at the lambda_max = 3 edge of the window
-        # the tracker's acceleration limit, not the timing loop, decides the catch time (~0.1 s late)
-        choice = choose_catch_point(pred, xi0, args.object_start, args.object_velocity,
-                                    workspace_radius=args.workspace_radius, center=catcher,
-                                    lambda_bounds=(TimingConfig.lambda_min, 1.5))
-        if not choice["feasible"]:
-            raise InvalidValueError(f"no catch point inside the workspace (radius {args.workspace_radius} m) "
-                                    f"is reachable in the feasible window {choice['feasible_window']} s")
-        target = tuple(choice["catch_position"])
+        target = auto_catch_point(model, args.object_start, args.object_velocity, catcher_start=args.catcher_start,
+                                  workspace_radius=args.workspace_radius, position_threshold=cfg.position_threshold,
+                                  velocity_threshold=cfg.velocity_threshold).catch_position
     else:
         try:
             target = tuple(_floats(args.target_position))

@@ -61,6 +61,9 @@ __all__ = [
     "largest_plant_gain",
     "object_arrival_time",
     "choose_catch_point",
+    "CatchPointChoice",
+    "auto_catch_point",
+    "AUTO_CATCH_POINT_MAX_LAMBDA",
     "first_crossing",
     "PREDICTION_METHODS",
 ]
@@ -721,9 +724,41 @@ def object_arrival_time(position, velocity, target, acceleration=None, *, horizo
     return tau, miss
 
 
+@dataclass(frozen=True)
+class CatchPointChoice:
+    """:func:`choose_catch_point`: where and when to catch, and whether any point is reachable.
+
+    Attributes
+    ----------
+    feasible_window : (float, float)
+        ``[R(lambda_max), R(lambda_min)]``: the catch times (from now) the scaled approach can meet, s.
+    feasible : bool
+        Some point of the object's path inside the workspace falls in that window.
+    catch_time : float or None
+        From now, s.
+    catch_position : tuple of float or None
+        m.
+    time_left : float
+        Seconds the object stays in the workspace after the catch (0 if infeasible).
+    """
+
+    feasible_window: tuple
+    feasible: bool
+    catch_time: float | None
+    catch_position: tuple | None
+    time_left: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict."""
+        return {"feasible_window": list(self.feasible_window), "feasible": self.feasible,
+                "catch_time": self.catch_time,
+                "catch_position": None if self.catch_position is None else list(self.catch_position),
+                "time_left": self.time_left}
+
+
 def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, workspace_radius: float,
                        lambda_bounds=DEFAULT_LAMBDA_BOUNDS, acceleration=None, horizon: float = 20.0,
-                       resolution: float = 0.01, center=None) -> dict:
+                       resolution: float = 0.01, center=None) -> CatchPointChoice:
     """The catch point on the object's predicted path that leaves the most time after the approach.
 
     The catch must happen inside the workspace (``|o(tau) - center| <= workspace_radius``) and in the
@@ -743,18 +778,16 @@ def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, 
     acceleration : array-like of shape (d,), optional
     horizon, resolution : float
     center : array-like of shape (d,), optional
-        Workspace centre (default: origin).
+        Workspace center (default: origin).
 
     Returns
     -------
-    dict
-        ``feasible``, ``catch_time`` (from now), ``catch_position``, ``time_left`` (in the workspace
-        after the catch) and the feasible window.
+    CatchPointChoice
     """
     o = as_1d_float(position, "position")
     v = as_1d_float(velocity, "velocity", length=o.size)
     a = np.zeros_like(o) if acceleration is None else as_1d_float(acceleration, "acceleration", length=o.size)
-    centre = np.zeros_like(o) if center is None else as_1d_float(center, "center", length=o.size)
+    center = np.zeros_like(o) if center is None else as_1d_float(center, "center", length=o.size)
     radius = check_positive(workspace_radius, "workspace_radius")
     lambda_lo, lambda_hi = _check_lambda_bounds(lambda_bounds)
     horizon = check_positive(horizon, "horizon")
@@ -762,13 +795,43 @@ def choose_catch_point(predictor: DurationPredictor, xi, position, velocity, *, 
     lo, hi = predictor.remaining_time(xi, lambda_hi), predictor.remaining_time(xi, lambda_lo)
     taus = np.arange(0.0, horizon + resolution, resolution)
     path = o[None] + np.outer(taus, v) + 0.5 * np.outer(taus**2, a)
-    inside = np.linalg.norm(path - centre[None], axis=1) <= radius
+    inside = np.linalg.norm(path - center[None], axis=1) <= radius
     ok = inside & (taus >= lo) & (taus <= hi)
-    out = {"feasible_window": (lo, hi)}
     if not ok.any():
-        return {**out, "feasible": False, "catch_time": None, "catch_position": None, "time_left": 0.0}
+        return CatchPointChoice((lo, hi), False, None, None, 0.0)
     i = int(np.flatnonzero(ok)[0])
     leave = np.flatnonzero(~inside[i:])
     time_left = float(taus[i + leave[0]] - taus[i]) if leave.size else float(horizon - taus[i])
-    return {**out, "feasible": True, "catch_time": float(taus[i]), "catch_position": path[i].tolist(),
-            "time_left": time_left}
+    return CatchPointChoice((lo, hi), True, float(taus[i]), tuple(path[i].tolist()), time_left)
+
+
+#: Largest speed-up ``lambda`` :func:`auto_catch_point` plans with: at the ``lambda_max = 3`` edge of
+#: the feasible window the tracker's acceleration limit, not the timing loop, decides the catch time
+#: (measured ~0.1 s late), so the chosen point leaves the loop room at 1.5x the learned speed.
+AUTO_CATCH_POINT_MAX_LAMBDA = 1.5
+
+
+def auto_catch_point(model: DSModel, object_start, object_velocity, *, catcher_start=None,
+                     workspace_radius: float, position_threshold: float = 0.01, velocity_threshold: float = 0.02,
+                     max_lambda: float = AUTO_CATCH_POINT_MAX_LAMBDA) -> CatchPointChoice:
+    """The catch point for a catch starting now from rest at ``catcher_start`` (``--target-position auto``).
+
+    :func:`choose_catch_point` from the start's relative state, with the window's fast edge at
+    ``max_lambda`` (default :data:`AUTO_CATCH_POINT_MAX_LAMBDA`) and the workspace centred on the catcher.
+
+    Raises
+    ------
+    ValueError
+        When no point inside the workspace is reachable in the window.
+    """
+    o = as_1d_float(object_start, "object_start")
+    v = as_1d_float(object_velocity, "object_velocity", length=o.size)
+    catcher = np.zeros_like(o) if catcher_start is None else as_1d_float(catcher_start, "catcher_start",
+                                                                           length=o.size)
+    pred = DurationPredictor(model, position_threshold=position_threshold, velocity_threshold=velocity_threshold)
+    choice = choose_catch_point(pred, np.r_[o - catcher, v], o, v, workspace_radius=workspace_radius,
+                                center=catcher, lambda_bounds=(TimingConfig.lambda_min, max_lambda))
+    if not choice.feasible:
+        raise InvalidValueError(f"no catch point inside the workspace (radius {workspace_radius} m) is reachable "
+                                f"in the feasible window {choice.feasible_window} s")
+    return choice

@@ -127,11 +127,11 @@ def test_object_arrival_known_answers():
 
 def test_choose_catch_point_is_earliest_reachable_inside_workspace(predictor, xi0):
     out = choose_catch_point(predictor, xi0, START, VELOCITY, workspace_radius=0.8, lambda_bounds=(0.25, 1.5))
-    lo, hi = out["feasible_window"]
-    assert out["feasible"] and lo <= out["catch_time"] <= lo + 0.011
-    assert np.linalg.norm(out["catch_position"]) <= 0.8 and out["time_left"] > 0
+    lo, hi = out.feasible_window
+    assert out.feasible and lo <= out.catch_time <= lo + 0.011
+    assert np.linalg.norm(out.catch_position) <= 0.8 and out.time_left > 0
     none = choose_catch_point(predictor, xi0, START, VELOCITY, workspace_radius=0.1)
-    assert not none["feasible"]
+    assert not none.feasible
 
 
 # ------------------------------------------------------------------------------- loop analysis

@@ -237,7 +237,7 @@ def test_catch_point_valid_inputs_unchanged(predictor):
     tau, miss = object_arrival_time([0.0, 0.4], [0.2, 0.0], [0.6, 0.4])
     assert tau == pytest.approx(3.0, abs=1e-9) and miss == pytest.approx(0.0, abs=1e-9)
     out = choose_catch_point(predictor, XI, [0.0, 0.4], [0.2, 0.0], workspace_radius=1.0, lambda_bounds=[0.25, 3])
-    lo, hi = out["feasible_window"]
+    lo, hi = out.feasible_window
     assert 0.0 < lo < hi
 
 
