@@ -24,6 +24,8 @@ __all__ = [
     "UsageError",
     "InvalidIndexError",
     "UnavailableError",
+    "TaskError",
+    "SchedulerUnreachableError",
 ]
 
 
@@ -113,3 +115,25 @@ class StabilityCertificateError(SEDSError, RuntimeError):
     def __init__(self, message: str, certificate=None):
         super().__init__(message)
         self.certificate = certificate
+
+
+class SchedulerUnreachableError(SEDSError, ConnectionError):
+    """A Dask scheduler given by address did not answer (or has no workers) within the connect timeout."""
+
+
+class TaskError(SEDSError, RuntimeError):
+    """Tasks of a parallel map raised; raised once every other task has finished.
+
+    Attributes
+    ----------
+    failures : list of TaskFailure
+        One per failed task, in input order: its index, item, error type, message and traceback.
+    results : list
+        Every task's result in input order, with the :class:`~seds_opt.parallel.TaskFailure` in the
+        place of each failed one, so that finished work is not lost.
+    """
+
+    def __init__(self, message: str, failures=(), results=()):
+        super().__init__(message)
+        self.failures = list(failures)
+        self.results = list(results)

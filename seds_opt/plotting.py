@@ -25,6 +25,7 @@ __all__ = [
     "plot_gmm_ellipses",
     "plot_lasa_result",
     "save_figure",
+    "figure_bytes",
 ]
 
 
@@ -418,3 +419,38 @@ def save_figure(fig, path, dpi: int = 120) -> Path:
         plt.close(fig)
     return path
 
+
+
+def figure_bytes(fig, fmt: str = "png", dpi: int = 120) -> bytes:
+    """The file :func:`save_figure` would write, as bytes, and close the figure.
+
+    For figures drawn in a worker process: the bytes travel back and the main process writes them
+    (inside its staged outputs), so what lands on disk is the same as from a serial run.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure or matplotlib.axes.Axes
+    fmt : str
+        Format, as for ``savefig`` (``"png"``, ``"pdf"``, ``"svg"``).
+    dpi : int
+        Resolution of raster output.
+    """
+    import io
+
+    import matplotlib.pyplot as plt
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure, SubFigure
+
+    if isinstance(fig, Axes):
+        fig = fig.figure
+    if isinstance(fig, SubFigure):
+        fig = fig.figure
+    if not isinstance(fig, Figure):
+        raise InvalidTypeError(f"fig must be a matplotlib Figure or Axes, got {type(fig).__name__}")
+    dpi = check_int(dpi, "dpi")
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+    return buf.getvalue()

@@ -12,20 +12,20 @@ takes is reported. Figures show fixed-step RK4 rollouts (dt = 0.01 s, up to 60 s
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .._io import checkpoint, write_text
+from .._io import checkpoint, write_bytes, write_text
 from .._json import dumps
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from ..rollout import converge_adaptive, rollout
 from .metrics import direction_error, direction_error_floor, dtw_distance, velocity_rmse
 
-__all__ = ["LasaBenchConfig", "run_lasa_benchmark", "evaluate_model", "fit_gmr_peer", "markdown_table"]
+__all__ = ["LasaBenchConfig", "ShapeRun", "run_lasa_benchmark", "run_shape", "evaluate_model", "fit_gmr_peer",
+           "markdown_table"]
 
 TRAIN_DEMOS = (0, 1, 2, 3)
 TEST_DEMOS = (4, 5, 6)
@@ -133,96 +133,164 @@ def _demos_of(dem):
     return [dem.demo(i) for i in range(dem.n_demos)]
 
 
-def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, command: str | None = None) -> dict:
+def _shape_data(name: str):
+    """The benchmark's train and test demonstrations of one shape (as datasets and as lists of demos)."""
+    train_d = lasa_demonstrations(name, list(TRAIN_DEMOS), subsample=2)
+    test_d = lasa_demonstrations(name, list(TEST_DEMOS), subsample=2)
+    return train_d, test_d, _demos_of(train_d), _demos_of(test_d)
+
+
+@dataclass(frozen=True)
+class ShapeRun:
+    """One task of the benchmark: one shape, one repetition; what crosses to a worker process.
+
+    Only names and the configuration are sent: each worker loads the data itself and builds its own
+    NLPs (CasADi functions do not cross processes, and a worker's NLP cache serves all its fits).
+    """
+
+    shape: str
+    repetition: int
+    config: LasaBenchConfig
+    figure: bool = False
+
+    def __str__(self) -> str:
+        return f"{self.shape} (seed {self.config.random_state + self.repetition})"
+
+
+def run_shape(task: ShapeRun) -> dict:
+    """Fit SEDS (and the peer) on one shape with one seed and evaluate them: the benchmark's task.
+
+    Returns
+    -------
+    result : dict
+        ``seds`` and ``peer`` (None without the peer): the run's JSON-ready results; ``model``: the
+        fitted :class:`~seds_opt.model.DSModel` (None if the fit failed); ``floor``: the e_dot floors
+        of the data (and of the model's learned V); ``figure``: PNG bytes if ``task.figure`` and the
+        fit succeeded.
+    """
+    from ..seds import SEDS
+
+    cfg, name = task.config, task.shape
+    train_d, test_d, train, test = _shape_data(name)
+    seed = cfg.random_state + task.repetition
+    t0 = time.perf_counter()
+    est = SEDS(cfg.n_components, max_components=cfg.max_components, objective=cfg.objective, init=cfg.init,
+               lyapunov=cfg.lyapunov, max_condition=cfg.max_condition, gating=cfg.gating, random_state=seed)
+    model, reps = None, None
+    try:
+        est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=train_d.groups)
+        fit_time = time.perf_counter() - t0
+        metrics, reps = evaluate_model(est, train, test, cfg)
+        seds_run = {"ok": True, "seed": seed, "K": est.n_components_, "fit_time": fit_time,
+                    "solve_time": est.result_.solve_time, "n_iter": est.result_.n_iter,
+                    "status": est.result_.status, "certificate": est.certificate_.summary(), **metrics}
+        model = est.model_
+    except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
+        seds_run = {"ok": False, "seed": seed, "error": f"{type(exc).__name__}: {exc}",
+                    "fit_time": time.perf_counter() - t0}
+    peer_run = None
+    if cfg.peer:
+        K = seds_run.get("K", cfg.n_components if isinstance(cfg.n_components, int) else 6)
+        t0 = time.perf_counter()
+        peer = fit_gmr_peer(train_d.X, train_d.X_dot, K, seed)
+        peer_time = time.perf_counter() - t0
+        pm, _ = evaluate_model(peer, train, test, cfg)
+        peer_run = {"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm}
+    # the e_dot no SEDS model can go below on this data (V = ||xi - xi*||^2 must decrease)
+    floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
+    if model is not None and not model.lyapunov_is_identity:
+        # the floor for this model's learned V, next to the one for P = I
+        floor.update({f"{split}_learned_p": direction_error_floor(d.X, d.X_dot, P=model.lyapunov)
+                      for split, d in (("train", train_d), ("test", test_d))})
+    figure = _figure_png(name, model, train, test, reps, cfg) if task.figure and model is not None else None
+    return {"seds": seds_run, "peer": peer_run, "model": model, "floor": floor, "figure": figure}
+
+
+def _progress_line(done: int, total: int, name: str, row: dict, peer: bool) -> str:
+    s = row["seds"]
+    msg = (f"[{done}/{total}] {name}: " + (
+        f"SEDS K={s['K']} fit {s['fit_time']:.2f} s ({s['n_iter']:.0f} it) test RMSE {s['test']['rmse']:.2f} "
+        f"edot {s['test']['edot']:.3f} conv {s['train']['converged'] + s['test']['converged']}/"
+        f"{s['train']['n_starts'] + s['test']['n_starts']}"
+        if s["ok"] else f"SEDS FAILED {s['error']}"))
+    if peer:
+        g = row["gmr"]
+        msg += (f" | gmr fit {g['fit_time']:.2f} s test RMSE {g['test']['rmse']:.2f} "
+                f"conv {g['train']['converged'] + g['test']['converged']}/"
+                f"{g['train']['n_starts'] + g['test']['n_starts']}")
+    return msg
+
+
+def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, command: str | None = None,
+                       runner=None) -> dict:
     """Fit SEDS (and the ``gmr`` peer) on every shape and evaluate both.
+
+    One task per shape and repetition (:func:`run_shape`), run by ``runner``; the report is the same,
+    number for number, whichever runner runs it (only the times differ), and its rows keep the order
+    of ``cfg.shapes``.
 
     Parameters
     ----------
     cfg : LasaBenchConfig
     out_dir : path-like, optional
-        Where the markdown table and figures go (``figures/<shape>.png``).
+        Where the markdown table, models (``models/<shape>.json``) and figures (``figures/<shape>.png``)
+        go. Each shape's files are committed as soon as all its repetitions are done, so an
+        interrupted benchmark keeps the shapes it finished.
     progress : bool
-        Print one line per shape to stderr.
+        Progress on stderr (a bar on a terminal, a line per ~10 % otherwise) and one line per shape.
+    command : str, optional
+        The command line named in the markdown.
+    runner : seds_opt.parallel.TaskRunner, optional
+        Where the tasks run (default: serially in this process).
 
     Returns
     -------
     report : dict
-        JSON-ready: per-shape results and the summary.
+        JSON-ready: per-shape results and the summary. A task that failed outside the fit (a worker
+        that died, say) is a failed run with its error, like a failed fit.
     """
-    from ..seds import SEDS
+    from ..parallel import TaskFailure, TaskRunner
+    from ..progress import Progress
 
     out_dir = Path(out_dir) if out_dir is not None else None
-    rows = []
     t_all = time.perf_counter()
-    for i, name in enumerate(cfg.shapes):
-        train_d = lasa_demonstrations(name, list(TRAIN_DEMOS), subsample=2)
-        test_d = lasa_demonstrations(name, list(TEST_DEMOS), subsample=2)
-        train, test = _demos_of(train_d), _demos_of(test_d)
-        groups = train_d.groups
-        seds_runs, peer_runs, first = [], [], None
-        for rep in range(cfg.repeats):
-            seed = cfg.random_state + rep
-            t0 = time.perf_counter()
-            est = SEDS(cfg.n_components, max_components=cfg.max_components, objective=cfg.objective, init=cfg.init,
-                       lyapunov=cfg.lyapunov,
-                       max_condition=cfg.max_condition, gating=cfg.gating, random_state=seed)
-            try:
-                est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=groups)
-                fit_time = time.perf_counter() - t0
-                metrics, reps = evaluate_model(est, train, test, cfg)
-                seds_runs.append({"ok": True, "seed": seed, "K": est.n_components_, "fit_time": fit_time,
-                                  "solve_time": est.result_.solve_time, "n_iter": est.result_.n_iter,
-                                  "status": est.result_.status, "certificate": est.certificate_.summary(),
-                                  **metrics})
-                if first is None:
-                    first = (est, reps)
-            except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
-                seds_runs.append({"ok": False, "seed": seed, "error": f"{type(exc).__name__}: {exc}",
-                                  "fit_time": time.perf_counter() - t0})
-            if cfg.peer:
-                K = seds_runs[-1].get("K", cfg.n_components if isinstance(cfg.n_components, int) else 6)
-                t0 = time.perf_counter()
-                peer = fit_gmr_peer(train_d.X, train_d.X_dot, K, seed)
-                peer_time = time.perf_counter() - t0
-                pm, _ = evaluate_model(peer, train, test, cfg)
-                peer_runs.append({"ok": True, "seed": seed, "K": K, "fit_time": peer_time, **pm})
-        # the e_dot no SEDS model can go below on this data (V = ||xi - xi*||^2 must decrease)
-        floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
-        if first is not None and not first[0].model_.lyapunov_is_identity:
-            # the floor for the learned V of the first repetition's model, next to the one for P = I
-            P = first[0].model_.lyapunov
-            floor.update({f"{split}_learned_p": direction_error_floor(d.X, d.X_dot, P=P)
-                          for split, d in (("train", train_d), ("test", test_d))})
-        row = {"shape": name, "edot_floor": floor, "seds": _average_runs(seds_runs)}
-        if cfg.peer:
-            row["gmr"] = _average_runs(peer_runs)
-        if out_dir is not None and first is not None:
-            # the first repetition's model, for `seds-opt analyze` and scripts/analyze_lasa_models.py
-            first[0].model_.metadata.update({"lasa_shape": name, "units": "mm, mm/s", "seed": cfg.random_state})
-            first[0].save(out_dir / "models" / f"{name}.json")
-            if cfg.figures:
-                _figure(name, first[0], train, test, first[1], out_dir / "figures" / f"{name}.png")
-            # an interrupted benchmark keeps the shapes it finished (the CLI lists them)
-            checkpoint()
-        rows.append(row)
+    tasks = [ShapeRun(name, rep, cfg, figure=rep == 0 and cfg.figures and out_dir is not None)
+             for name in cfg.shapes for rep in range(cfg.repeats)]
+    done: dict[str, list] = {name: [None] * cfg.repeats for name in cfg.shapes}
+    rows: dict[str, dict] = {}
+    own = runner is None
+    runner = TaskRunner(workers=1) if own else runner
+    if len(tasks) > 1:
+        runner.start()  # before the bar, so that the cluster's start-up does not skew its ETA
+    bar = Progress(len(tasks), f"LASA benchmark, {cfg.lyapunov}", unit="fits" if cfg.repeats == 1 else "runs",
+                   quiet=not progress)
+
+    def finished(index: int, result) -> None:
+        task = tasks[index]
+        if isinstance(result, TaskFailure):
+            error = f"{result.error_type}: {result.message}"
+            result = {"seds": {"ok": False, "seed": task.config.random_state + task.repetition, "error": error,
+                               "fit_time": float("nan")},
+                      "peer": None, "model": None, "floor": None, "figure": None}
+        runs = done[task.shape]
+        runs[task.repetition] = result
+        if any(r is None for r in runs):
+            return
+        rows[task.shape] = row = _shape_row(task.shape, runs, cfg, out_dir)
         if progress:
-            s = row["seds"]
-            msg = (f"[{i + 1}/{len(cfg.shapes)}] {name}: " + (
-                f"SEDS K={s['K']} fit {s['fit_time']:.2f} s ({s['n_iter']:.0f} it) test RMSE {s['test']['rmse']:.2f} "
-                f"edot {s['test']['edot']:.3f} conv {s['train']['converged'] + s['test']['converged']}/"
-                f"{s['train']['n_starts'] + s['test']['n_starts']}"
-                if s["ok"] else f"SEDS FAILED {s['error']}"))
-            if cfg.peer:
-                g = row["gmr"]
-                msg += (f" | gmr fit {g['fit_time']:.2f} s test RMSE {g['test']['rmse']:.2f} "
-                        f"conv {g['train']['converged'] + g['test']['converged']}/"
-                        f"{g['train']['n_starts'] + g['test']['n_starts']}")
-            print(msg, file=sys.stderr, flush=True)
+            bar.write(_progress_line(len(rows), len(cfg.shapes), task.shape, row, cfg.peer))
+
+    try:
+        runner.map(run_shape, tasks, progress=bar, on_result=finished, on_error="return", describe=str)
+    finally:
+        bar.close()
+        if own:
+            runner.close()
     report = {
         "protocol": "LPV-DS: train demos 1-4, test 5-7, every 2nd sample; RMSE = mean_i sqrt(mean_d err^2)",
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-        "shapes": rows,
-        "summary": summarize(rows),
+        "shapes": [rows[name] for name in cfg.shapes],
+        "summary": summarize([rows[name] for name in cfg.shapes]),
         "wall_time": time.perf_counter() - t_all,
         # the command named in the markdown as the one that made it
         "command": command or (f"seds-opt bench lasa --out {out_dir}" if out_dir is not None else None),
@@ -231,6 +299,40 @@ def run_lasa_benchmark(cfg: LasaBenchConfig, out_dir=None, progress=True, *, com
         write_text(out_dir / "lasa_benchmark.md", markdown_table(report))
         write_text(out_dir / "lasa_benchmark.json", dumps(report, indent=1))
     return report
+
+
+def _shape_row(name: str, results: list[dict], cfg: LasaBenchConfig, out_dir: Path | None) -> dict:
+    """One shape's row from its repetitions; writes the first good repetition's model and figure."""
+    first = next((r for r in results if r["model"] is not None), None)
+    floors = [r["floor"] for r in results if r["floor"] is not None]
+    if floors:
+        floor = dict(floors[0])
+    else:  # every task of the shape failed before it got that far; the data's floor is still known
+        train_d, test_d, _, _ = _shape_data(name)
+        floor = {split: direction_error_floor(d.X, d.X_dot) for split, d in (("train", train_d), ("test", test_d))}
+    if first is not None:
+        # the learned-V floor of the first repetition whose fit succeeded (the data's floor is the same in all)
+        floor.update(first["floor"])
+    row = {"shape": name, "edot_floor": floor, "seds": _average_runs([r["seds"] for r in results])}
+    if cfg.peer:
+        row["gmr"] = _average_runs([r["peer"] for r in results if r["peer"] is not None]
+                                   or [{"ok": False, "error": row["seds"].get("error", "no peer run"),
+                                        "fit_time": float("nan")}])
+    if out_dir is not None and first is not None:
+        model = first["model"]
+        # the first repetition's model, for `seds-opt analyze` and scripts/analyze_lasa_models.py
+        model.metadata.update({"lasa_shape": name, "units": "mm, mm/s", "seed": cfg.random_state})
+        model.save(out_dir / "models" / f"{name}.json")
+        if cfg.figures:
+            png = first["figure"]
+            if png is None:  # the first repetition failed, a later one did not: draw that one here
+                _, _, train, test = _shape_data(name)
+                png = _figure_png(name, model, train, test, None, cfg)
+            if png is not None:
+                write_bytes(out_dir / "figures" / f"{name}.png", png, what="figure")
+        # an interrupted benchmark keeps the shapes it finished (the CLI lists them)
+        checkpoint()
+    return row
 
 
 def comparison_table(reports: dict, *, command: str | None = None) -> str:
@@ -423,13 +525,25 @@ def markdown_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _figure(name, est, train, test, reps, path):
-    from ..plotting import plot_lasa_result, save_figure
+def _convergence_rollouts(model, demos, cfg: LasaBenchConfig):
+    starts0 = np.array([X[0] for X, _ in demos])
+    return rollout(model.predict, starts0, dt=cfg.converge_dt, max_steps=cfg.converge_max_steps,
+                   pos_tol=cfg.converge_tol, method="rk4")
 
+
+def _figure_png(name, model, train, test, reps, cfg: LasaBenchConfig | None = None) -> bytes | None:
+    """The shape's figure (demonstrations, model, reproductions) as PNG bytes.
+
+    ``reps``: the convergence rollouts of :func:`evaluate_model` (recomputed from the model if None).
+    """
+    from ..plotting import figure_bytes, plot_lasa_result
+
+    if reps is None:
+        cfg = cfg or LasaBenchConfig()
+        reps = {"train": _convergence_rollouts(model, train, cfg), "test": _convergence_rollouts(model, test, cfg)}
     trajs = [reps["train"].trajectory(i) for i in range(len(train))]
     trajs += [reps["test"].trajectory(i) for i in range(len(test))]
-    art = plot_lasa_result([d[0] for d in train], [d[0] for d in test], trajs, est.model_, est.model_.gmm,
-                           f"{name}: SEDS K={est.n_components_}")
+    art = plot_lasa_result([d[0] for d in train], [d[0] for d in test], trajs, model, model.gmm,
+                           f"{name}: SEDS K={model.n_components}")
     ax = art["train"][0].axes if art.get("train") else None
-    if ax is not None:
-        save_figure(ax.figure, path)
+    return None if ax is None else figure_bytes(ax.figure)

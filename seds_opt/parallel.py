@@ -1,0 +1,434 @@
+"""One execution layer for every sweep: serial in this process, a local Dask cluster, or a remote one.
+
+:func:`map_tasks` (or :class:`TaskRunner`, to reuse one cluster for several maps) applies a picklable
+top-level function to every item and returns the results **in input order**, whatever order the tasks
+finish in.
+
+- ``workers=1`` (and no scheduler): serially, in this process; Dask is not imported. Tests and
+  debugging use it (a breakpoint in the task works).
+- ``workers=N > 1``: an in-process ``dask.distributed.LocalCluster`` of ``N`` worker *processes* with one
+  thread each (CasADi and pybullet are not thread-safe), started on the first map with more than one
+  item and closed with the runner.
+- ``scheduler="tcp://host:8786"``: a ``Client`` of an existing Dask cluster (``dask scheduler`` and
+  ``dask worker tcp://host:8786`` on any machines with seds_opt installed). An address that does not
+  answer, or a scheduler without workers, raises :class:`~seds_opt.exceptions.SchedulerUnreachableError`
+  after ``connect_timeout`` seconds instead of waiting forever.
+
+Every task runs with one BLAS/OpenMP thread (``threadpoolctl`` inside the task, and ``OMP_NUM_THREADS``,
+``OPENBLAS_NUM_THREADS``, ``MKL_NUM_THREADS`` = 1 in the environment of local worker processes), in the
+serial mode too: N workers do not oversubscribe the cores, and a task computes the same bits wherever
+it runs (a BLAS reduction split over threads may round differently).
+
+A task that raises does not stop the others. When all have finished, the default (``on_error="raise"``)
+raises one :class:`~seds_opt.exceptions.TaskError` that carries every failure (item, error type,
+message, remote traceback) *and* the results of the tasks that succeeded, so a long sweep never loses
+its finished work and never hands back a failure disguised as a result. ``on_error="return"`` puts a
+:class:`TaskFailure` in the failed task's place instead, for sweeps in which a failure is itself a result.
+
+Ctrl-C (or SIGTERM) cancels the pending tasks and closes the client and the cluster before the
+interrupt propagates; a second signal during that clean-up does not cut it short.
+
+Examples
+--------
+>>> from operator import neg
+>>> map_tasks(neg, [1, 2, 3], workers=1, quiet=True)
+[-1, -2, -3]
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import signal
+import threading
+import traceback as _traceback
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from ._validation import check_choice, check_int, check_positive
+from .exceptions import InvalidTypeError, InvalidValueError, SchedulerUnreachableError, TaskError
+from .progress import Progress
+
+__all__ = ["TaskFailure", "TaskRunner", "map_tasks", "default_workers", "DEFAULT_CONNECT_TIMEOUT", "THREAD_ENV"]
+
+#: Seconds to wait for a ``scheduler`` address to answer, and for its cluster to have a worker
+DEFAULT_CONNECT_TIMEOUT = 10.0
+
+#: Environment of local worker processes: one BLAS / OpenMP thread each
+THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+ON_ERROR = ("raise", "return")
+
+
+def default_workers() -> int:
+    """The cores this process may run on (its CPU affinity where the OS tells it, else ``os.cpu_count()``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # macOS and Windows have no sched_getaffinity
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class TaskFailure:
+    """A task that raised: where it was, what it was given, and what went wrong.
+
+    Attributes
+    ----------
+    index : int
+        Position of the item in the input.
+    item : object
+        The item the task was given.
+    error_type : str
+        Name of the exception's class (``"SolverError"``, ``"KilledWorker"``).
+    message : str
+        The exception's message.
+    traceback : str
+        The formatted traceback, from the worker that ran the task.
+    description : str
+        How the item is named in messages (see ``describe`` of :meth:`TaskRunner.map`).
+    """
+
+    index: int
+    item: Any
+    error_type: str
+    message: str
+    traceback: str = ""
+    description: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.description or _short_repr(self.item)}: {self.error_type}: {self.message}"
+
+
+def _short_repr(item, limit: int = 100) -> str:
+    text = repr(item)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _run_pinned(fn: Callable, item):
+    """Run ``fn(item)`` with one BLAS/OpenMP thread; an exception comes back as data, not as a raise.
+
+    Catching here (in the worker) keeps the error's own traceback and makes the serial and the Dask
+    paths report failures the same way.
+    """
+    from threadpoolctl import threadpool_limits
+
+    try:
+        with threadpool_limits(limits=1):
+            return True, fn(item)
+    except Exception as exc:  # a failing task is reported with its item; KeyboardInterrupt still stops
+        return False, (type(exc).__name__, str(exc), _traceback.format_exc())
+
+
+@contextlib.contextmanager
+def _signals_deferred() -> Iterator[list]:
+    """Record SIGINT/SIGTERM during the block instead of raising; yields the list of received signals.
+
+    For the clean-up after an interrupt: the CLI re-delivers SIGINT every 0.25 s until it has handled
+    the first one, which would otherwise cut a cluster's shutdown short and leave worker processes
+    behind. Only the main thread can change handlers; elsewhere the block runs unchanged.
+    """
+    received: list = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+    previous = {}
+    for sig in (getattr(signal, "SIGINT", None), getattr(signal, "SIGTERM", None)):
+        if sig is not None and callable(signal.getsignal(sig)):
+            previous[sig] = signal.signal(sig, lambda signum, frame: received.append((signum, frame)))
+    try:
+        yield received
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    received[:] = [(signum, previous[signum], frame) for signum, frame in received if signum in previous]
+
+
+class TaskRunner:
+    """Where the tasks of :meth:`map` run: this process, a local Dask cluster, or a remote one.
+
+    Use it as a context manager; the cluster (or the client of a remote one) is closed on exit, also
+    on an exception or Ctrl-C.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Worker processes of the local cluster; 1 runs serially in this process without Dask. Default:
+        the machine's cores (:func:`default_workers`). Must be left out with ``scheduler``.
+    scheduler : str, optional
+        Address of an existing Dask scheduler, e.g. ``"tcp://host:8786"``; its workers run the tasks.
+        It is connected to when the runner is entered, so an unreachable address fails before any work.
+    connect_timeout : float
+        Seconds to wait for ``scheduler`` to answer and to have at least one worker.
+
+    Raises
+    ------
+    InvalidValueError
+        If ``workers`` < 1, both ``workers`` and ``scheduler`` are given, or the address is malformed.
+    SchedulerUnreachableError
+        On entering, if ``scheduler`` does not answer or has no workers within ``connect_timeout``.
+    """
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, *,
+                 connect_timeout: float = DEFAULT_CONNECT_TIMEOUT):
+        if scheduler is not None:
+            if workers is not None:
+                raise InvalidValueError(f"workers ({workers}) and scheduler ({scheduler!r}) contradict each other: "
+                                        "the scheduler's workers run the tasks; give one of them")
+            if not isinstance(scheduler, str) or not scheduler.strip():
+                raise InvalidTypeError(f"scheduler must be an address such as 'tcp://host:8786', got {scheduler!r}")
+        self.workers = check_int(workers, "workers") if workers is not None else (
+            None if scheduler is not None else default_workers())
+        self.scheduler = scheduler
+        self.connect_timeout = check_positive(connect_timeout, "connect_timeout")
+        self._client = None
+        self._cluster = None
+
+    @property
+    def serial(self) -> bool:
+        """True when the tasks run in this process (``workers=1``, no scheduler)."""
+        return self.scheduler is None and self.workers == 1
+
+    def describe(self) -> str:
+        """Where the tasks run, for a log line."""
+        if self.scheduler is not None:
+            n = len(self._client.scheduler_info().get("workers", {})) if self._client is not None else "?"
+            return f"the Dask cluster at {self.scheduler} ({n} worker(s))"
+        if self.serial:
+            return "this process (serial)"
+        return f"a local Dask cluster of {self.workers} worker processes"
+
+    # -- connection ---------------------------------------------------------------------------------
+
+    def __enter__(self) -> TaskRunner:
+        if self.scheduler is not None:
+            self._connect()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(raise_deferred=exc_type is None)
+
+    def start(self) -> TaskRunner:
+        """Start the local cluster, or connect to the scheduler, now rather than at the first map (idempotent).
+
+        A serial runner has nothing to start. Callers that show a progress bar start the runner first,
+        so that the cluster's start-up is not counted in the bar's rate and ETA.
+        """
+        if not self.serial:
+            self._connect()
+        return self
+
+    def _connect(self):
+        if self._client is not None:
+            return self._client
+        if self.scheduler is not None:
+            self._client = _connect_scheduler(self.scheduler, self.connect_timeout)
+        else:
+            self._cluster, self._client = _start_local_cluster(self.workers, self.connect_timeout)
+        return self._client
+
+    def close(self, *, raise_deferred: bool = True) -> None:
+        """Close the client and the local cluster (idempotent).
+
+        A SIGINT/SIGTERM that arrives meanwhile is held until both are closed, then raised (unless
+        ``raise_deferred`` is false, as when an exception is already on its way).
+        """
+        with _signals_deferred() as received:
+            client, cluster, self._client, self._cluster = self._client, self._cluster, None, None
+            for closeable in (client, cluster):
+                if closeable is not None:
+                    with contextlib.suppress(Exception):  # a scheduler already gone has nothing left to close
+                        closeable.close(timeout=self.connect_timeout)
+        if received and raise_deferred:
+            signum, handler, frame = received[0]
+            handler(signum, frame)
+
+    # -- the map --------------------------------------------------------------------------------------
+
+    def map(self, fn: Callable, items: Sequence, *, label: str = "tasks", unit: str = "tasks",
+            quiet: bool = False, progress: Progress | None = None,
+            on_result: Callable[[int, Any], None] | None = None, on_error: str = "raise",
+            describe: Callable[[Any], str] | None = None) -> list:
+        """``[fn(item) for item in items]``, run where the runner says; results in input order.
+
+        Parameters
+        ----------
+        fn : callable
+            A top-level (importable) function of one argument; with Dask it and the items are pickled
+            to the workers, so pass names, seeds and configurations, not solver objects.
+        items : sequence
+        label, unit : str
+            What the progress bar counts: ``"LASA benchmark, identity"``, ``"fits"``.
+        quiet : bool
+            No progress output.
+        progress : Progress, optional
+            A bar of the caller's to count on (its ``label``/``unit``/``quiet`` win; it is not closed).
+        on_result : callable, optional
+            ``on_result(index, result)`` in this process as each task finishes (completion order), for
+            writing or checkpointing finished work. With ``on_error="return"`` it also receives the
+            :class:`TaskFailure` of a failed task.
+        on_error : {"raise", "return"}
+            After all tasks finished: raise one :class:`~seds_opt.exceptions.TaskError` with the
+            failures and the results, or return the results with a :class:`TaskFailure` in place of
+            each failed task.
+        describe : callable, optional
+            ``describe(item) -> str`` names an item in failure messages (default: its short repr).
+
+        Returns
+        -------
+        results : list
+            One per item, in input order.
+
+        Raises
+        ------
+        TaskError
+            With ``on_error="raise"``, when any task raised (after the others finished).
+        """
+        check_choice(on_error, "on_error", ON_ERROR)
+        if not callable(fn):
+            raise InvalidTypeError(f"fn must be callable, got {type(fn).__name__}")
+        items = list(items)
+        n = len(items)
+        local = self.serial or (n <= 1 and self.scheduler is None)
+        if not local:
+            self.start()
+        results: list = [None] * n
+        failures: list[TaskFailure] = []
+        bar = progress if progress is not None else Progress(n, label, unit=unit, quiet=quiet)
+
+        def finish(i: int, outcome) -> None:
+            ok, payload = outcome
+            if ok:
+                results[i] = payload
+            else:
+                error_type, message, tb = payload
+                payload = TaskFailure(i, items[i], error_type, message, tb,
+                                      describe(items[i]) if describe is not None else _short_repr(items[i]))
+                results[i] = payload
+                failures.append(payload)
+                bar.write(f"{bar.label}: task failed: {payload}")
+            if on_result is not None and (ok or on_error == "return"):
+                on_result(i, payload)
+            bar.update()
+
+        try:
+            if local:
+                # one item gains nothing from a cluster; it runs here, pinned the same way, so the bits agree
+                for i, item in enumerate(items):
+                    finish(i, _run_pinned(fn, item))
+            else:
+                self._map_dask(fn, items, finish)
+        finally:
+            if progress is None:
+                bar.close()
+        if failures and on_error == "raise":
+            failures.sort(key=lambda f: f.index)
+            shown = "; ".join(str(f) for f in failures[:3]) + ("; ..." if len(failures) > 3 else "")
+            raise TaskError(f"{len(failures)} of {n} {unit} failed ({bar.label}): {shown}", failures, results)
+        return results
+
+    def _map_dask(self, fn: Callable, items: list, finish: Callable[[int, Any], None]) -> None:
+        from distributed import as_completed
+
+        client = self._connect()
+        # unique keys: a shared scheduler may hold another map's tasks of the same function and items
+        token = uuid.uuid4().hex[:12]
+        keys = [f"seds-opt-{getattr(fn, '__name__', 'task')}-{token}-{i}" for i in range(len(items))]
+        futures = client.map(functools.partial(_run_pinned, fn), items, key=keys)
+        index = {f.key: i for i, f in enumerate(futures)}
+        try:
+            for future in as_completed(futures, loop=client.loop):
+                i = index[future.key]
+                try:
+                    outcome = future.result()
+                except Exception as exc:  # outside the task: a killed worker, an unpicklable result, ...
+                    tb = "".join(_traceback.format_exception(exc))
+                    outcome = (False, (type(exc).__name__, str(exc), tb))
+                future.release()
+                finish(i, outcome)
+        finally:
+            pending = [f for f in futures if not f.done()]
+            if pending:
+                with _signals_deferred(), contextlib.suppress(Exception):
+                    client.cancel(pending)
+
+
+def _connect_scheduler(address: str, timeout: float):
+    """A ``Client`` of the scheduler at ``address`` that has at least one worker, or a typed error."""
+    from distributed import Client
+
+    hint = ("start one with `dask scheduler` and `dask worker ADDRESS` on the machines that should work, "
+            "or leave the scheduler out to use a local cluster")
+    try:
+        client = Client(address, timeout=timeout, set_as_default=False)
+    except ValueError as exc:  # distributed's parser: no protocol or port, an unknown protocol
+        raise InvalidValueError(f"scheduler {address!r} is not a Dask address such as 'tcp://host:8786' "
+                                f"({exc})") from None
+    except Exception as exc:  # refused, timed out, or something that is not a Dask scheduler answered
+        raise SchedulerUnreachableError(f"scheduler {address!r} did not answer within {timeout:g} s "
+                                        f"({type(exc).__name__}: {exc}); {hint}") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except Exception:
+        with contextlib.suppress(Exception):
+            client.close(timeout=timeout)
+        raise SchedulerUnreachableError(f"scheduler {address!r} answered but has no workers after {timeout:g} s; "
+                                        f"start some with `dask worker {address}`") from None
+    return client
+
+
+def _start_local_cluster(workers: int, timeout: float):
+    """A ``LocalCluster`` of ``workers`` single-threaded processes with one BLAS thread each, and its client."""
+    import logging
+    import multiprocessing
+
+    if multiprocessing.parent_process() is not None:
+        # a spawned worker re-runs the parent's main module: without a main guard it would start a
+        # cluster of its own, and so on; say so instead of distributed's pages of "Nanny failed to start"
+        from .exceptions import UnavailableError
+
+        raise UnavailableError("a local cluster was asked for while a child process imported the main module: "
+                               "put the script's top-level code under `if __name__ == '__main__':`")
+    import dask
+    from distributed import Client, LocalCluster
+
+    # the nanny puts these into each worker's environment before the process starts (BLAS reads them once)
+    environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+    try:
+        client = Client(cluster, timeout=timeout, set_as_default=False)
+    except BaseException:
+        cluster.close()
+        raise
+    return cluster, client
+
+
+def map_tasks(fn: Callable, items: Sequence, *, workers: int | None = None, scheduler: str | None = None,
+              label: str = "tasks", unit: str = "tasks", quiet: bool = False,
+              on_result: Callable[[int, Any], None] | None = None, on_error: str = "raise",
+              describe: Callable[[Any], str] | None = None,
+              connect_timeout: float = DEFAULT_CONNECT_TIMEOUT) -> list:
+    """``[fn(item) for item in items]`` on ``workers`` processes or a Dask ``scheduler``, in input order.
+
+    One :class:`TaskRunner` for one map: see there and :meth:`TaskRunner.map` for the parameters.
+    ``workers`` defaults to the machine's cores; ``workers=1`` runs serially in this process.
+
+    Returns
+    -------
+    results : list
+        One per item, in input order.
+
+    Raises
+    ------
+    TaskError
+        With ``on_error="raise"``, when any task raised (after the others finished).
+    SchedulerUnreachableError
+        If ``scheduler`` does not answer or has no workers within ``connect_timeout`` seconds.
+    """
+    with TaskRunner(workers, scheduler, connect_timeout=connect_timeout) as runner:
+        return runner.map(fn, items, label=label, unit=unit, quiet=quiet, on_result=on_result, on_error=on_error,
+                          describe=describe)
