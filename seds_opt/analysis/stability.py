@@ -25,15 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_text
+from .._io import write_bytes, write_text
 from .._validation import check_int, check_positive
 from ..certify import certify, lyapunov_rate_eigenvalues
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
 
-__all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "attractor_jacobian",
-           "analyze_models"]
+__all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "render_report",
+           "attractor_jacobian", "analyze_models", "analyze_and_render"]
 
 LYAP_RESIDUAL_TOL = 1e-9
 
@@ -289,15 +289,30 @@ def analyze_model(
 
 def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str = "model") -> Path:
     """Markdown report with figures (phase portrait in 2-D, projections otherwise) in ``out_dir``."""
+    out = Path(out_dir)
+    _write_files(out, render_report(report, model, title=title))
+    return out / "report.md"
+
+
+def _write_files(out: Path, files: dict) -> None:
+    for name, data in files.items():
+        write_bytes(out / name, data, what="figure" if name.endswith(".png") else "report")
+
+
+def render_report(report: StabilityReport, model: DSModel, *, title: str = "model") -> dict:
+    """The files of :func:`write_report` as ``{file name: bytes}``: ``report.md`` and its figures.
+
+    For a worker process: the bytes travel back and the main process writes them.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from ..plotting import plot_gmm_ellipses, plot_streamlines, save_figure
+    from ..plotting import figure_bytes, plot_gmm_ellipses, plot_streamlines
     from ..rollout import rollout
 
-    out = Path(out_dir)
+    files = {}
     d, xs = model.n_dims, model.attractor
     figs = []
     # rollouts for the figure (fixed step on a subset of the starts)
@@ -331,7 +346,7 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
         name = f"phase_{i}{j}.png"
-        save_figure(fig, out / name)
+        files[name] = figure_bytes(fig)
         figs.append(name)
     s = report.summary()
     lines = [f"# Stability report: {title}", "",
@@ -366,55 +381,105 @@ def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str
               f"{s['rollouts_converged']} of {s['rollouts']} rollouts from a grid over the region and beyond reached "
               f"‖ξ − ξ*‖ < {report.rollout_tolerance:.3g}; worst time {s['worst_time_to_converge']:.4g}.", ""]
     lines += [f"![{f}]({f})" for f in figs] + [""]
-    write_text(out / "report.md", "\n".join(lines))
-    return out / "report.md"
+    # the markdown first, as write_report wrote it before the figures were made in workers
+    return {"report.md": "\n".join(lines).encode("utf-8"), **files}
 
 
-def analyze_models(models: dict, out_dir, *, progress: bool = True) -> list[dict]:
+def analyze_and_render(task: tuple) -> dict:
+    """One model's analysis and its report files: the task of :func:`analyze_models`.
+
+    Parameters
+    ----------
+    task : (str, DSModel)
+        The model's name (its report's title) and the model.
+
+    Returns
+    -------
+    result : dict
+        ``summary``: :meth:`StabilityReport.summary` with the ``name``; ``files``: ``{file name: bytes}``
+        of :func:`render_report`.
+    """
+    name, model = task
+    report = analyze_model(model)
+    return {"summary": {"name": name, **report.summary()}, "files": render_report(report, model, title=name)}
+
+
+def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None) -> list[dict]:
     """Analyse several models; one report each under ``out_dir/<name>/``, plus ``summary.md``/``.json``.
 
     Parameters
     ----------
     models : dict of str to DSModel
     out_dir : path-like
+    progress : bool
+        Progress on stderr (a bar on a terminal, a line per ~10 % otherwise) and one line per model.
+    runner : seds_opt.parallel.TaskRunner, optional
+        Where the analyses run, one task per model (default: serially in this process). The rows
+        keep the order of ``models`` and are the same whichever runner ran them.
 
     Returns
     -------
     rows : list of dict
-        The JSON summaries, each with its ``name``.
+        The JSON summaries, each with its ``name``. A model whose analysis raised is a row with
+        ``stable`` False and its ``error`` (the others are still analysed and reported).
     """
-    import sys
-
     from .._json import dumps
+    from ..parallel import TaskFailure, TaskRunner
+    from ..progress import Progress
 
     out = Path(out_dir)
-    rows = []
-    for i, (name, model) in enumerate(models.items()):
-        report = analyze_model(model)
-        write_report(report, model, out / name, title=name)
-        s = {"name": name, **report.summary()}
-        rows.append(s)
-        if progress:
-            print(f"[{i + 1}/{len(models)}] {name}: {'stable' if s['stable'] else 'NOT stable'}, max eig "
+    items = list(models.items())
+    own = runner is None
+    runner = TaskRunner(workers=1) if own else runner
+    if len(items) > 1:
+        runner.start()  # before the bar, so that the cluster's start-up does not skew its ETA
+    bar = Progress(len(items), "stability reports", unit="models", quiet=not progress)
+    n_done = 0
+
+    def finished(index: int, result) -> None:
+        nonlocal n_done
+        n_done += 1
+        name = items[index][0]
+        if isinstance(result, TaskFailure):
+            bar.write(f"[{n_done}/{len(items)}] {name}: analysis FAILED: {result.error_type}: {result.message}")
+            return
+        _write_files(out / name, result["files"])
+        s = result["summary"]
+        bar.write(f"[{n_done}/{len(items)}] {name}: {'stable' if s['stable'] else 'NOT stable'}, max eig "
                   f"{s['max_sym_eigenvalue']:.3g}, V_dot>=0 {s['vdot_positive_samples']}/{s['vdot_samples']}, "
-                  f"lyap residual {s['lyap_residual']:.1e}, rollouts {s['rollouts_converged']}/{s['rollouts']}",
-                  file=sys.stderr, flush=True)
+                  f"lyap residual {s['lyap_residual']:.1e}, rollouts {s['rollouts_converged']}/{s['rollouts']}")
+
+    try:
+        results = runner.map(analyze_and_render, items, progress=bar, on_result=finished, on_error="return",
+                             describe=lambda item: item[0])
+    finally:
+        bar.close()
+        if own:
+            runner.close()
+    rows = [{"name": item[0], "stable": False, "error": f"{r.error_type}: {r.message}"}
+            if isinstance(r, TaskFailure) else r["summary"] for item, r in zip(items, results, strict=True)]
+    analysed = [s for s in rows if "error" not in s]
     lines = ["# Stability of the models", "", "One report per model in `<name>/report.md`.", "",
              "| model | verdict | max eig (model's P) | V̇ ≥ 0 samples | worst V̇/V | control.lyap residual |"
              " quadratic region radius | rollouts converged | worst time [s] |",
              "|---|---|---|---|---|---|---|---|---|"]
     for s in rows:
+        if "error" in s:
+            lines.append(f"| {s['name']} | **analysis failed**: {s['error'][:200]} | | | | | | | |")
+            continue
         verdict = "stable" if s["stable"] else "**not stable**"
         lines.append(f"| [{s['name']}]({s['name']}/report.md) | {verdict} | {s['max_sym_eigenvalue']:.3g} |"
                      f" {s['vdot_positive_samples']} / {s['vdot_samples']} | {s['worst_vdot_over_v']:.3g} |"
                      f" {s['lyap_residual']:.1e} | {s['quadratic_region_radius']:.3g} |"
                      f" {s['rollouts_converged']} / {s['rollouts']} | {s['worst_time_to_converge']:.3g} |")
-    if rows:
+    if analysed:
         lines += ["", f"{sum(s['stable'] for s in rows)} of {len(rows)} models certified stable; largest "
-                  f"control.lyap residual {max(s['lyap_residual'] for s in rows):.1e}; "
-                  f"{sum(s['vdot_positive_samples'] for s in rows)} samples with V̇ ≥ 0 in all; "
-                  f"{sum(s['rollouts_converged'] for s in rows)} of {sum(s['rollouts'] for s in rows)} rollouts "
-                  "converged.", ""]
+                  f"control.lyap residual {max(s['lyap_residual'] for s in analysed):.1e}; "
+                  f"{sum(s['vdot_positive_samples'] for s in analysed)} samples with V̇ ≥ 0 in all; "
+                  f"{sum(s['rollouts_converged'] for s in analysed)} of {sum(s['rollouts'] for s in analysed)} "
+                  "rollouts converged"
+                  + (f"; the analysis of {len(rows) - len(analysed)} model(s) failed" if len(analysed) < len(rows)
+                     else "") + ".", ""]
     write_text(out / "summary.md", "\n".join(lines))
     write_text(out / "summary.json", dumps(rows, indent=1))
     return rows
