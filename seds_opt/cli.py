@@ -61,6 +61,44 @@ def _positive_int(value: str, *, prefix: str = "", expected: str = "a positive i
     return k
 
 
+def execution_options() -> argparse.ArgumentParser:
+    """The parent parser of every command that runs a sweep: where its tasks run, and its progress output.
+
+    ``--workers N`` (default: this machine's cores; 1 runs serially in this process, without Dask),
+    ``--scheduler ADDRESS`` (an existing Dask cluster), ``--connect-timeout S`` and ``--quiet``. A command
+    takes it with ``parents=[execution_options()]`` and opens its runner with :func:`task_runner`.
+    """
+    from .parallel import DEFAULT_CONNECT_TIMEOUT, default_workers
+
+    p = _Parser(add_help=False)
+    g = p.add_argument_group("where the tasks run (seds_opt.parallel)")
+    g.add_argument("--workers", type=_positive_int, metavar="N",
+                   help=f"worker processes of a local Dask cluster (default: this machine's cores, {default_workers()}"
+                        "); 1 runs serially in this process, without Dask. Results are the same for any N")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="address of a running Dask scheduler, e.g. tcp://host:8786 (`dask scheduler`, then "
+                        "`dask worker tcp://host:8786` on each machine): its workers run the tasks")
+    g.add_argument("--connect-timeout", type=_number_above(0.0, "a finite number of seconds"), metavar="S",
+                   default=DEFAULT_CONNECT_TIMEOUT,
+                   help="seconds to wait for --scheduler to answer and have a worker "
+                        f"(default {DEFAULT_CONNECT_TIMEOUT:g})")
+    g.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return p
+
+
+def task_runner(args):
+    """The :class:`~seds_opt.parallel.TaskRunner` that the options of :func:`execution_options` ask for."""
+    from .parallel import TaskRunner
+
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError(f"--workers {args.workers} and --scheduler {args.scheduler} contradict each other: the "
+                         "scheduler's workers run the tasks; give one of them")
+    try:
+        return TaskRunner(workers=args.workers, scheduler=args.scheduler, connect_timeout=args.connect_timeout)
+    except InvalidValueError as exc:  # a malformed address is a wrong command line (exit 2), found before any work
+        raise UsageError(f"--scheduler: {exc}") from None
+
+
 def _shapes(values):
     from .data.lasa import LASA_SHAPES, LASA_SINGLE_PATTERN_SHAPES
 
@@ -82,15 +120,18 @@ def cmd_bench_lasa(args) -> int:
         raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     learners = list(dict.fromkeys(args.lyapunov))  # several: one run, one sub-folder each, the peer once
     reports = {}
-    for i, lyapunov in enumerate(learners):
-        cfg = LasaBenchConfig(shapes=_shapes(args.shapes), objective=args.objective, n_components=args.K,
-                              max_components=args.max_components,
-                              init=args.init, random_state=args.seed, repeats=args.repeats,
-                              figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
-                              max_condition=args.max_condition, gating=args.gating)
-        out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
-        reports[lyapunov] = run_lasa_benchmark(cfg, out_dir=out, progress=not args.quiet, command=args.command_line)
-        print(read_back(out / "lasa_benchmark.md"), file=sys.stderr)
+    shapes = _shapes(args.shapes)
+    with task_runner(args) as runner:  # one cluster for all learners
+        for i, lyapunov in enumerate(learners):
+            cfg = LasaBenchConfig(shapes=shapes, objective=args.objective, n_components=args.K,
+                                  max_components=args.max_components,
+                                  init=args.init, random_state=args.seed, repeats=args.repeats,
+                                  figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
+                                  max_condition=args.max_condition, gating=args.gating)
+            out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
+            reports[lyapunov] = run_lasa_benchmark(cfg, out_dir=out, progress=not args.quiet,
+                                                   command=args.command_line, runner=runner)
+            print(read_back(out / "lasa_benchmark.md"), file=sys.stderr)
     if len(learners) > 1:
         from .analysis.lasa_bench import comparison_table
 
@@ -431,7 +472,10 @@ def cmd_katana(args) -> int:
 def cmd_reproduce(args) -> int:
     from .reproduce import run
 
-    summary = run(args.parts, args.out, shapes=_shapes(args.shapes), n_components=args.K, command=args.command_line)
+    shapes = _shapes(args.shapes)
+    with task_runner(args) as runner:
+        summary = run(args.parts, args.out, shapes=shapes, n_components=args.K, command=args.command_line,
+                      runner=runner, progress=not args.quiet)
     print(dumps(summary, indent=1))
     print(f"results written under {args.out}/", file=sys.stderr)
     return 0
@@ -522,8 +566,10 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"largest input file read, in MiB (default {MAX_MODEL_BYTES // 2**20} for models, "
                             f"{MAX_DEMO_BYTES // 2**20} for demonstrations)")
 
-    r = sub.add_parser("reproduce", help="the main job: LASA benchmark, catching grid and Figs. 1-3, "
-                       "timing controller (Fig. 4), pybullet Katana experiments, stability of every model")
+    execution = execution_options()
+    r = sub.add_parser("reproduce", parents=[execution],
+                       help="the main job: LASA benchmark, catching grid and Figs. 1-3, timing controller (Fig. 4), "
+                            "pybullet Katana experiments, stability of every model")
     r.add_argument("--out", default="results", help="output folder (default: results/)")
     r.add_argument("--shapes", nargs="*", help="LASA shapes (default: the 26 single-pattern shapes)")
     r.add_argument("--K", type=_components, default=6, help="components per model, or 'auto' (BIC)")
@@ -533,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
-    bl = bsub.add_parser("lasa", help="LASA benchmark (LPV-DS protocol) against the gmr peer")
+    bl = bsub.add_parser("lasa", parents=[execution], help="LASA benchmark (LPV-DS protocol) against the gmr peer")
     bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
     bl.add_argument("--objective", choices=OBJECTIVES, default="mse")
     bl.add_argument("--K", type=_components, default=6,
@@ -556,7 +602,6 @@ def build_parser() -> argparse.ArgumentParser:
                     "(default results/lasa; the committed report is regenerated with --out analysis/lasa)")
     bl.add_argument("--no-figures", action="store_true")
     bl.add_argument("--no-peer", action="store_true", help="skip the gmr peer")
-    bl.add_argument("--quiet", action="store_true")
     bl.set_defaults(func=cmd_bench_lasa)
     bg = bsub.add_parser("gmr", help="GMR evaluation speed against gmr.GMM.predict")
     bg.add_argument("--n", type=int, default=10_000, help="number of states")

@@ -179,6 +179,7 @@ class TaskRunner:
                                         "the scheduler's workers run the tasks; give one of them")
             if not isinstance(scheduler, str) or not scheduler.strip():
                 raise InvalidTypeError(f"scheduler must be an address such as 'tcp://host:8786', got {scheduler!r}")
+            _check_address(scheduler)
         self.workers = check_int(workers, "workers") if workers is not None else (
             None if scheduler is not None else default_workers())
         self.scheduler = scheduler
@@ -355,20 +356,70 @@ class TaskRunner:
                     client.cancel(pending)
 
 
+def _check_address(address: str) -> None:
+    """Refuse a malformed address before any ``Client`` exists.
+
+    A ``Client`` whose constructor failed on a bad address later blocks the interpreter's exit for 20 s
+    in its ``__del__``, trying to close a connection it never had.
+    """
+    from distributed.comm import get_address_host_port
+
+    try:
+        get_address_host_port(address)
+    except ValueError as exc:  # no port, an unknown protocol
+        raise InvalidValueError(f"scheduler {address!r} is not a Dask address such as 'tcp://host:8786' "
+                                f"({exc})") from None
+
+
+async def _identity(address: str, timeout: float):
+    """What answers at ``address``: the reply of distributed's ``identity`` handler."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    comm = await connect(address, timeout=timeout)
+    try:
+        await comm.write({"op": "identity", "reply": True})
+        return await asyncio.wait_for(comm.read(), timeout)
+    finally:
+        comm.abort()
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Check that a Dask scheduler answers at ``address`` before a ``Client`` is made.
+
+    A ``Client`` whose constructor failed (refused, timed out, or a reply that is not Dask's protocol)
+    blocks later, in its ``__del__``, for twice its timeout; the probe uses a connection of its own,
+    in a thread of its own (the caller may be running an event loop, as a notebook does).
+    """
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    hint = ("start one with `dask scheduler` and `dask worker ADDRESS` on the machines that should work, "
+            "or leave the scheduler out to use a local cluster")
+    with ThreadPoolExecutor(1, thread_name_prefix="seds-opt-probe") as pool:
+        future = pool.submit(asyncio.run, asyncio.wait_for(_identity(address, timeout), timeout))
+        try:
+            reply = future.result()
+        except Exception as exc:  # refused, timed out, or something that is not a Dask scheduler answered
+            reason = "timed out" if isinstance(exc, TimeoutError) and not str(exc) else f"{type(exc).__name__}: {exc}"
+            raise SchedulerUnreachableError(f"scheduler {address!r}: no Dask scheduler answered within {timeout:g} s "
+                                            f"({reason}); {hint}") from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        kind = reply.get("type") if isinstance(reply, dict) else type(reply).__name__
+        raise SchedulerUnreachableError(f"{address!r} answered, but it is a {kind}, not a Dask scheduler; {hint}")
+
+
 def _connect_scheduler(address: str, timeout: float):
     """A ``Client`` of the scheduler at ``address`` that has at least one worker, or a typed error."""
     from distributed import Client
 
-    hint = ("start one with `dask scheduler` and `dask worker ADDRESS` on the machines that should work, "
-            "or leave the scheduler out to use a local cluster")
+    _probe_scheduler(address, timeout)
     try:
         client = Client(address, timeout=timeout, set_as_default=False)
-    except ValueError as exc:  # distributed's parser: no protocol or port, an unknown protocol
-        raise InvalidValueError(f"scheduler {address!r} is not a Dask address such as 'tcp://host:8786' "
-                                f"({exc})") from None
-    except Exception as exc:  # refused, timed out, or something that is not a Dask scheduler answered
-        raise SchedulerUnreachableError(f"scheduler {address!r} did not answer within {timeout:g} s "
-                                        f"({type(exc).__name__}: {exc}); {hint}") from None
+    except Exception as exc:  # it answered the probe a moment ago: gone since, or overloaded
+        raise SchedulerUnreachableError(f"scheduler {address!r} answered, then the client could not connect "
+                                        f"({type(exc).__name__}: {exc})") from None
     try:
         client.wait_for_workers(1, timeout=timeout)
     except Exception:

@@ -19,7 +19,13 @@ __all__ = ["PARTS", "run"]
 PARTS = ("lasa", "catching", "timing", "katana")
 
 
-def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str | None = None) -> dict:
+def _say(message: str, progress: bool) -> None:
+    if progress:
+        print(message, file=sys.stderr, flush=True)
+
+
+def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str | None = None, runner=None,
+        progress: bool = True) -> dict:
     """Run the chosen parts and the stability analysis of their models.
 
     Parameters
@@ -32,6 +38,11 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
     n_components : int or "auto"
     command : str, optional
         The command line, named in the reports.
+    runner : seds_opt.parallel.TaskRunner, optional
+        Where the LASA fits and the stability analyses run (default: serially in this process); the
+        results are the same for any runner.
+    progress : bool
+        Progress on stderr (bars or lines per ~10 %, and the parts' headers).
 
     Returns
     -------
@@ -54,7 +65,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
 
         cfg = LasaBenchConfig(shapes=tuple(shapes or LASA_SINGLE_PATTERN_SHAPES), objective="mse",
                               n_components=n_components)
-        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=True, command=command)
+        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=progress, command=command, runner=runner)
         speed = bench_gmr_evaluation()
         write_text(out / "gmr_speed.json", dumps(speed, indent=1))
         print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
@@ -67,7 +78,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         from .catching.grid import default_catching_model
         from .catching.report import write_catching_report
 
-        print("[reproduce] catching: scenario grid, figures 1-3, closed loop", file=sys.stderr)
+        _say("[reproduce] catching: scenario grid, figures 1-3, closed loop", progress)
         catching = write_catching_report(out / "catching")
         print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
         grid = catching["grid"]
@@ -79,7 +90,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
     if "timing" in parts:
         from .analysis.timing_report import write_timing_report
 
-        print("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", file=sys.stderr)
+        _say("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", progress)
         timing = write_timing_report(out / "timing")
         summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
                              "fig4_catch_point": timing["fig4_catch_point"],
@@ -89,7 +100,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         from .model import load_model
         from .sim.experiments import EXPERIMENTS, ExperimentConfig, default_model_path, run_experiment, write_report
 
-        print("[reproduce] pybullet Katana experiments", file=sys.stderr)
+        _say("[reproduce] pybullet Katana experiments", progress)
         results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
                    for name in EXPERIMENTS}
         write_report(results, out / "katana" / "katana.md")
@@ -100,7 +111,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
     if stability_models:
         from .analysis.stability import analyze_models
 
-        stability = analyze_models(stability_models, out / "stability")
+        stability = analyze_models(stability_models, out / "stability", progress=progress, runner=runner)
         print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
     return summary

@@ -335,8 +335,9 @@ def test_an_interrupted_bench_lasa_keeps_and_names_the_finished_shapes(tmp_path,
 
     monkeypatch.setattr(bench, "evaluate_model", evaluate)
     out = tmp_path / "lasa"
+    # serial (--workers 1): the patched evaluate_model lives in this process only
     code = main(["bench", "lasa", "--shapes", "Line", "Angle", "--K", "2", "--no-peer", "--no-figures", "--quiet",
-                 "--out", str(out), "--json", str(tmp_path / "r.json")])
+                 "--workers", "1", "--out", str(out), "--json", str(tmp_path / "r.json")])
     assert code == 130
     line = capsys.readouterr().err.strip().splitlines()[-1]
     assert "interrupted (SIGINT); kept the 1 file(s) finished before it" in line and "Line.json" in line
