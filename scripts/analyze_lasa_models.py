@@ -3,14 +3,16 @@
 Usage::
 
     python scripts/analyze_lasa_models.py [--models analysis/lasa/models] [--out results/stability]
-                                          [--no-catching]
+                                          [--no-catching] [--workers N | --scheduler ADDRESS] [--quiet]
 
 Models are read from ``--models`` (``<shape>.json``, as written by ``seds-opt bench lasa``); a
 missing one is fitted with the benchmark's settings (K = 6, MSE, seed 0, demos 1-4) and saved in
 ``<out>/models`` (the committed reports: ``--out analysis/stability``).
 The shipped catching models (2-D and 3-D relative state, and the Katana one) are analysed too.
 Each model gets ``<out>/<name>/report.md`` with figures; ``<out>/summary.md`` and
-``<out>/summary.json`` collect the verdicts.
+``<out>/summary.json`` collect the verdicts. One task per model (``seds_opt.parallel``): on a local Dask
+cluster of ``--workers`` processes (default: the machine's cores) or the cluster of ``--scheduler``; the
+reports are the same for any layout.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 
 from seds_opt import load_model
 from seds_opt.analysis.stability import analyze_models
+from seds_opt.cli import execution_options, task_runner
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 from seds_opt.seds import SEDS
 
@@ -39,7 +42,7 @@ def model_for(shape: str, models: Path, out: Path):
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], parents=[execution_options()])
     p.add_argument("--models", default="analysis/lasa/models")
     p.add_argument("--out", default="results/stability")
     p.add_argument("--shapes", nargs="*", default=list(LASA_SINGLE_PATTERN_SHAPES))
@@ -50,7 +53,8 @@ def main(argv=None) -> int:
         resources = files("seds_opt") / "resources"
         for name in ("catching_2d", "catching_3d", "katana_catching_3d"):
             models[name] = load_model(resources / f"{name}.json")
-    rows = analyze_models(models, args.out)
+    with task_runner(args) as runner:
+        rows = analyze_models(models, args.out, progress=not args.quiet, runner=runner)
     print((Path(args.out) / "summary.md").read_text())
     return 0 if all(r["stable"] for r in rows) else 3
 

@@ -3,7 +3,7 @@
 Usage::
 
     python scripts/tune_lasa_defaults.py [--lyapunov learned] [--configs JSON ...] [--shapes ...]
-        [--workers 2] [--out results/tune_lasa]
+        [--workers N | --scheduler ADDRESS] [--quiet] [--out results/tune_lasa]
 
 The test demonstrations of the benchmark (demos 5-7) are never loaded. For every shape and every fold
 f = 1..4, a configuration is fitted on the other three training demonstrations (every 2nd sample, as
@@ -23,7 +23,6 @@ import argparse
 import json
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -45,10 +44,10 @@ DEFAULT_CONFIGS = (
 
 
 def _score_one(task):
-    """Fit one configuration on one shape's fold and score it on the held-out training demo."""
-    import os
+    """Fit one configuration on one shape's fold and score it on the held-out training demo.
 
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    Runs in a worker of ``seds_opt.parallel`` (one BLAS thread, like every task there).
+    """
     from seds_opt import SEDS
     from seds_opt.analysis.lasa_bench import LasaBenchConfig, evaluate_model
     from seds_opt.data.lasa import lasa_demonstrations
@@ -73,39 +72,38 @@ def _label(config: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in config.items())
 
 
-def main(argv=None) -> int:
-    from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES
+def _describe(task) -> str:
+    shape, fold, _, config = task
+    return f"{shape} fold {fold + 1} ({_label(config)})"
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+
+def main(argv=None) -> int:
+    from seds_opt.cli import execution_options, task_runner
+    from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES
+    from seds_opt.exceptions import UsageError
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], parents=[execution_options()])
     p.add_argument("--lyapunov", choices=["identity", "learned"], default="learned")
     p.add_argument("--configs", nargs="*", type=json.loads, default=list(DEFAULT_CONFIGS),
                    help="SEDS keyword arguments as JSON objects, one per configuration")
     p.add_argument("--shapes", nargs="*", default=list(LASA_SINGLE_PATTERN_SHAPES))
-    p.add_argument("--workers", type=int, default=1, help="worker processes (1: serial, in this process)")
     p.add_argument("--out", default="results/tune_lasa")
     args = p.parse_args(argv)
-    if args.workers < 1:
-        p.error(f"--workers must be >= 1, got {args.workers}")
     for c in args.configs:
         if not isinstance(c, dict):
             p.error(f"--configs: each configuration must be a JSON object, got {c!r}")
     tasks = [(s, f, args.lyapunov, c) for c in args.configs for s in args.shapes for f in TRAIN_DEMOS]
     t_all = time.perf_counter()
-    results = []
-    if args.workers == 1:
-        mapped = map(_score_one, tasks)
-    else:
-        pool = ProcessPoolExecutor(args.workers)
-        mapped = pool.map(_score_one, tasks)
-    for i, r in enumerate(mapped):
-        results.append(r)
-        if (i + 1) % max(1, len(tasks) // 20) == 0 or i + 1 == len(tasks):
-            el = time.perf_counter() - t_all
-            print(f"[tune] fits {i + 1}/{len(tasks)}, {el:.0f} s, ETA {el / (i + 1) * (len(tasks) - i - 1):.0f} s",
-                  file=sys.stderr, flush=True)
-    if args.workers > 1:
-        pool.shutdown()
-
+    try:
+        runner = task_runner(args)
+    except UsageError as exc:
+        p.error(str(exc))
+    with runner:
+        # a failed fit is a result of the search (_score_one returns it); anything else that raises is
+        # reported with its shape, fold and configuration once the other fits have finished
+        results = runner.map(_score_one, tasks, label=f"LOO validation, {args.lyapunov}", unit="fits",
+                             quiet=args.quiet, describe=_describe)
+        where = runner.describe()
     n_per = len(args.shapes) * len(TRAIN_DEMOS)
     rows = []
     for j, c in enumerate(args.configs):
@@ -136,7 +134,7 @@ def main(argv=None) -> int:
         "demos 1-4 (every 2nd sample), score on the 4th. The benchmark's test demos 5-7 are never used. "
         "Values are means over shapes and folds; `score` is the mean over RMSE, ė and DTWD of the ratio to the "
         "best configuration (1.0 = best on all three). Fit time: median per fit, one BLAS thread, "
-        f"{args.workers} worker process(es). The package's defaults are read off at equal K: the gating "
+        f"run on {where}. The package's defaults are read off at equal K: the gating "
         "(`DEFAULT_GATING`) by the gating rows; K itself stays 6, or `--K auto`.", "",
         "| configuration | RMSE [mm/s] | ė | DTWD | score | fit [s] | failed fits |",
         "|---|---|---|---|---|---|---|",
