@@ -224,6 +224,14 @@ class TaskRunner:
     def _connect(self):
         if self._client is not None:
             return self._client
+        try:
+            import distributed  # noqa: F401
+        except ModuleNotFoundError:
+            from .exceptions import UnavailableError
+
+            wanted = f"scheduler={self.scheduler!r}" if self.scheduler is not None else f"workers={self.workers}"
+            raise UnavailableError(f"{wanted} needs dask.distributed, which is not installed: pip install "
+                                   "'seds-opt[parallel]' (or run serially: workers=1, --workers 1)") from None
         if self.scheduler is not None:
             self._client = _connect_scheduler(self.scheduler, self.connect_timeout)
         else:
@@ -362,8 +370,10 @@ def _check_address(address: str) -> None:
     A ``Client`` whose constructor failed on a bad address later blocks the interpreter's exit for 20 s
     in its ``__del__``, trying to close a connection it never had.
     """
-    from distributed.comm import get_address_host_port
-
+    try:
+        from distributed.comm import get_address_host_port
+    except ModuleNotFoundError:  # connecting says what to install
+        return
     try:
         get_address_host_port(address)
     except ValueError as exc:  # no port, an unknown protocol
