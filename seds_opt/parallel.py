@@ -458,7 +458,10 @@ def _start_local_cluster(workers: int, timeout: float):
     # the nanny puts these into each worker's environment before the process starts (BLAS reads them once)
     environ = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **THREAD_ENV}
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        # no dashboard; the scheduler's small HTTP server (health, metrics) on a free localhost port, since
+        # its default 8787 is taken by any other cluster on the machine (and then warns)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
                                silence_logs=logging.ERROR)
     try:
         client = Client(cluster, timeout=timeout, set_as_default=False)

@@ -1,0 +1,252 @@
+"""The execution layer (seds_opt.parallel) and the progress output (seds_opt.progress).
+
+One local Dask cluster of 2 worker processes serves the module (started by the ``cluster`` fixture and
+closed after the last test); the tests that stop a cluster on purpose start their own.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from seds_opt.exceptions import InvalidValueError, SchedulerUnreachableError, TaskError
+from seds_opt.parallel import TaskFailure, TaskRunner, default_workers, map_tasks
+from seds_opt.progress import Progress, track
+
+pytest.importorskip("distributed")
+
+
+# ---------------------------------------------------------------- tasks (top level: the workers import them)
+def square_or_fail(x):
+    if x == 3:
+        raise ValueError(f"item {x} is refused")
+    return x * x
+
+
+def slower_first(x):
+    # item 0 finishes last: completion order is not input order
+    time.sleep(1.0 if x == 0 else 0.01)
+    return x
+
+
+def threads_and_pid(_):
+    from threadpoolctl import threadpool_info
+
+    return (os.getpid(), os.environ.get("OPENBLAS_NUM_THREADS"), os.environ.get("OMP_NUM_THREADS"),
+            sorted({pool["num_threads"] for pool in threadpool_info()}))
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with TaskRunner(workers=2) as runner:
+        # both workers import this module once, so that no test times the import
+        assert len({pid for pid, *_ in runner.map(threads_and_pid, range(8), quiet=True)}) == 2
+        yield runner
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------- same results, any layout
+def _without_times(report: dict) -> dict:
+    """The report without wall-clock values (the only thing that may differ between layouts)."""
+    times = {"fit_time", "solve_time", "wall_time", "fit_time_median", "fit_time_mean"}
+
+    def strip(o):
+        if isinstance(o, dict):
+            return {k: strip(v) for k, v in o.items() if k not in times}
+        if isinstance(o, list):
+            return [strip(v) for v in o]
+        return o
+
+    return strip(report)
+
+
+def test_lasa_benchmark_serial_and_on_two_workers_agree_bit_for_bit(cluster, tmp_path):
+    from seds_opt.analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
+
+    # the order of the shapes is kept: Angle is listed second although it fits faster than Line
+    cfg = LasaBenchConfig(shapes=("Line", "Angle"), n_components=2, peer=False, figures=False)
+    serial = run_lasa_benchmark(cfg, out_dir=tmp_path / "serial", progress=False, command="test")
+    parallel = run_lasa_benchmark(cfg, out_dir=tmp_path / "parallel", progress=False, command="test", runner=cluster)
+    assert [r["shape"] for r in parallel["shapes"]] == ["Line", "Angle"]
+    assert all(r["seds"]["ok"] for r in parallel["shapes"])
+    assert _without_times(parallel) == _without_times(serial)  # exact: floats compared with ==
+    for name in ("Line", "Angle"):  # the model files too, byte for byte
+        assert ((tmp_path / "parallel" / "models" / f"{name}.json").read_bytes()
+                == (tmp_path / "serial" / "models" / f"{name}.json").read_bytes())
+
+
+def test_results_come_back_in_input_order(cluster):
+    finished = []
+    out = cluster.map(slower_first, range(6), quiet=True, on_result=lambda i, r: finished.append(i))
+    assert out == list(range(6))
+    assert sorted(finished) == list(range(6)) and finished.index(0) > 0  # completion order differs
+
+
+def test_every_task_runs_with_one_blas_thread(cluster):
+    out = cluster.map(threads_and_pid, range(4), quiet=True)
+    assert len({pid for pid, *_ in out}) == 2 and os.getpid() not in {pid for pid, *_ in out}
+    for _, openblas, omp, threads in out:
+        assert openblas == "1" and omp == "1" and threads in ([], [1])
+    # serially too: the same pinning, in this process
+    (pid, _, _, threads), = map_tasks(threads_and_pid, [0], workers=1, quiet=True)
+    assert pid == os.getpid() and threads in ([], [1])
+
+
+# ---------------------------------------------------------------- failures
+@pytest.mark.parametrize("layout", ["serial", "cluster"])
+def test_a_raising_task_is_reported_with_its_item_and_the_others_finish(layout, cluster, capsys):
+    runner = TaskRunner(workers=1) if layout == "serial" else cluster
+    with pytest.raises(TaskError, match=r"1 of 6 tasks failed .*3: ValueError: item 3 is refused") as info:
+        runner.map(square_or_fail, range(6), label="squares")
+    (failure,) = info.value.failures
+    assert (failure.index, failure.item, failure.error_type) == (3, 3, "ValueError")
+    assert "square_or_fail" in failure.traceback  # the worker's own traceback
+    assert info.value.results[:3] == [0, 1, 4] and info.value.results[4:] == [16, 25]
+    assert "squares: task failed: 3: ValueError: item 3 is refused" in capsys.readouterr().err
+    # or, where a failure is a result: in its place, and the map returns
+    out = runner.map(square_or_fail, range(6), quiet=True, on_error="return")
+    assert isinstance(out[3], TaskFailure) and out[:3] + out[4:] == [0, 1, 4, 16, 25]
+
+
+def test_a_failed_analysis_is_a_row_with_its_error(tmp_path):
+    from seds_opt.analysis.stability import analyze_models
+
+    rows = analyze_models({"not a model": "model.json"}, tmp_path, progress=False)
+    assert rows == [{"name": "not a model", "stable": False,
+                     "error": "InvalidTypeError: model must be a DSModel, got str"}]
+    assert "**analysis failed**: InvalidTypeError" in (tmp_path / "summary.md").read_text()
+
+
+def test_ctrl_c_closes_the_cluster_and_its_worker_processes():
+    psutil = pytest.importorskip("psutil")
+
+    def interrupt(index, result):
+        raise KeyboardInterrupt
+
+    before = {p.pid for p in psutil.Process().children(recursive=True)}
+    runner = TaskRunner(workers=2)
+    with pytest.raises(KeyboardInterrupt), runner:
+        runner.map(slower_first, range(4), quiet=True, on_result=interrupt)
+    assert runner._client is None and runner._cluster is None
+    deadline = time.time() + 10
+    while time.time() < deadline:
+        left = [p for p in psutil.Process().children(recursive=True) if p.pid not in before and p.is_running()
+                and p.status() != psutil.STATUS_ZOMBIE]
+        if not left:
+            break
+        time.sleep(0.2)
+    assert not left, left
+
+
+# ---------------------------------------------------------------- the scheduler option
+def test_an_unreachable_scheduler_fails_fast_with_one_typed_error():
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    t0 = time.perf_counter()
+    with pytest.raises(SchedulerUnreachableError, match=rf"scheduler '{address}': no Dask scheduler answered within"
+                                                        r" 1 s .*dask scheduler"):
+        with TaskRunner(scheduler=address, connect_timeout=1.0):
+            pass
+    assert time.perf_counter() - t0 < 5
+
+
+def test_the_cli_says_one_line_for_an_unreachable_or_malformed_scheduler(tmp_path):
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    cmd = [sys.executable, "-m", "seds_opt.cli", "bench", "lasa", "--shapes", "Line", "--no-figures", "--no-peer",
+           "--out", str(tmp_path / "out")]
+    t0 = time.perf_counter()
+    done = subprocess.run([*cmd, "--scheduler", address, "--connect-timeout", "1"], capture_output=True, text=True,
+                          timeout=60)
+    assert time.perf_counter() - t0 < 15  # the interpreter's exit included: no Client left waiting to close
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()]  # one line
+    assert done.stderr.startswith(f"seds-opt: error: SchedulerUnreachableError: scheduler '{address}'")
+    assert not (tmp_path / "out").exists()
+    bad = subprocess.run([*cmd, "--scheduler", "no-port-here"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "is not a Dask address" in bad.stderr and len(bad.stderr.splitlines()) == 1
+
+
+def test_contradicting_or_invalid_options_are_refused():
+    from seds_opt.cli import main
+
+    with pytest.raises(InvalidValueError, match="workers .* and scheduler .* contradict"):
+        TaskRunner(workers=2, scheduler="tcp://127.0.0.1:8786")
+    with pytest.raises(InvalidValueError, match="workers must be >= 1, got 0"):
+        TaskRunner(workers=0)
+    assert main(["bench", "lasa", "--workers", "0"]) == 2
+    assert main(["bench", "lasa", "--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"]) == 2
+    assert TaskRunner().workers == default_workers() >= 1
+
+
+# ---------------------------------------------------------------- progress
+def test_progress_is_silent_when_quiet(capsys):
+    map_tasks(square_or_fail, [0, 1, 2], workers=1, label="squares", quiet=True)
+    bar = Progress(5, "quiet bar", quiet=True)
+    bar.update(5)
+    bar.write("a result line")
+    bar.close()
+    list(track(range(3), "loop", quiet=True))
+    assert capsys.readouterr() == ("", "")
+
+
+def test_progress_without_a_tty_is_one_line_per_tenth_saying_what_it_counts():
+    stream = io.StringIO()  # not a TTY, like a pipe or CI
+    with Progress(40, "LASA benchmark, learned", unit="fits", stream=stream) as bar:
+        for _ in range(40):
+            bar.update()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 10
+    assert lines[0].startswith("LASA benchmark, learned 4/40 fits (10 %), ") and "ETA" in lines[0]
+    assert lines[-1].startswith("LASA benchmark, learned 40/40 fits (100 %), ") and "ETA" not in lines[-1]
+    assert "\r" not in stream.getvalue()
+
+
+def test_progress_of_a_map_goes_to_stderr_in_lines(capsys):
+    assert map_tasks(square_or_fail, [0, 1, 2, 4], workers=1, label="squares", unit="numbers") == [0, 1, 4, 16]
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert [ln.split(",")[0] for ln in err.splitlines()] == [
+        "squares 1/4 numbers (25 %)", "squares 2/4 numbers (50 %)", "squares 3/4 numbers (75 %)",
+        "squares 4/4 numbers (100 %)"]
+
+
+def test_progress_on_a_tty_is_a_tqdm_bar_with_an_eta():
+    stream = io.StringIO()
+    with Progress(3, "3-D grid, learned", unit="scenarios", stream=stream, tty=True) as bar:
+        bar.update()
+        bar.write("one result")
+        bar.update(2)
+    text = stream.getvalue()
+    assert "3-D grid, learned" in text and "3/3" in text and "\r" in text and "one result\n" in text
+
+
+def test_track_counts_a_serial_loop():
+    stream = io.StringIO()
+    assert list(track(range(20), "loop", unit="steps", stream=stream)) == list(range(20))
+    assert stream.getvalue().splitlines()[-1].startswith("loop 20/20 steps (100 %)")
+
+
+# ---------------------------------------------------------------- the core import stays light
+def test_import_seds_opt_loads_neither_dask_nor_tqdm():
+    code = ("import sys, seds_opt, seds_opt.parallel, seds_opt.progress; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'dask', 'distributed', 'tqdm', 'tornado'}))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+def test_serial_map_does_not_import_dask():
+    code = ("import sys; from seds_opt.parallel import map_tasks; from operator import neg; "
+            "assert map_tasks(neg, [1, 2], workers=1, quiet=True) == [-1, -2]; "
+            "print('distributed' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert done.stdout.strip() == "False"
