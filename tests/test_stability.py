@@ -155,3 +155,17 @@ def _tiny_model():
 
     cov = np.array([[1.0, -1.0], [-1.0, 1.1]])
     return DSModel(GMM([1.0], [[1.0, -1.0]], cov[None]), [0.0])
+
+
+def test_a_component_with_a_negligible_prior_does_not_widen_the_region(ds_model):
+    from seds_opt.analysis.stability import analysis_region
+
+    # a component left at the prior's lower bound with an unconstrained covariance (as in GShape's fit)
+    As = [STABLE_AS[0], STABLE_AS[1], [[-1.0, 0.0], [0.0, -1.0]]]
+    mus = [*MUS, XSTAR]
+    Sxs = [np.eye(2), np.eye(2), np.diag([1.0, 1e10])]
+    model = ds_model(As, mus, XSTAR, Sxs=Sxs, priors=[0.5, 0.499, 0.001])
+    without = ds_model(As[:2], MUS, XSTAR, priors=[0.5, 0.5])
+    assert np.allclose(analysis_region(model), analysis_region(without))
+    assert np.ptp(analysis_region(model)[1]) < 30
+    assert np.ptp(analysis_region(model, min_prior=0.0)[1]) > 1e5  # counted, it spans +-300 000

@@ -27,7 +27,7 @@ import numpy as np
 
 from .._io import write_bytes, write_text
 from .._validation import check_int, check_positive
-from ..certify import certify, lyapunov_rate_eigenvalues
+from ..certify import _single_state_field, certify, lyapunov_rate_eigenvalues
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
@@ -38,8 +38,27 @@ __all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report"
 LYAP_RESIDUAL_TOL = 1e-9
 
 
-def analysis_region(model: DSModel, enlarge: float = 0.5) -> np.ndarray:
+#: Components with a smaller prior do not widen the analysis region (see :func:`analysis_region`)
+REGION_MIN_PRIOR = 0.005
+
+
+def analysis_region(model: DSModel, enlarge: float = 0.5, min_prior: float = REGION_MIN_PRIOR) -> np.ndarray:
     """Box covering the GMM's input support (means +- 3 std) and the attractor, enlarged.
+
+    Components with a prior below ``min_prior`` (0.5 % of the mixture's mass) are left out of the box
+    (the heaviest component always counts). A fit can leave a component that no data needs at its
+    prior's lower bound with a covariance that nothing constrains: GShape's benchmark model has one at
+    prior 0.001 with a standard deviation of 113 000 mm, which made the box +-680 000 mm wide for data
+    within +-110 mm, its phase portrait unreadable and its rollouts (from up to 10^6 mm) 630 s long.
+    The field far away is still examined: the V_dot shells reach 1000 times the box's half-diagonal.
+
+    Parameters
+    ----------
+    model : DSModel
+    enlarge : float
+        Fraction of the box's span added on each side.
+    min_prior : float
+        Smallest prior of a component that counts.
 
     Returns
     -------
@@ -47,8 +66,10 @@ def analysis_region(model: DSModel, enlarge: float = 0.5) -> np.ndarray:
         Lower and upper bound per dimension.
     """
     d = model.n_dims
-    mu = model.gmm.means[:, :d]
-    sd = np.sqrt(np.diagonal(model.gmm.covariances[:, :d, :d], axis1=1, axis2=2))
+    priors = model.gmm.priors
+    use = priors >= min(float(min_prior), float(priors.max()))
+    mu = model.gmm.means[use, :d]
+    sd = np.sqrt(np.diagonal(model.gmm.covariances[use, :d, :d], axis1=1, axis2=2))
     lo = np.minimum((mu - 3 * sd).min(0), model.attractor)
     hi = np.maximum((mu + 3 * sd).max(0), model.attractor)
     span = np.maximum(hi - lo, 1e-9)
@@ -254,7 +275,10 @@ def analyze_model(
     else:  # no decay guarantee: give the system 1000 of its fastest time constants
         t_max = 1000.0 / max(float(np.max(np.abs(eigs))), 1e-9)
     with np.errstate(all="ignore"):
-        conv, _final, t_conv = converge_adaptive(model.predict, starts, attractor=xs, tol=tol, t_max=t_max)
+        # one state per call: the single-state GMR, as the certificate's rollouts use (the batch
+        # predict's checks cost more than its arithmetic; it agrees with predict to round-off)
+        conv, _final, t_conv = converge_adaptive(_single_state_field(model), starts, attractor=xs, tol=tol,
+                                                 t_max=t_max)
     if not np.all(conv):
         reasons.append(f"{int(np.sum(~conv))} of {conv.size} rollouts did not converge within {tol:.3g} by "
                        f"t = {t_max:.4g}")
