@@ -437,7 +437,39 @@ def _connect_scheduler(address: str, timeout: float):
             client.close(timeout=timeout)
         raise SchedulerUnreachableError(f"scheduler {address!r} answered but has no workers after {timeout:g} s; "
                                         f"start some with `dask worker {address}`") from None
+    _check_worker_versions(client, address)
     return client
+
+
+def _seds_opt_version() -> str:
+    from . import __version__
+
+    return __version__
+
+
+def _check_worker_versions(client, address: str) -> None:
+    """Refuse a cluster whose workers cannot import seds_opt, or import another version of it.
+
+    The tasks are this package's functions, looked up by name on the workers: another version would
+    compute other numbers without saying so.
+    """
+    from . import __version__
+    from .exceptions import UnavailableError
+
+    try:
+        versions = client.run(_seds_opt_version)
+    except Exception as exc:  # a worker without seds_opt cannot even unpickle the function
+        with contextlib.suppress(Exception):
+            client.close()
+        raise UnavailableError(f"the workers of scheduler {address!r} cannot run seds_opt ({type(exc).__name__}: "
+                               f"{exc}); install seds-opt {__version__} where the workers run") from None
+    other = {worker: v for worker, v in versions.items() if v != __version__}
+    if other:
+        with contextlib.suppress(Exception):
+            client.close()
+        shown = ", ".join(f"{w}: {v}" for w, v in list(other.items())[:3])
+        raise UnavailableError(f"workers of scheduler {address!r} run another seds_opt ({shown}) than this process "
+                               f"({__version__}); install the same version everywhere")
 
 
 def _start_local_cluster(workers: int, timeout: float):

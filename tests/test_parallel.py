@@ -250,3 +250,42 @@ def test_serial_map_does_not_import_dask():
             "print('distributed' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert done.stdout.strip() == "False"
+
+
+def test_a_separately_started_scheduler_and_worker_run_the_tasks(monkeypatch):
+    """``dask scheduler`` and ``dask worker`` started as their own processes, as on other machines."""
+    import math
+    import shutil
+
+    dask_cli = shutil.which("dask")
+    if dask_cli is None:
+        pytest.skip("the dask command is not installed")
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                  "--no-dashboard"], **quiet)
+    worker = subprocess.Popen([dask_cli, "worker", address, "--nworkers", "1", "--nthreads", "1",
+                               "--no-dashboard"], **quiet)
+    try:
+        with TaskRunner(scheduler=address, connect_timeout=30) as runner:
+            assert "1 worker" in runner.describe()
+            out = runner.map(math.sqrt, [4.0, -1.0, 9.0], quiet=True, on_error="return")
+        assert out[0] == 2.0 and out[2] == 3.0
+        assert isinstance(out[1], TaskFailure) and (out[1].item, out[1].error_type) == (-1.0, "ValueError")
+        # workers with another seds_opt would compute other numbers: refused before any task
+        import seds_opt
+        from seds_opt.exceptions import UnavailableError
+
+        monkeypatch.setattr(seds_opt, "__version__", "0.0.0-other")
+        with pytest.raises(UnavailableError, match=r"run another seds_opt .* than this process \(0.0.0-other\)"):
+            TaskRunner(scheduler=address, connect_timeout=30).start()
+    finally:
+        for process in (worker, scheduler):
+            process.terminate()
+        for process in (worker, scheduler):
+            try:
+                process.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
