@@ -169,6 +169,9 @@ class TaskRunner:
         If ``workers`` < 1, both ``workers`` and ``scheduler`` are given, or the address is malformed.
     SchedulerUnreachableError
         On entering, if ``scheduler`` does not answer or has no workers within ``connect_timeout``.
+    UnavailableError
+        On starting, if dask.distributed is not installed (the ``[parallel]`` extra), or the scheduler's
+        workers cannot import this version of seds_opt.
     """
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *,
