@@ -19,6 +19,7 @@ Examples
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Iterable, Iterator
@@ -40,6 +41,14 @@ def _duration(seconds: float) -> str:
     if s < 3600:
         return f"{s // 60} min {s % 60:02d} s"
     return f"{s // 3600} h {s % 3600 // 60:02d} min"
+
+
+def _columns(stream) -> int:
+    """Width of the terminal behind ``stream`` (0 if it reports none)."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns
+    except (AttributeError, OSError, ValueError):
+        return 0
 
 
 class Progress:
@@ -89,6 +98,9 @@ class Progress:
         if tty is None:
             isatty = getattr(self.stream, "isatty", None)
             tty = bool(isatty()) if callable(isatty) else False
+            # a terminal that reports no size (the pty of `script`, some CI runners) shows no tqdm bar
+            # at all, so it gets the lines
+            tty = tty and _columns(self.stream) > 0
         if tty:
             from tqdm import tqdm
 

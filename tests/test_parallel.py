@@ -289,3 +289,36 @@ def test_a_separately_started_scheduler_and_worker_run_the_tasks(monkeypatch):
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
+
+
+@pytest.mark.parametrize("columns", [100, 0])
+def test_progress_on_a_real_terminal(columns):
+    """A child on a pseudo-terminal: a tqdm bar, or lines if the terminal reports no size (as `script`'s)."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    code = ("from seds_opt.progress import Progress\n"
+            "with Progress(2, 'pty bar', unit='x') as b:\n"
+            "    b.update(); b.write('a result'); b.update()\n")
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: its terminal's size set before Python starts, so nothing races it
+        fcntl.ioctl(0, termios.TIOCSWINSZ, struct.pack("HHHH", 24 if columns else 0, columns, 0, 0))
+        os.execv(sys.executable, [sys.executable, "-c", code])
+    out = b""
+    while True:
+        try:
+            chunk = os.read(fd, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        out += chunk
+    os.waitpid(pid, 0)
+    text = out.decode()
+    assert "a result" in text
+    if columns:
+        assert "\rpty bar: 100%|" in text and "2/2" in text
+    else:
+        assert "pty bar 2/2 x (100 %)" in text and "|" not in text
