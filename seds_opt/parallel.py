@@ -482,11 +482,13 @@ def _start_local_cluster(workers: int, timeout: float):
 
     if multiprocessing.parent_process() is not None:
         # a spawned worker re-runs the parent's main module: without a main guard it would start a
-        # cluster of its own, and so on; say so instead of distributed's pages of "Nanny failed to start"
+        # cluster of its own, and so on; say so instead of distributed's pages of "Nanny failed to start".
+        # A task that asks for a cluster of its own (nested parallelism) ends here too.
         from .exceptions import UnavailableError
 
-        raise UnavailableError("a local cluster was asked for while a child process imported the main module: "
-                               "put the script's top-level code under `if __name__ == '__main__':`")
+        raise UnavailableError(f"workers={workers}: a local cluster cannot start in a child process: either a "
+                               "task asked for one (run nested maps with workers=1), or a script without "
+                               "`if __name__ == '__main__':` is being imported by its worker processes")
     import dask
     from distributed import Client, LocalCluster
 
