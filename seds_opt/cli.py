@@ -77,7 +77,8 @@ def execution_options() -> argparse.ArgumentParser:
                         "); 1 runs serially in this process, without Dask. Results are the same for any N")
     g.add_argument("--scheduler", metavar="ADDRESS",
                    help="address of a running Dask scheduler, e.g. tcp://host:8786 (`dask scheduler`, then "
-                        "`dask worker tcp://host:8786` on each machine): its workers run the tasks")
+                        "`dask worker tcp://host:8786 --nworkers N --nthreads 1` on each machine): its workers "
+                        "run the tasks")
     g.add_argument("--connect-timeout", type=_number_above(0.0, "a finite number of seconds"), metavar="S",
                    default=DEFAULT_CONNECT_TIMEOUT,
                    help="seconds to wait for --scheduler to answer and have a worker "

@@ -10,8 +10,9 @@ finish in.
   thread each (CasADi and pybullet are not thread-safe), started on the first map with more than one
   item and closed with the runner.
 - ``scheduler="tcp://host:8786"``: a ``Client`` of an existing Dask cluster (``dask scheduler`` and
-  ``dask worker tcp://host:8786`` on any machines with seds_opt installed). An address that does not
-  answer, or a scheduler without workers, raises :class:`~seds_opt.exceptions.SchedulerUnreachableError`
+  ``dask worker tcp://host:8786 --nworkers N --nthreads 1`` on any machines with this version of seds_opt
+  installed; workers with more than one thread, or another seds_opt, are refused). An address that does
+  not answer, or a scheduler without workers, raises :class:`~seds_opt.exceptions.SchedulerUnreachableError`
   after ``connect_timeout`` seconds instead of waiting forever.
 
 Every task runs with one BLAS/OpenMP thread (``threadpoolctl`` inside the task, and ``OMP_NUM_THREADS``,
@@ -408,7 +409,8 @@ def _probe_scheduler(address: str, timeout: float) -> None:
     import asyncio
     from concurrent.futures import ThreadPoolExecutor
 
-    hint = ("start one with `dask scheduler` and `dask worker ADDRESS` on the machines that should work, "
+    hint = ("start one with `dask scheduler`, and `dask worker ADDRESS --nworkers N --nthreads 1` on the machines "
+            "that should work, "
             "or leave the scheduler out to use a local cluster")
     with ThreadPoolExecutor(1, thread_name_prefix="seds-opt-probe") as pool:
         future = pool.submit(asyncio.run, asyncio.wait_for(_identity(address, timeout), timeout))
@@ -441,7 +443,27 @@ def _connect_scheduler(address: str, timeout: float):
         raise SchedulerUnreachableError(f"scheduler {address!r} answered but has no workers after {timeout:g} s; "
                                         f"start some with `dask worker {address}`") from None
     _check_worker_versions(client, address)
+    _check_worker_threads(client, address)
     return client
+
+
+def _check_worker_threads(client, address: str) -> None:
+    """Refuse workers that run several tasks at once in threads of one process.
+
+    CasADi (and pybullet) are not thread-safe, nor is the NLP cache of a process; ``dask worker``
+    starts one thread per core unless told otherwise.
+    """
+    from .exceptions import UnavailableError
+
+    workers = client.scheduler_info().get("workers", {})
+    threaded = {w: info.get("nthreads") for w, info in workers.items() if info.get("nthreads", 1) > 1}
+    if threaded:
+        with contextlib.suppress(Exception):
+            client.close()
+        shown = ", ".join(f"{w}: {n} threads" for w, n in list(threaded.items())[:3])
+        raise UnavailableError(f"workers of scheduler {address!r} run several threads ({shown}); the tasks "
+                               "(CasADi, pybullet) are not thread-safe: start the workers with "
+                               f"`dask worker {address} --nworkers N --nthreads 1`")
 
 
 def _seds_opt_version() -> str:

@@ -257,33 +257,51 @@ def test_a_separately_started_scheduler_and_worker_run_the_tasks(monkeypatch):
     import math
     import shutil
 
+    import seds_opt
+    from seds_opt.exceptions import UnavailableError
+
     dask_cli = shutil.which("dask")
     if dask_cli is None:
         pytest.skip("the dask command is not installed")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                  "--no-dashboard"], **quiet)
-    worker = subprocess.Popen([dask_cli, "worker", address, "--nworkers", "1", "--nthreads", "1",
-                               "--no-dashboard"], **quiet)
+    processes = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                                   "--no-dashboard"], **quiet)]
+
+    def worker(threads: int) -> None:
+        processes.append(subprocess.Popen([dask_cli, "worker", address, "--nworkers", "1", "--nthreads",
+                                           str(threads), "--no-dashboard"], **quiet))
+
     try:
+        worker(1)
         with TaskRunner(scheduler=address, connect_timeout=30) as runner:
             assert "1 worker" in runner.describe()
             out = runner.map(math.sqrt, [4.0, -1.0, 9.0], quiet=True, on_error="return")
         assert out[0] == 2.0 and out[2] == 3.0
         assert isinstance(out[1], TaskFailure) and (out[1].item, out[1].error_type) == (-1.0, "ValueError")
         # workers with another seds_opt would compute other numbers: refused before any task
-        import seds_opt
-        from seds_opt.exceptions import UnavailableError
-
-        monkeypatch.setattr(seds_opt, "__version__", "0.0.0-other")
-        with pytest.raises(UnavailableError, match=r"run another seds_opt .* than this process \(0.0.0-other\)"):
-            TaskRunner(scheduler=address, connect_timeout=30).start()
+        with monkeypatch.context() as patch:
+            patch.setattr(seds_opt, "__version__", "0.0.0-other")
+            with pytest.raises(UnavailableError, match=r"run another seds_opt .* than this process \(0.0.0-other\)"):
+                TaskRunner(scheduler=address, connect_timeout=30).start()
+        # a worker that runs two tasks at once in threads of one process (dask worker's default: one per core)
+        worker(2)
+        deadline = time.time() + 30
+        while True:
+            runner = TaskRunner(scheduler=address, connect_timeout=30)
+            try:
+                runner.start()
+            except UnavailableError as exc:
+                assert "run several threads" in str(exc) and "--nthreads 1" in str(exc)
+                break
+            runner.close()  # the threaded worker has not registered yet
+            assert time.time() < deadline, "the threaded worker never registered"
+            time.sleep(0.3)
     finally:
-        for process in (worker, scheduler):
+        for process in reversed(processes):
             process.terminate()
-        for process in (worker, scheduler):
+        for process in processes:
             try:
                 process.wait(timeout=15)
             except subprocess.TimeoutExpired:
