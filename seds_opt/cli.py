@@ -176,7 +176,9 @@ def cmd_bench_catch(args) -> int:
 
     model = _catching_model(args.model, args) if args.model else default_catching_model()
     cfg = CatcherConfig(noise_position=args.noise_position, noise_velocity=args.noise_velocity, latency=args.latency)
-    _emit(run_scenario_grid(model, cfg, seed=args.seed).to_dict(), args.json)
+    with task_runner(args) as runner:
+        result = run_scenario_grid(model, cfg, seed=args.seed, progress=not args.quiet, runner=runner)
+    _emit(result.to_dict(), args.json)
     return 0
 
 
@@ -297,7 +299,9 @@ def cmd_catching_report(args) -> int:
     from .catching.report import write_catching_report
 
     model = _catching_model(args.model, args) if args.model else None
-    summary = write_catching_report(args.out, model, command=args.command_line)
+    with task_runner(args) as runner:
+        summary = write_catching_report(args.out, model, command=args.command_line, progress=not args.quiet,
+                                        runner=runner)
     print(read_back(Path(args.out) / "catching.md"))
     if args.json:
         _emit(summary, args.json)
@@ -624,7 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--attractor", type=_floats, help=".mat only: the target, e.g. 0,0 (default: xT or origin)")
     a.set_defaults(func=cmd_analyze)
 
-    bc = bsub.add_parser("catch", parents=[limit],
+    bc = bsub.add_parser("catch", parents=[limit, execution],
                          help="grid of catching scenarios: learned catcher vs position-only baseline")
     bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
@@ -693,7 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
     fg.add_argument("--demos", help="demonstrations for Figs. 1-2 (default: the shipped synthetic ones)")
     fg.set_defaults(func=cmd_figure)
 
-    cr = sub.add_parser("catching-report", parents=[limit],
+    cr = sub.add_parser("catching-report", parents=[limit, execution],
                         help="scenario grid vs baseline, catch time vs speed, streamlines, "
                         "closed-loop analysis and Figs. 1-3 (markdown + PNG + JSON)")
     cr.add_argument("--out", default="results/catching", help="output folder (default results/catching; the "

@@ -79,7 +79,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         from .catching.report import write_catching_report
 
         _say("[reproduce] catching: scenario grid, figures 1-3, closed loop", progress)
-        catching = write_catching_report(out / "catching")
+        catching = write_catching_report(out / "catching", progress=progress, runner=runner)
         print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
         grid = catching["grid"]
         summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],

@@ -86,6 +86,22 @@ def test_lasa_benchmark_serial_and_on_two_workers_agree_bit_for_bit(cluster, tmp
                 == (tmp_path / "serial" / "models" / f"{name}.json").read_bytes())
 
 
+def test_a_catching_grid_serial_and_on_two_workers_agree_bit_for_bit(cluster):
+    from seds_opt._json import dumps
+    from seds_opt.catching.grid import catch_time_curve, default_catching_model, run_scenario_grid
+    from seds_opt.catching.simulation import CatcherConfig
+
+    model = default_catching_model(2)
+    cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02, t_max=8.0)
+    grid = {"speeds": (0.0, 0.3), "n_directions": 5, "laws": ("constant",)}  # 10 scenarios
+    serial = run_scenario_grid(model, cfg, **grid)
+    parallel = run_scenario_grid(model, cfg, runner=cluster, **grid)
+    assert serial.n_scenarios == 10 and dumps(parallel.to_dict()) == dumps(serial.to_dict())
+    curve = {"speeds": (0.1, 0.3), "directions_deg": (0, 90, 180)}
+    assert dumps(catch_time_curve(model, cfg, runner=cluster, **curve).to_dict()) == \
+        dumps(catch_time_curve(model, cfg, **curve).to_dict())
+
+
 def test_results_come_back_in_input_order(cluster):
     finished = []
     out = cluster.map(slower_first, range(6), quiet=True, on_result=lambda i, r: finished.append(i))

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import asdict, dataclass, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,7 +12,7 @@ from ..exceptions import InvalidValueError
 from .simulation import LAWS, CatcherConfig, ObjectLaw, simulate_catch
 
 __all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "scenario_grid", "GridResult",
-           "GridSummary", "CatchTimeCurve"]
+           "GridSummary", "CatchTimeCurve", "CatchOutcome", "simulate_scenario"]
 
 
 CURVE_SPEEDS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
@@ -196,9 +196,48 @@ class CatchTimeCurve:
         return cls(**{f.name: np.array(data[f.name], dtype=float) for f in fields(cls)})
 
 
-def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: bool = False,
+class CatchOutcome(NamedTuple):
+    """The numbers of one simulated catch a grid summarises (a :class:`CatchResult` without its trajectories)."""
+
+    rendezvous: bool
+    catch_time: float
+    contact_relative_speed: float
+    object_speed: float
+    final_position_error: float
+    final_velocity_error: float
+
+
+def simulate_scenario(task) -> CatchOutcome:
+    """One grid task: ``(model or None, scenario, config)`` -> its :class:`CatchOutcome` (picklable, top level)."""
+    model, scenario, cfg = task
+    r = simulate_catch(model, scenario["object_start"], scenario["object_velocity"], law=scenario["law"], config=cfg)
+    return CatchOutcome(r.rendezvous, r.catch_time, r.contact_relative_speed, r.object_speed,
+                        r.final_position_error, r.final_velocity_error)
+
+
+def _map(tasks, runner, label: str, unit: str, quiet: bool) -> list:
+    """The tasks on ``runner`` (default: serially here), with a progress bar saying what it counts."""
+    from ..parallel import map_tasks
+
+    if runner is None:
+        return map_tasks(simulate_scenario, tasks, workers=1, label=label, unit=unit, quiet=quiet)
+    return runner.map(simulate_scenario, tasks, label=label, unit=unit, quiet=quiet)
+
+
+def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: bool = False, runner=None,
                       **grid) -> GridResult:
     """Simulate the :func:`scenario_grid` (keyword arguments pass through) for the model and the baseline.
+
+    Parameters
+    ----------
+    model : DSModel or Controller
+    config : CatcherConfig, optional
+    progress : bool
+        A progress bar (or a line per ~10 %) on stderr, e.g. ``"2-D grid, learned 120/200 scenarios"``.
+    runner : seds_opt.parallel.TaskRunner, optional
+        Where the scenarios run (default: serially in this process); the numbers are the same for any.
+    **grid
+        :func:`scenario_grid`'s keyword arguments.
 
     Returns
     -------
@@ -209,20 +248,21 @@ def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: b
     """
     cfg = config or CatcherConfig()
     scenarios = scenario_grid(**grid)
+    dims = len(scenarios[0]["object_start"]) if scenarios else grid.get("n_space_dims", 2)
     summaries = {}
-    for name, mdl in (("seds", model), ("baseline", None)):
-        results = []
-        for i, s in enumerate(scenarios):
-            results.append(simulate_catch(mdl, s["object_start"], s["object_velocity"], law=s["law"], config=cfg))
-            if progress and (i + 1) % 20 == 0:
-                print(f"[catch grid] {name}: {i + 1}/{len(scenarios)}", file=sys.stderr)
+    for name, mdl, what in (("seds", model, "learned"), ("baseline", None, "baseline")):
+        results = _map([(mdl, s, cfg) for s in scenarios], runner, f"{dims}-D grid, {what}", "scenarios",
+                       not progress)
         summaries[name] = GridSummary.of(results, scenarios)
     return GridResult(len(scenarios), cfg, summaries["seds"], summaries["baseline"])
 
 
 def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE_SPEEDS,
-                     directions_deg=tuple(range(0, 360, 45)), object_start=(0.0, 0.4)) -> CatchTimeCurve:
+                     directions_deg=tuple(range(0, 360, 45)), object_start=(0.0, 0.4), runner=None,
+                     progress: bool = False) -> CatchTimeCurve:
     """Catch time against object speed from the demonstrated start (constant-velocity objects).
+
+    ``runner`` and ``progress`` as in :func:`run_scenario_grid`.
 
     Returns
     -------
@@ -232,10 +272,14 @@ def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE
     speeds = np.asarray(speeds, dtype=float)
     times = np.full((speeds.size, len(directions_deg)), np.nan)
     ratio = np.full_like(times, np.nan)
+    start = np.asarray(object_start, dtype=float)
+    tasks = [(model, {"object_start": start, "law": ObjectLaw(),
+                      "object_velocity": s * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])}, cfg)
+             for s in speeds for ang in directions_deg]
+    outcomes = iter(_map(tasks, runner, "catch time against speed", "catches", not progress))
     for i, s in enumerate(speeds):
-        for j, ang in enumerate(directions_deg):
-            v = s * np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
-            r = simulate_catch(model, object_start, v, config=cfg)
+        for j in range(len(directions_deg)):
+            r = next(outcomes)
             times[i, j] = r.catch_time
             if s > 0.01:
                 ratio[i, j] = r.contact_relative_speed / r.object_speed

@@ -9,8 +9,6 @@ of Fig. 3, the closed-loop analysis); the figures of :mod:`seds_opt.catching.fig
 
 from __future__ import annotations
 
-import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -299,7 +297,7 @@ def generalisation_catches(model, config: CatcherConfig | None = None, *,
 
 
 def catching_study(model=None, config: CatcherConfig | None = None, *, demos=None, model_3d=None,
-                   grid: GridSettings | None = None, progress: bool = True) -> CatchingStudy:
+                   grid: GridSettings | None = None, progress: bool = True, runner=None) -> CatchingStudy:
     """Run every simulation of the catching report once.
 
     Parameters
@@ -312,7 +310,9 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
         Default: the shipped 2-D demonstrations.
     grid : GridSettings, optional
     progress : bool
-        Print the grids' progress to stderr.
+        Progress bars of the grids and the catch-time curve on stderr.
+    runner : seds_opt.parallel.TaskRunner, optional
+        Where the grids' and the curve's catches run (default: serially here); same numbers for any.
 
     Returns
     -------
@@ -326,15 +326,13 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
     demos = tuple(demos if demos is not None else default_demonstrations(2))
     cfg = config or REPORT_CONFIG
     grid = grid or GridSettings()
-    t0 = time.perf_counter()
-    grid_2d = run_scenario_grid(model, cfg, progress=progress, **grid.kwargs())
-    if progress:
-        print(f"[catching] grid done in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, n_space_dims=3, **grid.kwargs())
+    grid_2d = run_scenario_grid(model, cfg, progress=progress, runner=runner, **grid.kwargs())
+    grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, runner=runner, n_space_dims=3, **grid.kwargs())
     return CatchingStudy(
         config=cfg, grid_settings=grid, model=model, model_3d=model_3d, demos=demos,
         fastest_demonstration=_fastest_object_speed(demos), grid=grid_2d, grid_3d=grid_3d,
-        catch_time_curve=catch_time_curve(model, cfg), reproductions=tuple(reproduce_demonstrations(model, demos)),
+        catch_time_curve=catch_time_curve(model, cfg, runner=runner, progress=progress),
+        reproductions=tuple(reproduce_demonstrations(model, demos)),
         streamlines=compute_streamlines(model), generalisation=generalisation_catches(model, cfg),
         closed_loop=closed_loop_analysis(model, cfg.kp, cfg.kv))
 
@@ -431,13 +429,13 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
 
 
 def write_catching_report(out_dir, model=None, config: CatcherConfig | None = None, *, demos=None,
-                          model_3d=None, progress: bool = True, command: str | None = None) -> dict:
+                          model_3d=None, progress: bool = True, command: str | None = None, runner=None) -> dict:
     """Compute the :func:`catching_study` and write ``catching.md``, ``catching.json`` and the PNGs.
 
     Parameters
     ----------
     out_dir : str or os.PathLike
-    model, model_3d, config, demos, progress
+    model, model_3d, config, demos, progress, runner
         As in :func:`catching_study`.
     command : str, optional
         The command line quoted in the report.
@@ -450,7 +448,7 @@ def write_catching_report(out_dir, model=None, config: CatcherConfig | None = No
     from .figures import write_figures
 
     out_dir = Path(out_dir)
-    study = catching_study(model, config, demos=demos, model_3d=model_3d, progress=progress)
+    study = catching_study(model, config, demos=demos, model_3d=model_3d, progress=progress, runner=runner)
     figures = write_figures(study, out_dir)
     command = command or f"seds-opt catching-report --out {out_dir}"
     write_text(out_dir / "catching.md", catching_report_text(study, command=command))
