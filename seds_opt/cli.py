@@ -442,16 +442,31 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_katana(args) -> int:
-    from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiment
+    import dataclasses
+
+    from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiments
 
     if args.latency < 0:
         raise UsageError(f"--latency must be >= 0 seconds, got {args.latency}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be >= 0, got {args.seed}")
-    cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=args.seed, gui=args.gui,
+    seeds = [args.seed] if args.seeds is None else list(dict.fromkeys(args.seeds))
+    if min(seeds) < 0:
+        raise UsageError(f"--seed/--seeds must be >= 0, got {min(seeds)}")
+    if args.seeds is not None and args.seed != 0:
+        raise UsageError("give --seed or --seeds, not both")
+    if args.gui and (len(seeds) > 1 or args.workers not in (None, 1) or args.scheduler):
+        raise UsageError("--gui shows one experiment in this process: use one seed and --workers 1")
+    cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=seeds[0], gui=args.gui,
                            model=args.model)
     names = EXPERIMENTS if args.experiment == "all" else (args.experiment,)
-    results = {name: run_experiment(name, config=cfg, out_dir=args.out) for name in names}
+    tasks = [(name, dataclasses.replace(cfg, seed=seed)) for name in names for seed in seeds]
+    with task_runner(args) as runner:
+        summaries = run_experiments([n for n, _ in tasks], [c for _, c in tasks], out_dir=args.out,
+                                    runner=None if args.gui else runner, quiet=args.quiet)
+    if len(seeds) > 1:  # every seed of every experiment: {name: [summary per seed]}
+        results = {name: [s for (n, _), s in zip(tasks, summaries, strict=True) if n == name] for name in names}
+        _emit(results, args.json if args.json is not None or args.out is None else str(Path(args.out) / "katana.json"))
+        return 0
+    results = dict(zip(names, summaries, strict=True))
     if args.out is not None and args.experiment == "all":
         from .sim.experiments import write_report
 
@@ -745,8 +760,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--verbose", action="store_true", help="print IPOPT's iteration log")
     f.set_defaults(func=cmd_fit)
 
-    k = sub.add_parser("katana", help="pybullet validation: Katana arm, simulated PMD camera, ball detection, "
-                                      "the paper's experiments (1, 2, rolling ball) against the position-only baseline")
+    k = sub.add_parser("katana", parents=[execution],
+                       help="pybullet validation: Katana arm, simulated PMD camera, ball detection, "
+                            "the paper's experiments (1, 2, rolling ball) against the position-only baseline")
     k.add_argument("--experiment", required=True, choices=("1", "2", "roll", "all"),
                    help="1: stick, constant direction (Fig. 7); 2: far start, x-velocity reversal at 5 s (Fig. 8); "
                         "roll: ball rolling down the ramp; all: the three, plus katana.md in --out")
@@ -756,6 +772,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--latency", type=float, default=0.02, help="command latency in seconds (default 0.02)")
     k.add_argument("--no-noise", action="store_true", help="switch the camera's depth noise and dropout off")
     k.add_argument("--seed", type=int, default=0, help="seed of the camera and stick noise")
+    k.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help="run every experiment for each of these seeds (JSON: a list per experiment; one task each)")
     k.add_argument("--model", metavar="FILE", help="6-D catching model (default: the packaged katana_catching_3d.json)")
     k.set_defaults(func=cmd_katana)
     return p

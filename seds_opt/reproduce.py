@@ -98,11 +98,12 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         checkpoint()
     if "katana" in parts:
         from .model import load_model
-        from .sim.experiments import EXPERIMENTS, ExperimentConfig, default_model_path, run_experiment, write_report
+        from .sim.experiments import EXPERIMENTS, ExperimentConfig, default_model_path, run_experiments, write_report
 
         _say("[reproduce] pybullet Katana experiments", progress)
-        results = {name: run_experiment(name, config=ExperimentConfig(), out_dir=out / "katana")
-                   for name in EXPERIMENTS}
+        summaries = run_experiments(EXPERIMENTS, [ExperimentConfig()] * len(EXPERIMENTS), out_dir=out / "katana",
+                                    runner=runner, quiet=not progress)
+        results = dict(zip(EXPERIMENTS, summaries, strict=True))
         write_report(results, out / "katana" / "katana.md")
         stability_models["katana_catching_3d"] = load_model(default_model_path())
         write_text(out / "katana" / "katana.json", dumps(results, indent=1))

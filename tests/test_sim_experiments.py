@@ -121,6 +121,13 @@ def test_bad_arguments_give_clear_errors(tmp_path):
     assert main(["katana", "--experiment", "1", "--model", str(tmp_path / "missing.json")]) == 1
     assert main(["katana", "--experiment", "9"]) == 2
     assert main(["katana", "--experiment", "1", "--latency", "-1"]) == 2
+    assert main(["katana", "--experiment", "1", "--seeds", "0", "-1"]) == 2
+    assert main(["katana", "--experiment", "1", "--seed", "1", "--seeds", "2"]) == 2
+    assert main(["katana", "--experiment", "1", "--gui", "--seeds", "0", "1"]) == 2
+    from seds_opt.sim.experiments import run_experiments
+
+    with pytest.raises(ValueError, match="same length"):
+        run_experiments(["1", "2"], [ExperimentConfig()])
 
 
 @pytest.mark.slow

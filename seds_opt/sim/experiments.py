@@ -59,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_text
+from .._io import write_bytes, write_text
 from .._validation import check_choice, check_int, check_positive
 from ..catching.control import Controller, InterceptBaseline, LearnedCatcher, Observation, Setpoint, compensate_latency
 from ..exceptions import InputFileNotFoundError, InvalidTypeError, InvalidValueError
@@ -71,8 +71,8 @@ from .teacher import TeacherConfig, demo_arm_config
 from .world import CatchWorld, ramp_release
 
 __all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "REVERSAL_TIME", "ExperimentConfig", "arm_occlusion", "Episode",
-           "run_episode", "run_experiment", "default_model_path", "summarize", "KatanaStudy", "katana_study",
-           "katana_report_text", "write_report"]
+           "run_episode", "run_experiment", "run_experiments", "experiment_task", "default_model_path", "summarize",
+           "KatanaStudy", "katana_study", "katana_report_text", "write_report"]
 
 EXPERIMENTS = ("1", "2", "roll")
 """Experiment names."""
@@ -636,12 +636,52 @@ def run_experiment(name: str, *, config: ExperimentConfig | None = None, out_dir
     Returns
     -------
     dict
+        See :func:`experiment_task`.
+    """
+    summary, png = experiment_task((name, config, out_dir is not None))
+    if png is not None:
+        summary["figure"] = str(write_bytes(Path(out_dir) / f"katana_{name}.png", png, what="figure"))
+    return summary
+
+
+def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = False) -> list[dict]:
+    """Several experiments (``names[i]`` with ``configs[i]``) as tasks on ``runner`` (default: serially here).
+
+    Each task builds its own pybullet world; the figures come back as PNG bytes and are written
+    here as ``katana_<name>.png`` (``katana_<name>_seed<S>.png`` when a name repeats).
+    """
+    from ..parallel import map_tasks
+
+    names, configs = list(names), list(configs)
+    if len(names) != len(configs):
+        raise InvalidValueError(f"names and configs must have the same length, got {len(names)} and {len(configs)}")
+    tasks = [(name, cfg, out_dir is not None) for name, cfg in zip(names, configs, strict=True)]
+    label, unit = "Katana experiments", "experiments"
+    results = (map_tasks(experiment_task, tasks, workers=1, label=label, unit=unit, quiet=quiet) if runner is None
+               else runner.map(experiment_task, tasks, label=label, unit=unit, quiet=quiet))
+    repeated = {n for n in names if names.count(n) > 1}
+    out = []
+    for (name, cfg, _), (summary, png) in zip(tasks, results, strict=True):
+        if png is not None:
+            stem = f"katana_{name}" + (f"_seed{cfg.seed}" if name in repeated else "")
+            summary["figure"] = str(write_bytes(Path(out_dir) / f"{stem}.png", png, what="figure"))
+        out.append(summary)
+    return out
+
+
+def experiment_task(task) -> tuple[dict, bytes | None]:
+    """One experiment as a task: ``(name, config or None, figure: bool)`` -> ``(summary, PNG bytes or None)``.
+
+    Returns
+    -------
+    summary : dict
         ``rendezvous``, ``catch_time`` (s), ``final_position_error`` (m), ``final_velocity_error``
         (m/s), ``contact_relative_speed`` and ``baseline_contact_relative_speed`` (m/s),
         ``detection_median_error`` (m), ``detection_ms_per_frame``, ``realtime_factor`` (simulated
         over wall time of the learned episode, rendering included), ``max_joint_limit_violation``
         (rad), and more (see :func:`summarize`).
     """
+    name, config, figure = task
     check_choice(name, "name", set(EXPERIMENTS))
     cfg = config or ExperimentConfig()
     if not isinstance(cfg, ExperimentConfig):
@@ -657,12 +697,13 @@ def run_experiment(name: str, *, config: ExperimentConfig | None = None, out_dir
         learned = run_episode(world, name, "learned", cfg, model)
         baseline = run_episode(world, name, "baseline", cfg) if cfg.baseline else None
     summary = summarize(name, learned, baseline, cfg, steps * T)
-    if out_dir is not None:
-        from .figures import plot_experiment
+    png = None
+    if figure:
+        from ..plotting import figure_bytes
+        from .figures import experiment_figure
 
-        out = Path(out_dir)
-        summary["figure"] = str(plot_experiment(name, learned, baseline, cfg, out / f"katana_{name}.png"))
-    return summary
+        png = figure_bytes(experiment_figure(name, learned, baseline, cfg), dpi=110)
+    return summary, png
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import save_figure
 from ..plotting import _get_ax
 
 __all__ = ["plot_positions", "plot_velocities", "plot_paths", "plot_reference", "plot_errors", "plot_experiment"]
@@ -107,6 +106,13 @@ def plot_errors(learned, baseline, cfg, ax=None) -> list:
 
 
 def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
+    """:func:`experiment_figure` written to ``path`` (PNG); returns the path."""
+    from ..plotting import save_figure
+
+    return save_figure(experiment_figure(name, learned, baseline, cfg), Path(path), dpi=110)
+
+
+def experiment_figure(name: str, learned, baseline, cfg):
     """Six panels: positions, velocities, two path views, the model's variables, relative errors.
 
     Parameters
@@ -116,12 +122,10 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
     learned, baseline : seds_opt.sim.experiments.Episode
         ``baseline`` may be None.
     cfg : seds_opt.sim.experiments.ExperimentConfig
-    path : str or Path
-        PNG file.
 
     Returns
     -------
-    Path
+    matplotlib.figure.Figure
     """
     import matplotlib
 
@@ -130,7 +134,6 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
 
     from .experiments import REVERSAL_TIME
 
-    path = Path(path)
     fig, ax = plt.subplots(2, 3, figsize=(15, 8.5))
     plot_positions(learned, ax=ax[0, 0])
     plot_velocities(learned, ax=ax[0, 1])
@@ -143,8 +146,4 @@ def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
             a.axvline(REVERSAL_TIME, color="k", lw=0.6, ls="-.")
     fig.suptitle(_titles().get(name, name))
     fig.tight_layout()
-    try:
-        save_figure(fig, path, dpi=110)
-    finally:
-        plt.close(fig)
-    return path
+    return fig
