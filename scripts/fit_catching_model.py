@@ -64,7 +64,7 @@ def main(argv=None) -> int:
                                 "demonstrations": args.demos, "n_demos": len(demos),
                                 "hessian": args.hessian})
     est.save(args.out)
-    print(dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+    print(dumps({"model": args.out, "result": est.result_.to_dict(), "certificate": est.certificate_.to_dict()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))
     return 0
 

@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     est.save(args.out)
     print(dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),
                       "durations_s": [float(d.t[-1]) for d in demos],
-                      "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+                      "result": est.result_.to_dict(), "certificate": est.certificate_.to_dict()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))
     return 0
 

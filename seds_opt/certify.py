@@ -108,7 +108,7 @@ class StabilityCertificate:
         """The largest symmetric-part eigenvalue over all components."""
         return float(np.max(self.max_sym_eigenvalues))
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         """JSON-ready summary."""
         return {
             "passed": self.passed,

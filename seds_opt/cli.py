@@ -355,7 +355,7 @@ def cmd_fit(args) -> int:
     path = est.save(args.out)
     if args.mat:
         est.model_.export_mat(args.mat)
-    _emit({"model": str(path), "result": est.result_.summary(), "certificate": est.certificate_.summary()},
+    _emit({"model": str(path), "result": est.result_.to_dict(), "certificate": est.certificate_.to_dict()},
           args.json)
     return 0
 
@@ -430,7 +430,7 @@ def cmd_analyze(args) -> int:
 
     model = _load_any_model(args.model, args.attractor, args)
     report = analyze_model(model, margin=args.margin, n_samples=args.samples, n_rollouts=args.rollouts)
-    summary = report.summary()
+    summary = report.to_dict()
     if args.report:
         summary["report"] = str(write_report(report, model, args.report, title=Path(args.model).stem))
     if args.json:

@@ -40,7 +40,7 @@ def test_stable_model_passes_with_rollouts(ds_model):
     r0 = np.linalg.norm(starts - ATTRACTOR, axis=1)
     bound = np.log(r0 / cert.rollout_tolerance) / 0.5
     assert np.all(cert.rollout_time_to_converge <= bound * (1 + 1e-3))
-    summary = cert.summary()
+    summary = cert.to_dict()
     json.dumps(summary, allow_nan=False)
     assert summary["passed"] is True and summary["rollouts_converged"] == 4
 
@@ -66,7 +66,7 @@ def test_unstable_component_is_flagged(ds_model):
     assert "0.5" in cert.reasons[0]
     # Without starts there are no rollouts, and the eigenvalue alone fails it.
     assert cert.rollouts_converged.size == 0
-    json.dumps(cert.summary())
+    json.dumps(cert.to_dict())
 
 
 def test_unstable_single_component_rollouts_diverge(ds_model):

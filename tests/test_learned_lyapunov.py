@@ -107,7 +107,7 @@ def test_certificate_and_analysis_use_the_models_p():
     report = analyze_model(with_p, n_samples=2500, n_rollouts=16)
     assert report.stable, report.reasons
     assert report.vdot_positive_samples == 0 and report.worst_vdot_ratio < 0
-    assert report.summary()["lyapunov"] == P.tolist()
+    assert report.to_dict()["lyapunov"] == P.tolist()
     assert not analyze_model(model, n_samples=2500, n_rollouts=16).stable
 
 

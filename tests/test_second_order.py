@@ -58,7 +58,7 @@ def test_the_position_half_is_x_dot_on_random_states(oscillator):
     np.testing.assert_allclose(F[:, :2], S[:, 2:], rtol=0, atol=1e-12 * np.abs(S).max())
     cert = est.certificate_
     assert cert.structure == "second_order" and cert.consistency_residual <= 1e-12
-    assert cert.summary()["consistency_residual"] == cert.consistency_residual
+    assert cert.to_dict()["consistency_residual"] == cert.consistency_residual
 
 
 def test_a_multi_component_fit_is_consistent_and_certified():

@@ -338,7 +338,7 @@ def test_failed_solve_is_not_returned(objective, demos2):
     assert not hasattr(est, "certificate_")
     with pytest.raises(NotFittedError):
         est.predict(X[:3])
-    json.dumps(result.summary())
+    json.dumps(result.to_dict())
     assert isinstance(info.value, RuntimeError)
 
 
@@ -423,12 +423,12 @@ def test_summaries_are_json_and_model_round_trips(demos2, assert_certified, tmp_
     X, V, starts = demos2
     est = SEDS(2, objective="mse").fit(X, V, starts=starts)
     assert_certified(est)
-    summary = est.result_.summary()
+    summary = est.result_.to_dict()
     text = json.dumps(summary, allow_nan=False)
     assert json.loads(text)["success"] is True
     assert summary["n_components"] == 2 and summary["objective_name"] == "mse" and summary["n_samples"] == 360
     assert summary["max_sym_eigenvalue"] <= -summary["margin"]
-    json.dumps(est.certificate_.summary(), allow_nan=False)
+    json.dumps(est.certificate_.to_dict(), allow_nan=False)
     assert est.model_.metadata["fitted_by"] == "seds_opt.SEDS"
     path = est.save(tmp_path / "fit.json")
     loaded = load_model(path)

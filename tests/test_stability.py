@@ -46,7 +46,7 @@ def test_stable_model_passes_every_part(stable_model):
     assert r.quadratic_region_level > 0 and r.quadratic_region_radius > 0
     # 4. every rollout converges
     assert np.all(r.rollouts_converged) and r.rollouts_converged.size >= 36
-    json.dumps(r.summary())
+    json.dumps(r.to_dict())
 
 
 def test_unstable_component_is_flagged_and_vdot_finds_the_positive_region(unstable_model):

@@ -183,7 +183,7 @@ def run_shape(task: ShapeRun) -> dict:
         metrics, reps = evaluate_model(est, train, test, cfg)
         seds_run = {"ok": True, "seed": seed, "K": est.n_components_, "fit_time": fit_time,
                     "solve_time": est.result_.solve_time, "n_iter": est.result_.n_iter,
-                    "status": est.result_.status, "certificate": est.certificate_.summary(), **metrics}
+                    "status": est.result_.status, "certificate": est.certificate_.to_dict(), **metrics}
         model = est.model_
     except Exception as exc:  # a failed fit is a result of the benchmark, not a crash
         seds_run = {"ok": False, "seed": seed, "error": f"{type(exc).__name__}: {exc}",

@@ -122,7 +122,7 @@ class StabilityReport:
         """Largest symmetric-part eigenvalue over all components."""
         return float(np.max(self.sym_eigenvalues))
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         """JSON-ready summary with the fields scripts read."""
         t = self.rollout_time_to_converge
         return {
@@ -372,7 +372,7 @@ def render_report(report: StabilityReport, model: DSModel, *, title: str = "mode
         name = f"phase_{i}{j}.png"
         files[name] = figure_bytes(fig)
         figs.append(name)
-    s = report.summary()
+    s = report.to_dict()
     lines = [f"# Stability report: {title}", "",
              f"**Verdict: {'stable' if report.stable else 'NOT certified stable'}**", ""]
     if report.reasons:
@@ -425,7 +425,7 @@ def analyze_and_render(task: tuple) -> dict:
     """
     name, model = task
     report = analyze_model(model)
-    return {"summary": {"name": name, **report.summary()}, "files": render_report(report, model, title=name)}
+    return {"summary": {"name": name, **report.to_dict()}, "files": render_report(report, model, title=name)}
 
 
 def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None) -> list[dict]:

@@ -91,7 +91,7 @@ class SEDSResult:
     n_samples: int
     extra: dict = field(default_factory=dict)
 
-    def summary(self) -> dict:
+    def to_dict(self) -> dict:
         """JSON-ready summary."""
         return {
             "success": self.success,
