@@ -56,34 +56,24 @@ class LasaBenchConfig:
     converge_max_steps: int = 6000
 
 
-class GMRPeer:
-    """The unconstrained GMM fitted by the ``gmr`` package, used as a dynamical system.
-
-    Prediction runs through our GMR engine on the peer's own parameters (``seds-opt bench gmr``
-    checks both agree to ~1e-12): ``gmr.GMM.predict`` costs ~1 ms per call, which would make the
-    thousands of small rollout steps dominate the benchmark's wall time.
-    """
-
-    def __init__(self, gmm):
-        from ..gmm import GMM, gmr_terms
-
-        self.gmm = gmm
-        priors = np.asarray(gmm.priors, dtype=float)
-        self._terms = gmr_terms(GMM(priors / priors.sum(), gmm.means, gmm.covariances), 2)
-
-    def predict(self, X):
-        from ..gmm import gmr_predict
-
-        return gmr_predict(self._terms, X)
-
-
 def fit_gmr_peer(X, X_dot, n_components: int, random_state: int = 0):
-    """Plain EM GMM from the ``gmr`` package (its defaults: random init, up to 100 iterations)."""
+    """Plain EM GMM from the ``gmr`` package (its defaults: random init, up to 100 iterations), as a DSModel.
+
+    The peer's own parameters become a :class:`~seds_opt.model.DSModel` (attractor at the origin, as
+    the LASA data are shifted there; the peer is not constrained to it), so prediction runs through
+    the package's one GMR kernel (``seds-opt bench gmr`` checks it agrees with ``gmr.GMM.predict`` to
+    ~1e-12, which costs ~1 ms per call and would dominate the rollouts' wall time).
+    """
     from gmr import GMM as PeerGMM
 
-    gmm = PeerGMM(n_components=n_components, random_state=random_state)
-    gmm.from_samples(np.hstack([X, X_dot]))
-    return GMRPeer(gmm)
+    from ..gmm import GMM
+    from ..model import DSModel
+
+    peer = PeerGMM(n_components=n_components, random_state=random_state)
+    peer.from_samples(np.hstack([X, X_dot]))
+    priors = np.asarray(peer.priors, dtype=float)
+    return DSModel(GMM(priors / priors.sum(), peer.means, peer.covariances), np.zeros(np.asarray(X).shape[1]),
+                   {"fitted_by": "gmr.GMM.from_samples (unconstrained EM)"})
 
 
 def _reproductions(f, demos, cfg: LasaBenchConfig):
