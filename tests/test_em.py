@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from seds_opt.em import fit_gaussian_mixture
 from seds_opt.exceptions import DimensionError, InvalidValueError
-from seds_opt.seds.estimator import _fit_em, _sklearn_mixture, demonstration_phase
+from seds_opt.seds.start import _fit_em, _sklearn_mixture, demonstration_phase
 
 
 def _blobs(seed, n, D, K):

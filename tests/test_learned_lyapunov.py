@@ -234,7 +234,7 @@ def test_get_params_has_the_new_parameters_and_clone_keeps_them():
 # ------------------------------------------------------------------ gating="em": the EM mixture held fixed
 def test_em_gating_keeps_the_em_mixture_and_fits_the_gains(assert_certified):
     from seds_opt.data.lasa import lasa_demonstrations
-    from seds_opt.seds.estimator import _fit_em, demonstration_phase
+    from seds_opt.seds.start import _fit_em, demonstration_phase
 
     d = lasa_demonstrations("JShape", [0, 1, 2, 3], subsample=2)
     groups = d.groups
