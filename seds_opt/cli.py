@@ -559,9 +559,6 @@ def _check_files(args) -> list:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .catching.simulation import LAWS
-    from .seds.estimator import GATINGS, INITS
-    from .seds.problem import LYAPUNOV, OBJECTIVES
 
     p = _Parser(prog="seds-opt", description="SEDS in CasADi/IPOPT: learn stable dynamical systems "
                 "from demonstrations and benchmark them.",
@@ -577,15 +574,34 @@ def build_parser() -> argparse.ArgumentParser:
                             f"{MAX_DEMO_BYTES // 2**20} for demonstrations)")
 
     execution = execution_options()
+    _add_reproduce(sub, execution)
+    _add_benchmarks(sub, limit, execution)
+    _add_analyze(sub, limit)
+    _add_catching(sub, limit, execution)
+    _add_timing(sub, limit)
+    _add_fit(sub, limit)
+    _add_katana(sub, execution)
+    return p
+
+
+def _add_reproduce(sub, execution) -> None:
+    """The parsers of reproduce: the main job."""
     r = sub.add_parser("reproduce", parents=[execution],
                        help="the main job: LASA benchmark, catching grid and Figs. 1-3, timing controller (Fig. 4), "
                             "pybullet Katana experiments, stability of every model")
     r.add_argument("--out", default="results", help="output folder (default: results/)")
     r.add_argument("--shapes", nargs="*", help="LASA shapes (default: the 26 single-pattern shapes)")
-    r.add_argument("--K", type=_components, default=6, help="components per model, or 'auto' (BIC)")
+    r.add_argument("--K", type=_components, default=6,
+                   help="components per model, or 'auto' (validation on the held-out last demonstration)")
     r.add_argument("--parts", nargs="+", choices=REPRODUCE_PARTS, default=list(REPRODUCE_PARTS),
                    help="which parts to run (default: all)")
     r.set_defaults(func=cmd_reproduce)
+
+
+def _add_benchmarks(sub, limit, execution) -> None:
+    """The parsers of bench: every benchmark, against a peer measured in the same run."""
+    from .seds.estimator import GATINGS, INITS
+    from .seds.problem import LYAPUNOV, OBJECTIVES
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
@@ -631,6 +647,29 @@ def build_parser() -> argparse.ArgumentParser:
     bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
 
+    bc = bsub.add_parser("catch", parents=[limit, execution],
+                         help="grid of catching scenarios: learned catcher vs position-only baseline")
+    bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
+    bc.add_argument("--noise-velocity", type=float, default=0.01, help="std of velocity measurements [m/s]")
+    bc.add_argument("--latency", type=float, default=0.02, help="measurement latency [s]")
+    bc.add_argument("--seed", type=int, default=0)
+    bc.add_argument("--json", default="-")
+    bc.set_defaults(func=cmd_bench_catch)
+
+    bt = bsub.add_parser("timing", parents=[limit],
+                         help="duration-prediction speed: numpy, CasADi VM and compiled C against "
+                         "DSModel.predict, ratios from the same run")
+    bt.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    bt.add_argument("--n", type=int, default=20, help="number of start states")
+    bt.add_argument("--repeats", type=int, default=3)
+    bt.add_argument("--step", type=float, default=0.02, help="RK4 step of the prediction [s]")
+    bt.add_argument("--json", default="-")
+    bt.set_defaults(func=cmd_bench_timing)
+
+
+def _add_analyze(sub, limit) -> None:
+    """The parsers of analyze: a model's stability report."""
     a = sub.add_parser("analyze", parents=[limit],
                        help="stability analysis of a model (JSON or original-toolbox .mat); "
                        "exit code 3 when it is not certified stable")
@@ -643,15 +682,10 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--attractor", type=_floats, help=".mat only: the target, e.g. 0,0 (default: xT or origin)")
     a.set_defaults(func=cmd_analyze)
 
-    bc = bsub.add_parser("catch", parents=[limit, execution],
-                         help="grid of catching scenarios: learned catcher vs position-only baseline")
-    bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
-    bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
-    bc.add_argument("--noise-velocity", type=float, default=0.01, help="std of velocity measurements [m/s]")
-    bc.add_argument("--latency", type=float, default=0.02, help="measurement latency [s]")
-    bc.add_argument("--seed", type=int, default=0)
-    bc.add_argument("--json", default="-")
-    bc.set_defaults(func=cmd_bench_catch)
+
+def _add_catching(sub, limit, execution) -> None:
+    """The parsers of the catching skill: one catch, the figures, the report, the recorder."""
+    from .catching.simulation import LAWS
 
     c = sub.add_parser("catch", parents=[limit],
                        help="simulate one catch with the learned catcher (or the position-only baseline)")
@@ -684,26 +718,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "radius around the catcher start [m]")
     c.set_defaults(func=cmd_catch)
 
-    bt = bsub.add_parser("timing", parents=[limit],
-                         help="duration-prediction speed: numpy, CasADi VM and compiled C against "
-                         "DSModel.predict, ratios from the same run")
-    bt.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
-    bt.add_argument("--n", type=int, default=20, help="number of start states")
-    bt.add_argument("--repeats", type=int, default=3)
-    bt.add_argument("--step", type=float, default=0.02, help="RK4 step of the prediction [s]")
-    bt.add_argument("--json", default="-")
-    bt.set_defaults(func=cmd_bench_timing)
-
-    tr = sub.add_parser("timing-report", parents=[limit],
-                        help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
-                        "and prediction benchmark: markdown, JSON and PNGs")
-    tr.add_argument("--out", default="results/timing", help="output folder (default results/timing; the committed "
-                    "report is regenerated with --out analysis/timing)")
-    tr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
-    tr.add_argument("--no-bench", action="store_true", help="skip the prediction benchmark")
-    tr.add_argument("--json", default="-")
-    tr.set_defaults(func=cmd_timing_report)
-
     fg = sub.add_parser("figure", parents=[limit],
                         help="regenerate a catching figure of the paper as PNG (Figs. 1-3, catch time)")
     fg.add_argument("which", choices=["1", "2", "3", "catch-time"])
@@ -730,6 +744,25 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seed", type=int, default=0, help="seed of the random object directions")
     rec.add_argument("--include-missed", action="store_true", help="also save trials without a catch")
     rec.set_defaults(func=cmd_record)
+
+
+def _add_timing(sub, limit) -> None:
+    """The parsers of the timing controller's report."""
+    tr = sub.add_parser("timing-report", parents=[limit],
+                        help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
+                        "and prediction benchmark: markdown, JSON and PNGs")
+    tr.add_argument("--out", default="results/timing", help="output folder (default results/timing; the committed "
+                    "report is regenerated with --out analysis/timing)")
+    tr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
+    tr.add_argument("--no-bench", action="store_true", help="skip the prediction benchmark")
+    tr.add_argument("--json", default="-")
+    tr.set_defaults(func=cmd_timing_report)
+
+
+def _add_fit(sub, limit) -> None:
+    """The parsers of fit: SEDS on LASA shapes or recorded demonstrations."""
+    from .seds.estimator import GATINGS, INITS
+    from .seds.problem import LYAPUNOV, OBJECTIVES
 
     f = sub.add_parser("fit", parents=[limit],
                        help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
@@ -760,6 +793,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--verbose", action="store_true", help="print IPOPT's iteration log")
     f.set_defaults(func=cmd_fit)
 
+
+def _add_katana(sub, execution) -> None:
+    """The parsers of katana: the pybullet experiments."""
     k = sub.add_parser("katana", parents=[execution],
                        help="pybullet validation: Katana arm, simulated PMD camera, ball detection, "
                             "the paper's experiments (1, 2, rolling ball) against the position-only baseline")
@@ -776,7 +812,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run every experiment for each of these seeds (JSON: a list per experiment; one task each)")
     k.add_argument("--model", metavar="FILE", help="6-D catching model (default: the packaged katana_catching_3d.json)")
     k.set_defaults(func=cmd_katana)
-    return p
 
 
 class _Parser(argparse.ArgumentParser):
