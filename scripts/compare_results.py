@@ -24,7 +24,7 @@ from pathlib import Path
 # keys whose values are measured wall-clock or CPU times (or derived from them), never reproducible
 TIMING_KEY = re.compile(r"(fit|solve|build|init|predict|eval|wall|cpu|run|total|ipopt|outside)_time|"
                         r"(^|_)(ms|s|seconds|elapsed|speedup|fps)$|_ms_|realtime|time_share|where_s|per_frame|"
-                        r"per_prediction|_seconds")
+                        r"per_prediction|_seconds|speedup_|ratio_to_fastest|^fastest$|meets_requirement")
 
 
 def _is_timing(key: str) -> bool:
