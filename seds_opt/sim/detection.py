@@ -47,6 +47,7 @@ gate that rejects false detections. ``model="cv"`` is available (smoother at con
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,9 +55,9 @@ from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .._validation import check_choice, check_finite, check_int, check_positive
+from .._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
 from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
-from .camera import CameraIntrinsics, _check_transform, transform_points
+from .camera import CameraIntrinsics, _check_transform
 
 __all__ = ["BallDetector", "BallTracker", "Detection", "DetectorConfig", "TrackerConfig"]
 
@@ -91,6 +92,14 @@ class DetectorConfig:
         Largest accepted RMS residual of the sphere fit: ``fit_rms_sigmas std(z) + fit_rms_floor``.
     position_method : {"sphere", "topmost"}
         How the topmost point is estimated (see the module docstring).
+    search : {"window", "full"}
+        Search a window around the expected ball once it has been found, the whole frame only
+        when it is lost (see :class:`BallDetector`), or the whole frame every time.
+    window_radii : float
+        Half-size of the search window in ball radii (pixels at the expected depth); the region of
+        the ball plus a holding stick reaches 2-8 radii from its centre in the experiments.
+    window_margin : int
+        Pixels added to the window's half-size (prediction error).
     """
 
     ball_radius: float = 0.020
@@ -108,6 +117,9 @@ class DetectorConfig:
     fit_rms_sigmas: float = 3.0
     fit_rms_floor: float = 0.004
     position_method: str = "sphere"
+    search: str = "window"
+    window_radii: float = 3.0
+    window_margin: int = 3
 
     def __post_init__(self):
         for name in ("ball_radius", "foreground_min_diff", "depth_jump", "fit_rms_floor"):
@@ -123,6 +135,9 @@ class DetectorConfig:
             if not 0.0 <= float(v) <= 1.0:
                 raise InvalidValueError(f"{name} must be in [0, 1], got {v!r}")
         check_choice(self.position_method, "position_method", {"sphere", "topmost"})
+        check_choice(self.search, "search", {"window", "full"})
+        check_positive(self.window_radii, "window_radii")
+        check_int(self.window_margin, "window_margin", minimum=0)
 
     def noise_std(self, z) -> np.ndarray:
         """Expected depth-noise std at z-depth ``z``, m."""
@@ -158,6 +173,8 @@ class Detection:
         Regions considered in this frame.
     pixels : ndarray of shape (n_pixels, 2)
         ``(v, u)`` of the core pixels.
+    search : {"window", "full"}
+        Where it was found: in the window around the expected ball, or by a full-frame search.
     """
 
     position: np.ndarray
@@ -172,9 +189,28 @@ class Detection:
     fit_rms: float
     n_candidates: int
     pixels: np.ndarray = field(repr=False)
+    search: str = "full"
 
 
-def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15) -> tuple[np.ndarray, np.ndarray]:
+def _solve_sym3(a: np.ndarray, b: np.ndarray):
+    """Solve the symmetric 3x3 system ``a x = b`` by cofactors in Python floats (``None`` if singular).
+
+    ``np.linalg.solve`` spends most of its ~10 µs on dispatch for a 3x3 system; this is the
+    per-iteration solve of the sphere fit.
+    """
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = a.tolist()
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    b0, b1, b2 = b.tolist()
+    return ((c00 * b0 + c01 * b1 + c02 * b2) / det, (c01 * b0 + c11 * b1 + c12 * b2) / det,
+            (c02 * b0 + c12 * b1 + c22 * b2) / det)
+
+
+def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15,
+                            max_shift: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares centre of a sphere of known radius through points (Gauss-Newton).
 
     Parameters
@@ -185,6 +221,10 @@ def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15)
         Starting centre; for a visible cap, start behind the surface or the fit can converge to the
         mirrored (concave) solution.
     n_iter : int, optional
+    max_shift : float, optional
+        Stop as soon as the centre has moved farther than this from ``initial`` (the points are not
+        a sphere's cap: on a stick's pixels Gauss-Newton wanders off and would run all ``n_iter``
+        iterations). The caller tells by ``|centre - initial| > max_shift``.
 
     Returns
     -------
@@ -192,25 +232,51 @@ def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15)
     residuals : ndarray of shape (n,)
         ``|p_i - c| - r``.
     """
-    c = np.asarray(initial, dtype=float).copy()
+    points = np.asarray(points, dtype=float)
+    c0 = np.asarray(initial, dtype=float)
+    c = c0.copy()
     for _ in range(n_iter):
         diff = points - c
-        dist = np.linalg.norm(diff, axis=1)
-        dist = np.maximum(dist, 1e-12)
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        np.maximum(dist, 1e-12, out=dist)
         res = dist - radius
-        J = -diff / dist[:, None]
-        try:  # 3x3 normal equations: much cheaper than lstsq for a handful of points
-            step = np.linalg.solve(J.T @ J, -(J.T @ res))
-        except np.linalg.LinAlgError:
-            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+        unit = diff / dist[:, None]  # the Jacobian of the residuals is -unit
+        # Normal equations (J^T J) step = -J^T res, 3x3: solved by cofactors, much cheaper than lstsq.
+        step = _solve_sym3(unit.T @ unit, unit.T @ res)
+        if step is None:
+            step, *_ = np.linalg.lstsq(-unit, -res, rcond=None)
+            step = tuple(step.tolist())
         c += step
-        if np.linalg.norm(step) < 1e-6:  # 1 µm, far below the depth noise
+        if math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) < 1e-6:  # 1 µm, far below the noise
             break
-    return c, np.linalg.norm(points - c, axis=1) - radius
+        if max_shift is not None:
+            s0, s1, s2 = (c - c0).tolist()
+            if s0 * s0 + s1 * s1 + s2 * s2 > max_shift * max_shift:
+                break
+    diff = points - c
+    return c, np.sqrt(np.einsum("ij,ij->i", diff, diff)) - radius
+
+
+_SEARCH_WINDOW = "window"
+_SEARCH_FULL = "full"
 
 
 class BallDetector:
     """Find a 40 mm ball in depth images of a known background.
+
+    Search (``config.search``)
+    --------------------------
+    ``"window"`` (default): once the ball has been found, the next frame is searched only in a
+    window around where it is expected: the ``predicted`` robot-frame point passed to
+    :meth:`detect` (e.g. the tracker's prediction, :meth:`BallTracker.predict`), otherwise the
+    last detection moved by its last pixel motion. The window's half-size is
+    ``window_radii`` ball radii (in pixels at the expected depth) plus ``window_margin`` pixels and
+    the expected motion. If the winning region reaches the window's edge (a stick below the ball),
+    the window is doubled once; if nothing is found in the window the whole frame is searched in
+    the same call (after a loss, or at the first frame). Every step is the same as in the
+    full-frame search, on the window's pixels, so a ball whose region lies inside the window gives
+    the same detection either way (tested). ``"full"`` searches every frame in full.
+    :meth:`reset` forgets the last detection (a new episode).
 
     Parameters
     ----------
@@ -232,10 +298,20 @@ class BallDetector:
         self.intrinsics = intrinsics
         self.config = config
         self.T_robot_camera = _check_transform(T_robot_camera, "T_robot_camera")
+        self._R_cam_robot = self.T_robot_camera[:3, :3].T.copy()
+        self._t_robot_cam = self.T_robot_camera[:3, 3].copy()
         self._shape = (intrinsics.height, intrinsics.width)
         self._rays = intrinsics.rays()
         self._unit_rays = self._rays / np.linalg.norm(self._rays, axis=-1, keepdims=True)
+        self._kernel_grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._structure = np.ones((3, 3), dtype=bool) if config.connectivity == 8 else None
+        self._offsets = [(0, 1), (1, 0)] + ([(1, 1), (1, -1)] if config.connectivity == 8 else [])
         self.set_background(background)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the last detection: the next :meth:`detect` without ``predicted`` searches the whole frame."""
+        self._last: tuple[float, float, float, float, float] | None = None  # u, v, du, dv, depth
 
     def set_background(self, background) -> None:
         """Replace the empty-scene depth image.
@@ -255,15 +331,27 @@ class BallDetector:
         self._fg_limit = bg - thr
 
     def _as_depth(self, depth, name: str) -> np.ndarray:
-        try:
-            z = np.asarray(depth, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise InvalidTypeError(f"{name} must be a numeric array, got {type(depth).__name__}") from exc
+        if isinstance(depth, np.ndarray) and depth.dtype == np.float64:
+            z = depth
+        else:
+            if isinstance(depth, str | bytes) or (isinstance(depth, np.ndarray) and depth.dtype.kind not in "fiu"):
+                raise InvalidTypeError(f"{name} must be a numeric array, got {type(depth).__name__}"
+                                       + (f" of dtype {depth.dtype}" if isinstance(depth, np.ndarray) else ""))
+            try:
+                z = np.asarray(depth, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidTypeError(f"{name} must be a numeric array, got {type(depth).__name__}") from exc
         if z.shape != self._shape:
             raise DimensionError(f"{name} must have shape {self._shape} (H, W), got {z.shape}")
         return z
 
     # ------------------------------------------------------------------ pipeline steps
+    def _foreground(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Valid and foreground masks of the window ``z`` (already cut out) at rows v0:v1, columns u0:u1."""
+        with np.errstate(invalid="ignore"):
+            valid = (z > 0) & np.isfinite(z)
+            return valid, valid & (z < self._fg_limit[v0:v1, u0:u1])
+
     def foreground(self, depth) -> np.ndarray:
         """Foreground mask of a depth image (step 1).
 
@@ -276,8 +364,45 @@ class BallDetector:
         mask : ndarray of shape (H, W), bool
         """
         z = self._as_depth(depth, "depth")
-        with np.errstate(invalid="ignore"):
-            return np.isfinite(z) & (z > 0) & (z < self._fg_limit)
+        return self._foreground(z, 0, self._shape[0], 0, self._shape[1])[1]
+
+    def _label(self, z: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, int]:
+        """Depth-continuous regions of ``mask`` over the array ``z`` (any shape): labels (-1 outside), count."""
+        lab, n_regions = ndimage.label(mask, structure=self._structure)
+        if n_regions == 0:
+            return lab.astype(np.int64) - 1, 0
+        cfg = self.config
+        zf = z[mask]
+        lo, hi = float(zf.min()), float(zf.max())
+        if hi - lo < cfg.depth_jump:
+            # No two foreground pixels differ by a jump (>= depth_jump): the plain components are the regions.
+            return lab.astype(np.int64) - 1, int(n_regions)
+        labels = np.full(mask.shape, -1, dtype=np.int64)
+        jump = cfg.depth_jump + cfg.jump_sigmas * np.sqrt(2.0) * cfg.noise_std(np.where(mask, z, 0.0))
+        H, W = mask.shape
+        pairs = []
+        any_break = False
+        for dv, du in self._offsets:
+            # Pair every pixel (v, u) with (v + dv, u + du) where both exist.
+            a = (slice(0, H - dv), slice(max(0, -du), W - max(0, du)))
+            b = (slice(dv, H), slice(max(0, du), W - max(0, -du)))
+            both = mask[a] & mask[b]
+            ok = both & (np.abs(z[a] - z[b]) < np.minimum(jump[a], jump[b]))
+            any_break = any_break or bool((both & ~ok).any())
+            pairs.append((a, b, ok))
+        if not any_break:
+            # No depth discontinuity inside the foreground: the plain connected components are the regions.
+            labels[mask] = lab[mask] - 1
+            return labels, int(n_regions)
+        n = int(mask.sum())
+        index = np.full(mask.shape, -1, dtype=np.int64)
+        index[mask] = np.arange(n)
+        r = np.concatenate([index[a][ok] for a, _, ok in pairs])
+        c = np.concatenate([index[b][ok] for _, b, ok in pairs])
+        graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
+        n_regions, comp = connected_components(graph, directed=False)
+        labels[mask] = comp
+        return labels, int(n_regions)
 
     def regions(self, depth, mask=None) -> tuple[np.ndarray, int]:
         """Depth-continuous regions of the foreground (step 2).
@@ -297,38 +422,10 @@ class BallDetector:
         z = self._as_depth(depth, "depth")
         if mask is None:
             mask = self.foreground(z)
-        labels = np.full(self._shape, -1, dtype=np.int64)
-        n = int(mask.sum())
-        if n == 0:
-            return labels, 0
-        cfg = self.config
-        jump = cfg.depth_jump + cfg.jump_sigmas * np.sqrt(2.0) * cfg.noise_std(np.where(mask, z, 0.0))
-        offsets = [(0, 1), (1, 0)] + ([(1, 1), (1, -1)] if cfg.connectivity == 8 else [])
-        H, W = self._shape
-        pairs = []
-        any_break = False
-        for dv, du in offsets:
-            # Pair every pixel (v, u) with (v + dv, u + du) where both exist.
-            a = (slice(0, H - dv), slice(max(0, -du), W - max(0, du)))
-            b = (slice(dv, H), slice(max(0, du), W - max(0, -du)))
-            both = mask[a] & mask[b]
-            ok = both & (np.abs(z[a] - z[b]) < np.minimum(jump[a], jump[b]))
-            any_break |= bool((both & ~ok).any())
-            pairs.append((a, b, ok))
-        if not any_break:
-            # No depth discontinuity inside the foreground: plain connected components (fast path).
-            structure = np.ones((3, 3)) if cfg.connectivity == 8 else None
-            lab, n_regions = ndimage.label(mask, structure=structure)
-            labels[mask] = lab[mask] - 1
-            return labels, int(n_regions)
-        index = np.full(self._shape, -1, dtype=np.int64)
-        index[mask] = np.arange(n)
-        r = np.concatenate([index[a][ok] for a, _, ok in pairs])
-        c = np.concatenate([index[b][ok] for _, b, ok in pairs])
-        graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
-        n_regions, comp = connected_components(graph, directed=False)
-        labels[mask] = comp
-        return labels, int(n_regions)
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != self._shape:
+            raise DimensionError(f"mask must have shape {self._shape} (H, W), got {mask.shape}")
+        return self._label(z, mask)
 
     def _expected_kernel(self, z_centre: float) -> tuple[np.ndarray, float, float]:
         rx = self.intrinsics.fx * self.config.ball_radius / z_centre
@@ -336,85 +433,182 @@ class BallDetector:
         # Half a pixel of slack: the silhouette's rasterisation depends on the sub-pixel position.
         ax, ay = rx + 0.5, ry + 0.5
         hu, hv = int(np.ceil(ax)), int(np.ceil(ay))
-        dv, du = np.mgrid[-hv:hv + 1, -hu:hu + 1]
-        kernel = ((du / ax) ** 2 + (dv / ay) ** 2 <= 1.0).astype(float)
+        grids = self._kernel_grids.get((hv, hu))
+        if grids is None:
+            dv, du = np.mgrid[-hv:hv + 1, -hu:hu + 1]
+            grids = self._kernel_grids[(hv, hu)] = (du.astype(float) ** 2, dv.astype(float) ** 2)
+        du2, dv2 = grids
+        kernel = (du2 / (ax * ax) + dv2 / (ay * ay) <= 1.0).astype(float)
         return kernel, rx, ry
 
-    def _evaluate(self, z, valid, region_mask, vs, us):
-        """Score one region; returns a candidate dict or None if rejected."""
+    def _evaluate(self, z, valid, region_mask, vs, us, v0: int, u0: int, bounds):
+        """Score one region of the window at rows ``v0 + ...``, columns ``u0 + ...``.
+
+        ``z``, ``valid`` and ``region_mask`` are the window's arrays, ``vs``/``us`` the region's
+        pixels in window coordinates, ``bounds = (h, w)`` the window's size. Returns a candidate
+        dict (image coordinates) or None if rejected.
+        """
         cfg, K = self.config, self.intrinsics
         R = cfg.ball_radius
         H, W = self._shape
-        z_ref = float(np.median(z[vs, us])) + 2.0 / 3.0 * R
+        h, w = bounds
+        zs = np.sort(z[vs, us])
+        z_ref = 0.5 * (float(zs[(zs.size - 1) // 2]) + float(zs[zs.size // 2])) + 2.0 / 3.0 * R  # the median
         rx0, ry0 = K.fx * R / z_ref, K.fy * R / z_ref
-        if vs.size < cfg.min_fill * np.pi * rx0 * ry0:
+        if vs.size < cfg.min_fill * math.pi * rx0 * ry0:
             return None  # too small for a ball at this depth (cheap test before any fitting)
         kernel, rx, ry = self._expected_kernel(z_ref)
         kv, ku = kernel.shape[0] // 2, kernel.shape[1] // 2
         # Crop with margin so the kernel can sit on the region's border.
-        v0, v1 = max(vs.min() - kv, 0), min(vs.max() + kv + 1, H)
-        u0, u1 = max(us.min() - ku, 0), min(us.max() + ku + 1, W)
-        crop = region_mask[v0:v1, u0:u1].astype(float)
+        vmin, vmax, umin, umax = int(vs.min()), int(vs.max()), int(us.min()), int(us.max())
+        c_v0, c_v1 = max(vmin - kv, 0), min(vmax + kv + 1, h)
+        c_u0, c_u1 = max(umin - ku, 0), min(umax + ku + 1, w)
+        crop = region_mask[c_v0:c_v1, c_u0:c_u1].astype(float)
         cover = ndimage.correlate(crop, kernel, mode="constant", cval=0.0)
         best = np.argwhere(cover >= cover.max() - 1e-9)
-        cv, cu = np.round(best.mean(axis=0)).astype(int)
-        cv, cu = cv + v0, cu + u0
+        cv, cu = np.round(best.mean(axis=0)).astype(int).tolist()
+        cv, cu = cv + c_v0, cu + c_u0
         core = ((us - cu) / (rx + 1.0)) ** 2 + ((vs - cv) / (ry + 1.0)) ** 2 <= 1.0
-        if core.sum() < cfg.min_pixels:
-            return None
         cvs, cus = vs[core], us[core]
-        pts = self._rays[cvs, cus] * z[cvs, cus][:, None]
+        if cvs.size < cfg.min_pixels:
+            return None
+        # The ball's core at the search window's edge (not the image's): it may go on outside.
+        clipped = ((v0 > 0 and int(cvs.min()) == 0) or (v0 + h < H and int(cvs.max()) == h - 1)
+                   or (u0 > 0 and int(cus.min()) == 0) or (u0 + w < W and int(cus.max()) == w - 1))
+        pts = self._rays[cvs + v0, cus + u0] * z[cvs, cus][:, None]
         mean = pts.mean(axis=0)
         # Pixels sample the visible cap evenly in the image, so their mean lies about 2/3 r in front
         # of the centre; starting there (behind the cap) keeps Gauss-Newton on the convex solution.
-        centre0 = mean + 2.0 / 3.0 * R * mean / np.linalg.norm(mean)
-        centre, res = fit_sphere_known_radius(pts, R, centre0)
-        sigma = float(cfg.noise_std(centre[2]))
-        inlier = np.abs(res) <= max(3.0 * float(np.sqrt(np.mean(res**2))), 3.0 * sigma + 1e-3)
-        if inlier.sum() >= cfg.min_pixels and not inlier.all():
-            centre, res_in = fit_sphere_known_radius(pts[inlier], R, centre)
+        centre0 = mean + 2.0 / 3.0 * R * mean / math.sqrt(float(mean @ mean))
+        # A fitted centre more than 3 r from that start does not belong to these points (not a ball's
+        # cap, e.g. a stick's pixels). Gauss-Newton may stray on the way, on a ball's cap by up to
+        # 0.13 m (6.6 r) in the three experiments, so it is stopped only beyond 12.5 r: on a stick it
+        # would otherwise wander for all its iterations (experiment 2, the 15 ms detections).
+        max_shift, abort = 3.0 * R, 12.5 * R
+        centre, res = fit_sphere_known_radius(pts, R, centre0, max_shift=abort)
+        if float(np.linalg.norm(centre - centre0)) > max_shift:
+            return None
+        sigma = cfg.noise_floor + cfg.noise_std_at_1m * abs(float(centre[2])) ** cfg.noise_exponent
+        inlier = np.abs(res) <= max(3.0 * math.sqrt(float(res @ res) / res.size), 3.0 * sigma + 1e-3)
+        n_in = int(inlier.sum())
+        if n_in >= cfg.min_pixels and n_in < inlier.size:
+            start = centre
+            centre, res_in = fit_sphere_known_radius(pts[inlier], R, start, max_shift=abort)
+            if float(np.linalg.norm(centre - centre0)) > max_shift:
+                return None
         else:
             inlier = np.ones(res.size, dtype=bool)
+            n_in = res.size
             res_in = res
         if centre[2] <= R:
             return None
-        rms = float(np.sqrt(np.mean(res_in**2)))
+        rms = math.sqrt(float(res_in @ res_in) / res_in.size)
         rms_limit = cfg.fit_rms_sigmas * sigma + cfg.fit_rms_floor
         if rms > rms_limit:
             return None
         # Predicted silhouette of the fitted sphere in a window of twice its size.
-        uc = K.fx * centre[0] / centre[2] + K.cx
-        vc = K.fy * centre[1] / centre[2] + K.cy
-        rxf, ryf = K.fx * R / centre[2], K.fy * R / centre[2]
-        wv0, wv1 = max(int(np.floor(vc - 2 * ryf - 1)), 0), min(int(np.ceil(vc + 2 * ryf + 1)) + 1, H)
-        wu0, wu1 = max(int(np.floor(uc - 2 * rxf - 1)), 0), min(int(np.ceil(uc + 2 * rxf + 1)) + 1, W)
-        if wv0 >= wv1 or wu0 >= wu1:
+        cx, cy, cz = centre.tolist()
+        uc = K.fx * cx / cz + K.cx
+        vc = K.fy * cy / cz + K.cy
+        rxf, ryf = K.fx * R / cz, K.fy * R / cz
+        wv0, wv1 = max(int(math.floor(vc - 2 * ryf - 1)), 0), min(int(math.ceil(vc + 2 * ryf + 1)) + 1, H)
+        wu0, wu1 = max(int(math.floor(uc - 2 * rxf - 1)), 0), min(int(math.ceil(uc + 2 * rxf + 1)) + 1, W)
+        # ... in window coordinates; the part outside the search window is unknown here (a region
+        # reaching beyond the window, a stick, is cut at its edge: it moves the median depth of the
+        # region a little, nothing else)
+        lv0, lv1 = max(wv0 - v0, 0), min(wv1 - v0, h)
+        lu0, lu1 = max(wu0 - u0, 0), min(wu1 - u0, w)
+        clipped = clipped or (lv0, lv1, lu0, lu1) != (wv0 - v0, wv1 - v0, wu0 - u0, wu1 - u0)
+        if lv0 >= lv1 or lu0 >= lu1:
             return None
-        d = self._unit_rays[wv0:wv1, wu0:wu1]
+        d = self._unit_rays[lv0 + v0:lv1 + v0, lu0 + u0:lu1 + u0]
         along = d @ centre
-        miss2 = centre @ centre - along**2
-        predicted = (miss2 < R**2) & (along > 0)
-        n_pred = int(predicted.sum())
+        miss2 = (cx * cx + cy * cy + cz * cz) - along * along
+        predicted = (miss2 < R * R) & (along > 0)
+        n_pred = int(np.count_nonzero(predicted))
         if n_pred == 0:
             return None
-        region_w = region_mask[wv0:wv1, wu0:wu1]
-        known = valid[wv0:wv1, wu0:wu1]  # pixels invalid in this frame tell nothing
-        inter = int((predicted & region_w).sum())
-        union = int(((predicted | region_w) & (known | region_w)).sum())
+        region_w = region_mask[lv0:lv1, lu0:lu1]
+        known = valid[lv0:lv1, lu0:lu1]  # pixels invalid in this frame tell nothing
+        inter = int(np.count_nonzero(predicted & region_w))
+        union = int(np.count_nonzero((predicted | region_w) & (known | region_w)))
         iou = inter / max(union, 1)
-        if inlier.sum() < cfg.min_fill * n_pred or iou < cfg.min_iou:
+        if n_in < cfg.min_fill * n_pred or iou < cfg.min_iou:
             return None
         score = iou * (1.0 - 0.5 * rms / rms_limit)
-        return dict(centre_cam=centre, pts=pts[inlier], pixels=np.column_stack([cvs[inlier], cus[inlier]]),
-                    pixel=np.array([uc, vc]), iou=iou, rms=rms, score=score)
+        return dict(centre_cam=centre, pts=pts[inlier],
+                    pixels=np.column_stack([cvs[inlier] + v0, cus[inlier] + u0]),
+                    pixel=np.array([uc, vc]), iou=iou, rms=rms, score=score, clipped=clipped)
 
-    def detect(self, depth) -> Detection | None:
+    def _search(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int):
+        """The best candidate in rows v0:v1, columns u0:u1 (or None), and the number of candidates."""
+        zw = z[v0:v1, u0:u1]
+        valid, mask = self._foreground(zw, v0, v1, u0, u1)
+        min_pixels = self.config.min_pixels
+        if np.count_nonzero(mask) < min_pixels:
+            return None, 0
+        labels, n_regions = self._label(zw, mask)
+        vs_all, us_all = np.nonzero(mask)
+        if n_regions == 1:  # the common case: skip the grouping
+            order, bounds = None, [0, vs_all.size]
+        else:
+            lab = labels[vs_all, us_all]
+            order = np.argsort(lab, kind="stable")
+            bounds = np.searchsorted(lab[order], np.arange(n_regions + 1)).tolist()
+        best = None
+        n_candidates = 0
+        for k in range(n_regions):
+            if bounds[k + 1] - bounds[k] < min_pixels:
+                continue
+            n_candidates += 1
+            if order is None:
+                cand = self._evaluate(zw, valid, mask, vs_all, us_all, v0, u0, zw.shape)
+            else:
+                idx = order[bounds[k]:bounds[k + 1]]
+                cand = self._evaluate(zw, valid, labels == k, vs_all[idx], us_all[idx], v0, u0, zw.shape)
+            if cand is not None and (best is None or cand["score"] > best["score"]):
+                best = cand
+        return best, n_candidates
+
+    def _window(self, predicted) -> tuple[int, int, int, int, float, float] | None:
+        """Search window ``(v0, v1, u0, u1)`` around the expected ball, or None (search the whole frame)."""
+        cfg, K = self.config, self.intrinsics
+        if predicted is not None:
+            p = self._R_cam_robot @ (predicted - self._t_robot_cam)
+            px, py, pz = p.tolist()
+            pz_c = pz  # the prediction is of the ball's top; its projection is close enough for a window
+            if pz_c <= cfg.ball_radius:
+                return None
+            u, v, depth = K.fx * px / pz_c + K.cx, K.fy * py / pz_c + K.cy, pz_c
+            du = dv = 0.0
+        elif self._last is not None:
+            u, v, du, dv, depth = self._last
+            u, v = u + du, v + dv
+        else:
+            return None
+        H, W = self._shape
+        rx, ry = K.fx * cfg.ball_radius / depth, K.fy * cfg.ball_radius / depth
+        hu = int(math.ceil(cfg.window_radii * rx + cfg.window_margin + abs(du)))
+        hv = int(math.ceil(cfg.window_radii * ry + cfg.window_margin + abs(dv)))
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return None
+        ui, vi = int(round(u)), int(round(v))
+        v0, v1, u0, u1 = max(vi - hv, 0), min(vi + hv + 1, H), max(ui - hu, 0), min(ui + hu + 1, W)
+        if v0 >= v1 or u0 >= u1:
+            return None
+        return v0, v1, u0, u1, float(hv), float(hu)
+
+    def detect(self, depth, *, predicted=None) -> Detection | None:
         """Detect the ball in one depth image.
 
         Parameters
         ----------
         depth : array-like of shape (H, W)
             z-depth, m; invalid pixels 0 or NaN.
+        predicted : array-like of shape (3,), optional
+            Where the ball is expected in this frame (robot frame, m), e.g. the tracker's
+            :meth:`BallTracker.predict`; centres the search window (``config.search="window"``).
+            Default: the last detection, moved by its last pixel motion.
 
         Returns
         -------
@@ -422,39 +616,47 @@ class BallDetector:
             None when no region passes the size, roundness and sphericity tests.
         """
         z = self._as_depth(depth, "depth")
-        valid = np.isfinite(z) & (z > 0)
-        mask = self.foreground(z)
-        if mask.sum() < self.config.min_pixels:
-            return None
-        labels, n_regions = self.regions(z, mask)
-        vs_all, us_all = np.nonzero(mask)
-        lab = labels[vs_all, us_all]
-        order = np.argsort(lab, kind="stable")
-        bounds = np.searchsorted(lab[order], np.arange(n_regions + 1))
+        if predicted is not None:
+            predicted = as_1d_float(predicted, "predicted", length=3)
+        H, W = self._shape
         best = None
-        n_candidates = 0
-        for k in range(n_regions):
-            idx = order[bounds[k]:bounds[k + 1]]
-            if idx.size < self.config.min_pixels:
-                continue
-            n_candidates += 1
-            vs, us = vs_all[idx], us_all[idx]
-            cand = self._evaluate(z, valid, labels == k, vs, us)
-            if cand is not None and (best is None or cand["score"] > best["score"]):
-                best = cand
+        search = _SEARCH_FULL
+        window = self._window(predicted) if self.config.search == _SEARCH_WINDOW else None
+        if window is not None:
+            v0, v1, u0, u1, hv, hu = window
+            best, n_candidates = self._search(z, v0, v1, u0, u1)
+            if best is not None and best["clipped"]:
+                # The winner's region (or its silhouette window) reaches the window's edge: look wider once.
+                vc, uc = 0.5 * (v0 + v1 - 1), 0.5 * (u0 + u1 - 1)
+                v0, v1 = max(int(round(vc - 2 * hv)), 0), min(int(round(vc + 2 * hv)) + 1, H)
+                u0, u1 = max(int(round(uc - 2 * hu)), 0), min(int(round(uc + 2 * hu)) + 1, W)
+                best, n_candidates = self._search(z, v0, v1, u0, u1)
+            search = _SEARCH_WINDOW
+        if best is None:  # no window yet, or the ball was lost in it: search the whole frame
+            best, n_candidates = self._search(z, 0, H, 0, W)
+            search = _SEARCH_FULL
         if best is None:
+            self._last = None
             return None
+        uc, vc = best["pixel"].tolist()
+        depth_c = float(best["centre_cam"][2])
+        if self._last is not None and search == _SEARCH_WINDOW:
+            du, dv = uc - self._last[0], vc - self._last[1]
+        else:
+            du = dv = 0.0  # a new track: no motion to carry over
+        self._last = (uc, vc, du, dv, depth_c)
         R = self.config.ball_radius
         ez = np.array([0.0, 0.0, R])
-        centre_robot = transform_points(self.T_robot_camera, best["centre_cam"])
-        pts_robot = transform_points(self.T_robot_camera, best["pts"])
+        T = self.T_robot_camera
+        centre_robot = T[:3, :3] @ best["centre_cam"] + T[:3, 3]
+        pts_robot = best["pts"] @ T[:3, :3].T + T[:3, 3]
         topmost = pts_robot[np.argmax(pts_robot[:, 2])]
         sphere_top = centre_robot + ez
         position = sphere_top if self.config.position_method == "sphere" else topmost
         return Detection(position=position, centre=position - ez, topmost=topmost, sphere_top=sphere_top,
-                         pixel=best["pixel"], depth=float(best["centre_cam"][2]), n_pixels=int(best["pts"].shape[0]),
+                         pixel=best["pixel"], depth=depth_c, n_pixels=int(best["pts"].shape[0]),
                          score=float(best["score"]), iou=float(best["iou"]), fit_rms=float(best["rms"]),
-                         n_candidates=n_candidates, pixels=best["pixels"])
+                         n_candidates=n_candidates, pixels=best["pixels"], search=search)
 
 
 # ---------------------------------------------------------------------------- tracking
