@@ -45,6 +45,7 @@ moving surface keeps the static one). It is bit-identical to the full render exc
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -322,6 +323,20 @@ def z_to_radial(z, intrinsics: CameraIntrinsics) -> np.ndarray:
     return z * np.linalg.norm(intrinsics.rays(), axis=-1)
 
 
+def _bernoulli_indices(rng: np.random.Generator, p: float, n: int) -> np.ndarray:
+    """Indices of the successes of ``n`` independent Bernoulli(``p``) trials.
+
+    The gaps between successes of a Bernoulli process are independent geometric variables, so
+    drawing about ``n p`` of them gives exactly the distribution of ``rng.random(n) < p`` at a
+    fraction of the cost (1 % dropout on 19 200 pixels: ~250 draws instead of 19 200).
+    """
+    m = int(n * p + 6.0 * math.sqrt(n * p * (1.0 - p)) + 16)
+    pos = np.cumsum(rng.geometric(p, size=m)) - 1
+    while pos[-1] < n:  # (rare) not enough gaps drawn: continue the process
+        pos = np.concatenate([pos, pos[-1] + np.cumsum(rng.geometric(p, size=m))])
+    return pos[: np.searchsorted(pos, n)]
+
+
 # ---------------------------------------------------------------------------- configuration
 @dataclass(frozen=True)
 class CameraConfig:
@@ -480,6 +495,11 @@ class Camera:
         T_world_gl = self.T_world_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
         self.view_matrix = invert_transform(T_world_gl).T.ravel().tolist()
         self._radial_factor = np.linalg.norm(self.intrinsics.rays(), axis=-1)
+        # The working range as per-pixel z-limits (rho = z * radial factor), so a frame needs two
+        # comparisons; "nothing in view" (z >= far (1 - 1e-6)) folded into the upper one.
+        self._z_min = config.min_range / self._radial_factor
+        self._z_max = np.minimum(config.max_range / self._radial_factor,
+                                 np.nextafter(config.far * (1 - 1e-6), 0.0))
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self.static_body_ids: tuple[int, ...] = ()
 
@@ -605,13 +625,18 @@ class Camera:
             Noisy z-depth, m; invalid pixels read ``invalid_value``.
         """
         cfg = self.config
-        z = np.asarray(z, dtype=float)
+        if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
+            if isinstance(z, str | bytes) or (isinstance(z, np.ndarray) and z.dtype.kind not in "fiu"):
+                raise InvalidTypeError(f"z must be a numeric array, got {type(z).__name__}")
+            try:
+                z = np.asarray(z, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidTypeError(f"z must be a numeric array, got {type(z).__name__}") from exc
         if z.shape != (cfg.height, cfg.width):
             raise DimensionError(f"z must have shape ({cfg.height}, {cfg.width}), got {z.shape}")
         rng = self.rng
-        rho = z * self._radial_factor
-        # Nothing in view reads exactly `far`; the working range cuts it anyway when max_range < far.
-        invalid = (rho < cfg.min_range) | (rho > cfg.max_range) | (z >= cfg.far * (1 - 1e-6))
+        # Working range (radial distance) and nothing in view (z = far), as per-pixel z-limits.
+        valid = (z >= self._z_min) & (z <= self._z_max)
         if cfg.edge_dropout_prob > 0:
             jump = np.zeros(z.shape, dtype=bool)
             dv = np.abs(np.diff(z, axis=0)) > cfg.edge_jump
@@ -620,11 +645,21 @@ class Camera:
             jump[:-1] |= dv
             jump[:, 1:] |= du
             jump[:, :-1] |= du
-            invalid |= jump & (rng.random(z.shape) < cfg.edge_dropout_prob)
+            valid &= ~(jump & (rng.random(z.shape) < cfg.edge_dropout_prob))
         if cfg.dropout_prob > 0:
-            invalid |= rng.random(z.shape) < cfg.dropout_prob
-        noisy = z + cfg.noise_std(z) * rng.standard_normal(z.shape)
-        return np.where(invalid, cfg.invalid_value, noisy)
+            valid.ravel()[_bernoulli_indices(rng, cfg.dropout_prob, valid.size)] = False
+        # Noise is drawn for the valid pixels only: the others read invalid_value whatever it is.
+        out = np.full(z.shape, cfg.invalid_value)
+        zv = z[valid]
+        noise = rng.standard_normal(zv.size)
+        std = zv * zv if cfg.noise_exponent == 2.0 else np.abs(zv) ** cfg.noise_exponent
+        std *= cfg.noise_std_at_1m
+        if cfg.noise_floor:
+            std += cfg.noise_floor
+        noise *= std
+        noise += zv
+        out[valid] = noise
+        return out
 
     def capture(self, *, noise: bool = True) -> np.ndarray:
         """Render one depth frame.
