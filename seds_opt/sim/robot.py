@@ -46,6 +46,7 @@ segfault pybullet 3.2.7).
 from __future__ import annotations
 
 import collections
+import itertools
 import importlib.resources
 import math
 from dataclasses import dataclass, field
@@ -162,6 +163,13 @@ def _quaternion_matrix(quat) -> np.ndarray:
 
 
 _ORIGIN_MATRICES = tuple(_origin_matrix(*o) for o in _JOINT_ORIGINS)
+
+
+def _rot_z(angle: float) -> np.ndarray:
+    """Homogeneous rotation (4, 4) about z."""
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0, 0.0], [s, c, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
 _TCP_MATRIX = _origin_matrix(*_TCP_ORIGIN)
 
 
@@ -188,6 +196,11 @@ def forward_kinematics(q) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     if q.shape[-1:] != (N_ARM_JOINTS,) or q.ndim > 2:
         raise DimensionError(f"q must have shape (5,) or (n, 5), got {q.shape}")
+    if q.ndim == 1:  # one configuration (the controller's Smith predictor, every period): no batch arrays
+        T = _ORIGIN_MATRICES[0] @ _rot_z(q[0])
+        for j in range(1, N_ARM_JOINTS):
+            T = T @ _ORIGIN_MATRICES[j] @ _rot_z(q[j])
+        return T[:3, :3] @ _TCP_MATRIX[:3, 3] + T[:3, 3]
     qb = np.atleast_2d(q)
     T = np.broadcast_to(np.eye(4), (qb.shape[0], 4, 4)).copy()
     for j, origin in enumerate(_ORIGIN_MATRICES):
@@ -238,6 +251,10 @@ def dls_joint_velocity(
         The damping used.
     """
     J = np.asarray(J, dtype=float)
+    if J.shape[0] == 3:
+        fast = _dls_3(J, np.asarray(v, dtype=float), damping, threshold, nullspace_velocity)
+        if fast is not None:
+            return fast
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     sigma_min = s[-1]
     lam2 = 0.0 if sigma_min >= threshold else damping**2 * (1.0 - (sigma_min / threshold) ** 2)
@@ -247,6 +264,55 @@ def dls_joint_velocity(
         qd0 = np.asarray(nullspace_velocity, dtype=float)
         # J^+ J = V diag(s * gain) V^T for the damped inverse.
         qd = qd + qd0 - Vt.T @ ((s * gain) * (Vt @ qd0))
+    return qd, math.sqrt(lam2)
+
+
+def _smallest_eigenvalue_sym3(a00, a01, a02, a11, a12, a22) -> float:
+    """Smallest eigenvalue of a symmetric 3x3 matrix (trigonometric closed form, Smith 1961)."""
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    if p1 == 0.0:
+        return min(a00, a11, a22)
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    # det(B / p) / 2, clipped to [-1, 1] against rounding
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)) / p**3
+    r = min(max(0.5 * det, -1.0), 1.0)
+    phi = math.acos(r) / 3.0
+    return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+
+
+def _dls_3(J, v, damping, threshold, nullspace_velocity):
+    """:func:`dls_joint_velocity` for a 3-row Jacobian through the 3x3 system ``(J J^T + lambda^2 I) y = ...``.
+
+    Algebraically the same as the SVD form: ``J^T (J J^T + l^2 I)^-1 v`` is the damped inverse, and the
+    null-space term ``(I - J^+ J) qd0`` folds into ``qd0 + J^T (J J^T + l^2 I)^-1 (v - J qd0)``; one
+    matrix product and a cofactor solve instead of an SVD (the controller's cost per period).
+    Returns None when the system is singular (the SVD form handles it).
+    """
+    A = J @ J.T
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = A.tolist()
+    sigma_min = math.sqrt(max(_smallest_eigenvalue_sym3(a00, a01, a02, a11, a12, a22), 0.0))
+    lam2 = 0.0 if sigma_min >= threshold else damping**2 * (1.0 - (sigma_min / threshold) ** 2)
+    if lam2 == 0.0 and sigma_min < 1e-6:
+        return None  # (near) rank-deficient without damping: the SVD form drops the null directions
+    a00, a11, a22 = a00 + lam2, a11 + lam2, a22 + lam2
+    if nullspace_velocity is None:
+        qd0 = None
+        b0, b1, b2 = v.tolist()
+    else:
+        qd0 = np.asarray(nullspace_velocity, dtype=float)
+        b0, b1, b2 = (v - J @ qd0).tolist()
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    y = np.array([(c00 * b0 + c01 * b1 + c02 * b2) / det, (c01 * b0 + c11 * b1 + c12 * b2) / det,
+                  (c02 * b0 + c12 * b1 + c22 * b2) / det])
+    qd = y @ J
+    if qd0 is not None:
+        qd += qd0
     return qd, math.sqrt(lam2)
 
 
@@ -288,22 +354,37 @@ def limit_joint_velocity(qd_des, q, qd_prev, *, lower, upper, speed, accel, dt: 
     speed, accel = np.asarray(speed, dtype=float), np.asarray(accel, dtype=float)
     v_lo, v_up = _braking_bounds(q, lower, upper, accel, dt)
     lo, hi = np.maximum(-speed, v_lo), np.minimum(speed, v_up)
-    qd = np.clip(qd_des, lo, hi)
+    qd = np.minimum(np.maximum(qd_des, lo), hi)  # np.clip, without its dispatch cost
     adt = accel * dt
     # Joints whose previous command lies inside the box: any step towards qd stays in the (convex) box.
     inside = (qd_prev >= lo) & (qd_prev <= hi)
     delta = qd - qd_prev
-    with np.errstate(divide="ignore"):
-        shares = np.where(inside & (np.abs(delta) > adt), adt / np.abs(delta), 1.0)
-    qd = np.where(inside, qd_prev + float(np.min(shares)) * delta, qd)
-    return np.clip(qd, qd_prev - adt, qd_prev + adt)
+    step = np.abs(delta)
+    big = inside & (step > adt)
+    share = float(np.min(adt[big] / step[big])) if big.any() else 1.0
+    qd = np.where(inside, qd_prev + share * delta, qd)
+    return np.minimum(np.maximum(qd, qd_prev - adt), qd_prev + adt)
 
 
 def _braking_bounds(q, lower, upper, accel, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Velocity bounds (lo <= 0 <= hi), each of shape (n,), from which the joints can still stop at the limits."""
     q, lower, upper, accel = (np.asarray(a, dtype=float) for a in (q, lower, upper, accel))
+    if q.ndim == 1 and q.shape == lower.shape == upper.shape == accel.shape:
+        # The controller's case (5 joints, every period): the same arithmetic in Python floats,
+        # cheaper than a dozen numpy calls on 5-vectors.
+        lo, hi = [], []
+        sqrt, floor = math.sqrt, math.floor
+        for qj, lj, uj, aj in zip(q.tolist(), lower.tolist(), upper.tolist(), accel.tolist()):
+            step = aj * dt * dt
+            for d, out in ((max(qj - lj, 0.0), lo), (max(uj - qj, 0.0), hi)):
+                n = float(floor(0.5 * (sqrt(1.0 + 8.0 * d / step) - 1.0)))
+                out.append(d / (dt * (n + 1.0)) + 0.5 * n * aj * dt)
+        return -np.array(lo), np.array(hi)
     step = accel * dt * dt  # distance lost per period of full braking
-    d = np.maximum(np.stack([q - lower, upper - q]), 0.0)
+    d = np.empty((2,) + q.shape)
+    np.subtract(q, lower, out=d[0])
+    np.subtract(upper, q, out=d[1])
+    np.maximum(d, 0.0, out=d)
     # Braking from v in [n a dt, (n+1) a dt) covers dt (n+1) (v - n a dt / 2); invert that for the distance d.
     n = np.floor(0.5 * (np.sqrt(1.0 + 8.0 * d / step) - 1.0))
     v = d / (dt * (n + 1.0)) + 0.5 * n * accel * dt
@@ -833,7 +914,12 @@ class KatanaArm:
 
     def _position_at_apply(self, q) -> np.ndarray:
         """Joint positions (5,) when a command computed now takes effect, after the queued commands ran."""
-        return q + self.config.control_period * np.sum(self._fifo, axis=0) if self._fifo else q
+        if not self._fifo:
+            return q
+        total = self._fifo[0]
+        for queued in itertools.islice(self._fifo, 1, None):  # in order, as np.sum(..., axis=0) adds them
+            total = total + queued
+        return q + self.config.control_period * total
 
     def _limit_and_send(self, qd_raw, qd_des, q_at_apply, v_cmd, lam) -> ArmCommand:
         T = self.config.control_period
@@ -861,7 +947,7 @@ class KatanaArm:
             self.body_id,
             self.joint_indices.tolist(),
             p.VELOCITY_CONTROL,
-            targetVelocities=[float(x) for x in qd],
+            targetVelocities=np.asarray(qd, dtype=float).tolist(),
             forces=self._max_force,
             physicsClientId=self.client_id,
         )
