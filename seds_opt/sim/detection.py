@@ -728,6 +728,7 @@ class BallTracker:
             raise InvalidTypeError(f"config must be a TrackerConfig, got {type(config).__name__}")
         self.config = config
         self._order = 3 if config.model == "ca" else 2
+        self._cache = None
         self.reset()
 
     def reset(self) -> None:
@@ -775,7 +776,11 @@ class BallTracker:
         self.n_missed = 0
         self.n_rejected = 0
 
-    def _predict(self, dt: float) -> None:
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``F``, ``F^T`` and ``Q`` of a step ``dt`` (the frames come at one rate: cached for the last dt)."""
+        cached = self._cache
+        if cached is not None and cached[0] == dt:
+            return cached[1]
         q = self.config.process_noise
         if self._order == 3:
             F = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
@@ -784,8 +789,36 @@ class BallTracker:
         else:
             F = np.array([[1.0, dt], [0.0, 1.0]])
             Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        self._cache = (dt, (F, F.T.copy(), Q))
+        return F, F.T, Q
+
+    def _predict(self, dt: float) -> None:
+        F, Ft, Q = self._transition(dt)
         self._x = F @ self._x
-        self._P = F @ self._P @ F.T + Q
+        self._P = F @ self._P @ Ft + Q
+
+    def predict(self, t: float) -> np.ndarray | None:
+        """Predicted position at time ``t`` (robot frame, shape (3,)), without changing the track.
+
+        For the detector's search window (:meth:`BallDetector.detect` ``predicted=``); None while
+        there is no track.
+
+        Parameters
+        ----------
+        t : float
+            s; not before the last update.
+        """
+        t = check_finite(t, "t")
+        if self._x is None:
+            return None
+        if t < self._t:
+            raise InvalidValueError(f"t must not be before the last update: got t={t} after t={self._t}")
+        dt = t - self._t
+        x = self._x
+        out = x[0] + dt * x[1]
+        if self._order == 3:
+            out = out + (0.5 * dt * dt) * x[2]
+        return out
 
     def update(self, t: float, position) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
         """Advance the filter to time ``t`` and fuse a detection.
@@ -806,7 +839,8 @@ class BallTracker:
         t = check_finite(t, "t")
         z = None
         if position is not None:
-            z = np.asarray(position, dtype=float)
+            z = position if type(position) is np.ndarray and position.dtype == np.float64 \
+                else np.asarray(position, dtype=float)
             if z.shape != (3,):
                 raise DimensionError(f"position must have shape (3,), got {z.shape}")
             if not np.all(np.isfinite(z)):
