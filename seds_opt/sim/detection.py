@@ -235,14 +235,18 @@ def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15,
     points = np.asarray(points, dtype=float)
     c0 = np.asarray(initial, dtype=float)
     c = c0.copy()
+    # [unit | res] per point in one buffer, so one product gives both J^T J and J^T res.
+    buf = np.empty((points.shape[0], 4))
+    unit, res = buf[:, :3], buf[:, 3]
     for _ in range(n_iter):
         diff = points - c
         dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         np.maximum(dist, 1e-12, out=dist)
-        res = dist - radius
-        unit = diff / dist[:, None]  # the Jacobian of the residuals is -unit
+        np.subtract(dist, radius, out=res)
+        np.divide(diff, dist[:, None], out=unit)  # the Jacobian of the residuals is -unit
         # Normal equations (J^T J) step = -J^T res, 3x3: solved by cofactors, much cheaper than lstsq.
-        step = _solve_sym3(unit.T @ unit, unit.T @ res)
+        normal = unit.T @ buf
+        step = _solve_sym3(normal[:, :3], normal[:, 3])
         if step is None:
             step, *_ = np.linalg.lstsq(-unit, -res, rcond=None)
             step = tuple(step.tolist())
@@ -255,6 +259,34 @@ def fit_sphere_known_radius(points, radius: float, initial, *, n_iter: int = 15,
                 break
     diff = points - c
     return c, np.sqrt(np.einsum("ij,ij->i", diff, diff)) - radius
+
+
+_SMALL_GRAPH = 400
+"""Up to this many pixels, regions are joined by a union-find in Python (a search window's few
+dozen pixels: scipy's sparse graph costs more to build than to solve)."""
+
+
+def _components_small(n: int, rows: list, cols: list) -> tuple[int, list]:
+    """Connected components of an undirected graph on ``n`` nodes, numbered as
+    ``scipy.sparse.csgraph.connected_components`` numbers them (by their smallest node)."""
+    parent = list(range(n))
+    for a, b in zip(rows, cols):
+        while parent[a] != a:
+            parent[a] = a = parent[parent[a]]
+        while parent[b] != b:
+            parent[b] = b = parent[parent[b]]
+        if a < b:
+            parent[b] = a
+        elif b < a:
+            parent[a] = b
+    label_of_root: dict[int, int] = {}
+    comp = []
+    for i in range(n):
+        root = i
+        while parent[root] != root:
+            root = parent[root]
+        comp.append(label_of_root.setdefault(root, len(label_of_root)))
+    return len(label_of_root), comp
 
 
 _SEARCH_WINDOW = "window"
@@ -399,8 +431,11 @@ class BallDetector:
         index[mask] = np.arange(n)
         r = np.concatenate([index[a][ok] for a, _, ok in pairs])
         c = np.concatenate([index[b][ok] for _, b, ok in pairs])
-        graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
-        n_regions, comp = connected_components(graph, directed=False)
+        if n <= _SMALL_GRAPH:
+            n_regions, comp = _components_small(n, r.tolist(), c.tolist())
+        else:
+            graph = coo_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(n, n))
+            n_regions, comp = connected_components(graph, directed=False)
         labels[mask] = comp
         return labels, int(n_regions)
 
