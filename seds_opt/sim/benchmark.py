@@ -3,8 +3,13 @@
 :func:`run_detection_benchmark` moves the ball along several paths in the default scene, renders
 each 90 fps frame with the simulated CamBoard nano, detects the ball and tracks it, and compares
 with pybullet's ground truth: the 3-D error of the reported position against the true topmost
-point (centre + r e_z), the tracker's velocity error, and the time per frame of rendering and of
-detection, measured separately.
+point (centre + r e_z), the tracker's velocity error, and the time per frame of each stage, measured
+separately in the same run: pybullet's own work (rendering, physics steps) and ours (the sensor
+model, detection, tracking), with the ratio of the two (``overall.ratio_ours_to_pybullet``).
+
+With ``use_prediction`` (default) the detector's search window is centred on the first tracker's
+prediction for the frame (:meth:`BallTracker.predict`), as a real-time loop would do; the detector
+falls back to the whole frame when the ball is not in the window.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from .._validation import check_int
-from ..exceptions import InvalidValueError
+from ..exceptions import InvalidTypeError, InvalidValueError
 from .camera import Camera, CameraConfig, invert_transform, transform_points
 from .detection import BallDetector, BallTracker, DetectorConfig, TrackerConfig
 from .scene import Scene, SceneConfig, circle_path, direct_client, line_path
@@ -62,7 +67,7 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
                             camera_config: CameraConfig | None = None,
                             detector_config: DetectorConfig | None = None,
                             tracker_configs: dict[str, TrackerConfig] | None = None, n_background: int = 9,
-                            warmup_frames: int = 15, seed: int = 0) -> dict:
+                            warmup_frames: int = 15, seed: int = 0, use_prediction: bool = True) -> dict:
     """Run the detection benchmark.
 
     Parameters
@@ -78,18 +83,25 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
     warmup_frames : int, optional
         Frames after a track starts that are left out of the velocity errors (filter convergence).
     seed : int, optional
+    use_prediction : bool, optional
+        Centre the detector's search window on the first tracker's prediction.
 
     Returns
     -------
     report : dict
         JSON-serialisable: per path and overall, detection rate, position errors (m) of the reported
         position, of the paper's topmost point and of the sphere top, tracker velocity errors (m/s)
-        per tracker, and timings (ms per frame).
+        per tracker, and timings (ms per frame): ``render_ms_per_frame``, ``physics_ms_per_frame``
+        (pybullet), ``sensor_ms_per_frame``, ``detect_ms_per_frame``, ``track_us_per_frame`` (ours), the
+        means ``pybullet_ms_per_frame`` and ``ours_ms_per_frame``, and ``ratio_ours_to_pybullet`` (ratio of
+        the means; ``ratio_ours_to_pybullet_median``: median of the per-frame ratios).
     """
     for name in paths:
         if name not in PATHS:
             raise InvalidValueError(f"unknown path {name!r}; choose from {PATHS}")
     check_int(warmup_frames, "warmup_frames", minimum=0)
+    if not isinstance(use_prediction, bool):
+        raise InvalidTypeError(f"use_prediction must be a bool, got {use_prediction!r}")
     scene_config = scene_config or SceneConfig()
     camera_config = replace(camera_config or CameraConfig(), seed=seed)
     detector_config = detector_config or DetectorConfig(noise_std_at_1m=camera_config.noise_std_at_1m,
@@ -104,7 +116,7 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
     dt = scene_config.dt
 
     all_rows: dict[str, list] = {k: [] for k in ("err", "err_topmost", "err_sphere", "render_ms", "detect_ms",
-                                                 "track_us")}
+                                                 "track_us", "sensor_ms", "physics_ms")}
     all_vel: dict[str, list] = {k: [] for k in tracker_configs}
     report: dict = {"paths": {}}
     n_visible_total = n_detected_total = n_false_total = 0
@@ -118,6 +130,8 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
         for name in paths:
             duration, held = _path_setup(name, scene)
             trackers = {k: BallTracker(cfg) for k, cfg in tracker_configs.items()}
+            lead = next(iter(trackers.values()))
+            detector.reset()
             since_start = dict.fromkeys(trackers, 0)
             rows = {k: [] for k in all_rows}
             vel_err = {k: [] for k in trackers}
@@ -133,9 +147,10 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
                 t1 = time.perf_counter()
                 depth = camera.apply_sensor_model(camera.true_depth(buffer))
                 t2 = time.perf_counter()
-                det = detector.detect(depth)
+                det = detector.detect(depth, predicted=lead.predict(t) if use_prediction else None)
                 t3 = time.perf_counter()
                 rows["render_ms"].append(1e3 * (t1 - t0))
+                rows["sensor_ms"].append(1e3 * (t2 - t1))
                 rows["detect_ms"].append(1e3 * (t3 - t2))
                 p_cam = transform_points(T_camera_robot, truth.position)
                 visible = bool(p_cam[2] > 0 and np.linalg.norm(p_cam) < camera_config.max_range)
@@ -163,10 +178,12 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
                     since_start[key] += 1
                     if since_start[key] > warmup_frames:
                         vel_err[key].append(float(np.linalg.norm(vel - truth.velocity)))
+                t5 = time.perf_counter()
                 for i in range(steps_per_frame):
                     if held is not None:
                         scene.hold_ball(*held(t + i * dt))
                     scene.step()
+                rows["physics_ms"].append(1e3 * (time.perf_counter() - t5))
             if held is not None:
                 scene.release_ball()
             report["paths"][name] = {
@@ -197,12 +214,22 @@ def run_detection_benchmark(paths: Sequence[str] = PATHS, *, scene_config: Scene
         "render_ms_per_frame": _stats(all_rows["render_ms"]),
         "detect_ms_per_frame": _stats(all_rows["detect_ms"]),
         "track_us_per_frame": _stats(all_rows["track_us"]),
+        "sensor_ms_per_frame": _stats(all_rows["sensor_ms"]),
+        "physics_ms_per_frame": _stats(all_rows["physics_ms"]),
     }
+    ours = (np.asarray(all_rows["sensor_ms"]) + np.asarray(all_rows["detect_ms"])
+            + 1e-3 * np.asarray(all_rows["track_us"]))
+    theirs = np.asarray(all_rows["render_ms"]) + np.asarray(all_rows["physics_ms"])
+    report["overall"]["ours_ms_per_frame"] = float(ours.mean()) if ours.size else None
+    report["overall"]["pybullet_ms_per_frame"] = float(theirs.mean()) if theirs.size else None
+    report["overall"]["ratio_ours_to_pybullet"] = float(ours.mean() / theirs.mean()) if ours.size else None
+    report["overall"]["ratio_ours_to_pybullet_median"] = float(np.median(ours / theirs)) if ours.size else None
     report["settings"] = {
         "physics_hz": scene_config.physics_hz, "fps": camera_config.fps,
         "noise_std_at_1m": camera_config.noise_std_at_1m, "dropout_prob": camera_config.dropout_prob,
         "calibration_error_deg": camera_config.calibration_error_deg,
         "calibration_error_m": camera_config.calibration_error_m, "warmup_frames": warmup_frames, "seed": seed,
+        "search": detector_config.search, "use_prediction": use_prediction,
         "trackers": {k: {"model": c.model, "process_noise": c.process_noise, "measurement_std": c.measurement_std}
                      for k, c in tracker_configs.items()},
     }
