@@ -611,19 +611,74 @@ class Camera:
             buffer = self.render_buffer()
         return depth_buffer_to_z(buffer, self.config.near, self.config.far)
 
-    def apply_sensor_model(self, z) -> np.ndarray:
+    def apply_sensor_model(self, z, *, window=None) -> np.ndarray:
         """Turn noise-free z-depth into a sensor reading: noise, dropout, range limits.
 
         Parameters
         ----------
         z : array-like of shape (H, W)
             Noise-free z-depth, m.
+        window : tuple of 4 int, optional
+            ``(v0, v1, u0, u1)``: read out only rows ``v0:v1`` and columns ``u0:u1`` (the others read
+            ``invalid_value``), e.g. :meth:`BallDetector.readout_window`. Every pixel's noise and
+            dropout are independent of the others', so the pixels read have exactly the distribution
+            of a full readout; :meth:`complete_sensor_model` reads the rest of the same frame later.
 
         Returns
         -------
         depth : ndarray of shape (H, W)
             Noisy z-depth, m; invalid pixels read ``invalid_value``.
         """
+        cfg = self.config
+        if window is not None:
+            z = self._as_z(z)
+            v0, v1, u0, u1 = self._check_window(window)
+            out = np.full(z.shape, cfg.invalid_value)
+            # (edges against pixels outside the window count: the jump mask is the whole frame's)
+            jump = self._edge_jumps(z)[v0:v1, u0:u1] if cfg.edge_dropout_prob > 0 else None
+            out[v0:v1, u0:u1] = self._read(z[v0:v1, u0:u1], self._z_min[v0:v1, u0:u1],
+                                           self._z_max[v0:v1, u0:u1], jump)
+            return out
+        return self._read(self._as_z(z), self._z_min, self._z_max)
+
+    def complete_sensor_model(self, z, partial, window) -> np.ndarray:
+        """Read out the rest of a frame of which only ``window`` was read (:meth:`apply_sensor_model`).
+
+        Parameters
+        ----------
+        z : array-like of shape (H, W)
+            The same noise-free z-depth.
+        partial : ndarray of shape (H, W)
+            The window's reading; its pixels are kept.
+        window : tuple of 4 int
+            ``(v0, v1, u0, u1)`` it was read with.
+
+        Returns
+        -------
+        depth : ndarray of shape (H, W)
+            The whole frame, distributed as one full readout.
+        """
+        z = self._as_z(z)
+        v0, v1, u0, u1 = self._check_window(window)
+        partial = np.asarray(partial, dtype=float)
+        if partial.shape != z.shape:
+            raise DimensionError(f"partial must have shape {z.shape}, got {partial.shape}")
+        out = self._read(z, self._z_min, self._z_max)  # (fresh draws in the window are overwritten)
+        out[v0:v1, u0:u1] = partial[v0:v1, u0:u1]
+        return out
+
+    def _check_window(self, window) -> tuple[int, int, int, int]:
+        cfg = self.config
+        try:
+            v0, v1, u0, u1 = (int(x) for x in window)
+        except (TypeError, ValueError) as exc:
+            raise InvalidTypeError(f"window must be four ints (v0, v1, u0, u1), got {window!r}") from exc
+        if not (0 <= v0 < v1 <= cfg.height and 0 <= u0 < u1 <= cfg.width):
+            raise InvalidValueError(f"window must satisfy 0 <= v0 < v1 <= {cfg.height} and 0 <= u0 < u1 <= "
+                                    f"{cfg.width}, got {window!r}")
+        return v0, v1, u0, u1
+
+    def _as_z(self, z) -> np.ndarray:
         cfg = self.config
         if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
             if isinstance(z, str | bytes) or (isinstance(z, np.ndarray) and z.dtype.kind not in "fiu"):
@@ -634,17 +689,32 @@ class Camera:
                 raise InvalidTypeError(f"z must be a numeric array, got {type(z).__name__}") from exc
         if z.shape != (cfg.height, cfg.width):
             raise DimensionError(f"z must have shape ({cfg.height}, {cfg.width}), got {z.shape}")
+        return z
+
+    def _edge_jumps(self, z: np.ndarray) -> np.ndarray:
+        """Pixels of a frame with a depth jump above ``edge_jump`` to a 4-neighbour."""
+        edge_jump = self.config.edge_jump
+        jump = np.zeros(z.shape, dtype=bool)
+        dv = np.abs(np.diff(z, axis=0)) > edge_jump
+        du = np.abs(np.diff(z, axis=1)) > edge_jump
+        jump[1:] |= dv
+        jump[:-1] |= dv
+        jump[:, 1:] |= du
+        jump[:, :-1] |= du
+        return jump
+
+    def _read(self, z: np.ndarray, z_min: np.ndarray, z_max: np.ndarray, jump: np.ndarray | None = None) -> np.ndarray:
+        """The sensor model on an array of pixels (a frame or a window of it) with their z-limits.
+
+        ``jump``: the pixels' depth-edge mask (computed from ``z`` if omitted, i.e. for a whole frame).
+        """
+        cfg = self.config
         rng = self.rng
         # Working range (radial distance) and nothing in view (z = far), as per-pixel z-limits.
-        valid = (z >= self._z_min) & (z <= self._z_max)
+        valid = (z >= z_min) & (z <= z_max)
         if cfg.edge_dropout_prob > 0:
-            jump = np.zeros(z.shape, dtype=bool)
-            dv = np.abs(np.diff(z, axis=0)) > cfg.edge_jump
-            du = np.abs(np.diff(z, axis=1)) > cfg.edge_jump
-            jump[1:] |= dv
-            jump[:-1] |= dv
-            jump[:, 1:] |= du
-            jump[:, :-1] |= du
+            if jump is None:
+                jump = self._edge_jumps(z)
             valid &= ~(jump & (rng.random(z.shape) < cfg.edge_dropout_prob))
         if cfg.dropout_prob > 0:
             valid.ravel()[_bernoulli_indices(rng, cfg.dropout_prob, valid.size)] = False

@@ -633,7 +633,34 @@ class BallDetector:
             return None
         return v0, v1, u0, u1, float(hv), float(hu)
 
-    def detect(self, depth, *, predicted=None) -> Detection | None:
+    def _widened(self, window) -> tuple[int, int, int, int]:
+        """The search window doubled about its centre, clipped to the image."""
+        H, W = self._shape
+        v0, v1, u0, u1, hv, hu = window
+        vc, uc = 0.5 * (v0 + v1 - 1), 0.5 * (u0 + u1 - 1)
+        return (max(int(round(vc - 2 * hv)), 0), min(int(round(vc + 2 * hv)) + 1, H),
+                max(int(round(uc - 2 * hu)), 0), min(int(round(uc + 2 * hu)) + 1, W))
+
+    def readout_window(self, predicted=None) -> tuple[int, int, int, int] | None:
+        """The pixels the next :meth:`detect` reads if the ball is in its window: ``(v0, v1, u0, u1)``.
+
+        Rows ``v0:v1`` and columns ``u0:u1`` of the doubled search window, or None when the next
+        detection searches the whole frame (no last detection and no prediction, or
+        ``config.search="full"``). A loop can read out (simulate the noise of) only these pixels
+        (:meth:`Camera.apply_sensor_model` ``window=``), call :meth:`detect` with
+        ``window_only=True``, and on a miss complete the frame and search it all.
+
+        Parameters
+        ----------
+        predicted : array-like of shape (3,), optional
+            As for :meth:`detect`.
+        """
+        if predicted is not None:
+            predicted = as_1d_float(predicted, "predicted", length=3)
+        window = self._window(predicted) if self.config.search == _SEARCH_WINDOW else None
+        return None if window is None else self._widened(window)
+
+    def detect(self, depth, *, predicted=None, window_only: bool = False) -> Detection | None:
         """Detect the ball in one depth image.
 
         Parameters
@@ -644,6 +671,10 @@ class BallDetector:
             Where the ball is expected in this frame (robot frame, m), e.g. the tracker's
             :meth:`BallTracker.predict`; centres the search window (``config.search="window"``).
             Default: the last detection, moved by its last pixel motion.
+        window_only : bool, optional
+            On a miss in the window return None at once, without the full-frame search (and keep the
+            last detection): for a frame read out only in :meth:`readout_window`. Without a window
+            the whole frame is searched anyway.
 
         Returns
         -------
@@ -662,11 +693,10 @@ class BallDetector:
             best, n_candidates = self._search(z, v0, v1, u0, u1)
             if best is not None and best["clipped"]:
                 # The winner's region (or its silhouette window) reaches the window's edge: look wider once.
-                vc, uc = 0.5 * (v0 + v1 - 1), 0.5 * (u0 + u1 - 1)
-                v0, v1 = max(int(round(vc - 2 * hv)), 0), min(int(round(vc + 2 * hv)) + 1, H)
-                u0, u1 = max(int(round(uc - 2 * hu)), 0), min(int(round(uc + 2 * hu)) + 1, W)
-                best, n_candidates = self._search(z, v0, v1, u0, u1)
+                best, n_candidates = self._search(z, *self._widened(window))
             search = _SEARCH_WINDOW
+        if best is None and window is not None and window_only:
+            return None  # the caller reads out the rest of the frame and searches it (after reset())
         if best is None:  # no window yet, or the ball was lost in it: search the whole frame
             best, n_candidates = self._search(z, 0, H, 0, W)
             search = _SEARCH_FULL
