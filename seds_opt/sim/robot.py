@@ -391,6 +391,15 @@ def _braking_bounds(q, lower, upper, accel, dt: float) -> tuple[np.ndarray, np.n
     return -v[0], v[1]
 
 
+def _vector(value, name: str, length: int) -> np.ndarray:
+    """:func:`as_1d_float` with a shortcut for a finite float64 vector of the right length (the controller's
+    arguments every period); anything else goes through the full checks and their errors."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (length,) \
+            and np.isfinite(value).all():
+        return value
+    return as_1d_float(value, name, length=length)
+
+
 def _as_float_tuple(value, name: str, length: int) -> tuple[float, ...]:
     """``value`` (a scalar, broadcast, or a sequence of ``length``) as a tuple of floats."""
     arr = as_1d_float(value, name)
@@ -825,21 +834,21 @@ class KatanaArm:
         damping : float
         """
         cfg = self.config
-        v_cmd = as_1d_float(v_d, "v_d", length=3).copy()
-        q = self.joint_positions() if q is None else as_1d_float(q, "q", length=N_ARM_JOINTS)
+        v_cmd = _vector(v_d, "v_d", 3).copy()
+        q = self.joint_positions() if q is None else _vector(q, "q", N_ARM_JOINTS)
         if p_d is not None:
-            p_now = self.tcp_position() if tcp is None else as_1d_float(tcp, "tcp", length=3)
-            error = as_1d_float(p_d, "p_d", length=3) - p_now
+            p_now = self.tcp_position() if tcp is None else _vector(tcp, "tcp", 3)
+            error = _vector(p_d, "p_d", 3) - p_now
             feedback = cfg.position_gain * error
             # Cap the correction at the speed from which the TCP can still stop on the target: a linear
             # gain asks for more than the acceleration-limited joints can brake from, and overshoots.
-            dist = float(np.linalg.norm(error))
+            dist = math.sqrt(float(error @ error))  # = np.linalg.norm
             cap = math.sqrt(2.0 * cfg.feedback_accel * dist)
             if cfg.position_gain * dist > cap:
                 feedback *= cap / (cfg.position_gain * dist)
             v_cmd += feedback
         if cfg.max_tcp_speed is not None:
-            speed = float(np.linalg.norm(v_cmd))
+            speed = math.sqrt(float(v_cmd @ v_cmd))
             if speed > cfg.max_tcp_speed:
                 v_cmd *= cfg.max_tcp_speed / speed
         J = self.jacobian(q)
@@ -852,6 +861,13 @@ class KatanaArm:
         # Solve for speed-normalised joint rates u = qd / w: each joint's share grows with its speed
         # limit, so the slow J2 and J3 are not asked for as many rad/s as J1 and J4.
         w = self._weights
+        # No joint frozen (the usual case): the first pass of the loop below without its masking.
+        u, lam = dls_joint_velocity(J * w, v_cmd, damping=cfg.damping, threshold=cfg.singular_threshold,
+                                    nullspace_velocity=qd0 / w)
+        qd = u * w
+        excess = np.maximum(qd - hi, lo - qd)
+        if float(excess.max()) <= 1e-12:
+            return np.minimum(np.maximum(qd, lo), hi), v_cmd, lam  # (np.clip)
         for _ in range(N_ARM_JOINTS):
             Jf = np.where(frozen, 0.0, J) * w
             u, lam = dls_joint_velocity(
