@@ -186,3 +186,66 @@ def test_dls_fast_path_equals_the_svd_form(damping):
         ref, lam_ref = _dls_svd(J, v, damping, 0.04, qd0)
         np.testing.assert_allclose(qd, ref, rtol=1e-6, atol=1e-9 * max(1.0, np.abs(ref).max()))
         assert lam == pytest.approx(lam_ref, abs=1e-9)
+
+
+def test_window_readout_and_completion(rig):
+    _, camera, _, _ = rig
+    cfg = camera.config
+    z = np.full((cfg.height, cfg.width), 1.2)
+    window = (40, 70, 60, 100)
+    inside = np.zeros(z.shape, dtype=bool)
+    inside[40:70, 60:100] = True
+    parts = [camera.apply_sensor_model(z, window=window) for _ in range(300)]
+    reads = np.stack(parts)
+    assert np.all(reads[:, ~inside] == cfg.invalid_value)  # not read out
+    win = reads[:, inside]
+    assert (win != cfg.invalid_value).mean() == pytest.approx(1 - cfg.dropout_prob, abs=2e-3)
+    err = (win[win != cfg.invalid_value] - 1.2) / cfg.noise_std(1.2)
+    assert abs(err.mean()) < 0.02 and err.std() == pytest.approx(1.0, abs=0.02)
+    full = np.stack([camera.complete_sensor_model(z, part, window) for part in parts[:100]])
+    np.testing.assert_array_equal(full[:, inside], reads[:100, inside])  # the window's reading is kept
+    rest = full[:, ~inside]
+    assert (rest != cfg.invalid_value).mean() == pytest.approx(1 - cfg.dropout_prob, abs=2e-3)
+    err = (rest[rest != cfg.invalid_value] - 1.2) / cfg.noise_std(1.2)
+    assert abs(err.mean()) < 0.01 and err.std() == pytest.approx(1.0, abs=0.01)
+    with pytest.raises(InvalidValueError, match="window"):
+        camera.apply_sensor_model(z, window=(70, 40, 60, 100))
+    with pytest.raises(InvalidValueError, match="window"):
+        camera.apply_sensor_model(z, window=(0, 10, 0, 500))
+    with pytest.raises(InvalidTypeError, match="window"):
+        camera.apply_sensor_model(z, window=(0, 10))
+    with pytest.raises(DimensionError, match="partial"):
+        camera.complete_sensor_model(z, np.zeros((5, 5)), window)
+
+
+def test_window_only_detection_on_a_window_readout(rig):
+    scene, camera, windowed, full = rig
+    windowed.reset()
+    assert windowed.readout_window() is None  # nothing to centre a window on: the whole frame is read
+    ball = np.array([0.45, 0.05, 0.12])
+    scene.hold_ball(ball)
+    z = camera.true_depth()
+    assert windowed.detect(camera.apply_sensor_model(z)).search == "full"
+    roi = windowed.readout_window()
+    v0, v1, u0, u1 = roi
+    assert 0 <= v0 < v1 <= 120 and 0 <= u0 < u1 <= 160 and (v1 - v0) * (u1 - u0) < 0.2 * 120 * 160
+    det = windowed.detect(camera.apply_sensor_model(z, window=roi), window_only=True)
+    assert det is not None and det.search == "window" and np.linalg.norm(det.centre - ball) < 0.01
+    # The ball moved out of the window: a window-only search misses, keeps its state, and the
+    # completed frame's full search finds it.
+    moved = np.array([0.62, 0.25, 0.15])
+    scene.hold_ball(moved)
+    z = camera.true_depth()
+    roi = windowed.readout_window()
+    part = camera.apply_sensor_model(z, window=roi)
+    assert windowed.detect(part, window_only=True) is None
+    assert windowed.readout_window() == roi
+    windowed.reset()
+    det = windowed.detect(camera.complete_sensor_model(z, part, roi))
+    assert det is not None and det.search == "full" and np.linalg.norm(det.centre - moved) < 0.01
+    assert full.detect(camera.apply_sensor_model(z)) is not None
+    with pytest.raises(DimensionError, match="predicted"):
+        windowed.readout_window([1.0, 2.0])
+    assert BallDetector(camera.intrinsics, camera.T_robot_camera, np.zeros((120, 160)),
+                        DetectorConfig(search="full")).readout_window([0.4, 0.0, 0.1]) is None
+    scene.place_ball((0.0, 0.0, -5.0))
