@@ -609,7 +609,14 @@ class Camera:
         """
         if buffer is None:
             buffer = self.render_buffer()
-        return depth_buffer_to_z(buffer, self.config.near, self.config.far)
+        if not (isinstance(buffer, np.ndarray) and buffer.shape == (self.config.height, self.config.width)):
+            return depth_buffer_to_z(buffer, self.config.near, self.config.far)
+        # depth_buffer_to_z in place on one float64 copy: far near / (far - (far - near) d), the same values
+        near, far = self.config.near, self.config.far
+        z = buffer.astype(float)
+        z *= -(far - near)
+        z += far
+        return np.divide(far * near, z, out=z)
 
     def apply_sensor_model(self, z, *, window=None) -> np.ndarray:
         """Turn noise-free z-depth into a sensor reading: noise, dropout, range limits.
