@@ -34,6 +34,15 @@ Detection (:class:`BallDetector`), following the paper's pipeline
 
    :attr:`Detection.centre` is ``position - r e_z`` for both (the fitted centre for ``"sphere"``).
 
+Search window (``DetectorConfig.search="window"``, the default): once the ball is found, steps 1-3
+run only in a window around where it is expected (the tracker's prediction passed as
+``predicted``, else the last detection moved by its last pixel motion), a few dozen pixels instead
+of 19 200; the whole frame is searched only when the ball is not in the window (a loss, or the
+first frame). On the recorded frames of the three Katana experiments the full-frame search gives
+the detections of the previous, unwindowed detector exactly, and the windowed one the same except
+for 2 of 810 frames of experiment 2 (< 0.9 mm, the holding stick cut at the window's edge moves the
+region's median depth).
+
 Velocity (:class:`BallTracker`)
 -------------------------------
 A Kalman filter per axis with a **constant-acceleration** model (the acceleration a random walk
@@ -270,7 +279,7 @@ def _components_small(n: int, rows: list, cols: list) -> tuple[int, list]:
     """Connected components of an undirected graph on ``n`` nodes, numbered as
     ``scipy.sparse.csgraph.connected_components`` numbers them (by their smallest node)."""
     parent = list(range(n))
-    for a, b in zip(rows, cols):
+    for a, b in zip(rows, cols, strict=True):
         while parent[a] != a:
             parent[a] = a = parent[parent[a]]
         while parent[b] != b:

@@ -46,8 +46,8 @@ segfault pybullet 3.2.7).
 from __future__ import annotations
 
 import collections
-import itertools
 import importlib.resources
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -374,7 +374,7 @@ def _braking_bounds(q, lower, upper, accel, dt: float) -> tuple[np.ndarray, np.n
         # cheaper than a dozen numpy calls on 5-vectors.
         lo, hi = [], []
         sqrt, floor = math.sqrt, math.floor
-        for qj, lj, uj, aj in zip(q.tolist(), lower.tolist(), upper.tolist(), accel.tolist()):
+        for qj, lj, uj, aj in zip(q.tolist(), lower.tolist(), upper.tolist(), accel.tolist(), strict=True):
             step = aj * dt * dt
             for d, out in ((max(qj - lj, 0.0), lo), (max(uj - qj, 0.0), hi)):
                 n = float(floor(0.5 * (sqrt(1.0 + 8.0 * d / step) - 1.0)))
