@@ -45,6 +45,7 @@ moving surface keeps the static one). It is bit-identical to the full render exc
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 
@@ -322,6 +323,20 @@ def z_to_radial(z, intrinsics: CameraIntrinsics) -> np.ndarray:
     return z * np.linalg.norm(intrinsics.rays(), axis=-1)
 
 
+def _bernoulli_indices(rng: np.random.Generator, p: float, n: int) -> np.ndarray:
+    """Indices of the successes of ``n`` independent Bernoulli(``p``) trials.
+
+    The gaps between successes of a Bernoulli process are independent geometric variables, so
+    drawing about ``n p`` of them gives exactly the distribution of ``rng.random(n) < p`` at a
+    fraction of the cost (1 % dropout on 19 200 pixels: ~250 draws instead of 19 200).
+    """
+    m = int(n * p + 6.0 * math.sqrt(n * p * (1.0 - p)) + 16)
+    pos = np.cumsum(rng.geometric(p, size=m)) - 1
+    while pos[-1] < n:  # (rare) not enough gaps drawn: continue the process
+        pos = np.concatenate([pos, pos[-1] + np.cumsum(rng.geometric(p, size=m))])
+    return pos[: np.searchsorted(pos, n)]
+
+
 # ---------------------------------------------------------------------------- configuration
 @dataclass(frozen=True)
 class CameraConfig:
@@ -480,6 +495,11 @@ class Camera:
         T_world_gl = self.T_world_camera @ np.diag([1.0, -1.0, -1.0, 1.0])
         self.view_matrix = invert_transform(T_world_gl).T.ravel().tolist()
         self._radial_factor = np.linalg.norm(self.intrinsics.rays(), axis=-1)
+        # The working range as per-pixel z-limits (rho = z * radial factor), so a frame needs two
+        # comparisons; "nothing in view" (z >= far (1 - 1e-6)) folded into the upper one.
+        self._z_min = config.min_range / self._radial_factor
+        self._z_max = np.minimum(config.max_range / self._radial_factor,
+                                 np.nextafter(config.far * (1 - 1e-6), 0.0))
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self.static_body_ids: tuple[int, ...] = ()
 
@@ -589,15 +609,27 @@ class Camera:
         """
         if buffer is None:
             buffer = self.render_buffer()
-        return depth_buffer_to_z(buffer, self.config.near, self.config.far)
+        if not (isinstance(buffer, np.ndarray) and buffer.shape == (self.config.height, self.config.width)):
+            return depth_buffer_to_z(buffer, self.config.near, self.config.far)
+        # depth_buffer_to_z in place on one float64 copy: far near / (far - (far - near) d), the same values
+        near, far = self.config.near, self.config.far
+        z = buffer.astype(float)
+        z *= -(far - near)
+        z += far
+        return np.divide(far * near, z, out=z)
 
-    def apply_sensor_model(self, z) -> np.ndarray:
+    def apply_sensor_model(self, z, *, window=None) -> np.ndarray:
         """Turn noise-free z-depth into a sensor reading: noise, dropout, range limits.
 
         Parameters
         ----------
         z : array-like of shape (H, W)
             Noise-free z-depth, m.
+        window : tuple of 4 int, optional
+            ``(v0, v1, u0, u1)``: read out only rows ``v0:v1`` and columns ``u0:u1`` (the others read
+            ``invalid_value``), e.g. :meth:`BallDetector.readout_window`. Every pixel's noise and
+            dropout are independent of the others', so the pixels read have exactly the distribution
+            of a full readout; :meth:`complete_sensor_model` reads the rest of the same frame later.
 
         Returns
         -------
@@ -605,26 +637,106 @@ class Camera:
             Noisy z-depth, m; invalid pixels read ``invalid_value``.
         """
         cfg = self.config
-        z = np.asarray(z, dtype=float)
+        if window is not None:
+            z = self._as_z(z)
+            v0, v1, u0, u1 = self._check_window(window)
+            out = np.full(z.shape, cfg.invalid_value)
+            # (edges against pixels outside the window count: the jump mask is the whole frame's)
+            jump = self._edge_jumps(z)[v0:v1, u0:u1] if cfg.edge_dropout_prob > 0 else None
+            out[v0:v1, u0:u1] = self._read(z[v0:v1, u0:u1], self._z_min[v0:v1, u0:u1],
+                                           self._z_max[v0:v1, u0:u1], jump)
+            return out
+        return self._read(self._as_z(z), self._z_min, self._z_max)
+
+    def complete_sensor_model(self, z, partial, window) -> np.ndarray:
+        """Read out the rest of a frame of which only ``window`` was read (:meth:`apply_sensor_model`).
+
+        Parameters
+        ----------
+        z : array-like of shape (H, W)
+            The same noise-free z-depth.
+        partial : ndarray of shape (H, W)
+            The window's reading; its pixels are kept.
+        window : tuple of 4 int
+            ``(v0, v1, u0, u1)`` it was read with.
+
+        Returns
+        -------
+        depth : ndarray of shape (H, W)
+            The whole frame, distributed as one full readout.
+        """
+        z = self._as_z(z)
+        v0, v1, u0, u1 = self._check_window(window)
+        partial = np.asarray(partial, dtype=float)
+        if partial.shape != z.shape:
+            raise DimensionError(f"partial must have shape {z.shape}, got {partial.shape}")
+        out = self._read(z, self._z_min, self._z_max)  # (fresh draws in the window are overwritten)
+        out[v0:v1, u0:u1] = partial[v0:v1, u0:u1]
+        return out
+
+    def _check_window(self, window) -> tuple[int, int, int, int]:
+        cfg = self.config
+        try:
+            v0, v1, u0, u1 = (int(x) for x in window)
+        except (TypeError, ValueError) as exc:
+            raise InvalidTypeError(f"window must be four ints (v0, v1, u0, u1), got {window!r}") from exc
+        if not (0 <= v0 < v1 <= cfg.height and 0 <= u0 < u1 <= cfg.width):
+            raise InvalidValueError(f"window must satisfy 0 <= v0 < v1 <= {cfg.height} and 0 <= u0 < u1 <= "
+                                    f"{cfg.width}, got {window!r}")
+        return v0, v1, u0, u1
+
+    def _as_z(self, z) -> np.ndarray:
+        cfg = self.config
+        if not (isinstance(z, np.ndarray) and z.dtype == np.float64):
+            if isinstance(z, str | bytes) or (isinstance(z, np.ndarray) and z.dtype.kind not in "fiu"):
+                raise InvalidTypeError(f"z must be a numeric array, got {type(z).__name__}")
+            try:
+                z = np.asarray(z, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise InvalidTypeError(f"z must be a numeric array, got {type(z).__name__}") from exc
         if z.shape != (cfg.height, cfg.width):
             raise DimensionError(f"z must have shape ({cfg.height}, {cfg.width}), got {z.shape}")
+        return z
+
+    def _edge_jumps(self, z: np.ndarray) -> np.ndarray:
+        """Pixels of a frame with a depth jump above ``edge_jump`` to a 4-neighbour."""
+        edge_jump = self.config.edge_jump
+        jump = np.zeros(z.shape, dtype=bool)
+        dv = np.abs(np.diff(z, axis=0)) > edge_jump
+        du = np.abs(np.diff(z, axis=1)) > edge_jump
+        jump[1:] |= dv
+        jump[:-1] |= dv
+        jump[:, 1:] |= du
+        jump[:, :-1] |= du
+        return jump
+
+    def _read(self, z: np.ndarray, z_min: np.ndarray, z_max: np.ndarray, jump: np.ndarray | None = None) -> np.ndarray:
+        """The sensor model on an array of pixels (a frame or a window of it) with their z-limits.
+
+        ``jump``: the pixels' depth-edge mask (computed from ``z`` if omitted, i.e. for a whole frame).
+        """
+        cfg = self.config
         rng = self.rng
-        rho = z * self._radial_factor
-        # Nothing in view reads exactly `far`; the working range cuts it anyway when max_range < far.
-        invalid = (rho < cfg.min_range) | (rho > cfg.max_range) | (z >= cfg.far * (1 - 1e-6))
+        # Working range (radial distance) and nothing in view (z = far), as per-pixel z-limits.
+        valid = (z >= z_min) & (z <= z_max)
         if cfg.edge_dropout_prob > 0:
-            jump = np.zeros(z.shape, dtype=bool)
-            dv = np.abs(np.diff(z, axis=0)) > cfg.edge_jump
-            du = np.abs(np.diff(z, axis=1)) > cfg.edge_jump
-            jump[1:] |= dv
-            jump[:-1] |= dv
-            jump[:, 1:] |= du
-            jump[:, :-1] |= du
-            invalid |= jump & (rng.random(z.shape) < cfg.edge_dropout_prob)
+            if jump is None:
+                jump = self._edge_jumps(z)
+            valid &= ~(jump & (rng.random(z.shape) < cfg.edge_dropout_prob))
         if cfg.dropout_prob > 0:
-            invalid |= rng.random(z.shape) < cfg.dropout_prob
-        noisy = z + cfg.noise_std(z) * rng.standard_normal(z.shape)
-        return np.where(invalid, cfg.invalid_value, noisy)
+            valid.ravel()[_bernoulli_indices(rng, cfg.dropout_prob, valid.size)] = False
+        # Noise is drawn for the valid pixels only: the others read invalid_value whatever it is.
+        out = np.full(z.shape, cfg.invalid_value)
+        zv = z[valid]
+        noise = rng.standard_normal(zv.size)
+        std = zv * zv if cfg.noise_exponent == 2.0 else np.abs(zv) ** cfg.noise_exponent
+        std *= cfg.noise_std_at_1m
+        if cfg.noise_floor:
+            std += cfg.noise_floor
+        noise *= std
+        noise += zv
+        out[valid] = noise
+        return out
 
     def capture(self, *, noise: bool = True) -> np.ndarray:
         """Render one depth frame.
