@@ -312,7 +312,7 @@ def arm_occlusion(det, arm_mask: np.ndarray, intrinsics, radius: float) -> float
     v0, v1 = max(int(np.floor(vc - ry)), 0), min(int(np.ceil(vc + ry)) + 1, H)
     if u0 >= u1 or v0 >= v1:
         return 0.0
-    vv, uu = np.mgrid[v0:v1, u0:u1]
+    vv, uu = np.ogrid[v0:v1, u0:u1]
     inside = ((uu - uc) / rx) ** 2 + ((vv - vc) / ry) ** 2 <= 1.0
     n = int(inside.sum())
     return float(arm_mask[v0:v1, u0:u1][inside].sum()) / n if n else 0.0
@@ -434,6 +434,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     last = vel_last = None
     stop_at = None
     camera, detector = world.camera, world.detector
+    detector.reset()  # no window from the previous episode
     arm_id = world.arm.body_id
     wall0, cpu0 = time.perf_counter(), time.process_time()
     k = 0
@@ -446,15 +447,25 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         buffer, seg = camera.render_buffer(segmentation=True)
         t1 = time.perf_counter()
         z = camera.true_depth(buffer)
-        depth = camera.apply_sensor_model(z) if cfg.noise else np.where(z >= camera.config.far * (1 - 1e-6), 0.0, z)
+        # The detector searches a window around the tracker's prediction: only those pixels are read
+        # out (given noise and dropout) now, the rest of the frame only if the ball is not there; the
+        # pixels are independent, so what the detector sees is distributed as one full readout.
+        predicted = tracker.predict(t)
+        roi = detector.readout_window(predicted) if cfg.noise else None
+        raw = camera.apply_sensor_model(z, window=roi) if cfg.noise else np.where(
+            z >= camera.config.far * (1 - 1e-6), 0.0, z)
         arm_mask = (seg & _OBJECT_MASK) == arm_id
-        if cfg.self_filter:
-            # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
-            # neither merged into the ball's region nor mistaken for it. (A real system renders its
-            # model at the measured joint angles; the renderer's segmentation gives the same mask.)
-            depth = np.where(arm_mask, 0.0, depth)
+        # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
+        # neither merged into the ball's region nor mistaken for it. (A real system renders its
+        # model at the measured joint angles; the renderer's segmentation gives the same mask.)
+        depth = np.where(arm_mask, 0.0, raw) if cfg.self_filter else raw
         t2 = time.perf_counter()
-        det = detector.detect(depth)
+        det = detector.detect(depth, predicted=predicted, window_only=roi is not None)
+        if det is None and roi is not None:  # not in the window: read out the rest, search the whole frame
+            raw = camera.complete_sensor_model(z, raw, roi)
+            depth = np.where(arm_mask, 0.0, raw) if cfg.self_filter else raw
+            detector.reset()
+            det = detector.detect(depth)
         if det is not None:
             rows["occlusion"][k] = arm_occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
         t3 = time.perf_counter()
