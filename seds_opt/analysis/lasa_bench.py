@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._format import MISSING, format_number
 from .._io import checkpoint, write_bytes, write_text
 from .._json import dumps
 from ..data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
@@ -343,16 +344,16 @@ def comparison_table(reports: dict, *, command: str | None = None) -> str:
     lines += ["| | " + " | ".join(f"SEDS, {lab}" for lab in labels) + " | gmr (peer) | SEDS published | "
               "PC-GMM LPV-DS O2 published |", "|---|" + "---|" * (len(labels) + 3)]
     published = {"test_rmse_mean": ("6.34", "5.19"), "test_edot_mean": ("0.099", "0.062"),
-                 "test_dtwd_mean": ("3954", "1749"), "train_rmse_mean": ("3.58", "-"),
-                 "train_edot_mean": ("0.066", "-")}
+                 "test_dtwd_mean": ("3954", "1749"), "train_rmse_mean": ("3.58", MISSING),
+                 "train_edot_mean": ("0.066", MISSING)}
 
     def fmt(d, key, p):
-        return f"{d[key]:.{p}f}" if key in d and np.isfinite(d[key]) else "-"
+        return format_number(d.get(key), f".{p}f")
 
     for key, p in (("train_rmse_mean", 2), ("test_rmse_mean", 2), ("test_rmse_median", 2), ("train_edot_mean", 3),
                    ("test_edot_mean", 3), ("test_dtwd_mean", 0), ("fit_time_median", 2)):
         cells = [fmt(reports[lab]["summary"].get("seds", {}), key, p) for lab in labels]
-        pub = published.get(key, ("-", "-"))
+        pub = published.get(key, (MISSING, MISSING))
         lines.append(f"| {key} | " + " | ".join(cells) + f" | {fmt(peer, key, p)} | {pub[0]} | {pub[1]} |")
     for key, label in (("converged_within_1mm", "converged within 1 mm"), ("certificates_passed", "certificates")):
         cells = [f"{reports[lab]['summary'].get('seds', {}).get(key, '-')}/"
@@ -470,7 +471,7 @@ def markdown_table(report: dict) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in report["shapes"]:
         s, g = r["seds"], r.get("gmr")
-        fl = f"{r['edot_floor']['test']:.3f}" if "edot_floor" in r else "-"
+        fl = format_number(r["edot_floor"]["test"] if "edot_floor" in r else None)
         if "test_learned_p" in r.get("edot_floor", {}):
             fl += f" / {r['edot_floor']['test_learned_p']:.3f}"
         if s["ok"]:
@@ -493,7 +494,7 @@ def markdown_table(report: dict) -> str:
     S, G = report["summary"].get("seds", {}), report["summary"].get("gmr", {})
 
     def fmt(d, key, p=2):
-        return f"{d[key]:.{p}f}" if key in d and np.isfinite(d[key]) else "-"
+        return format_number(d.get(key), f".{p}f")
 
     pub = {"test_rmse_mean": "6.34", "test_edot_mean": "0.099", "test_dtwd_mean": "3954", "train_rmse_mean": "3.58",
            "train_edot_mean": "0.066"}

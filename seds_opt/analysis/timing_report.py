@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._format import MISSING, format_number
 from .._io import write_text
 from .._json import dumps, strict_json
 from ..catching.simulation import CatcherConfig, G
@@ -547,7 +548,7 @@ def write_timing_figures(study: TimingStudy, out_dir) -> list[Path]:
 
 
 def _fmt(v, spec=".3f") -> str:
-    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else format(v, spec)
+    return format_number(v, spec)
 
 
 def _num(x: float) -> str:
@@ -658,7 +659,7 @@ def _md_catch_point(study: TimingStudy) -> list[str]:
           "| object speed [m/s] | target time [s] | caught [s] | catch position [m] | position error [mm] | final λ |",
           "|---|---|---|---|---|---|"]
     for r in (run.to_dict() for run in study.catch_point):
-        pos = "-" if r["catch_position"] is None else "(" + ", ".join(f"{v:.4f}" for v in r["catch_position"]) + ")"
+        pos = MISSING if r["catch_position"] is None else "(" + ", ".join(f"{v:.4f}" for v in r["catch_position"]) + ")"
         md.append(f"| {r['speed']:g} | {_fmt(r['target_time'])} | {_fmt(r['catch_time'])} | {pos} | "
                   f"{_fmt(r['position_error_mm'], '.2f')} | {r['lambda']:.3f} |")
     return md + ["", "![Fig. 4(c)-(d)](fig4cd_catch_point.png)", ""]
