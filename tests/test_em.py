@@ -14,10 +14,10 @@ from seds_opt.seds.start import _fit_em, _sklearn_mixture, demonstration_phase
 
 def _blobs(seed, n, D, K):
     rng = np.random.default_rng(seed)
-    centres = rng.normal(scale=4.0, size=(K, D))
+    centers = rng.normal(scale=4.0, size=(K, D))
     labels = rng.integers(0, K, size=n)
     A = rng.normal(size=(K, D, D)) * 0.5 + np.eye(D)
-    return np.einsum("nij,nj->ni", A[labels], rng.normal(size=(n, D))) + centres[labels]
+    return np.einsum("nij,nj->ni", A[labels], rng.normal(size=(n, D))) + centers[labels]
 
 
 @settings(max_examples=15, deadline=None)

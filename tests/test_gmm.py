@@ -41,8 +41,8 @@ def gmm_problems(draw):
     gmm = random_gmm(seed, K, n_in + n_out)
     rng = np.random.default_rng(seed + 1)
     n_points = draw(st.integers(1, 6))
-    centres = gmm.means[rng.integers(0, K, size=n_points), :n_in]
-    X = centres + rng.normal(size=(n_points, n_in))
+    centers = gmm.means[rng.integers(0, K, size=n_points), :n_in]
+    X = centers + rng.normal(size=(n_points, n_in))
     return gmm, n_in, X
 
 

@@ -137,15 +137,15 @@ def test_tilted_plane_backprojects_onto_the_plane(bare_client):
     cid, cam = bare_client
     normal = np.array([-np.cos(0.5), 0.3, np.sin(0.5)])
     normal /= np.linalg.norm(normal)
-    centre = np.array([1.2, 0.0, 0.0])
+    center = np.array([1.2, 0.0, 0.0])
     from scipy.spatial.transform import Rotation
 
     quat = Rotation.align_vectors([normal], [[1.0, 0.0, 0.0]])[0].as_quat()
-    _box(cid, [0.001, 3.0, 3.0], centre - 0.001 * normal, quat)  # front face through centre
+    _box(cid, [0.001, 3.0, 3.0], center - 0.001 * normal, quat)  # front face through centre
     z = cam.true_depth()
     hit = z < 4.0
     world = cam.points_robot(z)[hit]
-    dist = (world - centre) @ normal
+    dist = (world - center) @ normal
     assert hit.sum() > 5000
     assert np.abs(dist).max() < 5e-4
 
@@ -240,7 +240,7 @@ def test_detector_finds_ball_within_1cm(rig, pos, held):
         det = detector.detect(camera.capture())
         assert det is not None
         assert np.linalg.norm(det.position - top) < 0.01, det
-        assert np.linalg.norm(det.centre - pos) < 0.01
+        assert np.linalg.norm(det.center - pos) < 0.01
         assert np.linalg.norm(det.topmost - top) < 0.025  # the paper's estimate: coarser
     scene.place_ball((0.0, 0.0, -5.0))
 
@@ -265,7 +265,7 @@ def test_box_is_rejected_in_favour_of_the_ball(rig):
         scene.place_ball(ball)
         det = detector.detect(camera.capture())
         assert det is not None and det.n_candidates >= 3
-        assert np.linalg.norm(det.centre - ball) < 0.01
+        assert np.linalg.norm(det.center - ball) < 0.01
     finally:
         scene.remove_body(long_box)
         scene.remove_body(big_box)
@@ -289,7 +289,7 @@ def test_region_growing_separates_ball_from_object_behind_it(rig):
         # In the image the ball lies inside the box's silhouette, yet it is its own region.
         assert (labels == ball_label).sum() < 40
         det = detector.detect(depth)
-        assert det is not None and np.linalg.norm(det.centre - ball) < 0.01
+        assert det is not None and np.linalg.norm(det.center - ball) < 0.01
     finally:
         scene.remove_body(box)
         scene.place_ball((0.0, 0.0, -5.0))
@@ -305,7 +305,7 @@ def test_detector_accepts_nan_as_invalid(client, rig):
     pos = np.array([0.35, 0.1, 0.2])
     scene.hold_ball(pos)
     found = det.detect(cam.capture())
-    assert found is not None and np.linalg.norm(found.centre - pos) < 0.01
+    assert found is not None and np.linalg.norm(found.center - pos) < 0.01
     scene.place_ball((0.0, 0.0, -5.0))
 
 
@@ -317,7 +317,7 @@ def test_detector_topmost_method(rig):
     scene.hold_ball(pos)
     det = det_top.detect(camera.capture())
     np.testing.assert_array_equal(det.position, det.topmost)
-    np.testing.assert_allclose(det.centre, det.topmost - [0, 0, R_BALL])
+    np.testing.assert_allclose(det.center, det.topmost - [0, 0, R_BALL])
     assert np.linalg.norm(det.position - pos - [0, 0, R_BALL]) < 0.02
     scene.place_ball((0.0, 0.0, -5.0))
 

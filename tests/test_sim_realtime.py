@@ -56,23 +56,23 @@ def test_windowed_detector_falls_back_to_full_frame_after_a_loss(rig):
     far = np.array([0.60, 0.25, 0.15])
     det = windowed.detect(_frame(scene, camera, far))
     assert det is not None and det.search == "full"
-    assert np.linalg.norm(det.centre - far) < 0.01
+    assert np.linalg.norm(det.center - far) < 0.01
     # A frame without the ball (hidden), then it is back elsewhere: found by the full-frame search.
     scene.place_ball((0.0, 0.0, -5.0))
     assert windowed.detect(camera.capture()) is None
     back = np.array([0.35, 0.15, 0.10])
     det = windowed.detect(_frame(scene, camera, back))
-    assert det is not None and det.search == "full" and np.linalg.norm(det.centre - back) < 0.01
+    assert det is not None and det.search == "full" and np.linalg.norm(det.center - back) < 0.01
     # A wrong prediction (the tracker's, 30 cm off) does not lose a ball that is in view.
     det = windowed.detect(_frame(scene, camera, back), predicted=back + [0.3, 0.0, 0.0])
-    assert det is not None and det.search == "full" and np.linalg.norm(det.centre - back) < 0.01
+    assert det is not None and det.search == "full" and np.linalg.norm(det.center - back) < 0.01
     # A good one centres the window.
     det = windowed.detect(_frame(scene, camera, back), predicted=back + [0.0, 0.0, 0.02])
     assert det is not None and det.search == "window"
     scene.place_ball((0.0, 0.0, -5.0))
 
 
-def test_tracker_prediction_centres_the_window(rig):
+def test_tracker_prediction_centers_the_window(rig):
     scene, camera, windowed, _ = rig
     windowed.reset()
     tracker = BallTracker()
@@ -230,7 +230,7 @@ def test_window_only_detection_on_a_window_readout(rig):
     v0, v1, u0, u1 = roi
     assert 0 <= v0 < v1 <= 120 and 0 <= u0 < u1 <= 160 and (v1 - v0) * (u1 - u0) < 0.2 * 120 * 160
     det = windowed.detect(camera.apply_sensor_model(z, window=roi), window_only=True)
-    assert det is not None and det.search == "window" and np.linalg.norm(det.centre - ball) < 0.01
+    assert det is not None and det.search == "window" and np.linalg.norm(det.center - ball) < 0.01
     # The ball moved out of the window: a window-only search misses, keeps its state, and the
     # completed frame's full search finds it.
     moved = np.array([0.62, 0.25, 0.15])
@@ -242,7 +242,7 @@ def test_window_only_detection_on_a_window_readout(rig):
     assert windowed.readout_window() == roi
     windowed.reset()
     det = windowed.detect(camera.complete_sensor_model(z, part, roi))
-    assert det is not None and det.search == "full" and np.linalg.norm(det.centre - moved) < 0.01
+    assert det is not None and det.search == "full" and np.linalg.norm(det.center - moved) < 0.01
     assert full.detect(camera.apply_sensor_model(z)) is not None
     with pytest.raises(DimensionError, match="predicted"):
         windowed.readout_window([1.0, 2.0])

@@ -235,12 +235,12 @@ def test_resolved_rate_reaches_a_target_point(client):
 
 def test_resolved_rate_tracks_a_moving_reference(client):
     arm = KatanaArm(client)
-    centre = arm.tcp_position() + np.array([0.0, 0.05, 0.0])
+    center = arm.tcp_position() + np.array([0.0, 0.05, 0.0])
     radius, omega, T = 0.05, 2.0, arm.config.control_period
     errors = []
     for k in range(360):  # 4 s, a circle at 0.1 m/s in the x-y plane, starting on it
         t = k * T  # the reference at the time the state is measured
-        p_d = centre + radius * np.array([np.sin(omega * t), -np.cos(omega * t), 0.0])
+        p_d = center + radius * np.array([np.sin(omega * t), -np.cos(omega * t), 0.0])
         v_d = radius * omega * np.array([np.cos(omega * t), np.sin(omega * t), 0.0])
         errors.append(np.linalg.norm(arm.tcp_position() - p_d))
         arm.command(v_d, p_d)

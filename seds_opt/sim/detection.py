@@ -32,7 +32,7 @@ Detection (:class:`BallDetector`), following the paper's pipeline
      0.5-1.5 m) its error was 2.0 mm median / 4.7 mm 95th percentile against 7.1 / 14.5 mm for
      ``"topmost"``.
 
-   :attr:`Detection.centre` is ``position - r e_z`` for both (the fitted centre for ``"sphere"``).
+   :attr:`Detection.center` is ``position - r e_z`` for both (the fitted centre for ``"sphere"``).
 
 Search window (``DetectorConfig.search="window"``, the default): once the ball is found, steps 1-3
 run only in a window around where it is expected (the tracker's prediction passed as
@@ -187,7 +187,7 @@ class Detection:
     """
 
     position: np.ndarray
-    centre: np.ndarray
+    center: np.ndarray
     topmost: np.ndarray
     sphere_top: np.ndarray
     pixel: np.ndarray
@@ -471,9 +471,9 @@ class BallDetector:
             raise DimensionError(f"mask must have shape {self._shape} (H, W), got {mask.shape}")
         return self._label(z, mask)
 
-    def _expected_kernel(self, z_centre: float) -> tuple[np.ndarray, float, float]:
-        rx = self.intrinsics.fx * self.config.ball_radius / z_centre
-        ry = self.intrinsics.fy * self.config.ball_radius / z_centre
+    def _expected_kernel(self, z_center: float) -> tuple[np.ndarray, float, float]:
+        rx = self.intrinsics.fx * self.config.ball_radius / z_center
+        ry = self.intrinsics.fy * self.config.ball_radius / z_center
         # Half a pixel of slack: the silhouette's rasterisation depends on the sub-pixel position.
         ax, ay = rx + 0.5, ry + 0.5
         hu, hv = int(np.ceil(ax)), int(np.ceil(ay))
@@ -523,35 +523,35 @@ class BallDetector:
         mean = pts.mean(axis=0)
         # Pixels sample the visible cap evenly in the image, so their mean lies about 2/3 r in front
         # of the centre; starting there (behind the cap) keeps Gauss-Newton on the convex solution.
-        centre0 = mean + 2.0 / 3.0 * R * mean / math.sqrt(float(mean @ mean))
+        center0 = mean + 2.0 / 3.0 * R * mean / math.sqrt(float(mean @ mean))
         # A fitted centre more than 3 r from that start does not belong to these points (not a ball's
         # cap, e.g. a stick's pixels). Gauss-Newton may stray on the way, on a ball's cap by up to
         # 0.13 m (6.6 r) in the three experiments, so it is stopped only beyond 12.5 r: on a stick it
         # would otherwise wander for all its iterations (experiment 2, the 15 ms detections).
         max_shift, abort = 3.0 * R, 12.5 * R
-        centre, res = fit_sphere_known_radius(pts, R, centre0, max_shift=abort)
-        if float(np.linalg.norm(centre - centre0)) > max_shift:
+        center, res = fit_sphere_known_radius(pts, R, center0, max_shift=abort)
+        if float(np.linalg.norm(center - center0)) > max_shift:
             return None
-        sigma = cfg.noise_floor + cfg.noise_std_at_1m * abs(float(centre[2])) ** cfg.noise_exponent
+        sigma = cfg.noise_floor + cfg.noise_std_at_1m * abs(float(center[2])) ** cfg.noise_exponent
         inlier = np.abs(res) <= max(3.0 * math.sqrt(float(res @ res) / res.size), 3.0 * sigma + 1e-3)
         n_in = int(inlier.sum())
         if n_in >= cfg.min_pixels and n_in < inlier.size:
-            start = centre
-            centre, res_in = fit_sphere_known_radius(pts[inlier], R, start, max_shift=abort)
-            if float(np.linalg.norm(centre - centre0)) > max_shift:
+            start = center
+            center, res_in = fit_sphere_known_radius(pts[inlier], R, start, max_shift=abort)
+            if float(np.linalg.norm(center - center0)) > max_shift:
                 return None
         else:
             inlier = np.ones(res.size, dtype=bool)
             n_in = res.size
             res_in = res
-        if centre[2] <= R:
+        if center[2] <= R:
             return None
         rms = math.sqrt(float(res_in @ res_in) / res_in.size)
         rms_limit = cfg.fit_rms_sigmas * sigma + cfg.fit_rms_floor
         if rms > rms_limit:
             return None
         # Predicted silhouette of the fitted sphere in a window of twice its size.
-        cx, cy, cz = centre.tolist()
+        cx, cy, cz = center.tolist()
         uc = K.fx * cx / cz + K.cx
         vc = K.fy * cy / cz + K.cy
         rxf, ryf = K.fx * R / cz, K.fy * R / cz
@@ -566,7 +566,7 @@ class BallDetector:
         if lv0 >= lv1 or lu0 >= lu1:
             return None
         d = self._unit_rays[lv0 + v0:lv1 + v0, lu0 + u0:lu1 + u0]
-        along = d @ centre
+        along = d @ center
         miss2 = (cx * cx + cy * cy + cz * cz) - along * along
         predicted = (miss2 < R * R) & (along > 0)
         n_pred = int(np.count_nonzero(predicted))
@@ -580,7 +580,7 @@ class BallDetector:
         if n_in < cfg.min_fill * n_pred or iou < cfg.min_iou:
             return None
         score = iou * (1.0 - 0.5 * rms / rms_limit)
-        return dict(centre_cam=centre, pts=pts[inlier],
+        return dict(center_cam=center, pts=pts[inlier],
                     pixels=np.column_stack([cvs[inlier] + v0, cus[inlier] + u0]),
                     pixel=np.array([uc, vc]), iou=iou, rms=rms, score=score, clipped=clipped)
 
@@ -713,7 +713,7 @@ class BallDetector:
             self._last = None
             return None
         uc, vc = best["pixel"].tolist()
-        depth_c = float(best["centre_cam"][2])
+        depth_c = float(best["center_cam"][2])
         if self._last is not None and search == _SEARCH_WINDOW:
             du, dv = uc - self._last[0], vc - self._last[1]
         else:
@@ -722,12 +722,12 @@ class BallDetector:
         R = self.config.ball_radius
         ez = np.array([0.0, 0.0, R])
         T = self.T_robot_camera
-        centre_robot = T[:3, :3] @ best["centre_cam"] + T[:3, 3]
+        center_robot = T[:3, :3] @ best["center_cam"] + T[:3, 3]
         pts_robot = best["pts"] @ T[:3, :3].T + T[:3, 3]
         topmost = pts_robot[np.argmax(pts_robot[:, 2])]
-        sphere_top = centre_robot + ez
+        sphere_top = center_robot + ez
         position = sphere_top if self.config.position_method == "sphere" else topmost
-        return Detection(position=position, centre=position - ez, topmost=topmost, sphere_top=sphere_top,
+        return Detection(position=position, center=position - ez, topmost=topmost, sphere_top=sphere_top,
                          pixel=best["pixel"], depth=depth_c, n_pixels=int(best["pts"].shape[0]),
                          score=float(best["score"]), iou=float(best["iou"]), fit_rms=float(best["rms"]),
                          n_candidates=n_candidates, pixels=best["pixels"], search=search)

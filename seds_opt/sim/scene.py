@@ -256,10 +256,10 @@ class Scene:
         across = np.cross(self.ramp_normal, self.ramp_up)
         rot = np.column_stack([self.ramp_up, across, self.ramp_normal])
         quat = Rotation.from_matrix(rot).as_quat()
-        centre = (np.asarray(cfg.ramp_bottom) + 0.5 * cfg.ramp_length * self.ramp_up
+        center = (np.asarray(cfg.ramp_bottom) + 0.5 * cfg.ramp_length * self.ramp_up
                   - 0.5 * cfg.ramp_thickness * self.ramp_normal)
         self.ramp_id = self._static_box([cfg.ramp_length / 2, cfg.ramp_width / 2, cfg.ramp_thickness / 2],
-                                        centre, quat, rgba=[0.55, 0.45, 0.35, 1.0])
+                                        center, quat, rgba=[0.55, 0.45, 0.35, 1.0])
 
         col = p.createCollisionShape(p.GEOM_SPHERE, radius=cfg.ball_radius, physicsClientId=cid)
         vis = p.createVisualShape(p.GEOM_SPHERE, radius=cfg.ball_radius, rgbaColor=[1.0, 0.55, 0.1, 1.0],
@@ -391,8 +391,8 @@ class Scene:
         p.resetBasePositionAndOrientation(self.ball_id, pos.tolist(), [0, 0, 0, 1], physicsClientId=cid)
         p.resetBaseVelocity(self.ball_id, vel.tolist(), [0.0, 0.0, 0.0], physicsClientId=cid)
         # The stick ends a hair below the ball so it never pokes above the ball's silhouette.
-        stick_centre = pos - np.array([0.0, 0.0, 0.98 * self.config.ball_radius + self.config.stick_length / 2])
-        p.resetBasePositionAndOrientation(self.stick_id, stick_centre.tolist(), [0, 0, 0, 1], physicsClientId=cid)
+        stick_center = pos - np.array([0.0, 0.0, 0.98 * self.config.ball_radius + self.config.stick_length / 2])
+        p.resetBasePositionAndOrientation(self.stick_id, stick_center.tolist(), [0, 0, 0, 1], physicsClientId=cid)
         self._held = True
 
     def release_ball(self) -> None:
@@ -483,7 +483,7 @@ def line_path(start, end, duration: float) -> Callable[[float], tuple[np.ndarray
     return path
 
 
-def circle_path(centre, radius: float, period: float, *, normal=(0.0, 1.0, 0.0),
+def circle_path(center, radius: float, period: float, *, normal=(0.0, 1.0, 0.0),
                 phase: float = 0.0) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:
     """A circular stick path at constant speed.
 
@@ -505,7 +505,7 @@ def circle_path(centre, radius: float, period: float, *, normal=(0.0, 1.0, 0.0),
     path : callable
         ``path(t) -> (position (3,), velocity (3,))``.
     """
-    c = as_1d_float(centre, "centre", length=3)
+    c = as_1d_float(center, "center", length=3)
     radius = check_positive(radius, "radius")
     period = check_positive(period, "period")
     n = as_1d_float(normal, "normal", length=3)

@@ -189,8 +189,8 @@ class CatchWorld:
         if held is not None:
             self.scene.hold_ball(*held(0.0))
         else:
-            centre, velocity = release
-            self.scene.place_ball(centre, velocity, rolling_normal=self.scene.ramp_normal)
+            center, velocity = release
+            self.scene.place_ball(center, velocity, rolling_normal=self.scene.ramp_normal)
 
     def advance(self) -> None:
         """Advance the world by one control period (the arm keeps the command last sent)."""
