@@ -61,6 +61,34 @@ def _positive_int(value: str, *, prefix: str = "", expected: str = "a positive i
     return k
 
 
+def json_output() -> argparse.ArgumentParser:
+    """Parent parser: ``--json FILE``, where the command's JSON goes (default ``-``, stdout)."""
+    p = _Parser(add_help=False)
+    p.add_argument("--json", default="-", metavar="FILE", help="write the JSON here (default '-', stdout)")
+    return p
+
+
+def json_file(help_text: str = "write the summary as JSON to this file ('-' for stdout)") -> argparse.ArgumentParser:
+    """Parent parser: ``--json FILE``, JSON only when asked (the command writes its report files)."""
+    p = _Parser(add_help=False)
+    p.add_argument("--json", metavar="FILE", help=help_text)
+    return p
+
+
+def catching_model() -> argparse.ArgumentParser:
+    """Parent parser: ``--model FILE``, the relative-state catching model (default: the shipped 2-D one)."""
+    p = _Parser(add_help=False)
+    p.add_argument("--model", metavar="FILE", help="relative-state model (default: the shipped 2-D catching model)")
+    return p
+
+
+def seed_option(what: str) -> argparse.ArgumentParser:
+    """Parent parser: ``--seed S`` (default 0), saying what it seeds."""
+    p = _Parser(add_help=False)
+    p.add_argument("--seed", type=int, default=0, help=f"seed of {what} (default 0)")
+    return p
+
+
 def execution_options() -> argparse.ArgumentParser:
     """The parent parser of every command that runs a sweep: where its tasks run, and its progress output.
 
@@ -605,7 +633,8 @@ def _add_benchmarks(sub, limit, execution) -> None:
 
     b = sub.add_parser("bench", help="benchmarks")
     bsub = b.add_subparsers(dest="bench", required=True)
-    bl = bsub.add_parser("lasa", parents=[execution], help="LASA benchmark (LPV-DS protocol) against the gmr peer")
+    bl = bsub.add_parser("lasa", parents=[execution, json_file(), seed_option("the first repetition")],
+                         help="LASA benchmark (LPV-DS protocol) against the gmr peer")
     bl.add_argument("--shapes", nargs="*", help="LASA shapes (default: 26 single-pattern shapes)")
     bl.add_argument("--objective", choices=OBJECTIVES, default="mse")
     bl.add_argument("--K", type=_components, default=6,
@@ -621,22 +650,19 @@ def _add_benchmarks(sub, limit, execution) -> None:
     bl.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
-    bl.add_argument("--seed", type=int, default=0, help="seed of the first repetition")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
-    bl.add_argument("--json", help="write the full report as JSON to this file ('-' for stdout)")
     bl.add_argument("--out", default="results/lasa", help="folder of the markdown table, models and figures "
                     "(default results/lasa; the committed report is regenerated with --out analysis/lasa)")
     bl.add_argument("--no-figures", action="store_true")
     bl.add_argument("--no-peer", action="store_true", help="skip the gmr peer")
     bl.set_defaults(func=cmd_bench_lasa)
-    bg = bsub.add_parser("gmr", help="GMR evaluation speed against gmr.GMM.predict")
+    bg = bsub.add_parser("gmr", parents=[json_output()], help="GMR evaluation speed against gmr.GMM.predict")
     bg.add_argument("--n", type=int, default=10_000, help="number of states")
     bg.add_argument("--shape", default="Angle")
     bg.add_argument("--K", type=int, default=6)
     bg.add_argument("--repeats", type=int, default=20)
-    bg.add_argument("--json", default="-")
     bg.set_defaults(func=cmd_bench_gmr)
-    bf = bsub.add_parser("fit", help="fit time of SEDS against gmr's EM on the same data")
+    bf = bsub.add_parser("fit", parents=[json_output()], help="fit time of SEDS against gmr's EM on the same data")
     bf.add_argument("--shapes", nargs="*", help="LASA shapes")
     bf.add_argument("--K", type=int, default=6)
     bf.add_argument("--repeats", type=int, default=1)
@@ -644,38 +670,32 @@ def _add_benchmarks(sub, limit, execution) -> None:
                     help="learners timed in the same run, each beside gmr's EM (both: also their ratio)")
     bf.add_argument("--no-cold", action="store_true",
                     help="skip the first fit in a fresh process (cold start) per learner")
-    bf.add_argument("--json", default="-")
     bf.set_defaults(func=cmd_bench_fit)
 
-    bc = bsub.add_parser("catch", parents=[limit, execution],
+    bc = bsub.add_parser("catch", parents=[limit, execution, catching_model(),
+                                           seed_option("the scenario grid's starts"), json_output()],
                          help="grid of catching scenarios: learned catcher vs position-only baseline")
-    bc.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     bc.add_argument("--noise-position", type=float, default=0.002, help="std of position measurements [m]")
     bc.add_argument("--noise-velocity", type=float, default=0.01, help="std of velocity measurements [m/s]")
     bc.add_argument("--latency", type=float, default=0.02, help="measurement latency [s]")
-    bc.add_argument("--seed", type=int, default=0)
-    bc.add_argument("--json", default="-")
     bc.set_defaults(func=cmd_bench_catch)
 
-    bt = bsub.add_parser("timing", parents=[limit],
+    bt = bsub.add_parser("timing", parents=[limit, catching_model(), json_output()],
                          help="duration-prediction speed: numpy, CasADi VM and compiled C against "
                          "DSModel.predict, ratios from the same run")
-    bt.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     bt.add_argument("--n", type=int, default=20, help="number of start states")
     bt.add_argument("--repeats", type=int, default=3)
     bt.add_argument("--step", type=float, default=0.02, help="RK4 step of the prediction [s]")
-    bt.add_argument("--json", default="-")
     bt.set_defaults(func=cmd_bench_timing)
 
 
 def _add_analyze(sub, limit) -> None:
     """The parsers of analyze: a model's stability report."""
-    a = sub.add_parser("analyze", parents=[limit],
+    a = sub.add_parser("analyze", parents=[limit, json_file()],
                        help="stability analysis of a model (JSON or original-toolbox .mat); "
                        "exit code 3 when it is not certified stable")
     a.add_argument("model", help="model file: seds_opt JSON, or .mat with Priors, Mu, Sigma")
     a.add_argument("--report", help="folder for the markdown report and figures")
-    a.add_argument("--json", help="write the summary as JSON to this file ('-' for stdout)")
     a.add_argument("--margin", type=float, default=0.0, help="required margin of the SEDS condition")
     a.add_argument("--samples", type=int, default=40_000, help="V_dot samples in the region")
     a.add_argument("--rollouts", type=int, default=100, help="rollout starts on the grid")
@@ -687,7 +707,7 @@ def _add_catching(sub, limit, execution) -> None:
     """The parsers of the catching skill: one catch, the figures, the report, the recorder."""
     from .catching.simulation import LAWS
 
-    c = sub.add_parser("catch", parents=[limit],
+    c = sub.add_parser("catch", parents=[limit, seed_option("the measurement noise"), json_file()],
                        help="simulate one catch with the learned catcher (or the position-only baseline)")
     c.add_argument("model", nargs="?", help="relative-state model (default: the shipped catching model of the "
                    "object's dimension)")
@@ -704,10 +724,8 @@ def _add_catching(sub, limit, execution) -> None:
     c.add_argument("--noise-velocity", type=float, default=0.0, help="std of velocity measurements [m/s]")
     c.add_argument("--latency", type=float, default=0.0, help="measurement latency [s]")
     c.add_argument("--t-max", type=float, default=20.0, help="simulated time [s]")
-    c.add_argument("--seed", type=int, default=0, help="seed of the measurement noise")
     c.add_argument("--baseline", action="store_true", help="run the position-only intercept baseline instead")
     c.add_argument("--figure", help="write a PNG of the paths and relative errors")
-    c.add_argument("--json", help="write the summary as JSON to this file ('-' for stdout)")
     c.add_argument("--target-time", type=float, help="catch at this time [s] (temporal scaling, paper eq. 11-12; "
                    "simulated at 1 ms)")
     c.add_argument("--target-position", help="catch at this point, e.g. 0.6,0.4 [m], or 'auto': the earliest "
@@ -718,44 +736,41 @@ def _add_catching(sub, limit, execution) -> None:
                    "radius around the catcher start [m]")
     c.set_defaults(func=cmd_catch)
 
-    fg = sub.add_parser("figure", parents=[limit],
+    fg = sub.add_parser("figure", parents=[limit, catching_model()],
                         help="regenerate a catching figure of the paper as PNG (Figs. 1-3, catch time)")
     fg.add_argument("which", choices=["1", "2", "3", "catch-time"])
     fg.add_argument("--out", default="results/catching", help="output folder (default results/catching)")
-    fg.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     fg.add_argument("--demos", help="demonstrations for Figs. 1-2 (default: the shipped synthetic ones)")
     fg.set_defaults(func=cmd_figure)
 
-    cr = sub.add_parser("catching-report", parents=[limit, execution],
+    cr = sub.add_parser("catching-report", parents=[limit, execution, catching_model(),
+                                                    json_file("also write the full summary as JSON here ('-' for "
+                                                              "stdout)")],
                         help="scenario grid vs baseline, catch time vs speed, streamlines, "
                         "closed-loop analysis and Figs. 1-3 (markdown + PNG + JSON)")
     cr.add_argument("--out", default="results/catching", help="output folder (default results/catching; the "
                     "committed report is regenerated with --out analysis/catching)")
-    cr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
-    cr.add_argument("--json", help="also write the full summary as JSON here ('-' for stdout)")
     cr.set_defaults(func=cmd_catching_report)
 
-    rec = sub.add_parser("record", help="record catching demonstrations with the mouse (interactive window)")
+    rec = sub.add_parser("record", parents=[seed_option("the random object directions")],
+                         help="record catching demonstrations with the mouse (interactive window)")
     rec.add_argument("out", help="demonstration file (.npz or .csv)")
     rec.add_argument("--trials", type=int, default=8)
     rec.add_argument("--speed", type=float, default=0.1, help="object speed [m/s]")
     rec.add_argument("--law", choices=["constant_velocity", "rest", "sudden_turn"], default="constant_velocity")
     rec.add_argument("--rate", type=float, default=60.0, help="sampling rate [Hz]")
-    rec.add_argument("--seed", type=int, default=0, help="seed of the random object directions")
     rec.add_argument("--include-missed", action="store_true", help="also save trials without a catch")
     rec.set_defaults(func=cmd_record)
 
 
 def _add_timing(sub, limit) -> None:
     """The parsers of the timing controller's report."""
-    tr = sub.add_parser("timing-report", parents=[limit],
+    tr = sub.add_parser("timing-report", parents=[limit, catching_model(), json_output()],
                         help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
                         "and prediction benchmark: markdown, JSON and PNGs")
     tr.add_argument("--out", default="results/timing", help="output folder (default results/timing; the committed "
                     "report is regenerated with --out analysis/timing)")
-    tr.add_argument("--model", help="relative-state model (default: the shipped 2-D catching model)")
     tr.add_argument("--no-bench", action="store_true", help="skip the prediction benchmark")
-    tr.add_argument("--json", default="-")
     tr.set_defaults(func=cmd_timing_report)
 
 
@@ -764,7 +779,7 @@ def _add_fit(sub, limit) -> None:
     from .seds.estimator import GATINGS, INITS
     from .seds.problem import LYAPUNOV, OBJECTIVES
 
-    f = sub.add_parser("fit", parents=[limit],
+    f = sub.add_parser("fit", parents=[limit, seed_option("the k-means start"), json_output()],
                        help="fit SEDS to a LASA shape or recorded demonstrations and save the model")
     f.add_argument("--lasa", help="LASA shape name")
     f.add_argument("--demos", help="recorded demonstrations: .npz (pos_i, t_i) or .csv (demo,t,x_0,...)")
@@ -784,30 +799,26 @@ def _add_fit(sub, limit) -> None:
     f.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
-    f.add_argument("--seed", type=int, default=0, help="seed of the k-means start")
     f.add_argument("--lyapunov", choices=LYAPUNOV, default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")
     f.add_argument("--out", required=True, help="model file (.json)")
     f.add_argument("--mat", help="also export the original toolbox layout to this .mat file")
-    f.add_argument("--json", default="-")
     f.add_argument("--verbose", action="store_true", help="print IPOPT's iteration log")
     f.set_defaults(func=cmd_fit)
 
 
 def _add_katana(sub, execution) -> None:
     """The parsers of katana: the pybullet experiments."""
-    k = sub.add_parser("katana", parents=[execution],
+    k = sub.add_parser("katana", parents=[execution, json_file(), seed_option("the camera and stick noise")],
                        help="pybullet validation: Katana arm, simulated PMD camera, ball detection, "
                             "the paper's experiments (1, 2, rolling ball) against the position-only baseline")
     k.add_argument("--experiment", required=True, choices=("1", "2", "roll", "all"),
                    help="1: stick, constant direction (Fig. 7); 2: far start, x-velocity reversal at 5 s (Fig. 8); "
                         "roll: ball rolling down the ramp; all: the three, plus katana.md in --out")
     k.add_argument("--gui", action="store_true", help="pybullet GUI mode (needs a display; default headless DIRECT)")
-    k.add_argument("--json", metavar="FILE", help="write the JSON summary to FILE ('-' for stdout)")
     k.add_argument("--out", metavar="DIR", help="directory for the PNG figures (and katana.json / katana.md)")
     k.add_argument("--latency", type=float, default=0.02, help="command latency in seconds (default 0.02)")
     k.add_argument("--no-noise", action="store_true", help="switch the camera's depth noise and dropout off")
-    k.add_argument("--seed", type=int, default=0, help="seed of the camera and stick noise")
     k.add_argument("--seeds", type=int, nargs="+", metavar="S",
                    help="run every experiment for each of these seeds (JSON: a list per experiment; one task each)")
     k.add_argument("--model", metavar="FILE", help="6-D catching model (default: the packaged katana_catching_3d.json)")
