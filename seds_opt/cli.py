@@ -406,21 +406,18 @@ def _load_any_model(path: str, attractor=None, args=None):
 
 
 def _catching_model(path: str, args=None):
-    """A relative-state catching model from a file: state [x, x_dot] of 4 (2-D) or 6 (3-D) dimensions.
+    """:func:`seds_opt.catching.grid.check_catching_model` of a model file; its warning as one stderr line."""
+    import warnings
 
-    A model that fails the SEDS stability condition is still returned (to study it) with a warning.
-    """
-    from .certify import lyapunov_rate_eigenvalues
+    from .catching.grid import check_catching_model
+    from .exceptions import UncertifiedModelWarning
 
     model = _load_any_model(path, args=args)
-    if model.n_dims not in (4, 6):
-        raise InvalidValueError(f"{path}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) dimensions, "
-                         f"this model has {model.n_dims} (a LASA model? use seds-opt analyze)")
-    worst = float(np.max(lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]))
-    if worst >= 0:
-        print(f"seds-opt: warning: {path} is not certified stable (max eig of the condition with its P = "
-              f"{worst:.3g} >= 0)",
-              file=sys.stderr)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UncertifiedModelWarning)
+        check_catching_model(model, path)
+    for w in caught:
+        print(f"seds-opt: warning: {w.message}", file=sys.stderr)
     return model
 
 

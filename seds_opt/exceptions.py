@@ -26,6 +26,7 @@ __all__ = [
     "UnavailableError",
     "TaskError",
     "SchedulerUnreachableError",
+    "UncertifiedModelWarning",
 ]
 
 
@@ -137,3 +138,7 @@ class TaskError(SEDSError, RuntimeError):
         super().__init__(message)
         self.failures = list(failures)
         self.results = list(results)
+
+
+class UncertifiedModelWarning(UserWarning):
+    """A model used for what it is (to study it) although it fails the stability condition with its P."""

@@ -68,3 +68,26 @@ def test_scenario_grid_reports_both_catchers(model):
     assert out.baseline.rendezvous < out.seds.rendezvous
     base = out.baseline.median_contact_speed_ratio
     assert base is None or out.seds.median_contact_speed_ratio < base
+
+
+def test_check_catching_model_refuses_other_states_and_warns_for_uncertified(model):
+    import warnings
+
+    from seds_opt.catching.grid import check_catching_model
+    from seds_opt.exceptions import UncertifiedModelWarning
+    from seds_opt.gmm import GMM
+    from seds_opt.model import DSModel
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert check_catching_model(model) is model  # certified: no warning
+    lasa = DSModel(GMM([1.0], np.zeros((1, 4)), np.eye(4)[None]), np.zeros(2))
+    with pytest.raises(ValueError, match="4 \\(2-D\\) or 6 \\(3-D\\) dimensions, this model has 2"):
+        check_catching_model(lasa, "m.json")
+    with pytest.raises(TypeError, match="must be a DSModel"):
+        check_catching_model("m.json")
+    # an unstable gain A = I (cov [[S, S A^T], [A S, A S A^T + I]])
+    S = np.eye(4)
+    unstable = DSModel(GMM([1.0], np.zeros((1, 8)), np.block([[S, S], [S, 2 * S]])[None]), np.zeros(4))
+    with pytest.warns(UncertifiedModelWarning, match="m.json is not certified stable"):
+        assert check_catching_model(unstable, "m.json") is unstable

@@ -11,11 +11,41 @@ from .._validation import check_int, check_positive
 from ..exceptions import InvalidValueError
 from .simulation import LAWS, CatcherConfig, ObjectLaw, simulate_catch
 
-__all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "scenario_grid", "GridResult",
+__all__ = ["run_scenario_grid", "catch_time_curve", "default_catching_model", "check_catching_model", "scenario_grid",
+           "GridResult",
            "GridSummary", "CatchTimeCurve", "CatchOutcome", "simulate_scenario"]
 
 
 CURVE_SPEEDS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6)
+
+
+def check_catching_model(model, source: str = "model"):
+    """``model`` if it is a relative-state catching model: state ``[x, x_dot]`` of 4 (2-D) or 6 (3-D) dimensions.
+
+    A model that fails the stability condition with its P is still returned (to study it), with an
+    :class:`~seds_opt.exceptions.UncertifiedModelWarning`.
+
+    Raises
+    ------
+    TypeError, ValueError
+        Not a DSModel, or another state dimension.
+    """
+    import warnings
+
+    from ..certify import lyapunov_rate_eigenvalues
+    from ..exceptions import InvalidTypeError, UncertifiedModelWarning
+    from ..model import DSModel
+
+    if not isinstance(model, DSModel):
+        raise InvalidTypeError(f"{source} must be a DSModel, got {type(model).__name__}")
+    if model.n_dims not in (4, 6):
+        raise InvalidValueError(f"{source}: a catching model's state is [x, x_dot] with 4 (2-D) or 6 (3-D) "
+                                f"dimensions, this model has {model.n_dims} (a LASA model? use seds-opt analyze)")
+    worst = float(np.max(lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]))
+    if worst >= 0:
+        warnings.warn(f"{source} is not certified stable (max eig of the condition with its P = {worst:.3g} >= 0)",
+                      UncertifiedModelWarning, stacklevel=2)
+    return model
 
 
 def default_catching_model(n_space_dims: int = 2):
