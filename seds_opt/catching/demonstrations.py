@@ -35,6 +35,7 @@ from ..exceptions import DemonstrationError, DimensionError, InvalidTypeError, I
 
 __all__ = [
     "CatchDemonstration",
+    "ClosingProfile",
     "minimum_jerk_catch",
     "demonstrations_fan",
     "save_demonstrations",
@@ -86,6 +87,116 @@ class CatchDemonstration:
         return self.catcher.shape[1]
 
 
+@dataclass(frozen=True)
+class ClosingProfile:
+    """Closing-speed profile of the demonstrator's last phase: relative speed as a function of distance.
+
+    In the closing phase the relative position moves straight towards zero, ``x(t) = r(t) u``, with
+    ``r' = -s(r)``. The speed profile is
+
+    .. math::
+
+        s(r) = v_c \\tanh(r / r_c) + r \\left(\\beta_n + (\\beta_f - \\beta_n)
+        \\frac{(r / r_g)^m}{1 + (r / r_g)^m}\\right),
+
+    the sum of a *cruise* term (nearly constant speed ``v_c`` for ``r_c << r``, linear at rate
+    ``v_c / r_c`` below) and a *graded rate* (``beta_n`` near the object, ``beta_f`` beyond the
+    transition distance ``r_g``, ``m`` how sharply it changes). ``cruise_speed = 0`` and
+    ``far_rate = near_rate`` give today's exponential closing ``s = beta r``.
+
+    Why a profile: a demonstrator that closes at one rate ``beta`` touches at ``beta x`` the contact
+    radius and needs ``ln(r_contact / r_rendezvous) / beta`` to close, so it is either gentle or
+    quick. A rate that falls as the distance shrinks (or a nearly constant speed over the last
+    centimetres) is quick far from the object and gentle at contact.
+
+    Parameters
+    ----------
+    near_rate : float
+        ``beta_n`` [1/s], the rate as ``r -> 0`` (with the cruise term: added to ``v_c / r_c``), >= 0.
+    far_rate : float, optional
+        ``beta_f`` [1/s], the rate beyond ``transition``; default ``near_rate`` (no grading).
+    transition : float
+        ``r_g`` [m], where the rate is halfway between ``beta_n`` and ``beta_f``.
+    sharpness : float
+        ``m`` (>= 1): the exponent of the transition.
+    cruise_speed : float
+        ``v_c`` [m/s], the cruise term's speed (0: none).
+    cruise_core : float
+        ``r_c`` [m], below which the cruise term turns linear (so that ``r = 0`` is reached
+        smoothly, as a linear system near the attractor does).
+
+    Raises
+    ------
+    InvalidValueError
+        A negative or non-finite parameter, ``sharpness < 1``, or a profile that is zero
+        (``near_rate = far_rate = cruise_speed = 0``).
+    """
+
+    near_rate: float = 0.7
+    far_rate: float | None = None
+    transition: float = 0.03
+    sharpness: float = 4.0
+    cruise_speed: float = 0.0
+    cruise_core: float = 0.005
+
+    def __post_init__(self):
+        check_positive(self.near_rate, "near_rate", allow_zero=True)
+        object.__setattr__(self, "far_rate", float(self.near_rate if self.far_rate is None else
+                                                   check_positive(self.far_rate, "far_rate", allow_zero=True)))
+        check_positive(self.transition, "transition")
+        if check_positive(self.sharpness, "sharpness") < 1:
+            raise InvalidValueError(f"sharpness must be >= 1, got {self.sharpness!r}")
+        check_positive(self.cruise_speed, "cruise_speed", allow_zero=True)
+        check_positive(self.cruise_core, "cruise_core")
+        if self.cruise_speed == 0 and self.near_rate == 0:
+            # without either term s(r) ~ r^(m+1) near 0: the distance would never reach end_distance
+            # at a finite rate, and no linear system near the attractor has that profile
+            raise InvalidValueError("near_rate and cruise_speed cannot both be 0: the closing would "
+                                    "never reach the object at a finite rate")
+
+    @property
+    def kind(self) -> str:
+        """``"exponential"``, ``"graded"`` (rate changes with distance) or ``"cruise"`` (with a cruise term)."""
+        if self.cruise_speed > 0:
+            return "cruise"
+        return "exponential" if self.far_rate == self.near_rate else "graded"
+
+    def speed(self, r):
+        """Closing speed ``s(r)`` [m/s] at distance ``r`` [m] (array-like, >= 0)."""
+        r = np.asarray(r, dtype=float)
+        q = (r / self.transition) ** self.sharpness
+        rate = self.near_rate + (self.far_rate - self.near_rate) * q / (1.0 + q)
+        return self.cruise_speed * np.tanh(r / self.cruise_core) + r * rate
+
+    def slope(self, r):
+        """``ds/dr`` [1/s] at ``r``: the relative acceleration on the profile is ``s(r) s'(r)`` towards 0."""
+        r = np.asarray(r, dtype=float)
+        m, q = self.sharpness, (r / self.transition) ** self.sharpness
+        g = q / (1.0 + q)
+        dg = m * g / (1.0 + q)  # r dg/dr
+        cruise = self.cruise_speed / self.cruise_core / np.cosh(r / self.cruise_core) ** 2
+        return cruise + self.near_rate + (self.far_rate - self.near_rate) * (g + dg)
+
+    def distance(self, r0: float, t):
+        """Distance ``r(t)`` from ``r(0) = r0`` under ``r' = -s(r)`` at times ``t`` >= 0 (solved to 1e-12)."""
+        from scipy.integrate import solve_ivp
+
+        t = np.asarray(t, dtype=float)
+        if t.size == 0:
+            return t.copy()
+        sol = solve_ivp(lambda _, r: -self.speed(r), (0.0, float(t.max())), [float(r0)], t_eval=np.sort(t),
+                        method="DOP853", rtol=1e-12, atol=1e-15)
+        out = np.empty_like(t)
+        out[np.argsort(t)] = sol.y[0]
+        return out
+
+    def duration(self, r0: float, r1: float) -> float:
+        """Time [s] to close from ``r0`` to ``r1`` (``0 < r1 <= r0``): the integral of ``1 / s(r)``."""
+        from scipy.integrate import quad
+
+        return float(quad(lambda r: 1.0 / self.speed(r), r1, r0, epsabs=1e-13, epsrel=1e-12, limit=200)[0])
+
+
 def _object_state(law, t: np.ndarray):
     """Position, velocity and acceleration of the object at times ``t`` (law: callable or tuple)."""
     p, v, a = law(t)
@@ -111,7 +222,8 @@ def minimum_jerk_catch(
     *,
     time_weight: float = 2.0,
     approach_distance: float = 0.05,
-    approach_rate: float = 0.7,
+    approach_rate: float | None = None,
+    closing: ClosingProfile | None = None,
     end_distance: float = 1e-3,
     n_intervals: int = 40,
     after: float = 0.3,
@@ -147,8 +259,12 @@ def minimum_jerk_catch(
         ``rho`` of the cost ``int ||jerk||^2 dt + rho T``: larger values give faster approaches.
     approach_distance : float
         Distance ``r`` [m] at which the approach hands over to the closing phase (0: none).
-    approach_rate : float
-        ``beta`` [1/s] of the closing phase.
+    approach_rate : float, optional
+        ``beta`` [1/s] of an exponential closing phase; default 0.7 (when ``closing`` is not given).
+    closing : ClosingProfile, optional
+        The closing phase's speed profile ``r' = -s(r)`` instead of the exponential one: the
+        approach then ends on it (``x_dot(T) = -s(r)/r x(T)``, ``x_ddot(T) = s(r) s'(r)/r x(T)``)
+        and the closing follows it exactly. Exclusive with ``approach_rate``.
     end_distance : float
         The closing phase (and the demonstration) ends when ``|x|`` falls below this [m].
     n_intervals : int
@@ -168,6 +284,10 @@ def minimum_jerk_catch(
     ------
     SolverError
         If IPOPT does not solve the approach problem.
+    InvalidValueError
+        Both ``approach_rate`` and ``closing`` given, or ``closing`` with ``approach_distance = 0``.
+    InvalidTypeError
+        ``closing`` not a :class:`ClosingProfile`.
     """
 
     c0 = as_1d_float(catcher_start, "catcher_start")
@@ -176,7 +296,12 @@ def minimum_jerk_catch(
     vo = as_1d_float(object_velocity, "object_velocity", length=d)
     rho = check_positive(time_weight, "time_weight")
     r_pre = check_positive(approach_distance, "approach_distance", allow_zero=True)
-    beta = check_positive(approach_rate, "approach_rate")
+    if closing is not None:
+        if not isinstance(closing, ClosingProfile):
+            raise InvalidTypeError(f"closing must be a ClosingProfile, got {type(closing).__name__}")
+        if approach_rate is not None:
+            raise InvalidValueError("give approach_rate (an exponential closing) or closing, not both")
+    beta = check_positive(0.7 if approach_rate is None else approach_rate, "approach_rate")
     r_end = check_positive(end_distance, "end_distance")
     if r_pre > 0 and r_end >= r_pre:
         raise InvalidValueError(f"end_distance ({r_end}) must be smaller than approach_distance ({r_pre})")
@@ -186,6 +311,13 @@ def minimum_jerk_catch(
     max_duration = check_positive(max_duration, "max_duration")
     if r_pre > 0 and np.linalg.norm(o0 - c0) <= r_pre:
         raise InvalidValueError(f"the object starts within approach_distance ({r_pre} m) of the catcher")
+    if closing is not None and r_pre == 0:
+        raise InvalidValueError("closing needs approach_distance > 0 (approach_distance = 0 has no closing phase)")
+    if closing is None:
+        rate_v, rate_a = beta, beta**2
+    else:  # the slow manifold of the profile at r: x_dot = -s(r)/r x, x_ddot = s(r) s'(r)/r x
+        s_pre = float(closing.speed(r_pre))
+        rate_v, rate_a = s_pre / r_pre, s_pre * float(closing.slope(r_pre)) / r_pre
 
     dist = float(np.linalg.norm(o0 - c0)) + 1e-9
     T_guess = min(max_duration, max(0.5, dist / max(float(np.linalg.norm(vo)), 0.5 * dist)))
@@ -193,9 +325,9 @@ def minimum_jerk_catch(
     # non-convex: solve first with it fixed to the initial relative position (linear constraints),
     # then free it, warm-started there. Cold-started, IPOPT stalls on objects leaving straight away.
     u0 = (o0 - c0) / dist
-    T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_guess)
+    T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, rate_v, rate_a, N, max_duration, u0, T_guess)
     if r_pre > 0:
-        T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_num,
+        T_num, J_num = _approach_ocp(c0, o0, vo, rho, r_pre, rate_v, rate_a, N, max_duration, u0, T_num,
                                      free_direction=True, J_init=J_num)
     hk = T_num / N
     p, v, a = c0.copy(), np.zeros(d), np.zeros(d)
@@ -205,16 +337,25 @@ def minimum_jerk_catch(
         p, v, a = p + hk * v + hk**2 / 2 * a + hk**3 / 6 * j, v + hk * a + hk**2 / 2 * j, a + hk * j
         knots.append((p.copy(), v.copy(), a.copy()))
     x_pre = o0 + T_num * vo - knots[-1][0]
-    if r_pre > 0:
-        t_end = T_num + np.log(float(np.linalg.norm(x_pre)) / r_end) / beta
-    else:
+    r_handover = float(np.linalg.norm(x_pre))
+    if r_pre == 0:
         t_end = T_num + after
+    elif closing is None:
+        t_end = T_num + np.log(r_handover / r_end) / beta
+    else:
+        t_end = T_num + closing.duration(r_handover, r_end)
     t = np.arange(0.0, t_end + 0.5 / rate, 1.0 / rate)
     obj = o0 + np.outer(t, vo)
     catcher = np.empty((t.size, d))
+    closing_t = t[t >= T_num]
+    if closing is not None:  # the distance along the profile, solved once for all closing samples
+        closing_x = np.outer(closing.distance(r_handover, closing_t - T_num), x_pre / r_handover)
     for i, ti in enumerate(t):
         if ti >= T_num:  # closing phase (or moving on with the object)
-            catcher[i] = obj[i] - (x_pre * np.exp(-beta * (ti - T_num)) if r_pre > 0 else 0.0)
+            if closing is not None:
+                catcher[i] = obj[i] - closing_x[i - (t.size - closing_t.size)]
+            else:
+                catcher[i] = obj[i] - (x_pre * np.exp(-beta * (ti - T_num)) if r_pre > 0 else 0.0)
             continue
         k = min(int(ti / hk), N - 1)
         s = ti - k * hk
@@ -223,8 +364,12 @@ def minimum_jerk_catch(
     return CatchDemonstration(t, catcher, obj)
 
 
-def _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_init, free_direction=False, J_init=None):
-    """Minimum-jerk approach to the pre-contact state (see :func:`minimum_jerk_catch`); returns (T, J)."""
+def _approach_ocp(c0, o0, vo, rho, r_pre, rate_v, rate_a, N, max_duration, u0, T_init, free_direction=False,
+                  J_init=None):
+    """Minimum-jerk approach to the pre-contact state (see :func:`minimum_jerk_catch`); returns (T, J).
+
+    The end state lies on the closing phase's slow manifold: ``x_dot = -rate_v x``, ``x_ddot = rate_a x``.
+    """
     import casadi as ca
 
     d = c0.size
@@ -249,8 +394,8 @@ def _approach_ocp(c0, o0, vo, rho, r_pre, beta, N, max_duration, u0, T_init, fre
         opti.subject_to(ca.sumsqr(rel_p) == r_pre**2)
     else:
         opti.subject_to(rel_p == r_pre * ca.DM(u0))
-    opti.subject_to(rel_v == -beta * rel_p)
-    opti.subject_to(rel_a == beta**2 * rel_p)
+    opti.subject_to(rel_v == -rate_v * rel_p)
+    opti.subject_to(rel_a == rate_a * rel_p)
     opti.subject_to(opti.bounded(0.05, T, max_duration))
     opti.set_initial(T, T_init)
     if J_init is not None:
