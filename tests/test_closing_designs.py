@@ -1,0 +1,119 @@
+"""The demonstrator's closing profiles (issue 12, item 2): the closing phase follows the designed speed profile."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from seds_opt.catching.demonstrations import ClosingProfile, minimum_jerk_catch, relative_states
+from seds_opt.exceptions import InvalidTypeError, InvalidValueError
+
+GRADED = ClosingProfile(0.5, far_rate=3.0, transition=0.04)
+CRUISE = ClosingProfile(0.0, far_rate=3.0, transition=0.035, sharpness=6.0, cruise_speed=0.008, cruise_core=0.005)
+R_PRE = 0.08
+
+
+@pytest.fixture(scope="module", params=[GRADED, CRUISE], ids=["graded", "cruise"])
+def designed(request):
+    profile = request.param
+    demo = minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], time_weight=20.0, approach_distance=R_PRE,
+                              closing=profile, rate=200.0)
+    return profile, demo
+
+
+def test_the_profile_kinds_and_the_exponential_limit():
+    assert ClosingProfile(0.7).kind == "exponential" and GRADED.kind == "graded" and CRUISE.kind == "cruise"
+    r = np.linspace(0.0, 0.1, 11)
+    np.testing.assert_allclose(ClosingProfile(0.7).speed(r), 0.7 * r, rtol=0, atol=1e-15)
+    # the graded rate runs from near_rate (r -> 0) to far_rate (r >> transition)
+    assert GRADED.speed(1e-6) / 1e-6 == pytest.approx(0.5, rel=1e-6)
+    assert GRADED.speed(1.0) / 1.0 == pytest.approx(3.0, rel=1e-5)
+    # the cruise term alone is nearly constant beyond a few cruise cores, linear within
+    cruise = ClosingProfile(0.0, cruise_speed=0.008, cruise_core=0.005)
+    assert cruise.speed(np.array([0.015, 0.02, 0.03])) == pytest.approx(0.008, rel=0.01)
+    assert cruise.speed(1e-6) / 1e-6 == pytest.approx(0.008 / 0.005, rel=1e-6)
+
+
+def test_slope_and_duration_match_the_speed_profile():
+    r = np.linspace(0.002, 0.1, 50)
+    for p in (GRADED, CRUISE):
+        h = 1e-7
+        np.testing.assert_allclose(p.slope(r), (p.speed(r + h) - p.speed(r - h)) / (2 * h), rtol=1e-6)
+        # r(t) from the ODE reaches r1 after duration(r0, r1)
+        T = p.duration(0.08, 0.001)
+        assert p.distance(0.08, [0.0, T]) == pytest.approx([0.08, 0.001], rel=1e-8)
+
+
+def test_the_closing_phase_follows_the_designed_speed_profile(designed):
+    profile, demo = designed
+    X, Xd = relative_states(demo)
+    r, speed = np.linalg.norm(X[:, :2], axis=1), np.linalg.norm(X[:, 2:], axis=1)
+    close = np.flatnonzero(r < R_PRE - 2e-3)
+    close = close[(close > 2) & (close < r.size - 3)]  # central differences inside the phase
+    assert close.size > 100
+    # the speed at each distance is the designed s(r) (central differences at 200 Hz: to 0.5 %)
+    np.testing.assert_allclose(speed[close], profile.speed(r[close]), rtol=5e-3, atol=1e-5)
+    # straight towards the object: the velocity is anti-parallel to x
+    cos = np.einsum("ij,ij->i", X[close, :2], X[close, 2:]) / (r[close] * speed[close])
+    assert np.all(cos < -0.9999)
+    # the relative acceleration is s(r) s'(r) towards zero
+    accel = np.einsum("ij,ij->i", Xd[close, 2:], X[close, :2]) / r[close]
+    target = profile.speed(r[close]) * profile.slope(r[close])
+    np.testing.assert_allclose(accel, target, rtol=0, atol=0.02 * np.abs(target).max())
+    # the demonstration ends at end_distance, after the designed duration
+    assert 0.0009 < r[-1] <= 0.001 + profile.speed(0.001) / 200.0
+    t_pre = demo.t[np.flatnonzero(r <= R_PRE + 1e-9)[0]]
+    assert demo.t[-1] - t_pre == pytest.approx(profile.duration(R_PRE, 0.001), abs=2 / 200.0)
+
+
+def test_the_demonstrations_are_kinematically_consistent(designed):
+    _, demo = designed
+    X, Xd = relative_states(demo)
+    # the position rate is the state's velocity, and the velocity integrates back to the positions
+    np.testing.assert_array_equal(Xd[:, :2], X[:, 2:])
+    dt = np.diff(demo.t)[:, None]
+    integrated = X[0, :2] + np.vstack([np.zeros((1, 2)), np.cumsum(0.5 * (X[1:, 2:] + X[:-1, 2:]) * dt, axis=0)])
+    np.testing.assert_allclose(integrated, X[:, :2], rtol=0, atol=2e-5)
+    # no jump at the hand-over from the approach to the closing phase: velocity and acceleration
+    # are continuous (the approach ends on the profile's slow manifold)
+    jumps_v = np.linalg.norm(np.diff(X[:, 2:], axis=0), axis=1)
+    jumps_a = np.linalg.norm(np.diff(Xd[:, 2:], axis=0), axis=1)
+    assert jumps_v.max() < 0.01 and jumps_a.max() < 0.2
+
+
+def test_an_exponential_profile_is_todays_closing():
+    kw = dict(time_weight=4.0, rate=25.0)
+    today = minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], **kw)
+    profiled = minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], closing=ClosingProfile(0.7), **kw)
+    assert today.t.size == profiled.t.size
+    np.testing.assert_allclose(profiled.catcher, today.catcher, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("kwargs", "name"), [
+    ({"near_rate": -0.1}, "near_rate"),
+    ({"near_rate": float("nan")}, "near_rate"),
+    ({"far_rate": -1.0}, "far_rate"),
+    ({"transition": 0.0}, "transition"),
+    ({"sharpness": 0.5}, "sharpness"),
+    ({"cruise_speed": -0.01}, "cruise_speed"),
+    ({"cruise_core": 0.0}, "cruise_core"),
+    ({"near_rate": 0.0}, "near_rate and cruise_speed"),
+])
+def test_bad_profile_parameters_are_refused_by_name(kwargs, name):
+    with pytest.raises(InvalidValueError, match=name):
+        ClosingProfile(**kwargs)
+
+
+def test_a_profile_parameter_of_the_wrong_type_is_a_type_error():
+    with pytest.raises(InvalidTypeError, match="near_rate"):
+        ClosingProfile("0.5")
+
+
+def test_bad_closing_arguments_of_the_demonstrator():
+    args = ([0.0, 0.0], [0.0, 0.4], [0.2, 0.0])
+    with pytest.raises(InvalidTypeError, match="closing must be a ClosingProfile"):
+        minimum_jerk_catch(*args, closing="graded")
+    with pytest.raises(InvalidValueError, match="approach_rate .* or closing, not both"):
+        minimum_jerk_catch(*args, approach_rate=0.7, closing=GRADED)
+    with pytest.raises(InvalidValueError, match="closing needs approach_distance > 0"):
+        minimum_jerk_catch(*args, approach_distance=0.0, closing=GRADED)
