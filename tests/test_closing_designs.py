@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from seds_opt.catching.demonstrations import ClosingProfile, minimum_jerk_catch, relative_states
+from seds_opt.catching.demonstrations import (
+    ClosingProfile,
+    demonstrations_fan,
+    minimum_jerk_catch,
+    relative_states,
+    rotated_closings,
+)
 from seds_opt.exceptions import InvalidTypeError, InvalidValueError
 
 GRADED = ClosingProfile(0.5, far_rate=3.0, transition=0.04)
@@ -117,3 +123,54 @@ def test_bad_closing_arguments_of_the_demonstrator():
         minimum_jerk_catch(*args, approach_rate=0.7, closing=GRADED)
     with pytest.raises(InvalidValueError, match="closing needs approach_distance > 0"):
         minimum_jerk_catch(*args, approach_distance=0.0, closing=GRADED)
+
+
+def test_rotated_closings_are_the_closing_phase_seen_from_other_sides(designed):
+    profile, demo = designed
+    copies = rotated_closings(demo, R_PRE, 3)
+    X, _ = relative_states(demo)
+    k0 = int(np.flatnonzero(np.linalg.norm(X[:, :2], axis=1) <= R_PRE * (1 + 1e-9))[0])
+    for k, rot in enumerate(copies, start=1):
+        Xr, Xr_dot = relative_states(rot)
+        a = np.pi / 2 * k
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        # the same relative motion turned by k x 90 degrees (positions exactly, velocities as differenced)
+        np.testing.assert_allclose(Xr[:, :2], X[k0:, :2] @ R.T, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(Xr_dot[:, :2], Xr[:, 2:])
+        r, speed = np.linalg.norm(Xr[:, :2], axis=1), np.linalg.norm(Xr[:, 2:], axis=1)
+        inner = slice(3, -3)
+        np.testing.assert_allclose(speed[inner], profile.speed(r[inner]), rtol=5e-3, atol=1e-5)
+        assert rot.t[0] == 0.0 and np.array_equal(rot.object, demo.object[k0:])
+
+
+def test_the_fan_with_rotated_closings():
+    demos = demonstrations_fan((0.0, 0.0), (0.0, 0.4), speeds=(0.2,), directions_deg=(0.0,), closing_rotations=2,
+                               rate=25.0, closing=GRADED, approach_distance=R_PRE, time_weight=20.0)
+    assert len(demos) == 3
+
+    def handover_angle(demo):
+        x = relative_states(demo)[0][:, :2]
+        first = x[np.flatnonzero(np.linalg.norm(x, axis=1) <= R_PRE * (1 + 1e-9))[0]]
+        return np.degrees(np.arctan2(first[1], first[0]))
+
+    # the copies hand over 120 and 240 degrees round the object from the original
+    turned = [(handover_angle(d) - handover_angle(demos[0])) % 360 for d in demos[1:]]
+    np.testing.assert_allclose(turned, [120.0, 240.0], atol=1e-6)
+
+
+def test_bad_rotation_arguments():
+    demo = minimum_jerk_catch([0.0, 0.0], [0.0, 0.4], [0.2, 0.0], rate=25.0)
+    with pytest.raises(InvalidTypeError, match="demo must be a CatchDemonstration"):
+        rotated_closings("demo", 0.05, 3)
+    with pytest.raises(InvalidValueError, match="n_rotations"):
+        rotated_closings(demo, 0.05, 0)
+    with pytest.raises(InvalidTypeError, match="n_rotations"):
+        rotated_closings(demo, 0.05, 2.0)
+    with pytest.raises(InvalidValueError, match="approach_distance"):
+        rotated_closings(demo, -0.05, 3)
+    with pytest.raises(InvalidValueError, match="samples within approach_distance"):
+        rotated_closings(demo, 1e-4, 3)
+    with pytest.raises(InvalidValueError, match="closing_rotations needs a closing phase"):
+        demonstrations_fan(approach_distance=0.0, closing_rotations=1)
+    with pytest.raises(InvalidValueError, match="closing_rotations"):
+        demonstrations_fan(closing_rotations=-1)

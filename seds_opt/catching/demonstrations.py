@@ -38,6 +38,7 @@ __all__ = [
     "ClosingProfile",
     "minimum_jerk_catch",
     "demonstrations_fan",
+    "rotated_closings",
     "save_demonstrations",
     "load_demonstrations",
     "relative_states",
@@ -417,6 +418,7 @@ def demonstrations_fan(
     directions_deg=(0.0, 45.0, 135.0, 180.0),
     *,
     directions=None,
+    closing_rotations: int = 0,
     **kwargs,
 ) -> list[CatchDemonstration]:
     """Demonstrations of objects leaving a common start in several directions and speeds (Fig. 2(a)).
@@ -429,9 +431,15 @@ def demonstrations_fan(
         Directions in the plane of the first two axes (used when ``directions`` is None).
     directions : array-like of shape (n, d), optional
         Direction vectors (normalised here), for any dimension, e.g. 3-D.
+    closing_rotations : int
+        After the fan, each demonstration's closing phase turned about the object by ``360 / (n + 1)``
+        degree steps (:func:`rotated_closings`); 0 (default): none.
     **kwargs
         Passed to :func:`minimum_jerk_catch`.
     """
+    n_rot = check_int(closing_rotations, "closing_rotations", minimum=0)
+    if n_rot and kwargs.get("approach_distance", 0.05) == 0:
+        raise InvalidValueError("closing_rotations needs a closing phase (approach_distance > 0)")
     o0 = as_1d_float(object_start, "object_start")
     if directions is None:
         ang = np.radians(as_1d_float(directions_deg, "directions_deg"))
@@ -447,6 +455,54 @@ def demonstrations_fan(
     for s in as_1d_float(speeds, "speeds"):
         for u in units:
             out.append(minimum_jerk_catch(catcher_start, o0, s * u, **kwargs))
+    if n_rot:
+        r_pre = kwargs.get("approach_distance", 0.05)
+        out += [rot for demo in list(out) for rot in rotated_closings(demo, r_pre, n_rot)]
+    return out
+
+
+def rotated_closings(demo: CatchDemonstration, approach_distance: float, n_rotations: int):
+    """The closing phase of ``demo`` turned about the object, ``n_rotations`` copies in equal steps.
+
+    Why: a fan from one start hands over to the closing phase from one side of the object only
+    (``x`` along +y for the fan of Fig. 2(a)), so a model learns the closing field on that side
+    and extrapolates it elsewhere — catches from other sides arrive fast. The closing law is
+    radially symmetric by design (``x`` moves straight to 0 at the speed ``s(|x|)``), so the same
+    phase turned about the object is a demonstration of the same law from another side.
+
+    The samples with ``|x| <= approach_distance`` from the first one on are kept; the relative
+    state is turned by ``k 360 / (n_rotations + 1)`` degrees, ``k = 1 .. n_rotations``, in the
+    plane of the first two axes (about the vertical in 3-D); the object keeps its path and the
+    catcher is ``object - R x``, so each copy is kinematically consistent.
+
+    Returns
+    -------
+    list of CatchDemonstration
+
+    Raises
+    ------
+    InvalidTypeError
+        ``demo`` not a :class:`CatchDemonstration`.
+    InvalidValueError
+        A non-positive ``approach_distance``, or fewer than 3 samples within it.
+    """
+    if not isinstance(demo, CatchDemonstration):
+        raise InvalidTypeError(f"demo must be a CatchDemonstration, got {type(demo).__name__}")
+    r_pre = check_positive(approach_distance, "approach_distance")
+    n = check_int(n_rotations, "n_rotations", minimum=1)
+    x = demo.object - demo.catcher
+    inside = np.flatnonzero(np.linalg.norm(x, axis=1) <= r_pre * (1 + 1e-9))
+    if inside.size < 3:
+        raise InvalidValueError(f"the demonstration has {inside.size} samples within approach_distance "
+                                f"({r_pre} m); a closing phase needs at least 3")
+    k0 = int(inside[0])
+    t, obj, x = demo.t[k0:], demo.object[k0:], x[k0:]
+    out = []
+    for k in range(1, n + 1):
+        a = 2 * np.pi * k / (n + 1)
+        R = np.eye(demo.n_dims)
+        R[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        out.append(CatchDemonstration(t - t[0], obj - x @ R.T, obj))
     return out
 
 
