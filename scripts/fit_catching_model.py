@@ -3,6 +3,11 @@
 Usage::
 
     python scripts/fit_catching_model.py [--dims 2|3] [--approach-rate 0.7] [--out FILE]
+    python scripts/fit_catching_model.py --dims 3 --design graded_0.5_3_w --out results/closing/catching_3d.json
+
+``--design NAME`` takes a closing design of ``scripts/closing_designs.py`` (its demonstrator, K and
+sample weights) and fits the kinematically consistent model ``SEDS(K, lyapunov="learned",
+structure="second_order")``; without it the script fits the shipped first-order models as before.
 
 Demonstrations: the synthetic demonstrator (``seds_opt.catching.minimum_jerk_catch``: minimum-jerk
 approach, then a velocity-matched exponential closing phase) from a common start, objects leaving in
@@ -34,6 +39,7 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=25.0, help="sampling rate of the demonstrations [Hz]")
     p.add_argument("--approach-rate", type=float, default=0.7, help="beta of the closing phase [1/s]")
     p.add_argument("--time-weight", type=float, default=4.0, help="weight of the approach time in the OCP cost")
+    p.add_argument("--design", help="a closing design of scripts/closing_designs.py (second-order model)")
     # The shipped models were fitted with CasADi's AD Hessian; the structured Hessian (the SEDS
     # default since) is the same matrix, but its rounding takes IPOPT to a different local optimum
     # here, so reproducing the shipped files needs the AD path.
@@ -53,16 +59,33 @@ def main(argv=None) -> int:
                                 np.column_stack([np.cos(tilted), np.sin(tilted), np.full(4, np.sqrt(2))]),
                                 np.column_stack([np.cos(tilted), np.sin(tilted), -np.full(4, np.sqrt(2))])])
         start = (0.0, 0.4, 0.0)
-    demos = demonstrations_fan(np.zeros(args.dims), start, speeds=(0.1, 0.2, 0.3), directions=directions,
-                               rate=args.rate, approach_rate=args.approach_rate, time_weight=args.time_weight)
-    save_demonstrations(args.demos, demos)
-    pairs = [relative_states(d) for d in demos]
-    X = np.vstack([a for a, _ in pairs])
-    X_dot = np.vstack([b for _, b in pairs])
-    est = SEDS(args.K, hessian=args.hessian, verbose=1).fit(X, X_dot, starts=np.array([a[0] for a, _ in pairs]))
+    if args.design is not None:
+        # the closing designs live with their measurements (scripts/ is not a package: load by path)
+        import importlib.util
+        from pathlib import Path
+
+        path = Path(__file__).with_name("closing_designs.py")
+        spec = importlib.util.spec_from_file_location("closing_designs", path)
+        designs = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(designs)
+        if args.design not in designs.DESIGNS:
+            p.error(f"--design must be one of {sorted(designs.DESIGNS)}, got {args.design!r}")
+        design = designs.DESIGNS[args.design]
+        demos = designs.fan(args.dims, design, rate=args.rate)
+        save_demonstrations(args.demos, demos)
+        est = designs.fit(demos, design)
+        meta = {"closing_design": args.design, "design": design, "structure": "second_order"}
+    else:
+        demos = demonstrations_fan(np.zeros(args.dims), start, speeds=(0.1, 0.2, 0.3), directions=directions,
+                                   rate=args.rate, approach_rate=args.approach_rate, time_weight=args.time_weight)
+        save_demonstrations(args.demos, demos)
+        pairs = [relative_states(d) for d in demos]
+        X = np.vstack([a for a, _ in pairs])
+        X_dot = np.vstack([b for _, b in pairs])
+        est = SEDS(args.K, hessian=args.hessian, verbose=1).fit(X, X_dot, starts=np.array([a[0] for a, _ in pairs]))
+        meta = {"hessian": args.hessian}
     est.model_.metadata.update({"skill": "catching", "state": "[x, x_dot], x = object - catcher", "units": "m, m/s",
-                                "demonstrations": args.demos, "n_demos": len(demos),
-                                "hessian": args.hessian})
+                                "demonstrations": args.demos, "n_demos": len(demos), **meta})
     est.save(args.out)
     print(dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
                      indent=1, default=lambda o: np.asarray(o).tolist()))

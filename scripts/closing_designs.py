@@ -1,0 +1,298 @@
+"""Closing designs of the catching demonstrator: contact speed against catch time (issue 12, item 2).
+
+Usage::
+
+    python scripts/closing_designs.py [--designs NAME ...] [--out results/closing] [--grid-stride 1]
+
+For every closing design (a :class:`~seds_opt.catching.demonstrations.ClosingProfile`, the approach's
+time weight and hand-over distance, and the fit's settings) it generates the 2-D fan of
+``scripts/fit_catching_model.py`` (start (0, 0.4) m, 8 directions, 0.1 / 0.2 / 0.3 m/s, 25 Hz),
+fits ``SEDS(K, lyapunov="learned", structure="second_order")`` (certificate required) and measures,
+with the issue's noise ``CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02)``:
+
+* rendezvous on the 200 scenarios of :func:`seds_opt.catching.grid.scenario_grid` (its defaults;
+  every ``--grid-stride``-th for a quick look), the median contact speed and the median / 90th
+  percentile contact-speed ratio over moving objects (>= 0.05 m/s), the median catch time;
+* noise-free from the demonstrated start (object at (0, 0.4) m): the unmodified catch time and
+  contact speed at 0.2 m/s along x, and the catch time at 0.05 ... 0.4 m/s (does it fall with speed?).
+
+``shipped_first_order`` is today's shipped model (``default_catching_model(2)``, reference plus
+tracker), measured the same way in the same run. Each design's numbers go to
+``<out>/designs/<name>.json`` as soon as it is done; the table (``closing_designs.md``), the JSON
+summary (``closing_designs.json``) and the curve (``closing_designs.png``, contact speed against
+catch time) are made from every design file in ``<out>/designs`` (so designs can be run in
+several short invocations; each file records its command and host).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from seds_opt._io import write_text
+from seds_opt._json import dumps
+from seds_opt.catching.demonstrations import ClosingProfile, demonstrations_fan, relative_states
+from seds_opt.catching.grid import default_catching_model, scenario_grid
+from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+from seds_opt.seds import SEDS
+
+NOISE = {"noise_position": 0.002, "noise_velocity": 0.01, "latency": 0.02}
+MOVING = 0.05  # m/s: objects at least this fast count as moving
+CURVE_SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4)
+N_FAN = 24  # 2-D fan: 8 directions x 3 speeds (rotated closings follow them)
+
+# name: demonstrator (time_weight, approach_distance, closing profile or approach_rate) and fit
+# (K, contact weight w and its length scale: sample weights 1 + w exp(-|x| / scale), as the Katana
+# model's; groups: EM started from the demonstrations' phases); closing_rotations: copies of every
+# closing phase turned about the object (rotated_closings), end_distance where the demonstrations end
+_GRADED = {"near_rate": 0.5, "far_rate": 3.0, "transition": 0.04}
+_WEIGHT = {"contact_weight": 5.0, "contact_scale": 0.05}
+_ROT = {"closing_rotations": 3, "end_distance": 0.004}
+DESIGNS = {
+    # today's demonstrator and the first try (no rotated closings, no weights)
+    "exp_0.7": {"time_weight": 4.0, "approach_distance": 0.05, "approach_rate": 0.7, "K": 4},
+    "exp_1.5": {"time_weight": 20.0, "approach_distance": 0.05, "approach_rate": 1.5, "K": 6},
+    # the same closing laws seen from every side of the object (closing_rotations), weighted near contact
+    "exp_0.7_rot": {"time_weight": 4.0, "approach_distance": 0.05, "approach_rate": 0.7, "K": 4, **_WEIGHT, **_ROT},
+    "exp_1.0_fast_rot": {"time_weight": 40.0, "approach_distance": 0.05, "approach_rate": 1.0, "K": 6,
+                         **_WEIGHT, **_ROT},
+    "graded_0.5_3_rot": {"time_weight": 20.0, "approach_distance": 0.08, "closing": _GRADED, "K": 6,
+                         **_WEIGHT, **_ROT},
+    "graded_0.4_3_fast_rot": {"time_weight": 40.0, "approach_distance": 0.08,
+                              "closing": {**_GRADED, "near_rate": 0.4}, "K": 6, **_WEIGHT, **_ROT},
+    "cruise_0.8_fast_rot": {"time_weight": 40.0, "approach_distance": 0.08,
+                            "closing": {"near_rate": 0.0, "far_rate": 3.0, "transition": 0.035, "sharpness": 6.0,
+                                        "cruise_speed": 0.008, "cruise_core": 0.005},
+                            "K": 6, **_WEIGHT, **_ROT},
+}
+REFERENCE = "shipped_first_order"
+
+
+def fan(n_dims: int, design: dict, rate: float = 25.0):
+    """The demonstrations of ``scripts/fit_catching_model.py`` with this design's closing."""
+    azimuths = np.radians(np.arange(0, 360, 45))
+    if n_dims == 2:
+        directions = np.column_stack([np.cos(azimuths), np.sin(azimuths)])
+        start = (0.0, 0.4)
+    else:
+        tilted = np.radians(np.arange(0, 360, 90) + 45)
+        directions = np.vstack([np.column_stack([np.cos(azimuths), np.sin(azimuths), np.zeros(8)]),
+                                np.column_stack([np.cos(tilted), np.sin(tilted), np.full(4, np.sqrt(2))]),
+                                np.column_stack([np.cos(tilted), np.sin(tilted), -np.full(4, np.sqrt(2))])])
+        start = (0.0, 0.4, 0.0)
+    kw = {"time_weight": design["time_weight"], "approach_distance": design["approach_distance"], "rate": rate,
+          "closing_rotations": design.get("closing_rotations", 0)}
+    if "end_distance" in design:
+        kw["end_distance"] = design["end_distance"]
+    if "closing" in design:
+        kw["closing"] = ClosingProfile(**design["closing"])
+    else:
+        kw["approach_rate"] = design["approach_rate"]
+    return demonstrations_fan(np.zeros(n_dims), start, speeds=(0.1, 0.2, 0.3), directions=directions, **kw)
+
+
+def fit(demos, design: dict):
+    """SEDS(K, learned P, second order) on the demonstrations' relative states, with the design's weights."""
+    pairs = [relative_states(d) for d in demos]
+    X = np.vstack([a for a, _ in pairs])
+    X_dot = np.vstack([b for _, b in pairs])
+    weight = None
+    if design.get("contact_weight"):
+        # the closing phase sets the contact speed, but its accelerations are ~100x smaller than the
+        # approach's: unweighted, the MSE spends the model on the approach
+        weight = 1.0 + design["contact_weight"] * np.exp(-np.linalg.norm(X[:, : X.shape[1] // 2], axis=1)
+                                                         / design["contact_scale"])
+    groups = np.concatenate([np.full(len(a), i) for i, (a, _) in enumerate(pairs)]) if design.get("groups") else None
+    est = SEDS(design["K"], lyapunov="learned", structure="second_order")
+    return est.fit(X, X_dot, sample_weight=weight, groups=groups, starts=np.array([a[0] for a, _ in pairs]))
+
+
+def measure(model, grid_stride: int) -> dict:
+    """The issue's numbers for one model (see the module docstring)."""
+    noisy = CatcherConfig(**NOISE)
+    scenarios = scenario_grid()[::grid_stride]
+    rendezvous, speeds, ratios, times = 0, [], [], []
+    for s in scenarios:
+        r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=noisy)
+        rendezvous += int(r.rendezvous)
+        if r.rendezvous:
+            times.append(r.catch_time)
+        if s["speed"] >= MOVING and np.isfinite(r.contact_relative_speed) and r.object_speed > 0:
+            speeds.append(r.contact_relative_speed)
+            ratios.append(r.contact_relative_speed / r.object_speed)
+    demo = simulate_catch(model, (0.0, 0.4), (0.2, 0.0))
+    curve = [simulate_catch(model, (0.0, 0.4), (v, 0.0)).catch_time for v in CURVE_SPEEDS]
+    return {
+        "n_scenarios": len(scenarios),
+        "rendezvous": rendezvous,
+        "rendezvous_rate": rendezvous / len(scenarios),
+        "n_moving_contacts": len(speeds),
+        "median_contact_speed": float(np.median(speeds)) if speeds else None,
+        "median_contact_ratio": float(np.median(ratios)) if ratios else None,
+        "p90_contact_ratio": float(np.percentile(ratios, 90)) if ratios else None,
+        "median_catch_time": float(np.median(times)) if times else None,
+        "demo_start_catch_time": demo.catch_time,
+        "demo_start_contact_speed": demo.contact_relative_speed,
+        "catch_time_by_speed": dict(zip([str(v) for v in CURVE_SPEEDS], curve, strict=True)),
+    }
+
+
+def run_design(name: str, grid_stride: int) -> dict:
+    t0 = time.perf_counter()
+    if name == REFERENCE:
+        entry = {"design": {"model": "default_catching_model(2)"}, "certified": True, "fit": None}
+        model = default_catching_model(2)
+    else:
+        design = DESIGNS[name]
+        demos = fan(2, design)
+        t_demo = time.perf_counter() - t0
+        est = fit(demos, design)
+        model = est.model_
+        # the demonstrations themselves: when they reach the rendezvous (1 cm) and their contact speed
+        demo_catch, demo_contact = [], []
+        for d in demos[:N_FAN]:
+            X, _ = relative_states(d)
+            r, v = np.linalg.norm(X[:, :2], axis=1), np.linalg.norm(X[:, 2:], axis=1)
+            demo_catch.append(float(d.t[np.flatnonzero(r < 0.01)[0]]))
+            demo_contact.append(float(v[np.flatnonzero(r < 0.02)[0]]))
+        entry = {"design": design, "certified": bool(est.certificate_.passed),
+                 "fit": {"seconds": time.perf_counter() - t0 - t_demo, "demo_seconds": t_demo,
+                         "status": est.result_.summary().get("status"), "n_samples": int(sum(len(d.t) for d in demos)),
+                         "lyapunov_condition": float(np.linalg.cond(model.lyapunov))},
+                 "demonstrations": {"median_time_to_1cm": float(np.median(demo_catch)),
+                                    "median_speed_at_2cm": float(np.median(demo_contact))}}
+    entry.update(measure(model, grid_stride))
+    entry["seconds"] = time.perf_counter() - t0
+    return entry
+
+
+def _cm(v):
+    return "–" if v is None else f"{100 * v:.2f}"
+
+
+def _s(v):
+    return "–" if v is None or not np.isfinite(v) else f"{v:.2f}"
+
+
+def _pct(v):
+    return "–" if v is None else f"{100 * v:.1f} %"
+
+
+def report(out: Path, entries: dict) -> None:
+    """Table, JSON summary and curve from every design file."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from seds_opt._io import save_figure
+
+    names = [n for n in [REFERENCE, *DESIGNS] if n in entries] + sorted(set(entries) - set(DESIGNS) - {REFERENCE})
+    lines = ["| design | certified | rendezvous (noisy grid) | median contact speed [cm/s] | median ratio | "
+             "p90 ratio | median catch time, grid [s] | catch time, demo start [s] | contact, demo start [cm/s] | "
+             "catch time at " + " / ".join(str(v) for v in CURVE_SPEEDS) + " m/s [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for n in names:
+        e = entries[n]
+        curve = " / ".join(_s(t) for t in e["catch_time_by_speed"].values())
+        lines.append(f"| `{n}` | {'yes' if e['certified'] else 'no'} | {e['rendezvous']}/{e['n_scenarios']} | "
+                     f"{_cm(e['median_contact_speed'])} | {_pct(e['median_contact_ratio'])} | "
+                     f"{_pct(e['p90_contact_ratio'])} | "
+                     f"{_s(e['median_catch_time'])} | {_s(e['demo_start_catch_time'])} | "
+                     f"{_cm(e['demo_start_contact_speed'])} | {curve} |")
+    designs = ["| design | demonstrator | fit |", "|---|---|---|"]
+    for n in names:
+        d = entries[n]["design"]
+        if n == REFERENCE:
+            designs.append(f"| `{n}` | shipped (exponential closing, beta 0.7, first order) | reference plus tracker |")
+            continue
+        closing = (f"ClosingProfile({', '.join(f'{k}={v}' for k, v in d['closing'].items())})" if "closing" in d
+                   else f"exponential, approach_rate={d['approach_rate']}")
+        weight = (f", weights 1 + {d['contact_weight']} exp(-|x| / {d['contact_scale']} m)"
+                  if d.get("contact_weight") else "")
+        phases = ", EM from phases" if d.get("groups") else ""
+        if d.get("closing_rotations"):
+            closing += f"; closing_rotations={d['closing_rotations']}, end_distance={d['end_distance']} m"
+        designs.append(f"| `{n}` | {closing}; time_weight={d['time_weight']}, "
+                       f"approach_distance={d['approach_distance']} m | K={d['K']}{weight}{phases} |")
+    commands = sorted({e["command"] for e in entries.values()})
+    hosts = sorted({e["host"] for e in entries.values()})
+    text = "\n".join([
+        "# Closing designs: contact speed against catch time", "",
+        "Made by `scripts/closing_designs.py`; commands:", "", *[f"    {c}" for c in commands], "",
+        "Hosts and load (`uptime` at the start of each command): " + "; ".join(hosts), "",
+        "Noise of the issue on the grid (2 mm, 1 cm/s, 20 ms latency); contact speed = |Δẋ| when |Δx| first drops "
+        "below 2 cm; rendezvous |Δx| < 1 cm and |Δẋ| < 2 cm/s; ratios and contact speeds over moving objects "
+        f"(>= {MOVING} m/s). Demo start: object at (0, 0.4) m, noise-free.", "",
+        *lines, "", "## Designs", "", *designs, "",
+        "Targets of issue 12: 100 % rendezvous; median contact speed <= 1.0 cm/s; median ratio <= 3 %; "
+        "p90 ratio <= 10 %; catch time from the demonstrated start <= 3.0 s.", ""])
+    write_text(out / "closing_designs.md", text)
+    write_text(out / "closing_designs.json", dumps(entries, indent=1))
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    for n in names:
+        e = entries[n]
+        if e["median_contact_speed"] is None or _s(e["demo_start_catch_time"]) == "–":
+            continue
+        ref = n == REFERENCE
+        ax.plot(e["demo_start_catch_time"], 100 * e["median_contact_speed"], "s" if ref else "o",
+                color="k" if ref else "C0", ms=7)
+        ax.annotate(n, (e["demo_start_catch_time"], 100 * e["median_contact_speed"]), textcoords="offset points",
+                    xytext=(5, 4), fontsize=8)
+    ax.axhline(1.0, color="C3", ls="--", lw=0.8)
+    ax.axvline(3.0, color="C3", ls="--", lw=0.8)
+    ax.text(3.02, ax.get_ylim()[1] * 0.95, "targets", color="C3", fontsize=8, va="top")
+    ax.set_xlabel("unmodified catch time from the demonstrated start, noise-free [s]")
+    ax.set_ylabel("median contact speed, noisy 2-D grid, moving objects [cm/s]")
+    ax.set_yscale("log")
+    ax.set_title("Closing designs (second order, learned P) and the shipped first-order model (square)", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    save_figure(fig, out / "closing_designs.png", dpi=130)
+    plt.close(fig)
+
+
+def _cpu_name() -> str:
+    try:  # Linux names the CPU model here; platform.processor() is often empty
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--designs", nargs="+", default=[REFERENCE, *DESIGNS], choices=[REFERENCE, *DESIGNS],
+                   help="designs to run (default: all)")
+    p.add_argument("--out", default="results/closing", help="output folder")
+    p.add_argument("--grid-stride", type=int, default=1, help="every n-th scenario of the 200 (1: all)")
+    p.add_argument("--report-only", action="store_true", help="only remake the table and curve from the design files")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    (out / "designs").mkdir(parents=True, exist_ok=True)
+    command = "python scripts/closing_designs.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    host = f"{_cpu_name()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+    summary = {}
+    if not args.report_only:
+        for name in args.designs:
+            entry = run_design(name, args.grid_stride)
+            entry["command"], entry["host"] = command, host
+            write_text(out / "designs" / f"{name}.json", dumps(entry, indent=1))
+            summary[name] = entry
+            print(f"[closing] {name}: {entry['seconds']:.0f} s", file=sys.stderr, flush=True)
+    entries = {f.stem: json.loads(f.read_text()) for f in sorted((out / "designs").glob("*.json"))}
+    report(out, entries)
+    print(dumps(summary or entries, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
