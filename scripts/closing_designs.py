@@ -65,6 +65,8 @@ DESIGNS = {
                          **_WEIGHT, **_ROT},
     "graded_0.5_3_rot": {"time_weight": 20.0, "approach_distance": 0.08, "closing": _GRADED, "K": 6,
                          **_WEIGHT, **_ROT},
+    "graded_0.5_3_rot7": {"time_weight": 20.0, "approach_distance": 0.08, "closing": _GRADED, "K": 6,
+                          **_WEIGHT, **_ROT, "closing_rotations": 7},
     "graded_0.4_3_fast_rot": {"time_weight": 40.0, "approach_distance": 0.08,
                               "closing": {**_GRADED, "near_rate": 0.4}, "K": 6, **_WEIGHT, **_ROT},
     "cruise_0.8_fast_rot": {"time_weight": 40.0, "approach_distance": 0.08,
