@@ -238,24 +238,37 @@ def report(out: Path, entries: dict) -> None:
         "p90 ratio <= 10 %; catch time from the demonstrated start <= 3.0 s.", ""])
     write_text(out / "closing_designs.md", text)
     write_text(out / "closing_designs.json", dumps(entries, indent=1))
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
-    for n in names:
+    from matplotlib.ticker import FormatStrFormatter
+
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.8), gridspec_kw={"width_ratios": [1.25, 1]})
+    for i, n in enumerate(names):
         e = entries[n]
-        if e["median_contact_speed"] is None or _s(e["demo_start_catch_time"]) == "–":
-            continue
         ref = n == REFERENCE
-        ax.plot(e["demo_start_catch_time"], 100 * e["median_contact_speed"], "s" if ref else "o",
-                color="k" if ref else "C0", ms=7)
-        ax.annotate(n, (e["demo_start_catch_time"], 100 * e["median_contact_speed"]), textcoords="offset points",
-                    xytext=(5, 4), fontsize=8)
+        color = "k" if ref else f"C{i % 10}"
+        if e["median_contact_speed"] is not None and _s(e["demo_start_catch_time"]) != "–":
+            ax.plot(e["demo_start_catch_time"], 100 * e["median_contact_speed"], "s" if ref else "o", color=color, ms=7)
+            ax.annotate(n, (e["demo_start_catch_time"], 100 * e["median_contact_speed"]), textcoords="offset points",
+                        xytext=(5, 4), fontsize=8)
+        t = [np.nan if v is None else v for v in e["catch_time_by_speed"].values()]
+        ax2.plot(CURVE_SPEEDS, t, "s-" if ref else "o-", color=color, ms=4, label=n)
     ax.axhline(1.0, color="C3", ls="--", lw=0.8)
     ax.axvline(3.0, color="C3", ls="--", lw=0.8)
-    ax.text(3.02, ax.get_ylim()[1] * 0.95, "targets", color="C3", fontsize=8, va="top")
+    ax.text(3.05, 1.02, "targets: 1.0 cm/s, 3.0 s", color="C3", fontsize=8, va="bottom")
     ax.set_xlabel("unmodified catch time from the demonstrated start, noise-free [s]")
     ax.set_ylabel("median contact speed, noisy 2-D grid, moving objects [cm/s]")
     ax.set_yscale("log")
-    ax.set_title("Closing designs (second order, learned P) and the shipped first-order model (square)", fontsize=9)
+    ax.yaxis.set_major_formatter(FormatStrFormatter("%.1f"))
+    ax.yaxis.set_minor_formatter(FormatStrFormatter("%.1f"))
+    ax.set_xlim(right=ax.get_xlim()[1] + 1.0)
+    ax.set_title("Contact speed against catch time (square: shipped first-order model)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
+    ax2.axhline(3.0, color="C3", ls="--", lw=0.8)
+    ax2.set_xlabel("object speed (along x, from (0, 0.4) m) [m/s]")
+    ax2.set_ylabel("catch time, noise-free [s]")
+    ax2.set_title("Catch time against object speed", fontsize=9)
+    ax2.grid(True, alpha=0.3)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
     save_figure(fig, out / "closing_designs.png", dpi=130)
     plt.close(fig)
 
