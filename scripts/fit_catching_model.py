@@ -88,7 +88,7 @@ def main(argv=None) -> int:
                                 "demonstrations": args.demos, "n_demos": len(demos), **meta})
     est.save(args.out)
     print(dumps({"model": args.out, "result": est.result_.summary(), "certificate": est.certificate_.summary()},
-                     indent=1, default=lambda o: np.asarray(o).tolist()))
+                     indent=1))
     return 0
 
 
