@@ -116,33 +116,51 @@ def fit(demos, design: dict):
     return est.fit(X, X_dot, sample_weight=weight, groups=groups, starts=np.array([a[0] for a, _ in pairs]))
 
 
+def _contact_stats(rows, moving) -> dict:
+    """Median contact speed, median and p90 ratio over the rows (scenarios) selected by ``moving``."""
+    speeds = np.array([r["contact_speed"] for r in rows if moving(r) and r["contact_speed"] is not None])
+    ratios = np.array([r["contact_speed"] / r["object_speed_at_contact"] for r in rows
+                       if moving(r) and r["contact_speed"] is not None and r["object_speed_at_contact"] > 0])
+    return {"n": int(speeds.size),
+            "median_contact_speed": float(np.median(speeds)) if speeds.size else None,
+            "median_contact_ratio": float(np.median(ratios)) if ratios.size else None,
+            "p90_contact_ratio": float(np.percentile(ratios, 90)) if ratios.size else None}
+
+
 def measure(model, grid_stride: int) -> dict:
-    """The issue's numbers for one model (see the module docstring)."""
+    """The issue's numbers for one model (see the module docstring), with every scenario's outcome."""
     noisy = CatcherConfig(**NOISE)
     scenarios = scenario_grid()[::grid_stride]
-    rendezvous, speeds, ratios, times = 0, [], [], []
+    rows = []
     for s in scenarios:
         r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=noisy)
-        rendezvous += int(r.rendezvous)
-        if r.rendezvous:
-            times.append(r.catch_time)
-        if s["speed"] >= MOVING and np.isfinite(r.contact_relative_speed) and r.object_speed > 0:
-            speeds.append(r.contact_relative_speed)
-            ratios.append(r.contact_relative_speed / r.object_speed)
+        contact = bool(np.isfinite(r.contact_relative_speed))
+        rows.append({"law": s["law"].kind, "speed": s["speed"], "direction_deg": s["direction_deg"],
+                     "rendezvous": bool(r.rendezvous), "catch_time": r.catch_time if r.rendezvous else None,
+                     "contact_speed": r.contact_relative_speed if contact else None,
+                     "object_speed_at_contact": r.object_speed if contact else 0.0})
+    rendezvous = sum(r["rendezvous"] for r in rows)
+    times = [r["catch_time"] for r in rows if r["rendezvous"]]
+    # "moving": the scenario's object speed at the start (>= 0.05 m/s), as in the first runs, or the
+    # object's speed at contact (a braking object nearly at rest makes the ratio explode)
+    at_start = _contact_stats(rows, lambda r: r["speed"] >= MOVING)
+    at_contact = _contact_stats(rows, lambda r: r["object_speed_at_contact"] >= MOVING)
     demo = simulate_catch(model, (0.0, 0.4), (0.2, 0.0))
     curve = [simulate_catch(model, (0.0, 0.4), (v, 0.0)).catch_time for v in CURVE_SPEEDS]
     return {
         "n_scenarios": len(scenarios),
         "rendezvous": rendezvous,
         "rendezvous_rate": rendezvous / len(scenarios),
-        "n_moving_contacts": len(speeds),
-        "median_contact_speed": float(np.median(speeds)) if speeds else None,
-        "median_contact_ratio": float(np.median(ratios)) if ratios else None,
-        "p90_contact_ratio": float(np.percentile(ratios, 90)) if ratios else None,
+        "n_moving_contacts": at_start["n"],
+        "median_contact_speed": at_start["median_contact_speed"],
+        "median_contact_ratio": at_start["median_contact_ratio"],
+        "p90_contact_ratio": at_start["p90_contact_ratio"],
+        "moving_at_contact": at_contact,
         "median_catch_time": float(np.median(times)) if times else None,
         "demo_start_catch_time": demo.catch_time,
         "demo_start_contact_speed": demo.contact_relative_speed,
         "catch_time_by_speed": dict(zip([str(v) for v in CURVE_SPEEDS], curve, strict=True)),
+        "scenarios": rows,
     }
 
 
@@ -183,6 +201,14 @@ def _s(v):
     return "–" if v is None or not np.isfinite(v) else f"{v:.2f}"
 
 
+def _at_contact(e) -> str:
+    m = e.get("moving_at_contact")
+    if m is None:
+        return "–"
+    return (f"{m['n']}, {_cm(m['median_contact_speed'])}, {_pct(m['median_contact_ratio'])} / "
+            f"{_pct(m['p90_contact_ratio'])}")
+
+
 def _pct(v):
     return "–" if v is None else f"{100 * v:.1f} %"
 
@@ -198,15 +224,16 @@ def report(out: Path, entries: dict) -> None:
 
     names = [n for n in [REFERENCE, *DESIGNS] if n in entries] + sorted(set(entries) - set(DESIGNS) - {REFERENCE})
     lines = ["| design | certified | rendezvous (noisy grid) | median contact speed [cm/s] | median ratio | "
-             "p90 ratio | median catch time, grid [s] | catch time, demo start [s] | contact, demo start [cm/s] | "
+             "p90 ratio | moving at contact: n, median contact [cm/s], median / p90 ratio | "
+             "median catch time, grid [s] | catch time, demo start [s] | contact, demo start [cm/s] | "
              "catch time at " + " / ".join(str(v) for v in CURVE_SPEEDS) + " m/s [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in names:
         e = entries[n]
         curve = " / ".join(_s(t) for t in e["catch_time_by_speed"].values())
         lines.append(f"| `{n}` | {'yes' if e['certified'] else 'no'} | {e['rendezvous']}/{e['n_scenarios']} | "
                      f"{_cm(e['median_contact_speed'])} | {_pct(e['median_contact_ratio'])} | "
-                     f"{_pct(e['p90_contact_ratio'])} | "
+                     f"{_pct(e['p90_contact_ratio'])} | {_at_contact(e)} | "
                      f"{_s(e['median_catch_time'])} | {_s(e['demo_start_catch_time'])} | "
                      f"{_cm(e['demo_start_contact_speed'])} | {curve} |")
     designs = ["| design | demonstrator | fit |", "|---|---|---|"]
@@ -231,14 +258,16 @@ def report(out: Path, entries: dict) -> None:
         "Made by `scripts/closing_designs.py`; commands:", "", *[f"    {c}" for c in commands], "",
         "Hosts and load (`uptime` at the start of each command): " + "; ".join(hosts), "",
         "Noise of the issue on the grid (2 mm, 1 cm/s, 20 ms latency); contact speed = |Δẋ| when |Δx| first drops "
-        "below 2 cm; rendezvous |Δx| < 1 cm and |Δẋ| < 2 cm/s; ratios and contact speeds over moving objects "
-        f"(>= {MOVING} m/s). Demo start: object at (0, 0.4) m, noise-free.", "",
+        "below 2 cm; rendezvous |Δx| < 1 cm and |Δẋ| < 2 cm/s; ratios and contact speeds over moving objects: "
+        f"object speed at the start >= {MOVING} m/s (columns 4-6), or at contact >= {MOVING} m/s (column 7: a "
+        "braking object nearly at rest at contact makes the ratio explode). Demo start: object at (0, 0.4) m, "
+        "noise-free.", "",
         *lines, "", "## Designs", "", *designs, "",
         "Targets of issue 12: 100 % rendezvous; median contact speed <= 1.0 cm/s; median ratio <= 3 %; "
         "p90 ratio <= 10 %; catch time from the demonstrated start <= 3.0 s.", ""])
     write_text(out / "closing_designs.md", text)
     write_text(out / "closing_designs.json", dumps(entries, indent=1))
-    from matplotlib.ticker import FormatStrFormatter
+    from matplotlib.ticker import FixedLocator, FormatStrFormatter, NullFormatter
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11.5, 4.8), gridspec_kw={"width_ratios": [1.25, 1]})
     for i, n in enumerate(names):
@@ -253,12 +282,14 @@ def report(out: Path, entries: dict) -> None:
         ax2.plot(CURVE_SPEEDS, t, "s-" if ref else "o-", color=color, ms=4, label=n)
     ax.axhline(1.0, color="C3", ls="--", lw=0.8)
     ax.axvline(3.0, color="C3", ls="--", lw=0.8)
-    ax.text(3.05, 1.02, "targets: 1.0 cm/s, 3.0 s", color="C3", fontsize=8, va="bottom")
+    ax.text(0.99, 0.02, "dashed: targets 1.0 cm/s and 3.0 s", color="C3", fontsize=8, ha="right",
+            transform=ax.transAxes)
     ax.set_xlabel("unmodified catch time from the demonstrated start, noise-free [s]")
     ax.set_ylabel("median contact speed, noisy 2-D grid, moving objects [cm/s]")
     ax.set_yscale("log")
+    ax.yaxis.set_major_locator(FixedLocator([0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 20.0, 30.0, 50.0]))
     ax.yaxis.set_major_formatter(FormatStrFormatter("%.1f"))
-    ax.yaxis.set_minor_formatter(FormatStrFormatter("%.1f"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_xlim(right=ax.get_xlim()[1] + 1.0)
     ax.set_title("Contact speed against catch time (square: shipped first-order model)", fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
