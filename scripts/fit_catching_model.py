@@ -3,7 +3,7 @@
 Usage::
 
     python scripts/fit_catching_model.py [--dims 2|3] [--approach-rate 0.7] [--out FILE]
-    python scripts/fit_catching_model.py --dims 3 --design graded_0.5_3_w --out results/closing/catching_3d.json
+    python scripts/fit_catching_model.py --dims 3 --design graded_0.4_3_fast_rot --out results/closing/catching_3d.json
 
 ``--design NAME`` takes a closing design of ``scripts/closing_designs.py`` (its demonstrator, K and
 sample weights) and fits the kinematically consistent model ``SEDS(K, lyapunov="learned",
