@@ -15,10 +15,12 @@ from .control import (
 )
 from .demonstrations import (
     CatchDemonstration,
+    ClosingProfile,
     demonstrations_fan,
     load_demonstrations,
     minimum_jerk_catch,
     relative_states,
+    rotated_closings,
     save_demonstrations,
 )
 from .grid import catch_time_curve, default_catching_model, run_scenario_grid, scenario_grid
@@ -26,6 +28,8 @@ from .recorder import MouseRecorder, RecorderConfig, record_demonstrations
 from .simulation import LAWS, CatcherConfig, CatchResult, ObjectLaw, simulate_catch
 
 __all__ = [
+    "ClosingProfile",
+    "rotated_closings",
     "Controller",
     "LearnedCatcher",
     "InterceptBaseline",
