@@ -136,6 +136,8 @@ def test_baseline_respects_the_workspace_bound_and_acceleration_limit():
         InterceptBaseline(0.01, intercept_times=[1.0, 0.5])
     with pytest.raises(ValueError, match="speed_limit"):
         InterceptBaseline(0.01, speed_limit=-1.0)
+    with pytest.raises(ValueError, match="accel_limit must be a positive number or inf"):
+        InterceptBaseline(0.01, accel_limit=True)
 
 
 class _ChaseObject:

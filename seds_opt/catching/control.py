@@ -461,7 +461,8 @@ class ConsistentCatcher(_TimedCatcher):
 
 def _positive_limit(value, name: str) -> float:
     """A limit: a positive float, or ``inf`` for none."""
-    v = float(value) if isinstance(value, int | float | np.floating | np.integer) else None
+    numeric = isinstance(value, int | float | np.floating | np.integer) and not isinstance(value, bool | np.bool_)
+    v = float(value) if numeric else None
     if v is None or np.isnan(v) or v <= 0:
         raise InvalidValueError(f"{name} must be a positive number or inf (no limit), got {value!r}")
     return v
