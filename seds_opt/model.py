@@ -108,8 +108,10 @@ class DSModel:
             raise InvalidValueError(f"structure must be one of {list(STRUCTURES)}, got {structure!r}")
         self.structure = structure
         terms = gmr_terms(gmm, d)
+        # the position rows as stored, before a second-order model sets them exactly
+        self._position_gain_deviation = _position_gain_deviation(terms.gain) if d % 2 == 0 else float("nan")
         if structure == "second_order":
-            terms = _second_order_terms(terms, self.attractor)
+            terms = _second_order_terms(terms, self.attractor, self._position_gain_deviation)
         for array in terms:
             array.setflags(write=False)
         self._terms = terms
@@ -126,8 +128,7 @@ class DSModel:
         For a second-order model, the deviation of the position rows read back from the mixture
         before they were set exactly; NaN for a first-order model with an odd dimension.
         """
-        return _position_gain_deviation(gmr_terms(self.gmm, self.n_dims).gain) if self.n_dims % 2 == 0 \
-            else float("nan")
+        return self._position_gain_deviation
 
     @property
     def n_dims(self) -> int:
@@ -394,7 +395,7 @@ def _position_gain_deviation(gain: np.ndarray) -> float:
     return float(np.max(np.abs(gain[:, :m, :] - target)) / max(1.0, float(np.max(np.abs(gain)))))
 
 
-def _second_order_terms(terms, attractor: np.ndarray):
+def _second_order_terms(terms, attractor: np.ndarray, deviation: float):
     """GMR terms with the position rows set exactly to ``x_dot``, after checking the gains have that structure."""
     d = attractor.shape[0]
     if d % 2:
@@ -404,7 +405,6 @@ def _second_order_terms(terms, attractor: np.ndarray):
     if np.max(np.abs(attractor[m:])) > STRUCTURE_TOLERANCE * scale:
         raise InvalidValueError(f"structure='second_order' needs an attractor at rest (its velocity half 0), got "
                                 f"{attractor[m:].tolist()}")
-    deviation = _position_gain_deviation(terms.gain)
     if deviation > STRUCTURE_TOLERANCE:
         raise InvalidValueError(f"structure='second_order' does not match the gains: their position rows differ "
                                 f"from [0, I] by {deviation:.3g} (relative; tolerance {STRUCTURE_TOLERANCE:g})")

@@ -153,7 +153,7 @@ class ObjectObserver:
 
     def reset(self) -> None:
         """Forget every sample."""
-        self._history = []
+        self._history = deque(maxlen=self.delay + 1)  # the delayed sample is the oldest kept
         self._recent_v = None if self.n_window is None else deque(maxlen=self.n_window)
         self._prev_v = None
         self.acceleration = None
@@ -165,7 +165,7 @@ class ObjectObserver:
             self.acceleration = np.zeros(d)
         self._history.append((position + self.rng.normal(0, self.noise_position, d),
                               velocity + self.rng.normal(0, self.noise_velocity, d)))
-        om, vm = self._history[max(0, len(self._history) - 1 - self.delay)]
+        om, vm = self._history[0]
         if self.n_window is not None:
             self._recent_v.append(vm)
             if len(self._recent_v) >= 2:
@@ -274,9 +274,13 @@ class TimingLoop:
         from ..timing import TimingController
 
         self.controller = TimingController(self.predictor, self.timing)
-        self.lam = 1.0
         self._step = 0
         self._target = None
+
+    @property
+    def lam(self) -> float:
+        """The scaling in use (the controller's)."""
+        return self.controller.lam
 
     def _target_time(self, obs: Observation) -> float:
         from ..timing import object_arrival_time
@@ -293,7 +297,7 @@ class TimingLoop:
         """``lam`` for this step: re-predicted from state ``xi`` at every period start (until frozen)."""
         if self._step % self.per_period == 0 and not self.controller.frozen:
             self._target = self._target_time(obs)
-            self.lam = self.controller.update(obs.t, xi, self._target)
+            self.controller.update(obs.t, xi, self._target)
         self._step += 1
         return self.lam
 
@@ -332,20 +336,24 @@ class _TimedCatcher:
             model, timing, self.dt, position_threshold=position_threshold, velocity_threshold=velocity_threshold)
         # the predictor's field is the same kernel; sharing it keeps the reference and the prediction equal
         self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
-        self.lam = 1.0
         self.lambdas = []
 
+    @property
+    def lam(self) -> float:
+        """The temporal scaling in use (1 without timing)."""
+        return 1.0 if self.timing_loop is None else self.timing_loop.lam
+
     def _reset_timing(self) -> None:
-        self.lam = 1.0
         self.lambdas = []
         if self.timing_loop is not None:
             self.timing_loop.reset()
 
     def _update_timing(self, obs: Observation, xi) -> float:
-        if self.timing_loop is not None:
-            self.lam = self.timing_loop.update(obs, xi)
-            self.lambdas.append(self.lam)
-        return self.lam
+        if self.timing_loop is None:
+            return 1.0
+        lam = self.timing_loop.update(obs, xi)
+        self.lambdas.append(lam)
+        return lam
 
     def timing_outcome(self, catch_time: float, catch_position) -> TimingOutcome | None:
         """The timing loop's summary of the episode (``None`` without timing)."""
@@ -450,13 +458,14 @@ class ConsistentCatcher(_TimedCatcher):
 
     def command(self, observation: Observation) -> Setpoint:
         """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam)``."""
+        from ..timing import time_scaled_field
+
         obs, d = observation, self.d
         xi = obs.relative_state
         lam = self._update_timing(obs, xi)
-        scaled = xi if lam == 1.0 else np.r_[xi[:d], xi[d:] / lam]
-        f = self._rhs(scaled)
+        field = self._rhs if lam == 1.0 else time_scaled_field(self._rhs, lam, second_order=True)
         return Setpoint(position=obs.catcher_position, velocity=obs.catcher_velocity,
-                        acceleration=obs.object_acceleration - lam * lam * f[d:], reference=xi)
+                        acceleration=obs.object_acceleration - field(xi)[d:], reference=xi)
 
 
 def _positive_limit(value, name: str) -> float:

@@ -247,10 +247,9 @@ def simulate_scenario(task) -> CatchOutcome:
 
 def _map(tasks, runner, label: str, unit: str, quiet: bool) -> list:
     """The tasks on ``runner`` (default: serially here), with a progress bar saying what it counts."""
-    from ..parallel import map_tasks
+    from ..parallel import TaskRunner
 
-    if runner is None:
-        return map_tasks(simulate_scenario, tasks, workers=1, label=label, unit=unit, quiet=quiet)
+    runner = TaskRunner(workers=1) if runner is None else runner  # a serial runner starts nothing
     return runner.map(simulate_scenario, tasks, label=label, unit=unit, quiet=quiet)
 
 

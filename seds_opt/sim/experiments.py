@@ -490,7 +490,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             started = True
             # the command acts tau later: bring the ball's estimate and the TCP to that time
             o_p, v_p = compensate_latency(pos, vel, acc, tau)
-            tcp, tcp_v = world.arm.tcp_position(), world.arm.tcp_velocity()
+            tcp, tcp_v = rows["tcp"][k], rows["tcp_velocity"][k]  # read this frame, before the physics step
             setpoint = ctrl.command(Observation(t + tau, o_p, v_p, acc, tcp + tcp_v * tau, tcp_v))
             if setpoint.reference is not None:
                 rows["reference"][k] = setpoint.reference
@@ -662,15 +662,14 @@ def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = 
     Each task builds its own pybullet world; the figures come back as PNG bytes and are written
     here as ``katana_<name>.png`` (``katana_<name>_seed<S>.png`` when a name repeats).
     """
-    from ..parallel import map_tasks
+    from ..parallel import TaskRunner
 
     names, configs = list(names), list(configs)
     if len(names) != len(configs):
         raise InvalidValueError(f"names and configs must have the same length, got {len(names)} and {len(configs)}")
     tasks = [(name, cfg, out_dir is not None) for name, cfg in zip(names, configs, strict=True)]
-    label, unit = "Katana experiments", "experiments"
-    results = (map_tasks(experiment_task, tasks, workers=1, label=label, unit=unit, quiet=quiet) if runner is None
-               else runner.map(experiment_task, tasks, label=label, unit=unit, quiet=quiet))
+    runner = TaskRunner(workers=1) if runner is None else runner  # a serial runner starts nothing
+    results = runner.map(experiment_task, tasks, label="Katana experiments", unit="experiments", quiet=quiet)
     repeated = {n for n in names if names.count(n) > 1}
     out = []
     for (name, cfg, _), (summary, png) in zip(tasks, results, strict=True):
