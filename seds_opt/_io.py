@@ -27,6 +27,7 @@ Protection
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import os
 import signal
 import stat
@@ -61,6 +62,8 @@ __all__ = [
     "OutputStage",
     "protect_inputs",
     "checkpoint",
+    "current_stage",
+    "bind_stage",
     "read_back",
 ]
 
@@ -264,6 +267,7 @@ class OutputStage:
     def __init__(self):
         self._pending: dict[Path, str] = {}  # target -> temporary file
         self.committed: list[Path] = []
+        self.closed = False  # its block has ended: later writes of threads bound to it are refused
 
     def add(self, target: Path, tmp: str) -> None:
         """Stage ``tmp`` for ``target``; a second write of one file in one stage is a conflict.
@@ -271,6 +275,11 @@ class OutputStage:
         A command writes each of its files once, so a second write means two of its outputs are
         one file (a ``--json`` inside an ``--out`` folder under a report's name, say).
         """
+        if self.closed:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+            raise OutputFileError(f"{str(target)!r} was finished after its command had ended (interrupted or "
+                                  "failed); it is not written")
         if target in self._pending or target in self.committed:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
@@ -278,11 +287,17 @@ class OutputStage:
                                     "them different paths")
         self._pending[target] = tmp
 
-    def commit(self) -> list[Path]:
-        """Rename every staged file over its target (signals held meanwhile); return the targets."""
+    def commit(self, *under) -> list[Path]:
+        """Rename staged files over their targets (signals held meanwhile); return the targets.
+
+        ``under``: only the files that are one of these paths or inside one of these folders (default: all).
+        """
         done = []
-        with _signals_held():  # a signal arriving meanwhile is delivered after the last rename
+        roots = [resolved(p) for p in under]
+        with _STATE_LOCK, _signals_held():  # a signal arriving meanwhile is delivered after the last rename
             for target, tmp in list(self._pending.items()):
+                if roots and not any(target == root or root in target.parents for root in roots):
+                    continue
                 os.replace(tmp, target)
                 del self._pending[target]
                 self.committed.append(target)
@@ -291,10 +306,11 @@ class OutputStage:
 
     def discard(self) -> None:
         """Delete every staged temporary file; the targets are left as they were."""
-        for tmp in self._pending.values():
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-        self._pending.clear()
+        with _STATE_LOCK:
+            for tmp in self._pending.values():
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
+            self._pending.clear()
 
     def read_pending(self, target) -> bytes | None:
         """The staged contents of ``target`` (None if it is not staged), for code that reads back its output."""
@@ -303,6 +319,23 @@ class OutputStage:
 
 
 _STAGE: list[OutputStage] = []
+# The stage of a thread that works for a command (seds_opt.parallel.run_concurrently): it keeps it after the
+# command's block has ended, so a write it finishes after an interrupt is refused instead of made unstaged.
+_BOUND_STAGE: contextvars.ContextVar = contextvars.ContextVar("seds_opt_bound_stage", default=None)
+
+
+def current_stage() -> OutputStage | None:
+    """The stage this thread's writes go to: the one bound to it (:func:`bind_stage`), else the innermost."""
+    bound = _BOUND_STAGE.get()
+    if bound is not None:
+        return bound
+    with _STATE_LOCK:
+        return _STAGE[-1] if _STAGE else None
+
+
+def bind_stage(stage: OutputStage | None) -> None:
+    """Send this context's writes to ``stage`` for good, even after its block ends (then they are refused)."""
+    _BOUND_STAGE.set(stage)
 
 
 @contextlib.contextmanager
@@ -319,8 +352,9 @@ def staged_outputs() -> Iterator[OutputStage]:
         yield stage
         stage.commit()
     finally:
-        stage.discard()
         with _STATE_LOCK:
+            stage.closed = True
+            stage.discard()
             _STAGE.remove(stage)
 
 
@@ -372,10 +406,10 @@ def atomic_write(path, *, what: str = "output") -> Iterator:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    with _STATE_LOCK:
-        stage = _STAGE[-1] if _STAGE else None
+    stage = current_stage()
     if stage is not None:
-        stage.add(target, tmp)
+        with _STATE_LOCK:
+            stage.add(target, tmp)
         return
     try:
         with _signals_held():
@@ -407,20 +441,24 @@ def save_figure(fig, path, **kwargs) -> Path:
     return path
 
 
-def checkpoint() -> list[Path]:
-    """Commit the files staged so far by the innermost :func:`staged_outputs` (none: nothing to do).
+def checkpoint(*under) -> list[Path]:
+    """Commit the files staged so far by this thread's :func:`staged_outputs` (none: nothing to do).
 
-    For long runs whose finished parts are worth keeping if a later part is interrupted.
+    For long runs whose finished parts are worth keeping if a later part is interrupted. ``under``:
+    only the files that are one of these paths or inside one of these folders (the parts of a run
+    that go on at the same time each commit their own); default all.
     """
-    with _STATE_LOCK:
-        stage = _STAGE[-1] if _STAGE else None
-    return [] if stage is None else stage.commit()
+    stage = current_stage()
+    return [] if stage is None or stage.closed else stage.commit(*under)
 
 
 def read_back(path) -> str:
     """Text of a file this process wrote: the staged version if it is not yet committed."""
     with _STATE_LOCK:
         stages = list(_STAGE)
+    bound = _BOUND_STAGE.get()
+    if bound is not None and bound not in stages:
+        stages.append(bound)
     for stage in reversed(stages):
         data = stage.read_pending(path)
         if data is not None:

@@ -55,7 +55,7 @@ from .exceptions import InvalidTypeError, InvalidValueError, SchedulerUnreachabl
 from .progress import Progress
 
 __all__ = ["TaskFailure", "TaskRunner", "map_tasks", "default_workers", "use_runner", "current_runner",
-           "DEFAULT_CONNECT_TIMEOUT", "THREAD_ENV"]
+           "run_concurrently", "wait_until_idle", "DEFAULT_CONNECT_TIMEOUT", "THREAD_ENV"]
 
 #: Seconds to wait for a ``scheduler`` address to answer, and for its cluster to have a worker
 DEFAULT_CONNECT_TIMEOUT = 10.0
@@ -232,6 +232,9 @@ class TaskRunner:
         self.connect_timeout = check_positive(connect_timeout, "connect_timeout")
         self._client = None
         self._cluster = None
+        # the futures of every map in flight, from any thread (run_concurrently runs several maps at once)
+        self._live: set = set()
+        self._live_lock = threading.Lock()
 
     @property
     def serial(self) -> bool:
@@ -393,8 +396,15 @@ class TaskRunner:
         keys = [f"seds-opt-{getattr(fn, '__name__', 'task')}-{token}-{i}" for i in range(len(items))]
         futures = client.map(functools.partial(_run_pinned, fn), items, key=keys)
         index = {f.key: i for i, f in enumerate(futures)}
+        with self._live_lock:
+            self._live.update(futures)
         try:
-            for future in as_completed(futures, loop=client.loop):
+            completed = iter(as_completed(futures, loop=client.loop))
+            while True:
+                with _baton_released():  # other parts of run_concurrently run here meanwhile
+                    future = next(completed, None)
+                if future is None:
+                    break
                 i = index[future.key]
                 try:
                     outcome = future.result()
@@ -404,10 +414,32 @@ class TaskRunner:
                 future.release()
                 finish(i, outcome)
         finally:
+            with self._live_lock:
+                self._live.difference_update(futures)
             pending = [f for f in futures if not f.done()]
             if pending:
                 with _signals_deferred(), contextlib.suppress(Exception):
                     client.cancel(pending)
+
+    def cancel(self) -> None:
+        """Cancel every task of this runner still pending, from any thread (the maps then report them failed)."""
+        with self._live_lock:
+            live = [f for f in self._live if not f.done()]
+        if live and self._client is not None:
+            with contextlib.suppress(Exception):
+                self._client.cancel(live)
+
+    def wait_until_idle(self) -> None:
+        """Return when no task of this runner is running or queued (at once when serial or nothing is live)."""
+        with self._live_lock:
+            live = [f for f in self._live if not f.done()]
+        if live and self._client is not None:
+            from distributed import as_completed
+
+            # (distributed.wait needs a default client, which ours are not)
+            with contextlib.suppress(Exception):  # a cancelled or failed task is as idle as a finished one
+                for _ in as_completed(live, loop=self._client.loop):
+                    pass
 
 
 def _check_address(address: str) -> None:
@@ -627,3 +659,141 @@ def map_tasks(fn: Callable, items: Sequence, *, workers: int | None = None, sche
     with TaskRunner(workers, scheduler, connect_timeout=connect_timeout) as runner:
         return runner.map(fn, items, label=label, unit=unit, quiet=quiet, on_result=on_result, on_error=on_error,
                           describe=describe)
+
+
+# ------------------------------------------------------------------ several sweeps at once
+
+
+class _PartsCancelled(BaseException):
+    """Raised in a part of :func:`run_concurrently` when it next takes the baton after an interrupt.
+
+    A ``BaseException``, as ``KeyboardInterrupt`` is: a part's ``except Exception`` must not swallow it.
+    """
+
+
+@dataclass(eq=False)
+class _Group:
+    """The parts of one :func:`run_concurrently`: the baton their main-process code takes turns with."""
+
+    runner: TaskRunner
+    baton: threading.Lock
+    cancelled: threading.Event
+
+
+_GROUP: contextvars.ContextVar = contextvars.ContextVar("seds_opt_parts", default=None)
+
+
+@contextlib.contextmanager
+def _baton_released() -> Iterator[None]:
+    """Let the other parts of this thread's :func:`run_concurrently` run while this one waits for its tasks."""
+    group = _GROUP.get()
+    if group is None:
+        yield
+        return
+    group.baton.release()
+    try:
+        yield
+    finally:
+        group.baton.acquire()
+        if group.cancelled.is_set():
+            raise _PartsCancelled
+
+
+def wait_until_idle() -> None:
+    """Wait until the workers have no task of any part of this :func:`run_concurrently` (else: at once).
+
+    For a benchmark inside a part: it holds the baton, so no other part submits work meanwhile, and
+    once the tasks already submitted have finished it times an otherwise idle machine, as it would
+    when the parts run one after the other.
+    """
+    group = _GROUP.get()
+    if group is not None:
+        group.runner.wait_until_idle()
+
+
+def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: float = 1.0) -> dict:
+    """Run the callables of ``jobs`` at the same time, their sweeps sharing ``runner``'s workers.
+
+    Each job runs in a thread of this process, but only one of them runs Python code here at a time
+    (a baton, handed over whenever a job waits for the tasks of a :meth:`TaskRunner.map`), so code
+    that is not thread-safe (CasADi, matplotlib's pyplot, the NLP caches) needs no change; what runs at
+    once is one job's code here and every job's tasks on the workers. The tail of one sweep (a
+    single long task on one worker, figures drawn here) is filled with the next one's tasks. A
+    serial runner (or none, or a single job) runs the jobs one after the other in this thread, in
+    order. The results are the same either way: every task computes the same bits wherever it runs.
+
+    Parameters
+    ----------
+    jobs : dict of str to callable
+        ``name -> fn()``; names say which job failed.
+    runner : TaskRunner or None
+        The runner every job maps its tasks on.
+    interrupt_grace : float
+        Seconds an interrupt waits for the job running code here to reach its next map.
+
+    Returns
+    -------
+    results : dict
+        ``name -> fn()``, in the order of ``jobs``.
+
+    Raises
+    ------
+    Exception
+        The first failed job's exception (in the order of ``jobs``), after every other job finished;
+        the later failures are added to it as notes.
+    KeyboardInterrupt
+        On Ctrl-C: the pending tasks are cancelled and no job runs more code here; the jobs' output
+        staged by :func:`seds_opt._io.staged_outputs` is refused from then on.
+    """
+    from . import _io
+
+    if not isinstance(jobs, dict) or not all(callable(fn) for fn in jobs.values()):
+        raise InvalidTypeError("jobs must be a dict of name -> callable")
+    if runner is None or runner.serial or len(jobs) <= 1 or _GROUP.get() is not None:
+        return {name: fn() for name, fn in jobs.items()}  # nested groups run inside their part, in turn
+    runner.start()
+    group = _Group(runner, threading.Lock(), threading.Event())
+    stage = _io.current_stage()
+    results: dict = {}
+    errors: dict = {}
+
+    def body(name, fn):
+        group.baton.acquire()
+        try:
+            if not group.cancelled.is_set():
+                results[name] = fn()
+        except _PartsCancelled:
+            pass
+        except BaseException as exc:  # reported after the other jobs finished
+            errors[name] = exc
+        finally:
+            group.baton.release()
+
+    threads = []
+    for name, fn in jobs.items():
+        context = contextvars.copy_context()
+        context.run(_GROUP.set, group)
+        context.run(_io.bind_stage, stage)  # after an interrupt its writes are refused, not made unstaged
+        threads.append(threading.Thread(target=context.run, args=(body, name, fn), daemon=True,
+                                        name=f"seds-opt-{name}"))
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            while thread.is_alive():
+                thread.join(0.1)
+    except BaseException:
+        group.cancelled.set()
+        runner.cancel()
+        if group.baton.acquire(timeout=interrupt_grace):  # the job running here reached a map: all are stopped
+            group.baton.release()
+        for thread in threads:
+            thread.join(interrupt_grace / max(1, len(threads)))
+        raise
+    failed = [name for name in jobs if name in errors]
+    if failed:
+        first = errors[failed[0]]
+        for name in failed[1:]:
+            first.add_note(f"also failed: {name}: {type(errors[name]).__name__}: {errors[name]}")
+        raise first
+    return {name: results[name] for name in jobs}

@@ -1,8 +1,10 @@
-"""``seds-opt reproduce``: every part of the paper's evaluation, one after the other, into one folder.
+"""``seds-opt reproduce``: every part of the paper's evaluation into one folder.
 
-Each part writes its report, JSON and figures under ``out`` and commits them (:func:`seds_opt._io.checkpoint`)
-before the next starts, so an interrupted run keeps the parts it finished; the models of every part
-then get a stability analysis. Progress goes to stderr.
+With a runner of several workers the parts run at the same time (:func:`seds_opt.parallel.run_concurrently`:
+their tasks share the workers, their code here takes turns), so one part's tail is filled with another's
+tasks; serially they run one after the other. Each part writes its report, JSON and figures under
+``out`` and commits them (:func:`seds_opt._io.checkpoint`) when it is done, so an interrupted run keeps
+the parts it finished; the models of every part then get a stability analysis. Progress goes to stderr.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from ._json import dumps
 
 __all__ = ["PARTS", "run"]
 
-#: The parts, in the order they run
+#: The parts, in the order they run serially (and of the summary)
 PARTS = ("lasa", "catching", "timing", "katana")
 
 
@@ -39,8 +41,9 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
     command : str, optional
         The command line, named in the reports.
     runner : seds_opt.parallel.TaskRunner, optional
-        Where the LASA fits and the stability analyses run (default: serially in this process); the
-        results are the same for any runner.
+        Where every part's tasks and the stability analyses run (default: serially in this process, the
+        parts one after the other); with workers the parts run at the same time. The results are the
+        same for any runner.
     progress : bool
         Progress on stderr (bars or lines per ~10 %, and the parts' headers).
 
@@ -50,82 +53,22 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         JSON-ready: each part's headline numbers and the stability count.
     """
     from ._validation import check_choice
+    from .parallel import run_concurrently
 
     out = Path(out)
     parts = set(parts)
     for part in parts:
         check_choice(part, "parts", set(PARTS))
+    jobs = {"lasa": lambda: _lasa(out, shapes, n_components, command, runner, progress),
+            "catching": lambda: _catching(out, runner, progress),
+            "timing": lambda: _timing(out, runner, progress),
+            "katana": lambda: _katana(out, runner, progress)}
+    done = run_concurrently({name: job for name, job in jobs.items() if name in parts}, runner=runner)
     summary = {}
     stability_models = {}
-    if "lasa" in parts:
-        from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
-        from .analysis.speed import bench_gmr_evaluation
-        from .data.lasa import LASA_SINGLE_PATTERN_SHAPES
-        from .model import load_model
-
-        cfg = LasaBenchConfig(shapes=tuple(shapes or LASA_SINGLE_PATTERN_SHAPES), objective="mse",
-                              n_components=n_components)
-        report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=progress, command=command, runner=runner)
-        speed = bench_gmr_evaluation()
-        write_text(out / "gmr_speed.json", dumps(speed, indent=1))
-        print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
-        summary.update(lasa_summary=report["summary"], gmr_evaluation=speed)
-        # this run's models only (a reused folder may hold models of other shapes)
-        stability_models.update({row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
-                                 for row in report["shapes"] if row["seds"]["ok"]})
-        checkpoint()  # an interrupt in a later part keeps this one
-    if "catching" in parts:
-        from .catching.grid import default_catching_model
-        from .catching.report import write_catching_report
-
-        _say("[reproduce] catching: scenario grid, figures 1-3, closed loop", progress)
-        catching = write_catching_report(out / "catching", progress=progress, runner=runner)
-        print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
-        grid = catching["grid"]
-        summary["catching"] = {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"],
-                               "baseline": grid["baseline"], "streamlines": catching["streamlines"]}
-        for dims in (2, 3):
-            stability_models[f"catching_{dims}d"] = default_catching_model(dims)
-        checkpoint()
-    if "timing" in parts:
-        from .analysis.timing_report import write_timing_report
-
-        _say("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", progress)
-        timing = write_timing_report(out / "timing", runner=runner, quiet=not progress).to_dict()
-        summary["timing"] = {"fig4_catch_time": timing["fig4_catch_time"],
-                             "fig4_catch_point": timing["fig4_catch_point"],
-                             "default_gains": timing["default_gains"]}
-        checkpoint()
-    if "katana" in parts:
-        from .model import load_model
-        from .sim.experiments import (
-            EXPERIMENTS,
-            ExperimentConfig,
-            default_model_path,
-            physical_report_text,
-            run_experiments,
-            write_report,
-        )
-        from .sim.gripper import GripperConfig
-
-        _say("[reproduce] pybullet Katana experiments (rendezvous, then the physical catch)", progress)
-        n = len(EXPERIMENTS)
-        summaries = run_experiments(EXPERIMENTS, [ExperimentConfig()] * n, out_dir=out / "katana",
-                                    runner=runner, quiet=not progress)
-        results = dict(zip(EXPERIMENTS, summaries, strict=True))
-        write_report(results, out / "katana" / "katana.md")
-        summaries = run_experiments(EXPERIMENTS, [ExperimentConfig(gripper=GripperConfig())] * n,
-                                    out_dir=out / "katana_physical", runner=runner, quiet=not progress)
-        physical = dict(zip(EXPERIMENTS, summaries, strict=True))
-        write_text(out / "katana_physical" / "katana_physical.md",
-                   physical_report_text(physical, command="seds-opt katana --experiment all --physical"),
-                   what="report")
-        write_text(out / "katana_physical" / "katana.json", dumps(physical, indent=1))
-        stability_models["katana_catching_3d"] = load_model(default_model_path())
-        write_text(out / "katana" / "katana.json", dumps(results, indent=1))
-        summary["katana"] = results
-        summary["katana_physical"] = {name: r["catch"] for name, r in physical.items()}
-        checkpoint()
+    for part_summary, models in done.values():  # in the order of PARTS, whichever finished first
+        summary.update(part_summary)
+        stability_models.update(models)
     if stability_models:
         from .analysis.stability import analyze_models
 
@@ -133,3 +76,83 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
         print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
         summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
     return summary
+
+
+# Each part returns its summary entries and the models the stability analysis should certify, and
+# commits its own files when it is done (checkpoint), whatever the other parts are doing meanwhile.
+
+
+def _lasa(out: Path, shapes, n_components, command, runner, progress) -> tuple[dict, dict]:
+    from .analysis.lasa_bench import LasaBenchConfig, run_lasa_benchmark
+    from .analysis.speed import bench_gmr_evaluation
+    from .data.lasa import LASA_SINGLE_PATTERN_SHAPES
+    from .model import load_model
+    from .parallel import wait_until_idle
+
+    cfg = LasaBenchConfig(shapes=tuple(shapes or LASA_SINGLE_PATTERN_SHAPES), objective="mse",
+                          n_components=n_components)
+    report = run_lasa_benchmark(cfg, out_dir=out / "lasa", progress=progress, command=command, runner=runner)
+    wait_until_idle()  # a timing: not while other parts' tasks load the cores
+    speed = bench_gmr_evaluation()
+    write_text(out / "gmr_speed.json", dumps(speed, indent=1))
+    print(read_back(out / "lasa" / "lasa_benchmark.md"), file=sys.stderr)
+    # this run's models only (a reused folder may hold models of other shapes)
+    models = {row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
+              for row in report["shapes"] if row["seds"]["ok"]}
+    checkpoint(out / "lasa", out / "gmr_speed.json")  # an interrupt in a later part keeps this one
+    return {"lasa_summary": report["summary"], "gmr_evaluation": speed}, models
+
+
+def _catching(out: Path, runner, progress) -> tuple[dict, dict]:
+    from .catching.grid import default_catching_model
+    from .catching.report import write_catching_report
+
+    _say("[reproduce] catching: scenario grid, figures 1-3, closed loop", progress)
+    catching = write_catching_report(out / "catching", progress=progress, runner=runner)
+    print(read_back(out / "catching" / "catching.md"), file=sys.stderr)
+    grid = catching["grid"]
+    summary = {"catching": {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"], "baseline": grid["baseline"],
+                            "streamlines": catching["streamlines"]}}
+    checkpoint(out / "catching")
+    return summary, {f"catching_{dims}d": default_catching_model(dims) for dims in (2, 3)}
+
+
+def _timing(out: Path, runner, progress) -> tuple[dict, dict]:
+    from .analysis.timing_report import write_timing_report
+
+    _say("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", progress)
+    timing = write_timing_report(out / "timing", runner=runner, quiet=not progress).to_dict()
+    checkpoint(out / "timing")
+    return {"timing": {"fig4_catch_time": timing["fig4_catch_time"], "fig4_catch_point": timing["fig4_catch_point"],
+                       "default_gains": timing["default_gains"]}}, {}
+
+
+def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
+    from .model import load_model
+    from .sim.experiments import (
+        EXPERIMENTS,
+        ExperimentConfig,
+        default_model_path,
+        physical_report_text,
+        run_experiments,
+        write_report,
+    )
+    from .sim.gripper import GripperConfig
+
+    _say("[reproduce] pybullet Katana experiments (rendezvous, then the physical catch)", progress)
+    n = len(EXPERIMENTS)
+    # one map of both modes: 2n tasks fill the workers better than two maps of n
+    configs = [ExperimentConfig()] * n + [ExperimentConfig(gripper=GripperConfig())] * n
+    summaries = run_experiments(tuple(EXPERIMENTS) * 2, configs,
+                                out_dir=[out / "katana"] * n + [out / "katana_physical"] * n,
+                                runner=runner, quiet=not progress)
+    results = dict(zip(EXPERIMENTS, summaries[:n], strict=True))
+    physical = dict(zip(EXPERIMENTS, summaries[n:], strict=True))
+    write_report(results, out / "katana" / "katana.md")
+    write_text(out / "katana_physical" / "katana_physical.md",
+               physical_report_text(physical, command="seds-opt katana --experiment all --physical"), what="report")
+    write_text(out / "katana_physical" / "katana.json", dumps(physical, indent=1))
+    write_text(out / "katana" / "katana.json", dumps(results, indent=1))
+    checkpoint(out / "katana", out / "katana_physical")
+    summary = {"katana": results, "katana_physical": {name: r["catch"] for name, r in physical.items()}}
+    return summary, {"katana_catching_3d": load_model(default_model_path())}

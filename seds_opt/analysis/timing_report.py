@@ -349,7 +349,8 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
         Default: ``TimingStudyConfig()`` (the committed report's).
     bench : bool
         Also run the duration-prediction benchmark (here, after the other parts, so that it times an
-        otherwise idle process).
+        otherwise idle process; inside :func:`seds_opt.parallel.run_concurrently` it also waits for the
+        other jobs' tasks to finish).
     runner : seds_opt.parallel.TaskRunner, optional
         Where the parts (:data:`STUDY_TASKS`) run; default serially in this process. The study is the
         same, number for number, for any runner.
@@ -377,6 +378,10 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
     fig4 = {k: parts[k] for k in ("catch_time", "hard", "noisy", "catch_point", "braking", "braking_per_step",
                                   "operating")}
     loop = _loop_analysis(cfg, fig4["operating"][cfg.loop_target], parts)
+    if bench:
+        from ..parallel import wait_until_idle
+
+        wait_until_idle()  # inside `reproduce`, other parts' tasks may still be running on the cores
     return TimingStudy(config=cfg, shipped_model=shipped, n_components=model.n_components, **fig4, **loop,
                        benchmark=bench_duration_prediction(model) if bench else None)
 

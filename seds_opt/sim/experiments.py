@@ -53,6 +53,7 @@ The stick's 0.1 m/s is the speed of the demonstrations' ball as it enters the ca
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -857,22 +858,31 @@ def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = 
     """Several experiments (``names[i]`` with ``configs[i]``) as tasks on ``runner`` (default: serially here).
 
     Each task builds its own pybullet world; the figures come back as PNG bytes and are written
-    here as ``katana_<name>.png`` (``katana_<name>_seed<S>.png`` when a name repeats).
+    here as ``katana_<name>.png`` (``katana_<name>_seed<S>.png`` when a name repeats in one folder).
+    ``out_dir`` is one folder for all, or a sequence of one per experiment (None: no figures).
     """
     from ..parallel import TaskRunner
 
     names, configs = list(names), list(configs)
     if len(names) != len(configs):
         raise InvalidValueError(f"names and configs must have the same length, got {len(names)} and {len(configs)}")
-    tasks = [(name, cfg, out_dir is not None) for name, cfg in zip(names, configs, strict=True)]
+    if out_dir is None or isinstance(out_dir, (str, os.PathLike)):
+        folders = [out_dir] * len(names)
+    else:
+        folders = list(out_dir)
+        if len(folders) != len(names):
+            raise InvalidValueError(f"out_dir must be one folder or one per experiment ({len(names)}), "
+                                    f"got {len(folders)}")
+    tasks = [(name, cfg, folder is not None) for name, cfg, folder in zip(names, configs, folders, strict=True)]
     runner = TaskRunner(workers=1) if runner is None else runner  # a serial runner starts nothing
     results = runner.map(experiment_task, tasks, label="Katana experiments", unit="experiments", quiet=quiet)
-    repeated = {n for n in names if names.count(n) > 1}
+    placed = list(zip(names, [None if f is None else Path(f) for f in folders], strict=True))
+    repeated = {p for p in placed if placed.count(p) > 1}
     out = []
-    for (name, cfg, _), (summary, png) in zip(tasks, results, strict=True):
+    for (name, cfg, _), folder, (summary, png) in zip(tasks, folders, results, strict=True):
         if png is not None:
-            stem = f"katana_{name}" + (f"_seed{cfg.seed}" if name in repeated else "")
-            summary["figure"] = str(write_bytes(Path(out_dir) / f"{stem}.png", png, what="figure"))
+            stem = f"katana_{name}" + (f"_seed{cfg.seed}" if (name, Path(folder)) in repeated else "")
+            summary["figure"] = str(write_bytes(Path(folder) / f"{stem}.png", png, what="figure"))
         out.append(summary)
     return out
 

@@ -1,0 +1,185 @@
+"""Several sweeps at once (seds_opt.parallel.run_concurrently) and the output staging they share."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import pytest
+
+from seds_opt._io import checkpoint, staged_outputs, write_text
+from seds_opt.exceptions import OutputFileError
+from seds_opt.parallel import TaskRunner, run_concurrently, wait_until_idle
+
+pytest.importorskip("distributed")
+
+
+def slow_square(x):
+    time.sleep(0.05)
+    return x * x
+
+
+def sleeper(seconds):
+    time.sleep(seconds)
+    return seconds
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with TaskRunner(workers=2) as runner:
+        runner.map(slow_square, range(4), quiet=True)  # both workers have imported this module
+        yield runner
+
+
+class Recorder:
+    """Who runs code in this process, and when: the stretches of every job between its maps."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.inside = 0
+        self.most_inside = 0
+        self.threads = set()
+
+    def stretch(self):
+        with self.lock:
+            self.inside += 1
+            self.most_inside = max(self.most_inside, self.inside)
+            self.threads.add(threading.get_ident())
+        time.sleep(0.02)  # a chance for another thread to come in, were the baton not held
+        with self.lock:
+            self.inside -= 1
+
+
+def _job(runner, recorder, offset):
+    def job():
+        out = []
+        for round_ in range(3):
+            recorder.stretch()
+            out.append(runner.map(slow_square, [offset + round_ * 10 + i for i in range(6)], quiet=True))
+        recorder.stretch()
+        return out
+    return job
+
+
+def test_jobs_at_once_give_the_serial_results_and_their_code_here_takes_turns(cluster):
+    recorder = Recorder()
+    jobs = {name: _job(cluster, recorder, offset) for name, offset in (("a", 0), ("b", 100), ("c", 200))}
+    concurrent = run_concurrently(jobs, runner=cluster)
+    with TaskRunner(workers=1) as serial:
+        expected = {name: _job(serial, Recorder(), offset)() for name, offset in (("a", 0), ("b", 100), ("c", 200))}
+    assert concurrent == expected
+    assert list(concurrent) == ["a", "b", "c"]
+    assert recorder.most_inside == 1  # never two jobs' code here at once
+    assert len(recorder.threads) == 3  # but they did run at the same time, each in its thread
+
+
+def test_a_serial_runner_runs_the_jobs_in_order_in_this_thread():
+    order = []
+    here = threading.get_ident()
+
+    def job(name):
+        def run():
+            order.append((name, threading.get_ident() == here))
+            return name
+        return run
+
+    with TaskRunner(workers=1) as serial:
+        assert run_concurrently({"x": job("x"), "y": job("y")}, runner=serial) == {"x": "x", "y": "y"}
+    assert order == [("x", True), ("y", True)]
+    assert run_concurrently({"z": job("z")}, runner=None) == {"z": "z"}
+
+
+def test_a_failing_job_lets_the_others_finish_and_then_raises_with_the_rest_as_notes(cluster):
+    finished = []
+
+    def good():
+        cluster.map(slow_square, range(6), quiet=True)
+        finished.append("good")
+        return 1
+
+    def bad(message):
+        def run():
+            cluster.map(slow_square, range(2), quiet=True)
+            raise ValueError(message)
+        return run
+
+    with pytest.raises(ValueError, match="first") as info:
+        run_concurrently({"one": bad("first"), "two": good, "three": bad("second")}, runner=cluster)
+    assert finished == ["good"]
+    assert any("three: ValueError: second" in note for note in info.value.__notes__)
+
+
+def test_a_benchmark_inside_a_job_waits_until_the_workers_are_idle(cluster):
+    seen = {}
+
+    def long_tasks():
+        return cluster.map(sleeper, [1.0, 1.0, 1.0], quiet=True)
+
+    def bench():
+        # whichever job starts first, once this map is back the third long task is still running
+        cluster.map(slow_square, [1, 2], quiet=True)
+        started = time.monotonic()
+        wait_until_idle()
+        seen["waited"] = time.monotonic() - started
+        with cluster._live_lock:
+            seen["live"] = [f for f in cluster._live if not f.done()]
+
+    run_concurrently({"long": long_tasks, "bench": bench}, runner=cluster)
+    assert seen["live"] == []
+    assert seen["waited"] > 0.3
+
+
+def test_ctrl_c_cancels_the_jobs_tasks_and_refuses_their_later_writes(tmp_path):
+    late = tmp_path / "late.txt"
+    events = []
+
+    def waits_long():
+        runner.map(sleeper, [30.0, 30.0, 30.0], quiet=True)
+        events.append("waits_long went on")
+
+    def writes_after_a_while():
+        time.sleep(1.5)  # holds the baton: still running when the interrupt comes
+        try:
+            write_text(late, "too late")
+        except OutputFileError:
+            events.append("write refused")
+
+    def interrupt_soon():
+        time.sleep(0.5)
+        signal.raise_signal(signal.SIGINT)
+
+    runner = TaskRunner(workers=2)
+    started = time.monotonic()
+    with runner:
+        runner.start()
+        threading.Thread(target=interrupt_soon, daemon=True).start()
+        with pytest.raises(KeyboardInterrupt), staged_outputs():
+            run_concurrently({"long": waits_long, "writer": writes_after_a_while}, runner=runner,
+                             interrupt_grace=0.2)
+        time.sleep(2.0)  # the writer's thread reaches its write after the stage is gone
+    assert time.monotonic() - started < 25  # the 30 s tasks were cancelled
+    assert not late.exists()
+    assert "waits_long went on" not in events
+    assert events == ["write refused"]
+
+
+def test_checkpoint_commits_only_the_files_under_the_paths_it_names(tmp_path):
+    with pytest.raises(RuntimeError), staged_outputs():
+        write_text(tmp_path / "a" / "one.txt", "1")
+        write_text(tmp_path / "b" / "two.txt", "2")
+        write_text(tmp_path / "three.txt", "3")
+        assert checkpoint(tmp_path / "a", tmp_path / "three.txt") == [tmp_path / "a" / "one.txt",
+                                                                     tmp_path / "three.txt"]
+        raise RuntimeError("the rest of the run fails")
+    assert (tmp_path / "a" / "one.txt").read_text() == "1" and (tmp_path / "three.txt").read_text() == "3"
+    assert not (tmp_path / "b" / "two.txt").exists()
+
+
+def test_jobs_must_be_a_dict_of_callables(cluster):
+    from seds_opt.exceptions import InvalidTypeError
+
+    with pytest.raises(InvalidTypeError, match="jobs"):
+        run_concurrently({"a": 1}, runner=cluster)
+    with pytest.raises(InvalidTypeError, match="jobs"):
+        run_concurrently([lambda: 1], runner=cluster)
