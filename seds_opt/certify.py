@@ -152,6 +152,28 @@ def _single_state_field(model: DSModel):
     return f
 
 
+def _batch_field(model: DSModel):
+    """``model.predict`` for the stacked rollouts (``converge_adaptive(..., vectorized=True)``).
+
+    One small-batch GMR (:func:`seds_opt.gmm.gmr_single_state` on a batch) for all starts still on
+    their way: about the cost of one single-state call, instead of one per start. A non-finite
+    state or velocity raises ValueError (the rollout counts it as not converged).
+    """
+    from .gmm import gmr_single_state
+
+    field = gmr_single_state(model.terms)
+
+    def f(X):
+        if not np.all(np.isfinite(X)):
+            raise InvalidValueError("non-finite state in a rollout")
+        Y = field(X)
+        if not np.all(np.isfinite(Y)):
+            raise InvalidValueError("non-finite velocity in a rollout")
+        return Y
+
+    return f
+
+
 #: Largest relative ``|f[:m] - x_dot|`` a second-order model may show (round-off of the GMR sum).
 CONSISTENCY_TOLERANCE = 1e-12
 
@@ -240,8 +262,8 @@ def certify(
             # ||x(t)|| <= sqrt(cond P) ||x0|| exp(-rate t): the bound's time to reach tol, and half again
             overshoot = np.sqrt(cond)
             t_max = 1.5 * np.log(max(overshoot * reach, tol_used * 1.0001) / tol_used) / rate if rate > 0 else 1e3
-        converged, final, t_conv = converge_adaptive(_single_state_field(model), starts, attractor=xs,
-                                                     tol=tol_used, t_max=float(t_max))
+        converged, final, t_conv = converge_adaptive(_batch_field(model), starts, attractor=xs,
+                                                     tol=tol_used, t_max=float(t_max), vectorized=True)
         n_bad = int(np.sum(~converged))
         if n_bad:
             reasons.append(

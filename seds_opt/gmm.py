@@ -252,7 +252,7 @@ def log_responsibilities(terms: GMRTerms, X: np.ndarray) -> np.ndarray:
     return (log_comp - logsumexp(log_comp, axis=0, keepdims=True)).T
 
 
-def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols) -> np.ndarray:
+def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols, *, return_log_density: bool = False):
     """GMR responsibilities h_k(x) of a mixture given by priors, input means and Cholesky factors.
 
     The form the SEDS estimator needs (its decision variables are Cholesky factors); the same
@@ -264,10 +264,14 @@ def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols) -> np.nd
     priors : sequence of K floats
     means : sequence of K arrays of shape (d,)
     chols : sequence of K lower-triangular arrays of shape (d, d), ``L_k L_k^T = Sigma_k``
+    return_log_density : bool
+        Also return the mixture's log density ``log p(x_n)``.
 
     Returns
     -------
     h : ndarray of shape (n_samples, K)
+    log_density : ndarray of shape (n_samples,)
+        Only with ``return_log_density``.
     """
     K = len(priors)
     logp = np.empty((X.shape[0], K))
@@ -275,14 +279,20 @@ def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols) -> np.nd
         L = chols[k]
         z = np.linalg.solve(L, (X - means[k]).T)
         logp[:, k] = np.log(priors[k]) - 0.5 * np.sum(z * z, 0) - np.sum(np.log(np.diag(L)))
-    logp -= logp.max(1, keepdims=True)
+    top = logp.max(1, keepdims=True)
+    logp -= top
     h = np.exp(logp)
-    h /= h.sum(1, keepdims=True)
+    total = h.sum(1, keepdims=True)
+    h /= total
+    if return_log_density:
+        return h, (top + np.log(total)).ravel() - 0.5 * X.shape[1] * LOG_2PI
     return h
 
 
 def gmr_single_state(terms: GMRTerms):
     """GMR of one state at a time, every constant precomputed: ``f(x)`` of shape (n_out,) for x (n_in,).
+
+    ``f(X)`` of shape (n, n_out) for a small batch X (n, n_in) too, with the same arithmetic per row.
 
     For integrators that call the field once per state (adaptive rollouts, the timing predictor):
     no batch machinery and no input checks, which cost more than the arithmetic for one state. The
@@ -298,6 +308,13 @@ def gmr_single_state(terms: GMRTerms):
     log_weight = terms.log_weight
 
     def f(x: np.ndarray) -> np.ndarray:
+        if x.ndim == 2:  # a small batch (n, n_in), as the stacked rollouts of the certificate pass
+            n = x.shape[0]
+            Z = (x @ whiten.T - shift).reshape(n, K, d)
+            Q = log_weight - 0.5 * np.einsum("nki,nki->nk", Z, Z)
+            H = np.exp(np.maximum(Q - Q.max(axis=1, keepdims=True), -700.0))
+            H /= H.sum(axis=1, keepdims=True)
+            return np.einsum("nk,nkm->nm", H, (x @ gain.T + offset).reshape(n, K, m))
         z = (whiten @ x - shift).reshape(K, d)
         q = log_weight - 0.5 * np.einsum("ki,ki->k", z, z)
         h = np.exp(np.maximum(q - q.max(), -700.0))

@@ -214,6 +214,7 @@ def converge_adaptive(
     t_max: float,
     rtol: float = 1e-6,
     max_evaluations: int = 50_000,
+    vectorized: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Integrate every start with an adaptive stiff/non-stiff solver (scipy LSODA) up to ``t_max``.
 
@@ -221,6 +222,12 @@ def converge_adaptive(
     near some components, which a fixed step handles badly. A start whose integration needs more
     than ``max_evaluations`` model calls (limit cycles, chattering of unstable models) is stopped
     and counted as not converged.
+
+    ``vectorized=True``: ``f`` takes a batch ``(m, d)``, and the starts still on their way are
+    integrated as one stacked system, one batched model call per right-hand side (instead of one
+    call per start). A start that reaches the tolerance or escapes ends the stacked integration
+    (a terminal event: scipy cannot stop one member alone), and the others go on from there
+    without it. The outcome is the same per start; the times agree to the integrator's tolerance.
 
     Returns
     -------
@@ -265,6 +272,8 @@ def converge_adaptive(
         return radius - float(np.linalg.norm(x - attractor))
 
     escaped.terminal = True
+    if vectorized:
+        return _converge_stacked(f, starts, attractor, tol, t_max, rtol, max_evaluations, radius)
     for i in range(n):
         if np.linalg.norm(starts[i] - attractor) <= tol:
             converged[i], final[i], t_conv[i] = True, float(np.linalg.norm(starts[i] - attractor)), 0.0
@@ -287,4 +296,77 @@ def converge_adaptive(
         final[i] = float(np.linalg.norm(x_end - attractor))
         if sol.t_events[0].size:
             converged[i], t_conv[i] = True, float(sol.t_events[0][0])
+    return converged, final, t_conv
+
+
+def _converge_stacked(f, starts, attractor, tol, t_max, rtol, max_evaluations, radius):
+    """:func:`converge_adaptive` with ``vectorized=True``: the active starts as one LSODA system."""
+    from scipy.integrate import solve_ivp
+
+    n, d = starts.shape
+    converged = np.zeros(n, dtype=bool)
+    final = np.linalg.norm(starts - attractor, axis=1)
+    t_conv = np.full(n, np.inf)
+    converged[final <= tol] = True
+    t_conv[converged] = 0.0
+    active = np.flatnonzero(~converged)
+    state = starts.copy()
+    t0 = 0.0
+    calls = 0  # stacked calls since the start: each one is a model call for every active start
+
+    class _Budget(Exception):
+        pass
+
+    while active.size and t0 < t_max:
+        m = active.size
+
+        def rhs(_t, y, m=m):
+            nonlocal calls
+            calls += 1
+            if calls > max_evaluations:
+                raise _Budget
+            return np.asarray(f(y.reshape(m, d)), dtype=float).ravel()
+
+        events = []
+        for j in range(m):
+            def reached(_t, y, j=j):
+                return float(np.linalg.norm(y[j * d:(j + 1) * d] - attractor)) - tol
+
+            def escaped(_t, y, j=j):
+                return radius - float(np.linalg.norm(y[j * d:(j + 1) * d] - attractor))
+
+            reached.terminal, reached.direction, escaped.terminal = True, -1, True
+            events += [reached, escaped]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # see converge_adaptive
+                sol = solve_ivp(rhs, (t0, t_max), state[active].ravel(), method="LSODA", events=events,
+                                rtol=rtol, atol=1e-3 * tol)
+        except ValueError:  # the model returned non-finite velocities: none of these starts converged
+            final[active] = np.inf
+            return converged, final, t_conv
+        except _Budget:
+            final[active] = np.nan
+            return converged, final, t_conv
+        y_end = sol.y[:, -1].reshape(m, d)
+        state[active] = y_end
+        final[active] = np.linalg.norm(y_end - attractor, axis=1)
+        t0 = float(sol.t[-1])
+        done = np.zeros(m, dtype=bool)
+        for j in range(m):
+            if sol.t_events[2 * j].size:  # reached
+                converged[active[j]], t_conv[active[j]] = True, float(sol.t_events[2 * j][0])
+                at_event = sol.y_events[2 * j][0][j * d:(j + 1) * d]
+                final[active[j]] = float(np.linalg.norm(at_event - attractor))
+                done[j] = True
+            if sol.t_events[2 * j + 1].size:  # escaped: not converged
+                done[j] = True
+        # starts that reach the tolerance at the very moment of another's event (symmetric starts of a
+        # linear system) have no event of their own: the integration stopped at the first one
+        at_tol = ~done & (final[active] <= tol * (1.0 + 1e-9)) & (sol.status == 1)
+        converged[active[at_tol]], t_conv[active[at_tol]] = True, t0
+        done |= at_tol
+        if not done.any():  # t_max reached (or the integrator stopped): the rest did not converge
+            break
+        active = active[~done]
     return converged, final, t_conv

@@ -183,3 +183,40 @@ def test_jobs_must_be_a_dict_of_callables(cluster):
         run_concurrently({"a": 1}, runner=cluster)
     with pytest.raises(InvalidTypeError, match="jobs"):
         run_concurrently([lambda: 1], runner=cluster)
+
+
+def _fake_part(name, values):
+    """A part of ``reproduce`` in miniature: tasks on the runner, a file, a checkpoint of its own folder."""
+
+    def part(out, runner, *args):
+        squares = runner.map(slow_square, values, quiet=True)
+        write_text(out / name / "result.txt", repr(squares))
+        checkpoint(out / name)
+        return {name: squares}, {}
+
+    return part
+
+
+def test_reproduce_runs_its_parts_at_once_and_merges_them_in_the_order_of_parts(cluster, tmp_path, monkeypatch):
+    from seds_opt import reproduce
+
+    monkeypatch.setattr(reproduce, "_lasa", lambda out, shapes, k, command, runner, progress:
+                        _fake_part("lasa", [1, 2, 3])(out, runner))
+    for name, values in (("catching", [4, 5]), ("timing", [6]), ("katana", [7, 8, 9, 10])):
+        monkeypatch.setattr(reproduce, f"_{name}", _fake_part(name, values))
+    threads = set()
+    import seds_opt.parallel as parallel  # reproduce looks it up there when it runs
+
+    original = parallel.run_concurrently
+
+    def spying(jobs, *, runner):
+        wrapped = {name: (lambda fn=fn: (threads.add(threading.get_ident()), fn())[1]) for name, fn in jobs.items()}
+        return original(wrapped, runner=runner)
+
+    monkeypatch.setattr(parallel, "run_concurrently", spying)
+    with staged_outputs():
+        summary = reproduce.run(out=tmp_path, runner=cluster, progress=False)
+    assert list(summary) == ["lasa", "catching", "timing", "katana"]
+    assert summary["katana"] == [49, 64, 81, 100]
+    assert len(threads) == 4
+    assert (tmp_path / "timing" / "result.txt").read_text() == "[36]"

@@ -188,35 +188,39 @@ def test_bad_starts():
 
 
 # ---------------------------------------------------------------------------- adaptive
-def test_converge_adaptive_time_matches_analytic():
+@pytest.mark.parametrize("vectorized", [False, True])
+def test_converge_adaptive_time_matches_analytic(vectorized):
     # x' = A x with sym(A) = -I and a rotation: |x(t)| = |x0| e^{-t} exactly.
     A = np.array([[-1.0, -2.0], [2.0, -1.0]])
     starts = random_starts(3, n=5, d=2, r_min=1.0, r_max=20.0)
     tol = 1e-3
-    converged, final, t_conv = converge_adaptive(lambda x: x @ A.T, starts, tol=tol, t_max=50.0)
+    converged, final, t_conv = converge_adaptive(lambda x: x @ A.T, starts, tol=tol, t_max=50.0,
+                                                 vectorized=vectorized)
     assert converged.all()
     np.testing.assert_allclose(final, tol, rtol=1e-3)
     # LSODA with atol = 1e-3 tol locates the event to a small fraction of the decay time 1.
     np.testing.assert_allclose(t_conv, np.log(np.linalg.norm(starts, axis=1) / tol), rtol=0, atol=5e-3)
 
 
-def test_converge_adaptive_with_attractor_and_trivial_start():
+@pytest.mark.parametrize("vectorized", [False, True])
+def test_converge_adaptive_with_attractor_and_trivial_start(vectorized):
     a = np.array([1.0, 2.0, 3.0])
     starts = np.vstack([a + [0.0, 0.0, 1e-5], a + [4.0, 0.0, 0.0]])
     converged, final, t_conv = converge_adaptive(lambda x: -3.0 * (x - a), starts, attractor=a, tol=1e-3,
-                                                 t_max=10.0)
+                                                 t_max=10.0, vectorized=vectorized)
     assert converged.all()
     assert t_conv[0] == 0.0 and final[0] == pytest.approx(1e-5)
     assert t_conv[1] == pytest.approx(math.log(4.0 / 1e-3) / 3.0, abs=2e-3)
 
 
-def test_converge_adaptive_reports_failure():
-    converged, final, t_conv = converge_adaptive(grow, [[1.0, 0.0]], tol=1e-2, t_max=2.0)
+@pytest.mark.parametrize("vectorized", [False, True])
+def test_converge_adaptive_reports_failure(vectorized):
+    converged, final, t_conv = converge_adaptive(grow, [[1.0, 0.0]], tol=1e-2, t_max=2.0, vectorized=vectorized)
     assert not converged[0]
     assert np.isinf(t_conv[0])
     assert final[0] == pytest.approx(math.exp(2.0), rel=1e-4)
     # Too short a horizon for a stable system also fails, honestly.
-    converged, _, t_conv = converge_adaptive(decay, [[10.0, 0.0]], tol=1e-3, t_max=1.0)
+    converged, _, t_conv = converge_adaptive(decay, [[10.0, 0.0]], tol=1e-3, t_max=1.0, vectorized=vectorized)
     assert not converged[0] and np.isinf(t_conv[0])
 
 
@@ -229,11 +233,56 @@ def test_converge_adaptive_bad_arguments():
         converge_adaptive(decay, [[1.0]], tol=1e-3, t_max=1.0, attractor=[0.0, 0.0])
 
 
-def test_converge_adaptive_gives_up_on_a_limit_cycle_within_its_budget():
+@pytest.mark.parametrize("vectorized", [False, True])
+def test_converge_adaptive_gives_up_on_a_limit_cycle_within_its_budget(vectorized):
     # a pure rotation never approaches the origin: the evaluation budget must end it quickly
     def rotation(X):
         return np.column_stack([-X[:, 1], X[:, 0]])
 
     conv, final, t_conv = converge_adaptive(rotation, np.array([[1.0, 0.0]]), tol=1e-3, t_max=1e6,
-                                            max_evaluations=2_000)
+                                            max_evaluations=2_000, vectorized=vectorized)
     assert not conv[0] and np.isinf(t_conv[0])
+
+
+@settings(max_examples=15, deadline=None)
+@given(st.integers(0, 10_000))
+def test_stacked_rollouts_give_each_start_the_outcome_and_time_of_its_own_integration(seed):
+    rng = np.random.default_rng(seed)
+    A = np.array([[-1.0, -3.0], [3.0, -1.0]]) * rng.uniform(0.3, 3.0)
+    starts = rng.uniform(-4.0, 4.0, size=(int(rng.integers(1, 7)), 2))
+    starts = np.vstack([starts, [[9.0, 1.0]]])  # escapes
+    alone = converge_adaptive(lambda X: np.where(np.atleast_2d(X)[:, :1] < 5.0, np.atleast_2d(X) @ A.T,
+                                                 np.atleast_2d(X)), starts, tol=1e-3, t_max=60.0)
+    stacked = converge_adaptive(lambda X: np.where(X[:, :1] < 5.0, X @ A.T, X), starts, tol=1e-3, t_max=60.0,
+                                vectorized=True)
+    np.testing.assert_array_equal(stacked[0], alone[0])
+    assert stacked[0][:-1].all() and not stacked[0][-1]
+    # the reached starts: the event's distance and time to the integrator's tolerance
+    np.testing.assert_allclose(stacked[1][:-1], alone[1][:-1], rtol=1e-3)
+    np.testing.assert_allclose(stacked[2][:-1], alone[2][:-1], rtol=0, atol=5e-3)
+
+
+def test_stacked_rollouts_stop_on_a_non_finite_velocity():
+    def bad(X):
+        Y = -X.copy()
+        Y[X[:, 0] < 0.5] = np.nan
+        return Y
+
+    def checked(X):
+        Y = bad(X)
+        if not np.isfinite(Y).all():
+            raise ValueError("non-finite")
+        return Y
+
+    conv, final, t_conv = converge_adaptive(checked, [[2.0, 0.0], [0.0, 3.0]], tol=1e-3, t_max=50.0, vectorized=True)
+    assert not conv.any() and np.isinf(final).all() and np.isinf(t_conv).all()
+
+
+def test_stacked_rollouts_count_starts_that_arrive_at_the_same_instant():
+    # symmetric starts of a linear system reach the tolerance at one instant: one terminal event for both
+    A = np.array([[-1.0, 8.0], [0.0, -1.0]])
+    starts = np.array([[0.0, 1.0], [0.0, -1.0], [2.0, 0.0], [-2.0, 0.0]])
+    conv, final, t_conv = converge_adaptive(lambda X: X @ A.T, starts, tol=1e-3, t_max=100.0, vectorized=True)
+    assert conv.all()
+    assert t_conv[0] == pytest.approx(t_conv[1], abs=1e-9) and t_conv[2] == pytest.approx(t_conv[3], abs=1e-9)
+    np.testing.assert_allclose(final, 1e-3, rtol=1e-6)

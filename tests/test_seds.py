@@ -563,7 +563,7 @@ def test_minor_constraints_and_no_gains_first_stage_fit_certified_models_and_sur
     # K selection passes the switch on to every trial fit (it was silently dropped when it was a hidden attribute)
     problem_module._CACHE.clear()
     SEDS("auto", max_components=2, stability_constraint="minors").fit(X, V, starts=starts, groups=groups)
-    assert {key.constraint for key in problem_module._CACHE} == {"minors"}
+    assert {key.constraint for _, key in problem_module._CACHE} == {"minors"}
 
 
 def test_switches_are_validated():

@@ -26,12 +26,15 @@ from .problem import (
     ACCEPTED_STATUSES,
     LYAPUNOV,
     OBJECTIVES,
+    GainsProblem,
     ProblemKey,
     SEDSParameters,
+    SEDSProblem,
     SolveResult,
     bucket_size,
     cholesky_parameters,
     get_problem,
+    gram_parameters,
     lower_triangular,
 )
 from .start import (
@@ -155,6 +158,14 @@ class _Solved:
     init_time: float
     build_time: float
     stages: list
+    gating: tuple | None = None
+    """Gains-only NLP: the fixed gating ``(priors, means, chols)`` its solution is read back with."""
+
+    def parameters(self) -> SEDSParameters:
+        """The solution's mixture, gains and P (scaled frame)."""
+        if self.gating is None:
+            return self.problem.unpack(self.solution.x)
+        return self.problem.unpack(self.solution.x, self.gating)
 
 
 INITS = ("auto", "time", "kmeans")
@@ -607,15 +618,20 @@ class SEDS:
             **dict(self.ipopt_options or {}),
         }
 
-    def _problem(self, d: int, K: int, n_points: int, extra: dict | None, built: list):
-        """The cached NLP for this fit's settings and ``n_points`` samples; its build time is appended to ``built``."""
+    def _problem(self, d: int, K: int, n_points: int, extra: dict | None, built: list, kind=None):
+        """The cached NLP for this fit's settings and ``n_points`` samples; its build time is appended to ``built``.
+
+        ``kind=GainsProblem``: the gains-only NLP, which does not depend on the samples (``n_points`` 0).
+        """
         opts = {**self._ipopt_options(), **(extra or {})}
-        key = ProblemKey(d, K, self.objective, bucket_size(n_points), self.hessian, self.stability_constraint,
+        gains_only = kind is GainsProblem
+        key = ProblemKey(d, K, self.objective, 0 if gains_only else bucket_size(n_points),
+                         "exact" if gains_only else self.hessian, self.stability_constraint,
                          tuple(sorted(opts.items())), self.lyapunov,
                          float(self.max_condition) if self.lyapunov == "learned" else 0.0)
         try:
             with signals_raised_after():  # CasADi swallows a Ctrl-C while it builds the NLP
-                prob, was_built = get_problem(key)
+                prob, was_built = get_problem(key, kind or SEDSProblem)
         except RuntimeError as exc:  # CasADi rejects unknown or mistyped IPOPT options here
             if not self.ipopt_options:
                 raise
@@ -637,6 +653,8 @@ class SEDS:
         solved once more with IPOPT's adaptive barrier update (unless the user chose the barrier
         strategy).
         """
+        if self._uses_gains_problem():
+            return self._solve_gains(data, K, gm)
         n, d = data.X.shape
         Xn, Vn, weight = data.Xn, data.Vn, data.weight
         eps_nlp = 1.05 * float(self.stability_margin)
@@ -700,6 +718,53 @@ class SEDS:
         sol = run_with_retry("full", n, _WARM_START if warm is not None else None, w0, p_full, warm_start=warm)
         return _Solved(full_problem, p_full, sol, init_obj, init_time, float(sum(built)), stages)
 
+    def _uses_gains_problem(self) -> bool:
+        """The gating fixed at EM with the MSE and an exact Hessian: the fit solves :class:`GainsProblem`."""
+        return (self._gating() == "em" and self.objective == "mse" and self.stability_constraint == "cholesky"
+                and self.hessian in ("exact", "exact-ad"))
+
+    def _solve_gains(self, data: _FitData, K: int, gm) -> _Solved:
+        """``gating="em"``: one IPOPT run of the gains-only NLP on all samples (and one retry).
+
+        With the gating held at the EM mixture the MSE is a quadratic form in the gains whose matrix
+        is computed here once (:func:`~seds_opt.seds.problem.gram_parameters`), so IPOPT's iterations
+        no longer pass over the data and no coarse stage is needed. The feasible set and the
+        objective are those of the full NLP with the gating fixed (the density term of the gating
+        is a constant, added so that the objective is the full one; tested).
+        """
+        n, d = data.X.shape
+        Xn, Vn, weight = data.Xn, data.Vn, data.weight
+        eps_nlp = 1.05 * float(self.stability_margin)
+        pri, chol = self._em_gating(gm, d)
+        means = gm.means_[:, :d]
+        chols = [lower_triangular(ld, off, d) for ld, off in chol]
+        h, log_px = responsibilities_from_cholesky(Xn, pri, means, chols, return_log_density=True)
+        M, B, c = gram_parameters(Xn, Vn, weight, h)
+        c -= self._gating_weight() * float(weight @ log_px)
+        retry = None if "mu_strategy" in (self.ipopt_options or {}) else {"mu_strategy": "adaptive"}
+        built: list[float] = []
+        stages: list[dict] = []
+        problem = self._problem(d, K, n, None, built, GainsProblem)
+        p_num = problem.pack_params(M, B, c, eps_nlp)
+        w0 = self._initial_guess(problem, gm, Xn, Vn, weight, p_num, eps_nlp, data.fixed_gains)
+        init_obj = problem.objective(w0, p_num)
+        init_time = time.perf_counter() - data.t_start - sum(built)
+        self._log(f"initialisation {init_time:.2f} s, objective at the EM start {init_obj:.6g}")
+
+        def run(stage, prob):
+            sol = prob.solve(w0, p_num, fixed_gains=data.fixed_gains)
+            stages.append(_stage_record(stage, n, sol))
+            self._log(f"{stage} stage (all {n} samples, gains-only NLP): {sol.status}, {sol.iterations} "
+                      f"iterations, {sol.elapsed:.2f} s, objective {sol.objective:.6g}")
+            return sol
+
+        sol = run("gains", problem)
+        if not sol.accepted and retry is not None:
+            problem = self._problem(d, K, n, retry, built, GainsProblem)
+            sol = run("gains retry", problem)
+        return _Solved(problem, p_num, sol, init_obj, init_time, float(sum(built)), stages,
+                       gating=(pri, means, chols))
+
     def _assess(self, data: _FitData, K: int, solved: _Solved, selection_scores) -> tuple[DSModel | None, SEDSResult]:
         """The model of the solution and the result that says whether the fit succeeded."""
         sol = solved.solution
@@ -713,8 +778,7 @@ class SEDS:
         margin_phys = float(self.stability_margin) * data.s_v / data.s_x
         model, max_eig, build_error = None, np.full(K, np.nan), None
         try:
-            model = self._to_model(solved.problem.unpack(sol.x), data.Xn, data.Vn, data.s_x, data.s_v,
-                                   data.attractor)
+            model = self._to_model(solved.parameters(), data.Xn, data.Vn, data.s_x, data.s_v, data.attractor)
             max_eig = lyapunov_rate_eigenvalues(model.A, model.lyapunov)[:, -1]
         except (ValueError, np.linalg.LinAlgError) as exc:
             build_error = f"solution is not a valid GMM ({exc})"
@@ -776,17 +840,23 @@ class SEDS:
         self._log(f"validation selected K = {K}")
         return K, scores
 
-    def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps, fixed_gains=None):
-        """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
-        d, K = problem.layout.d, problem.layout.K
+    def _em_gating(self, gm, d: int):
+        """The gating of the EM start as the NLP holds it: priors kept above ``2 prior_min``, Cholesky parameters."""
         lo, hi = np.log(1e-4), np.log(1e2)
         pri = np.maximum(gm.weights_, 2 * self.prior_min)
         pri = pri / pri.sum()
-        chol, vchol, gains_em = [], [], []
+        chol = [cholesky_parameters(gm.covariances_[k][:d, :d], lo, hi) for k in range(len(pri))]
+        return pri, chol
+
+    def _initial_guess(self, problem, gm, Xn, Vn, weight, p_num, eps, fixed_gains=None):
+        """EM parameters made strictly feasible; for MSE the better of two gain candidates."""
+        d, K = problem.layout.d, problem.layout.K
+        hi = np.log(1e2)
+        pri, chol = self._em_gating(gm, d)
+        vchol, gains_em = [], []
         for k in range(K):
             C = gm.covariances_[k]
             Cx, Cvx, Cv = C[:d, :d], C[d:, :d], C[d:, d:]
-            chol.append(cholesky_parameters(Cx, lo, hi))
             gains_em.append(np.linalg.solve(Cx, Cvx.T).T)
             if self.objective == "likelihood":
                 cond = Cv - Cvx @ np.linalg.solve(Cx, Cvx.T) + 1e-6 * np.eye(d)

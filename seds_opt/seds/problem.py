@@ -70,7 +70,8 @@ from ..exceptions import InvalidValueError
 from ..gmm import casadi_log_gaussian, casadi_logsumexp_rows
 from .hessian import StructuredHessian
 
-__all__ = ["ProblemKey", "SEDSProblem", "get_problem", "bucket_size", "OBJECTIVES", "LYAPUNOV"]
+__all__ = ["ProblemKey", "SEDSProblem", "GainsProblem", "get_problem", "bucket_size", "gram_parameters",
+           "OBJECTIVES", "LYAPUNOV"]
 
 OBJECTIVES = ("mse", "likelihood")
 LYAPUNOV = ("identity", "learned")
@@ -224,6 +225,18 @@ def _lyapunov_start(w0, lay, kappa: float, P: np.ndarray) -> None:
         kappa * t * np.eye(d) - P, lo, hi)
 
 
+def _unpack_lyapunov(w, lay) -> np.ndarray | None:
+    """P of a decision vector, normalised to det P = 1 (None without a learned P)."""
+    if ("P", "lyap_logdiag") not in lay.offsets:
+        return None
+    d = lay.d
+    L = lower_triangular(w[lay.offsets[("P", "lyap_logdiag")]], w[lay.offsets[("P", "lyap_off")]], d)
+    P = L @ L.T
+    # the scaled frame's P is the physical one: x_n = x / s_x scales V by 1 / s_x^2 only,
+    # and the gauge det P = 1 takes that factor out
+    return 0.5 * (P + P.T) / np.linalg.det(P) ** (1.0 / d)
+
+
 def _n_tri(d: int) -> int:
     return d * (d + 1) // 2
 
@@ -231,16 +244,18 @@ def _n_tri(d: int) -> int:
 class _Layout:
     """Index bookkeeping of the decision vector."""
 
-    def __init__(self, d: int, K: int, objective: str, constraint: str, lyapunov: str = "identity"):
+    def __init__(self, d: int, K: int, objective: str, constraint: str, lyapunov: str = "identity", *,
+                 gains_only: bool = False):
         self.d, self.K = d, K
         self.lyapunov = lyapunov
-        sizes = [
+        # gains_only: the variables of GainsProblem (no gating blocks)
+        sizes = [] if gains_only else [
             ("prior", 1),
             ("mean", d),
             ("chol_logdiag", d),
             ("chol_off", d * (d - 1) // 2),
-            ("gain", d * d),
         ]
+        sizes.append(("gain", d * d))
         if constraint == "cholesky":
             sizes += [("slack_logdiag", d), ("slack_off", d * (d - 1) // 2)]
         if objective == "likelihood":
@@ -281,9 +296,9 @@ def _tri_rows(logdiag, off, d):
     return rows
 
 
-def _rows_to_matrix(rows):
+def _rows_to_matrix(rows, sym=ca.MX):
     d = len(rows)
-    M = ca.MX.zeros(d, d)
+    M = sym.zeros(d, d)
     for i, row in enumerate(rows):
         for j, v in enumerate(row):
             M[i, j] = v
@@ -299,6 +314,56 @@ def _leading_minors(P):
     """
     d = P.shape[0]
     return [ca.det(P[:j, :j]) for j in range(1, d + 1)]
+
+
+def _n_stability_equalities(d: int, K: int, key) -> int:
+    """Equality rows of :func:`_gains_and_stability_constraints` (the leading minors are inequalities)."""
+    n = K * _n_tri(d) if key.constraint == "cholesky" else 0
+    return n + (1 + 2 * _n_tri(d) if key.lyapunov == "learned" else 0)
+
+
+def _gains_and_stability_constraints(lay, w, eps, key, sym):
+    """The gains ``A_k`` of decision vector ``w`` and the stability constraint rows, in ``sym`` (MX or SX).
+
+    Rows: with ``lyapunov="learned"`` the gauge, then per component the lower triangle of
+    ``(A_k^T P + P A_k)/2 + eps P + R_k R_k^T`` (identity: ``(A_k + A_k^T)/2 + eps I + R_k R_k^T``, or
+    the leading minors), then the condition bound's two Cholesky-slack rows. The full NLP and the
+    gains-only NLP (:class:`GainsProblem`) share them.
+    """
+    d, K = lay.d, lay.K
+    learned = key.lyapunov == "learned"
+    P = None
+    if learned:
+        P_chol = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "lyap_logdiag")]],
+                                           w[lay.offsets[("P", "lyap_off")]], d), sym)
+        P = ca.mtimes(P_chol, P_chol.T)
+    gains, g = [], []
+    for k in range(K):
+        A = ca.reshape(lay.get(w, k, "gain"), d, d).T  # row-major storage
+        gains.append(A)
+        if key.constraint == "cholesky":
+            R = _rows_to_matrix(_tri_rows(lay.get(w, k, "slack_logdiag"), lay.get(w, k, "slack_off"), d), sym)
+            if learned:
+                PA = ca.mtimes(P, A)
+                residual = 0.5 * (PA + PA.T) + eps * P + ca.mtimes(R, R.T)
+            else:
+                residual = 0.5 * (A + A.T) + eps * sym.eye(d) + ca.mtimes(R, R.T)
+            g += [residual[i, j] for i in range(d) for j in range(i + 1)]
+        else:
+            g += _leading_minors(-0.5 * (A + A.T) - eps * sym.eye(d))
+    if learned:
+        # scale gauge: V and c V certify the same; log det P = 2 sum log diag L_P = 0
+        gauge = [ca.sum1(w[lay.offsets[("P", "lyap_logdiag")]])]
+        t = ca.exp(w[lay.offsets[("P", "cond_logt")]])
+        T = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_lo_logdiag")]],
+                                      w[lay.offsets[("P", "cond_lo_off")]], d), sym)
+        S = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_hi_logdiag")]],
+                                      w[lay.offsets[("P", "cond_hi_off")]], d), sym)
+        low = P - t * sym.eye(d) - ca.mtimes(T, T.T)  # t I <= P
+        high = key.max_condition * t * sym.eye(d) - P - ca.mtimes(S, S.T)  # P <= kappa t I
+        cond = [m[i, j] for m in (low, high) for i in range(d) for j in range(i + 1)]
+        g = gauge + g + cond
+    return gains, g
 
 
 class SEDSProblem:
@@ -329,13 +394,8 @@ class SEDSProblem:
         gating_weight = ca.MX.sym("gating_weight")
         params = ca.vertcat(ca.vec(X), ca.vec(V), ca.vec(weight), eps, gating_weight)
 
-        log_priors, means, chols, gains, g = [], [], [], [], []
+        log_priors, means, chols = [], [], []
         prior_sum = 0
-        P = None
-        if learned:
-            P_chol = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "lyap_logdiag")]],
-                                               w[lay.offsets[("P", "lyap_off")]], d))
-            P = ca.mtimes(P_chol, P_chol.T)
         for k in range(K):
             prior = lay.get(w, k, "prior")
             prior_sum = prior_sum + prior
@@ -343,34 +403,9 @@ class SEDSProblem:
             mu = lay.get(w, k, "mean")
             means.append([mu[i] for i in range(d)])
             chols.append(_tri_rows(lay.get(w, k, "chol_logdiag"), lay.get(w, k, "chol_off"), d))
-            A = ca.reshape(lay.get(w, k, "gain"), d, d).T  # row-major storage
-            gains.append(A)
-            if key.constraint == "cholesky":
-                R = _rows_to_matrix(_tri_rows(lay.get(w, k, "slack_logdiag"), lay.get(w, k, "slack_off"), d))
-                if learned:
-                    PA = ca.mtimes(P, A)
-                    residual = 0.5 * (PA + PA.T) + eps * P + ca.mtimes(R, R.T)
-                else:
-                    residual = 0.5 * (A + A.T) + eps * ca.MX.eye(d) + ca.mtimes(R, R.T)
-                g += [residual[i, j] for i in range(d) for j in range(i + 1)]
-            else:
-                g += _leading_minors(-0.5 * (A + A.T) - eps * ca.MX.eye(d))
-        if learned:
-            # scale gauge: V and c V certify the same; log det P = 2 sum log diag L_P = 0
-            gauge = [ca.sum1(w[lay.offsets[("P", "lyap_logdiag")]])]
-            t = ca.exp(w[lay.offsets[("P", "cond_logt")]])
-            T = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_lo_logdiag")]],
-                                          w[lay.offsets[("P", "cond_lo_off")]], d))
-            S = _rows_to_matrix(_tri_rows(w[lay.offsets[("P", "cond_hi_logdiag")]],
-                                          w[lay.offsets[("P", "cond_hi_off")]], d))
-            low = P - t * ca.MX.eye(d) - ca.mtimes(T, T.T)  # t I <= P
-            high = key.max_condition * t * ca.MX.eye(d) - P - ca.mtimes(S, S.T)  # P <= kappa t I
-            cond = [m[i, j] for m in (low, high) for i in range(d) for j in range(i + 1)]
-            g = gauge + g + cond
+        gains, g = _gains_and_stability_constraints(lay, w, eps, key, ca.MX)
         g = [prior_sum] + g
-        self.n_equalities = 1 + (K * _n_tri(d) if key.constraint == "cholesky" else 0)
-        if learned:
-            self.n_equalities += 1 + 2 * _n_tri(d)
+        self.n_equalities = 1 + _n_stability_equalities(d, K, key)
 
         residual = None
         if key.objective == "mse":
@@ -506,17 +541,7 @@ class SEDSProblem:
             lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
             ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
         if lay.lyapunov == "learned":
-            kappa = self.key.max_condition
-            # with det P = 1 the eigenvalues of P lie in [1/kappa, kappa]: log diag L_P within +-log kappa
-            lbx[lay.offsets[("P", "lyap_logdiag")]] = -np.log(kappa)
-            ubx[lay.offsets[("P", "lyap_logdiag")]] = np.log(kappa)
-            lbx[lay.offsets[("P", "lyap_off")]] = -kappa
-            ubx[lay.offsets[("P", "lyap_off")]] = kappa
-            lbx[lay.offsets[("P", "cond_logt")]] = -np.log(kappa)  # t <= lambda_min(P) <= 1 <= kappa t
-            ubx[lay.offsets[("P", "cond_logt")]] = 0.0
-            for name in ("cond_lo_logdiag", "cond_hi_logdiag"):
-                lbx[lay.offsets[("P", name)]] = np.log(1e-6)
-                ubx[lay.offsets[("P", name)]] = np.log(kappa)
+            _lyapunov_bounds(lbx, ubx, lay, self.key.max_condition)
         lbg = np.zeros(self.n_constraints)
         ubg = np.zeros(self.n_constraints)
         ubg[self.n_equalities:] = np.inf  # leading principal minors >= 0
@@ -545,12 +570,7 @@ class SEDSProblem:
         """
         lbx, ubx, lbg, ubg = self.bounds(prior_min)
         if fixed_gains is not None:
-            lay = self.layout
-            fixed = np.asarray(fixed_gains, dtype=float).ravel()  # row-major, like the gain block
-            which = np.flatnonzero(np.isfinite(fixed))
-            for k in range(lay.K):
-                idx = np.arange(lay.n_var)[lay.offsets[(k, "gain")]][which]
-                lbx[idx] = ubx[idx] = fixed[which]
+            _fix_gains(lbx, ubx, self.layout, fixed_gains)
         w0 = np.clip(w0, lbx, ubx)
         if fix_gating:
             # Gating (priors, means, input covariances) held at w0: the problem in the gains alone
@@ -560,17 +580,8 @@ class SEDSProblem:
                 for name in ("prior", "mean", "chol_logdiag", "chol_off"):
                     sl = lay.offsets[(k, name)]
                     lbx[sl] = ubx[sl] = w0[sl]
-        with self.lock:  # a casadi solver object is not re-entrant
-            t0 = time.perf_counter()
-            extra = {} if warm_start is None else {"lam_x0": warm_start.lam_x, "lam_g0": warm_start.lam_g}
-            # Ctrl-C inside IPOPT ends the solve as NonIpopt_Exception_Thrown; raise it from here instead
-            with signals_raised_after():
-                sol = self.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
-            elapsed = time.perf_counter() - t0
-            stats = dict(self.solver.stats())
-        return SolveResult(np.asarray(sol["x"]).ravel(), float(sol["f"]), str(stats.get("return_status", "unknown")),
-                           int(stats.get("iter_count", 0)), elapsed, np.asarray(sol["lam_x"]).ravel(),
-                           np.asarray(sol["lam_g"]).ravel(), stats)
+        # Ctrl-C inside IPOPT ends the solve as NonIpopt_Exception_Thrown; _run_solver raises it instead
+        return _run_solver(self, w0, p_num, lbx, ubx, lbg, ubg, warm_start)
 
     def pack(self, priors, means, chol, gains, eps: float, *, vchol=None, lyapunov=None) -> np.ndarray:
         """A decision vector from a mixture and gains (scaled frame), with its slacks and P set feasibly.
@@ -601,9 +612,10 @@ class SEDSProblem:
         d = lay.d
         w = np.zeros(lay.n_var)
         for k in range(lay.K):
-            w[lay.offsets[(k, "prior")]] = priors[k]
-            w[lay.offsets[(k, "mean")]] = means[k]
-            w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]] = chol[k]
+            if (k, "prior") in lay.offsets:  # (a GainsProblem has no gating variables)
+                w[lay.offsets[(k, "prior")]] = priors[k]
+                w[lay.offsets[(k, "mean")]] = means[k]
+                w[lay.offsets[(k, "chol_logdiag")]], w[lay.offsets[(k, "chol_off")]] = chol[k]
             if (k, "vchol_logdiag") in lay.offsets:
                 w[lay.offsets[(k, "vchol_logdiag")]], w[lay.offsets[(k, "vchol_off")]] = vchol[k]
             A = gains[k]
@@ -639,37 +651,197 @@ class SEDSProblem:
             if (k, "vchol_logdiag") in lay.offsets:
                 vchol.append(lower_triangular(w[lay.offsets[(k, "vchol_logdiag")]],
                                               w[lay.offsets[(k, "vchol_off")]], d))
-        lyapunov = None
-        if ("P", "lyap_logdiag") in lay.offsets:
-            L = lower_triangular(w[lay.offsets[("P", "lyap_logdiag")]], w[lay.offsets[("P", "lyap_off")]], d)
-            P = L @ L.T
-            # the scaled frame's P is the physical one: x_n = x / s_x scales V by 1 / s_x^2 only,
-            # and the gauge det P = 1 takes that factor out
-            lyapunov = 0.5 * (P + P.T) / np.linalg.det(P) ** (1.0 / d)
-        return SEDSParameters(priors, means, chol, gains, vchol, lyapunov)
+        return SEDSParameters(priors, means, chol, gains, vchol, _unpack_lyapunov(w, lay))
 
 
-_CACHE: OrderedDict[ProblemKey, SEDSProblem] = OrderedDict()
+def gram_parameters(Xn, Vn, weight, h) -> tuple[np.ndarray, np.ndarray, float]:
+    """The velocity MSE with the gating fixed, as a quadratic form in the gains: ``M``, ``B`` and ``c``.
+
+    With responsibilities ``h`` held fixed the prediction ``sum_k h_nk A_k x_n`` is linear in the
+    gains: row ``i`` of every ``A_k`` stacked into ``a_i`` (entry ``k d + j`` is ``A_k[i, j]``) gives
+    ``sum_n w_n ||V_n - ...||^2 = sum_i (a_i^T M a_i - 2 B[:, i]^T a_i) + c``.
+
+    Parameters
+    ----------
+    Xn, Vn : ndarray of shape (n, d)
+        Scaled positions (attractor at the origin) and velocities.
+    weight : ndarray of shape (n,)
+    h : ndarray of shape (n, K)
+        Responsibilities of the fixed gating.
+
+    Returns
+    -------
+    M : ndarray of shape (K d, K d)
+        ``Phi^T W Phi`` with ``Phi[n, k d + j] = h_nk x_nj``.
+    B : ndarray of shape (K d, d)
+        ``Phi^T W V``.
+    c : float
+        ``sum_n w_n ||V_n||^2``.
+    """
+    n, d = Xn.shape
+    Phi = (h[:, :, None] * Xn[:, None, :]).reshape(n, -1)
+    Phi_w = Phi * weight[:, None]
+    return Phi_w.T @ Phi, Phi_w.T @ Vn, float(np.sum(weight * np.sum(Vn * Vn, 1)))
+
+
+class GainsProblem:
+    """The SEDS NLP with the gating held fixed, in the gains (and the learned P) alone, built once per key.
+
+    With the gating fixed (``gating="em"``) the MSE is a quadratic form in the gains whose matrix
+    (:func:`gram_parameters`) is computed once from the data, so the NLP's size and cost do not
+    depend on the number of samples: every IPOPT iteration costs O((K d)^2) instead of a pass over
+    the data, and one solve on all samples replaces the coarse-to-fine stages. The stability
+    constraints are the full NLP's rows (:func:`_gains_and_stability_constraints`), so the feasible
+    set and the optimum are the same as those of :class:`SEDSProblem` solved with ``fix_gating``.
+    Small and data free, it is an SX graph with CasADi's exact Hessian.
+
+    Parameters
+    ----------
+    key : ProblemKey
+        ``objective="mse"``, ``constraint="cholesky"``; ``n_points`` is ignored (use 0).
+    """
+
+    def __init__(self, key: ProblemKey):
+        t0 = time.perf_counter()
+        if key.objective != "mse" or key.constraint != "cholesky":
+            raise InvalidValueError("the gains-only NLP needs objective='mse' and the Cholesky-slack constraint")
+        if key.lyapunov not in LYAPUNOV:
+            raise InvalidValueError(f"lyapunov must be one of {list(LYAPUNOV)}, got {key.lyapunov!r}")
+        if key.lyapunov == "learned" and not key.max_condition > 1:
+            raise InvalidValueError(f"max_condition must be > 1, got {key.max_condition!r}")
+        self.key = key
+        d, K = key.n_dims, key.n_components
+        self.layout = lay = _Layout(d, K, "mse", "cholesky", key.lyapunov, gains_only=True)
+        w = ca.SX.sym("w", lay.n_var)
+        M = ca.SX.sym("M", K * d, K * d)
+        B = ca.SX.sym("B", K * d, d)
+        c = ca.SX.sym("c")
+        eps = ca.SX.sym("eps")
+        params = ca.vertcat(ca.vec(M), ca.vec(B), c, eps)
+        gains, g = _gains_and_stability_constraints(lay, w, eps, key, ca.SX)
+        f = c
+        for i in range(d):
+            a_i = ca.vertcat(*[gains[k][i, :].T for k in range(K)])
+            f = f + ca.dot(a_i, ca.mtimes(M, a_i)) - 2 * ca.dot(B[:, i], a_i)
+        self.n_equalities = _n_stability_equalities(d, K, key)
+        self.n_constraints = len(g)
+        nlp = {"x": w, "p": params, "f": f, "g": ca.vertcat(*g)}
+        self._objective_fn = ca.Function("objective", [w, params], [f])
+        self._constraint_fn = ca.Function("constraints", [w, params], [nlp["g"]])
+        opts = {"print_time": False, "ipopt.sb": "yes", "ipopt.print_level": 0}
+        opts.update({f"ipopt.{name}": value for name, value in key.ipopt_options})
+        self.solver = ca.nlpsol("seds_gains", "ipopt", nlp, opts)
+        self.build_time = time.perf_counter() - t0
+        self.lock = threading.Lock()
+
+    def pack_params(self, M, B, c, eps) -> np.ndarray:
+        """NLP parameter vector from :func:`gram_parameters` and the margin (scaled frame)."""
+        return np.concatenate([np.asarray(M).ravel(order="F"), np.asarray(B).ravel(order="F"), [c, eps]])
+
+    def objective(self, w_num, p_num) -> float:
+        """Objective value at a numeric decision vector."""
+        return float(self._objective_fn(w_num, p_num))
+
+    def constraint_violation(self, w_num, p_num) -> float:
+        """Largest absolute violation of the stability constraints at ``w_num``."""
+        g = np.asarray(self._constraint_fn(w_num, p_num)).ravel()
+        return float(np.max(np.abs(g), initial=0.0))
+
+    def bounds(self):
+        """Box bounds on the variables (those of :meth:`SEDSProblem.bounds`) and on the constraints."""
+        lay = self.layout
+        lbx = np.full(lay.n_var, -np.inf)
+        ubx = np.full(lay.n_var, np.inf)
+        for k in range(lay.K):
+            lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
+            ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
+            lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
+            ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
+        if lay.lyapunov == "learned":
+            _lyapunov_bounds(lbx, ubx, lay, self.key.max_condition)
+        zeros = np.zeros(self.n_constraints)
+        return lbx, ubx, zeros, zeros.copy()
+
+    def solve(self, w0, p_num, *, fixed_gains: np.ndarray | None = None,
+              warm_start: SolveResult | None = None) -> SolveResult:
+        """Run IPOPT from ``w0`` (clipped to the bounds); ``fixed_gains`` as in :meth:`SEDSProblem.solve`."""
+        lbx, ubx, lbg, ubg = self.bounds()
+        if fixed_gains is not None:
+            _fix_gains(lbx, ubx, self.layout, fixed_gains)
+        w0 = np.clip(w0, lbx, ubx)
+        return _run_solver(self, w0, p_num, lbx, ubx, lbg, ubg, warm_start)
+
+    #: A decision vector from gains (the gating arguments are ignored: the gating is not a variable here)
+    pack = SEDSProblem.pack
+
+    def unpack(self, w, gating) -> SEDSParameters:
+        """The fixed gating ``(priors, means, chols)`` with the gains and P of ``w`` (scaled frame)."""
+        lay = self.layout
+        d = lay.d
+        priors, means, chols = gating
+        gains = [w[lay.offsets[(k, "gain")]].reshape(d, d).copy() for k in range(lay.K)]
+        return SEDSParameters([float(p) for p in priors], [np.array(m, dtype=float) for m in means],
+                              [np.array(L, dtype=float) for L in chols], gains, [], _unpack_lyapunov(w, lay))
+
+
+def _fix_gains(lbx, ubx, lay, fixed_gains) -> None:
+    """Hold the finite entries of ``fixed_gains`` (row-major, one d x d pattern for every A_k) at their value."""
+    fixed = np.asarray(fixed_gains, dtype=float).ravel()
+    which = np.flatnonzero(np.isfinite(fixed))
+    for k in range(lay.K):
+        idx = np.arange(lay.n_var)[lay.offsets[(k, "gain")]][which]
+        lbx[idx] = ubx[idx] = fixed[which]
+
+
+def _lyapunov_bounds(lbx, ubx, lay, kappa: float) -> None:
+    """Bounds of the learned-P block: det P = 1 puts the eigenvalues of P in [1/kappa, kappa]."""
+    lbx[lay.offsets[("P", "lyap_logdiag")]] = -np.log(kappa)
+    ubx[lay.offsets[("P", "lyap_logdiag")]] = np.log(kappa)
+    lbx[lay.offsets[("P", "lyap_off")]] = -kappa
+    ubx[lay.offsets[("P", "lyap_off")]] = kappa
+    lbx[lay.offsets[("P", "cond_logt")]] = -np.log(kappa)  # t <= lambda_min(P) <= 1 <= kappa t
+    ubx[lay.offsets[("P", "cond_logt")]] = 0.0
+    for name in ("cond_lo_logdiag", "cond_hi_logdiag"):
+        lbx[lay.offsets[("P", name)]] = np.log(1e-6)
+        ubx[lay.offsets[("P", name)]] = np.log(kappa)
+
+
+def _run_solver(problem, w0, p_num, lbx, ubx, lbg, ubg, warm_start) -> SolveResult:
+    """One IPOPT run of ``problem.solver`` under its lock; Ctrl-C inside IPOPT is raised from here."""
+    with problem.lock:  # a casadi solver object is not re-entrant
+        t0 = time.perf_counter()
+        extra = {} if warm_start is None else {"lam_x0": warm_start.lam_x, "lam_g0": warm_start.lam_g}
+        with signals_raised_after():
+            sol = problem.solver(x0=w0, p=p_num, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **extra)
+        elapsed = time.perf_counter() - t0
+        stats = dict(problem.solver.stats())
+    return SolveResult(np.asarray(sol["x"]).ravel(), float(sol["f"]), str(stats.get("return_status", "unknown")),
+                       int(stats.get("iter_count", 0)), elapsed, np.asarray(sol["lam_x"]).ravel(),
+                       np.asarray(sol["lam_g"]).ravel(), stats)
+
+
+_CACHE: OrderedDict[tuple, SEDSProblem | GainsProblem] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
 _CACHE_SIZE = 16
 
 
-def get_problem(key: ProblemKey) -> tuple[SEDSProblem, bool]:
-    """The NLP for ``key``, built on first use and reused afterwards.
+def get_problem(key: ProblemKey, kind: type = SEDSProblem) -> tuple[SEDSProblem | GainsProblem, bool]:
+    """The NLP of class ``kind`` (:class:`SEDSProblem` or :class:`GainsProblem`) for ``key``, built on first use.
 
     Returns
     -------
-    problem : SEDSProblem
+    problem : SEDSProblem or GainsProblem
     built : bool
         True if this call built it.
     """
+    cache_key = (kind.__name__, key)
     with _CACHE_LOCK:
-        if key in _CACHE:
-            _CACHE.move_to_end(key)
-            return _CACHE[key], False
-    problem = SEDSProblem(key)
+        if cache_key in _CACHE:
+            _CACHE.move_to_end(cache_key)
+            return _CACHE[cache_key], False
+    problem = kind(key)
     with _CACHE_LOCK:
-        _CACHE[key] = problem
+        _CACHE[cache_key] = problem
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
     return problem, True
