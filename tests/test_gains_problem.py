@@ -126,3 +126,27 @@ def test_the_single_state_gmr_takes_a_small_batch_row_by_row(seed, n):
     X = rng.normal(scale=3.0, size=(n, d))
     np.testing.assert_allclose(f(X), gmr_predict(terms, X), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(f(X), np.array([f(x) for x in X]), rtol=1e-13, atol=1e-14)
+
+
+def test_cv_selection_scores_each_k_by_the_mean_over_leaving_out_each_demonstration(monkeypatch):
+    from conftest import make_linear_demos
+
+    A = np.array([[-1.0, 2.0], [-2.0, -1.0]])
+    X, V, starts = make_linear_demos(A, np.array([[1.0, 0.5], [-0.8, 1.0], [0.5, -1.0]]), dt=0.05, T=80)
+    groups = np.repeat(np.arange(3), 80)
+    seen = []
+    real = estimator_module._validation_score
+
+    def spy(task):
+        seen.append((task[1], len(task[5])))  # K, held-out samples
+        return real(task)
+
+    monkeypatch.setattr(estimator_module, "_validation_score", spy)
+    est = SEDS("auto", max_components=3, selection="cv", lyapunov="learned").fit(X, V, starts=starts, groups=groups)
+    assert sorted(seen) == sorted((k, 80) for k in (1, 2, 3) for _ in range(3))  # 3 folds x 3 K
+    scores = est.result_.extra["selection_scores"]
+    assert len(scores) == 3 and est.result_.extra["selection"] == "cv"
+    best = min(scores)
+    assert est.n_components_ == next(k for k, s in enumerate(scores, start=1) if s <= 1.02 * best)
+    with pytest.raises(ValueError, match="selection must be one of"):
+        SEDS("auto", selection="loo").fit(X, V, groups=groups)

@@ -40,6 +40,7 @@ class LasaBenchConfig:
     objective: str = "mse"
     n_components: int | str = 6
     max_components: int = 10
+    selection: str = "validation"
     init: str = "auto"
     lyapunov: str = "identity"
     max_condition: float = 100.0
@@ -165,7 +166,8 @@ def run_shape(task: ShapeRun) -> dict:
     train_d, test_d, train, test = _shape_data(name)
     seed = cfg.random_state + task.repetition
     t0 = time.perf_counter()
-    est = SEDS(cfg.n_components, max_components=cfg.max_components, objective=cfg.objective, init=cfg.init,
+    est = SEDS(cfg.n_components, max_components=cfg.max_components, selection=cfg.selection,
+               objective=cfg.objective, init=cfg.init,
                lyapunov=cfg.lyapunov, max_condition=cfg.max_condition, gating=cfg.gating, random_state=seed)
     model, reps = None, None
     try:

@@ -169,6 +169,9 @@ class _Solved:
 
 
 INITS = ("auto", "time", "kmeans")
+
+SELECTIONS = ("validation", "cv", "bic")
+"""Accepted values of ``SEDS(selection=...)``."""
 """Accepted values of ``SEDS(init=...)``."""
 
 #: ``gating_weight`` when it is None, per Lyapunov choice. Measured on the LASA benchmark (26 shapes, K = 6,
@@ -262,12 +265,13 @@ class SEDS:
         Lower bound of every prior (the original toolbox lets priors collapse to 0).
     max_components : int
         Largest K tried by ``n_components="auto"``.
-    selection : {"validation", "bic"}
+    selection : {"validation", "cv", "bic"}
         How ``n_components="auto"`` picks K: ``"validation"`` fits K = 1 .. max_components on all
         but the last demonstration (``groups`` in ``fit``) and takes the smallest K whose held-out
-        velocity RMSE is within 2 % of the best; ``"bic"`` uses the BIC of an EM joint GMM (on
-        dense demonstrations it tends to pick the largest K: consecutive samples are not
-        independent).
+        velocity RMSE is within 2 % of the best; ``"cv"`` does the same with the held-out RMSE
+        averaged over leaving out each demonstration in turn (leave-one-demonstration-out, one
+        trial fit per demonstration and K); ``"bic"`` uses the BIC of an EM joint GMM (on dense
+        demonstrations it tends to pick the largest K: consecutive samples are not independent).
     coarse_samples : int or None
         With at least twice this many samples, the problem is first solved on an evenly thinned
         subset of about this size, and the full-data solve starts from that solution. ``None``
@@ -413,7 +417,7 @@ class SEDS:
         check_choice(self.init, "init", set(INITS))
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
-            check_choice(self.selection, "selection", {"validation", "bic"})
+            check_choice(self.selection, "selection", set(SELECTIONS))
         else:
             check_int(self.n_components, "n_components")
         check_positive(self.stability_margin, "stability_margin")
@@ -596,7 +600,7 @@ class SEDS:
             self._log(f"BIC selected K = {K} (tried 1..{len(scores)})")
         elif self.n_components == "auto":
             if data.groups is None:
-                raise InvalidValueError("n_components='auto' with selection='validation' needs groups= (the "
+                raise InvalidValueError(f"n_components='auto' with selection={self.selection!r} needs groups= (the "
                                         "demonstration index of each sample); pass selection='bic' to select "
                                         "without it")
             K, scores = self._select_by_validation(data.X, data.X_dot, data.groups)
@@ -815,24 +819,34 @@ class SEDS:
 
     # ------------------------------------------------------------------ internals
     def _select_by_validation(self, X, X_dot, groups):
-        """K with the lowest velocity RMSE on the held-out last demonstration (smallest K within 2 %)."""
+        """K with the lowest held-out velocity RMSE (smallest K within 2 %): the last demonstration held
+        out (``selection="validation"``), or each in turn, averaged (``"cv"``)."""
         labels = list(dict.fromkeys(groups.tolist()))
         if len(labels) < 2:
-            raise InvalidValueError("selection='validation' needs at least 2 demonstrations in groups")
-        held = groups == labels[-1]
-        Xt, Vt, Xv, Vv = X[~held], X_dot[~held], X[held], X_dot[held]
-        stride = max(1, int(np.ceil(Xt.shape[0] / 1000)))  # thinned: selection only ranks K
-        Xt, Vt, gt = Xt[::stride], Vt[::stride], groups[~held][::stride]
-        k_max = min(int(self.max_components), Xt.shape[0] // (2 * (2 * X.shape[1] + 2)))
+            raise InvalidValueError(f"selection={self.selection!r} needs at least 2 demonstrations in groups")
         params = {**self.get_params(), "verbose": 0, "check_rollouts": False}
-        tasks = [(params, k, Xt, Vt, gt, Xv, Vv) for k in range(1, max(1, k_max) + 1)]
+        folds = labels if self.selection == "cv" else labels[-1:]
+        tasks, k_max = [], None
+        for label in folds:
+            held = groups == label
+            Xt, Vt, Xv, Vv = X[~held], X_dot[~held], X[held], X_dot[held]
+            stride = max(1, int(np.ceil(Xt.shape[0] / 1000)))  # thinned: selection only ranks K
+            Xt, Vt, gt = Xt[::stride], Vt[::stride], groups[~held][::stride]
+            fold_max = min(int(self.max_components), Xt.shape[0] // (2 * (2 * X.shape[1] + 2)))
+            k_max = fold_max if k_max is None else min(k_max, fold_max)
+            tasks.append((Xt, Vt, gt, Xv, Vv))
+        ks = range(1, max(1, k_max) + 1)
+        tasks = [(params, k, *fold) for fold in tasks for k in ks]
         runner = current_runner()
         if runner is None:
-            scores = [_validation_score(task) for task in tasks]
+            fold_scores = [_validation_score(task) for task in tasks]
         else:  # one trial fit per task (seds_opt.parallel.use_runner)
-            scores = runner.map(_validation_score, tasks, label="K selection (validation)", unit="K", quiet=True)
+            fold_scores = runner.map(_validation_score, tasks, label=f"K selection ({self.selection})", unit="fits",
+                                     quiet=True)
+        # a K that fails on any fold scores inf (mean of the folds)
+        scores = [float(v) for v in np.mean(np.reshape(fold_scores, (len(folds), len(ks))), axis=0)]
         for k, score in enumerate(scores, start=1):
-            self._log(f"validation K={k}: held-out RMSE {score:.4g}")
+            self._log(f"{self.selection} K={k}: held-out RMSE {score:.4g}")
         best = float(np.min(scores))
         if not np.isfinite(best):
             raise SolverError("no K could be fitted during validation-based selection")
