@@ -586,7 +586,8 @@ def _warn_worker_trim_threshold(client, address: str) -> None:
         if slow:
             print(f"seds-opt: warning: {len(slow)} worker(s) of {address} run with MALLOC_TRIM_THRESHOLD_=65536 "
                   "(distributed's default), which doubles the CPU time of a SEDS fit; start them with "
-                  "DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON='{\"OMP_NUM_THREADS\": 1}' (see the README)",
+                  "DASK_DISTRIBUTED__NANNY__PRE_SPAWN_ENVIRON='{\"MALLOC_TRIM_THRESHOLD_\": None}' (None unsets "
+                  "it; see the README)",
                   file=sys.stderr, flush=True)
 
 
