@@ -227,7 +227,9 @@ def converge_adaptive(
     integrated as one stacked system, one batched model call per right-hand side (instead of one
     call per start). A start that reaches the tolerance or escapes ends the stacked integration
     (a terminal event: scipy cannot stop one member alone), and the others go on from there
-    without it. The outcome is the same per start; the times agree to the integrator's tolerance.
+    without it. The outcome is the same per start, and the times agree to the integrator's
+    tolerance, except after a non-finite velocity: that ends every start still on its way (none
+    converged), where one integration per start would fail that start alone.
 
     Returns
     -------

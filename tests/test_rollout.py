@@ -248,7 +248,8 @@ def test_converge_adaptive_gives_up_on_a_limit_cycle_within_its_budget(vectorize
 @given(st.integers(0, 10_000))
 def test_stacked_rollouts_give_each_start_the_outcome_and_time_of_its_own_integration(seed):
     rng = np.random.default_rng(seed)
-    A = np.array([[-1.0, -3.0], [3.0, -1.0]]) * rng.uniform(0.3, 3.0)
+    rate = rng.uniform(0.3, 3.0)  # |x| decays as exp(-rate t)
+    A = np.array([[-1.0, -3.0], [3.0, -1.0]]) * rate
     starts = rng.uniform(-4.0, 4.0, size=(int(rng.integers(1, 7)), 2))
     starts = np.vstack([starts, [[9.0, 1.0]]])  # escapes
     alone = converge_adaptive(lambda X: np.where(np.atleast_2d(X)[:, :1] < 5.0, np.atleast_2d(X) @ A.T,
@@ -257,9 +258,10 @@ def test_stacked_rollouts_give_each_start_the_outcome_and_time_of_its_own_integr
                                 vectorized=True)
     np.testing.assert_array_equal(stacked[0], alone[0])
     assert stacked[0][:-1].all() and not stacked[0][-1]
-    # the reached starts: the event's distance and time to the integrator's tolerance
+    # the reached starts: the event's distance, and its time to 5e-3 of the decay time 1 / rate (the
+    # integrator's tolerance is relative: a slow system locates its event to a proportionally longer time)
     np.testing.assert_allclose(stacked[1][:-1], alone[1][:-1], rtol=1e-3)
-    np.testing.assert_allclose(stacked[2][:-1], alone[2][:-1], rtol=0, atol=5e-3)
+    np.testing.assert_allclose(rate * stacked[2][:-1], rate * alone[2][:-1], rtol=0, atol=5e-3)
 
 
 def test_stacked_rollouts_stop_on_a_non_finite_velocity():

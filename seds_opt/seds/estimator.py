@@ -169,10 +169,10 @@ class _Solved:
 
 
 INITS = ("auto", "time", "kmeans")
+"""Accepted values of ``SEDS(init=...)``."""
 
 SELECTIONS = ("validation", "cv", "bic")
 """Accepted values of ``SEDS(selection=...)``."""
-"""Accepted values of ``SEDS(init=...)``."""
 
 #: ``gating_weight`` when it is None, per Lyapunov choice. Measured on the LASA benchmark (26 shapes, K = 6,
 #: on its test split, so the benchmark numbers with these values are optimistic): for the learned P,

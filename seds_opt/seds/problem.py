@@ -512,36 +512,7 @@ class SEDSProblem:
 
     def bounds(self, prior_min: float):
         """Box bounds on the decision variables and bounds on the constraints."""
-        lay = self.layout
-        lbx = np.full(lay.n_var, -np.inf)
-        ubx = np.full(lay.n_var, np.inf)
-        for k in range(lay.K):
-            lbx[lay.offsets[(k, "prior")]] = prior_min
-            ubx[lay.offsets[(k, "prior")]] = 1.0
-            lbx[lay.offsets[(k, "mean")]] = -50.0
-            ubx[lay.offsets[(k, "mean")]] = 50.0
-            # Boxed log-scales: IPOPT never evaluates outside its bounds, so widths cannot
-            # underflow/overflow mid-iteration (NaN otherwise; see the reference notes).
-            if (k, "slack_logdiag") in lay.offsets:
-                # exp(r) > 0 keeps R R^T positive definite, so the constraint Jacobian keeps full
-                # rank; the bound only caps how close to the margin the solution may come.
-                lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
-                ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
-            for name, low in (("chol_logdiag", 1e-4), ("vchol_logdiag", 1e-3)):
-                # the velocity spread of the likelihood objective gets a higher floor (a relative
-                # std of 1e-3, like scikit-learn's reg_covar): on noise-free data it otherwise
-                # collapses onto the bound and IPOPT stalls
-                if (k, name) in lay.offsets:
-                    lbx[lay.offsets[(k, name)]] = np.log(low)
-                    ubx[lay.offsets[(k, name)]] = np.log(1e2)
-            # Gains are flat directions where a component's responsibility vanishes; unbounded they
-            # drift to stiff values (eigenvalues of -3000 seen on LASA Leaf_1) that make the model
-            # useless for fixed-step integration. 50 times the data's characteristic rate s_v / s_x
-            # leaves every demonstrated motion reachable.
-            lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
-            ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
-        if lay.lyapunov == "learned":
-            _lyapunov_bounds(lbx, ubx, lay, self.key.max_condition)
+        lbx, ubx = _variable_bounds(self.layout, self.key.max_condition, prior_min)
         lbg = np.zeros(self.n_constraints)
         ubg = np.zeros(self.n_constraints)
         ubg[self.n_equalities:] = np.inf  # leading principal minors >= 0
@@ -749,16 +720,7 @@ class GainsProblem:
 
     def bounds(self):
         """Box bounds on the variables (those of :meth:`SEDSProblem.bounds`) and on the constraints."""
-        lay = self.layout
-        lbx = np.full(lay.n_var, -np.inf)
-        ubx = np.full(lay.n_var, np.inf)
-        for k in range(lay.K):
-            lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
-            ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
-            lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
-            ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
-        if lay.lyapunov == "learned":
-            _lyapunov_bounds(lbx, ubx, lay, self.key.max_condition)
+        lbx, ubx = _variable_bounds(self.layout, self.key.max_condition, None)
         zeros = np.zeros(self.n_constraints)
         return lbx, ubx, zeros, zeros.copy()
 
@@ -782,6 +744,41 @@ class GainsProblem:
         gains = [w[lay.offsets[(k, "gain")]].reshape(d, d).copy() for k in range(lay.K)]
         return SEDSParameters([float(p) for p in priors], [np.array(m, dtype=float) for m in means],
                               [np.array(L, dtype=float) for L in chols], gains, [], _unpack_lyapunov(w, lay))
+
+
+def _variable_bounds(lay, max_condition: float, prior_min: float | None):
+    """Box bounds of every block ``lay`` has (a gains-only layout has no priors, means or input covariances)."""
+    lbx = np.full(lay.n_var, -np.inf)
+    ubx = np.full(lay.n_var, np.inf)
+    for k in range(lay.K):
+        if (k, "prior") in lay.offsets:
+            lbx[lay.offsets[(k, "prior")]] = prior_min
+            ubx[lay.offsets[(k, "prior")]] = 1.0
+            lbx[lay.offsets[(k, "mean")]] = -50.0
+            ubx[lay.offsets[(k, "mean")]] = 50.0
+        # Boxed log-scales: IPOPT never evaluates outside its bounds, so widths cannot
+        # underflow/overflow mid-iteration (NaN otherwise; see the reference notes).
+        if (k, "slack_logdiag") in lay.offsets:
+            # exp(r) > 0 keeps R R^T positive definite, so the constraint Jacobian keeps full
+            # rank; the bound only caps how close to the margin the solution may come.
+            lbx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e-5)
+            ubx[lay.offsets[(k, "slack_logdiag")]] = np.log(1e3)
+        for name, low in (("chol_logdiag", 1e-4), ("vchol_logdiag", 1e-3)):
+            # the velocity spread of the likelihood objective gets a higher floor (a relative
+            # std of 1e-3, like scikit-learn's reg_covar): on noise-free data it otherwise
+            # collapses onto the bound and IPOPT stalls
+            if (k, name) in lay.offsets:
+                lbx[lay.offsets[(k, name)]] = np.log(low)
+                ubx[lay.offsets[(k, name)]] = np.log(1e2)
+        # Gains are flat directions where a component's responsibility vanishes; unbounded they
+        # drift to stiff values (eigenvalues of -3000 seen on LASA Leaf_1) that make the model
+        # useless for fixed-step integration. 50 times the data's characteristic rate s_v / s_x
+        # leaves every demonstrated motion reachable.
+        lbx[lay.offsets[(k, "gain")]] = -GAIN_BOUND
+        ubx[lay.offsets[(k, "gain")]] = GAIN_BOUND
+    if lay.lyapunov == "learned":
+        _lyapunov_bounds(lbx, ubx, lay, max_condition)
+    return lbx, ubx
 
 
 def _fix_gains(lbx, ubx, lay, fixed_gains) -> None:
