@@ -38,6 +38,7 @@ Examples
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import contextvars
 import functools
@@ -349,7 +350,8 @@ class TaskRunner:
             raise InvalidTypeError(f"fn must be callable, got {type(fn).__name__}")
         items = list(items)
         n = len(items)
-        local = self.serial or (n <= 1 and self.scheduler is None)
+        # one item gains nothing from starting a cluster, but on one already up it leaves this process free
+        local = self.serial or (n <= 1 and self.scheduler is None and self._client is None)
         if not local:
             self.start()
         results: list = [None] * n
@@ -373,7 +375,7 @@ class TaskRunner:
 
         try:
             if local:
-                # one item gains nothing from a cluster; it runs here, pinned the same way, so the bits agree
+                # pinned as on a worker, so the bits agree
                 for i, item in enumerate(items):
                     finish(i, _run_pinned(fn, item))
             else:
@@ -672,12 +674,52 @@ class _PartsCancelled(BaseException):
     """
 
 
+class _Baton:
+    """A lock handed over in the order it was asked for (``threading.Lock`` wakes any waiter).
+
+    The jobs of :func:`run_concurrently` then start in the order they were given, and a job that
+    waits for its tasks queues behind the ones already waiting for their turn.
+    """
+
+    def __init__(self) -> None:
+        self._turns = threading.Condition(threading.Lock())
+        self._queue: collections.deque = collections.deque()
+        self._held = False
+        self.asked = 0  # acquire calls so far
+
+    def acquire(self, timeout: float | None = None) -> bool:
+        ticket = object()
+        with self._turns:
+            self._queue.append(ticket)
+            self.asked += 1
+            self._turns.notify_all()  # for wait_asked
+            if not self._turns.wait_for(lambda: not self._held and self._queue[0] is ticket, timeout):
+                self._queue.remove(ticket)
+                self._turns.notify_all()  # the next in line may be free to go now
+                return False
+            self._queue.popleft()
+            self._held = True
+            return True
+
+    def wait_asked(self, count: int) -> None:
+        """Return once ``acquire`` has been called ``count`` times in all."""
+        with self._turns:
+            self._turns.wait_for(lambda: self.asked >= count)
+
+    def release(self) -> None:
+        with self._turns:
+            if not self._held:
+                raise RuntimeError("release of a baton that is not held")
+            self._held = False
+            self._turns.notify_all()
+
+
 @dataclass(eq=False)
 class _Group:
     """The parts of one :func:`run_concurrently`: the baton their main-process code takes turns with."""
 
     runner: TaskRunner
-    baton: threading.Lock
+    baton: _Baton
     cancelled: threading.Event
 
 
@@ -722,6 +764,9 @@ def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: 
     single long task on one worker, figures drawn here) is filled with the next one's tasks. A
     serial runner (or none, or a single job) runs the jobs one after the other in this thread, in
     order. The results are the same either way: every task computes the same bits wherever it runs.
+    Called inside a job of another ``run_concurrently`` (a part whose own sweeps are independent),
+    the new jobs join that group and take turns with all its jobs; the caller waits without the
+    baton. The baton goes to the jobs in the order they asked for it.
 
     Parameters
     ----------
@@ -750,10 +795,13 @@ def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: 
 
     if not isinstance(jobs, dict) or not all(callable(fn) for fn in jobs.values()):
         raise InvalidTypeError("jobs must be a dict of name -> callable")
-    if runner is None or runner.serial or len(jobs) <= 1 or _GROUP.get() is not None:
-        return {name: fn() for name, fn in jobs.items()}  # nested groups run inside their part, in turn
+    if runner is None or runner.serial or len(jobs) <= 1:
+        return {name: fn() for name, fn in jobs.items()}
     runner.start()
-    group = _Group(runner, threading.Lock(), threading.Event())
+    # inside a job of another run_concurrently, these jobs join its group: they take turns with all
+    # the other jobs, while the job that started them waits here without the baton
+    enclosing = _GROUP.get()
+    group = enclosing if enclosing is not None else _Group(runner, _Baton(), threading.Event())
     stage = _io.current_stage()
     results: dict = {}
     errors: dict = {}
@@ -777,9 +825,26 @@ def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: 
         context.run(_io.bind_stage, stage)  # after an interrupt its writes are refused, not made unstaged
         threads.append(threading.Thread(target=context.run, args=(body, name, fn), daemon=True,
                                         name=f"seds-opt-{name}"))
-    try:
+    def start_in_order() -> None:
+        # with the baton held here, every job asks for it before the first one runs: their first turns
+        # follow the order of the jobs (which submits, say, the longest tasks first)
+        asked = group.baton.asked
         for thread in threads:
             thread.start()
+        group.baton.wait_asked(asked + len(threads))
+
+    if enclosing is not None:
+        start_in_order()
+        with _baton_released():  # an interrupt is the enclosing run's to handle: it cancels the group
+            for thread in threads:
+                thread.join()
+        return _results_or_raise(jobs, results, errors)
+    try:
+        group.baton.acquire()
+        try:
+            start_in_order()
+        finally:
+            group.baton.release()
         for thread in threads:
             while thread.is_alive():
                 thread.join(0.1)
@@ -791,6 +856,11 @@ def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: 
         for thread in threads:
             thread.join(interrupt_grace / max(1, len(threads)))
         raise
+    return _results_or_raise(jobs, results, errors)
+
+
+def _results_or_raise(jobs: dict, results: dict, errors: dict) -> dict:
+    """The jobs' results in their order, or the first failure with the others as notes."""
     failed = [name for name in jobs if name in errors]
     if failed:
         first = errors[failed[0]]

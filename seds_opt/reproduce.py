@@ -63,23 +63,66 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
             "catching": lambda: _catching(out, runner, progress),
             "timing": lambda: _timing(out, runner, progress),
             "katana": lambda: _katana(out, runner, progress)}
-    done = run_concurrently({name: job for name, job in jobs.items() if name in parts}, runner=runner)
-    summary = {}
-    stability_models = {}
-    for part_summary, models in done.values():  # in the order of PARTS, whichever finished first
-        summary.update(part_summary)
-        stability_models.update(models)
-    if stability_models:
+
+    def analysed(name: str, models: dict) -> list[dict]:
         from .analysis.stability import analyze_models
 
-        stability = analyze_models(stability_models, out / "stability", progress=progress, runner=runner)
+        if not models:
+            return []
+        rows = analyze_models(models, out / "stability", progress=progress, runner=runner, summary=False,
+                              label=f"stability reports, {name}")
+        checkpoint(*(out / "stability" / model for model in models))
+        return rows
+
+    def part(name: str):
+        shipped = _SHIPPED_MODELS.get(name)
+        if shipped is None:  # the part makes its models: their analyses follow it
+            def job():
+                part_summary, models = jobs[name]()
+                return part_summary, analysed(name, models)
+        else:  # the part's models are the shipped ones: analysed while the part runs (first: their
+            # analyses are longer tasks than most of the part's, and long tasks first balance the workers)
+            def job():
+                both = run_concurrently({"stability": lambda: analysed(name, shipped()), "part": jobs[name]},
+                                        runner=runner)
+                return both["part"][0], both["stability"]
+        return job
+
+    done = run_concurrently({name: part(name) for name in PARTS if name in parts}, runner=runner)
+    summary = {}
+    rows = []
+    for part_summary, part_rows in done.values():  # in the order of PARTS, whichever finished first
+        summary.update(part_summary)
+        rows += part_rows
+    if rows:
+        from .analysis.stability import write_stability_summary
+
+        write_stability_summary(rows, out / "stability")
+        checkpoint(out / "stability" / "summary.md", out / "stability" / "summary.json")
         print(read_back(out / "stability" / "summary.md"), file=sys.stderr)
-        summary["stability"] = {"models": len(stability), "stable": sum(s["stable"] for s in stability)}
+        summary["stability"] = {"models": len(rows), "stable": sum(s["stable"] for s in rows)}
     return summary
 
 
-# Each part returns its summary entries and the models the stability analysis should certify, and
-# commits its own files when it is done (checkpoint), whatever the other parts are doing meanwhile.
+# Each part returns its summary entries and the models it made, which the stability analysis then
+# certifies, and commits its own files when it is done (checkpoint), whatever the other parts are doing
+# meanwhile. The parts that use the shipped models have them analysed while they run.
+
+
+def _catching_models() -> dict:
+    from .catching.grid import default_catching_model
+
+    return {f"catching_{dims}d": default_catching_model(dims) for dims in (2, 3)}
+
+
+def _katana_models() -> dict:
+    from .model import load_model
+    from .sim.experiments import default_model_path
+
+    return {"katana_catching_3d": load_model(default_model_path())}
+
+
+_SHIPPED_MODELS = {"catching": _catching_models, "katana": _katana_models}
 
 
 def _lasa(out: Path, shapes, n_components, command, runner, progress) -> tuple[dict, dict]:
@@ -104,7 +147,6 @@ def _lasa(out: Path, shapes, n_components, command, runner, progress) -> tuple[d
 
 
 def _catching(out: Path, runner, progress) -> tuple[dict, dict]:
-    from .catching.grid import default_catching_model
     from .catching.report import write_catching_report
 
     _say("[reproduce] catching: scenario grid, figures 1-3, closed loop", progress)
@@ -114,7 +156,7 @@ def _catching(out: Path, runner, progress) -> tuple[dict, dict]:
     summary = {"catching": {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"], "baseline": grid["baseline"],
                             "streamlines": catching["streamlines"]}}
     checkpoint(out / "catching")
-    return summary, {f"catching_{dims}d": default_catching_model(dims) for dims in (2, 3)}
+    return summary, {}
 
 
 def _timing(out: Path, runner, progress) -> tuple[dict, dict]:
@@ -128,11 +170,9 @@ def _timing(out: Path, runner, progress) -> tuple[dict, dict]:
 
 
 def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
-    from .model import load_model
     from .sim.experiments import (
         EXPERIMENTS,
         ExperimentConfig,
-        default_model_path,
         physical_report_text,
         run_experiments,
         write_report,
@@ -155,4 +195,4 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
     write_text(out / "katana" / "katana.json", dumps(results, indent=1))
     checkpoint(out / "katana", out / "katana_physical")
     summary = {"katana": results, "katana_physical": {name: r["catch"] for name, r in physical.items()}}
-    return summary, {"katana_catching_3d": load_model(default_model_path())}
+    return summary, {}

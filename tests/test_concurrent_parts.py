@@ -10,7 +10,7 @@ import pytest
 
 from seds_opt._io import checkpoint, staged_outputs, write_text
 from seds_opt.exceptions import OutputFileError
-from seds_opt.parallel import TaskRunner, run_concurrently, wait_until_idle
+from seds_opt.parallel import TaskRunner, _Baton, run_concurrently, wait_until_idle
 
 pytest.importorskip("distributed")
 
@@ -72,6 +72,64 @@ def test_jobs_at_once_give_the_serial_results_and_their_code_here_takes_turns(cl
     assert list(concurrent) == ["a", "b", "c"]
     assert recorder.most_inside == 1  # never two jobs' code here at once
     assert len(recorder.threads) == 3  # but they did run at the same time, each in its thread
+
+
+def test_jobs_started_inside_a_job_join_its_turns_and_give_the_serial_results(cluster):
+    recorder = Recorder()
+
+    def parent(runner, rec, offset):
+        def run():
+            rec.stretch()
+            inner = run_concurrently({"x": _job(runner, rec, offset), "y": _job(runner, rec, offset + 50)},
+                                     runner=runner)
+            rec.stretch()
+            return inner
+        return run
+
+    jobs = {"a": parent(cluster, recorder, 0), "b": _job(cluster, recorder, 100)}
+    concurrent = run_concurrently(jobs, runner=cluster)
+    with TaskRunner(workers=1) as serial:
+        rec = Recorder()
+        expected = {"a": parent(serial, rec, 0)(), "b": _job(serial, rec, 100)()}
+    assert concurrent == expected
+    assert list(concurrent["a"]) == ["x", "y"]
+    assert recorder.most_inside == 1  # the inner jobs take turns with the outer ones too
+    assert len(recorder.threads) == 4  # a, b and a's two inner jobs, each in its thread
+
+
+def test_the_jobs_first_turns_follow_their_order(cluster):
+    order = []
+
+    def job(name):
+        def run():
+            order.append(name)
+            return cluster.map(slow_square, [1], quiet=True)
+        return run
+
+    names = ["e", "d", "c", "b", "a"]
+    run_concurrently({name: job(name) for name in names}, runner=cluster)
+    assert order == names
+
+
+def test_the_baton_goes_to_the_threads_in_the_order_they_asked():
+    baton = _Baton()
+    assert baton.acquire()
+    order, threads = [], []
+    for i in range(5):
+        def take(i=i):
+            baton.acquire()
+            order.append(i)
+            baton.release()
+        threads.append(threading.Thread(target=take))
+        threads[-1].start()
+        time.sleep(0.02)  # each has asked before the next starts
+    assert not baton.acquire(timeout=0.05)  # held: a timed request gives up, and leaves the queue
+    baton.release()
+    for thread in threads:
+        thread.join(5)
+    assert order == [0, 1, 2, 3, 4]
+    with pytest.raises(RuntimeError, match="not held"):
+        baton.release()
 
 
 def test_a_serial_runner_runs_the_jobs_in_order_in_this_thread():
@@ -185,25 +243,40 @@ def test_jobs_must_be_a_dict_of_callables(cluster):
         run_concurrently([lambda: 1], runner=cluster)
 
 
-def _fake_part(name, values):
+def _fake_part(name, values, models=None):
     """A part of ``reproduce`` in miniature: tasks on the runner, a file, a checkpoint of its own folder."""
 
     def part(out, runner, *args):
         squares = runner.map(slow_square, values, quiet=True)
         write_text(out / name / "result.txt", repr(squares))
         checkpoint(out / name)
-        return {name: squares}, {}
+        return {name: squares}, dict(models or {})
 
     return part
 
 
 def test_reproduce_runs_its_parts_at_once_and_merges_them_in_the_order_of_parts(cluster, tmp_path, monkeypatch):
+    import seds_opt.analysis.stability as stability
     from seds_opt import reproduce
 
     monkeypatch.setattr(reproduce, "_lasa", lambda out, shapes, k, command, runner, progress:
-                        _fake_part("lasa", [1, 2, 3])(out, runner))
+                        _fake_part("lasa", [1, 2, 3], models={"lasa_model": None})(out, runner))
     for name, values in (("catching", [4, 5]), ("timing", [6]), ("katana", [7, 8, 9, 10])):
         monkeypatch.setattr(reproduce, f"_{name}", _fake_part(name, values))
+    # the parts on shipped models have them analysed while they run; the others after them
+    monkeypatch.setattr(reproduce, "_SHIPPED_MODELS", {"catching": lambda: {"c2": None, "c3": None},
+                                                       "katana": lambda: {"k3": None}})
+    analysed = []
+
+    def fake_analyses(models, out_dir, *, progress, runner, summary, label):
+        assert not summary  # one summary of all the parts' rows, written at the end
+        runner.map(slow_square, range(len(models)), quiet=True)
+        analysed.append(label)
+        for name in models:
+            write_text(out_dir / name / "report.md", name)
+        return [{"name": name, "stable": True, "error": "fake analysis"} for name in models]
+
+    monkeypatch.setattr(stability, "analyze_models", fake_analyses)
     threads = set()
     import seds_opt.parallel as parallel  # reproduce looks it up there when it runs
 
@@ -216,7 +289,14 @@ def test_reproduce_runs_its_parts_at_once_and_merges_them_in_the_order_of_parts(
     monkeypatch.setattr(parallel, "run_concurrently", spying)
     with staged_outputs():
         summary = reproduce.run(out=tmp_path, runner=cluster, progress=False)
-    assert list(summary) == ["lasa", "catching", "timing", "katana"]
+    assert list(summary) == ["lasa", "catching", "timing", "katana", "stability"]
     assert summary["katana"] == [49, 64, 81, 100]
-    assert len(threads) == 4
+    assert summary["stability"] == {"models": 4, "stable": 4}
+    assert sorted(analysed) == ["stability reports, catching", "stability reports, katana", "stability reports, lasa"]
+    rows = [line.split(" | ")[0] for line in (tmp_path / "stability" / "summary.md").read_text().splitlines()
+            if line.startswith("| ") and "analysis failed" in line]
+    assert rows == ["| lasa_model", "| c2", "| c3", "| k3"]  # in the order of PARTS
+    assert (tmp_path / "stability" / "k3" / "report.md").read_text() == "k3"
+    # the four parts, and in catching and katana the part and its analyses: each job in its thread
+    assert len(threads) == 8
     assert (tmp_path / "timing" / "result.txt").read_text() == "[36]"

@@ -33,7 +33,7 @@ from ..model import DSModel
 from ..rollout import converge_adaptive
 
 __all__ = ["StabilityReport", "analyze_model", "analysis_region", "write_report", "render_report",
-           "attractor_jacobian", "analyze_models", "analyze_and_render"]
+           "attractor_jacobian", "analyze_models", "analyze_and_render", "write_stability_summary"]
 
 LYAP_RESIDUAL_TOL = 1e-9
 
@@ -428,7 +428,8 @@ def analyze_and_render(task: tuple) -> dict:
     return {"summary": {"name": name, **report.to_dict()}, "files": render_report(report, model, title=name)}
 
 
-def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None) -> list[dict]:
+def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None, summary: bool = True,
+                   label: str = "stability reports") -> list[dict]:
     """Analyse several models; one report each under ``out_dir/<name>/``, plus ``summary.md``/``.json``.
 
     Parameters
@@ -440,6 +441,11 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None)
     runner : seds_opt.parallel.TaskRunner, optional
         Where the analyses run, one task per model (default: serially in this process). The rows
         keep the order of ``models`` and are the same whichever runner ran them.
+    summary : bool
+        Also write ``summary.md`` and ``summary.json`` (:func:`write_stability_summary`); False for
+        one batch of several whose rows are summarised together.
+    label : str
+        What the progress bar counts.
 
     Returns
     -------
@@ -447,7 +453,6 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None)
         The JSON summaries, each with its ``name``. A model whose analysis raised is a row with
         ``stable`` False and its ``error`` (the others are still analysed and reported).
     """
-    from .._json import dumps
     from ..parallel import TaskFailure, TaskRunner
     from ..progress import Progress
 
@@ -457,7 +462,7 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None)
     runner = TaskRunner(workers=1) if own else runner
     if len(items) > 1:
         runner.start()  # before the bar, so that the cluster's start-up does not skew its ETA
-    bar = Progress(len(items), "stability reports", unit="models", quiet=not progress)
+    bar = Progress(len(items), label, unit="models", quiet=not progress)
     n_done = 0
 
     def finished(index: int, result) -> None:
@@ -482,6 +487,16 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None)
             runner.close()
     rows = [{"name": item[0], "stable": False, "error": f"{r.error_type}: {r.message}"}
             if isinstance(r, TaskFailure) else r["summary"] for item, r in zip(items, results, strict=True)]
+    if summary:
+        write_stability_summary(rows, out)
+    return rows
+
+
+def write_stability_summary(rows: list[dict], out_dir) -> None:
+    """Write ``summary.md`` (one row per model, and the totals) and ``summary.json`` of :func:`analyze_models` rows."""
+    from .._json import dumps
+
+    out = Path(out_dir)
     analysed = [s for s in rows if "error" not in s]
     lines = ["# Stability of the models", "", "One report per model in `<name>/report.md`.", "",
              "| model | verdict | max eig (model's P) | V̇ ≥ 0 samples | worst V̇/V | control.lyap residual |"
@@ -506,4 +521,3 @@ def analyze_models(models: dict, out_dir, *, progress: bool = True, runner=None)
                      else "") + ".", ""]
     write_text(out / "summary.md", "\n".join(lines))
     write_text(out / "summary.json", dumps(rows, indent=1))
-    return rows
