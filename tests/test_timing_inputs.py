@@ -252,7 +252,27 @@ def test_catch_point_valid_inputs_unchanged(predictor):
     ({"step": -1.0}, ValueError, "step must be finite and > 0, got -1.0"),
     ({"step": 0.0}, ValueError, "step must be finite and > 0"),
     ({"step": float("nan")}, ValueError, "step must be finite and > 0"),
-], ids=["n_zero", "n_float", "repeats_zero", "repeats_bool", "step_negative", "step_zero", "step_nan"])
+    ({"reference": [1.0, 2.0]}, ValueError, "reference must have length 20, got 2"),
+    ({"reference": [float("nan")] * 20}, ValueError, "reference holds non-finite values"),
+    ({"reference": [-1.0] * 20}, ValueError, "reference must hold durations >= 0"),
+], ids=["n_zero", "n_float", "repeats_zero", "repeats_bool", "step_negative", "step_zero", "step_nan",
+        "reference_length", "reference_nan", "reference_negative"])
 def test_bench_duration_prediction_rejects_bad_arguments(model, kwargs, error, message):
     with pytest.raises(error, match=message):
         bench_duration_prediction(model, **kwargs)
+
+
+def test_the_reference_durations_in_pieces_are_the_whole_reference(model):
+    from seds_opt.analysis.timing_bench import benchmark_states, prediction_reference
+    from seds_opt.analysis.timing_report import REFERENCE_PIECES, TimingStudyConfig, timing_study_task
+
+    states = benchmark_states(model, n_states=6, seed=3)
+    whole = prediction_reference(model, states)
+    assert whole.shape == (6,) and np.all(whole > 0)
+    pieces = [prediction_reference(model, piece) for piece in np.array_split(states, 3)]
+    np.testing.assert_array_equal(np.concatenate(pieces), whole)
+    # the study's tasks split the benchmark's own states the same way
+    cfg = TimingStudyConfig()
+    first = timing_study_task(("prediction_reference", model, cfg, 0))
+    own = np.array_split(benchmark_states(model), REFERENCE_PIECES)[0]
+    np.testing.assert_array_equal(first, prediction_reference(model, own))

@@ -10,7 +10,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .._json import strict_json
-from .._validation import check_positive
+from .._validation import as_1d_float, check_positive
+from ..exceptions import InvalidValueError
 
 __all__ = [
     "REFERENCE_STEP",
@@ -18,6 +19,8 @@ __all__ = [
     "MethodTiming",
     "PredictionBenchmark",
     "bench_duration_prediction",
+    "benchmark_states",
+    "prediction_reference",
 ]
 
 #: RK4 step of the accurate prediction the error column is measured against [s]
@@ -134,8 +137,31 @@ def _cvodes_model_time(model, step: float, chunk: int, p: float, v: float):
     return model_time
 
 
+def benchmark_states(model, n_states: int = 20, seed: int = 0) -> np.ndarray:
+    """Start states of :func:`bench_duration_prediction`: random object starts and velocities, (n_states, d)."""
+    rng = np.random.default_rng(seed)
+    half = model.n_dims // 2
+    starts = rng.uniform(-0.3, 0.3, size=(n_states, half)) + np.r_[0.0, 0.4][:half]
+    vels = rng.uniform(-0.3, 0.3, size=(n_states, half))
+    return np.hstack([starts, vels])
+
+
+def prediction_reference(model, states, step: float = 0.02) -> np.ndarray:
+    """The reference durations the benchmark's errors are measured against, one per state (shape (n,)).
+
+    RK4 at :data:`REFERENCE_STEP` on the model's field with the default thresholds. Not a timing: the
+    timing study computes it as tasks with its other experiments (a few seconds of the benchmark's
+    time otherwise), and :func:`bench_duration_prediction` takes it as ``reference``.
+    """
+    from ..timing import DurationPredictor, rk4_model_time
+
+    ref = DurationPredictor(model, method="numpy", step=step)
+    return np.array([rk4_model_time(ref.rhs, s, lam=1.0, step=REFERENCE_STEP, horizon=30.0, p=ref.p, v=ref.v)
+                     for s in np.atleast_2d(np.asarray(states, dtype=float))])
+
+
 def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 3, seed: int = 0,
-                              step: float = 0.02) -> PredictionBenchmark:
+                              step: float = 0.02, reference=None) -> PredictionBenchmark:
     """Time one duration prediction per back-end on the same start states.
 
     The states are the first relative states of catches from random object starts and velocities
@@ -145,12 +171,15 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     chunk on CasADi's virtual machine), ``c`` (the same chunk as compiled generated C) and ``c``
     with shorter and longer chunks. Each
     time is the best of ``repeats`` passes over all states, divided by the number of states; all
-    run on one thread. Ratios are against the fastest back-end measured in the same run.
+    run on one thread. Ratios are against the fastest back-end measured in the same run. The errors
+    are against :func:`prediction_reference` of the states (:func:`benchmark_states`), computed here
+    unless ``reference`` (its values, shape (n_states,)) is given.
 
     Raises
     ------
     TypeError, ValueError
-        Unless ``n_states`` and ``repeats`` are integers >= 1 and ``step`` is finite and > 0.
+        Unless ``n_states`` and ``repeats`` are integers >= 1, ``step`` is finite and > 0, and
+        ``reference`` (if given) is n_states finite durations >= 0.
     """
     import subprocess
 
@@ -162,11 +191,11 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     repeats = check_int(repeats, "repeats", minimum=1)
     step = check_positive(step, "step")
     model = model or default_catching_model(2)
-    rng = np.random.default_rng(seed)
-    half = model.n_dims // 2
-    starts = rng.uniform(-0.3, 0.3, size=(n_states, half)) + np.r_[0.0, 0.4][:half]
-    vels = rng.uniform(-0.3, 0.3, size=(n_states, half))
-    states = np.hstack([starts, vels])
+    states = benchmark_states(model, n_states, seed)
+    if reference is not None:
+        reference = as_1d_float(reference, "reference", length=n_states)  # finite, one per state
+        if np.any(reference < 0):
+            raise InvalidValueError("reference must hold durations >= 0 (prediction_reference of the states)")
     preds = {}
     build = {}
     for method in ("numpy", "casadi", "c"):
@@ -190,8 +219,7 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     if "c" in preds:  # the chunk length trades wasted steps past the crossing against call overhead
         for chunk in (16, 48):
             variants[f"c_chunk{chunk}"] = DurationPredictor(model, method="c", step=step, chunk=chunk).model_time
-    truth = np.array([rk4_model_time(ref.rhs, s, lam=1.0, step=REFERENCE_STEP, horizon=30.0, p=p, v=v)
-                      for s in states])
+    truth = prediction_reference(model, states, step) if reference is None else reference
     methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}, **variants}
     rows = {}
     for name, fn in methods.items():

@@ -20,7 +20,13 @@ from .._json import dumps, strict_json
 from ..catching.simulation import CatcherConfig, G
 from ..exceptions import InvalidValueError
 from ..timing import DEFAULT_LAMBDA_BOUNDS, DEFAULT_NORMALISED_GAINS, TimingConfig
-from .timing_bench import REFERENCE_STEP, PredictionBenchmark, bench_duration_prediction
+from .timing_bench import (
+    REFERENCE_STEP,
+    PredictionBenchmark,
+    bench_duration_prediction,
+    benchmark_states,
+    prediction_reference,
+)
 from .timing_experiments import (
     ERROR_FLOOR,
     FIG4_CATCHER,
@@ -261,15 +267,26 @@ class TimingStudy:
 #: The study's parts that run as tasks, longest first (measured: the noisy Fig. 4 runs 18 s, the gain-pair
 #: simulations 12 s, the rest 3-7 s each), so that the last task to start is a short one. The two longest
 #: are split further (:func:`_study_tasks`): the noisy runs per target, the gain pairs one by one.
-STUDY_TASKS = ("noisy", "gain_pairs", "hard", "catch_point", "braking", "catch_time", "operating", "small_signal",
-               "braking_per_step", "start_case")
+#: In the order they are submitted: the longest first (seconds each, serially, 2-core AMD EPYC: hard 6.5,
+#: noisy 6 per target, catch_point 5.9, braking 4.9, catch_time 4.7, operating 4.2, braking_per_step 3.6,
+#: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7), so
+#: that the workers finish together rather than one of them with a long task at the end.
+STUDY_TASKS = ("hard", "noisy", "catch_point", "braking", "catch_time", "operating", "braking_per_step",
+               "prediction_reference", "gain_pairs", "start_case", "small_signal")
+
+#: Tasks the duration-prediction benchmark's reference durations are split into.
+REFERENCE_PIECES = 4
 
 
-def _study_tasks(cfg) -> list[tuple[str, int | None]]:
-    """``(part, index)`` for every task: ``index`` picks one target of "noisy" or one pair of "gain_pairs"."""
+def _study_tasks(cfg, bench: bool = True) -> list[tuple[str, int | None]]:
+    """``(part, index)`` for every task: ``index`` picks one target of "noisy", one pair of "gain_pairs"
+    or one piece of "prediction_reference" (only with ``bench``)."""
     out = []
     for part in STUDY_TASKS:
-        n = {"noisy": len(cfg.targets), "gain_pairs": len(cfg.gain_pairs)}.get(part)
+        if part == "prediction_reference" and not bench:
+            continue
+        n = {"noisy": len(cfg.targets), "gain_pairs": len(cfg.gain_pairs),
+             "prediction_reference": REFERENCE_PIECES}.get(part)
         out += [(part, None)] if n is None else [(part, i) for i in range(n)]
     return out
 
@@ -317,6 +334,10 @@ def timing_study_task(task):
     if part == "start_case":
         g1 = DurationPredictor(model).plant_gain(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
         return simulate_gain_pair(model, cfg.start_case_gain / g1, 0.0, T, catcher=cfg.catcher)
+    if part == "prediction_reference":  # the benchmark's reference durations (bench_duration_prediction)
+        states = benchmark_states(model)
+        pieces = np.array_split(states, REFERENCE_PIECES) if index is not None else [states]
+        return tuple(prediction_reference(model, pieces[index or 0]))
     raise InvalidValueError(f"part must be one of {STUDY_TASKS}, got {part!r}")
 
 
@@ -367,7 +388,7 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
     cfg = TimingStudyConfig() if config is None else config
     shipped = model is None
     runner = TaskRunner(workers=1) if runner is None else runner
-    keys = _study_tasks(cfg)
+    keys = _study_tasks(cfg, bench)
     tasks = [(part, None if shipped else model, cfg, index) for part, index in keys]
     results = runner.map(timing_study_task, tasks, label="timing study", unit="tasks", quiet=quiet)
     parts: dict = {}
@@ -383,7 +404,8 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
 
         wait_until_idle()  # inside `reproduce`, other parts' tasks may still be running on the cores
     return TimingStudy(config=cfg, shipped_model=shipped, n_components=model.n_components, **fig4, **loop,
-                       benchmark=bench_duration_prediction(model) if bench else None)
+                       benchmark=bench_duration_prediction(model, reference=parts["prediction_reference"])
+                       if bench else None)
 
 
 # ------------------------------------------------------------------------------------------- figures
