@@ -4,7 +4,9 @@ With a runner of several workers the parts run at the same time (:func:`seds_opt
 their tasks share the workers, their code here takes turns), so one part's tail is filled with another's
 tasks; serially they run one after the other. Each part writes its report, JSON and figures under
 ``out`` and commits them (:func:`seds_opt._io.checkpoint`) when it is done, so an interrupted run keeps
-the parts it finished; the models of every part then get a stability analysis. Progress goes to stderr.
+the parts it finished. The models of every part get a stability analysis: the shipped models of the
+catching and Katana parts while those parts run (their tasks share the workers), the LASA models right
+after the benchmark that made them; one summary of all of them comes last. Progress goes to stderr.
 """
 
 from __future__ import annotations
