@@ -825,6 +825,7 @@ def run_concurrently(jobs: dict, *, runner: TaskRunner | None, interrupt_grace: 
         context.run(_io.bind_stage, stage)  # after an interrupt its writes are refused, not made unstaged
         threads.append(threading.Thread(target=context.run, args=(body, name, fn), daemon=True,
                                         name=f"seds-opt-{name}"))
+
     def start_in_order() -> None:
         # with the baton held here, every job asks for it before the first one runs: their first turns
         # follow the order of the jobs (which submits, say, the longest tasks first)

@@ -302,6 +302,7 @@ def plot_lasa_result(
     *,
     attractor=None,
     resolution: int = 150,
+    unit: str = "mm",
 ) -> dict[str, list]:
     """One-panel summary of a model fitted on a LASA shape.
 
@@ -331,6 +332,8 @@ def plot_lasa_result(
         training demonstrations (or of the test ones if there are none).
     resolution : int
         Streamline grid resolution per axis.
+    unit : str
+        Unit of the positions, in the axis labels (LASA's are millimetres).
 
     Returns
     -------
@@ -375,6 +378,8 @@ def plot_lasa_result(
     ax.set_ylim(bounds[2], bounds[3])
     ax.set_aspect("equal", adjustable="box")
     ax.set_title(str(title))
+    ax.set_xlabel(f"$x_1$ [{unit}]")
+    ax.set_ylabel(f"$x_2$ [{unit}]")
     out["legend"] = [ax.legend(loc="best", fontsize="small")] if (train or test or repro) else []
     return out
 

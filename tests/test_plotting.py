@@ -148,6 +148,8 @@ def test_plot_lasa_result_and_save(tmp_path):
     model = _model()
     demos = _demos(5)
     out = plot_lasa_result(demos[:3], demos[3:], _demos(2, seed=9), model, model.gmm, "Test shape")
+    ax = out["train"][0].axes
+    assert ax.get_xlabel() == "$x_1$ [mm]" and ax.get_ylabel() == "$x_2$ [mm]"
     assert set(out) == {"streamlines", "ellipses", "train", "test", "reproductions", "attractor", "legend"}
     assert isinstance(out["streamlines"][0], StreamplotSet)
     assert len(out["ellipses"]) == 2 and len(out["train"]) == 3 and len(out["test"]) == 2
