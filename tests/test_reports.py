@@ -94,3 +94,28 @@ def test_katana_text_takes_the_settings_from_the_summaries():
     assert "per 16.7 ms frame" in text
     r = results["1"]
     assert f"| 1 | yes | {r['catch_time']:.2f} | {r['final_position_error'] * 1e3:.1f} |" in text
+
+
+def test_the_study_analyses_as_tasks_are_the_direct_calls_and_fill_the_study_fields():
+    from dataclasses import fields
+
+    from seds_opt.catching.grid import default_catching_model
+    from seds_opt.catching.report import (
+        ANALYSES,
+        REPORT_CONFIG,
+        catching_analysis,
+        default_demonstrations,
+        reproduce_demonstrations,
+    )
+    from seds_opt.exceptions import InvalidValueError
+
+    assert set(ANALYSES) <= {f.name for f in fields(CatchingStudy)}
+    model, demos = default_catching_model(2), tuple(default_demonstrations(2))
+    direct = tuple(reproduce_demonstrations(model, demos))
+    as_task = catching_analysis(("reproductions", model, demos, REPORT_CONFIG))
+    assert len(as_task) == len(direct)
+    for mine, theirs in zip(as_task, direct, strict=True):
+        for a, b in zip(mine, theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(InvalidValueError, match="analysis must be one of"):
+        catching_analysis(("figures", model, demos, REPORT_CONFIG))

@@ -296,6 +296,27 @@ def generalisation_catches(model, config: CatcherConfig | None = None, *,
                  for case in GENERALISATION_CASES for label, v, law in _generalisation_runs(case))
 
 
+#: The analyses of :func:`catching_study` that are not catches of a grid, each a task, longest first
+#: (seconds serially, 2-core AMD EPYC: generalisation 4.8, streamlines 4.3, closed loop 3.2, reproductions 0.3).
+ANALYSES = ("generalisation", "streamlines", "closed_loop", "reproductions")
+
+
+def catching_analysis(task):
+    """One of :data:`ANALYSES` as a task: ``(name, model, demos, config)`` -> its result (picklable, top level)."""
+    from .loop_analysis import closed_loop_analysis
+
+    name, model, demos, cfg = task
+    if name == "generalisation":
+        return generalisation_catches(model, cfg)
+    if name == "streamlines":
+        return compute_streamlines(model)
+    if name == "closed_loop":
+        return closed_loop_analysis(model, cfg.kp, cfg.kv)
+    if name == "reproductions":
+        return tuple(reproduce_demonstrations(model, demos))
+    raise InvalidValueError(f"analysis must be one of {ANALYSES}, got {name!r}")
+
+
 def catching_study(model=None, config: CatcherConfig | None = None, *, demos=None, model_3d=None,
                    grid: GridSettings | None = None, progress: bool = True, runner=None) -> CatchingStudy:
     """Run every simulation of the catching report once.
@@ -318,23 +339,25 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
     -------
     CatchingStudy
     """
+    from ..parallel import TaskRunner
     from .grid import catch_time_curve, default_catching_model, run_scenario_grid
-    from .loop_analysis import closed_loop_analysis
 
     model = model if model is not None else default_catching_model(2)
     model_3d = model_3d if model_3d is not None else default_catching_model(3)
     demos = tuple(demos if demos is not None else default_demonstrations(2))
     cfg = config or REPORT_CONFIG
     grid = grid or GridSettings()
+    # first, so that their few long tasks do not end up as the tail of the grids' many short ones
+    analyses = (TaskRunner(workers=1) if runner is None else runner).map(
+        catching_analysis, [(name, model, demos, cfg) for name in ANALYSES], label="catching analyses",
+        unit="analyses", quiet=not progress, describe=lambda item: item[0])
     grid_2d = run_scenario_grid(model, cfg, progress=progress, runner=runner, **grid.kwargs())
     grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, runner=runner, n_space_dims=3, **grid.kwargs())
     return CatchingStudy(
         config=cfg, grid_settings=grid, model=model, model_3d=model_3d, demos=demos,
         fastest_demonstration=_fastest_object_speed(demos), grid=grid_2d, grid_3d=grid_3d,
         catch_time_curve=catch_time_curve(model, cfg, runner=runner, progress=progress),
-        reproductions=tuple(reproduce_demonstrations(model, demos)),
-        streamlines=compute_streamlines(model), generalisation=generalisation_catches(model, cfg),
-        closed_loop=closed_loop_analysis(model, cfg.kp, cfg.kv))
+        **dict(zip(ANALYSES, analyses, strict=True)))
 
 
 # --------------------------------------------------------------------------- report
