@@ -42,6 +42,8 @@ import collections
 import contextlib
 import contextvars
 import functools
+import math
+import numbers
 import os
 import signal
 import threading
@@ -309,7 +311,7 @@ class TaskRunner:
     def map(self, fn: Callable, items: Sequence, *, label: str = "tasks", unit: str = "tasks",
             quiet: bool = False, progress: Progress | None = None,
             on_result: Callable[[int, Any], None] | None = None, on_error: str = "raise",
-            describe: Callable[[Any], str] | None = None) -> list:
+            describe: Callable[[Any], str] | None = None, cost: Callable[[Any], float] | None = None) -> list:
         """``[fn(item) for item in items]``, run where the runner says; results in input order.
 
         Parameters
@@ -334,6 +336,11 @@ class TaskRunner:
             each failed task.
         describe : callable, optional
             ``describe(item) -> str`` names an item in failure messages (default: its short repr).
+        cost : callable, optional
+            ``cost(item) -> float``, an estimate of the task's run time in any unit. On workers the
+            tasks are then submitted most costly first (ties in input order): with few tasks of unequal
+            length, a long one started last is what keeps one worker busy while the others idle.
+            Serially they run in input order. The results are the same either way.
 
         Returns
         -------
@@ -350,6 +357,7 @@ class TaskRunner:
             raise InvalidTypeError(f"fn must be callable, got {type(fn).__name__}")
         items = list(items)
         n = len(items)
+        order = list(range(n)) if cost is None else _costliest_first(cost, items)
         # one item gains nothing from starting a cluster, but on one already up it leaves this process free
         local = self.serial or (n <= 1 and self.scheduler is None and self._client is None)
         if not local:
@@ -379,7 +387,7 @@ class TaskRunner:
                 for i, item in enumerate(items):
                     finish(i, _run_pinned(fn, item))
             else:
-                self._map_dask(fn, items, finish)
+                self._map_dask(fn, items, finish, order)
         finally:
             if progress is None:
                 bar.close()
@@ -389,15 +397,16 @@ class TaskRunner:
             raise TaskError(f"{len(failures)} of {n} {unit} failed ({bar.label}): {shown}", failures, results)
         return results
 
-    def _map_dask(self, fn: Callable, items: list, finish: Callable[[int, Any], None]) -> None:
+    def _map_dask(self, fn: Callable, items: list, finish: Callable[[int, Any], None], order: list[int]) -> None:
         from distributed import as_completed
 
         client = self._connect()
         # unique keys: a shared scheduler may hold another map's tasks of the same function and items
         token = uuid.uuid4().hex[:12]
-        keys = [f"seds-opt-{getattr(fn, '__name__', 'task')}-{token}-{i}" for i in range(len(items))]
-        futures = client.map(functools.partial(_run_pinned, fn), items, key=keys)
-        index = {f.key: i for i, f in enumerate(futures)}
+        keys = [f"seds-opt-{getattr(fn, '__name__', 'task')}-{token}-{i}" for i in order]
+        # the scheduler runs independent tasks of one client in the order they were submitted
+        futures = client.map(functools.partial(_run_pinned, fn), [items[i] for i in order], key=keys)
+        index = {f.key: i for i, f in zip(order, futures, strict=True)}
         with self._live_lock:
             self._live.update(futures)
         try:
@@ -442,6 +451,21 @@ class TaskRunner:
             with contextlib.suppress(Exception):  # a cancelled or failed task is as idle as a finished one
                 for _ in as_completed(live, loop=self._client.loop):
                     pass
+
+
+def _costliest_first(cost: Callable[[Any], float], items: list) -> list[int]:
+    """Indices of ``items`` by decreasing ``cost(item)``, ties in input order; a bad cost is refused."""
+    if not callable(cost):
+        raise InvalidTypeError(f"cost must be callable, got {type(cost).__name__}")
+    costs = []
+    for i, item in enumerate(items):
+        value = cost(item)
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) \
+                or not math.isfinite(value):
+            raise InvalidValueError(f"cost must return a finite number for every item, got {value!r} "
+                                    f"for item {i} ({_short_repr(item)})")
+        costs.append(float(value))
+    return sorted(range(len(items)), key=lambda i: -costs[i])
 
 
 def _check_address(address: str) -> None:
@@ -593,6 +617,29 @@ def _warn_worker_trim_threshold(client, address: str) -> None:
                   file=sys.stderr, flush=True)
 
 
+#: Intervals of the housekeeping that wakes every process of a local cluster, instead of distributed's
+#: (the event-loop watchdog 20 ms, the dashboard's system monitor 0.5 s, the memory monitor 0.1 s). With
+#: those an idle cluster of 2 workers used 0.105 CPU seconds per second (this process, which runs the
+#: scheduler and the nannies, 0.057; each worker 0.024), with these 0.016; a short task cost 14.2 ms of
+#: CPU in all, with these 11.8 ms (``python scripts/bench_cluster_overhead.py``, medians of 2 rounds).
+#: With as many workers as cores that CPU is the tasks'.
+#: A memory check every 2 s still stops a runaway worker long before it fills the machine. A value the
+#: user configured (a Dask config file, ``DASK_*`` variables) is left as it is.
+LOCAL_HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
+                      "distributed.admin.system-monitor.interval": "5s",
+                      "distributed.worker.memory.monitor-interval": "2s"}
+
+
+def _housekeeping_overrides() -> dict:
+    """:data:`LOCAL_HOUSEKEEPING` for every key still at distributed's own default."""
+    import dask
+    import distributed  # noqa: F401  (registers its defaults)
+
+    shipped = dask.config.merge(*dask.config.defaults)
+    return {key: value for key, value in LOCAL_HOUSEKEEPING.items()
+            if dask.config.get(key, None) == dask.config.get(key, None, config=shipped)}
+
+
 def _start_local_cluster(workers: int, timeout: float):
     """A ``LocalCluster`` of ``workers`` single-threaded processes with one BLAS thread each, and its client."""
     import logging
@@ -623,7 +670,7 @@ def _start_local_cluster(workers: int, timeout: float):
     # No statistical profiler in the workers (nobody looks at a dashboard here): sampling every thread's
     # stack every 10 ms cost a SEDS fit 7-10 % more CPU on a worker (scripts/bench_core_contention.py).
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.profile.enabled": False}):
+                          "distributed.worker.profile.enabled": False, **_housekeeping_overrides()}):
         # no dashboard; the scheduler's small HTTP server (health, metrics) on a free localhost port, since
         # its default 8787 is taken by any other cluster on the machine (and then warns)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
@@ -640,7 +687,7 @@ def _start_local_cluster(workers: int, timeout: float):
 def map_tasks(fn: Callable, items: Sequence, *, workers: int | None = None, scheduler: str | None = None,
               label: str = "tasks", unit: str = "tasks", quiet: bool = False,
               on_result: Callable[[int, Any], None] | None = None, on_error: str = "raise",
-              describe: Callable[[Any], str] | None = None,
+              describe: Callable[[Any], str] | None = None, cost: Callable[[Any], float] | None = None,
               connect_timeout: float = DEFAULT_CONNECT_TIMEOUT) -> list:
     """``[fn(item) for item in items]`` on ``workers`` processes or a Dask ``scheduler``, in input order.
 
@@ -661,7 +708,7 @@ def map_tasks(fn: Callable, items: Sequence, *, workers: int | None = None, sche
     """
     with TaskRunner(workers, scheduler, connect_timeout=connect_timeout) as runner:
         return runner.map(fn, items, label=label, unit=unit, quiet=quiet, on_result=on_result, on_error=on_error,
-                          describe=describe)
+                          describe=describe, cost=cost)
 
 
 # ------------------------------------------------------------------ several sweeps at once

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from seds_opt.exceptions import InvalidValueError, SchedulerUnreachableError, TaskError
+from seds_opt.exceptions import InvalidTypeError, InvalidValueError, SchedulerUnreachableError, TaskError
 from seds_opt.parallel import TaskFailure, TaskRunner, default_workers, map_tasks
 from seds_opt.progress import Progress, track
 
@@ -35,6 +35,12 @@ def slower_first(x):
     return x
 
 
+def started_at(x):
+    start = time.time()
+    time.sleep(0.3)
+    return x, start
+
+
 def threads_and_pid(_):
     from threadpoolctl import threadpool_info
 
@@ -50,6 +56,14 @@ def profiler_enabled(_):
     import dask
 
     return dask.config.get("distributed.worker.profile.enabled")
+
+
+def housekeeping(_):
+    import dask
+
+    from seds_opt.parallel import LOCAL_HOUSEKEEPING
+
+    return tuple(dask.config.get(key) for key in LOCAL_HOUSEKEEPING)
 
 
 @pytest.fixture(scope="module")
@@ -156,6 +170,31 @@ def test_results_come_back_in_input_order(cluster):
     assert sorted(finished) == list(range(6)) and finished.index(0) > 0  # completion order differs
 
 
+def test_with_a_cost_the_costliest_tasks_start_first_and_results_keep_input_order(cluster):
+    out = cluster.map(started_at, range(6), quiet=True, cost=float)
+    assert [x for x, _ in out] == list(range(6))
+    by_start = [x for x, _ in sorted(out, key=lambda r: r[1])]
+    assert set(by_start[:2]) == {5, 4} and set(by_start[-2:]) == {1, 0}
+
+
+def test_with_a_cost_a_serial_map_runs_in_input_order():
+    finished = []
+    out = TaskRunner(workers=1).map(started_at, [0, 2, 1], quiet=True, cost=float,
+                                    on_result=lambda i, r: finished.append(i))
+    assert [x for x, _ in out] == [0, 2, 1] and finished == [0, 1, 2]
+
+
+@pytest.mark.parametrize("cost, error, match", [
+    (lambda x: float("nan"), InvalidValueError, "finite number.*item 0"),
+    (lambda x: "long", InvalidValueError, "finite number"),
+    (lambda x: True, InvalidValueError, "finite number"),
+    ("long first", InvalidTypeError, "cost must be callable"),
+])
+def test_a_bad_cost_is_refused_before_any_task_runs(cost, error, match):
+    with pytest.raises(error, match=match):
+        TaskRunner(workers=1).map(square_or_fail, [0, 1], quiet=True, cost=cost)
+
+
 def test_local_workers_keep_glibcs_adaptive_trim_threshold_and_run_no_profiler(cluster):
     # distributed's default MALLOC_TRIM_THRESHOLD_=65536 doubled the CPU time of a SEDS fit in a worker
     if "MALLOC_TRIM_THRESHOLD_" in os.environ and os.environ["MALLOC_TRIM_THRESHOLD_"] != "65536":
@@ -163,6 +202,24 @@ def test_local_workers_keep_glibcs_adaptive_trim_threshold_and_run_no_profiler(c
     assert set(cluster.map(trim_threshold, range(4), quiet=True)) == {None}
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") is None  # and this process's environment is not poisoned
     assert set(cluster.map(profiler_enabled, range(4), quiet=True)) == {False}  # no stack sampling either
+
+
+def test_local_workers_wake_for_housekeeping_at_the_longer_intervals(cluster):
+    from seds_opt.parallel import LOCAL_HOUSEKEEPING
+
+    assert set(cluster.map(housekeeping, range(4), quiet=True)) == {tuple(LOCAL_HOUSEKEEPING.values())}
+
+
+def test_a_housekeeping_interval_the_user_configured_is_kept():
+    import dask
+
+    from seds_opt.parallel import LOCAL_HOUSEKEEPING, _housekeeping_overrides
+
+    assert _housekeeping_overrides() == LOCAL_HOUSEKEEPING
+    with dask.config.set({"distributed.admin.tick.interval": "50ms"}):
+        overrides = _housekeeping_overrides()
+    assert "distributed.admin.tick.interval" not in overrides
+    assert set(overrides) == set(LOCAL_HOUSEKEEPING) - {"distributed.admin.tick.interval"}
 
 
 def test_every_task_runs_with_one_blas_thread(cluster):

@@ -11,6 +11,7 @@ from seds_opt.cli import main  # noqa: E402
 from seds_opt.model import load_model  # noqa: E402
 from seds_opt.sim.camera import CameraConfig  # noqa: E402
 from seds_opt.sim.experiments import (  # noqa: E402
+    EXPERIMENTS,
     ExperimentConfig,
     default_model_path,
     run_episode,
@@ -154,3 +155,18 @@ def test_a_controller_instance_runs_in_the_arm_world_as_the_named_one():
     with pytest.raises(ValueError, match="stop_on"):
         with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
             run_episode(world, "roll", "learned", cfg, model, stop_on="never")
+
+
+def test_the_experiments_go_to_the_workers_longest_simulated_first():
+    from seds_opt.sim.experiments import _simulated_time
+    from seds_opt.sim.gripper import GripperConfig
+
+    plain, physical = ExperimentConfig(), ExperimentConfig(gripper=GripperConfig())
+    times = {(name, cfg.gripper is not None): _simulated_time((name, cfg, False))
+             for name in EXPERIMENTS for cfg in (plain, physical)}
+    assert times["2", False] == 2 * 9.0  # the learned and the baseline episode, 9 s each at most
+    assert all(times[name, True] > times[name, False] for name in EXPERIMENTS)
+    assert max(times, key=times.get) == ("2", True)
+    assert _simulated_time(("2", ExperimentConfig(baseline=False), False)) == 9.0
+    # a malformed task costs nothing here: the task itself then says what is wrong
+    assert _simulated_time(("3", plain, False)) == 0.0 == _simulated_time(("1", "fast", False))

@@ -875,7 +875,8 @@ def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = 
                                     f"got {len(folders)}")
     tasks = [(name, cfg, folder is not None) for name, cfg, folder in zip(names, configs, folders, strict=True)]
     runner = TaskRunner(workers=1) if runner is None else runner  # a serial runner starts nothing
-    results = runner.map(experiment_task, tasks, label="Katana experiments", unit="experiments", quiet=quiet)
+    results = runner.map(experiment_task, tasks, label="Katana experiments", unit="experiments", quiet=quiet,
+                         cost=_simulated_time)
     placed = list(zip(names, [None if f is None else Path(f) for f in folders], strict=True))
     repeated = {p for p in placed if placed.count(p) > 1}
     out = []
@@ -885,6 +886,20 @@ def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = 
             summary["figure"] = str(write_bytes(Path(folder) / f"{stem}.png", png, what="figure"))
         out.append(summary)
     return out
+
+
+def _simulated_time(task) -> float:
+    """At most how many seconds an :func:`experiment_task` simulates: what its run time scales with."""
+    try:
+        name, config, _ = task
+    except (TypeError, ValueError):
+        return 0.0
+    cfg = config or ExperimentConfig()
+    if name not in EXPERIMENTS or not isinstance(cfg, ExperimentConfig):
+        return 0.0  # the task itself reports what is wrong with it
+    physical = cfg.gripper is not None
+    episode = _t_max(name, cfg, physical=physical) + (cfg.gripper.hold_time if physical else 0.0)
+    return episode * (2 if cfg.baseline else 1)
 
 
 def experiment_task(task) -> tuple[dict, bytes | None]:
