@@ -115,23 +115,17 @@ def execution_options() -> argparse.ArgumentParser:
     return p
 
 
-def task_runner(args, *, background: bool = False):
-    """The :class:`~seds_opt.parallel.TaskRunner` that the options of :func:`execution_options` ask for.
-
-    ``background``: a local cluster starts now, in a thread (for commands whose every run maps many tasks).
-    """
+def task_runner(args):
+    """The :class:`~seds_opt.parallel.TaskRunner` that the options of :func:`execution_options` ask for."""
     from .parallel import TaskRunner
 
     if args.workers is not None and args.scheduler is not None:
         raise UsageError(f"--workers {args.workers} and --scheduler {args.scheduler} contradict each other: the "
                          "scheduler's workers run the tasks; give one of them")
     try:
-        runner = TaskRunner(workers=args.workers, scheduler=args.scheduler, connect_timeout=args.connect_timeout)
+        return TaskRunner(workers=args.workers, scheduler=args.scheduler, connect_timeout=args.connect_timeout)
     except InvalidValueError as exc:  # a malformed address is a wrong command line (exit 2), found before any work
         raise UsageError(f"--scheduler: {exc}") from None
-    # the workers boot while this process imports the command's code and loads its inputs (about a second of
-    # a 20 s Katana run on 2 workers); a scheduler is connected to on entering the runner, before any work
-    return runner.start(background=True) if background and args.scheduler is None else runner
 
 
 def _shapes(values):
@@ -156,7 +150,7 @@ def cmd_bench_lasa(args) -> int:
     learners = list(dict.fromkeys(args.lyapunov))  # several: one run, one sub-folder each, the peer once
     reports = {}
     shapes = _shapes(args.shapes)
-    with task_runner(args, background=True) as runner:  # one cluster for all learners
+    with task_runner(args) as runner:  # one cluster for all learners
         for i, lyapunov in enumerate(learners):
             cfg = LasaBenchConfig(shapes=shapes, objective=args.objective, n_components=args.K,
                                   max_components=args.max_components, selection=args.selection,
@@ -305,7 +299,7 @@ def cmd_timing_report(args) -> int:
     from .analysis.timing_report import write_timing_report
 
     model = _catching_model(args.model, args) if args.model else None
-    with task_runner(args, background=True) as runner:
+    with task_runner(args) as runner:
         report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line,
                                      runner=runner, quiet=args.quiet).to_dict()
     print(read_back(Path(args.out) / "timing_report.md"), file=sys.stderr)
@@ -336,7 +330,7 @@ def cmd_catching_report(args) -> int:
     from .catching.report import write_catching_report
 
     model = _catching_model(args.model, args) if args.model else None
-    with task_runner(args, background=True) as runner:
+    with task_runner(args) as runner:
         summary = write_catching_report(args.out, model, command=args.command_line, progress=not args.quiet,
                                         runner=runner)
     print(read_back(Path(args.out) / "catching.md"))
@@ -537,7 +531,7 @@ def cmd_reproduce(args) -> int:
     from .reproduce import run
 
     shapes = _shapes(args.shapes)
-    with task_runner(args, background=True) as runner:
+    with task_runner(args) as runner:
         summary = run(args.parts, args.out, shapes=shapes, n_components=args.K, command=args.command_line,
                       runner=runner, progress=not args.quiet)
     print(dumps(summary, indent=1))

@@ -235,9 +235,6 @@ class TaskRunner:
         self.connect_timeout = check_positive(connect_timeout, "connect_timeout")
         self._client = None
         self._cluster = None
-        self._starter: threading.Thread | None = None  # start(background=True)
-        self._start_error: BaseException | None = None
-        self._connect_lock = threading.Lock()
         # the futures of every map in flight, from any thread (run_concurrently runs several maps at once)
         self._live: set = set()
         self._live_lock = threading.Lock()
@@ -266,53 +263,19 @@ class TaskRunner:
     def __exit__(self, exc_type, exc, tb) -> None:
         self.close(raise_deferred=exc_type is None)
 
-    def start(self, *, background: bool = False) -> TaskRunner:
+    def start(self) -> TaskRunner:
         """Start the local cluster, or connect to the scheduler, now rather than at the first map (idempotent).
 
         A serial runner has nothing to start. Callers that show a progress bar start the runner first,
         so that the cluster's start-up is not counted in the bar's rate and ETA.
-
-        Parameters
-        ----------
-        background : bool
-            Start a local cluster in a thread and return at once: the worker processes boot while
-            this process goes on (importing the code of its first tasks, say). The first map waits
-            for it, and raises any error of the start. A scheduler address is connected to at once.
         """
-        if self.serial:
-            return self
-        if not background or self.scheduler is not None:
+        if not self.serial:
             self._connect()
-            return self
-        with self._connect_lock:
-            if self._client is None and self._starter is None:
-                self._starter = threading.Thread(target=self._start_in_background, name="seds-opt cluster start",
-                                                 daemon=True)
-                self._starter.start()
         return self
 
-    def _start_in_background(self) -> None:
-        try:
-            self._connect()
-        except BaseException as exc:  # handed to the first map, in the thread that asked for it
-            self._start_error = exc
-
     def _connect(self):
-        starter = self._starter
-        if starter is not None and starter is not threading.current_thread():
-            starter.join()
-            self._starter = None
-            error, self._start_error = self._start_error, None
-            if error is not None:
-                raise error
         if self._client is not None:
             return self._client
-        with self._connect_lock:
-            if self._client is None:
-                self._client = self._open()
-        return self._client
-
-    def _open(self):
         try:
             import distributed  # noqa: F401
         except ModuleNotFoundError:
@@ -322,9 +285,10 @@ class TaskRunner:
             raise UnavailableError(f"{wanted} needs dask.distributed, which is not installed: pip install "
                                    "'seds-opt[parallel]' (or run serially: workers=1, --workers 1)") from None
         if self.scheduler is not None:
-            return _connect_scheduler(self.scheduler, self.connect_timeout)
-        self._cluster, client = _start_local_cluster(self.workers, self.connect_timeout)
-        return client
+            self._client = _connect_scheduler(self.scheduler, self.connect_timeout)
+        else:
+            self._cluster, self._client = _start_local_cluster(self.workers, self.connect_timeout)
+        return self._client
 
     def close(self, *, raise_deferred: bool = True) -> None:
         """Close the client and the local cluster (idempotent).
@@ -333,10 +297,6 @@ class TaskRunner:
         ``raise_deferred`` is false, as when an exception is already on its way).
         """
         with _signals_deferred() as received:
-            starter = self._starter
-            if starter is not None and starter is not threading.current_thread():
-                starter.join()  # a cluster still starting is closed once it is up, not left behind
-                self._starter, self._start_error = None, None
             client, cluster, self._client, self._cluster = self._client, self._cluster, None, None
             for closeable in (client, cluster):
                 if closeable is not None:
@@ -398,9 +358,8 @@ class TaskRunner:
         items = list(items)
         n = len(items)
         order = list(range(n)) if cost is None else _costliest_first(cost, items)
-        # one item gains nothing from starting a cluster, but on one already up (or starting in the
-        # background) it leaves this process free for the other jobs of run_concurrently
-        local = self.serial or (n <= 1 and self.scheduler is None and self._client is None and self._starter is None)
+        # one item gains nothing from starting a cluster, but on one already up it leaves this process free
+        local = self.serial or (n <= 1 and self.scheduler is None and self._client is None)
         if not local:
             self.start()
         results: list = [None] * n

@@ -48,10 +48,6 @@ def threads_and_pid(_):
             sorted({pool["num_threads"] for pool in threadpool_info()}))
 
 
-def worker_pid(_):
-    return os.getpid()
-
-
 def trim_threshold(_):
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
@@ -295,48 +291,6 @@ def _new_children(psutil, before) -> list:
             break
         time.sleep(0.2)
     return left
-
-
-def test_a_cluster_started_in_the_background_runs_the_maps_and_closes():
-    psutil = pytest.importorskip("psutil")
-    before = {p.pid for p in psutil.Process().children(recursive=True)}
-    with TaskRunner(workers=2) as runner:
-        assert runner.start(background=True) is runner
-        assert runner.start(background=True) is runner  # idempotent: one cluster
-        # one item too goes to the starting cluster (this process stays free for other jobs)
-        assert runner.map(worker_pid, [0], quiet=True) != [os.getpid()]
-        assert runner.map(square_or_fail, [0, 1, 2], quiet=True) == [0, 1, 4]
-        assert runner._client is not None and len(runner._client.scheduler_info()["workers"]) == 2
-    assert runner._client is None and runner._cluster is None
-    assert not _new_children(psutil, before)
-
-
-def test_closing_a_runner_still_starting_in_the_background_leaves_no_process_behind():
-    psutil = pytest.importorskip("psutil")
-    before = {p.pid for p in psutil.Process().children(recursive=True)}
-    runner = TaskRunner(workers=2).start(background=True)
-    runner.close()
-    assert runner._client is None and runner._cluster is None and runner._starter is None
-    assert not _new_children(psutil, before)
-
-
-def test_an_error_of_a_background_start_is_raised_by_the_first_map(monkeypatch):
-    import seds_opt.parallel as parallel
-    from seds_opt.exceptions import UnavailableError
-
-    def refuse(workers, timeout):
-        raise UnavailableError(f"workers={workers}: no processes on this machine")
-
-    monkeypatch.setattr(parallel, "_start_local_cluster", refuse)
-    runner = TaskRunner(workers=2).start(background=True)
-    with pytest.raises(UnavailableError, match="workers=2: no processes"):
-        runner.map(square_or_fail, [0, 1], quiet=True)
-    runner.close()
-
-
-def test_a_serial_runner_starts_nothing_in_the_background():
-    runner = TaskRunner(workers=1).start(background=True)
-    assert runner._starter is None and runner.map(square_or_fail, [1, 2], quiet=True) == [1, 4]
 
 
 # ---------------------------------------------------------------- the scheduler option
