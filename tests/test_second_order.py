@@ -249,3 +249,27 @@ def test_the_consistent_loop_analysis_predicts_the_simulated_noise_floor(oscilla
     with pytest.raises(ValueError, match="structure='second_order'"):
         consistent_loop_analysis(DSModel(est.model_.gmm, est.model_.attractor), cfg)
     json.dumps(an.to_dict(), allow_nan=False)
+
+
+def test_the_stability_analysis_reports_the_structure_and_measures_consistency(oscillator):
+    from seds_opt.analysis.stability import analyze_model, render_report
+
+    est, _, _ = oscillator
+    report = analyze_model(est.model_, n_samples=400, n_rollouts=16)
+    summary = report.to_dict()
+    assert report.stable and summary["structure"] == "second_order"
+    assert 0.0 <= summary["consistency_residual"] <= 1e-12
+    assert summary["position_gain_deviation"] == est.model_.position_gain_deviation
+    text = render_report(report, est.model_, title="oscillator")["report.md"].decode()
+    assert "Structure: second-order, A_k = [[0, I], [K_k, D_k]]" in text
+
+
+def test_a_first_order_analysis_says_first_order_and_no_consistency():
+    from seds_opt.analysis.stability import analyze_model, render_report
+
+    X, V, g = _demos(A_TRUE, [(0.4, 0.1, 0.0, 0.0), (-0.3, 0.2, 0.2, -0.1)])
+    est = SEDS(1, lyapunov="learned").fit(X, V, groups=g)
+    report = analyze_model(est.model_, n_samples=400, n_rollouts=16)
+    summary = report.to_dict()
+    assert summary["structure"] == "first_order" and "consistency_residual" not in summary
+    assert "Structure:" not in render_report(report, est.model_)["report.md"].decode()

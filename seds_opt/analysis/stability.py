@@ -27,7 +27,7 @@ import numpy as np
 
 from .._io import write_bytes, write_text
 from .._validation import check_int, check_positive
-from ..certify import _single_state_field, certify, lyapunov_rate_eigenvalues
+from ..certify import CONSISTENCY_TOLERANCE, _single_state_field, certify, lyapunov_rate_eigenvalues
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
@@ -233,6 +233,17 @@ def analyze_model(
     pos = Vdot >= 0
     if np.any(pos):
         reasons.append(f"V_dot >= 0 at {int(pos.sum())} of {V.size} samples (worst V_dot/V = {ratio.max():.3g})")
+    structure = {"structure": model.structure}
+    if model.structure == "second_order":
+        # consistency measured on the same samples as V_dot, not taken from the gains' form
+        m = d // 2
+        velocity = S[:, m:] - xs[m:]
+        consistency = float(np.max(np.max(np.abs(F[:, :m] - velocity), axis=1)
+                                   / np.maximum(1.0, np.max(np.abs(velocity), axis=1))))
+        structure.update(consistency_residual=consistency, position_gain_deviation=model.position_gain_deviation)
+        if not consistency <= CONSISTENCY_TOLERANCE:
+            reasons.append(f"second-order model: its position outputs differ from x_dot by {consistency:.3g} "
+                           f"(relative) on the samples > {CONSISTENCY_TOLERANCE:g}")
 
     # 3. linearisation at the attractor and control.lyap
     import control as ct
@@ -305,7 +316,7 @@ def analyze_model(
         rollouts_converged=conv,
         rollout_time_to_converge=np.where(conv, t_conv, np.inf),
         rollout_tolerance=tol,
-        extra={"rollout_horizon": float(t_max),
+        extra={**structure, "rollout_horizon": float(t_max),
                "lyapunov": "identity" if model.lyapunov_is_identity else PL.tolist(),
                "lyapunov_condition": float(p_eigs[-1] / p_eigs[0])},
     )
@@ -383,8 +394,14 @@ def render_report(report: StabilityReport, model: DSModel, *, title: str = "mode
     matrix = "(A+Aᵀ)/2" if identity else "P^-½ (AᵀP + PA)/2 P^-½"
     lines += [f"Certified Lyapunov function: {v_text}"
               + ("" if identity else f", P = {np.round(PL, 4).tolist()} (condition number "
-                                     f"{s.get('lyapunov_condition', float('nan')):.3g})") + ".", "",
-              "## 1. Stability condition per component", "",
+                                     f"{s.get('lyapunov_condition', float('nan')):.3g})") + ".", ""]
+    if s.get("structure") == "second_order":
+        m = d // 2
+        lines += [f"Structure: second-order, A_k = [[0, I], [K_k, D_k]] over ξ = [x, ẋ] ({m} + {m}): the model's "
+                  f"position outputs equal ẋ − ẋ* to {s['consistency_residual']:.2g} (largest relative difference "
+                  f"on the {s['vdot_samples']} samples of §2), the stored gains' position rows differ from [0, I] "
+                  f"by {s['position_gain_deviation']:.2g}.", ""]
+    lines += ["## 1. Stability condition per component", "",
               f"| k | prior | eigenvalues of {matrix} | ‖b + A ξ*‖ | holds |", "|---|---|---|---|---|"]
     for k in range(model.n_components):
         ev = ", ".join(f"{v:.4g}" for v in report.sym_eigenvalues[k])
