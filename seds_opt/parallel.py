@@ -623,8 +623,9 @@ def _warn_worker_trim_threshold(client, address: str) -> None:
 #: scheduler and the nannies, 0.057; each worker 0.024), with these 0.016; a short task cost 14.2 ms of
 #: CPU in all, with these 11.8 ms (``python scripts/bench_cluster_overhead.py``, medians of 2 rounds).
 #: With as many workers as cores that CPU is the tasks'.
-#: A memory check every 2 s still stops a runaway worker long before it fills the machine. A value the
-#: user configured (a Dask config file, ``DASK_*`` variables) is left as it is.
+#: The price: a worker whose memory runs away may allocate for up to 2 s before it is paused or restarted
+#: (distributed's memory thresholds still apply). A value the user configured (a Dask config file,
+#: ``DASK_*`` variables) is left as it is.
 LOCAL_HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
                       "distributed.admin.system-monitor.interval": "5s",
                       "distributed.worker.memory.monitor-interval": "2s"}
