@@ -169,3 +169,16 @@ def test_a_component_with_a_negligible_prior_does_not_widen_the_region(ds_model)
     assert np.allclose(analysis_region(model), analysis_region(without))
     assert np.ptp(analysis_region(model)[1]) < 30
     assert np.ptp(analysis_region(model, min_prior=0.0)[1]) > 1e5  # counted, it spans +-300 000
+
+
+@pytest.mark.parametrize("metadata, labels", [
+    ({}, ["x0", "x1"]),
+    ({"units": "mm, mm/s"}, ["x0 [mm]", "x1 [mm]"]),
+    ({"units": "m, m/s", "state": "[x, x_dot], x = object - catcher"}, ["x0 [m]", "x_dot0 [m/s]"]),
+    ({"units": 3}, ["x0", "x1"]),  # not a unit string: no unit rather than a wrong one
+])
+def test_the_phase_plots_name_each_axis_with_its_unit(stable_model, metadata, labels):
+    from seds_opt.analysis.stability import state_axis_label
+
+    model = DSModel(stable_model.gmm, stable_model.attractor, metadata=metadata)
+    assert [state_axis_label(model, i) for i in range(2)] == labels

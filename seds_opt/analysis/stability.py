@@ -322,6 +322,24 @@ def analyze_model(
     )
 
 
+def state_axis_label(model: DSModel, i: int) -> str:
+    """The label of state coordinate ``i``, with its unit when the model's metadata gives one.
+
+    ``metadata["units"]`` is ``"<unit of xi>, <unit of xi_dot>"`` (``"mm, mm/s"`` for LASA). A
+    relative-state model (``metadata["state"]`` starting ``"[x, x_dot]"``, as the catching models)
+    has ``xi = [x, x_dot]``: its first half is in the first unit, its second half in the second.
+    """
+    units = model.metadata.get("units")
+    parts = [u.strip() for u in units.split(",")] if isinstance(units, str) else []
+    d = model.n_dims
+    relative = str(model.metadata.get("state", "")).startswith("[x, x_dot]") and d % 2 == 0
+    if relative and i >= d // 2:
+        name, unit = f"x_dot{i - d // 2}", parts[1] if len(parts) > 1 else ""
+    else:
+        name, unit = f"x{i}", parts[0] if parts else ""
+    return f"{name} [{unit}]" if unit else name
+
+
 def write_report(report: StabilityReport, model: DSModel, out_dir, *, title: str = "model") -> Path:
     """Markdown report with figures (phase portrait in 2-D, projections otherwise) in ``out_dir``."""
     out = Path(out_dir)
@@ -375,8 +393,8 @@ def render_report(report: StabilityReport, model: DSModel, *, title: str = "mode
             p = report.vdot_positive_points
             ax.plot(p[:, i], p[:, j], "r.", ms=2, label="V_dot >= 0")
         ax.plot(xs[i], xs[j], "k*", ms=12)
-        ax.set_xlabel(f"x{i}")
-        ax.set_ylabel(f"x{j}")
+        ax.set_xlabel(state_axis_label(model, i))
+        ax.set_ylabel(state_axis_label(model, j))
         ax.set_title(f"{title}: {'stable' if report.stable else 'NOT certified'}")
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="best", fontsize=8)
