@@ -137,6 +137,18 @@ def test_a_small_timing_study_serial_and_on_two_workers_agree_bit_for_bit(cluste
     assert dumps(parallel.to_dict()) == dumps(serial.to_dict())
 
 
+def test_the_timing_figures_drawn_on_workers_are_the_bytes_drawn_here(cluster, tmp_path):
+    from seds_opt.analysis.timing_report import TimingStudyConfig, run_timing_study, write_timing_figures
+
+    cfg = TimingStudyConfig(targets=(3.0,), seeds=(0,), speeds=(0.2,), braking_seeds=(0,), hard_targets=False,
+                            gain_pairs=(("default", 1.0, 0.0),))
+    study = run_timing_study(config=cfg, bench=False)
+    here = write_timing_figures(study, tmp_path / "here")
+    there = write_timing_figures(study, tmp_path / "workers", runner=cluster)
+    assert [p.name for p in here] == [p.name for p in there] and len(here) == 5
+    assert all(a.read_bytes() == b.read_bytes() for a, b in zip(here, there, strict=True))
+
+
 def test_the_k_selection_of_a_fit_runs_its_trial_fits_on_the_current_runner(cluster):
     import numpy as np
 

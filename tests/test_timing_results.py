@@ -138,3 +138,10 @@ def test_report_prose_takes_its_numbers_from_the_config(tiny_study):
     # the computed numbers appear as the study holds them
     assert f"g* = {tiny_study.g_star:.3f} s" in text
     assert "Targets near and beyond the λ bounds" not in text  # hard targets were not run
+
+
+def test_a_timing_figure_task_refuses_an_unknown_figure():
+    from seds_opt.analysis.timing_report import timing_figure_task
+
+    with pytest.raises(InvalidValueError, match="figure must be one of"):
+        timing_figure_task(("fig9.png", None))

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._format import MISSING, format_number
-from .._io import write_text
+from .._io import write_bytes, write_text
 from .._json import dumps, strict_json
 from ..catching.simulation import CatcherConfig, G
 from ..exceptions import InvalidValueError
@@ -77,6 +77,8 @@ __all__ = [
     "plot_stable_region",
     "plot_root_locus",
     "write_timing_figures",
+    "timing_figure_task",
+    "TIMING_FIGURES",
     "timing_report_markdown",
     "write_timing_report",
 ]
@@ -269,10 +271,12 @@ class TimingStudy:
 #: are split further (:func:`_study_tasks`): the noisy runs per target, the gain pairs one by one.
 #: In the order they are submitted: the longest first (seconds each, serially, 2-core AMD EPYC: hard 6.5,
 #: noisy 6 per target, catch_point 5.9, braking 4.9, catch_time 4.7, operating 4.2, braking_per_step 3.6,
-#: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7), so
-#: that the workers finish together rather than one of them with a long task at the end.
-STUDY_TASKS = ("hard", "noisy", "catch_point", "braking", "catch_time", "operating", "braking_per_step",
-               "prediction_reference", "gain_pairs", "start_case", "small_signal")
+#: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7;
+#: loop_analysis 2.0, 3.5 in a fresh process with python-control's import), so that the workers finish
+#: together rather than one of them with a long task at the end. The loop analysis is a task (it
+#: computes its own operating point) rather than work here after the others while the workers idle.
+STUDY_TASKS = ("hard", "noisy", "catch_point", "braking", "catch_time", "operating", "loop_analysis",
+               "braking_per_step", "prediction_reference", "gain_pairs", "start_case", "small_signal")
 
 #: Tasks the duration-prediction benchmark's reference durations are split into.
 REFERENCE_PIECES = 4
@@ -334,6 +338,8 @@ def timing_study_task(task):
     if part == "start_case":
         g1 = DurationPredictor(model).plant_gain(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
         return simulate_gain_pair(model, cfg.start_case_gain / g1, 0.0, T, catcher=cfg.catcher)
+    if part == "loop_analysis":
+        return _loop_analysis(cfg, operating_points(model, T, catcher=cfg.catcher))
     if part == "prediction_reference":  # the benchmark's reference durations (bench_duration_prediction)
         states = benchmark_states(model)
         pieces = np.array_split(states, REFERENCE_PIECES) if index is not None else [states]
@@ -341,8 +347,8 @@ def timing_study_task(task):
     raise InvalidValueError(f"part must be one of {STUDY_TASKS}, got {part!r}")
 
 
-def _loop_analysis(cfg: TimingStudyConfig, op: OperatingPoints, parts: dict) -> dict:
-    """Stable region, critical gains and margins at ``op``, with the simulated gain pairs of ``parts``."""
+def _loop_analysis(cfg: TimingStudyConfig, op: OperatingPoints) -> dict:
+    """Stable region, critical gains and margins at ``op`` (the operating points at ``cfg.loop_target``)."""
     g_star = op.g_star
     kp_grid = np.linspace(_REGION_KP[0] / g_star, _REGION_KP[1] / g_star, _REGION_KP[2])
     kd_grid = np.linspace(_REGION_KD[0] / g_star, _REGION_KD[1] / g_star, _REGION_KD[2])
@@ -353,9 +359,8 @@ def _loop_analysis(cfg: TimingStudyConfig, op: OperatingPoints, parts: dict) -> 
                "default at g* (equilibrium, start)": loop_margins(g_star, op.kp, op.kd),
                "default at g*/2 (mid-catch)": loop_margins(0.5 * g_star, op.kp, op.kd)}
     return {"kp_grid": kp_grid, "kd_grid": kd_grid, "rho": stable_region(g_star, kp_grid, kd_grid),
-            "max_dev": max_dev, "gain_pairs": parts["gain_pairs"], "small_signal": parts["small_signal"],
-            "start_case": parts["start_case"],
-            "critical": tuple(critical_gain(g_star, r) for r in cfg.critical_ratios), "margins": margins}
+            "max_dev": max_dev, "critical": tuple(critical_gain(g_star, r) for r in cfg.critical_ratios),
+            "margins": margins}
 
 
 def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, bench: bool = True, runner=None,
@@ -398,7 +403,8 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
     model = default_catching_model(2) if shipped else model
     fig4 = {k: parts[k] for k in ("catch_time", "hard", "noisy", "catch_point", "braking", "braking_per_step",
                                   "operating")}
-    loop = _loop_analysis(cfg, fig4["operating"][cfg.loop_target], parts)
+    loop = {**parts["loop_analysis"], "gain_pairs": parts["gain_pairs"], "small_signal": parts["small_signal"],
+            "start_case": parts["start_case"]}
     if bench:
         from ..parallel import wait_until_idle
 
@@ -600,29 +606,49 @@ def plot_root_locus(g_star: float, ax=None, *, ratios=(0.0, 0.3, -0.5), k_max: f
     return lines
 
 
-def write_timing_figures(study: TimingStudy, out_dir) -> list[Path]:
-    """Write the report's five PNGs into ``out_dir``; returns their paths."""
+#: The report's figures: file name -> (draw(study, axes), number of axes, figure size [in]).
+TIMING_FIGURES = {
+    "fig4ab_catch_time.png": (lambda st, a: plot_catch_time(st.catch_time, a), 2, (11, 4)),
+    "fig4cd_catch_point.png": (lambda st, a: plot_catch_point(st.catch_point, a), 2, (11, 4)),
+    "plant_gain.png": (lambda st, a: plot_plant_gain(st.operating, a), 1, (6, 4)),
+    "stable_region.png": (lambda st, a: plot_stable_region(st, a), 3, (16, 4.5)),
+    "root_locus.png": (lambda st, a: plot_root_locus(st.g_star, a, period=st.period), 1, (7, 6)),
+}
+
+
+def timing_figure_task(task) -> bytes:
+    """One figure of the report as a task: ``(file name, study)`` -> its PNG bytes."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
-    from ..plotting import save_figure
+    from ..plotting import figure_bytes
+
+    name, study = task
+    if name not in TIMING_FIGURES:
+        raise InvalidValueError(f"figure must be one of {list(TIMING_FIGURES)}, got {name!r}")
+    draw, n, figsize = TIMING_FIGURES[name]
+    fig, axes = plt.subplots(1, n, figsize=figsize)
+    draw(study, axes)
+    if n == 3:
+        fig.tight_layout()
+    return figure_bytes(fig)
+
+
+def write_timing_figures(study: TimingStudy, out_dir, *, runner=None, quiet: bool = True) -> list[Path]:
+    """Write the report's five PNGs into ``out_dir``; returns their paths.
+
+    With a ``runner`` the figures are drawn as its tasks (the same bytes as drawn here).
+    """
+    from ..parallel import TaskRunner
 
     out = Path(out_dir)
-    paths = []
-    for name, draw, n, figsize in (
-            ("fig4ab_catch_time.png", lambda a: plot_catch_time(study.catch_time, a), 2, (11, 4)),
-            ("fig4cd_catch_point.png", lambda a: plot_catch_point(study.catch_point, a), 2, (11, 4)),
-            ("plant_gain.png", lambda a: plot_plant_gain(study.operating, a), 1, (6, 4)),
-            ("stable_region.png", lambda a: plot_stable_region(study, a), 3, (16, 4.5)),
-            ("root_locus.png", lambda a: plot_root_locus(study.g_star, a, period=study.period), 1, (7, 6))):
-        fig, axes = plt.subplots(1, n, figsize=figsize)
-        draw(axes)
-        if n == 3:
-            fig.tight_layout()
-        paths.append(save_figure(fig, out / name))
-    return paths
+    runner = TaskRunner(workers=1) if runner is None else runner
+    names = list(TIMING_FIGURES)
+    pngs = runner.map(timing_figure_task, [(name, study) for name in names], label="timing figures",
+                      unit="figures", quiet=quiet)
+    return [write_bytes(out / name, png, what="figure") for name, png in zip(names, pngs, strict=True)]
 
 
 # ------------------------------------------------------------------------------------------- text
@@ -936,7 +962,8 @@ def write_timing_report(out_dir="results/timing", model=None, *, bench: bool = T
     """
     out = Path(out_dir)
     study = run_timing_study(model, config, bench=bench, runner=runner, quiet=quiet)
-    write_timing_figures(study, out)
+    # on the workers: here they and python-control's import were 4 s that the idle workers waited for
+    write_timing_figures(study, out, runner=runner, quiet=quiet)
     text = timing_report_markdown(study, command or f"seds-opt timing-report --out {out}")
     write_text(out / "timing_report.md", text)
     write_text(out / "timing_report.json", dumps(study.to_dict(), indent=1) + "\n")
