@@ -270,13 +270,13 @@ class TimingStudy:
 #: simulations 12 s, the rest 3-7 s each), so that the last task to start is a short one. The two longest
 #: are split further (:func:`_study_tasks`): the noisy runs per target, the gain pairs one by one.
 #: In the order they are submitted: the longest first (seconds each, serially, 2-core AMD EPYC: hard 6.5,
-#: noisy 6 per target, catch_point 5.9, braking 4.9, catch_time 4.7, operating 4.2, braking_per_step 3.6,
-#: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7;
-#: loop_analysis 2.0, 3.5 in a fresh process with python-control's import), so that the workers finish
-#: together rather than one of them with a long task at the end. The loop analysis is a task (it
-#: computes its own operating point) rather than work here after the others while the workers idle.
-STUDY_TASKS = ("hard", "noisy", "catch_point", "braking", "catch_time", "operating", "loop_analysis",
-               "braking_per_step", "prediction_reference", "gain_pairs", "start_case", "small_signal")
+#: noisy 6 per target, operating 6.2, catch_point 5.9, braking 4.9, catch_time 4.7, braking_per_step 3.6,
+#: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7), so
+#: that the workers finish together rather than one of them with a long task at the end. "operating"
+#: (4.2 s) also runs the loop analysis at its points (2.0 s, 3.5 with python-control's first import),
+#: which here, after the study's tasks, kept the workers idle.
+STUDY_TASKS = ("hard", "noisy", "operating", "catch_point", "braking", "catch_time", "braking_per_step",
+               "prediction_reference", "gain_pairs", "start_case", "small_signal")
 
 #: Tasks the duration-prediction benchmark's reference durations are split into.
 REFERENCE_PIECES = 4
@@ -324,8 +324,10 @@ def timing_study_task(task):
         return braking_catch_point(model, **braking, accel_window=cfg.noisy.accel_window)
     if part == "braking_per_step":
         return braking_catch_point(model, **braking, accel_window=None)
-    if part == "operating":
-        return {T_: operating_points(model, T_, catcher=cfg.catcher) for T_ in cfg.targets}
+    if part == "operating":  # and the loop analysis at the loop target's points
+        points = {T_: operating_points(model, T_, catcher=cfg.catcher) for T_ in cfg.targets}
+        at_target = points[T] if T in points else operating_points(model, T, catcher=cfg.catcher)
+        return points, _loop_analysis(cfg, at_target)
     if part == "gain_pairs":
         pairs = cfg.gain_pairs if index is None else (cfg.gain_pairs[index],)
         # the window is 0.8 T (the default), then the run goes on to the catch
@@ -338,8 +340,6 @@ def timing_study_task(task):
     if part == "start_case":
         g1 = DurationPredictor(model).plant_gain(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
         return simulate_gain_pair(model, cfg.start_case_gain / g1, 0.0, T, catcher=cfg.catcher)
-    if part == "loop_analysis":
-        return _loop_analysis(cfg, operating_points(model, T, catcher=cfg.catcher))
     if part == "prediction_reference":  # the benchmark's reference durations (bench_duration_prediction)
         states = benchmark_states(model)
         pieces = np.array_split(states, REFERENCE_PIECES) if index is not None else [states]
@@ -401,9 +401,10 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
         # a split part is the concatenation of its pieces, in order
         parts[part] = result if index is None else parts.get(part, ()) + tuple(result)
     model = default_catching_model(2) if shipped else model
+    parts["operating"], loop_at_target = parts["operating"]
     fig4 = {k: parts[k] for k in ("catch_time", "hard", "noisy", "catch_point", "braking", "braking_per_step",
                                   "operating")}
-    loop = {**parts["loop_analysis"], "gain_pairs": parts["gain_pairs"], "small_signal": parts["small_signal"],
+    loop = {**loop_at_target, "gain_pairs": parts["gain_pairs"], "small_signal": parts["small_signal"],
             "start_case": parts["start_case"]}
     if bench:
         from ..parallel import wait_until_idle
