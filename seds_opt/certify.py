@@ -27,7 +27,8 @@ from .exceptions import InvalidTypeError, InvalidValueError
 from .model import STRUCTURE_TOLERANCE, DSModel
 from .rollout import converge_adaptive
 
-__all__ = ["StabilityCertificate", "certify", "symmetric_part_eigenvalues", "lyapunov_rate_eigenvalues"]
+__all__ = ["StabilityCertificate", "certify", "symmetric_part_eigenvalues", "lyapunov_rate_eigenvalues",
+           "consistency_residual"]
 
 
 def symmetric_part_eigenvalues(A: np.ndarray) -> np.ndarray:
@@ -310,7 +311,21 @@ def _consistency(model: DSModel, starts) -> tuple[float, float]:
     perturbed = S.copy()
     perturbed[:, m:] = rng.normal(0.0, scale, size=(S.shape[0], m))
     S = np.vstack([S, perturbed])
-    F = model.predict(S)
-    velocity = S[:, m:] - model.attractor[m:]
-    residual = np.max(np.abs(F[:, :m] - velocity), axis=1) / np.maximum(1.0, np.max(np.abs(velocity), axis=1))
-    return float(np.max(residual)), model.position_gain_deviation
+    return consistency_residual(model, S, model.predict(S)), model.position_gain_deviation
+
+
+def consistency_residual(model: DSModel, states: np.ndarray, field: np.ndarray) -> float:
+    """Largest ``|f[:m] - (x_dot - x_dot*)| / max(1, |x_dot - x_dot*|)`` of a second-order model on ``states``.
+
+    Parameters
+    ----------
+    model : DSModel
+        Over ``xi = [x, x_dot]`` (``d = 2 m``).
+    states : ndarray of shape (n, d)
+    field : ndarray of shape (n, d)
+        ``model.predict(states)``.
+    """
+    m = model.n_dims // 2
+    velocity = states[:, m:] - model.attractor[m:]
+    residual = np.max(np.abs(field[:, :m] - velocity), axis=1) / np.maximum(1.0, np.max(np.abs(velocity), axis=1))
+    return float(np.max(residual))

@@ -27,7 +27,13 @@ import numpy as np
 
 from .._io import write_bytes, write_text
 from .._validation import check_int, check_positive
-from ..certify import CONSISTENCY_TOLERANCE, _single_state_field, certify, lyapunov_rate_eigenvalues
+from ..certify import (
+    CONSISTENCY_TOLERANCE,
+    _single_state_field,
+    certify,
+    consistency_residual,
+    lyapunov_rate_eigenvalues,
+)
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..model import DSModel
 from ..rollout import converge_adaptive
@@ -236,10 +242,7 @@ def analyze_model(
     structure = {"structure": model.structure}
     if model.structure == "second_order":
         # consistency measured on the same samples as V_dot, not taken from the gains' form
-        m = d // 2
-        velocity = S[:, m:] - xs[m:]
-        consistency = float(np.max(np.max(np.abs(F[:, :m] - velocity), axis=1)
-                                   / np.maximum(1.0, np.max(np.abs(velocity), axis=1))))
+        consistency = consistency_residual(model, S, F)
         structure.update(consistency_residual=consistency, position_gain_deviation=model.position_gain_deviation)
         if not consistency <= CONSISTENCY_TOLERANCE:
             reasons.append(f"second-order model: its position outputs differ from x_dot by {consistency:.3g} "
