@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._linalg import generalized_eigvalsh
 from ._validation import as_2d_float, check_positive
 from .exceptions import InvalidTypeError, InvalidValueError
 from .model import STRUCTURE_TOLERANCE, DSModel
@@ -46,11 +47,9 @@ def lyapunov_rate_eigenvalues(A: np.ndarray, P=None) -> np.ndarray:
     A = np.asarray(A, dtype=float)
     if P is None or np.array_equal(P, np.eye(A.shape[-1])):
         return symmetric_part_eigenvalues(A)
-    from scipy.linalg import eigh
-
     P = np.asarray(P, dtype=float)
     M = 0.5 * (np.swapaxes(A, -1, -2) @ P + P @ A)
-    return np.stack([eigh(0.5 * (m + m.T), P, eigvals_only=True) for m in M])
+    return generalized_eigvalsh(0.5 * (M + np.swapaxes(M, -1, -2)), P)
 
 
 @dataclass(frozen=True)
@@ -204,7 +203,7 @@ def certify(
     b_tol : float, optional
         Tolerance on ``||b_k + A_k xi*||``; default ``1e-8`` times a velocity scale of the model.
     t_max : float, optional
-        Integration horizon of the rollouts (adaptive LSODA). Default: 1.5 times the time the
+        Integration horizon of the rollouts (adaptive Runge-Kutta). Default: 1.5 times the time the
         Lyapunov bound guarantees, ``ln(sqrt(cond P) r0 / tol) / rate`` with the guaranteed decay
         rate ``rate = max(margin, -max_k max eig(...))`` of ``sqrt(V)`` (``||xi - xi*|| <=
         sqrt(cond P) ||xi_0 - xi*|| exp(-rate t)``).

@@ -6,7 +6,9 @@ stopping rule, the same operation order and array layouts, so the two agree bit 
 (``tests/test_em.py`` checks it against scikit-learn 1.9).
 It exists because importing ``sklearn.mixture`` costs about 1 s (most of it ``scipy.stats``), which
 was most of the cost of the first SEDS fit in a fresh process, i.e. of every ``seds-opt fit``; the
-k-means start and BIC still use scikit-learn.
+k-means start and BIC still use scikit-learn. For the same reason it uses numpy's Cholesky factor
+and its own triangular inverse instead of ``scipy.linalg`` (whose first import cost ~0.3 s): the
+results agree with scikit-learn's to round-off (``tests/test_em.py``), no longer bit for bit.
 """
 
 from __future__ import annotations
@@ -15,8 +17,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cholesky, solve_triangular
 
+from ._linalg import lower_triangular_inverse
 from ._validation import as_2d_float, check_int, check_positive
 from .exceptions import DimensionError, InvalidValueError
 
@@ -50,16 +52,21 @@ class GaussianMixtureFit:
 
 def _precision_cholesky(covariances: np.ndarray) -> np.ndarray:
     """Upper factors U_k with U_k U_k^T = inv(Sigma_k) (scikit-learn's ``precisions_cholesky_``)."""
-    D = covariances.shape[1]
-    out = np.empty_like(covariances)
-    for k, cov in enumerate(covariances):
-        try:
-            chol = cholesky(cov, lower=True)
-        except np.linalg.LinAlgError:
-            raise InvalidValueError(f"EM: the covariance of component {k} is not positive definite; increase "
-                                    "reg_covar or use fewer components") from None
-        out[k] = solve_triangular(chol, np.eye(D), lower=True).T
-    return out
+    try:
+        chol = np.linalg.cholesky(covariances)
+    except np.linalg.LinAlgError:
+        bad = next(k for k, cov in enumerate(covariances) if not _is_positive_definite(cov))
+        raise InvalidValueError(f"EM: the covariance of component {bad} is not positive definite; increase "
+                                "reg_covar or use fewer components") from None
+    return np.swapaxes(lower_triangular_inverse(chol), 1, 2)
+
+
+def _is_positive_definite(S: np.ndarray) -> bool:
+    try:
+        np.linalg.cholesky(S)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def _logsumexp_rows(a: np.ndarray) -> np.ndarray:
@@ -141,10 +148,8 @@ def fit_gaussian_mixture(Z, weights, means, precisions, *, reg_covar: float = 1e
     check_positive(reg_covar, "reg_covar", allow_zero=True)
     try:
         # the upper factor U with U U^T = P that the M-step's precisions have too (scikit-learn's
-        # flip-Cholesky-flip), not P's lower Cholesky factor: the same quadratic form, other rounding;
-        # np.stack keeps LAPACK's column-major layout of each factor, as scikit-learn's arrays have it,
-        # so the matrix products below round as theirs do
-        prec_chol = np.stack([cholesky(p[::-1, ::-1], lower=True)[::-1, ::-1] for p in precisions])
+        # flip-Cholesky-flip), not P's lower Cholesky factor: the same quadratic form
+        prec_chol = np.linalg.cholesky(precisions[:, ::-1, ::-1])[:, ::-1, ::-1]
     except np.linalg.LinAlgError:
         raise InvalidValueError("EM start: every precision matrix must be positive definite") from None
     lower_bound, converged, n_iter = -np.inf, False, 0

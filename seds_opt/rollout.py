@@ -2,15 +2,14 @@
 
 All starts advance together with one batched model evaluation per stage; each
 trajectory freezes as soon as it has converged, so finished starts cost nothing and
-the loop stops when all have converged or the step cap is reached. A fixed step is
-used on purpose: it is what the LASA protocol prescribes (Euler, dt = 0.01 s), it
-makes the output time grid common to all starts, and scipy's adaptive integrators
-cannot stop individual members of a stacked system.
+the loop stops when all have converged or the step cap is reached. :func:`rollout` uses a
+fixed step on purpose: it is what the LASA protocol prescribes (Euler, dt = 0.01 s) and it
+makes the output time grid common to all starts. :func:`converge_adaptive` (the certificate's
+rollouts) adapts each start's step on its own.
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -205,6 +204,29 @@ def rollout(
     )
 
 
+# Dormand & Prince (1980) 5(4) pair, "DOPRI5": stage nodes, stage weights, the 5th-order weights
+# (also the last stage's row: first same as last) and the 5th-minus-4th-order error weights
+_DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+_DP_A = (
+    (),
+    (1 / 5,),
+    (3 / 40, 9 / 40),
+    (44 / 45, -56 / 15, 32 / 9),
+    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
+    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
+    (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
+)
+_DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+#: fractions of a step at which the interpolant is checked for an arrival
+_SAMPLE_THETAS = np.arange(1, 9) / 8.0
+#: the cubic Hermite basis at those fractions, shape (4, n_samples, 1): weights of the step's start,
+#: its start velocity times h, its end, its end velocity times h
+_SAMPLE_WEIGHTS = np.stack([2 * _SAMPLE_THETAS**3 - 3 * _SAMPLE_THETAS**2 + 1,
+                            _SAMPLE_THETAS**3 - 2 * _SAMPLE_THETAS**2 + _SAMPLE_THETAS,
+                            3 * _SAMPLE_THETAS**2 - 2 * _SAMPLE_THETAS**3,
+                            _SAMPLE_THETAS**3 - _SAMPLE_THETAS**2])[:, :, None]
+
+
 def converge_adaptive(
     f: Callable[[np.ndarray], np.ndarray],
     starts,
@@ -216,159 +238,200 @@ def converge_adaptive(
     max_evaluations: int = 50_000,
     vectorized: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Integrate every start with an adaptive stiff/non-stiff solver (scipy LSODA) up to ``t_max``.
+    """Integrate every start with an adaptive Runge-Kutta method until it reaches the attractor.
 
-    Used by the stability certificate: learned systems can be slow far from the data and fast
-    near some components, which a fixed step handles badly. A start whose integration needs more
-    than ``max_evaluations`` model calls (limit cycles, chattering of unstable models) is stopped
-    and counted as not converged.
+    Used by the stability certificate and the reports: learned systems can be slow far from the
+    data and fast near some components, which a fixed step handles badly. The method is the
+    Dormand-Prince 5(4) pair with local extrapolation and per-start step-size control, written
+    here in numpy for two reasons: every start keeps its own step and stops on its own (scipy's
+    ``solve_ivp`` can stop a stacked system only as a whole), and importing ``scipy.integrate``
+    (~0.25 s, with ``scipy.optimize``) plus scipy's common modules (~0.2 s) was most of the first
+    fit in a fresh process, i.e. of every ``seds-opt fit``. ``tests/test_rollout.py`` checks it
+    against scipy's RK45 and LSODA; on the 82 committed models the two agreed on every outcome, the
+    times to converge to 1e-3, and LSODA needed 7 % more model calls (the systems are not stiff).
 
-    ``vectorized=True``: ``f`` takes a batch ``(m, d)``, and the starts still on their way are
-    integrated as one stacked system, one batched model call per right-hand side (instead of one
-    call per start). A start that reaches the tolerance or escapes ends the stacked integration
-    (a terminal event: scipy cannot stop one member alone), and the others go on from there
-    without it. The outcome is the same per start, and the times agree to the integrator's
-    tolerance, except after a non-finite velocity: that ends every start still on its way (none
-    converged), where one integration per start would fail that start alone.
+    The error is controlled on ``x - xi*`` with ``rtol`` and an absolute tolerance ``1e-3 tol``.
+    The time a start first comes within ``tol`` is located inside the step by bisection on the
+    cubic Hermite interpolant of the step (its ends and their velocities). A start whose
+    integration needs more than ``max_evaluations`` model calls (limit cycles, chattering of
+    unstable models) is stopped and counted as not converged, as is one that escapes
+    (:func:`escape_radius`) or meets a non-finite velocity.
+
+    Parameters
+    ----------
+    f : callable
+        The vector field. ``vectorized=False``: called with one state of shape (1, d), returns
+        shape (1, d) or (d,); ``True``: called with the states still on their way, shape (m, d),
+        returns (m, d), one call per stage for all of them. A ``ValueError`` from ``f`` (a
+        non-finite state or velocity) fails the start(s) concerned: a batch that raises is
+        evaluated again one state at a time, so that only the offending starts fail.
+    starts : array-like of shape (n_starts, d)
+    attractor : array-like of shape (d,), optional
+        Default: the origin.
+    tol : float
+        Distance to the attractor that counts as arrived.
+    t_max : float
+        Integration horizon.
+    rtol : float
+    max_evaluations : int
+        Model calls allowed per start.
+    vectorized : bool
 
     Returns
     -------
     converged : ndarray of bool, shape (n_starts,)
         ``||x(t) - xi*|| <= tol`` for some ``t <= t_max``.
     final_distance : ndarray of shape (n_starts,)
-        Distance at the time of convergence (or at ``t_max``).
+        Distance at the time of convergence (or at ``t_max``, or where the start escaped); ``inf``
+        after a non-finite velocity, NaN when the evaluation budget ran out.
     time_to_converge : ndarray of shape (n_starts,)
         First time the tolerance was met (``inf`` if never).
     """
-    from scipy.integrate import solve_ivp
-
     starts = as_2d_float(starts, "starts")
     n, d = starts.shape
     attractor = np.zeros(d) if attractor is None else as_1d_float(attractor, "attractor", length=d)
     tol = check_positive(tol, "tol")
     t_max = check_positive(t_max, "t_max")
-    converged = np.zeros(n, dtype=bool)
-    final = np.empty(n)
-    t_conv = np.full(n, np.inf)
+    rtol = check_positive(rtol, "rtol")
+    max_evaluations = check_int(max_evaluations, "max_evaluations")
+    return _dopri_converge(_deviation_field(f, attractor, vectorized), starts - attractor, tol, t_max, rtol,
+                           1e-3 * tol, max_evaluations, escape_radius(starts, attractor))
 
-    class _Budget(Exception):
-        pass
 
-    calls = [0]
+def _deviation_field(f, attractor: np.ndarray, vectorized: bool):
+    """``e -> f(xi* + e)`` on a batch of deviations; rows the model refuses (ValueError) or answers
+    with a non-finite velocity come back as NaN rows."""
+    d = attractor.size
 
-    def rhs(_t, x):
-        calls[0] += 1
-        if calls[0] > max_evaluations:
-            raise _Budget
-        return np.asarray(f(x.reshape(1, d)), dtype=float).ravel()
-
-    def reached(_t, x):
-        return float(np.linalg.norm(x - attractor)) - tol
-
-    reached.terminal = True
-    reached.direction = -1
-
-    radius = escape_radius(starts, attractor)
-
-    def escaped(_t, x):  # unstable models: stop before overflow, count as not converged
-        return radius - float(np.linalg.norm(x - attractor))
-
-    escaped.terminal = True
-    if vectorized:
-        return _converge_stacked(f, starts, attractor, tol, t_max, rtol, max_evaluations, radius)
-    for i in range(n):
-        if np.linalg.norm(starts[i] - attractor) <= tol:
-            converged[i], final[i], t_conv[i] = True, float(np.linalg.norm(starts[i] - attractor)), 0.0
-            continue
-        calls[0] = 0
+    def one(x):
         try:
-            with warnings.catch_warnings():
-                # LSODA warns on repeated step failures of diverging or chattering models; the
-                # outcome (not converged) is what this function reports
-                warnings.simplefilter("ignore", UserWarning)
-                sol = solve_ivp(rhs, (0.0, t_max), starts[i], method="LSODA", events=(reached, escaped),
-                                rtol=rtol, atol=1e-3 * tol)
-        except ValueError:  # the model returned non-finite velocities
-            final[i] = np.inf
-            continue
-        except _Budget:
-            final[i] = np.nan
-            continue
-        x_end = sol.y[:, -1]
-        final[i] = float(np.linalg.norm(x_end - attractor))
-        if sol.t_events[0].size:
-            converged[i], t_conv[i] = True, float(sol.t_events[0][0])
-    return converged, final, t_conv
+            return np.asarray(f(x.reshape(1, d)), dtype=float).reshape(d)
+        except ValueError:  # the model refused a non-finite state or produced a non-finite velocity
+            return np.full(d, np.nan)
+
+    def field(E):
+        X = E + attractor
+        if vectorized:
+            try:
+                return np.asarray(f(X), dtype=float).reshape(X.shape)
+            except ValueError:
+                pass  # find the rows at fault: only those starts fail
+        return np.array([one(x) for x in X]).reshape(X.shape)
+
+    return field
 
 
-def _converge_stacked(f, starts, attractor, tol, t_max, rtol, max_evaluations, radius):
-    """:func:`converge_adaptive` with ``vectorized=True``: the active starts as one LSODA system."""
-    from scipy.integrate import solve_ivp
-
-    n, d = starts.shape
-    converged = np.zeros(n, dtype=bool)
-    final = np.linalg.norm(starts - attractor, axis=1)
-    t_conv = np.full(n, np.inf)
-    converged[final <= tol] = True
-    t_conv[converged] = 0.0
+def _dopri_converge(field, E0, tol, t_max, rtol, atol, max_evaluations, radius):
+    """:func:`converge_adaptive` on deviations ``E0`` (attractor at the origin)."""
+    n, d = E0.shape
+    distance = np.linalg.norm(E0, axis=1)
+    converged = distance <= tol
+    final = distance.copy()
+    t_conv = np.where(converged, 0.0, np.inf)
     active = np.flatnonzero(~converged)
-    state = starts.copy()
-    t0 = 0.0
-    calls = 0  # stacked calls since the start: each one is a model call for every active start
-
-    class _Budget(Exception):
-        pass
-
-    while active.size and t0 < t_max:
-        m = active.size
-
-        def rhs(_t, y, m=m):
-            nonlocal calls
-            calls += 1
-            if calls > max_evaluations:
-                raise _Budget
-            return np.asarray(f(y.reshape(m, d)), dtype=float).ravel()
-
-        events = []
-        for j in range(m):
-            def reached(_t, y, j=j):
-                return float(np.linalg.norm(y[j * d:(j + 1) * d] - attractor)) - tol
-
-            def escaped(_t, y, j=j):
-                return radius - float(np.linalg.norm(y[j * d:(j + 1) * d] - attractor))
-
-            reached.terminal, reached.direction, escaped.terminal = True, -1, True
-            events += [reached, escaped]
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # see converge_adaptive
-                sol = solve_ivp(rhs, (t0, t_max), state[active].ravel(), method="LSODA", events=events,
-                                rtol=rtol, atol=1e-3 * tol)
-        except ValueError:  # the model returned non-finite velocities: none of these starts converged
-            final[active] = np.inf
-            return converged, final, t_conv
-        except _Budget:
-            final[active] = np.nan
-            return converged, final, t_conv
-        y_end = sol.y[:, -1].reshape(m, d)
-        state[active] = y_end
-        final[active] = np.linalg.norm(y_end - attractor, axis=1)
-        t0 = float(sol.t[-1])
-        done = np.zeros(m, dtype=bool)
-        for j in range(m):
-            if sol.t_events[2 * j].size:  # reached
-                converged[active[j]], t_conv[active[j]] = True, float(sol.t_events[2 * j][0])
-                at_event = sol.y_events[2 * j][0][j * d:(j + 1) * d]
-                final[active[j]] = float(np.linalg.norm(at_event - attractor))
-                done[j] = True
-            if sol.t_events[2 * j + 1].size:  # escaped: not converged
-                done[j] = True
-        # starts that reach the tolerance at the very moment of another's event (symmetric starts of a
-        # linear system) have no event of their own: the integration stopped at the first one
-        at_tol = ~done & (final[active] <= tol * (1.0 + 1e-9)) & (sol.status == 1)
-        converged[active[at_tol]], t_conv[active[at_tol]] = True, t0
-        done |= at_tol
-        if not done.any():  # t_max reached (or the integrator stopped): the rest did not converge
-            break
-        active = active[~done]
+    if active.size == 0:
+        return converged, final, t_conv
+    E = E0[active].copy()
+    with np.errstate(all="ignore"):
+        K1 = field(E)
+        calls = np.ones(active.size, dtype=np.int64)
+        h = _initial_step(field, E, K1, rtol, atol, t_max)
+        calls += 1
+        t = np.zeros(active.size)
+        bad = ~np.all(np.isfinite(K1), axis=1)
+        final[active[bad]] = np.inf
+        keep = ~bad
+        active, E, K1, calls, h, t = active[keep], E[keep], K1[keep], calls[keep], h[keep], t[keep]
+        while active.size:
+            last = h >= t_max - t  # this step ends at the horizon
+            h = np.where(last, t_max - t, h)
+            stages = [K1]
+            for a_row in _DP_A[1:]:
+                Y = E + h[:, None] * sum(a * k for a, k in zip(a_row, stages, strict=False) if a)
+                stages.append(field(Y))
+            E_new, K7 = Y, stages[-1]  # the last row is the 5th-order solution (first same as last)
+            calls += 6
+            err = h[:, None] * sum(e * k for e, k in zip(_DP_E, stages, strict=True) if e)
+            scale = atol + rtol * np.maximum(np.abs(E), np.abs(E_new))
+            err_norm = np.sqrt(np.mean((err / scale) ** 2, axis=1))
+            non_finite = ~(np.all(np.isfinite(E_new), axis=1) & np.all(np.isfinite(K7), axis=1))
+            accept = (err_norm <= 1.0) & ~non_finite
+            # the usual controller: safety 0.9, growth at most 10x, shrink at most 5x per attempt
+            with np.errstate(divide="ignore"):
+                factor = np.where(err_norm > 0, 0.9 * err_norm ** -0.2, 10.0)
+            factor = np.where(accept, np.minimum(factor, 10.0), np.clip(factor, 0.2, 1.0))
+            t_new = np.where(last, t_max, t + h)
+            dist_new = np.linalg.norm(E_new, axis=1)
+            # a trajectory can dip within tol and leave again inside one step (slow tangential
+            # approaches): look at the step's interpolant, not only at its end
+            samples = (_SAMPLE_WEIGHTS[0] * E[:, None] + _SAMPLE_WEIGHTS[1] * (h[:, None] * K1)[:, None]
+                       + _SAMPLE_WEIGHTS[2] * E_new[:, None] + _SAMPLE_WEIGHTS[3] * (h[:, None] * K7)[:, None])
+            inside = np.linalg.norm(samples, axis=2) <= tol
+            inside[:, -1] |= dist_new <= tol
+            arrived = accept & inside.any(axis=1)
+            done = non_finite.copy()
+            final[active[non_finite]] = np.inf
+            if arrived.any():
+                first = np.argmax(inside[arrived], axis=1)
+                lo = np.where(first > 0, _SAMPLE_THETAS[first - 1], 0.0)
+                theta = _first_crossing(E[arrived], K1[arrived], E_new[arrived], K7[arrived], h[arrived], tol,
+                                        lo, _SAMPLE_THETAS[first])
+                idx = active[arrived]
+                converged[idx] = True
+                t_conv[idx] = t[arrived] + theta * h[arrived]
+                final[idx] = np.linalg.norm(
+                    _hermite(E[arrived], K1[arrived], E_new[arrived], K7[arrived], h[arrived], theta), axis=1)
+                done |= arrived
+            escaped = accept & ~arrived & (dist_new >= radius)
+            timed_out = accept & ~arrived & ~escaped & last
+            final[active[escaped | timed_out]] = dist_new[escaped | timed_out]
+            done |= escaped | timed_out
+            over_budget = ~done & (calls > max_evaluations)
+            final[active[over_budget]] = np.nan
+            done |= over_budget
+            t = np.where(accept, t_new, t)
+            E = np.where(accept[:, None], E_new, E)
+            K1 = np.where(accept[:, None], K7, K1)
+            h = h * factor
+            keep = ~done
+            active, E, K1, calls, h, t = active[keep], E[keep], K1[keep], calls[keep], h[keep], t[keep]
     return converged, final, t_conv
+
+
+def _initial_step(field, E, K1, rtol, atol, t_max):
+    """Per-start first step (Hairer, Norsett & Wanner, Solving ODEs I, II.4), at most ``t_max``."""
+    scale = atol + rtol * np.abs(E)
+    d0 = np.sqrt(np.mean((E / scale) ** 2, axis=1))
+    d1 = np.sqrt(np.mean((K1 / scale) ** 2, axis=1))
+    h0 = np.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / np.where(d1 > 0, d1, 1.0))
+    h0 = np.minimum(h0, t_max)
+    K2 = field(E + h0[:, None] * K1)
+    d2 = np.sqrt(np.mean(((K2 - K1) / scale) ** 2, axis=1)) / h0
+    big = np.maximum(d1, d2)
+    h1 = np.where(big <= 1e-15, np.maximum(1e-6, 1e-3 * h0), (0.01 / np.where(big > 0, big, 1.0)) ** 0.2)
+    h = np.minimum(100 * h0, h1)
+    return np.where(np.isfinite(h) & (h > 0), np.minimum(h, t_max), h0)
+
+
+def _hermite(E0, K0, E1, K1, h, theta):
+    """Cubic Hermite interpolant of a step at fractions ``theta`` (one per row)."""
+    th = theta[:, None]
+    h = h[:, None]
+    return ((2 * th**3 - 3 * th**2 + 1) * E0 + (th**3 - 2 * th**2 + th) * h * K0
+            + (3 * th**2 - 2 * th**3) * E1 + (th**3 - th**2) * h * K1)
+
+
+def _first_crossing(E0, K0, E1, K1, h, tol, lo, hi):
+    """Fraction of the step where the interpolant's distance to the attractor falls to ``tol``.
+
+    Between fractions ``lo`` (outside tol) and ``hi`` (inside), one per row; 52 bisections give the
+    crossing to the resolution of a double.
+    """
+    lo = np.array(lo, dtype=float)
+    hi = np.array(hi, dtype=float)
+    for _ in range(52):
+        mid = 0.5 * (lo + hi)
+        inside = np.linalg.norm(_hermite(E0, K0, E1, K1, h, mid), axis=1) <= tol
+        hi = np.where(inside, mid, hi)
+        lo = np.where(inside, lo, mid)
+    return hi

@@ -35,11 +35,11 @@ def test_matches_sklearn_from_the_same_start(seed, D, K):
     theirs = GaussianMixture(K, covariance_type="full", reg_covar=1e-6, max_iter=200, tol=1e-3,
                              weights_init=w, means_init=m, precisions_init=p, random_state=0).fit(Z)
     assert ours.n_iter_ == theirs.n_iter_ and ours.converged_ == theirs.converged_
-    # bit for bit: the same operations in the same order on arrays of the same memory layout
-    np.testing.assert_array_equal(ours.weights_, theirs.weights_)
-    np.testing.assert_array_equal(ours.means_, theirs.means_)
-    np.testing.assert_array_equal(ours.covariances_, theirs.covariances_)
-    assert ours.lower_bound_ == theirs.lower_bound_
+    # the same operations in the same order; numpy's factorisations instead of scipy's: round-off
+    np.testing.assert_allclose(ours.weights_, theirs.weights_, rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(ours.means_, theirs.means_, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ours.covariances_, theirs.covariances_, rtol=1e-9, atol=1e-12)
+    assert ours.lower_bound_ == pytest.approx(theirs.lower_bound_, rel=1e-12, abs=1e-12)
 
 
 def test_the_seds_start_is_sklearns_on_lasa():
@@ -51,9 +51,10 @@ def test_the_seds_start_is_sklearns_on_lasa():
     phase = demonstration_phase(groups)
     ours = _fit_em(Z, 6, 0, phase)
     theirs = _sklearn_mixture(Z, 6, 0, phase).fit(Z)
-    np.testing.assert_array_equal(ours.means_, theirs.means_)
-    np.testing.assert_array_equal(ours.covariances_, theirs.covariances_)
-    np.testing.assert_array_equal(ours.weights_, theirs.weights_)
+    assert ours.n_iter_ == theirs.n_iter_
+    np.testing.assert_allclose(ours.means_, theirs.means_, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ours.covariances_, theirs.covariances_, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ours.weights_, theirs.weights_, rtol=1e-9, atol=1e-14)
 
 
 def test_bad_starts_are_refused():

@@ -198,7 +198,7 @@ def test_converge_adaptive_time_matches_analytic(vectorized):
                                                  vectorized=vectorized)
     assert converged.all()
     np.testing.assert_allclose(final, tol, rtol=1e-3)
-    # LSODA with atol = 1e-3 tol locates the event to a small fraction of the decay time 1.
+    # atol = 1e-3 tol locates the arrival to a small fraction of the decay time 1.
     np.testing.assert_allclose(t_conv, np.log(np.linalg.norm(starts, axis=1) / tol), rtol=0, atol=5e-3)
 
 
@@ -264,10 +264,10 @@ def test_stacked_rollouts_give_each_start_the_outcome_and_time_of_its_own_integr
     np.testing.assert_allclose(rate * stacked[2][:-1], rate * alone[2][:-1], rtol=0, atol=5e-3)
 
 
-def test_stacked_rollouts_stop_on_a_non_finite_velocity():
+def test_a_non_finite_velocity_fails_only_the_start_that_meets_it():
     def bad(X):
         Y = -X.copy()
-        Y[X[:, 0] < 0.5] = np.nan
+        Y[X[:, 1] > 2.5] = np.nan
         return Y
 
     def checked(X):
@@ -276,8 +276,75 @@ def test_stacked_rollouts_stop_on_a_non_finite_velocity():
             raise ValueError("non-finite")
         return Y
 
-    conv, final, t_conv = converge_adaptive(checked, [[2.0, 0.0], [0.0, 3.0]], tol=1e-3, t_max=50.0, vectorized=True)
-    assert not conv.any() and np.isinf(final).all() and np.isinf(t_conv).all()
+    for f, vectorized in ((checked, True), (bad, True), (checked, False)):
+        conv, final, t_conv = converge_adaptive(f, [[2.0, 0.0], [0.0, 3.0]], tol=1e-3, t_max=50.0,
+                                                vectorized=vectorized)
+        assert conv.tolist() == [True, False]
+        assert np.isinf(final[1]) and np.isinf(t_conv[1])
+        assert t_conv[0] == pytest.approx(math.log(2.0 / 1e-3), abs=5e-3)
+
+
+def test_the_evaluation_budget_is_per_start():
+    # a start on a limit cycle runs out of its budget; a decaying one beside it still converges
+    def field(X):
+        X = np.atleast_2d(X)
+        on_cycle = np.linalg.norm(X, axis=1, keepdims=True) > 0.5  # a pure rotation out there
+        return np.where(on_cycle, np.column_stack([-X[:, 1], X[:, 0]]), -X)
+
+    conv, final, t_conv = converge_adaptive(field, [[1.0, 0.0], [0.3, 0.0]], tol=1e-3, t_max=1e6,
+                                            max_evaluations=2_000, vectorized=True)
+    assert conv.tolist() == [False, True]
+    assert np.isnan(final[0]) and np.isinf(t_conv[0])
+
+
+def test_an_arrival_inside_one_step_is_seen():
+    # a circle around c that passes through the tolerance ball (within tol / 2 of the origin) and
+    # leaves it again within one step; the exact entry time comes from the circle itself
+    c = np.array([1.0 - 0.025, 0.0])
+    tol, omega = 0.05, 2.0
+
+    def rotate(X):
+        E = np.atleast_2d(X) - c
+        return omega * np.column_stack([-E[:, 1], E[:, 0]])
+
+    start = c + np.array([0.0, 1.0])  # angle pi/2; the circle is nearest the origin at angle pi
+    conv, final, t_conv = converge_adaptive(rotate, [start], tol=tol, t_max=10.0, vectorized=True)
+    phi = np.linspace(np.pi / 2, np.pi, 2_000_001)
+    dist = np.hypot(c[0] + np.cos(phi), c[1] + np.sin(phi))
+    t_entry = (phi[np.argmax(dist <= tol)] - np.pi / 2) / omega
+    assert conv[0] and final[0] == pytest.approx(tol, rel=1e-6)
+    assert t_conv[0] == pytest.approx(t_entry, abs=1e-3)  # the interpolant is cubic: ~1e-4 here
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 10_000))
+def test_matches_scipy_on_a_nonlinear_system(seed):
+    # scipy's integrators are the oracle: x' = -(1 + |x|^2) x + a rotation whose speed varies in space
+    from scipy.integrate import solve_ivp
+
+    rng = np.random.default_rng(seed)
+    w = rng.uniform(0.5, 4.0)
+
+    def f(X):
+        X = np.atleast_2d(X)
+        r2 = np.sum(X**2, axis=1, keepdims=True)
+        rot = w * np.column_stack([-X[:, 1], X[:, 0]]) * np.exp(-0.1 * r2)
+        return -(1.0 + 0.2 * r2) * X + rot
+
+    starts = rng.uniform(-3.0, 3.0, size=(int(rng.integers(1, 6)), 2))
+    starts = starts[np.linalg.norm(starts, axis=1) > 1e-2]
+    tol = 1e-3
+    conv, final, t_conv = converge_adaptive(f, starts, tol=tol, t_max=40.0, vectorized=True)
+    for i, s in enumerate(starts):
+        def event(_t, x):
+            return float(np.linalg.norm(x)) - tol
+
+        event.terminal, event.direction = True, -1
+        ref = solve_ivp(lambda _t, x: f(x)[0], (0.0, 40.0), s, method="DOP853", events=event, rtol=1e-11,
+                        atol=1e-14)
+        assert conv[i] and ref.t_events[0].size
+        assert t_conv[i] == pytest.approx(ref.t_events[0][0], abs=2e-3)  # atol 1e-3 tol near tol, rate >= 1
+        assert final[i] == pytest.approx(tol, rel=1e-6)
 
 
 def test_stacked_rollouts_count_starts_that_arrive_at_the_same_instant():
