@@ -247,8 +247,10 @@ def converge_adaptive(
     ``solve_ivp`` can stop a stacked system only as a whole), and importing ``scipy.integrate``
     (~0.25 s, with ``scipy.optimize``) plus scipy's common modules (~0.2 s) was most of the first
     fit in a fresh process, i.e. of every ``seds-opt fit``. ``tests/test_rollout.py`` checks it
-    against scipy's RK45 and LSODA; on the 82 committed models the two agreed on every outcome, the
-    times to converge to 1e-3, and LSODA needed 7 % more model calls (the systems are not stiff).
+    against scipy; ``scripts/check_adaptive_rollouts.py`` does so on the 85 committed models: the
+    same outcome for every start as LSODA, times to converge within 2.6 % of a tight LSODA (the
+    largest where a trajectory grazes the tolerance sphere; LSODA at rtol 1e-6 differs as much).
+    The models are not stiff: scipy's RK45 needed 7 % fewer model calls than LSODA on them.
 
     The error is controlled on ``x - xi*`` with ``rtol`` and an absolute tolerance ``1e-3 tol``.
     The time a start first comes within ``tol`` is located inside the step by bisection on the

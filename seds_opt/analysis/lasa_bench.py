@@ -5,7 +5,7 @@ shapes; train on demos 1-4 and test on demos 5-7 (0-based 0-3 and 4-6), every 2n
 (500 points per demo), the dataset's own velocities. Metrics (``seds_opt.analysis.metrics``):
 velocity RMSE (LPV-DS definition), direction error e_dot, classic DTW distance between each
 demo and the reproduction from its 20th sample (Euler, dt = 0.01 s, stop when the speed falls
-below 0.1 mm/s or after 3000 steps). Convergence: an adaptive (LSODA) rollout from every demo's
+below 0.1 mm/s or after 3000 steps). Convergence: an adaptive (Dormand-Prince) rollout from every demo's
 first point must come within 1 mm of the target within ``converge_t_max`` (300 s); the time it
 takes is reported. Figures show fixed-step RK4 rollouts (dt = 0.01 s, up to 60 s).
 """

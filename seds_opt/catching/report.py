@@ -89,7 +89,7 @@ class Streamlines:
     trajectories : tuple of ndarray of shape (T_i, 4)
         Fixed-step rollouts (for the figure).
     convergence : dict
-        :func:`streamline_convergence` of the starts (LSODA).
+        :func:`streamline_convergence` of the starts (adaptive Runge-Kutta).
     """
 
     dy: float
@@ -242,7 +242,7 @@ def streamline_starts(model, *, dy: float = -0.4, n: int = 9, x_range=None, xdot
 
 
 def streamline_convergence(model, starts, *, tol: float = 1e-3, t_max: float = 200.0) -> dict:
-    """Integrate every start (LSODA) and count those reaching ``|xi| <= tol``.
+    """Integrate every start (:func:`seds_opt.rollout.converge_adaptive`) and count those reaching ``|xi| <= tol``.
 
     Returns
     -------
@@ -258,7 +258,7 @@ def streamline_convergence(model, starts, *, tol: float = 1e-3, t_max: float = 2
 
 
 def compute_streamlines(model, *, dy: float = -0.4, n: int = 9, dt: float = 0.01, max_steps: int = 3000) -> Streamlines:
-    """:func:`streamline_starts`, their convergence (LSODA) and fixed-step rollouts for the figure."""
+    """:func:`streamline_starts`, their convergence (adaptive) and fixed-step rollouts for the figure."""
     from ..rollout import rollout
 
     starts = streamline_starts(model, dy=dy, n=n)
@@ -426,7 +426,7 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"![catch time]({FIGURE_FILES['catch-time']})",
         "",
         f"## Streamlines (Fig. 2(b)): {conv['converged']}/{conv['n_starts']} converge to ξ* = 0 "
-        f"(|ξ| ≤ {conv['tolerance']}, LSODA, slowest {conv['max_time_to_converge']:.1f} s)",
+        f"(|ξ| ≤ {conv['tolerance']}, adaptive RK, slowest {conv['max_time_to_converge']:.1f} s)",
         "",
         "## Closed loop (reference + tracker), linearised at the attractor",
         "",
