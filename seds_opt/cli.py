@@ -190,7 +190,8 @@ def cmd_bench_fit(args) -> int:
 
     with task_runner(args) as runner:
         report = bench_fit_speed(shapes=_shapes(args.shapes), n_components=args.K, repeats=args.repeats,
-                                 lyapunov=args.lyapunov, cold=not args.no_cold, runner=runner, quiet=args.quiet)
+                                 lyapunov=args.lyapunov, cold=not args.no_cold, cold_processes=args.cold_processes,
+                                 runner=runner, quiet=args.quiet)
     _emit(report, args.json)
     if report["failed_fits"]:
         print(f"seds-opt: {len(report['failed_fits'])} SEDS fit(s) failed: {'; '.join(report['failed_fits'])}",
@@ -695,6 +696,8 @@ def _add_benchmarks(sub, limit, execution) -> None:
                     help="learners timed in the same run, each beside gmr's EM (both: also their ratio)")
     bf.add_argument("--no-cold", action="store_true",
                     help="skip the first fit in a fresh process (cold start) per learner")
+    bf.add_argument("--cold-processes", type=_positive_int, default=5, metavar="N",
+                    help="fresh processes per learner for the cold start; medians over them (default 5)")
     bf.set_defaults(func=cmd_bench_fit)
 
     bc = bsub.add_parser("catch", parents=[limit, execution, catching_model(),

@@ -276,7 +276,7 @@ def test_bench_fit_times_both_learners_in_one_run_with_a_cold_start(tmp_path, ca
 
     js = tmp_path / "fit.json"
     assert main(["bench", "fit", "--shapes", "Line", "--K", "2", "--lyapunov", "identity", "learned",
-                 "--json", str(js)]) == 0
+                 "--cold-processes", "2", "--json", str(js)]) == 0
     report = json.loads(js.read_text())
     assert sorted(report["learners"]) == ["identity", "learned"]
     assert [r["lyapunov"] for r in report["rows"]] == ["identity", "learned"]
@@ -287,5 +287,6 @@ def test_bench_fit_times_both_learners_in_one_run_with_a_cold_start(tmp_path, ca
         cold = report["cold_start"][ly]
         assert cold["shape"] == "Line" and cold["cold_fit_s"] > 0 and cold["warm_fit_s"] > 0
         assert cold["cold_over_warm"] == pytest.approx(cold["cold_fit_s"] / cold["warm_fit_s"])
+        assert cold["processes"] == 2 and len(cold["cold_over_warm_per_process"]) == 2
     assert report["blas_threads"] and report["failed_fits"] == []
     capsys.readouterr()

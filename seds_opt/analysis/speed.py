@@ -88,28 +88,46 @@ print(json.dumps({"import_s": t_import, "fits_s": times}))
 """
 
 
-def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "identity") -> dict:
+def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "identity", processes: int = 5) -> dict:
     """Time the first fit in a fresh Python process (what every ``seds-opt fit`` pays) against later ones.
 
-    A child process imports ``seds_opt`` (timed apart), then fits ``shape`` three times; the first fit
-    is the cold one, the median of the other two the warm one. The child inherits this environment
-    (``OPENBLAS_NUM_THREADS`` included).
+    Each of ``processes`` child processes, one after another, imports ``seds_opt`` (timed apart),
+    then fits ``shape`` three times; its first fit is the cold one, the median of the other two the
+    warm one. One process's ratio moves by ~25 % between runs on a 2-core machine (a cold fit is
+    ~0.1 s), hence several. The children inherit this environment (``OPENBLAS_NUM_THREADS``
+    included).
+
+    Returns
+    -------
+    dict
+        ``cold_fit_s`` and ``warm_fit_s`` (medians over the processes), ``cold_over_warm`` (their
+        ratio), ``cold_over_warm_per_process``, ``import_s`` (median), ``processes``.
     """
     import json
     import subprocess
 
-    from ..exceptions import UnavailableError
+    from .._validation import check_int
+    from ..exceptions import InvalidValueError, UnavailableError
 
-    out = subprocess.run([sys.executable, "-c", _COLD_START_CODE, shape, str(n_components), lyapunov],
-                         capture_output=True, text=True)
-    if out.returncode != 0:
-        tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
-        raise UnavailableError(f"the cold-start child process ({lyapunov}, {shape}) exited with code "
-                               f"{out.returncode}: {tail}")
-    r = json.loads(out.stdout.strip().splitlines()[-1])
-    cold, warm = r["fits_s"][0], float(np.median(r["fits_s"][1:]))
-    return {"shape": shape, "lyapunov": lyapunov, "import_s": r["import_s"], "cold_fit_s": cold,
-            "warm_fit_s": warm, "cold_over_warm": cold / warm}
+    processes = check_int(processes, "processes")
+    if processes < 1:
+        raise InvalidValueError(f"processes must be >= 1, got {processes}")
+    colds, warms, imports = [], [], []
+    for _ in range(processes):
+        out = subprocess.run([sys.executable, "-c", _COLD_START_CODE, shape, str(n_components), lyapunov],
+                             capture_output=True, text=True)
+        if out.returncode != 0:
+            tail = (out.stderr.strip().splitlines() or ["no output"])[-1]
+            raise UnavailableError(f"the cold-start child process ({lyapunov}, {shape}) exited with code "
+                                   f"{out.returncode}: {tail}")
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        colds.append(r["fits_s"][0])
+        warms.append(float(np.median(r["fits_s"][1:])))
+        imports.append(r["import_s"])
+    cold, warm = float(np.median(colds)), float(np.median(warms))
+    return {"shape": shape, "lyapunov": lyapunov, "processes": processes, "import_s": float(np.median(imports)),
+            "cold_fit_s": cold, "warm_fit_s": warm, "cold_over_warm": cold / warm,
+            "cold_over_warm_per_process": [c / w for c, w in zip(colds, warms, strict=True)]}
 
 
 def _where_the_time_went(result, fit_s: float) -> dict:
@@ -170,7 +188,8 @@ def fit_speed_task(task) -> list[dict]:
 
 
 def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, repeats: int = 1,
-                    lyapunov=("identity",), cold: bool = True, *, runner=None, quiet: bool = False) -> dict:
+                    lyapunov=("identity",), cold: bool = True, *, cold_processes: int = 5, runner=None,
+                    quiet: bool = False) -> dict:
     """Fit time of SEDS (EM init + IPOPT + certificate) against ``gmr``'s plain EM on the same data.
 
     SEDS is fitted as the LASA benchmark fits it: with the demonstrations' ``groups``, so EM starts
@@ -187,6 +206,8 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
     lyapunov : str or sequence of {"identity", "learned"}
     cold : bool
         Also time the first fit in a fresh process (:func:`cold_start`, first shape) per learner.
+    cold_processes : int
+        Fresh processes per learner for the cold start (medians over them).
     runner : seds_opt.parallel.TaskRunner, optional
         Where the (shape, repeat) tasks run; default serially in this process. With several workers
         the absolute times are those of a loaded machine; the ratios stay within a task.
@@ -248,5 +269,5 @@ def bench_fit_speed(shapes=("Angle", "CShape", "Sine"), n_components: int = 6, r
         report["median_ratio_learned_over_identity"] = float(np.median(
             [r["seds_fit_s"] / pairs[(r["shape"], r["repeat"])] for r in rows if r["lyapunov"] == "learned"]))
     if cold and shapes:
-        report["cold_start"] = {ly: cold_start(shapes[0], n_components, ly) for ly in learners}
+        report["cold_start"] = {ly: cold_start(shapes[0], n_components, ly, cold_processes) for ly in learners}
     return report
