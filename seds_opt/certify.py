@@ -67,6 +67,8 @@ class StabilityCertificate:
     b_residuals : ndarray of shape (K,)
         ``||b_k + A_k xi*||`` (units of velocity).
     b_tolerance : float
+        The base tolerance on ``||b_k + A_k xi*||``; component k is allowed that plus the round-off of
+        reading ``A_k`` back from its covariances (``b_tolerances``).
     failing_components : tuple of int
         Components that violate the eigenvalue or the b condition.
     rollouts_converged : ndarray of bool, shape (n_starts,)
@@ -102,6 +104,11 @@ class StabilityCertificate:
     (the rollout starts and the GMM's means, each with velocity-perturbed copies); NaN for first order."""
     position_gain_deviation: float = float("nan")
     """Second order: deviation of the stored gains' position rows from ``[0, I]`` (relative)."""
+    b_tolerances: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Per component, shape (K,): ``b_tolerance`` plus ``16 eps cond(Sigma_x^k) ||A_k|| (||mu_x^k|| +
+    ||xi*||)``, the round-off of ``A_k = Sigma_xdot_x Sigma_x^-1`` carried into the residual."""
+    input_conditions: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Condition number of each component's input covariance ``Sigma_x^k``, shape (K,)."""
 
     @property
     def worst_eigenvalue(self) -> float:
@@ -116,6 +123,7 @@ class StabilityCertificate:
             "max_sym_eigenvalue": self.worst_eigenvalue,
             "max_sym_eigenvalues": self.max_sym_eigenvalues.tolist(),
             "max_b_residual": float(np.max(self.b_residuals)),
+            "max_input_condition": float(np.max(self.input_conditions, initial=0.0)),
             "failing_components": list(self.failing_components),
             "rollouts": int(self.rollouts_converged.size),
             "rollouts_converged": int(np.sum(self.rollouts_converged)),
@@ -174,6 +182,19 @@ def _batch_field(model: DSModel):
     return f
 
 
+#: Largest condition number of a component's input covariance ``Sigma_x^k`` a certified model may have.
+#: GMR reads ``A_k`` back from the stored covariances as ``Sigma_xdot_x Sigma_x^-1``, which loses ~eps
+#: cond(Sigma_x) of relative accuracy, differently with each LAPACK's rounding: at 1e10 that is ~2e-6,
+#: far inside the eigenvalue margins; beyond it the checks on A_k say more about the host than the
+#: model. LASA Saeghe (identity, K = 6) had a dead component (prior at its bound) whose Sigma_x
+#: collapsed to cond 8.9e13: its b_k check passed on one host and failed on another. SEDS fits floor
+#: Sigma_x at a tenth of this bound (:data:`FIT_INPUT_CONDITION`, room for the round-off of cond
+#: itself); of the 511 components of the other committed models none exceeds 1.4e8.
+MAX_INPUT_CONDITION = 1e10
+
+#: The condition number SEDS fits floor every component's ``Sigma_x`` at (see above).
+FIT_INPUT_CONDITION = MAX_INPUT_CONDITION / 10
+
 #: Largest relative ``|f[:m] - x_dot|`` a second-order model may show (round-off of the GMR sum).
 CONSISTENCY_TOLERANCE = 1e-12
 
@@ -224,19 +245,32 @@ def certify(
     b_res = np.linalg.norm(b + np.einsum("kij,j->ki", A, xs), axis=1)
     norm_A = float(np.max(np.linalg.norm(A, ord=2, axis=(1, 2))))
     spread = float(np.max(np.linalg.norm(model.gmm.means[:, : model.n_dims] - xs, axis=1), initial=0.0))
+    d = model.n_dims
+    input_cond = np.linalg.cond(model.gmm.covariances[:, :d, :d])
     if b_tol is None:
         b_tol = 1e-8 * max(1.0, norm_A * (spread + float(np.linalg.norm(xs))))
+        # reading A_k back from the covariances loses ~eps cond(Sigma_x) of relative accuracy, with
+        # the rounding of the LAPACK at hand: a residual within that is all a stored model can show
+        roundoff = 16 * np.finfo(float).eps * input_cond * np.linalg.norm(A, ord=2, axis=(1, 2)) * (
+            np.linalg.norm(model.gmm.means[:, :d], axis=1) + float(np.linalg.norm(xs)))
+        b_tols = b_tol + roundoff
     else:
         b_tol = check_positive(b_tol, "b_tol", allow_zero=True)  # finite: inf or NaN would pass any b
+        b_tols = np.full(A.shape[0], b_tol)
     reasons = []
     bad_eig = max_eig > -margin if margin > 0 else max_eig >= 0
-    bad_b = b_res > b_tol
-    failing = tuple(int(k) for k in np.flatnonzero(bad_eig | bad_b))
+    bad_b = b_res > b_tols
+    bad_cond = ~(input_cond <= MAX_INPUT_CONDITION)
+    failing = tuple(int(k) for k in np.flatnonzero(bad_eig | bad_b | bad_cond))
     what = "max eig((A+A^T)/2)" if identity else "max eig(P^-1/2 (A^T P + P A)/2 P^-1/2)"
     for k in np.flatnonzero(bad_eig):
         reasons.append(f"component {k}: {what} = {max_eig[k]:.6g} > -margin = {-margin:.6g}")
     for k in np.flatnonzero(bad_b):
-        reasons.append(f"component {k}: ||b + A xi*|| = {b_res[k]:.3g} > {b_tol:.3g}")
+        reasons.append(f"component {k}: ||b + A xi*|| = {b_res[k]:.3g} > {b_tols[k]:.3g}")
+    for k in np.flatnonzero(bad_cond):
+        reasons.append(f"component {k}: its input covariance has condition number {input_cond[k]:.3g} > "
+                       f"{MAX_INPUT_CONDITION:g}, so A_k cannot be read back from it accurately enough to "
+                       "certify (refit: fits floor it)")
 
     consistency, deviation = float("nan"), float("nan")
     if model.structure == "second_order":
@@ -288,6 +322,8 @@ def certify(
         structure=model.structure,
         consistency_residual=consistency,
         position_gain_deviation=deviation,
+        b_tolerances=b_tols,
+        input_conditions=input_cond,
     )
 
 

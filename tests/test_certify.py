@@ -52,7 +52,7 @@ def test_single_linear_component_converges_at_the_analytic_time(ds_model):
     cert = certify(model, starts, tol=1e-4)
     assert cert.passed
     np.testing.assert_allclose(cert.rollout_time_to_converge, np.log(np.array([5.0, 1.0]) / 1e-4), rtol=0,
-                               atol=5e-3)  # LSODA with atol = 1e-3 tol: time good to ~0.5 % of a decay time
+                               atol=5e-3)  # atol = 1e-3 tol: time good to ~0.5 % of a decay time
 
 
 def test_unstable_component_is_flagged(ds_model):
@@ -170,3 +170,43 @@ def test_rollout_field_is_the_models_gmr(ds_model):
         np.testing.assert_allclose(f(x), model.predict(x[None]), rtol=1e-12, atol=1e-12 * np.linalg.norm(x))
     with pytest.raises(ValueError):
         f(np.array([np.nan, 0.0]))
+
+
+def _needle(condition: float) -> np.ndarray:
+    """An input covariance with the given condition number, its long axis at 30 degrees."""
+    c, s = math.cos(math.pi / 6), math.sin(math.pi / 6)
+    R = np.array([[c, -s], [s, c]])
+    return R @ np.diag([1.0, 1.0 / condition]) @ R.T
+
+
+def test_a_collapsed_input_covariance_fails_the_certificate_on_every_host(ds_model):
+    # cond(Sigma_x) beyond MAX_INPUT_CONDITION: A_k read back from the covariances is host round-off
+    from seds_opt.certify import MAX_INPUT_CONDITION
+
+    ok = ds_model([STABLE, -np.eye(2)], [[2.0, 1.0], [-1.0, -2.0]], ATTRACTOR,
+                  Sxs=[np.eye(2), _needle(1e8)])
+    assert certify(ok).passed
+    bad = ds_model([STABLE, -np.eye(2)], [[2.0, 1.0], [-1.0, -2.0]], ATTRACTOR,
+                   Sxs=[np.eye(2), _needle(1e13)])
+    cert = certify(bad)
+    assert not cert.passed and cert.failing_components == (1,)
+    assert "component 1: its input covariance has condition number" in cert.reasons[0]
+    assert cert.input_conditions[1] > MAX_INPUT_CONDITION > cert.input_conditions[0]
+    assert cert.to_dict()["max_input_condition"] == pytest.approx(cert.input_conditions[1])
+
+
+def test_the_b_tolerance_allows_the_round_off_of_reading_the_gains_back(ds_model):
+    # an offset just inside and just outside the allowance for cond(Sigma_x) = 1e9
+    model = ds_model([STABLE], [[2.0, 1.0]], ATTRACTOR, Sxs=[_needle(1e9)])
+    cert = certify(model)
+    allowance = cert.b_tolerances[0] - cert.b_tolerance
+    expected = 16 * np.finfo(float).eps * cert.input_conditions[0] * np.linalg.norm(model.A[0], 2) * (
+        np.linalg.norm(model.gmm.means[0, :2]) + np.linalg.norm(ATTRACTOR))
+    assert allowance == pytest.approx(expected, rel=1e-12) and allowance > 10 * cert.b_tolerance
+    direction = np.array([1.0, 0.0])
+    for factor, passes in ((0.5, True), (2.0, False)):
+        shifted = ds_model([STABLE], [[2.0, 1.0]], ATTRACTOR, Sxs=[_needle(1e9)],
+                           offsets=[factor * cert.b_tolerances[0] * direction])
+        assert certify(shifted).passed is passes
+    # a tolerance the caller gives is taken as it is, without the allowance
+    np.testing.assert_array_equal(certify(model, b_tol=1e-3).b_tolerances, [1e-3])

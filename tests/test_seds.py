@@ -604,3 +604,50 @@ def test_pack_and_unpack_are_inverse_on_the_mixture_and_gains():
             np.testing.assert_allclose(params.lyapunov, np.eye(2))  # the start: P = I
         else:
             assert params.lyapunov is None
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 10_000), d=st.integers(1, 6), log_cond=st.floats(0.0, 16.0))
+def test_input_covariances_are_floored_at_the_certifiable_condition(seed, d, log_cond):
+    from seds_opt.certify import FIT_INPUT_CONDITION as MAX_INPUT_CONDITION
+    from seds_opt.seds.estimator import _condition_floored
+
+    rng = np.random.default_rng(seed)
+    Q = np.linalg.qr(rng.normal(size=(d, d)))[0]
+    w = np.geomspace(1.0, 10.0 ** -log_cond, d) * rng.uniform(0.1, 10.0)
+    S = (Q * w) @ Q.T
+    out, floored = _condition_floored(S, MAX_INPUT_CONDITION)
+    if np.linalg.cond(S) > 1.01 * MAX_INPUT_CONDITION:
+        assert floored
+    elif np.linalg.cond(S) < 0.99 * MAX_INPUT_CONDITION:
+        assert not floored
+    assert np.linalg.cond(out) <= MAX_INPUT_CONDITION * (1 + 1e-6)
+    if not floored:
+        np.testing.assert_array_equal(out, 0.5 * (S + S.T))
+    else:  # the large eigenvalues and every eigenvector stay
+        np.testing.assert_allclose(np.linalg.eigvalsh(out)[-1], w.max(), rtol=1e-10)
+        np.testing.assert_allclose(out @ Q[:, 0], w[0] * Q[:, 0], rtol=1e-8, atol=1e-12 * w[0])
+
+
+def test_a_fit_whose_component_collapsed_is_stored_floored_and_certified(demos2):
+    # the model built from a solution with a needle-shaped Sigma_x: floored, same gains, certified
+    from seds_opt.certify import MAX_INPUT_CONDITION
+
+    X, V, starts = demos2
+    est = SEDS(2).fit(X, V, starts=starts)
+    data = est._prepare(X, V, None, starts, None)
+    from seds_opt.seds.problem import SEDSParameters
+
+    gm_chol = [np.linalg.cholesky(est.model_.gmm.covariances[k, :2, :2]) / data.s_x for k in range(2)]
+    c, s = np.cos(0.4), np.sin(0.4)
+    R = np.array([[c, -s], [s, c]])
+    gm_chol[1] = np.linalg.cholesky(R @ np.diag([1.0, 1e-14]) @ R.T)
+    gains = [A * data.s_x / data.s_v for A in est.model_.A]
+    means = [(m[:2] - data.attractor) / data.s_x for m in est.model_.gmm.means]
+    params = SEDSParameters(list(est.model_.gmm.priors), means, gm_chol, gains, [], None)
+    model = est._to_model(params, data.Xn, data.Vn, data.s_x, data.s_v, data.attractor)
+    assert model.metadata["input_covariance_floored"] == [1]
+    assert np.linalg.cond(model.gmm.covariances[1, :2, :2]) <= MAX_INPUT_CONDITION * (1 + 1e-6)
+    np.testing.assert_allclose(model.A, est.model_.A, rtol=1e-6, atol=1e-9)
+    cert = certify(model, starts)
+    assert cert.passed, cert.reasons

@@ -10,7 +10,7 @@ import numpy as np
 
 from .._interrupt import signals_raised_after
 from .._validation import as_1d_float, as_2d_float, check_choice, check_int, check_positive
-from ..certify import certify, lyapunov_rate_eigenvalues
+from ..certify import FIT_INPUT_CONDITION, certify, lyapunov_rate_eigenvalues
 from ..exceptions import (
     DimensionError,
     InvalidTypeError,
@@ -912,6 +912,7 @@ class SEDS:
         rate = s_v / s_x
         means = np.empty((K, 2 * d))
         covs = np.empty((K, 2 * d, 2 * d))
+        floored = []
         if not params.vchol:
             # MSE does not determine the velocity spread: estimate each component's conditional
             # velocity covariance from its responsibility-weighted residuals.
@@ -919,7 +920,9 @@ class SEDS:
         for k in range(K):
             L = params.chol[k]
             A = params.gains[k]
-            Sx = s_x**2 * (L @ L.T)
+            Sx, was_floored = _condition_floored(s_x**2 * (L @ L.T), FIT_INPUT_CONDITION)
+            if was_floored:
+                floored.append(k)
             Ap = rate * A
             if self.structure == "second_order":  # exactly x_dot, not rate * (s_x / s_v) * I
                 m = d // 2
@@ -951,7 +954,10 @@ class SEDS:
         for k in range(K):
             A_read = np.linalg.solve(covs[k, :d, :d], covs[k, :d, d:]).T
             means[k, d:] = A_read @ (means[k, :d] - attractor)
-        return DSModel(GMM(priors, means, covs), attractor, lyapunov=params.lyapunov, structure=self.structure)
+        model = DSModel(GMM(priors, means, covs), attractor, lyapunov=params.lyapunov, structure=self.structure)
+        if floored:
+            model.metadata["input_covariance_floored"] = floored
+        return model
 
     # ------------------------------------------------------------------ use
     def _check_fitted(self):
@@ -1000,3 +1006,14 @@ def _validation_score(task) -> float:
         return float(np.mean(np.sqrt(np.mean((P - Vv) ** 2, axis=1))))
     except (SolverError, StabilityCertificateError, ValueError):
         return float("inf")
+
+
+def _condition_floored(S: np.ndarray, max_condition: float) -> tuple[np.ndarray, bool]:
+    """``S`` with its eigenvalues raised to at least ``lambda_max / max_condition``, and whether any was."""
+    S = 0.5 * (S + S.T)
+    w, V = np.linalg.eigh(S)
+    floor = w[-1] / max_condition
+    if w[0] >= floor:
+        return S, False
+    S = (V * np.maximum(w, floor)) @ V.T
+    return 0.5 * (S + S.T), True
