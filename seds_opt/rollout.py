@@ -10,6 +10,7 @@ rollouts) adapts each start's step on its own.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -217,6 +218,12 @@ _DP_A = (
     (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84),
 )
 _DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+#: Model calls a start may use in the explicit method before it counts as stiff and is integrated
+#: again with LSODA: the starts of the 85 committed models needed ~400 (from their demonstrations);
+#: far starts that slide along a sharp gating boundary (the stability reports' outer shells) use up
+#: 50 000 without arriving
+EXPLICIT_BUDGET = 6000
+
 #: fractions of a step at which the interpolant is checked for an arrival
 _SAMPLE_THETAS = np.arange(1, 9) / 8.0
 #: the cubic Hermite basis at those fractions, shape (4, n_samples, 1): weights of the step's start,
@@ -251,6 +258,12 @@ def converge_adaptive(
     same outcome for every start as LSODA, times to converge within 2.6 % of a tight LSODA (the
     largest where a trajectory grazes the tolerance sphere; LSODA at rtol 1e-6 differs as much).
     The models are not stiff: scipy's RK45 needed 7 % fewer model calls than LSODA on them.
+
+    A start still on its way after :data:`EXPLICIT_BUDGET` model calls is stiff for an explicit
+    method (far from the data the gating switches sharply between components, and a trajectory that
+    slides along such a boundary forces tiny steps): it is integrated again from its start with
+    scipy's LSODA, which switches to BDF, within ``max_evaluations``. The fits' certificates (from
+    the demonstrations' starts) do not need it; the stability reports' far shells do.
 
     The error is controlled on ``x - xi*`` with ``rtol`` and an absolute tolerance ``1e-3 tol``.
     The time a start first comes within ``tol`` is located inside the step by bisection on the
@@ -296,8 +309,18 @@ def converge_adaptive(
     t_max = check_positive(t_max, "t_max")
     rtol = check_positive(rtol, "rtol")
     max_evaluations = check_int(max_evaluations, "max_evaluations")
-    return _dopri_converge(_deviation_field(f, attractor, vectorized), starts - attractor, tol, t_max, rtol,
-                           1e-3 * tol, max_evaluations, escape_radius(starts, attractor))
+    field = _deviation_field(f, attractor, vectorized)
+    E0, radius = starts - attractor, escape_radius(starts, attractor)
+    explicit_budget = min(max_evaluations, EXPLICIT_BUDGET)
+    converged, final, t_conv, exhausted = _dopri_converge(field, E0, tol, t_max, rtol, 1e-3 * tol,
+                                                          explicit_budget, radius)
+    stiff = np.flatnonzero(exhausted)
+    if stiff.size and max_evaluations > explicit_budget:
+        # stiff for an explicit method (sliding along a sharp gating boundary far from the data):
+        # these starts again from the beginning with LSODA, which switches to BDF
+        c, fd, tc = _lsoda_converge(field, E0[stiff], tol, t_max, rtol, 1e-3 * tol, max_evaluations, radius)
+        converged[stiff], final[stiff], t_conv[stiff] = c, fd, tc
+    return converged, final, t_conv
 
 
 def _deviation_field(f, attractor: np.ndarray, vectorized: bool):
@@ -330,9 +353,10 @@ def _dopri_converge(field, E0, tol, t_max, rtol, atol, max_evaluations, radius):
     converged = distance <= tol
     final = distance.copy()
     t_conv = np.where(converged, 0.0, np.inf)
+    exhausted = np.zeros(n, dtype=bool)
     active = np.flatnonzero(~converged)
     if active.size == 0:
-        return converged, final, t_conv
+        return converged, final, t_conv, exhausted
     E = E0[active].copy()
     with np.errstate(all="ignore"):
         K1 = field(E)
@@ -390,6 +414,7 @@ def _dopri_converge(field, E0, tol, t_max, rtol, atol, max_evaluations, radius):
             done |= escaped | timed_out
             over_budget = ~done & (calls > max_evaluations)
             final[active[over_budget]] = np.nan
+            exhausted[active[over_budget]] = True
             done |= over_budget
             t = np.where(accept, t_new, t)
             E = np.where(accept[:, None], E_new, E)
@@ -397,6 +422,58 @@ def _dopri_converge(field, E0, tol, t_max, rtol, atol, max_evaluations, radius):
             h = h * factor
             keep = ~done
             active, E, K1, calls, h, t = active[keep], E[keep], K1[keep], calls[keep], h[keep], t[keep]
+    return converged, final, t_conv, exhausted
+
+
+def _lsoda_converge(field, E0, tol, t_max, rtol, atol, max_evaluations, radius):
+    """:func:`converge_adaptive` one start at a time with scipy's LSODA (stiff starts only)."""
+    from scipy.integrate import solve_ivp
+
+    n, d = E0.shape
+    converged = np.zeros(n, dtype=bool)
+    final = np.full(n, np.nan)
+    t_conv = np.full(n, np.inf)
+
+    class _Budget(Exception):
+        pass
+
+    for i in range(n):
+        calls = 0
+
+        def rhs(_t, e):
+            nonlocal calls
+            calls += 1
+            if calls > max_evaluations:
+                raise _Budget
+            v = field(e.reshape(1, d)).reshape(d)
+            if not np.all(np.isfinite(v)):
+                raise ValueError("non-finite velocity")
+            return v
+
+        def reached(_t, e):
+            return float(np.linalg.norm(e)) - tol
+
+        def escaped(_t, e):
+            return radius - float(np.linalg.norm(e))
+
+        reached.terminal, reached.direction, escaped.terminal = True, -1, True
+        try:
+            with warnings.catch_warnings():
+                # LSODA warns on repeated step failures of diverging or chattering models; the
+                # outcome (not converged) is what this function reports
+                warnings.simplefilter("ignore", UserWarning)
+                sol = solve_ivp(rhs, (0.0, t_max), E0[i], method="LSODA", events=(reached, escaped),
+                                rtol=rtol, atol=atol)
+        except ValueError:
+            final[i] = np.inf
+            continue
+        except _Budget:
+            continue
+        if sol.t_events[0].size:
+            converged[i], t_conv[i] = True, float(sol.t_events[0][0])
+            final[i] = float(np.linalg.norm(sol.y_events[0][0]))
+        else:
+            final[i] = float(np.linalg.norm(sol.y[:, -1]))
     return converged, final, t_conv
 
 

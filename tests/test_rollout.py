@@ -355,3 +355,26 @@ def test_stacked_rollouts_count_starts_that_arrive_at_the_same_instant():
     assert conv.all()
     assert t_conv[0] == pytest.approx(t_conv[1], abs=1e-9) and t_conv[2] == pytest.approx(t_conv[3], abs=1e-9)
     np.testing.assert_allclose(final, 1e-3, rtol=1e-6)
+
+
+def test_a_start_stiff_for_the_explicit_method_is_integrated_with_lsoda():
+    # x1 slides into a switching surface of width 1e-7 (tanh), then x2 decays at rate 1: an explicit
+    # method needs ~1e7 steps for that, LSODA's BDF a few hundred
+    from seds_opt.rollout import EXPLICIT_BUDGET
+
+    calls = [0]
+
+    def sliding(X):
+        X = np.atleast_2d(X)
+        calls[0] += X.shape[0]
+        return np.column_stack([-np.tanh(X[:, 0] / 1e-7), -X[:, 1]])
+
+    conv, final, t_conv = converge_adaptive(sliding, [[0.5, 2.0]], tol=1e-3, t_max=50.0, vectorized=True)
+    assert conv[0] and final[0] == pytest.approx(1e-3, rel=1e-3)
+    # x1 reaches 0 at t = 0.5; x2 = 2 e^{-t} reaches 1e-3 (x1 ~ 0 by then) at ln(2000)
+    assert t_conv[0] == pytest.approx(math.log(2000.0), abs=5e-3)
+    assert calls[0] > EXPLICIT_BUDGET  # the explicit attempt was spent before LSODA took over
+    # with no budget beyond the explicit one, the start is reported as out of budget instead
+    conv, final, _ = converge_adaptive(sliding, [[0.5, 2.0]], tol=1e-3, t_max=50.0, vectorized=True,
+                                       max_evaluations=EXPLICIT_BUDGET)
+    assert not conv[0] and np.isnan(final[0])

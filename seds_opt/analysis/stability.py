@@ -29,7 +29,7 @@ from .._io import write_bytes, write_text
 from .._validation import check_int, check_positive
 from ..certify import (
     CONSISTENCY_TOLERANCE,
-    _single_state_field,
+    _batch_field,
     certify,
     consistency_residual,
     lyapunov_rate_eigenvalues,
@@ -289,10 +289,10 @@ def analyze_model(
     else:  # no decay guarantee: give the system 1000 of its fastest time constants
         t_max = 1000.0 / max(float(np.max(np.abs(eigs))), 1e-9)
     with np.errstate(all="ignore"):
-        # one state per call: the single-state GMR, as the certificate's rollouts use (the batch
-        # predict's checks cost more than its arithmetic; it agrees with predict to round-off)
-        conv, _final, t_conv = converge_adaptive(_single_state_field(model), starts, attractor=xs, tol=tol,
-                                                 t_max=t_max)
+        # all starts advance together, one small-batch GMR per stage, as the certificate's rollouts
+        # do (it agrees with predict to round-off; predict's checks cost more than its arithmetic)
+        conv, _final, t_conv = converge_adaptive(_batch_field(model), starts, attractor=xs, tol=tol,
+                                                 t_max=t_max, vectorized=True)
     if not np.all(conv):
         reasons.append(f"{int(np.sum(~conv))} of {conv.size} rollouts did not converge within {tol:.3g} by "
                        f"t = {t_max:.4g}")
