@@ -20,7 +20,8 @@ the model's position-rate output, which is what the catcher realises as relative
 ``R = s* / lambda``. The velocity test depends on ``lambda``, so ``R`` is not exactly ``s*/lambda``
 for one fixed ``s*``. Three interchangeable back-ends integrate the model: a specialised numpy
 loop, a CasADi SX ``mapaccum`` chunk run by CasADi's virtual machine, and the same chunk as
-generated C compiled with the system C compiler (cached per model); ``method="auto"`` picks the
+generated C compiled with the system C compiler (cached per model) and called through ``ctypes``
+into preallocated arrays; ``method="auto"`` picks the
 compiled one when a compiler works (``seds-opt bench timing`` measures them against each other).
 
 **Bounds and infeasible targets.** ``lambda`` is clipped to ``[lambda_min, lambda_max]``. Since
@@ -288,7 +289,49 @@ def _compiled_chunk(model: DSModel, h: float, n_steps: int):
         subprocess.run([cc, "-O3", "-shared", "-fPIC", src_path, "-o", tmp_lib, "-lm"], check=True,
                        capture_output=True)
         os.replace(tmp_lib, lib)
-    return ca.external("predict_chunk", lib)
+    return _CompiledChunk(lib, model.n_dims, n_steps)
+
+
+class _CompiledChunk:
+    """The compiled chunk called through ``ctypes`` into preallocated arrays.
+
+    The same generated C that ``casadi.external`` would load, without CasADi's Python call layer:
+    that layer (argument conversion, DM outputs, their conversion back to numpy) cost about as much
+    as the 128 RK4 steps themselves. Called like the CasADi Function, ``x0 -> (X, N)``, it returns
+    numpy views of its own buffers, overwritten by the next call: one instance serves one loop.
+    """
+
+    def __init__(self, path: str, d: int, n_steps: int):
+        import ctypes
+
+        self._lib = ctypes.CDLL(path)
+        # casadi_int is long long; a narrower one would fill the low bytes of these zeroed 64-bit ints
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        self._lib.predict_chunk_work.restype = ctypes.c_int
+        self._lib.predict_chunk_work(*[ctypes.byref(v) for v in sizes])
+        n_arg, n_res, n_iw, n_w = (int(v.value) for v in sizes)
+        self._x = np.zeros(d)
+        # CasADi's dense outputs are column-major: (2d, n) is numpy's (n, 2d) in C order
+        self._states = np.zeros((n_steps, d))
+        self._norms = np.zeros((n_steps, 2))
+        self._w = np.zeros(max(n_w, 1))
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._arg = (ctypes.c_void_p * max(n_arg, 1))()
+        self._res = (ctypes.c_void_p * max(n_res, 1))()
+        self._arg[0] = self._x.ctypes.data
+        self._res[0] = self._states.ctypes.data
+        self._res[1] = self._norms.ctypes.data
+        self._call = self._lib.predict_chunk
+        self._call.restype = ctypes.c_int
+        self._call.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._args = (ctypes.addressof(self._arg), ctypes.addressof(self._res), self._iw.ctypes.data,
+                      self._w.ctypes.data, 0)
+
+    def __call__(self, x0):
+        self._x[:] = np.asarray(x0, dtype=float).reshape(-1)
+        if self._call(*self._args):
+            raise RuntimeError("the compiled duration predictor failed")
+        return self._states.T, self._norms.T
 
 
 def _below_interval(y0: np.ndarray, y1: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
