@@ -104,6 +104,22 @@ def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
     assert predictor.remaining_time(np.zeros(4)) == 0.0
 
 
+def test_the_compiled_chunk_is_casadis_function_bit_for_bit_and_keeps_no_state(model):
+    # the ctypes call of the compiled C against the same chunk in CasADi's virtual machine
+    c, vm = DurationPredictor(model, method="c"), DurationPredictor(model, method="casadi")
+    rng = np.random.default_rng(3)
+    states = np.hstack([rng.uniform(-0.3, 0.3, (5, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (5, 2))])
+    for s in states:
+        X_c, N_c = (np.array(a) for a in c._fn(s))
+        X_vm, N_vm = (np.array(a) for a in vm._fn(s))
+        np.testing.assert_array_equal(X_c, X_vm)
+        np.testing.assert_array_equal(N_c, N_vm)
+    # one predictor reused (its buffers overwritten each call) answers as a fresh one per state
+    reused = [c.model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
+    fresh = [DurationPredictor(model, method="c").model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
+    assert reused == fresh
+
+
 def test_remaining_time_scales_with_lambda_and_gain_is_its_slope(predictor, xi0):
     r1 = predictor.remaining_time(xi0, 1.0)
     for lam in (0.5, 2.0):
