@@ -9,7 +9,7 @@ LASA demonstration starts (LASA shapes) or 8 uniform starts over the GMM means' 
 with ``seds_opt.rollout.converge_adaptive`` (stacked and one start at a time) and with scipy's
 LSODA at its defaults of the earlier certificate (rtol 1e-6) and tight (rtol 1e-9, the
 reference), and reports: outcomes that differ, the largest relative difference of the time to
-converge to the reference, model calls, and wall times.
+converge to the reference, model calls per start (ours and LSODA's at rtol 1e-6), and wall times.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 
 from seds_opt._io import write_text
 from seds_opt._json import dumps
-from seds_opt.certify import _batch_field, _single_state_field
+from seds_opt.certify import _batch_field
 from seds_opt.data.lasa import LASA_SHAPES, lasa_demonstrations
 from seds_opt.model import load_model
 from seds_opt.progress import track
@@ -45,6 +45,17 @@ def starts_for(model, name: str) -> np.ndarray:
     d, xs = model.n_dims, model.attractor
     box = np.max(np.abs(model.gmm.means[:, :d] - xs), axis=0)
     return xs + np.random.default_rng(0).uniform(-1.0, 1.0, (8, d)) * box
+
+
+def _counted(field):
+    """``field`` and a one-element list counting the states it evaluates (model calls)."""
+    calls = [0]
+
+    def counted(X):
+        calls[0] += len(X)
+        return field(X)
+
+    return counted, calls
 
 
 def scipy_times(model, starts, tol, t_max, rtol, atol):
@@ -78,12 +89,13 @@ def main(argv=None) -> int:
         model = load_model(path)
         starts = starts_for(model, path.stem)
         tol = 1e-3 * float(np.max(np.linalg.norm(starts - model.attractor, axis=1)))
+        field, calls = _counted(_batch_field(model))
         t0 = time.perf_counter()
-        conv, _, t_conv = converge_adaptive(_batch_field(model), starts, attractor=model.attractor, tol=tol,
+        conv, _, t_conv = converge_adaptive(field, starts, attractor=model.attractor, tol=tol,
                                             t_max=args.t_max, vectorized=True)
         t_stacked = time.perf_counter() - t0
         t0 = time.perf_counter()
-        conv_one, _, _ = converge_adaptive(_single_state_field(model), starts, attractor=model.attractor, tol=tol,
+        conv_one, _, _ = converge_adaptive(model.predict, starts, attractor=model.attractor, tol=tol,
                                            t_max=args.t_max)
         t_one = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -98,7 +110,8 @@ def main(argv=None) -> int:
             "max_rel_time_difference": float(np.max(np.abs(t_conv[both] - t_ref[both]) / t_ref[both], initial=0)),
             "lsoda_rtol_1e-6_max_rel_time_difference": float(
                 np.max(np.abs(t_lsoda[both] - t_ref[both]) / t_ref[both], initial=0)),
-            "lsoda_calls": int(calls_lsoda),
+            "calls_per_start": calls[0] / len(starts),
+            "lsoda_calls_per_start": calls_lsoda / len(starts),
             "stacked_s": t_stacked, "one_at_a_time_s": t_one, "lsoda_s": t_scipy,
         })
     summary = {
@@ -106,6 +119,9 @@ def main(argv=None) -> int:
         "outcomes_differing": sum(r["outcomes_differing"] for r in rows),
         "max_rel_time_difference": max(r["max_rel_time_difference"] for r in rows),
         "lsoda_rtol_1e-6_max_rel_time_difference": max(r["lsoda_rtol_1e-6_max_rel_time_difference"] for r in rows),
+        "calls_per_start_max": max(r["calls_per_start"] for r in rows),
+        "calls_over_lsoda_calls": sum(r["calls_per_start"] * r["starts"] for r in rows)
+        / sum(r["lsoda_calls_per_start"] * r["starts"] for r in rows),
         "stacked_s": sum(r["stacked_s"] for r in rows),
         "one_at_a_time_s": sum(r["one_at_a_time_s"] for r in rows),
         "lsoda_s": sum(r["lsoda_s"] for r in rows),

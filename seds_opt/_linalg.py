@@ -2,7 +2,7 @@
 
 The fit path (EM, certificate) avoids ``scipy.linalg`` because its first import costs ~0.3 s
 (``scipy._lib``'s array-API layer imports much of numpy), which was most of the first fit in a
-fresh process, i.e. of every ``seds-opt fit``; ``tests/test_em.py`` checks these against scipy.
+fresh process, i.e. of every ``seds-opt fit``; ``tests/test_linalg.py`` checks these against scipy.
 """
 
 from __future__ import annotations

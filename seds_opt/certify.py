@@ -139,27 +139,6 @@ class StabilityCertificate:
         }
 
 
-def _single_state_field(model: DSModel):
-    """``model.predict`` for one state at a time, as the adaptive rollouts call it.
-
-    :func:`seds_opt.gmm.gmr_single_state` (~20 us instead of ~45 us per call, ~1200 calls per
-    certificate on LASA) with the state shape the integrator passes. A non-finite state raises
-    ValueError like ``predict`` does (the rollout counts it as not converged).
-    """
-    from .gmm import gmr_single_state
-
-    d = model.n_dims
-    field = gmr_single_state(model.terms)
-
-    def f(x):
-        x = np.asarray(x, dtype=float).reshape(d)
-        if not np.all(np.isfinite(x)):
-            raise InvalidValueError("non-finite state in a rollout")
-        return field(x)[None]
-
-    return f
-
-
 def _batch_field(model: DSModel):
     """``model.predict`` for the stacked rollouts (``converge_adaptive(..., vectorized=True)``).
 

@@ -205,9 +205,9 @@ def rollout(
     )
 
 
-# Dormand & Prince (1980) 5(4) pair, "DOPRI5": stage nodes, stage weights, the 5th-order weights
-# (also the last stage's row: first same as last) and the 5th-minus-4th-order error weights
-_DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+# Dormand & Prince (1980) 5(4) pair, "DOPRI5" (the field is autonomous, so the stage nodes are not
+# needed): stage weights, the 5th-order weights (also the last stage's row: first same as last) and
+# the 5th-minus-4th-order error weights
 _DP_A = (
     (),
     (1 / 5,),
@@ -219,19 +219,24 @@ _DP_A = (
 )
 _DP_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
 #: Model calls a start may use in the explicit method before it counts as stiff and is integrated
-#: again with LSODA: the starts of the 85 committed models needed ~400 (from their demonstrations);
+#: again with LSODA: the starts of the 85 committed models needed at most 601
+#: (``scripts/check_adaptive_rollouts.py``, from their demonstrations or the GMM means' box);
 #: far starts that slide along a sharp gating boundary (the stability reports' outer shells) use up
 #: 50 000 without arriving
 EXPLICIT_BUDGET = 6000
 
-#: fractions of a step at which the interpolant is checked for an arrival
+
+def _hermite_basis(theta):
+    """Cubic Hermite basis at fractions ``theta`` of a step, shape (4, *theta.shape): the weights of
+    the step's start, its start velocity times h, its end and its end velocity times h."""
+    th = np.asarray(theta, dtype=float)
+    return np.stack([2 * th**3 - 3 * th**2 + 1, th**3 - 2 * th**2 + th, 3 * th**2 - 2 * th**3, th**3 - th**2])
+
+
+#: fractions of a step at which the interpolant is checked for an arrival, and the basis there,
+#: shape (4, n_samples, 1)
 _SAMPLE_THETAS = np.arange(1, 9) / 8.0
-#: the cubic Hermite basis at those fractions, shape (4, n_samples, 1): weights of the step's start,
-#: its start velocity times h, its end, its end velocity times h
-_SAMPLE_WEIGHTS = np.stack([2 * _SAMPLE_THETAS**3 - 3 * _SAMPLE_THETAS**2 + 1,
-                            _SAMPLE_THETAS**3 - 2 * _SAMPLE_THETAS**2 + _SAMPLE_THETAS,
-                            3 * _SAMPLE_THETAS**2 - 2 * _SAMPLE_THETAS**3,
-                            _SAMPLE_THETAS**3 - _SAMPLE_THETAS**2])[:, :, None]
+_SAMPLE_WEIGHTS = _hermite_basis(_SAMPLE_THETAS)[:, :, None]
 
 
 def converge_adaptive(
@@ -257,7 +262,8 @@ def converge_adaptive(
     against scipy; ``scripts/check_adaptive_rollouts.py`` does so on the 85 committed models: the
     same outcome for every start as LSODA, times to converge within 2.6 % of a tight LSODA (the
     largest where a trajectory grazes the tolerance sphere; LSODA at rtol 1e-6 differs as much).
-    The models are not stiff: scipy's RK45 needed 7 % fewer model calls than LSODA on them.
+    The models are not stiff there: it needed 2.5 % fewer model calls than LSODA in all, at most
+    601 per start.
 
     A start still on its way after :data:`EXPLICIT_BUDGET` model calls is stiff for an explicit
     method (far from the data the gating switches sharply between components, and a trajectory that
@@ -494,10 +500,9 @@ def _initial_step(field, E, K1, rtol, atol, t_max):
 
 def _hermite(E0, K0, E1, K1, h, theta):
     """Cubic Hermite interpolant of a step at fractions ``theta`` (one per row)."""
-    th = theta[:, None]
+    w = _hermite_basis(theta)[:, :, None]
     h = h[:, None]
-    return ((2 * th**3 - 3 * th**2 + 1) * E0 + (th**3 - 2 * th**2 + th) * h * K0
-            + (3 * th**2 - 2 * th**3) * E1 + (th**3 - th**2) * h * K1)
+    return w[0] * E0 + w[1] * h * K0 + w[2] * E1 + w[3] * h * K1
 
 
 def _first_crossing(E0, K0, E1, K1, h, tol, lo, hi):

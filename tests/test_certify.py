@@ -160,16 +160,20 @@ def test_certify_argument_errors(ds_model):
 
 
 def test_rollout_field_is_the_models_gmr(ds_model):
-    """The single-state field the certificate integrates is ``model.predict``, also far from the data."""
-    from seds_opt.certify import _single_state_field
+    """The batch field the certificate integrates is ``model.predict``, also far from the data."""
+    from seds_opt.certify import _batch_field
 
     model = ds_model([STABLE, -np.diag([0.5, 2.0]), UNSTABLE], [[2.0, 1.0], [-1.0, -2.0], [0.0, 3.0]], ATTRACTOR)
-    f = _single_state_field(model)
+    f = _batch_field(model)
     rng = np.random.default_rng(0)
-    for x in np.vstack([rng.normal(scale=3.0, size=(20, 2)), [[1e4, -1e4], [1e8, 1e8]]]):
-        np.testing.assert_allclose(f(x), model.predict(x[None]), rtol=1e-12, atol=1e-12 * np.linalg.norm(x))
+    X = np.vstack([rng.normal(scale=3.0, size=(20, 2)), [[1e4, -1e4], [1e8, 1e8]]])
+    for x in X:  # one state at a time, as the stacked rollouts call it with one start left
+        np.testing.assert_allclose(f(x[None]), model.predict(x[None]), rtol=1e-12,
+                                   atol=1e-12 * np.linalg.norm(x))
+    near = X[:20]  # and as one batch (the far rows above set a scale of 1e8 for any atol)
+    np.testing.assert_allclose(f(near), model.predict(near), rtol=1e-12, atol=1e-11)
     with pytest.raises(ValueError):
-        f(np.array([np.nan, 0.0]))
+        f(np.array([[np.nan, 0.0]]))
 
 
 def _needle(condition: float) -> np.ndarray:

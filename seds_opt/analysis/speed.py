@@ -107,11 +107,9 @@ def cold_start(shape: str = "Angle", n_components: int = 6, lyapunov: str = "ide
     import subprocess
 
     from .._validation import check_int
-    from ..exceptions import InvalidValueError, UnavailableError
+    from ..exceptions import UnavailableError
 
-    processes = check_int(processes, "processes")
-    if processes < 1:
-        raise InvalidValueError(f"processes must be >= 1, got {processes}")
+    processes = check_int(processes, "processes")  # an integer >= 1
     colds, warms, imports = [], [], []
     for _ in range(processes):
         out = subprocess.run([sys.executable, "-c", _COLD_START_CODE, shape, str(n_components), lyapunov],
