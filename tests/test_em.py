@@ -39,7 +39,8 @@ def test_matches_sklearn_from_the_same_start(seed, D, K):
     np.testing.assert_allclose(ours.weights_, theirs.weights_, rtol=1e-9, atol=1e-14)
     np.testing.assert_allclose(ours.means_, theirs.means_, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(ours.covariances_, theirs.covariances_, rtol=1e-9, atol=1e-12)
-    assert ours.lower_bound_ == pytest.approx(theirs.lower_bound_, rel=1e-12, abs=1e-12)
+    # the bound sums 300 log-densities: parameters equal to ~1e-12 give it a few 1e-12 apart (seed 212, D 3, K 5)
+    assert ours.lower_bound_ == pytest.approx(theirs.lower_bound_, rel=1e-9, abs=1e-12)
 
 
 def test_the_seds_start_is_sklearns_on_lasa():
