@@ -154,7 +154,7 @@ def cmd_bench_lasa(args) -> int:
         for i, lyapunov in enumerate(learners):
             cfg = LasaBenchConfig(shapes=shapes, objective=args.objective, n_components=args.K,
                                   max_components=args.max_components, selection=args.selection,
-                                  init=args.init, random_state=args.seed, repeats=args.repeats,
+                                  selection_score=args.selection_score, init=args.init, random_state=args.seed, repeats=args.repeats,
                                   figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
                                   max_condition=args.max_condition, gating=args.gating)
             out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
@@ -378,6 +378,7 @@ def cmd_fit(args) -> int:
                                           shift_each=args.shift_each)
     # fit in the data's own frame: the model's attractor is where the demonstrations end
     est = SEDS(args.K, max_components=args.max_components, selection=args.selection, objective=args.objective,
+               selection_score=args.selection_score,
                attractor=demos.attractor,
                verbose=2 if args.verbose else 1, init=args.init, random_state=args.seed, lyapunov=args.lyapunov,
                max_condition=args.max_condition, gating=args.gating)
@@ -650,7 +651,7 @@ def _add_reproduce(sub, execution) -> None:
 
 def _add_benchmarks(sub, limit, execution) -> None:
     """The parsers of bench: every benchmark, against a peer measured in the same run."""
-    from .seds.estimator import GATINGS, INITS, SELECTIONS
+    from .seds.estimator import GATINGS, INITS, SELECTION_SCORES, SELECTIONS
     from .seds.problem import LYAPUNOV, OBJECTIVES
 
     b = sub.add_parser("bench", help="benchmarks")
@@ -665,6 +666,9 @@ def _add_benchmarks(sub, limit, execution) -> None:
     bl.add_argument("--selection", choices=SELECTIONS, default="validation",
                     help="how --K auto picks K: the last training demo held out (validation), each in turn (cv), "
                          "or BIC")
+    bl.add_argument("--selection-score", choices=SELECTION_SCORES, default="rmse",
+                    help="what --K auto scores on the held-out demo: velocity RMSE, or RMSE and e_dot each "
+                         "relative to its best K (rmse_edot)")
     bl.add_argument("--init", choices=INITS, default="auto",
                     help="EM start: split of each demo in time (auto: the benchmark passes the demos) or k-means")
     bl.add_argument("--lyapunov", nargs="+", choices=LYAPUNOV, default=["identity"],
@@ -804,7 +808,7 @@ def _add_timing(sub, limit, execution) -> None:
 
 def _add_fit(sub, limit, execution) -> None:
     """The parsers of fit: SEDS on LASA shapes or recorded demonstrations."""
-    from .seds.estimator import GATINGS, INITS, SELECTIONS
+    from .seds.estimator import GATINGS, INITS, SELECTION_SCORES, SELECTIONS
     from .seds.problem import LYAPUNOV, OBJECTIVES
 
     f = sub.add_parser("fit", parents=[limit, execution, seed_option("the k-means start"), json_output()],
@@ -819,6 +823,9 @@ def _add_fit(sub, limit, execution) -> None:
     f.add_argument("--max-components", type=_positive_int, default=10, help="largest K tried by --K auto")
     f.add_argument("--selection", choices=SELECTIONS, default="validation",
                    help="how --K auto picks K: the last demo held out (validation), each in turn (cv), or BIC")
+    f.add_argument("--selection-score", choices=SELECTION_SCORES, default="rmse",
+                   help="what --K auto scores on the held-out demo: velocity RMSE, or RMSE and e_dot each "
+                        "relative to its best K (rmse_edot)")
     f.add_argument("--objective", choices=OBJECTIVES, default="mse")
     f.add_argument("--subsample", type=int, default=2)
     f.add_argument("--all-demos", action="store_true", help="train on all 7 demos (default: 1-4)")

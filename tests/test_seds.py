@@ -255,6 +255,34 @@ def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
         SEDS("auto").fit(X, V)
 
 
+def test_auto_components_by_held_out_rmse_and_direction(linear_demos, assert_certified):
+    from seds_opt.analysis.metrics import direction_error
+
+    X1, V1, _ = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0]], DT, 100)
+    X2, V2, _ = linear_demos(np.array([[-3.0, 0.0], [0.0, -0.4]]), [[-4.0, 4.0], [-5.0, 3.0]], DT, 100)
+    X = np.vstack([X1[:100], X2[:100], X1[100:], X2[100:]])
+    V = np.vstack([V1[:100], V2[:100], V1[100:], V2[100:]])
+    groups = np.repeat(np.arange(4), 100)
+    est = SEDS("auto", max_components=3, selection_score="rmse_edot").fit(X, V, groups=groups)
+    assert_certified(est)
+    extra = est.result_.extra
+    assert extra["selection_score"] == "rmse_edot"
+    rmse, edot = np.array(extra["selection_held_out"]["rmse"]), np.array(extra["selection_held_out"]["edot"])
+    assert rmse.shape == edot.shape == (3,) and np.all(np.isfinite(rmse)) and np.all(edot >= 0)
+    # the score: each metric relative to its best K, averaged (1.0 = best on both)
+    np.testing.assert_allclose(extra["selection_scores"], 0.5 * (rmse / rmse.min() + edot / edot.min()), rtol=1e-12)
+    best = min(extra["selection_scores"])
+    assert est.n_components_ == next(k for k, s in enumerate(extra["selection_scores"], start=1) if s <= 1.02 * best)
+    # the held-out e_dot is the benchmark's metric of a trial fit on the first three demonstrations
+    trial = SEDS(est.n_components_, check_rollouts=False).fit(X[:300], V[:300], groups=groups[:300])
+    assert edot[est.n_components_ - 1] == pytest.approx(direction_error(trial.predict(X[300:]), V[300:]), rel=1e-9)
+    rmse_only = SEDS("auto", max_components=3).fit(X, V, groups=groups).result_.extra
+    assert rmse_only["selection_held_out"] == extra["selection_held_out"]  # the same trial fits
+    np.testing.assert_array_equal(rmse_only["selection_scores"], rmse)
+    with pytest.raises(ValueError, match="selection_score must be one of"):
+        SEDS("auto", selection_score="edot").fit(X, V, groups=groups)
+
+
 # ---------------------------------------------------------------------------- EM start
 @given(lengths=st.lists(st.integers(1, 40), min_size=1, max_size=6), seed=st.integers(0, 2**16))
 @settings(max_examples=40, deadline=None)

@@ -174,6 +174,9 @@ INITS = ("auto", "time", "kmeans")
 SELECTIONS = ("validation", "cv", "bic")
 """Accepted values of ``SEDS(selection=...)``."""
 
+SELECTION_SCORES = ("rmse", "rmse_edot")
+"""Accepted values of ``SEDS(selection_score=...)``: what the held-out demonstrations score."""
+
 #: ``gating_weight`` when it is None, per Lyapunov choice. Measured on the LASA benchmark (26 shapes, K = 6,
 #: on its test split, so the benchmark numbers with these values are optimistic): for the learned P,
 #: 0.01 / 0.3 / 1 / 3 gave test RMSE 5.24 / 5.14 / 4.97 / 5.19 and DTWD 3006 / 2226 / 2550 / 2494. A
@@ -272,6 +275,12 @@ class SEDS:
         averaged over leaving out each demonstration in turn (leave-one-demonstration-out, one
         trial fit per demonstration and K); ``"bic"`` uses the BIC of an EM joint GMM (on dense
         demonstrations it tends to pick the largest K: consecutive samples are not independent).
+    selection_score : {"rmse", "rmse_edot"}
+        What ``"validation"`` and ``"cv"`` score on the held-out demonstrations: ``"rmse"`` their mean
+        velocity RMSE; ``"rmse_edot"`` the mean of RMSE / (best RMSE over K) and e_dot / (best e_dot
+        over K), the velocity-direction error of :func:`seds_opt.analysis.metrics.direction_error`
+        (1.0 = the best K on both; RMSE alone is carried by the fast samples, e_dot weighs every
+        sample alike, so the slow starts and ends of a motion count too).
     coarse_samples : int or None
         With at least twice this many samples, the problem is first solved on an evenly thinned
         subset of about this size, and the full-data solve starts from that solution. ``None``
@@ -348,6 +357,7 @@ class SEDS:
         prior_min: float = 1e-3,
         max_components: int = 10,
         selection: str = "validation",
+        selection_score: str = "rmse",
         coarse_samples: int | None = 250,
         max_iter: int = 1000,
         tol: float = 1e-6,
@@ -372,6 +382,7 @@ class SEDS:
         self.prior_min = prior_min
         self.max_components = max_components
         self.selection = selection
+        self.selection_score = selection_score
         self.coarse_samples = coarse_samples
         self.max_iter = max_iter
         self.tol = tol
@@ -418,6 +429,7 @@ class SEDS:
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
             check_choice(self.selection, "selection", set(SELECTIONS))
+            check_choice(self.selection_score, "selection_score", set(SELECTION_SCORES))
         else:
             check_int(self.n_components, "n_components")
         check_positive(self.stability_margin, "stability_margin")
@@ -504,11 +516,11 @@ class SEDS:
                      "scaling_", "n_iter_", "result_", "certificate_"):
             self.__dict__.pop(name, None)
         data = self._prepare(X, X_dot, sample_weight, starts, groups)
-        K, selection_scores = self._choose_n_components(data)
+        K, selection_scores, held_out = self._choose_n_components(data)
         gm = _fit_em(data.Z, K, self.random_state, data.phase)
         self._log(f"EM start: {data.init}")
         solved = self._solve_levels(data, K, gm)
-        model, result = self._assess(data, K, solved, selection_scores)
+        model, result = self._assess(data, K, solved, selection_scores, held_out)
         self.result_ = result
         if not result.success:
             raise SolverError(f"SEDS fit failed: {result.message}", result)
@@ -588,12 +600,13 @@ class SEDS:
         return _FitData(X, X_dot, weight, attractor, s_x, s_v, Xn, Vn, np.hstack([Xn, Vn]), groups, starts, init,
                         phase, t_start, fixed_gains)
 
-    def _choose_n_components(self, data: _FitData) -> tuple[int, list | None]:
-        """K, and the scores it was chosen by (None when ``n_components`` is a number)."""
+    def _choose_n_components(self, data: _FitData) -> tuple[int, list | None, dict | None]:
+        """K, the scores it was chosen by (None when ``n_components`` is a number), and the held-out
+        ``{"rmse": [...], "edot": [...]}`` per K behind them (validation and cv only)."""
         from ..data.demos import check_components_supported
 
         n, d = data.X.shape
-        scores = None
+        scores = held_out = None
         if self.n_components == "auto" and self.selection == "bic":
             K, scores = select_n_components(data.Z, self.max_components, random_state=self.random_state,
                                             phase=data.phase)
@@ -603,13 +616,13 @@ class SEDS:
                 raise InvalidValueError(f"n_components='auto' with selection={self.selection!r} needs groups= (the "
                                         "demonstration index of each sample); pass selection='bic' to select "
                                         "without it")
-            K, scores = self._select_by_validation(data.X, data.X_dot, data.groups)
+            K, scores, held_out = self._select_by_validation(data.X, data.X_dot, data.groups)
         else:
             K = int(self.n_components)
         check_components_supported(n, K, d)
         if self.prior_min * K >= 1:
             raise InvalidValueError(f"prior_min * n_components must be < 1, got {self.prior_min} * {K}")
-        return K, scores
+        return K, scores, held_out
 
     def _ipopt_options(self) -> dict:
         return {
@@ -769,7 +782,8 @@ class SEDS:
         return _Solved(problem, p_num, sol, init_obj, init_time, float(sum(built)), stages,
                        gating=(pri, means, chols))
 
-    def _assess(self, data: _FitData, K: int, solved: _Solved, selection_scores) -> tuple[DSModel | None, SEDSResult]:
+    def _assess(self, data: _FitData, K: int, solved: _Solved, selection_scores,
+                held_out=None) -> tuple[DSModel | None, SEDSResult]:
         """The model of the solution and the result that says whether the fit succeeded."""
         sol = solved.solution
         n_iter = sum(st["iterations"] for st in solved.stages)
@@ -813,14 +827,17 @@ class SEDS:
             n_samples=data.X.shape[0],
             extra={"selection_scores": selection_scores,
                    "selection": self.selection if self.n_components == "auto" else None,
+                   "selection_score": self.selection_score if held_out is not None else None,
+                   "selection_held_out": held_out,
                    "scaling": [data.s_x, data.s_v], "stages": solved.stages},
         )
         return model, result
 
     # ------------------------------------------------------------------ internals
     def _select_by_validation(self, X, X_dot, groups):
-        """K with the lowest held-out velocity RMSE (smallest K within 2 %): the last demonstration held
-        out (``selection="validation"``), or each in turn, averaged (``"cv"``)."""
+        """K with the best held-out score (smallest K within 2 %): the last demonstration held out
+        (``selection="validation"``), or each in turn, averaged (``"cv"``); the score is the velocity
+        RMSE or, with ``selection_score="rmse_edot"``, RMSE and e_dot relative to their best K."""
         labels = list(dict.fromkeys(groups.tolist()))
         if len(labels) < 2:
             raise InvalidValueError(f"selection={self.selection!r} needs at least 2 demonstrations in groups")
@@ -843,16 +860,23 @@ class SEDS:
         else:  # one trial fit per task (seds_opt.parallel.use_runner)
             fold_scores = runner.map(_validation_score, tasks, label=f"K selection ({self.selection})", unit="fits",
                                      quiet=True)
-        # a K that fails on any fold scores inf (mean of the folds)
-        scores = [float(v) for v in np.mean(np.reshape(fold_scores, (len(folds), len(ks))), axis=0)]
-        for k, score in enumerate(scores, start=1):
-            self._log(f"{self.selection} K={k}: held-out RMSE {score:.4g}")
+        # (K, [rmse, e_dot]) means over the folds; a K that fails on any fold scores inf
+        per_k = np.mean(np.reshape(np.asarray(fold_scores, dtype=float), (len(folds), len(ks), 2)), axis=0)
+        if self.selection_score == "rmse":
+            combined = per_k[:, 0]
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                combined = np.mean(per_k / np.min(per_k, axis=0), axis=1)
+            combined = np.where(np.isfinite(combined), combined, np.inf)
+        scores = [float(v) for v in combined]
+        for k, (score, (rmse, edot)) in enumerate(zip(scores, per_k, strict=True), start=1):
+            self._log(f"{self.selection} K={k}: held-out RMSE {rmse:.4g}, e_dot {edot:.4g}, score {score:.4g}")
         best = float(np.min(scores))
         if not np.isfinite(best):
             raise SolverError("no K could be fitted during validation-based selection")
         K = int(next(i for i, v in enumerate(scores) if v <= 1.02 * best)) + 1
         self._log(f"validation selected K = {K}")
-        return K, scores
+        return K, scores, {"rmse": [float(v) for v in per_k[:, 0]], "edot": [float(v) for v in per_k[:, 1]]}
 
     def _em_gating(self, gm, d: int):
         """The gating of the EM start as the NLP holds it: priors kept above ``2 prior_min``, Cholesky parameters."""
@@ -992,20 +1016,24 @@ class SEDS:
         return self
 
 
-def _validation_score(task) -> float:
-    """One K of the validation-based selection: ``(params, K, X, X_dot, groups, X_held, X_dot_held)`` -> RMSE.
+def _validation_score(task) -> tuple[float, float]:
+    """One K of the validation-based selection: ``(params, K, X, X_dot, groups, X_held, X_dot_held)`` ->
+    ``(rmse, e_dot)``.
 
-    The held-out demonstration's mean velocity RMSE of a SEDS fit with ``K`` components (``inf`` if that
-    fit fails), a top-level function so that it can run as a task.
+    The held-out demonstration's mean velocity RMSE and its velocity-direction error
+    (:func:`~seds_opt.analysis.metrics.direction_error`) under a SEDS fit with ``K`` components (both
+    ``inf`` if that fit fails), a top-level function so that it can run as a task.
     """
+    from ..analysis.metrics import direction_error
+
     params, k, Xt, Vt, gt, Xv, Vv = task
     trial = SEDS(**{**params, "n_components": k})
     try:
         trial.fit(Xt, Vt, groups=gt)
         P = trial.predict(Xv)
-        return float(np.mean(np.sqrt(np.mean((P - Vv) ** 2, axis=1))))
+        return float(np.mean(np.sqrt(np.mean((P - Vv) ** 2, axis=1)))), direction_error(P, Vv)
     except (SolverError, StabilityCertificateError, ValueError):
-        return float("inf")
+        return float("inf"), float("inf")
 
 
 def _condition_floored(S: np.ndarray, max_condition: float) -> tuple[np.ndarray, bool]:
