@@ -154,7 +154,8 @@ def cmd_bench_lasa(args) -> int:
         for i, lyapunov in enumerate(learners):
             cfg = LasaBenchConfig(shapes=shapes, objective=args.objective, n_components=args.K,
                                   max_components=args.max_components, selection=args.selection,
-                                  selection_score=args.selection_score, init=args.init, random_state=args.seed, repeats=args.repeats,
+                                  selection_score=args.selection_score, init=args.init, random_state=args.seed,
+                                  repeats=args.repeats,
                                   figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
                                   max_condition=args.max_condition, gating=args.gating)
             out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
