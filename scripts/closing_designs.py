@@ -90,7 +90,10 @@ DESIGNS = {
 # arguments (starts near the object with a velocity error); thin: keep every n-th sample of each
 # demonstration (phase-shifted) so the sample count stays that of the first round's fits
 _NEW_DEMO_KEYS = ("distances", "speeds", "start_rotations", "recoveries", "closing_recoveries")
-_FIT_KEYS = ("gating", "ipopt_options")  # passed to SEDS when given
+_FIT_KEYS = ("gating", "ipopt_options", "reg_covar")  # passed to SEDS when given
+#: EM's regularisation every committed design was fitted with (SEDS's default for the EM gating has since
+#: become 1e-3, chosen on LASA): pinned, so that the committed designs re-run to the same models
+_DESIGN_REG_COVAR = 1e-6
 _G04 = {"time_weight": 40.0, "approach_distance": 0.08, "closing": {**_GRADED, "near_rate": 0.4},
         **_WEIGHT, "end_distance": 0.004}
 _FREC = {"distances": (0.03, 0.05, 0.08), "n_bearings": 8, "errors": (0.05, 0.15), "n_error_directions": 4,
@@ -275,7 +278,7 @@ def fit(demos, design: dict, verbose: bool = False):
                                                          / design["contact_scale"])
     groups = np.concatenate([np.full(len(a), i) for i, (a, _) in enumerate(pairs)]) if design.get("groups") else None
     est = SEDS(design["K"], lyapunov="learned", structure="second_order", verbose=int(verbose),
-               **{k: design[k] for k in _FIT_KEYS if k in design})
+               **{"reg_covar": _DESIGN_REG_COVAR, **{k: design[k] for k in _FIT_KEYS if k in design}})
     return est.fit(X, X_dot, sample_weight=weight, groups=groups, starts=starts)
 
 

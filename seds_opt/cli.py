@@ -157,7 +157,7 @@ def cmd_bench_lasa(args) -> int:
                                   selection_score=args.selection_score, init=args.init, random_state=args.seed,
                                   repeats=args.repeats,
                                   figures=not args.no_figures, peer=not args.no_peer and i == 0, lyapunov=lyapunov,
-                                  max_condition=args.max_condition, gating=args.gating)
+                                  max_condition=args.max_condition, gating=args.gating, reg_covar=args.reg_covar)
             out = Path(args.out) if len(learners) == 1 else Path(args.out) / lyapunov
             reports[lyapunov] = run_lasa_benchmark(cfg, out_dir=out, progress=not args.quiet,
                                                    command=args.command_line, runner=runner)
@@ -382,7 +382,7 @@ def cmd_fit(args) -> int:
                selection_score=args.selection_score,
                attractor=demos.attractor,
                verbose=2 if args.verbose else 1, init=args.init, random_state=args.seed, lyapunov=args.lyapunov,
-               max_condition=args.max_condition, gating=args.gating)
+               max_condition=args.max_condition, gating=args.gating, reg_covar=args.reg_covar)
     if args.K == "auto" and (args.workers is not None or args.scheduler is not None):
         # the trial fits of the K selection as tasks (only when asked: one fit is not worth a cluster's start)
         from .parallel import use_runner
@@ -463,6 +463,7 @@ def _number_above(low: float, what: str, *, inclusive: bool = False):
 
 _condition_bound = _number_above(1.0, "a finite condition number")
 _positive_mb = _number_above(0.0, "a finite number of MiB")
+_non_negative_float = _number_above(0.0, "a finite number", inclusive=True)
 
 
 def cmd_analyze(args) -> int:
@@ -680,6 +681,9 @@ def _add_benchmarks(sub, limit, execution) -> None:
     bl.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
+    bl.add_argument("--reg-covar", type=_non_negative_float, default=None,
+                    help="EM's covariance regularisation in the unit-RMS frame; default: 1e-6 for the joint gating, "
+                         "1e-3 for the em gating")
     bl.add_argument("--repeats", type=int, default=1, help="repetitions per shape with seeds seed, seed+1, ...")
     bl.add_argument("--out", default="results/lasa", help="folder of the markdown table, models and figures "
                     "(default results/lasa; the committed report is regenerated with --out analysis/lasa)")
@@ -837,6 +841,9 @@ def _add_fit(sub, limit, execution) -> None:
     f.add_argument("--gating", choices=GATINGS, default=None,
                     help="gating optimised with the gains (joint) or the EM mixture held fixed (em); default: "
                          "joint for --lyapunov identity, em for learned")
+    f.add_argument("--reg-covar", type=_non_negative_float, default=None,
+                    help="EM's covariance regularisation in the unit-RMS frame; default: 1e-6 for the joint gating, "
+                         "1e-3 for the em gating")
     f.add_argument("--lyapunov", choices=LYAPUNOV, default="identity",
                    help="V = |xi - xi*|^2 (classic SEDS) or V = (xi - xi*)^T P (xi - xi*) with P learned jointly")
     f.add_argument("--out", required=True, help="model file (.json)")

@@ -150,3 +150,29 @@ def test_cv_selection_scores_each_k_by_the_mean_over_leaving_out_each_demonstrat
     assert est.n_components_ == next(k for k, s in enumerate(scores, start=1) if s <= 1.02 * best)
     with pytest.raises(ValueError, match="selection must be one of"):
         SEDS("auto", selection="loo").fit(X, V, groups=groups)
+
+
+def test_reg_covar_regularises_the_em_gating_and_defaults_by_gating():
+    from conftest import make_linear_demos
+
+    from seds_opt.seds.estimator import DEFAULT_REG_COVAR
+
+    A = np.array([[-1.0, 2.0], [-2.0, -1.0]])
+    X, V, starts = make_linear_demos(A, np.array([[1.0, 0.5], [-0.8, 1.0], [0.5, -1.0]]), dt=0.05, T=80)
+    groups = np.repeat(np.arange(3), 80)
+    assert SEDS(3, lyapunov="learned")._reg_covar() == DEFAULT_REG_COVAR["em"] == 1e-3
+    assert SEDS(3)._reg_covar() == DEFAULT_REG_COVAR["joint"] == 1e-6  # the identity learner as before
+    assert SEDS(3, lyapunov="learned", gating="joint")._reg_covar() == 1e-6
+    smallest = {}
+    for reg in (1e-6, 0.05):
+        est = SEDS(3, lyapunov="learned", reg_covar=reg).fit(X, V, starts=starts, groups=groups)
+        assert est.certificate_.passed
+        s_x = est.result_.extra["scaling"][0]
+        d = X.shape[1]
+        # the EM gating is held fixed: its input covariances (unit-RMS frame) carry the regularisation
+        smallest[reg] = min(np.linalg.eigvalsh(C[:d, :d] / s_x**2)[0] for C in est.covariances_)
+        assert smallest[reg] >= reg * (1 - 1e-9)
+    assert smallest[1e-6] < 0.05  # so the bound at 0.05 is the regularisation's doing
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="reg_covar must be finite and >= 0"):
+            SEDS(3, reg_covar=bad).fit(X, V, groups=groups)

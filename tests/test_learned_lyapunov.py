@@ -250,7 +250,7 @@ def test_em_gating_keeps_the_em_mixture_and_fits_the_gains(assert_certified):
     # the position part of the mixture is EM's on the scaled data, mapped back to physical units
     s_x, s_v = em.scaling_
     Z = np.hstack([(d.X - em.attractor_) / s_x, d.X_dot / s_v])
-    gm = _fit_em(Z, 4, 0, demonstration_phase(d.groups))
+    gm = _fit_em(Z, 4, 0, demonstration_phase(d.groups), reg_covar=em._reg_covar())  # its own regularisation
     order = np.argsort(gm.means_[:, 0])
     got = np.argsort(em.means_[:, 0])
     np.testing.assert_allclose(em.means_[got, :2], gm.means_[order, :2] * s_x + em.attractor_, rtol=1e-6,

@@ -46,6 +46,7 @@ class LasaBenchConfig:
     lyapunov: str = "identity"
     max_condition: float = 100.0
     gating: str | None = None
+    reg_covar: float | None = None
     random_state: int = 0
     repeats: int = 1
     figures: bool = True
@@ -169,7 +170,8 @@ def run_shape(task: ShapeRun) -> dict:
     t0 = time.perf_counter()
     est = SEDS(cfg.n_components, max_components=cfg.max_components, selection=cfg.selection,
                selection_score=cfg.selection_score, objective=cfg.objective, init=cfg.init,
-               lyapunov=cfg.lyapunov, max_condition=cfg.max_condition, gating=cfg.gating, random_state=seed)
+               lyapunov=cfg.lyapunov, max_condition=cfg.max_condition, gating=cfg.gating,
+               reg_covar=cfg.reg_covar, random_state=seed)
     model, reps = None, None
     try:
         est.fit(train_d.X, train_d.X_dot, starts=train_d.starts, groups=train_d.groups)

@@ -195,6 +195,14 @@ GATINGS = ("joint", "em")
 #: the joint fit it always had.
 DEFAULT_GATING = {"identity": "joint", "learned": "em"}
 
+#: ``reg_covar`` when it is None, per gating. A gating held fixed at the EM mixture (``"em"``) is only as
+#: smooth as EM's covariances: fitted to 3-4 demonstrations that run close together, they are thin
+#: across the motion, so the gating switches sharply just off the demonstrations, where test
+#: trajectories run. Chosen by leave-one-demonstration-out validation on the LASA training demonstrations
+#: only (``scripts/tune_lasa_defaults.py``, report ``analysis/lasa/defaults_cv.md``). The joint gating
+#: (the identity learner's) keeps scikit-learn's 1e-6: there EM is only the NLP's start.
+DEFAULT_REG_COVAR = {"joint": 1e-6, "em": 1e-3}
+
 
 #: IPOPT callbacks CasADi times (``solver.stats()["t_wall_nlp_*"]``), by what they compute
 _CALLBACKS = {"hessian": "t_wall_nlp_hess_l", "gradient": "t_wall_nlp_grad_f", "objective": "t_wall_nlp_f",
@@ -264,6 +272,12 @@ class SEDS:
         gains (and P) only, as LPV-DS does with its mixture. None (default): ``"joint"`` for
         ``lyapunov="identity"``, ``"em"`` for ``"learned"`` (:data:`DEFAULT_GATING`, chosen by
         validation on training demonstrations).
+    reg_covar : float or None
+        Added to the diagonal of every covariance by the EM start, in the scaled frame where positions
+        and velocities have unit RMS (scikit-learn's ``GaussianMixture(reg_covar=...)``); with
+        ``gating="em"`` it sets how smooth the gating is. None (default): 1e-6 for the joint gating,
+        1e-3 for the EM gating (:data:`DEFAULT_REG_COVAR`, chosen by validation on training
+        demonstrations).
     prior_min : float
         Lower bound of every prior (the original toolbox lets priors collapse to 0).
     max_components : int
@@ -354,6 +368,7 @@ class SEDS:
         stability_margin: float = 1e-2,
         gating_weight: float | None = None,
         gating: str | None = None,
+        reg_covar: float | None = None,
         prior_min: float = 1e-3,
         max_components: int = 10,
         selection: str = "validation",
@@ -379,6 +394,7 @@ class SEDS:
         self.stability_margin = stability_margin
         self.gating_weight = gating_weight
         self.gating = gating
+        self.reg_covar = reg_covar
         self.prior_min = prior_min
         self.max_components = max_components
         self.selection = selection
@@ -437,6 +453,8 @@ class SEDS:
             check_positive(self.gating_weight, "gating_weight", allow_zero=True)
         if self.gating is not None:
             check_choice(self.gating, "gating", set(GATINGS))
+        if self.reg_covar is not None:
+            check_positive(self.reg_covar, "reg_covar", allow_zero=True)
         pm = check_positive(self.prior_min, "prior_min")
         K = self.n_components if isinstance(self.n_components, int) else 1
         if pm * K >= 1:
@@ -465,6 +483,10 @@ class SEDS:
     def _gating(self) -> str:
         """``gating``, or its default for the Lyapunov choice (see the class docstring)."""
         return DEFAULT_GATING[self.lyapunov] if self.gating is None else self.gating
+
+    def _reg_covar(self) -> float:
+        """``reg_covar``, or its default for the gating (see the class docstring)."""
+        return DEFAULT_REG_COVAR[self._gating()] if self.reg_covar is None else float(self.reg_covar)
 
     # ------------------------------------------------------------------ fit
     def fit(self, X, X_dot, *, sample_weight=None, starts=None, groups=None) -> SEDS:
@@ -517,7 +539,7 @@ class SEDS:
             self.__dict__.pop(name, None)
         data = self._prepare(X, X_dot, sample_weight, starts, groups)
         K, selection_scores, held_out = self._choose_n_components(data)
-        gm = _fit_em(data.Z, K, self.random_state, data.phase)
+        gm = _fit_em(data.Z, K, self.random_state, data.phase, reg_covar=self._reg_covar())
         self._log(f"EM start: {data.init}")
         solved = self._solve_levels(data, K, gm)
         model, result = self._assess(data, K, solved, selection_scores, held_out)

@@ -67,7 +67,11 @@ def _time_split_start(Z: np.ndarray, phase: np.ndarray, n_components: int):
     return weights / weights.sum(), np.asarray(means), np.asarray(precisions)
 
 
-def _fit_em(Z: np.ndarray, n_components: int, random_state, phase=None):
+#: EM's covariance regularisation when none is given (scikit-learn's default; the data are scaled to unit RMS)
+EM_REG_COVAR = 1e-6
+
+
+def _fit_em(Z: np.ndarray, n_components: int, random_state, phase=None, reg_covar: float = EM_REG_COVAR):
     """EM joint GMM from k-means (``phase=None``) or from a split of every demonstration in time.
 
     The split start runs our numpy EM (:mod:`seds_opt.em`, scikit-learn's algorithm step for step)
@@ -78,11 +82,11 @@ def _fit_em(Z: np.ndarray, n_components: int, random_state, phase=None):
         from ..em import fit_gaussian_mixture
 
         w, m, p = _time_split_start(Z, phase, n_components)
-        return fit_gaussian_mixture(Z, w, m, p, reg_covar=1e-6, max_iter=500)
-    return _sklearn_mixture(Z, n_components, random_state).fit(Z)
+        return fit_gaussian_mixture(Z, w, m, p, reg_covar=reg_covar, max_iter=500)
+    return _sklearn_mixture(Z, n_components, random_state, reg_covar=reg_covar).fit(Z)
 
 
-def _sklearn_mixture(Z: np.ndarray, n_components: int, random_state, phase=None):
+def _sklearn_mixture(Z: np.ndarray, n_components: int, random_state, phase=None, reg_covar: float = EM_REG_COVAR):
     """scikit-learn's GaussianMixture with SEDS's settings (k-means start, or the split in time)."""
     from sklearn.mixture import GaussianMixture
 
@@ -93,7 +97,7 @@ def _sklearn_mixture(Z: np.ndarray, n_components: int, random_state, phase=None)
     return GaussianMixture(
         n_components=n_components,
         covariance_type="full",
-        reg_covar=1e-6,
+        reg_covar=reg_covar,
         max_iter=500,
         n_init=1,
         init_params="kmeans",
