@@ -30,16 +30,23 @@ import numpy as np
 TRAIN_DEMOS = (0, 1, 2, 3)
 METRICS = ("rmse", "edot", "dtwd")
 
-#: The grid of the committed report: the gating choice against K, and the joint gating's density weight.
+#: The grid of the committed report: the gating choice against K and the joint gating's density weight
+#: (at EM's regularisation of the time, 1e-6), then EM's regularisation of the EM gating (``reg_covar``)
+#: at K = 6 and with ``--K auto``.
 DEFAULT_CONFIGS = (
     {"gating": "joint", "n_components": 6},
     {"gating": "joint", "n_components": 8},
     {"gating": "joint", "n_components": 10},
     {"gating": "joint", "n_components": 6, "gating_weight": 0.3},
-    {"gating": "em", "n_components": 6},
-    {"gating": "em", "n_components": 8},
-    {"gating": "em", "n_components": 10},
-    {"gating": "em", "n_components": 12},
+    {"gating": "em", "n_components": 6, "reg_covar": 1e-6},
+    {"gating": "em", "n_components": 8, "reg_covar": 1e-6},
+    {"gating": "em", "n_components": 10, "reg_covar": 1e-6},
+    {"gating": "em", "n_components": 12, "reg_covar": 1e-6},
+    {"gating": "em", "n_components": 6, "reg_covar": 1e-3},
+    {"gating": "em", "n_components": 6, "reg_covar": 1e-2},
+    {"gating": "em", "n_components": "auto", "max_components": 15, "reg_covar": 1e-6},
+    {"gating": "em", "n_components": "auto", "max_components": 15, "reg_covar": 1e-3},
+    {"gating": "em", "n_components": "auto", "max_components": 15, "reg_covar": 1e-2},
 )
 
 
@@ -135,7 +142,8 @@ def main(argv=None) -> int:
         "Values are means over shapes and folds; `score` is the mean over RMSE, ė and DTWD of the ratio to the "
         "best configuration (1.0 = best on all three). Fit time: median per fit, one BLAS thread, "
         f"run on {where}. The package's defaults are read off at equal K: the gating "
-        "(`DEFAULT_GATING`) by the gating rows; K itself stays 6, or `--K auto`.", "",
+        "(`DEFAULT_GATING`) by the gating rows, EM's regularisation of the EM gating (`DEFAULT_REG_COVAR`) by "
+        "the `reg_covar` rows; K itself stays 6, or `--K auto`.", "",
         "| configuration | RMSE [mm/s] | ė | DTWD | score | fit [s] | failed fits |",
         "|---|---|---|---|---|---|---|",
     ]
