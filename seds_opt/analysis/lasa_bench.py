@@ -455,6 +455,16 @@ def _gating_name(config: dict) -> str:
     return config.get("gating") or DEFAULT_GATING[config.get("lyapunov", "identity")]
 
 
+def _reg_covar(config: dict) -> float:
+    """EM's covariance regularisation a report's SEDS fits used (its default when the config left it None;
+    reports from before the option existed used 1e-6)."""
+    from ..seds.estimator import DEFAULT_REG_COVAR
+
+    if "reg_covar" not in config:
+        return 1e-6
+    return config["reg_covar"] if config["reg_covar"] is not None else DEFAULT_REG_COVAR[_gating_name(config)]
+
+
 def markdown_table(report: dict) -> str:
     """The benchmark as a markdown document (per-shape table and summary)."""
     lines = ["# LASA benchmark (LPV-DS protocol)", "",
@@ -464,7 +474,7 @@ def markdown_table(report: dict) -> str:
                f" on `{report['config'].get('selection_score', 'rmse')}`)" if report['config']['n_components'] == "auto"
                 else "") + ", "
              f"Lyapunov function `{report['config'].get('lyapunov', 'identity')}`, "
-             f"gating `{_gating_name(report['config'])}`, "
+             f"gating `{_gating_name(report['config'])}` (EM regularisation {_reg_covar(report['config']):g}), "
              f"EM start `{report['config'].get('init', 'auto')}`, "
              f"{report['config']['repeats']} repetition(s) per shape (seeds {report['config']['random_state']}.."
              f"{report['config']['random_state'] + report['config']['repeats'] - 1}; per-shape values are means). "
