@@ -153,9 +153,6 @@ DESIGNS.update({
     "g04_rot_frecw_n015_l4": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
                               "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 4.0}},
     # ... with recoveries from 2 cm as well
-    # the best design with the smoother EM gating the learned P's first-order LASA fits now default to
-    "g04_rot_frecw_n015_l5_reg": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
-                                  "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "reg_covar": 1e-3},
     "g04_rot_frecw2_n015_l5": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
                                "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0,
                                                       "distances": (0.02, 0.03, 0.05, 0.08, 0.12)}},
