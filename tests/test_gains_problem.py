@@ -152,7 +152,7 @@ def test_cv_selection_scores_each_k_by_the_mean_over_leaving_out_each_demonstrat
         SEDS("auto", selection="loo").fit(X, V, groups=groups)
 
 
-def test_reg_covar_regularises_the_em_gating_and_defaults_by_gating():
+def test_reg_covar_regularises_the_em_gating_and_defaults_by_gating(monkeypatch):
     from conftest import make_linear_demos
 
     from seds_opt.seds.estimator import DEFAULT_REG_COVAR
@@ -173,6 +173,17 @@ def test_reg_covar_regularises_the_em_gating_and_defaults_by_gating():
         smallest[reg] = min(np.linalg.eigvalsh(C[:d, :d] / s_x**2)[0] for C in est.covariances_)
         assert smallest[reg] >= reg * (1 - 1e-9)
     assert smallest[1e-6] < 0.05  # so the bound at 0.05 is the regularisation's doing
+    # BIC selection scores the mixtures the fit's own EM would fit
+    from seds_opt.seds.start import select_n_components
+
+    Z = np.hstack([X / np.sqrt(np.mean(X**2)), V / np.sqrt(np.mean(V**2))])
+    assert select_n_components(Z, 3, reg_covar=0.05)[1] != select_n_components(Z, 3)[1]
+    seen = []
+    real_select = estimator_module.select_n_components
+    monkeypatch.setattr(estimator_module, "select_n_components",
+                        lambda *a, **k: seen.append(k["reg_covar"]) or real_select(*a, **k))
+    SEDS("auto", selection="bic", max_components=2, lyapunov="learned", reg_covar=0.05).fit(X, V, starts=starts)
+    assert seen == [0.05]
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="reg_covar must be finite and >= 0"):
             SEDS(3, reg_covar=bad).fit(X, V, groups=groups)

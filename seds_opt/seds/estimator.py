@@ -631,7 +631,7 @@ class SEDS:
         scores = held_out = None
         if self.n_components == "auto" and self.selection == "bic":
             K, scores = select_n_components(data.Z, self.max_components, random_state=self.random_state,
-                                            phase=data.phase)
+                                            phase=data.phase, reg_covar=self._reg_covar())
             self._log(f"BIC selected K = {K} (tried 1..{len(scores)})")
         elif self.n_components == "auto":
             if data.groups is None:

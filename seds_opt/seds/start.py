@@ -106,7 +106,8 @@ def _sklearn_mixture(Z: np.ndarray, n_components: int, random_state, phase=None,
     )
 
 
-def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=None) -> tuple[int, list[float]]:
+def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=None,
+                        reg_covar: float = EM_REG_COVAR) -> tuple[int, list[float]]:
     """Choose K by the Bayesian information criterion of an EM-fitted joint GMM.
 
     Parameters
@@ -120,6 +121,8 @@ def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=No
     phase : array-like of shape (n_samples,), optional
         Each sample's position in its demonstration (:func:`demonstration_phase`): EM then starts
         from a split of the demonstrations in time instead of k-means.
+    reg_covar : float
+        EM's covariance regularisation (the one the fit's own EM uses).
 
     Returns
     -------
@@ -133,7 +136,7 @@ def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=No
     n, D = Z.shape
     per_component = D + D * (D + 1) // 2 + 1
     k_max = max(1, min(check_int(max_components, "max_components"), n // (2 * per_component)))
-    tasks = [(Z, k, random_state, phase) for k in range(1, k_max + 1)]
+    tasks = [(Z, k, random_state, phase, reg_covar) for k in range(1, k_max + 1)]
     runner = current_runner()
     if runner is None:
         bic = [_bic_task(task) for task in tasks]
@@ -143,9 +146,10 @@ def select_n_components(Z, max_components: int = 15, *, random_state=0, phase=No
 
 
 def _bic_task(task) -> float:
-    """The BIC of one K: ``(Z, K, random_state, phase)`` -> float (a top-level function, to run as a task)."""
-    Z, k, random_state, phase = task
-    return float(_sklearn_mixture(Z, k, random_state, phase).fit(Z).bic(Z))
+    """The BIC of one K: ``(Z, K, random_state, phase, reg_covar)`` -> float (a top-level function, to run as a
+    task)."""
+    Z, k, random_state, phase, reg_covar = task
+    return float(_sklearn_mixture(Z, k, random_state, phase, reg_covar=reg_covar).fit(Z).bic(Z))
 
 
 def _project_gain(A: np.ndarray, eps: float) -> np.ndarray:
