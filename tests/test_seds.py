@@ -279,8 +279,11 @@ def test_auto_components_by_held_out_rmse_and_direction(linear_demos, assert_cer
     rmse_only = SEDS("auto", max_components=3).fit(X, V, groups=groups).result_.extra
     assert rmse_only["selection_held_out"] == extra["selection_held_out"]  # the same trial fits
     np.testing.assert_array_equal(rmse_only["selection_scores"], rmse)
-    with pytest.raises(ValueError, match="selection_score must be one of"):
-        SEDS("auto", selection_score="edot").fit(X, V, groups=groups)
+    for K in ("auto", 2):  # checked with a fixed K too
+        with pytest.raises(ValueError, match="selection_score must be one of"):
+            SEDS(K, selection_score="edot").fit(X, V, groups=groups)
+        with pytest.raises(ValueError, match="selection must be one of"):
+            SEDS(K, selection="loo").fit(X, V, groups=groups)
 
 
 # ---------------------------------------------------------------------------- EM start

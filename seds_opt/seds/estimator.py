@@ -442,10 +442,11 @@ class SEDS:
         if not isinstance(self.gains_first, bool | np.bool_):
             raise InvalidTypeError(f"gains_first must be True or False, got {self.gains_first!r}")
         check_choice(self.init, "init", set(INITS))
+        # the K-selection options are checked with a fixed K too: a typo should not wait for n_components="auto"
+        check_choice(self.selection, "selection", set(SELECTIONS))
+        check_choice(self.selection_score, "selection_score", set(SELECTION_SCORES))
         if isinstance(self.n_components, str):
             check_choice(self.n_components, "n_components", {"auto"})
-            check_choice(self.selection, "selection", set(SELECTIONS))
-            check_choice(self.selection_score, "selection_score", set(SELECTION_SCORES))
         else:
             check_int(self.n_components, "n_components")
         check_positive(self.stability_margin, "stability_margin")
