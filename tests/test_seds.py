@@ -237,12 +237,17 @@ def test_auto_components_by_bic(linear_demos, assert_certified):
     assert K >= 2
 
 
-def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
-    X1, V1, s1 = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0]], DT, 100)
-    X2, V2, s2 = linear_demos(np.array([[-3.0, 0.0], [0.0, -0.4]]), [[-4.0, 4.0], [-5.0, 3.0]], DT, 100)
+def _two_regimes_in_four_demos(linear_demos):
+    """Four demonstrations of 100 samples, two of each of two linear systems, and their ``groups``."""
+    X1, V1, _ = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0]], DT, 100)
+    X2, V2, _ = linear_demos(np.array([[-3.0, 0.0], [0.0, -0.4]]), [[-4.0, 4.0], [-5.0, 3.0]], DT, 100)
     X = np.vstack([X1[:100], X2[:100], X1[100:], X2[100:]])
     V = np.vstack([V1[:100], V2[:100], V1[100:], V2[100:]])
-    groups = np.repeat(np.arange(4), 100)
+    return X, V, np.repeat(np.arange(4), 100)
+
+
+def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
+    X, V, groups = _two_regimes_in_four_demos(linear_demos)
     est = SEDS("auto", max_components=3).fit(X, V, groups=groups)
     assert_certified(est)
     scores = est.result_.extra["selection_scores"]
@@ -258,11 +263,7 @@ def test_auto_components_by_held_out_demo(linear_demos, assert_certified):
 def test_auto_components_by_held_out_rmse_and_direction(linear_demos, assert_certified):
     from seds_opt.analysis.metrics import direction_error
 
-    X1, V1, _ = linear_demos(np.array([[-1.0, -3.0], [3.0, -1.0]]), [[4.0, 4.0], [5.0, 3.0]], DT, 100)
-    X2, V2, _ = linear_demos(np.array([[-3.0, 0.0], [0.0, -0.4]]), [[-4.0, 4.0], [-5.0, 3.0]], DT, 100)
-    X = np.vstack([X1[:100], X2[:100], X1[100:], X2[100:]])
-    V = np.vstack([V1[:100], V2[:100], V1[100:], V2[100:]])
-    groups = np.repeat(np.arange(4), 100)
+    X, V, groups = _two_regimes_in_four_demos(linear_demos)
     est = SEDS("auto", max_components=3, selection_score="rmse_edot").fit(X, V, groups=groups)
     assert_certified(est)
     extra = est.result_.extra

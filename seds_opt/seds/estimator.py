@@ -1047,14 +1047,14 @@ def _validation_score(task) -> tuple[float, float]:
     (:func:`~seds_opt.analysis.metrics.direction_error`) under a SEDS fit with ``K`` components (both
     ``inf`` if that fit fails), a top-level function so that it can run as a task.
     """
-    from ..analysis.metrics import direction_error
+    from ..analysis.metrics import direction_error, velocity_rmse
 
     params, k, Xt, Vt, gt, Xv, Vv = task
     trial = SEDS(**{**params, "n_components": k})
     try:
         trial.fit(Xt, Vt, groups=gt)
         P = trial.predict(Xv)
-        return float(np.mean(np.sqrt(np.mean((P - Vv) ** 2, axis=1)))), direction_error(P, Vv)
+        return velocity_rmse(P, Vv), direction_error(P, Vv)
     except (SolverError, StabilityCertificateError, ValueError):
         return float("inf"), float("inf")
 
