@@ -631,14 +631,28 @@ LOCAL_HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
                       "distributed.worker.memory.monitor-interval": "2s"}
 
 
-def _housekeeping_overrides() -> dict:
-    """:data:`LOCAL_HOUSEKEEPING` for every key still at distributed's own default."""
+#: How many queued tasks the local scheduler hands each worker thread at a time: one, not distributed's
+#: 1.1 (which rounds up to two per single-threaded worker). Our tasks are few and seconds long, so a
+#: second task waiting on a busy worker is what leaves the other worker idle at the end: in the Katana
+#: part (13 tasks of 2.6-7 s) a worker that finished first sat idle 4 s while its last task waited on the
+#: other one; with one per thread the two finished 0.3 s apart (2026-12-24, 2 workers, Dask's task stream).
+#: The price is one scheduler round trip (~1 ms here) between a worker's tasks.
+LOCAL_SCHEDULING = {"distributed.scheduler.worker-saturation": 1.0}
+
+
+def _user_unset(settings: dict) -> dict:
+    """The entries of ``settings`` whose keys are still at distributed's own default (not the user's)."""
     import dask
     import distributed  # noqa: F401  (registers its defaults)
 
     shipped = dask.config.merge(*dask.config.defaults)
-    return {key: value for key, value in LOCAL_HOUSEKEEPING.items()
+    return {key: value for key, value in settings.items()
             if dask.config.get(key, None) == dask.config.get(key, None, config=shipped)}
+
+
+def _housekeeping_overrides() -> dict:
+    """:data:`LOCAL_HOUSEKEEPING` for every key still at distributed's own default."""
+    return _user_unset(LOCAL_HOUSEKEEPING)
 
 
 def _start_local_cluster(workers: int, timeout: float):
@@ -671,7 +685,8 @@ def _start_local_cluster(workers: int, timeout: float):
     # No statistical profiler in the workers (nobody looks at a dashboard here): sampling every thread's
     # stack every 10 ms cost a SEDS fit 7-10 % more CPU on a worker (scripts/bench_core_contention.py).
     with dask.config.set({"distributed.nanny.pre-spawn-environ": environ,
-                          "distributed.worker.profile.enabled": False, **_housekeeping_overrides()}):
+                          "distributed.worker.profile.enabled": False, **_housekeeping_overrides(),
+                          **_user_unset(LOCAL_SCHEDULING)}):
         # no dashboard; the scheduler's small HTTP server (health, metrics) on a free localhost port, since
         # its default 8787 is taken by any other cluster on the machine (and then warns)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,

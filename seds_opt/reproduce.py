@@ -171,7 +171,13 @@ def _timing(out: Path, runner, progress) -> tuple[dict, dict]:
                        "default_gains": timing["default_gains"]}}, {}
 
 
+#: Seeds of the physical catch in ``reproduce``: those of the README's table (its 1/5-impulse target is per seed)
+PHYSICAL_SEEDS = (0, 1, 2)
+
+
 def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
+    from dataclasses import replace
+
     from .sim.experiments import (
         EXPERIMENTS,
         ExperimentConfig,
@@ -183,18 +189,25 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
 
     _say("[reproduce] pybullet Katana experiments (rendezvous, then the physical catch)", progress)
     n = len(EXPERIMENTS)
-    # one map of both modes: 2n tasks fill the workers better than two maps of n
-    configs = [ExperimentConfig()] * n + [ExperimentConfig(gripper=GripperConfig())] * n
-    summaries = run_experiments(tuple(EXPERIMENTS) * 2, configs,
-                                out_dir=[out / "katana"] * n + [out / "katana_physical"] * n,
+    physical_cfg = ExperimentConfig(gripper=GripperConfig())
+    # the physical catch as `seds-opt katana --experiment all --physical --seeds 0 1 2` runs it (experiment-major)
+    physical_tasks = [(name, replace(physical_cfg, seed=seed)) for name in EXPERIMENTS for seed in PHYSICAL_SEEDS]
+    # one map of both modes: more tasks fill the workers better than two maps
+    summaries = run_experiments(list(EXPERIMENTS) + [name for name, _ in physical_tasks],
+                                [ExperimentConfig()] * n + [cfg for _, cfg in physical_tasks],
+                                out_dir=[out / "katana"] * n + [out / "katana_physical"] * len(physical_tasks),
                                 runner=runner, quiet=not progress)
     results = dict(zip(EXPERIMENTS, summaries[:n], strict=True))
-    physical = dict(zip(EXPERIMENTS, summaries[n:], strict=True))
+    physical = {name: [s for (task_name, _), s in zip(physical_tasks, summaries[n:], strict=True) if task_name == name]
+                for name in EXPERIMENTS}
+    seeds = " ".join(map(str, PHYSICAL_SEEDS))
     write_report(results, out / "katana" / "katana.md")
     write_text(out / "katana_physical" / "katana_physical.md",
-               physical_report_text(physical, command="seds-opt katana --experiment all --physical"), what="report")
+               physical_report_text(physical, command=f"seds-opt katana --experiment all --physical --seeds {seeds}"),
+               what="report")
     write_text(out / "katana_physical" / "katana.json", dumps(physical, indent=1))
     write_text(out / "katana" / "katana.json", dumps(results, indent=1))
     checkpoint(out / "katana", out / "katana_physical")
-    summary = {"katana": results, "katana_physical": {name: r["catch"] for name, r in physical.items()}}
+    summary = {"katana": results,
+               "katana_physical": {name: [r["catch"] for r in rs] for name, rs in physical.items()}}
     return summary, {}

@@ -222,6 +222,18 @@ def test_local_workers_wake_for_housekeeping_at_the_longer_intervals(cluster):
     assert set(cluster.map(housekeeping, range(4), quiet=True)) == {tuple(LOCAL_HOUSEKEEPING.values())}
 
 
+def sleep_then_pid(seconds):
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_a_busy_worker_holds_no_second_task_while_another_worker_is_free(cluster):
+    # the first task keeps one worker busy for 2 s; the five short ones must all go to the other worker
+    # (with distributed's saturation 1.1 the busy worker would hold one of them until the long task ends)
+    pids = cluster.map(sleep_then_pid, [2.0] + [0.1] * 5, quiet=True)
+    assert pids[0] not in pids[1:] and len(set(pids[1:])) == 1
+
+
 def test_a_housekeeping_interval_the_user_configured_is_kept():
     import dask
 
