@@ -145,3 +145,9 @@ def test_a_timing_figure_task_refuses_an_unknown_figure():
 
     with pytest.raises(InvalidValueError, match="figure must be one of"):
         timing_figure_task(("fig9.png", None))
+
+
+def test_every_timing_figure_has_a_drawing_cost_for_the_order_of_its_tasks():
+    from seds_opt.analysis.timing_report import _FIGURE_SECONDS, TIMING_FIGURES
+
+    assert set(_FIGURE_SECONDS) == set(TIMING_FIGURES)

@@ -160,6 +160,11 @@ def prediction_reference(model, states, step: float = 0.02) -> np.ndarray:
                      for s in np.atleast_2d(np.asarray(states, dtype=float))])
 
 
+#: Back-ends timed on a quarter of the states (at least 3): RK4 through ``DSModel.predict``, CVODES and
+#: the numpy one are 10-100x slower than CasADi's and the generated C (``ms_per_prediction``, 2-core AMD EPYC).
+_SLOW_METHODS = ("generic", "casadi_cvodes", "numpy")
+
+
 def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 3, seed: int = 0,
                               step: float = 0.02, reference=None) -> PredictionBenchmark:
     """Time one duration prediction per back-end on the same start states.
@@ -170,7 +175,8 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     adaptive, a second peer), ``numpy`` (specialised single-state GMR), ``casadi`` (SX ``mapaccum``
     chunk on CasADi's virtual machine), ``c`` (the same chunk as compiled generated C) and ``c``
     with shorter and longer chunks. Each
-    time is the best of ``repeats`` passes over all states, divided by the number of states; all
+    time is the best of ``repeats`` passes over the states (the slow ``generic``, ``casadi_cvodes`` and
+    ``numpy`` over the first quarter of them, at least 3), divided by their number; all
     run on one thread. Ratios are against the fastest back-end measured in the same run. The errors
     are against :func:`prediction_reference` of the states (:func:`benchmark_states`), computed here
     unless ``reference`` (its values, shape (n_states,)) is given.
@@ -223,7 +229,9 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}, **variants}
     rows = {}
     for name, fn in methods.items():
-        sub = states if name not in ("generic", "casadi_cvodes") else states[: max(3, n_states // 4)]  # slow peers
+        # the three slow back-ends (10-100x the others) on a quarter of the states: their passes were 3 s
+        # of the 3.5 s this benchmark takes, on cores that must be idle meanwhile
+        sub = states if name not in _SLOW_METHODS else states[: max(3, n_states // 4)]
         best = np.inf
         for _ in range(repeats):
             t0 = time.perf_counter()

@@ -617,6 +617,12 @@ TIMING_FIGURES = {
 }
 
 
+#: Seconds to draw each figure on a worker (2-core AMD EPYC, 2026-12-24): the longest go first, so the
+#: two workers finish together (in file order they ended 0.9 s apart).
+_FIGURE_SECONDS = {"root_locus.png": 1.1, "fig4ab_catch_time.png": 0.9, "stable_region.png": 0.6,
+                   "fig4cd_catch_point.png": 0.4, "plant_gain.png": 0.15}
+
+
 def timing_figure_task(task) -> bytes:
     """One figure of the report as a task: ``(file name, study)`` -> its PNG bytes."""
     import matplotlib
@@ -648,7 +654,7 @@ def write_timing_figures(study: TimingStudy, out_dir, *, runner=None, quiet: boo
     runner = TaskRunner(workers=1) if runner is None else runner
     names = list(TIMING_FIGURES)
     pngs = runner.map(timing_figure_task, [(name, study) for name in names], label="timing figures",
-                      unit="figures", quiet=quiet)
+                      unit="figures", quiet=quiet, cost=lambda task: _FIGURE_SECONDS.get(task[0], 1.0))
     return [write_bytes(out / name, png, what="figure") for name, png in zip(names, pngs, strict=True)]
 
 
@@ -904,12 +910,14 @@ def _md_bench(b: PredictionBenchmark | None) -> list[str]:
     if b is None:
         return []
     md = ["## Duration prediction benchmark", "",
-          f"One prediction from the first state of {b.methods['numpy'].n_states} random catches "
-          f"(mean predicted time {b.mean_predicted_time_s:.2f} s), RK4 step {b.step} s, single thread; "
+          f"One prediction from the first state of each of {max(r.n_states for r in b.methods.values())} random "
+          f"catches (the slow back-ends: of the first few; column `states`; mean predicted time "
+          f"{b.mean_predicted_time_s:.2f} s), RK4 step {b.step} s, single thread; "
           f"error against RK4 at {_ms(REFERENCE_STEP)}.", "",
-          "| method | ms / prediction | ratio to fastest | max error [ms] |", "|---|---|---|---|"]
+          "| method | states | ms / prediction | ratio to fastest | max error [ms] |", "|---|---|---|---|---|"]
     for name, row in b.methods.items():
-        md.append(f"| {name} | {row.ms_per_prediction:.3f} | {row.ratio_to_fastest:.1f} | {row.max_abs_error_ms:.3f} |")
+        md.append(f"| {name} | {row.n_states} | {row.ms_per_prediction:.3f} | {row.ratio_to_fastest:.1f} "
+                  f"| {row.max_abs_error_ms:.3f} |")
     return md + ["", f"Chosen (`method='auto'`): **{b.auto_method}**, {b.auto_ms_per_prediction:.3f} ms per "
                  f"prediction (requirement ≤ {_num(b.requirement_ms)} ms: "
                  f"{'met' if b.meets_requirement else 'NOT met'}).", ""]
