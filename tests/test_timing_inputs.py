@@ -276,3 +276,15 @@ def test_the_reference_durations_in_pieces_are_the_whole_reference(model):
     first = timing_study_task(("prediction_reference", model, cfg, 0))
     own = np.array_split(benchmark_states(model), REFERENCE_PIECES)[0]
     np.testing.assert_array_equal(first, prediction_reference(model, own))
+
+
+def test_the_numpy_back_end_is_timed_on_few_states_but_its_error_is_over_all(model):
+    from seds_opt.analysis.timing_bench import benchmark_states, prediction_reference
+
+    reference = prediction_reference(model, benchmark_states(model, n_states=8))
+    bench = bench_duration_prediction(model, n_states=8, repeats=1, reference=reference)
+    numpy_row, casadi_row = bench.methods["numpy"], bench.methods["casadi"]
+    assert numpy_row.n_states == 3 and casadi_row.n_states == 8
+    # the same RK4 on the same grid: over the same (all) states the two back-ends err alike
+    assert numpy_row.max_abs_error_ms == pytest.approx(casadi_row.max_abs_error_ms, abs=1e-6)
+    assert numpy_row.median_abs_error_ms == pytest.approx(casadi_row.median_abs_error_ms, abs=1e-6)

@@ -39,7 +39,7 @@ class MethodTiming:
     ms_per_prediction : float
         Best of the repeats, per state [ms].
     n_states : int
-        States timed.
+        States timed (the errors are over every state, but for the two peers over these).
     max_abs_error_ms, median_abs_error_ms : float
         Against RK4 at :data:`REFERENCE_STEP` [ms].
     ratio_to_fastest : float
@@ -162,6 +162,7 @@ def prediction_reference(model, states, step: float = 0.02) -> np.ndarray:
 
 #: Back-ends timed on a quarter of the states (at least 3): RK4 through ``DSModel.predict``, CVODES and
 #: the numpy one are 10-100x slower than CasADi's and the generated C (``ms_per_prediction``, 2-core AMD EPYC).
+#: The errors of the two peers are over the same quarter; the numpy back-end's over every state.
 _SLOW_METHODS = ("generic", "casadi_cvodes", "numpy")
 
 
@@ -237,7 +238,10 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
             t0 = time.perf_counter()
             vals = [fn(s) for s in sub]
             best = min(best, time.perf_counter() - t0)
-        err = np.abs(np.array(vals) - truth[: len(sub)])
+        if name in preds and len(sub) < n_states:
+            # a back-end (not a peer): its error over every state, as the others', in an untimed pass
+            vals = vals + [fn(s) for s in states[len(sub):]]
+        err = np.abs(np.array(vals) - truth[: len(vals)])
         rows[name] = {"ms_per_prediction": 1e3 * best / len(sub), "n_states": len(sub),
                       "max_abs_error_ms": 1e3 * float(err.max()), "median_abs_error_ms": 1e3 * float(np.median(err))}
     fastest = min(rows, key=lambda k: rows[k]["ms_per_prediction"])

@@ -911,7 +911,8 @@ def _md_bench(b: PredictionBenchmark | None) -> list[str]:
         return []
     md = ["## Duration prediction benchmark", "",
           f"One prediction from the first state of each of {max(r.n_states for r in b.methods.values())} random "
-          f"catches (the slow back-ends: of the first few; column `states`; mean predicted time "
+          f"catches (the slow ones timed on the first few, column `states`; the errors over all of them but the two "
+          f"peers', `generic` and `casadi_cvodes`, over their few; mean predicted time "
           f"{b.mean_predicted_time_s:.2f} s), RK4 step {b.step} s, single thread; "
           f"error against RK4 at {_ms(REFERENCE_STEP)}.", "",
           "| method | states | ms / prediction | ratio to fastest | max error [ms] |", "|---|---|---|---|---|"]
