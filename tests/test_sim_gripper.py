@@ -235,3 +235,14 @@ def test_a_bad_ball_mass_or_restitution_is_refused(world):
         CatchWorld(with_camera=False, gripper={"force": 1.0})
     with pytest.raises(InvalidValueError, match="attach_stick"):
         world.scene.move_stick((0.4, 0.0, 0.2))
+
+
+def test_moving_the_stick_by_hand_still_checks_its_arguments(world):
+    world.scene.attach_stick((0.4, 0.0, 0.2))
+    try:
+        with pytest.raises(ValueError, match="position"):
+            world.scene.move_stick((0.4, float("nan"), 0.2))
+        with pytest.raises(ValueError, match="acceleration"):
+            world.scene.move_stick((0.4, 0.0, 0.2), (0.0, 0.0, 0.0), (1.0, 2.0))
+    finally:
+        world.scene.release_ball()

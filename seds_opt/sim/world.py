@@ -241,7 +241,7 @@ class CatchWorld:
             if on_stick:  # the tip's state over this step: the path's, with its acceleration
                 t = self.time + i * dt
                 tip, tip_v = self._held(t)
-                scene.move_stick(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt, show_stick=False)
+                scene._set_stick_tip(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt)
             scene.step(1, before_step=self.arm.compensate_gravity)
             hand.record(self.time + (i + 1) * dt, scene.stick_force() if on_stick else None)
             if on_stick and hand.holding:
