@@ -502,7 +502,7 @@ class Scene:
 
     def _set_stick_tip(self, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> None:
         """:meth:`move_stick` without its checks, for the world's own finite float arrays of shape (3,)
-        before every physics step (the checks were 0.4 ms of a 4.7 ms frame)."""
+        before every physics step (the checks were 0.17-0.19 ms of a ~4 ms frame in experiments 1 and 2)."""
         self._stick = {"position": position, "velocity": velocity, "acceleration": acceleration}
         self._held = True
 
