@@ -635,7 +635,8 @@ LOCAL_HOUSEKEEPING = {"distributed.admin.tick.interval": "1s",
 #: 1.1 (which rounds up to two per single-threaded worker). Our tasks are few and seconds long, so a
 #: second task waiting on a busy worker is what leaves the other worker idle at the end: in the Katana
 #: part (13 tasks of 2.6-7 s) a worker that finished first sat idle 4 s while its last task waited on the
-#: other one; with one per thread the two finished 0.3 s apart (2026-12-24, 2 workers, Dask's task stream).
+#: other one; with one per thread that idle end fell to 1.9 s, the last task (2.7 s) starting on the first
+#: worker to come free (2026-12-24, 2 workers, Dask's task stream; the whole part 1.1 s sooner).
 #: The price, a scheduler round trip between a worker's tasks, did not show where tasks are many and
 #: short: the catching part took 0.98x the time with 1.0 as with 1.1 (2 alternating pairs, 0.91-1.06x).
 LOCAL_SCHEDULING = {"distributed.scheduler.worker-saturation": 1.0}
