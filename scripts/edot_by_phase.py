@@ -24,17 +24,10 @@ import numpy as np
 
 from seds_opt import load_model
 from seds_opt._json import dumps
-from seds_opt.analysis.metrics import direction_error
+from seds_opt.analysis.metrics import direction_cosines, direction_error
 from seds_opt.data.lasa import LASA_SINGLE_PATTERN_SHAPES, lasa_demonstrations
 
 TEST_DEMOS = (4, 5, 6)
-
-
-def _cosines(predicted: np.ndarray, measured: np.ndarray) -> np.ndarray:
-    """Cosine between the model's and the demonstrated velocity per sample (NaN where either is zero)."""
-    norms = np.linalg.norm(predicted, axis=1) * np.linalg.norm(measured, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.sum(predicted * measured, axis=1) / norms
 
 
 def main(argv=None) -> int:
@@ -52,7 +45,8 @@ def main(argv=None) -> int:
         for j in TEST_DEMOS:
             d = lasa_demonstrations(name, [j], subsample=2)
             f = model.predict(d.X)
-            terms = np.nan_to_num(np.abs(1.0 - _cosines(f, d.X_dot)))  # direction_error's terms
+            cosines = direction_cosines(f, d.X_dot)
+            terms = np.nan_to_num(np.abs(1.0 - cosines))  # direction_error's terms
             n = terms.size
             k = max(1, int(n * args.start_fraction))
             total = direction_error(f, d.X_dot)
@@ -60,7 +54,7 @@ def main(argv=None) -> int:
             totals.append(total)
             starts.append(start)
             rows.append({"demo": j + 1, "edot": total, "start_part": start,
-                         "start_cosines": np.round(_cosines(f[:k], d.X_dot[:k]), 2).tolist(),
+                         "start_cosines": np.round(cosines[:k], 2).tolist(),
                          "start_speeds": np.round(np.linalg.norm(d.X_dot[:k], axis=1), 1).tolist()})
         worst = max(rows, key=lambda r: r["start_part"])
         shapes[name] = {"edot": float(np.mean([r["edot"] for r in rows])),

@@ -485,7 +485,7 @@ def cmd_analyze(args) -> int:
 def cmd_katana(args) -> int:
     import dataclasses
 
-    from .sim.experiments import EXPERIMENTS, ExperimentConfig, run_experiments
+    from .sim.experiments import EXPERIMENTS, ExperimentConfig, by_experiment, run_experiments
 
     if args.latency < 0:
         raise UsageError(f"--latency must be >= 0 seconds, got {args.latency}")
@@ -511,11 +511,11 @@ def cmd_katana(args) -> int:
     if args.physical and args.out is not None:
         from .sim.experiments import physical_report_text
 
-        by_name = {name: [s for (n, _), s in zip(tasks, summaries, strict=True) if n == name] for name in names}
+        by_name = by_experiment([n for n, _ in tasks], summaries)
         write_text(Path(args.out) / "katana_physical.md", physical_report_text(by_name, command=args.command_line),
                    what="report")
     if len(seeds) > 1:  # every seed of every experiment: {name: [summary per seed]}
-        results = {name: [s for (n, _), s in zip(tasks, summaries, strict=True) if n == name] for name in names}
+        results = by_experiment([n for n, _ in tasks], summaries)
         _emit(results, args.json if args.json is not None or args.out is None else str(Path(args.out) / "katana.json"))
         return 0
     results = dict(zip(names, summaries, strict=True))

@@ -181,6 +181,7 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
     from .sim.experiments import (
         EXPERIMENTS,
         ExperimentConfig,
+        by_experiment,
         physical_report_text,
         run_experiments,
         write_report,
@@ -198,8 +199,7 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
                                 out_dir=[out / "katana"] * n + [out / "katana_physical"] * len(physical_tasks),
                                 runner=runner, quiet=not progress)
     results = dict(zip(EXPERIMENTS, summaries[:n], strict=True))
-    physical = {name: [s for (task_name, _), s in zip(physical_tasks, summaries[n:], strict=True) if task_name == name]
-                for name in EXPERIMENTS}
+    physical = by_experiment([name for name, _ in physical_tasks], summaries[n:])
     seeds = " ".join(map(str, PHYSICAL_SEEDS))
     write_report(results, out / "katana" / "katana.md")
     write_text(out / "katana_physical" / "katana_physical.md",

@@ -325,3 +325,20 @@ class TestFinalDistance:
     def test_trajectory_shape(self):
         with pytest.raises(DimensionError, match="trajectory must be a 2-D array"):
             final_distance(np.zeros((2, 3, 2)), np.zeros(2))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_direction_error_is_the_mean_of_one_minus_its_cosines(seed):
+    from seds_opt.analysis.metrics import direction_cosines
+
+    rng = np.random.default_rng(seed)
+    f, v = rng.normal(size=(12, 3)), rng.normal(size=(12, 3))
+    f[rng.random(12) < 0.2] = 0.0  # zero velocities: an undefined cosine, a zero term
+    v[-1] = 0.0
+    cosines = direction_cosines(f, v)
+    assert np.isnan(cosines[-1]) and np.all(np.isnan(cosines) == ~np.any(f, axis=1) | ~np.any(v, axis=1))
+    defined = ~np.isnan(cosines)
+    np.testing.assert_allclose(cosines[defined], np.sum(f * v, axis=1)[defined]
+                               / (np.linalg.norm(f, axis=1) * np.linalg.norm(v, axis=1))[defined], atol=1e-12)
+    assert direction_error(f, v) == float(np.mean(np.nan_to_num(np.abs(1.0 - cosines))))

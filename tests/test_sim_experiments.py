@@ -170,3 +170,15 @@ def test_the_experiments_go_to_the_workers_longest_simulated_first():
     assert _simulated_time(("2", ExperimentConfig(baseline=False), False)) == 9.0
     # a malformed task costs nothing here: the task itself then says what is wrong
     assert _simulated_time(("3", plain, False)) == 0.0 == _simulated_time(("1", "fast", False))
+
+
+def test_summaries_are_grouped_by_experiment_in_seed_order():
+    from seds_opt.sim.experiments import by_experiment
+
+    names = ["1", "1", "2", "roll", "2"]
+    summaries = [{"s": i} for i in range(5)]
+    assert by_experiment(names, summaries) == {"1": [{"s": 0}, {"s": 1}], "2": [{"s": 2}, {"s": 4}],
+                                               "roll": [{"s": 3}]}
+    assert list(by_experiment(names, summaries)) == ["1", "2", "roll"]
+    with pytest.raises(ValueError):
+        by_experiment(names, summaries[:4])

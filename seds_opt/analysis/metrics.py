@@ -8,6 +8,7 @@ the same protocol (data split, subsampling, rollout settings) is used:
   *at each point* followed by the mean over the points. (The ESDS variant, an RMS over the
   points of each demonstration, differs by about 1.8x on LASA; it is not implemented here.)
 * :func:`direction_error` -- the LPV-DS velocity-direction error ``e_dot``.
+* :func:`direction_cosines` -- its per-sample cosines between model and demonstration.
 * :func:`direction_error_floor` -- the smallest ``e_dot`` that any model decreasing
   ``V = (xi - xi*)^T P (xi - xi*)`` can reach on given data (SEDS: ``P = I``).
 * :func:`dtw_distance` -- classic, unnormalised dynamic time warping distance (DTWD).
@@ -27,6 +28,7 @@ from ..exceptions import DimensionError, InvalidValueError
 
 __all__ = [
     "velocity_rmse",
+    "direction_cosines",
     "direction_error",
     "direction_error_floor",
     "dtw_distance",
@@ -133,13 +135,38 @@ def direction_error(predicted, measured) -> float:
     ValueError
         If either input holds non-finite values.
     """
+    cosines = direction_cosines(predicted, measured)
+    defined = ~np.isnan(cosines)  # exactly where the reference's dot / denom is not 0/0 = NaN
+    terms = np.zeros(cosines.shape[0])
+    terms[defined] = np.abs(1.0 - cosines[defined])
+    return float(np.mean(terms))
+
+
+def direction_cosines(predicted, measured) -> np.ndarray:
+    """Per-sample cosine between model and demonstrated velocity, the terms of :func:`direction_error`.
+
+    Parameters
+    ----------
+    predicted, measured : array-like of shape (M, D)
+        As for :func:`direction_error`.
+
+    Returns
+    -------
+    cosines : ndarray of shape (M,)
+        ``f(xi_i)^T xi_dot_i / (|f(xi_i)| |xi_dot_i|)``; NaN where either velocity is zero.
+
+    Raises
+    ------
+    DimensionError, ValueError
+        As :func:`direction_error`.
+    """
     predicted, measured = _paired(predicted, measured)
     p_hat, p_ok = _unit_rows(predicted)
     m_hat, m_ok = _unit_rows(measured)
-    defined = p_ok & m_ok  # exactly where the reference's dot / denom is not 0/0 = NaN
-    terms = np.zeros(predicted.shape[0])
-    terms[defined] = np.abs(1.0 - np.sum(p_hat[defined] * m_hat[defined], axis=1))
-    return float(np.mean(terms))
+    defined = p_ok & m_ok
+    cosines = np.full(predicted.shape[0], np.nan)
+    cosines[defined] = np.sum(p_hat[defined] * m_hat[defined], axis=1)
+    return cosines
 
 
 def direction_error_floor(X, measured, attractor=None, P=None) -> float:

@@ -74,7 +74,8 @@ from .teacher import TeacherConfig, demo_arm_config
 from .world import CatchWorld, ramp_release
 
 __all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "REVERSAL_TIME", "ExperimentConfig", "arm_occlusion", "Episode",
-           "run_episode", "run_experiment", "run_experiments", "experiment_task", "default_model_path", "summarize",
+           "run_episode", "run_experiment", "run_experiments", "experiment_task", "by_experiment",
+           "default_model_path", "summarize",
            "KatanaStudy", "katana_study", "katana_report_text", "write_report", "catch_outcome", "physical_report_text",
            "PHYSICAL_STICK_LIFT", "PHYSICAL_EXTRA_TIME"]
 
@@ -886,6 +887,13 @@ def run_experiments(names, configs, *, out_dir=None, runner=None, quiet: bool = 
             summary["figure"] = str(write_bytes(Path(folder) / f"{stem}.png", png, what="figure"))
         out.append(summary)
     return out
+
+
+def by_experiment(names, summaries) -> dict:
+    """``{name: [summary, ...]}`` of :func:`run_experiments`' ``summaries`` (one per ``names[i]``), each
+    experiment's in run order (its seeds), the experiments in their first appearance's order."""
+    names, summaries = list(names), list(summaries)
+    return {name: [s for n, s in zip(names, summaries, strict=True) if n == name] for name in dict.fromkeys(names)}
 
 
 def _simulated_time(task) -> float:
