@@ -212,6 +212,9 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     ({"finger_restitution": 1.5}, "finger_restitution"),
     ({"hold_time": 0.0}, "hold_time"),
     ({"pregrasp_distance": -0.1}, "pregrasp_distance"),
+    ({"preclose_angle": 0.35}, "preclose_angle"),
+    ({"preclose_angle": 0.0}, "preclose_angle"),
+    ({"centring_time": -0.01}, "centring_time"),
 ])
 def test_bad_gripper_settings_name_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -233,6 +236,8 @@ def test_a_bad_ball_mass_or_restitution_is_refused(world):
         Hand(world.arm, world.scene.ball_id, ball_mass=0.0)
     with pytest.raises(TypeError, match="gripper"):
         CatchWorld(with_camera=False, gripper={"force": 1.0})
+    with pytest.raises(TypeError, match="guarded"):
+        GripperConfig(guarded=1)
     with pytest.raises(InvalidValueError, match="attach_stick"):
         world.scene.move_stick((0.4, 0.0, 0.2))
 
@@ -246,3 +251,78 @@ def test_moving_the_stick_by_hand_still_checks_its_arguments(world):
             world.scene.move_stick((0.4, 0.0, 0.2), (0.0, 0.0, 0.0), (1.0, 2.0))
     finally:
         world.scene.release_ball()
+
+
+def _closing_axis(arm) -> np.ndarray:
+    """Unit vector from the left finger towards the right one (world frame)."""
+    right, left = (np.array(p.getLinkState(arm.body_id, int(j), physicsClientId=arm.client_id)[0])
+                   for j in arm.finger_indices)
+    axis = right - left
+    return axis / np.linalg.norm(axis)
+
+
+def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 150):
+    """Close on a ball held still on the physical stick ``offset`` m towards the right finger.
+
+    Returns the world's hand and its contact log, the ball's lateral travel before the grasp (m), the finger angles per
+    frame, and the offset the hand felt at the first frame with a lone finger's touch (or None).
+    """
+    with CatchWorld(with_camera=False, gripper=gripper) as w:
+        arm, hand = w.arm, w.hand
+        grasp, axis = arm.tcp_position(), _closing_axis(arm)
+        w.reset(held=lambda t: (grasp + offset * axis, np.zeros(3)))
+        _settle(w, 5)
+        start = float(w.scene.ball_state().position @ axis)
+        hand.close(w.time)
+        angles, felt, travel = [], None, 0.0
+        for _ in range(frames):
+            _settle(w, 1)
+            angles.append(hand.finger_angles())
+            if felt is None:
+                felt = hand.tactile_offset(grasp)
+            if hand.held_at is None:
+                travel = abs(float(w.scene.ball_state().position @ axis) - start)
+            else:
+                break
+        return hand, hand.log(), travel, np.array(angles), felt, axis
+
+
+def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball():
+    hand, log, travel, angles, felt, axis = _close_on_offset_ball(GripperConfig(), 0.005)
+    assert hand.held_at is not None and hand.held_at > hand.closed_at
+    # the right finger met the ball first and stayed where it touched while the left one came
+    touched = int(np.flatnonzero(log.links & RIGHT_FINGER)[0])
+    assert not log.links[touched] & LEFT_FINGER
+    frame = int((log.t[touched] - hand.closed_at) * 90)
+    assert np.ptp(angles[frame + 1:-1, 0]) < 2e-3
+    assert travel < 0.001
+    # the lone finger felt the ball's centre across the hand: 5 mm to the right of the grasp point
+    np.testing.assert_allclose(felt, 0.005 * axis, atol=1e-3)
+    # without the guard the first finger pushes the ball across the hand before the second arrives
+    unguarded, _, pushed, *_ = _close_on_offset_ball(GripperConfig(guarded=False), 0.005)
+    assert unguarded.held_at is not None and pushed > 0.003
+
+
+def test_a_stopped_finger_closes_again_when_the_other_sweeps_past_the_ball_s_place():
+    with CatchWorld(with_camera=False, gripper=GripperConfig()) as w:
+        arm, hand = w.arm, w.hand
+        grasp, axis = arm.tcp_position(), _closing_axis(arm)
+        w.reset(held=lambda t: (grasp + (0.005 * axis if t < 0.43 else np.array([0.0, 0.0, 0.3])), np.zeros(3)))
+        hand.close(w.time)
+        _settle(w, 38)
+        assert hand.log().in_contact.any() and np.ptp(hand.finger_angles()) > 0.02  # one stopped, one closing
+        _settle(w, 60)  # the ball was taken away: the closing finger found nothing
+        assert hand.held_at is None
+        assert np.all(hand.finger_angles() < -0.1)  # both closed
+
+
+def test_preclosing_narrows_only_an_open_hand(world):
+    hand = world.hand
+    world.reset(held=lambda t: (np.array([0.45, 0.1, 0.2]), np.zeros(3)))
+    hand.preclose()
+    _settle(world, 45)
+    np.testing.assert_allclose(hand.finger_angles(), GripperConfig().preclose_angle, atol=2e-3)
+    hand.close(world.time)
+    hand.preclose()  # closing already: no effect
+    _settle(world, 45)
+    assert np.all(hand.finger_angles() < GripperConfig().approach_angle)

@@ -255,7 +255,8 @@ class Episode:
     closed_at : float or None
         When the gripper was told to close, s.
     grasped_at : float or None
-        The first frame with both fingers on the ball after the closure, s.
+        The grasp: the end of the first physics step with both fingers on the ball after the
+        closure, s (:attr:`~seds_opt.sim.gripper.Hand.held_at`).
     caught : bool or None
         Both fingers still on the ball ``hold_time`` after the closure (None without a gripper).
     """
@@ -487,6 +488,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     # The pre-grasp offset (along the approach axis) of a velocity-matching catcher, and whether it shrinks yet.
     pregrasp = hand.config.pregrasp_distance if hand is not None and stop_on == "rendezvous" else 0.0
     entry_start = None  # when the pre-grasp offset began to shrink
+    centring = centring_goal = np.zeros(3)  # tactile correction of the aim while the fingers close (m)
     T = world.control_period
     tau = world.arm.config.latency_steps * T
     world.reset(**_scenario(name, world, cfg, t_max))
@@ -502,6 +504,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     tracked = 0
     started = False
     last = vel_last = None
+    coasting = False  # on the last estimate, until the grasp (a track lost while the fingers close)
     stop_at = None
     camera, detector = world.camera, world.detector
     detector.reset()  # no window from the previous episode
@@ -552,7 +555,11 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             pos = pos - top_to_aim
         acc = tracker.acceleration
         tracked = tracked + 1 if pos is not None else 0
-        if pos is None and last is not None:
+        # A track lost while the fingers close would restart from the few detections they let through
+        # (biased, with a velocity from two of them): coast on the old one until the grasp instead.
+        if hand is not None and hand.closed_at is not None and last is not None and (pos is None or tracked == 1):
+            coasting = True
+        if (pos is None or coasting) and last is not None:
             # The gripper over the ball can hide it for longer than the tracker coasts; keep the loop
             # going on a constant-velocity extrapolation of the last estimate instead of stopping the arm.
             pos, vel, acc = last[0] + vel_last * (t - last[2]), vel_last, np.zeros(3)
@@ -575,12 +582,24 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                 obs = Observation(t + tau, o_p, v_p, acc, aim + aim_v * tau, aim_v)
                 if entry_start is None and t >= close_after and _closing_rule(obs, hand.config, velocity=True):
                     entry_start = t + tau
+                if entry_start is not None and pregrasp <= hand.config.grasp_depth:
+                    hand.preclose()  # the ball's centre is between the fingers: narrow them
             else:
                 obs = Observation(t + tau, o_p, v_p, acc, tcp + tcp_v * tau, tcp_v)
             setpoint = ctrl.command(obs)
             if aim is not None:  # the arm steers the grasp point: shift the setpoint back by the offset
                 setpoint = setpoint._replace(position=setpoint.position - pregrasp * axis,
                                              velocity=setpoint.velocity + (tcp_v - aim_v))
+            if hand is not None and hand.closed_at is not None and hand.config.centring_time > 0.0:
+                # Tactile centring: a lone finger on the ball tells where the ball is across the hand,
+                # which the coasting estimate no longer does; the grasp point moves there.
+                felt = hand.tactile_offset(tcp)
+                if felt is not None:  # felt from where the grasp point is, shifted by `centring` already
+                    centring_goal = centring + felt
+                step = (centring_goal - centring) * -math.expm1(-T / hand.config.centring_time)
+                centring = centring + step
+                setpoint = setpoint._replace(position=setpoint.position + centring,
+                                             velocity=setpoint.velocity + step / T)
             if setpoint.reference is not None:
                 rows["reference"][k] = setpoint.reference
             _arm_command(world.arm, setpoint, T)
@@ -598,8 +617,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         rows["control_ms"][k], rows["physics_ms"][k] = 1e3 * (t4 - t3), 1e3 * stepping
         rows["world_ms"][k] = 1e3 * (time.perf_counter() - t4 - stepping)
         if hand is not None:
-            if hand.closed_at is not None and grasped_at is None and hand.holding:
-                grasped_at = t + T
+            if grasped_at is None and hand.held_at is not None:
+                grasped_at = hand.held_at  # the physics step of the grasp; the arm brakes from the next frame
             if hand.closed_at is not None and t + T >= hand.closed_at + hand.config.hold_time - 1e-9:
                 caught = hand.holding
                 break

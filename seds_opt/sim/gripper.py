@@ -45,6 +45,9 @@ FINGER_LIMITS = (-0.44, 0.30)
 #: Bits of :attr:`ContactLog.links`: which part of the hand touched the ball in a step.
 RIGHT_FINGER, LEFT_FINGER, PALM = 1, 2, 4
 _ZERO = (0.0, 0.0, 0.0)
+#: How far past the mirror of a stopped finger's angle the other may close before the stopped one
+#: closes too, rad (0.03 rad is about 2 mm at the grasp point).
+_PAST_MARGIN = 0.03
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,12 @@ class GripperConfig:
         ball's weight, far below what dents a ping-pong ball.
     speed : float
         Finger speed while closing in on the ball, rad/s (default the URDF's limit, 0.72 rad/s).
+    preclose_angle : float
+        A velocity-matching catcher's fingers close to this angle during the entry, once the ball's
+        centre is between them (the pre-grasp offset below ``grasp_depth``), rad: at 0.15 about 9 mm
+        of clearance is left on each side of a centred ball, and the closing that follows, blind
+        because the fingers hide the ball from the camera, is 0.13 s instead of 0.33 s. Equal to
+        ``open_angle``: no pre-closing.
     approach_angle : float
         Where the fast closing stops, rad: at 0.06 the inner faces are still about 4 mm from a
         centred ball on each side. From there the fingers close at ``contact_speed``.
@@ -90,6 +99,16 @@ class GripperConfig:
         ball's ``lateral_friction``).
     finger_restitution : float
         Restitution of the fingers and the palm, in [0, 1] (pybullet multiplies it with the ball's).
+    guarded : bool
+        Guarded closing (default True): a finger that touches the ball before the other stops where
+        it is and waits, and both squeeze once both touch. Without it the first finger pushes the
+        ball across the hand, against the stick or the table, until the second one arrives.
+    centring_time : float
+        Tactile centring while a guarded closing waits (0 turns it off), s. A finger that touches the
+        ball alone knows where the ball is across the hand (its contact point plus the ball's radius
+        along the contact normal): the catcher then shifts the grasp point onto that centre within
+        about this time, instead of pushing the ball with the stopped finger while it follows the
+        camera's estimate, which coasts while the fingers hide the ball.
     hold_time : float
         How long after the gripper closes the ball must still be in the hand to count as caught, s.
     pregrasp_distance : float
@@ -105,6 +124,7 @@ class GripperConfig:
 
     open_angle: float = 0.30
     close_angle: float = -0.25
+    preclose_angle: float = 0.15
     force: float = 0.05
     speed: float = FINGER_SPEED_LIMIT
     approach_angle: float = 0.06
@@ -115,13 +135,15 @@ class GripperConfig:
     close_speed: float = 0.05
     finger_friction: float = 1.0
     finger_restitution: float = 0.5
+    guarded: bool = True
+    centring_time: float = 0.04
     hold_time: float = 1.0
     pregrasp_distance: float = 0.05
     entry_time: float = 1.0
 
     def __post_init__(self):
         lo, hi = FINGER_LIMITS
-        for name in ("open_angle", "close_angle", "approach_angle"):
+        for name in ("open_angle", "close_angle", "approach_angle", "preclose_angle"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
                 raise InvalidTypeError(f"{name} must be a number (rad), got {value!r}")
@@ -133,6 +155,9 @@ class GripperConfig:
         if not self.close_angle <= self.approach_angle <= self.open_angle:
             raise InvalidValueError(f"approach_angle ({self.approach_angle}) must lie between close_angle "
                                     f"({self.close_angle}) and open_angle ({self.open_angle})")
+        if not self.approach_angle <= self.preclose_angle <= self.open_angle:
+            raise InvalidValueError(f"preclose_angle ({self.preclose_angle}) must lie between approach_angle "
+                                    f"({self.approach_angle}) and open_angle ({self.open_angle})")
         check_positive(self.force, "force")
         for name in ("speed", "contact_speed"):
             check_positive(getattr(self, name), name)
@@ -150,6 +175,9 @@ class GripperConfig:
         check_positive(self.finger_friction, "finger_friction", allow_zero=True)
         if not 0.0 <= check_positive(self.finger_restitution, "finger_restitution", allow_zero=True) <= 1.0:
             raise InvalidValueError(f"finger_restitution must be in [0, 1], got {self.finger_restitution!r}")
+        if not isinstance(self.guarded, bool | np.bool_):
+            raise InvalidTypeError(f"guarded must be a bool, got {self.guarded!r}")
+        check_positive(self.centring_time, "centring_time", allow_zero=True)
         check_positive(self.hold_time, "hold_time")
         check_positive(self.pregrasp_distance, "pregrasp_distance", allow_zero=True)
         if self.pregrasp_distance > 0.3:
@@ -281,6 +309,8 @@ class Hand:
     config : GripperConfig, optional
     ball_mass : float
         kg, for :class:`ContactLog`.
+    ball_radius : float, optional
+        m, for :meth:`tactile_offset` (default: the ball's collision sphere).
 
     Attributes
     ----------
@@ -288,20 +318,29 @@ class Hand:
         pybullet link index -> :data:`RIGHT_FINGER`, :data:`LEFT_FINGER` or :data:`PALM`.
     closed_at : float or None
         Time of the last :meth:`close`, s.
+    held_at : float or None
+        End of the first physics step after that closure in which both fingers touched the ball, s:
+        the grasp.
     """
 
-    def __init__(self, arm, ball_id: int, config: GripperConfig | None = None, *, ball_mass: float):
+    def __init__(self, arm, ball_id: int, config: GripperConfig | None = None, *, ball_mass: float,
+                 ball_radius: float | None = None):
         config = GripperConfig() if config is None else config
         if not isinstance(config, GripperConfig):
             raise InvalidTypeError(f"config must be a GripperConfig, got {type(config).__name__}")
         self.arm, self.ball_id, self.config = arm, int(ball_id), config
         self.ball_mass = check_positive(ball_mass, "ball_mass")
         cid = arm.client_id
+        if ball_radius is None:  # a sphere's collision shape: dimensions[0] is its radius
+            ball_radius = p.getCollisionShapeData(self.ball_id, -1, physicsClientId=cid)[0][3][0]
+        self.ball_radius = check_positive(ball_radius, "ball_radius")
         parts = {}
         for j in range(p.getNumJoints(arm.body_id, physicsClientId=cid)):
             parts[p.getJointInfo(arm.body_id, j, physicsClientId=cid)[12].decode()] = j
         self.link_bits = {parts["katana_r_finger_link"]: RIGHT_FINGER, parts["katana_l_finger_link"]: LEFT_FINGER,
                           parts["katana_gripper_link"]: PALM}
+        # pybullet's link index is its joint's: the finger joints by their contact bit.
+        self._finger_joint = {RIGHT_FINGER: parts["katana_r_finger_link"], LEFT_FINGER: parts["katana_l_finger_link"]}
         for link in range(-1, p.getNumJoints(arm.body_id, physicsClientId=cid)):
             p.setCollisionFilterPair(arm.body_id, self.ball_id, link, -1, int(link in self.link_bits),
                                      physicsClientId=cid)
@@ -313,34 +352,87 @@ class Hand:
     def reset(self) -> None:
         """Clear the contact log and forget a closure (the arm's own reset opens the fingers)."""
         self.closed_at: float | None = None
+        self.held_at: float | None = None
         self._phase = "open"
         self._rows: list[tuple] = []
         self._last_bits = 0
+        # (point on the finger, normal towards the ball) of a lone finger's last contact in the frame
+        # being simulated, and in the last whole frame (what the catcher reads)
+        self._touch = self._felt = None
+        self._stopped = 0  # fingers a guarded closing holds where they touched the ball (bits)
+        self._stopped_angle = 0.0
+        self._target = (float(self.config.open_angle), float(self.config.speed))
 
-    def _servo(self, angle: float, speed: float) -> None:
-        for j in self.arm.finger_indices:
+    def _servo(self, angle: float, speed: float, fingers: int = RIGHT_FINGER | LEFT_FINGER) -> None:
+        for bit, j in self._finger_joint.items():
+            if not bit & fingers:
+                continue
             p.setJointMotorControl2(self.arm.body_id, int(j), p.POSITION_CONTROL, targetPosition=float(angle),
                                     force=float(self.config.force), maxVelocity=float(speed),
                                     physicsClientId=self.arm.client_id)
 
+    def _command(self, angle: float, speed: float) -> None:
+        # The closing target of the fingers a guarded closing does not hold.
+        self._target = (float(angle), float(speed))
+        self._servo(angle, speed, (RIGHT_FINGER | LEFT_FINGER) & ~self._stopped)
+
     def close(self, t: float) -> None:
         """Start closing the fingers at time ``t`` (s): fast to ``approach_angle``, then slowly (:meth:`update`)."""
-        self._servo(self.config.approach_angle, self.config.speed)
+        self._stopped = 0
+        self._command(self.config.approach_angle, self.config.speed)
         self._phase = "approach"
         self.closed_at = float(t)
+        self.held_at = None
+
+    def preclose(self) -> None:
+        """Narrow an open hand to ``config.preclose_angle`` (the ball is between the fingers, not yet held)."""
+        if self._phase == "open":
+            self._command(self.config.preclose_angle, self.config.speed)
+            self._phase = "preclosed"
 
     def open(self) -> None:
         """Open the fingers to ``config.open_angle``."""
-        self._servo(self.config.open_angle, self.config.speed)
+        self._stopped = 0
+        self._command(self.config.open_angle, self.config.speed)
         self._phase = "open"
-        self.closed_at = None
+        self.closed_at = self.held_at = None
 
     def update(self) -> None:
         """Once per control period: switch a closing hand to its slow contact phase at ``approach_angle``."""
+        self._felt, self._touch = self._touch, None
+        # A finger stopped on the ball means the ball is within reach: the other goes on slowly.
         if self._phase == "approach" and (
-                self.touching or float(self.finger_angles().max()) <= self.config.approach_angle + 2e-3):
-            self._servo(self.config.close_angle, self.config.contact_speed)
+                self._stopped or self.touching
+                or float(self.finger_angles().max()) <= self.config.approach_angle + 2e-3):
+            self._command(self.config.close_angle, self.config.contact_speed)
             self._phase = "contact"
+
+    def _guard(self, bits: int) -> None:
+        # Guarded closing, after every physics step: a finger that touches the ball alone stops and
+        # stays stopped (a bouncing contact must not restart it); both squeeze once both touch, or
+        # once the other finger touches the ball alone (it left the stopped one: pinch it now).
+        fingers = bits & (RIGHT_FINGER | LEFT_FINGER)
+        if fingers == RIGHT_FINGER | LEFT_FINGER or (fingers and self._stopped and fingers != self._stopped):
+            self._stopped = 0
+            self._command(self.config.close_angle, self.config.contact_speed)
+            self._phase = "squeeze"
+        elif self._stopped and not fingers and self._phase == "contact" and self._past_centre():
+            # The other finger closed past where the ball the stopped one touched would be (the
+            # mirror angle, faces a ball's diameter apart) without meeting it: the ball moved off
+            # towards the stopped finger, which must close too.
+            self._stopped = 0
+            self._command(self.config.close_angle, self.config.contact_speed)
+            self._phase = "squeeze"
+        elif fingers and not self._stopped:
+            self._stopped = fingers
+            self._stopped_angle = p.getJointState(self.arm.body_id, self._finger_joint[fingers],
+                                                  physicsClientId=self.arm.client_id)[0]
+            self._servo(self._stopped_angle, self.config.speed, fingers)
+
+    def _past_centre(self) -> bool:
+        moving = self._finger_joint[(RIGHT_FINGER | LEFT_FINGER) & ~self._stopped]
+        angle = p.getJointState(self.arm.body_id, moving, physicsClientId=self.arm.client_id)[0]
+        return angle < -self._stopped_angle - _PAST_MARGIN
 
     def finger_angles(self) -> np.ndarray:
         """Right and left finger angles (2,), rad."""
@@ -349,7 +441,12 @@ class Hand:
         return np.array([s[0] for s in states])
 
     def record(self, t: float, stick_force=None) -> None:
-        """Log the hand-ball contact of the physics step that just ended at ``t`` (s)."""
+        """Log the hand-ball contact of the physics step that just ended at ``t`` (s).
+
+        While a guarded closing (:attr:`GripperConfig.guarded`) waits for both fingers, this also
+        stops a finger that touches the ball alone, so the reaction comes within one physics step.
+        """
+        guarding = self.config.guarded and self._phase in ("approach", "contact")
         cid = self.arm.client_id
         contacts = p.getContactPoints(bodyA=self.ball_id, physicsClientId=cid)
         velocity = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
@@ -357,11 +454,14 @@ class Hand:
         if not contacts:  # most steps: nothing touches the ball (the log turns rows into arrays once)
             self._rows.append((t, _ZERO, 0.0, 0, velocity, _ZERO, stick))
             self._last_bits = 0
+            if guarding and self._stopped:
+                self._guard(0)
             return
         force, other = np.zeros(3), np.zeros(3)
         normal = 0.0
         bits = 0
         arm_id = self.arm.body_id
+        touch, pressed = None, 0.0
         for c in contacts:
             # contactNormalOnB points from B to the ball (A). The friction directions are those of the
             # force on B: the ball feels minus them (the per-step momentum balance in the tests holds
@@ -373,10 +473,33 @@ class Hand:
                 bits |= bit
                 normal += c[9]
                 force += f
+                if bit != PALM and c[9] > pressed:
+                    touch, pressed = (c[6], c[7]), c[9]
             else:  # the table, the ramp
                 other += f
         self._rows.append((t, force, normal, bits, velocity, other, stick))
         self._last_bits = bits
+        if self.held_at is None and self.closed_at is not None and self.holding:
+            self.held_at = float(t)
+        if guarding:
+            self._guard(bits)
+            # Only the stopped finger's touch measures where the ball is: a closing finger moves it.
+            if self._stopped and (bits & (RIGHT_FINGER | LEFT_FINGER)) == self._stopped:
+                self._touch = touch
+
+    def tactile_offset(self, point) -> np.ndarray | None:
+        """Where a lone finger's touch puts the ball's centre across the hand, from ``point`` (3,), m.
+
+        In the last control period exactly one finger touched the ball: its contact point plus the
+        ball's radius along the contact normal is the ball's centre as that finger feels it. Returns
+        its offset from ``point`` along the normal (3,), the one direction a touch measures, or None
+        when no finger touched alone in that period.
+        """
+        if self._felt is None:
+            return None
+        on_finger, normal = np.asarray(self._felt[0]), np.asarray(self._felt[1])
+        centre = on_finger + self.ball_radius * normal
+        return float((centre - np.asarray(point, dtype=float)) @ normal) * normal
 
     @property
     def touching(self) -> int:

@@ -152,7 +152,8 @@ class CatchWorld:
             self.arm = KatanaArm(self.client, config=arm_config, q0=self.q0)
             self.hand = None
             if gripper is not None:
-                self.hand = Hand(self.arm, self.scene.ball_id, gripper, ball_mass=self.scene.config.ball_mass)
+                self.hand = Hand(self.arm, self.scene.ball_id, gripper, ball_mass=self.scene.config.ball_mass,
+                                 ball_radius=self.scene.config.ball_radius)
             else:
                 for link in range(-1, p.getNumJoints(self.arm.body_id, physicsClientId=self.client)):
                     p.setCollisionFilterPair(self.arm.body_id, self.scene.ball_id, link, -1, 0,
