@@ -457,11 +457,15 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     Notes
     -----
     A physical catch (``world`` built with a gripper): the catcher steers the grasp point onto the
-    ball's centre; once the closing rule holds (from the tracked, latency-compensated estimates, and
-    in experiment 2 only after the reversal) the fingers close while the catcher keeps tracking (the
-    tracker coasts on detections the fingers hide more than ``cfg.closing_max_occlusion`` of); once
-    both fingers hold the ball the
-    experimenter lets go of the stick and the arm brakes to rest within its limits. The episode ends
+    ball's centre (a velocity-matching catcher first in front of the mouth, then draws the ball in,
+    narrowing the fingers to ``preclose_angle`` once the ball is between them); once the closing rule
+    holds (from the tracked, latency-compensated estimates, and in experiment 2 only after the
+    reversal) the fingers close while the catcher keeps tracking (the tracker ignores detections the
+    fingers hide more than ``cfg.closing_max_occlusion`` of, and a track lost meanwhile is not
+    restarted: the catcher coasts on the last estimate until the grasp). A guarded closing stops the
+    first finger to touch the ball, and its touch shifts the grasp point onto the ball across the
+    hand (:meth:`~seds_opt.sim.gripper.Hand.tactile_offset`, ``centring_time``). Once both fingers
+    hold the ball the experimenter lets go of the stick and the arm brakes to rest within its limits. The episode ends
     ``hold_time`` after the closure, and the ball is caught if both fingers still hold it then.
     """
     check_choice(name, "name", set(EXPERIMENTS))
@@ -849,7 +853,8 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
         out["settings"]["gripper"] = {"grasp_depth": g.grasp_depth, "grasp_height": g.grasp_height,
                                       "close_distance": g.close_distance, "close_speed": g.close_speed,
                                       "force_Nm": g.force, "hold_time": g.hold_time,
-                                      "pregrasp_distance": g.pregrasp_distance}
+                                      "pregrasp_distance": g.pregrasp_distance, "guarded": g.guarded,
+                                      "centring_time": g.centring_time, "preclose_angle": g.preclose_angle}
     return out
 
 
@@ -1083,10 +1088,14 @@ def physical_report_text(results, *, command: str) -> str:
         f"grasp point {f(g['grasp_depth'], 1e3, 'g')} mm behind the finger tips onto the ball's centre, and the "
         f"gripper closes when the estimated distance is below {f(g['close_distance'], 1e3, 'g')} mm (learned: and "
         f"the relative speed below {f(g['close_speed'], 1e2, 'g')} cm/s; the learned catcher first meets the ball "
-        f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in). Caught: both fingers "
+        f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in). "
+        + ("Guarded closing, both catchers: the first finger to touch the ball stops, its touch moves the grasp "
+           "point onto the ball, and both squeeze once both touch. " if g.get("guarded") else "")
+        + f"Caught: both fingers "
         f"still on the ball {f(g['hold_time'], 1, 'g')} s after the closure. Impulse: the hand's contact impulse "
-        "(pybullet's normal and friction forces, every physics step) from the first contact to the grasp (both "
-        "fingers on the ball); horizontal: its horizontal part, free of the ball's weight. Momentum check: the "
+        "(pybullet's normal and friction forces, every physics step) from the first contact to the grasp (the "
+        "physics step in which both fingers touch the ball); horizontal: its horizontal part, free of the ball's "
+        "weight. Momentum check: the "
         "largest mismatch between the ball's change of momentum and the impulse of every force on it.",
         "",
         "| experiment | seed | caught learned / baseline | impulse learned / baseline [mN·s] | ratio | "

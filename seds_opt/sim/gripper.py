@@ -8,6 +8,17 @@ and the controller never aims them at it. The fingers are the URDF's revolute fi
 pybullet position servos with the torque cap :attr:`GripperConfig.force` and the Katana's finger speed
 limit, so a closing finger stops where the ball resists it and squeezes with a bounded force.
 
+Guarded closing
+---------------
+A ball that sits a few millimetres off the hand's centre meets one finger first, and that finger,
+closing on, would push it across the hand against the stick or the table until the other arrived:
+in the earlier closing this push was most of a gentle catch's impulse (2.4 of 2.4 mN·s in experiment
+1, seed 0). So the first finger to touch the ball alone stops where it is, and the two squeeze once
+both touch (or once the other has closed past where the ball would be without meeting it). The
+stopped finger's contact point, plus the ball's radius along the contact normal, is where the ball
+is across the hand (a tactile measurement, :meth:`Hand.tactile_offset`), which the catcher uses to
+move the grasp point onto it while the camera, the ball hidden by the fingers, cannot.
+
 Measured, not inferred
 ----------------------
 :meth:`Hand.record` runs after every physics step and reads ``getContactPoints`` between the ball and
