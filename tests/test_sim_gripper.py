@@ -69,7 +69,8 @@ def test_a_ball_released_between_the_closing_fingers_stays_in_the_hand(world):
         if hand.holding:
             break
     assert hand.holding
-    assert not scene.is_held  # the experimenter let go once both fingers held the ball
+    _settle(world, 6)  # the experimenter lets go once both fingers have held the ball for release_after
+    assert not scene.is_held and not scene.on_physical_stick
     t_grasp = world.time
     _settle(world, 90)  # one second, gravity on
     assert hand.holding
@@ -278,8 +279,8 @@ def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 1
         for _ in range(frames):
             _settle(w, 1)
             angles.append(hand.finger_angles())
-            if felt is None:
-                felt = hand.tactile_offset(grasp)
+            if felt is None and hand.tactile_offset(grasp) is not None:
+                felt = hand.tactile_offset(grasp), hand.tactile_centre() - w.scene.ball_state().position
             if hand.held_at is None:
                 travel = abs(float(w.scene.ball_state().position @ axis) - start)
             else:
@@ -296,8 +297,9 @@ def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball
     frame = int((log.t[touched] - hand.closed_at) * 90)
     assert np.ptp(angles[frame + 1:-1, 0]) < 2e-3
     assert travel < 0.001
-    # the lone finger felt the ball's centre across the hand: 5 mm to the right of the grasp point
-    np.testing.assert_allclose(felt, 0.005 * axis, atol=1e-3)
+    # the lone finger felt the ball's centre: 5 mm to the right of the grasp point, where the ball is
+    np.testing.assert_allclose(felt[0], 0.005 * axis, atol=1e-3)
+    assert np.linalg.norm(felt[1]) < 1e-3
     # without the guard the first finger pushes the ball across the hand before the second arrives
     unguarded, _, pushed, *_ = _close_on_offset_ball(GripperConfig(guarded=False), 0.005)
     assert unguarded.held_at is not None and pushed > 0.003
@@ -326,3 +328,20 @@ def test_preclosing_narrows_only_an_open_hand(world):
     hand.preclose()  # closing already: no effect
     _settle(world, 45)
     assert np.all(hand.finger_angles() < GripperConfig().approach_angle)
+
+
+def test_the_experimenter_lets_go_of_the_stick_once_the_hand_has_held_the_ball_a_while():
+    gripper = GripperConfig(release_after=0.05)
+    with CatchWorld(with_camera=False, gripper=gripper) as w:
+        grasp = w.arm.tcp_position()
+        w.reset(held=lambda t: (grasp, np.zeros(3)))
+        w.hand.close(w.time)
+        states = []
+        for _ in range(90):
+            _settle(w, 1)
+            states.append((w.time, w.hand.held_at, w.scene.on_physical_stick))
+        held_at = w.hand.held_at
+        assert held_at is not None and w.hand.holding
+        on_stick = [(t, stick) for t, _, stick in states]
+        assert all(stick for t, stick in on_stick if t < held_at + 0.05 - 0.012)
+        assert not any(stick for t, stick in on_stick if t > held_at + 0.05 + 0.012)

@@ -567,6 +567,13 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             # The gripper over the ball can hide it for longer than the tracker coasts; keep the loop
             # going on a constant-velocity extrapolation of the last estimate instead of stopping the arm.
             pos, vel, acc = last[0] + vel_last * (t - last[2]), vel_last, np.zeros(3)
+        felt = None if hand is None or hand.closed_at is None or grasped_at is not None else hand.tactile_centre()
+        if felt is not None and pos is not None:
+            # The stopped finger feels where the ball is, which the camera no longer sees: that is the estimate
+            # (the velocity stays the estimate's), and the coasting goes on from it.
+            pos = felt
+            if coasting:
+                last = (pos, vel_last, t)
         if pos is not None:
             rows["estimate"][k], rows["estimate_velocity"][k] = pos, vel
         if grasped_at is None and (tracked >= cfg.warmup_frames or (pos is not None and started)):
@@ -854,7 +861,8 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
                                       "close_distance": g.close_distance, "close_speed": g.close_speed,
                                       "force_Nm": g.force, "hold_time": g.hold_time,
                                       "pregrasp_distance": g.pregrasp_distance, "guarded": g.guarded,
-                                      "centring_time": g.centring_time, "preclose_angle": g.preclose_angle}
+                                      "centring_time": g.centring_time, "preclose_angle": g.preclose_angle,
+                                      "release_after": g.release_after}
     return out
 
 

@@ -120,6 +120,9 @@ class GripperConfig:
         along the contact normal): the catcher then shifts the grasp point onto that centre within
         about this time, instead of pushing the ball with the stopped finger while it follows the
         camera's estimate, which coasts while the fingers hide the ball.
+    release_after : float
+        The experimenter lets go of the stick once both fingers have held the ball this long without
+        a break, s (0: at the first physics step in which both touch it, a touch that may be a bounce).
     hold_time : float
         How long after the gripper closes the ball must still be in the hand to count as caught, s.
     pregrasp_distance : float
@@ -148,6 +151,7 @@ class GripperConfig:
     finger_restitution: float = 0.5
     guarded: bool = True
     centring_time: float = 0.04
+    release_after: float = 0.05
     hold_time: float = 1.0
     pregrasp_distance: float = 0.05
     entry_time: float = 1.0
@@ -189,6 +193,7 @@ class GripperConfig:
         if not isinstance(self.guarded, bool | np.bool_):
             raise InvalidTypeError(f"guarded must be a bool, got {self.guarded!r}")
         check_positive(self.centring_time, "centring_time", allow_zero=True)
+        check_positive(self.release_after, "release_after", allow_zero=True)
         check_positive(self.hold_time, "hold_time")
         check_positive(self.pregrasp_distance, "pregrasp_distance", allow_zero=True)
         if self.pregrasp_distance > 0.3:
@@ -345,6 +350,7 @@ class Hand:
         if ball_radius is None:  # a sphere's collision shape: dimensions[0] is its radius
             ball_radius = p.getCollisionShapeData(self.ball_id, -1, physicsClientId=cid)[0][3][0]
         self.ball_radius = check_positive(ball_radius, "ball_radius")
+        self._dt = p.getPhysicsEngineParameters(physicsClientId=cid)["fixedTimeStep"]
         parts = {}
         for j in range(p.getNumJoints(arm.body_id, physicsClientId=cid)):
             parts[p.getJointInfo(arm.body_id, j, physicsClientId=cid)[12].decode()] = j
@@ -364,6 +370,7 @@ class Hand:
         """Clear the contact log and forget a closure (the arm's own reset opens the fingers)."""
         self.closed_at: float | None = None
         self.held_at: float | None = None
+        self._held_since: float | None = None  # start of the current run of steps with both fingers on the ball
         self._phase = "open"
         self._rows: list[tuple] = []
         self._last_bits = 0
@@ -465,6 +472,7 @@ class Hand:
         if not contacts:  # most steps: nothing touches the ball (the log turns rows into arrays once)
             self._rows.append((t, _ZERO, 0.0, 0, velocity, _ZERO, stick))
             self._last_bits = 0
+            self._held_since = None
             if guarding and self._stopped:
                 self._guard(0)
             return
@@ -490,32 +498,49 @@ class Hand:
                 other += f
         self._rows.append((t, force, normal, bits, velocity, other, stick))
         self._last_bits = bits
-        if self.held_at is None and self.closed_at is not None and self.holding:
-            self.held_at = float(t)
+        if self.holding:
+            if self._held_since is None:
+                self._held_since = float(t)
+            if self.held_at is None and self.closed_at is not None:
+                self.held_at = float(t)
+        else:
+            self._held_since = None
         if guarding:
             self._guard(bits)
             # Only the stopped finger's touch measures where the ball is: a closing finger moves it.
             if self._stopped and (bits & (RIGHT_FINGER | LEFT_FINGER)) == self._stopped:
                 self._touch = touch
 
-    def tactile_offset(self, point) -> np.ndarray | None:
-        """Where a lone finger's touch puts the ball's centre across the hand, from ``point`` (3,), m.
+    def tactile_centre(self) -> np.ndarray | None:
+        """The ball's centre as the stopped finger of a guarded closing feels it (3,), m, or None.
 
-        In the last control period exactly one finger touched the ball: its contact point plus the
-        ball's radius along the contact normal is the ball's centre as that finger feels it. Returns
-        its offset from ``point`` along the normal (3,), the one direction a touch measures, or None
-        when no finger touched alone in that period.
+        The fingers' pads sense where they are touched (a tactile array): the contact point plus
+        the ball's radius along the contact normal is the ball's centre. None unless that finger,
+        alone, touched the ball in the last control period.
         """
         if self._felt is None:
             return None
-        on_finger, normal = np.asarray(self._felt[0]), np.asarray(self._felt[1])
-        centre = on_finger + self.ball_radius * normal
+        return np.asarray(self._felt[0]) + self.ball_radius * np.asarray(self._felt[1])
+
+    def tactile_offset(self, point) -> np.ndarray | None:
+        """Offset of :meth:`tactile_centre` from ``point`` (3,) across the hand (along the contact normal), m.
+
+        None when :meth:`tactile_centre` is.
+        """
+        centre = self.tactile_centre()
+        if centre is None:
+            return None
+        normal = np.asarray(self._felt[1])
         return float((centre - np.asarray(point, dtype=float)) @ normal) * normal
 
     @property
     def touching(self) -> int:
         """Bit mask of the parts in contact with the ball in the last recorded step."""
         return self._last_bits
+
+    def held_for(self, t: float) -> float:
+        """How long both fingers have touched the ball without a break, up to the step ending at ``t`` (s)."""
+        return 0.0 if self._held_since is None else float(t) - self._held_since + self._dt
 
     @property
     def holding(self) -> bool:

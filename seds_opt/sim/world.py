@@ -245,8 +245,9 @@ class CatchWorld:
                 scene._set_stick_tip(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt)
             scene.step(1, before_step=self.arm.compensate_gravity)
             hand.record(self.time + (i + 1) * dt, scene.stick_force() if on_stick else None)
-            if on_stick and hand.holding:
-                # The experimenter lets go once both fingers hold the ball (within one physics step).
+            # The experimenter lets go once both fingers have held the ball for release_after.
+            if on_stick and hand.holding and \
+                    hand.held_for(self.time + (i + 1) * dt) >= hand.config.release_after - 1e-9:
                 self.release()
         hand.update()
         self.time += self._rates.T
