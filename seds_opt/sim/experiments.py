@@ -463,8 +463,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     reversal) the fingers close while the catcher keeps tracking (the tracker ignores detections the
     fingers hide more than ``cfg.closing_max_occlusion`` of, and a track lost meanwhile is not
     restarted: the catcher coasts on the last estimate until the grasp). A guarded closing stops the
-    first finger to touch the ball, and its touch shifts the grasp point onto the ball across the
-    hand (:meth:`~seds_opt.sim.gripper.Hand.tactile_offset`, ``centring_time``). Once both fingers
+    first finger to touch the ball, and its touch shifts the grasp point onto the ball
+    (:meth:`~seds_opt.sim.gripper.Hand.tactile_centre`, ``centring_time``). Once both fingers
     hold the ball the experimenter lets go of the stick and the arm brakes to rest within its limits. The episode ends
     ``hold_time`` after the closure, and the ball is caught if both fingers still hold it then.
     """
@@ -602,11 +602,12 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                 setpoint = setpoint._replace(position=setpoint.position - pregrasp * axis,
                                              velocity=setpoint.velocity + (tcp_v - aim_v))
             if hand is not None and hand.closed_at is not None and hand.config.centring_time > 0.0:
-                # Tactile centring: a lone finger on the ball tells where the ball is across the hand,
-                # which the coasting estimate no longer does; the grasp point moves there.
-                felt = hand.tactile_offset(tcp)
+                # Tactile centring: the stopped finger tells where the ball is, which the coasting
+                # estimate no longer does, and the grasp point moves there faster than the model's
+                # closing would take it (the model's own reference still sits a few mm off the ball).
+                felt = hand.tactile_centre()
                 if felt is not None:  # felt from where the grasp point is, shifted by `centring` already
-                    centring_goal = centring + felt
+                    centring_goal = centring + (felt - tcp)
                 step = (centring_goal - centring) * -math.expm1(-T / hand.config.centring_time)
                 centring = centring + step
                 setpoint = setpoint._replace(position=setpoint.position + centring,

@@ -16,8 +16,8 @@ in the earlier closing this push was most of a gentle catch's impulse (2.4 of 2.
 1, seed 0). So the first finger to touch the ball alone stops where it is, and the two squeeze once
 both touch (or once the other has closed past where the ball would be without meeting it). The
 stopped finger's contact point, plus the ball's radius along the contact normal, is where the ball
-is across the hand (a tactile measurement, :meth:`Hand.tactile_offset`), which the catcher uses to
-move the grasp point onto it while the camera, the ball hidden by the fingers, cannot.
+is (a tactile measurement, :meth:`Hand.tactile_centre`), which the catcher uses to move the grasp
+point onto it while the camera, the ball hidden by the fingers, cannot.
 
 Measured, not inferred
 ----------------------
@@ -115,11 +115,11 @@ class GripperConfig:
         it is and waits, and both squeeze once both touch. Without it the first finger pushes the
         ball across the hand, against the stick or the table, until the second one arrives.
     centring_time : float
-        Tactile centring while a guarded closing waits (0 turns it off), s. A finger that touches the
-        ball alone knows where the ball is across the hand (its contact point plus the ball's radius
-        along the contact normal): the catcher then shifts the grasp point onto that centre within
-        about this time, instead of pushing the ball with the stopped finger while it follows the
-        camera's estimate, which coasts while the fingers hide the ball.
+        Tactile centring while a guarded closing waits (0 turns it off), s. The finger that stopped on
+        the ball knows where the ball is (:meth:`Hand.tactile_centre`): the catcher then shifts the
+        grasp point onto that centre within about this time, instead of following the camera's
+        estimate, which coasts while the fingers hide the ball, and pushing the ball with the
+        stopped finger or meeting it off the fingers' middle.
     release_after : float
         The experimenter lets go of the stick once both fingers have held the ball this long without
         a break, s (0: at the first physics step in which both touch it, a touch that may be a bounce).
@@ -326,7 +326,7 @@ class Hand:
     ball_mass : float
         kg, for :class:`ContactLog`.
     ball_radius : float, optional
-        m, for :meth:`tactile_offset` (default: the ball's collision sphere).
+        m, for :meth:`tactile_centre` (default: the ball's collision sphere).
 
     Attributes
     ----------
@@ -521,17 +521,6 @@ class Hand:
         if self._felt is None:
             return None
         return np.asarray(self._felt[0]) + self.ball_radius * np.asarray(self._felt[1])
-
-    def tactile_offset(self, point) -> np.ndarray | None:
-        """Offset of :meth:`tactile_centre` from ``point`` (3,) across the hand (along the contact normal), m.
-
-        None when :meth:`tactile_centre` is.
-        """
-        centre = self.tactile_centre()
-        if centre is None:
-            return None
-        normal = np.asarray(self._felt[1])
-        return float((centre - np.asarray(point, dtype=float)) @ normal) * normal
 
     @property
     def touching(self) -> int:
