@@ -453,7 +453,8 @@ def plot_lambda(traces, ax=None, *, title: str, xlim=None, fontsize: float = 8, 
     ax.set(xlabel="t [s]", ylabel="lambda", title=title)
     if xlim is not None:
         ax.set_xlim(*xlim)
-    ax.legend(fontsize=fontsize)
+    if lines:  # no traces (a run without timing): no legend to draw
+        ax.legend(fontsize=fontsize)
     return lines
 
 
