@@ -476,7 +476,9 @@ class Hand:
             if guarding and self._stopped:
                 self._guard(0)
             return
-        force, other = np.zeros(3), np.zeros(3)
+        # In scalars: every step with the ball on the table or in the hand lands here, and numpy's
+        # per-call overhead on 3-vectors was most of this method's time.
+        hx = hy = hz = ox = oy = oz = 0.0
         normal = 0.0
         bits = 0
         arm_id = self.arm.body_id
@@ -485,18 +487,21 @@ class Hand:
             # contactNormalOnB points from B to the ball (A). The friction directions are those of the
             # force on B: the ball feels minus them (the per-step momentum balance in the tests holds
             # to 1e-7 with this sign and fails by 20 % with the other).
-            f = c[9] * np.asarray(c[7]) - c[10] * np.asarray(c[11]) - c[12] * np.asarray(c[13])
+            n, f1, d1, f2, d2 = c[9], c[10], c[11], c[12], c[13]
+            fx = n * c[7][0] - f1 * d1[0] - f2 * d2[0]
+            fy = n * c[7][1] - f1 * d1[1] - f2 * d2[1]
+            fz = n * c[7][2] - f1 * d1[2] - f2 * d2[2]
             # A point within the collision margin but not pressed (normal force 0) is not a contact.
-            bit = self.link_bits.get(c[4], 0) if c[2] == arm_id and c[9] > 0.0 else 0
+            bit = self.link_bits.get(c[4], 0) if c[2] == arm_id and n > 0.0 else 0
             if bit:
                 bits |= bit
-                normal += c[9]
-                force += f
-                if bit != PALM and c[9] > pressed:
-                    touch, pressed = (c[6], c[7]), c[9]
+                normal += n
+                hx, hy, hz = hx + fx, hy + fy, hz + fz
+                if bit != PALM and n > pressed:
+                    touch, pressed = (c[6], c[7]), n
             else:  # the table, the ramp
-                other += f
-        self._rows.append((t, force, normal, bits, velocity, other, stick))
+                ox, oy, oz = ox + fx, oy + fy, oz + fz
+        self._rows.append((t, (hx, hy, hz), normal, bits, velocity, (ox, oy, oz), stick))
         self._last_bits = bits
         if self.holding:
             if self._held_since is None:

@@ -39,6 +39,7 @@ capped at ``SceneConfig.stick_max_force``), a finger that hits it pushes it, and
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -271,7 +272,7 @@ class Scene:
         #: this package does around each step (gravity compensation, the stick, drag, the contact log).
         self.step_time = 0.0
         self._stick: dict | None = None
-        self._stick_force = np.zeros(3)
+        self._stick_force = (0.0, 0.0, 0.0)
         self._extra_ids: list[int] = []
         theta = np.radians(config.ramp_angle_deg)
         yaw = np.radians(config.ramp_yaw_deg)
@@ -478,7 +479,7 @@ class Scene:
         p.resetBasePositionAndOrientation(self.ball_id, pos.tolist(), [0, 0, 0, 1], physicsClientId=cid)
         p.resetBaseVelocity(self.ball_id, vel.tolist(), [0.0, 0.0, 0.0], physicsClientId=cid)
         self._stick = {"position": pos, "velocity": vel, "acceleration": np.zeros(3)}
-        self._stick_force = np.zeros(3)
+        self._stick_force = (0.0, 0.0, 0.0)
         self.move_stick(pos, vel)
 
     def move_stick(self, position, velocity=(0.0, 0.0, 0.0), acceleration=(0.0, 0.0, 0.0), *,
@@ -513,21 +514,25 @@ class Scene:
 
     def stick_force(self) -> np.ndarray:
         """Force (3,) the physical stick applied in the last physics step, N (zeros without one)."""
-        return self._stick_force.copy()
+        return np.array(self._stick_force, dtype=float)
 
     def _apply_stick_force(self) -> None:
+        # Before every physics step: in scalars, as numpy's per-call overhead on 3-vectors was 30 of
+        # this method's 38 us, a third of a millisecond a frame.
         cfg, cid, tip = self.config, self.client, self._stick
-        pos, _ = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)
+        pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
         vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
-        gravity = np.array([0.0, 0.0, -cfg.gravity])
-        force = (cfg.ball_mass * (tip["acceleration"] - gravity) + cfg.stick_stiffness * (tip["position"] - pos)
-                 + cfg.stick_damping * (tip["velocity"] - np.asarray(vel)))
-        norm = float(np.linalg.norm(force))
+        m, k, c = cfg.ball_mass, cfg.stick_stiffness, cfg.stick_damping
+        a, x, v = tip["acceleration"].tolist(), tip["position"].tolist(), tip["velocity"].tolist()
+        g = (0.0, 0.0, -cfg.gravity)
+        force = [m * (a[i] - g[i]) + k * (x[i] - pos[i]) + c * (v[i] - vel[i]) for i in range(3)]
+        norm = math.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
         if norm > cfg.stick_max_force:
-            force *= cfg.stick_max_force / norm
-        self._stick_force = force
+            scale = cfg.stick_max_force / norm
+            force = [f * scale for f in force]
+        self._stick_force = tuple(force)
         # External forces are cleared after each step, so the stick's force is applied every step.
-        p.applyExternalForce(self.ball_id, -1, force.tolist(), list(pos), p.WORLD_FRAME, physicsClientId=cid)
+        p.applyExternalForce(self.ball_id, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
 
     def release_ball(self) -> None:
         """Let go of a held ball (either stick): physics continues with its current velocity."""
@@ -535,7 +540,7 @@ class Scene:
 
     def _park_stick(self) -> None:
         self._stick = None
-        self._stick_force = np.zeros(3)
+        self._stick_force = (0.0, 0.0, 0.0)
         if self._held:
             p.resetBasePositionAndOrientation(self.stick_id, list(_PARKED), [0, 0, 0, 1],
                                               physicsClientId=self.client)
@@ -584,12 +589,13 @@ class Scene:
             if self._stick is not None:
                 self._apply_stick_force()
             if cfg.drag_coefficient > 0 and not self._held:
-                vel = np.asarray(p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0])
-                force = -0.5 * cfg.air_density * cfg.drag_coefficient * area * np.linalg.norm(vel) * vel
+                vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
+                scale = -0.5 * cfg.air_density * cfg.drag_coefficient * area * math.sqrt(
+                    vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
                 pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
                 # External forces are cleared after each step, so drag is re-applied every step.
-                p.applyExternalForce(self.ball_id, -1, force.tolist(), list(pos), p.WORLD_FRAME,
-                                     physicsClientId=cid)
+                p.applyExternalForce(self.ball_id, -1, [scale * vel[0], scale * vel[1], scale * vel[2]], pos,
+                                     p.WORLD_FRAME, physicsClientId=cid)
             t0 = time.perf_counter()
             p.stepSimulation(physicsClientId=cid)
             self.step_time += time.perf_counter() - t0

@@ -244,7 +244,7 @@ class CatchWorld:
                 tip, tip_v = self._held(t)
                 scene._set_stick_tip(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt)
             scene.step(1, before_step=self.arm.compensate_gravity)
-            hand.record(self.time + (i + 1) * dt, scene.stick_force() if on_stick else None)
+            hand.record(self.time + (i + 1) * dt, scene._stick_force if on_stick else None)
             # The experimenter lets go once both fingers have held the ball for release_after.
             if on_stick and hand.holding and \
                     hand.held_for(self.time + (i + 1) * dt) >= hand.config.release_after - 1e-9:
