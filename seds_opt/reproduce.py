@@ -11,16 +11,59 @@ after the benchmark that made them; one summary of all of them comes last. Progr
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 from pathlib import Path
 
-from ._io import checkpoint, read_back, write_text
+from ._io import checkpoint, current_stage, read_back, resolved, write_text
 from ._json import dumps
 
 __all__ = ["PARTS", "run"]
 
 #: The parts, in the order they run serially (and of the summary)
 PARTS = ("lasa", "catching", "timing", "katana")
+
+
+#: Name of the list, in each part's folder, of the files the last run wrote there.
+WRITTEN_LIST = ".seds_opt_files.json"
+
+
+def _commit(*under) -> list[Path]:
+    """Commit a finished part's files (:func:`~seds_opt._io.checkpoint`), then delete in each folder of
+    ``under`` the files the previous run had written there (its :data:`WRITTEN_LIST`) and this one did
+    not: a re-run into the same ``out`` leaves no stale figure of an older version or option beside the
+    new ones. Files nobody listed (the user's own, or those of a version before the list) stay."""
+    stage = current_stage()
+    done = checkpoint(*under)
+    if stage is None or stage.closed:  # written directly: which files are this run's is not known
+        return done
+    for root in (resolved(u) for u in under):
+        if root.is_dir():
+            _prune(root, [f for f in done if root in f.parents])
+    return done
+
+
+def _prune(root: Path, written: list[Path]) -> None:
+    listing = root / WRITTEN_LIST
+    try:
+        old = json.loads(listing.read_text(encoding="utf-8"))["files"]
+        old = {f for f in old if isinstance(f, str)} if isinstance(old, list) else set()
+    except (OSError, ValueError, KeyError, TypeError):
+        old = set()
+    new = sorted(f.relative_to(root).as_posix() for f in written if f != listing)
+    for rel in sorted(old - set(new)):
+        path = root / rel
+        # Only regular files inside the folder, named by a relative path without "..".
+        if Path(rel).is_absolute() or ".." in Path(rel).parts or path.is_symlink() or not path.is_file():
+            continue
+        path.unlink()
+        for folder in path.parents:  # folders the deletions emptied, up to the part's own
+            if folder == root or root not in folder.parents or any(folder.iterdir()):
+                break
+            os.rmdir(folder)
+    write_text(listing, dumps({"files": new}) + "\n")
+    checkpoint(listing)
 
 
 def _say(message: str, progress: bool) -> None:
@@ -73,7 +116,7 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
             return []
         rows = analyze_models(models, out / "stability", progress=progress, runner=runner, summary=False,
                               label=f"stability reports, {name}")
-        checkpoint(*(out / "stability" / model for model in models))
+        _commit(*(out / "stability" / model for model in models))
         return rows
 
     def part(name: str):
@@ -144,7 +187,7 @@ def _lasa(out: Path, shapes, n_components, command, runner, progress) -> tuple[d
     # this run's models only (a reused folder may hold models of other shapes)
     models = {row["shape"]: load_model(out / "lasa" / "models" / f"{row['shape']}.json")
               for row in report["shapes"] if row["seds"]["ok"]}
-    checkpoint(out / "lasa", out / "gmr_speed.json")  # an interrupt in a later part keeps this one
+    _commit(out / "lasa", out / "gmr_speed.json")  # an interrupt in a later part keeps this one
     return {"lasa_summary": report["summary"], "gmr_evaluation": speed}, models
 
 
@@ -157,7 +200,7 @@ def _catching(out: Path, runner, progress) -> tuple[dict, dict]:
     grid = catching["grid"]
     summary = {"catching": {"n_scenarios": grid["n_scenarios"], "seds": grid["seds"], "baseline": grid["baseline"],
                             "streamlines": catching["streamlines"]}}
-    checkpoint(out / "catching")
+    _commit(out / "catching")
     return summary, {}
 
 
@@ -166,7 +209,7 @@ def _timing(out: Path, runner, progress) -> tuple[dict, dict]:
 
     _say("[reproduce] timing controller: Fig. 4, gain analysis, prediction benchmark", progress)
     timing = write_timing_report(out / "timing", runner=runner, quiet=not progress).to_dict()
-    checkpoint(out / "timing")
+    _commit(out / "timing")
     return {"timing": {"fig4_catch_time": timing["fig4_catch_time"], "fig4_catch_point": timing["fig4_catch_point"],
                        "default_gains": timing["default_gains"]}}, {}
 
@@ -207,7 +250,7 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
                what="report")
     write_text(out / "katana_physical" / "katana.json", dumps(physical, indent=1))
     write_text(out / "katana" / "katana.json", dumps(results, indent=1))
-    checkpoint(out / "katana", out / "katana_physical")
+    _commit(out / "katana", out / "katana_physical")
     summary = {"katana": results,
                "katana_physical": {name: [r["catch"] for r in rs] for name, rs in physical.items()}}
     return summary, {}
