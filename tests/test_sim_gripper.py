@@ -216,6 +216,8 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     ({"preclose_angle": 0.35}, "preclose_angle"),
     ({"preclose_angle": 0.0}, "preclose_angle"),
     ({"centring_time": -0.01}, "centring_time"),
+    ({"release_after": -0.05}, "release_after"),
+    ({"release_after": float("nan")}, "release_after"),
 ])
 def test_bad_gripper_settings_name_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
