@@ -465,7 +465,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     restarted: the catcher coasts on the last estimate until the grasp). A guarded closing stops the
     first finger to touch the ball, and its touch shifts the grasp point onto the ball
     (:meth:`~seds_opt.sim.gripper.Hand.tactile_centre`, ``centring_time``). Once both fingers
-    hold the ball the experimenter lets go of the stick and the arm brakes to rest within its limits. The episode ends
+    hold the ball the arm brakes to rest within its limits, and once they have held it for
+    ``release_after`` the experimenter lets go of the stick. The episode ends
     ``hold_time`` after the closure, and the ball is caught if both fingers still hold it then.
     """
     check_choice(name, "name", set(EXPERIMENTS))

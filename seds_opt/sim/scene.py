@@ -517,8 +517,8 @@ class Scene:
         return np.array(self._stick_force, dtype=float)
 
     def _apply_stick_force(self) -> None:
-        # Before every physics step: in scalars, as numpy's per-call overhead on 3-vectors was 30 of
-        # this method's 38 us, a third of a millisecond a frame.
+        # Before every physics step: in scalars, as numpy's per-call overhead on 3-vectors was more
+        # than half of this method's time (14-24 us a call before, 6-10 after).
         cfg, cid, tip = self.config, self.client, self._stick
         pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
         vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
