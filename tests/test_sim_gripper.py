@@ -282,7 +282,8 @@ def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 1
             _settle(w, 1)
             angles.append(hand.finger_angles())
             if felt is None and hand.tactile_centre() is not None:
-                felt = hand.tactile_centre() - grasp, hand.tactile_centre() - w.scene.ball_state().position
+                felt = (hand.tactile_centre() - grasp, hand.tactile_centre() - w.scene.ball_state().position,
+                        hand.tactile_normal())
             if hand.held_at is None:
                 travel = abs(float(w.scene.ball_state().position @ axis) - start)
             else:
@@ -302,6 +303,8 @@ def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball
     # the lone finger felt the ball's centre: 5 mm to the right of the grasp point, where the ball is
     np.testing.assert_allclose(felt[0], 0.005 * axis, atol=1.5e-3)
     assert np.linalg.norm(felt[1]) < 1e-3
+    # from the right finger towards the ball, its face turned by the finger's angle (~0.07 rad)
+    np.testing.assert_allclose(felt[2], -axis, atol=0.1)
     # without the guard the first finger pushes the ball across the hand before the second arrives
     unguarded, _, pushed, *_ = _close_on_offset_ball(GripperConfig(guarded=False), 0.005)
     assert unguarded.held_at is not None and pushed > 0.003

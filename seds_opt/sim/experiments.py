@@ -604,11 +604,14 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                                              velocity=setpoint.velocity + (tcp_v - aim_v))
             if hand is not None and hand.closed_at is not None and hand.config.centring_time > 0.0:
                 # Tactile centring: the stopped finger tells where the ball is, which the coasting
-                # estimate no longer does, and the grasp point moves there faster than the model's
-                # closing would take it (the model's own reference still sits a few mm off the ball).
+                # estimate no longer does, and the grasp point moves there along the finger's face
+                # faster than the model's closing would take it (the model's own reference still sits
+                # a few mm off the ball). Across the hand the fingers close the gap themselves: moving
+                # the hand across too adds its speed to the second finger's impact.
                 felt = hand.tactile_centre()
                 if felt is not None:  # felt from where the grasp point is, shifted by `centring` already
-                    centring_goal = centring + (felt - tcp)
+                    error, normal = felt - tcp, hand.tactile_normal()
+                    centring_goal = centring + error - (error @ normal) * normal
                 step = (centring_goal - centring) * -math.expm1(-T / hand.config.centring_time)
                 centring = centring + step
                 setpoint = setpoint._replace(position=setpoint.position + centring,

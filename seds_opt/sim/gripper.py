@@ -117,9 +117,11 @@ class GripperConfig:
     centring_time : float
         Tactile centring while a guarded closing waits (0 turns it off), s. The finger that stopped on
         the ball knows where the ball is (:meth:`Hand.tactile_centre`): the catcher then shifts the
-        grasp point onto that centre within about this time, instead of following the camera's
-        estimate, which coasts while the fingers hide the ball, and pushing the ball with the
-        stopped finger or meeting it off the fingers' middle.
+        grasp point within about this time onto that centre along the finger's face (along the
+        approach axis and up or down), instead of following the camera's estimate, which coasts
+        while the fingers hide the ball, and meeting the ball off the fingers' middle. Across the
+        hand the other finger closes the gap; moving the hand across as well added its speed to
+        that finger's impact (experiment 2, seeds 0-11: median impulse 0.29 mN·s against 0.08).
     release_after : float
         The experimenter lets go of the stick once both fingers have held the ball this long without
         a break, s (0: at the first physics step in which both touch it, a touch that may be a bounce).
@@ -526,6 +528,11 @@ class Hand:
         if self._felt is None:
             return None
         return np.asarray(self._felt[0]) + self.ball_radius * np.asarray(self._felt[1])
+
+    def tactile_normal(self) -> np.ndarray | None:
+        """The contact normal of :meth:`tactile_centre`'s touch (3,), unit, from the finger towards the
+        ball (across the hand), or None when :meth:`tactile_centre` is."""
+        return None if self._felt is None else np.asarray(self._felt[1], dtype=float)
 
     @property
     def touching(self) -> int:
