@@ -350,3 +350,21 @@ def test_the_experimenter_lets_go_of_the_stick_once_the_hand_has_held_the_ball_a
         on_stick = [(t, stick) for t, _, stick in states]
         assert all(stick for t, stick in on_stick if t < held_at + 0.05 - 0.012)
         assert not any(stick for t, stick in on_stick if t > held_at + 0.05 + 0.012)
+
+
+def test_a_closing_that_meets_nothing_is_a_miss_and_a_grasp_is_not():
+    with CatchWorld(with_camera=False, gripper=GripperConfig()) as w:
+        hand = w.hand
+        w.reset(held=lambda t: (np.array([0.45, 0.3, 0.3]), np.zeros(3)))  # far from the hand
+        hand.close(w.time)
+        assert not hand.missed()  # still closing
+        _settle(w, 120)
+        assert hand.missed() and hand.held_at is None
+        hand.open()
+        assert not hand.missed()
+    with CatchWorld(with_camera=False, gripper=GripperConfig()) as w:
+        grasp = w.arm.tcp_position()
+        w.reset(held=lambda t: (grasp, np.zeros(3)))
+        w.hand.close(w.time)
+        _settle(w, 120)
+        assert w.hand.holding and not w.hand.missed()

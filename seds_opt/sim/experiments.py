@@ -259,6 +259,9 @@ class Episode:
         closure, s (:attr:`~seds_opt.sim.gripper.Hand.held_at`).
     caught : bool or None
         Both fingers still on the ball ``hold_time`` after the closure (None without a gripper).
+    missed_closures : int
+        Closings that met nothing (both fingers closed, no grasp): the hand opened and the catcher
+        tried again; ``closed_at`` is then the last closing's.
     """
 
     controller: str
@@ -289,6 +292,7 @@ class Episode:
     closed_at: float | None = None
     grasped_at: float | None = None
     caught: bool | None = None
+    missed_closures: int = 0
 
     @property
     def position_error(self) -> np.ndarray:
@@ -510,6 +514,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     started = False
     last = vel_last = None
     coasting = False  # on the last estimate, until the grasp (a track lost while the fingers close)
+    missed = 0  # closings that met nothing, re-opened
     stop_at = None
     camera, detector = world.camera, world.detector
     detector.reset()  # no window from the previous episode
@@ -635,6 +640,14 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         if hand is not None:
             if grasped_at is None and hand.held_at is not None:
                 grasped_at = hand.held_at  # the physics step of the grasp; the arm brakes from the next frame
+            elif grasped_at is None and hand.missed():
+                # The fingers closed on nothing (the ball left the hand while they closed): open them and
+                # catch again, a velocity-matching catcher from in front of the mouth as at first.
+                hand.open()
+                missed += 1
+                pregrasp = hand.config.pregrasp_distance if stop_on == "rendezvous" else 0.0
+                entry_start, coasting = None, False
+                centring = centring_goal = np.zeros(3)
             if hand.closed_at is not None and t + T >= hand.closed_at + hand.config.hold_time - 1e-9:
                 caught = hand.holding
                 break
@@ -654,7 +667,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     physical = {}
     if hand is not None:
         physical = {"contact": hand.log(), "closed_at": hand.closed_at, "grasped_at": grasped_at,
-                    "caught": bool(caught)}
+                    "caught": bool(caught), "missed_closures": missed}
     return Episode(controller=label, t=np.arange(m) * T, wall_time=wall, cpu_time=cpu,
                    speed_limits=world.arm.speed_limits, accel_limits=world.arm.accel_limits, control_period=T,
                    **data, **physical)
@@ -775,6 +788,7 @@ def catch_outcome(ep: Episode, gravity: float = 9.81) -> dict:
         raise InvalidValueError("the episode has no contact log (run it in a world with a gripper)")
     intervals = log.intervals()
     out = {"caught": bool(ep.caught), "closed_at": ep.closed_at, "grasped_at": ep.grasped_at,
+           "missed_closures": int(ep.missed_closures),
            "contacts": len(intervals),
            "bounces": sum(1 for _, end in intervals if ep.closed_at is None or end < ep.closed_at)}
     if not intervals:
@@ -1120,11 +1134,13 @@ def physical_report_text(results, *, command: str) -> str:
     yes = {True: "yes", False: "no"}
     worst_balance = 0.0
     caught = {"learned": 0, "baseline": 0}
+    missed = {"learned": 0, "baseline": 0}
     for name, r in rows:
         c = r["catch"]
         L, B = c["learned"], c.get("baseline") or {}
         for key, o in (("learned", L), ("baseline", B)):
             caught[key] += bool(o.get("caught"))
+            missed[key] += int(o.get("missed_closures") or 0)
             if o.get("momentum_balance_error") is not None:
                 worst_balance = max(worst_balance, o["momentum_balance_error"])
         lines.append(
@@ -1140,8 +1156,9 @@ def physical_report_text(results, *, command: str) -> str:
     rates = [r["detection_rate_before_closure"] for _, r in rows if "detection_rate_before_closure" in r]
     errors = [r["detection_median_error_before_closure"] for _, r in rows
               if r.get("detection_median_error_before_closure") is not None]
-    lines += ["", f"Caught: learned {caught['learned']}/{n}, baseline {caught['baseline']}/{n}. Largest momentum "
-              f"mismatch {worst_balance:.1e} kg·m/s."]
+    lines += ["", f"Caught: learned {caught['learned']}/{n}, baseline {caught['baseline']}/{n}. Closings that met "
+              f"nothing and were re-opened for another try: learned {missed['learned']}, baseline "
+              f"{missed['baseline']}. Largest momentum mismatch {worst_balance:.1e} kg·m/s."]
     if rates and errors:
         lines[-1] += (f" Detection before the closure (the closed hand hides the ball): rate "
                       f"{100 * min(rates):.1f}-{100 * max(rates):.1f} %, median error "

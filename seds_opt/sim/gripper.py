@@ -449,6 +449,14 @@ class Hand:
                                                   physicsClientId=self.arm.client_id)[0]
             self._servo(self._stopped_angle, self.config.speed, fingers)
 
+    def missed(self) -> bool:
+        """Whether the last closing met nothing: both fingers closed (within 0.02 rad of ``close_angle``)
+        with no grasp and nothing touching the ball now; the ball is not between them."""
+        if self.closed_at is None or self.held_at is not None or self._last_bits or \
+                self._phase not in ("contact", "squeeze"):
+            return False
+        return float(self.finger_angles().max()) <= self.config.close_angle + 0.02
+
     def _past_centre(self) -> bool:
         moving = self._finger_joint[(RIGHT_FINGER | LEFT_FINGER) & ~self._stopped]
         angle = p.getJointState(self.arm.body_id, moving, physicsClientId=self.arm.client_id)[0]
