@@ -470,7 +470,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     first finger to touch the ball, and its touch shifts the grasp point onto the ball
     (:meth:`~seds_opt.sim.gripper.Hand.tactile_centre`, ``centring_time``). Once both fingers
     hold the ball the arm brakes to rest within its limits, and once they have held it for
-    ``release_after`` the experimenter lets go of the stick. The episode ends
+    ``release_after`` the experimenter lets go of the stick; a closing that meets nothing (both
+    fingers shut, no grasp) opens the hand again, and the catcher tries again. The episode ends
     ``hold_time`` after the closure, and the ball is caught if both fingers still hold it then.
     """
     check_choice(name, "name", set(EXPERIMENTS))
