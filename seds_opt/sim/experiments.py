@@ -614,8 +614,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                 # faster than the model's closing would take it (the model's own reference still sits
                 # a few mm off the ball). Across the hand the fingers close the gap themselves: moving
                 # the hand across too adds its speed to the second finger's impact.
-                felt = hand.tactile_centre()
-                if felt is not None:  # felt from where the grasp point is, shifted by `centring` already
+                if felt is not None:  # felt (above) from where the grasp point is, shifted by `centring` already
                     error, normal = felt - tcp, hand.tactile_normal()
                     centring_goal = centring + error - (error @ normal) * normal
                 step = (centring_goal - centring) * -math.expm1(-T / hand.config.centring_time)

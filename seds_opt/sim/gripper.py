@@ -381,7 +381,6 @@ class Hand:
         self._touch = self._felt = None
         self._stopped = 0  # fingers a guarded closing holds where they touched the ball (bits)
         self._stopped_angle = 0.0
-        self._target = (float(self.config.open_angle), float(self.config.speed))
 
     def _servo(self, angle: float, speed: float, fingers: int = RIGHT_FINGER | LEFT_FINGER) -> None:
         for bit, j in self._finger_joint.items():
@@ -392,8 +391,7 @@ class Hand:
                                     physicsClientId=self.arm.client_id)
 
     def _command(self, angle: float, speed: float) -> None:
-        # The closing target of the fingers a guarded closing does not hold.
-        self._target = (float(angle), float(speed))
+        # Drive the fingers a guarded closing does not hold.
         self._servo(angle, speed, (RIGHT_FINGER | LEFT_FINGER) & ~self._stopped)
 
     def close(self, t: float) -> None:
@@ -432,14 +430,11 @@ class Hand:
         # stays stopped (a bouncing contact must not restart it); both squeeze once both touch, or
         # once the other finger touches the ball alone (it left the stopped one: pinch it now).
         fingers = bits & (RIGHT_FINGER | LEFT_FINGER)
-        if fingers == RIGHT_FINGER | LEFT_FINGER or (fingers and self._stopped and fingers != self._stopped):
-            self._stopped = 0
-            self._command(self.config.close_angle, self.config.contact_speed)
-            self._phase = "squeeze"
-        elif self._stopped and not fingers and self._phase == "contact" and self._past_centre():
-            # The other finger closed past where the ball the stopped one touched would be (the
-            # mirror angle, faces a ball's diameter apart) without meeting it: the ball moved off
-            # towards the stopped finger, which must close too.
+        # Or the other finger closed past where the ball the stopped one touched would be (the mirror
+        # angle, faces a ball's diameter apart) without meeting it: the ball moved off towards the
+        # stopped finger, which must close too.
+        if fingers == RIGHT_FINGER | LEFT_FINGER or (fingers and self._stopped and fingers != self._stopped) or (
+                self._stopped and not fingers and self._phase == "contact" and self._past_centre()):
             self._stopped = 0
             self._command(self.config.close_angle, self.config.contact_speed)
             self._phase = "squeeze"
