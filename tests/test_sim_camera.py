@@ -210,6 +210,24 @@ def test_ball_rolls_like_a_thin_shell():
     assert accel == pytest.approx(0.6 * 9.81 * np.sin(np.radians(10.0)), rel=0.01)
 
 
+@pytest.mark.parametrize("gravity", [9.81, 3.0, 0.0])
+def test_the_scene_s_gravity_pulls_on_the_ball_alone(gravity):
+    with direct_client() as cid:
+        scene = Scene(cid, SceneConfig(gravity=gravity))
+        # pybullet's own gravity is off (an arm in the scene needs no compensation); the ball gets its weight
+        assert p.getPhysicsEngineParameters(physicsClientId=cid)["gravityAccelerationZ"] == 0.0
+        start = np.array([0.3, 0.2, 1.0])
+        scene.place_ball(start)
+        n, dt = 90, scene.config.dt
+        for _ in range(n):
+            scene.step()
+        # semi-implicit Euler, as Bullet integrates: v_n = -g n dt, z_n = z_0 - g dt^2 n (n + 1) / 2
+        state = scene.ball_state()
+        np.testing.assert_allclose(state.velocity, [0.0, 0.0, -gravity * n * dt], atol=1e-12)
+        np.testing.assert_allclose(state.position, start - [0.0, 0.0, gravity * dt * dt * n * (n + 1) / 2],
+                                   atol=1e-12)
+
+
 def test_held_ball_follows_the_path(rig):
     scene, _, _ = rig
     path = circle_path((0.4, 0.0, 0.2), 0.1, 1.0)

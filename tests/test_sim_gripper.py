@@ -84,13 +84,21 @@ def test_a_ball_released_between_the_closing_fingers_stays_in_the_hand(world):
     assert impulse[2] == pytest.approx(expected, rel=0.02)
 
 
-def test_a_ball_thrown_at_the_static_open_hand_bounces_off(world):
+@pytest.fixture
+def weightless():
+    """A world without gravity: a thrown ball flies straight."""
+    w = CatchWorld(with_camera=False, gripper=GripperConfig(), scene_config=SceneConfig(gravity=0.0))
+    yield w
+    w.close()
+
+
+def test_a_ball_thrown_at_the_static_open_hand_bounces_off(weightless):
+    world = weightless
     arm, hand, scene = world.arm, world.hand, world.scene
     _settle(world, 10)
     tcp, axis = _tcp(arm), _approach(arm)
-    # Thrown along the approach axis into the open hand, at the palm; a straight flight (gravity off)
+    # Thrown along the approach axis into the open hand, at the palm; a straight flight (no gravity)
     # so that it reaches the palm wherever the hand points.
-    p.setGravity(0, 0, 0, physicsClientId=world.client)
     v0 = -1.0 * axis
     scene.place_ball(tcp + 0.1 * axis, v0)
     hand.reset()
@@ -105,8 +113,8 @@ def test_a_ball_thrown_at_the_static_open_hand_bounces_off(world):
 
 @pytest.mark.parametrize("friction", [0.0, 1.0])
 def test_the_impulse_of_the_contact_forces_is_the_momentum_change_in_a_scripted_collision(friction):
-    with CatchWorld(with_camera=False, gripper=GripperConfig(finger_friction=friction)) as w:
-        p.setGravity(0, 0, 0, physicsClientId=w.client)
+    with CatchWorld(with_camera=False, gripper=GripperConfig(finger_friction=friction),
+                    scene_config=SceneConfig(gravity=0.0)) as w:
         arm, hand, scene = w.arm, w.hand, w.scene
         grasp, axis = arm.tcp_position(), _approach(arm)
         v0 = -0.6 * axis + np.array([0.0, 0.05, 0.0])  # obliquely: friction acts

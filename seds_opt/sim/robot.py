@@ -1014,6 +1014,8 @@ class KatanaArm:
         if g != self._gravity_seen:  # the forces -m_i g as lists, rebuilt only when the world's gravity changes
             self._gravity_seen = g
             self._gravity_forces = [(-np.asarray(g) * m).tolist() for m in self._link_masses]
+        if g == (0.0, 0.0, 0.0):  # nothing to cancel (a Scene applies its gravity to the ball alone)
+            return
         states = p.getLinkStates(self.body_id, self._links, computeForwardKinematics=1, physicsClientId=cid)
         body, frame = self.body_id, p.WORLD_FRAME
         for j, state, force in zip(self._links, states, self._gravity_forces, strict=True):

@@ -86,7 +86,10 @@ class SceneConfig:
         Physics rate. A multiple of the camera's 90 fps (900 Hz by default), so every camera frame
         falls exactly on a physics step.
     gravity : float
-        Magnitude of gravity along ``-z``, m/s^2.
+        Magnitude of gravity along ``-z``, m/s^2. It acts on the ball, the scene's one free body,
+        as a force that :meth:`Scene.step` applies before every physics step; pybullet's own
+        gravity is off, so an arm in the scene, which would cancel gravity on its links anyway
+        (:meth:`~seds_opt.sim.robot.KatanaArm.compensate_gravity`), needs no compensation forces.
     table_size : tuple of 2 floats
         Extent of the table top in x and y, m. Kept small (about 2 m), because large triangles are
         what makes TinyRenderer slow.
@@ -284,7 +287,10 @@ class Scene:
     # ------------------------------------------------------------------ building
     def _build(self) -> None:
         cfg, cid = self.config, self.client
-        p.setGravity(0.0, 0.0, -cfg.gravity, physicsClientId=cid)
+        # The ball's weight is applied in step(), together with the stick's force or the drag: pybullet's
+        # gravity would also pull on the arm's links, which the arm must then cancel link by link before
+        # every step (nine forces and a forward-kinematics call, 0.3 ms of a 5 ms frame at 900 Hz).
+        p.setGravity(0.0, 0.0, 0.0, physicsClientId=cid)
         p.setTimeStep(cfg.dt, physicsClientId=cid)
 
         # Table: a thin static box (not plane.urdf, whose 30 m textured quad costs 5 ms per frame).
@@ -531,8 +537,10 @@ class Scene:
             scale = cfg.stick_max_force / norm
             force = [f * scale for f in force]
         self._stick_force = tuple(force)
-        # External forces are cleared after each step, so the stick's force is applied every step.
-        p.applyExternalForce(self.ball_id, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
+        # External forces are cleared after each step, so the stick's force (and the ball's weight) is
+        # applied every step.
+        p.applyExternalForce(self.ball_id, -1, [force[0], force[1], force[2] - m * cfg.gravity], pos, p.WORLD_FRAME,
+                             physicsClientId=cid)
 
     def release_ball(self) -> None:
         """Let go of a held ball (either stick): physics continues with its current velocity."""
@@ -583,19 +591,22 @@ class Scene:
             raise InvalidTypeError(f"before_step must be callable or None, got {before_step!r}")
         cfg, cid = self.config, self.client
         area = np.pi * cfg.ball_radius**2
+        weight = -cfg.ball_mass * cfg.gravity
         for _ in range(int(n_steps)):
             if before_step is not None:
                 before_step()
             if self._stick is not None:
-                self._apply_stick_force()
-            if cfg.drag_coefficient > 0 and not self._held:
-                vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
-                scale = -0.5 * cfg.air_density * cfg.drag_coefficient * area * math.sqrt(
-                    vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+                self._apply_stick_force()  # with the ball's weight
+            elif not self._held:  # a free ball: its weight and the air's drag (a held one is reset every step)
                 pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
-                # External forces are cleared after each step, so drag is re-applied every step.
-                p.applyExternalForce(self.ball_id, -1, [scale * vel[0], scale * vel[1], scale * vel[2]], pos,
-                                     p.WORLD_FRAME, physicsClientId=cid)
+                force = [0.0, 0.0, weight]
+                if cfg.drag_coefficient > 0:
+                    vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
+                    scale = -0.5 * cfg.air_density * cfg.drag_coefficient * area * math.sqrt(
+                        vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+                    force = [scale * vel[0], scale * vel[1], scale * vel[2] + weight]
+                # External forces are cleared after each step, so they are re-applied every step.
+                p.applyExternalForce(self.ball_id, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
             t0 = time.perf_counter()
             p.stepSimulation(physicsClientId=cid)
             self.step_time += time.perf_counter() - t0

@@ -1,7 +1,8 @@
 """The catching world: scene, Katana arm and (optionally) the depth camera in one pybullet client.
 
 :class:`CatchWorld` owns the client and advances everything by one control period at a time, so
-that the arm's gravity compensation is applied exactly once before every physics step and a ball
+that the ball's weight (the scene's gravity acts on the ball alone, so the arm needs no gravity
+compensation) and the stick's force are applied exactly once before every physics step, and a ball
 held on the stick is re-posed before every step too.
 
 Two contact models:
@@ -230,7 +231,7 @@ class CatchWorld:
         for i in range(self._rates.n_sub):
             if self._held is not None:  # the stick itself is shown once per frame, below
                 self.scene._hold_kinematic(*self._held(self.time + i * dt))
-            self.scene.step(1, before_step=self.arm.compensate_gravity)
+            self.scene.step(1)  # the scene's gravity pulls on the ball alone: the arm needs no compensation
         self.time += self._rates.T
         if self._held is not None:  # pose the ball where the path says for the next frame
             self.scene.hold_ball(*self._held(self.time))
@@ -243,7 +244,7 @@ class CatchWorld:
                 t = self.time + i * dt
                 tip, tip_v = self._held(t)
                 scene._set_stick_tip(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt)
-            scene.step(1, before_step=self.arm.compensate_gravity)
+            scene.step(1)
             hand.record(self.time + (i + 1) * dt, scene._stick_force if on_stick else None)
             # The experimenter lets go once both fingers have held the ball for release_after.
             if on_stick and hand.holding and \
