@@ -40,7 +40,10 @@ def _commit(*under) -> list[Path]:
         return done
     for root in (resolved(u) for u in under):
         if root.is_dir():
-            _prune(root, [f for f in done if root in f.parents])
+            # Every file this run committed there, not only those of this call: another part's commit
+            # may have renamed some into place already, and pruning by this call's alone would list
+            # them as not written and delete them.
+            _prune(root, [f for f in stage.committed if root in f.parents])
     return done
 
 

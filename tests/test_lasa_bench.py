@@ -50,3 +50,17 @@ def test_seds_direction_error_never_beats_its_floor(line_report):
     F = report["summary"]["edot_floor"]
     assert F["test_mean"] == pytest.approx(row["edot_floor"]["test"])
     assert np.isfinite(F["train_mean"])
+
+
+def test_a_finished_shape_commits_its_own_files_only(tmp_path):
+    # Inside `reproduce` the other parts' staged files are theirs to commit (their pruning lists them).
+    from seds_opt._io import staged_outputs, write_text
+
+    other = tmp_path / "catching" / "catching.json"
+    with staged_outputs() as stage:
+        write_text(other, "{}\n")
+        run_lasa_benchmark(LasaBenchConfig(shapes=("Line",), figures=False), out_dir=tmp_path / "lasa", progress=False)
+        assert (tmp_path / "lasa" / "models" / "Line.json").exists()  # committed as soon as the shape finished
+        assert not other.exists()
+        stage.commit()
+    assert other.exists()

@@ -44,3 +44,17 @@ def test_files_written_outside_a_stage_are_never_pruned(tmp_path):
     write_text(part / "a.png", "direct\n")  # no stage: the run's own files are not known
     _commit(part)
     assert (part / "b.png").exists()
+
+
+def test_files_another_part_committed_first_are_still_this_run_s_and_stay(tmp_path):
+    # Parts run at the same time; a commit of another part's (or a commit of everything) may rename a
+    # folder's files into place before the folder's own _commit: they are still this run's, listed, kept.
+    part = tmp_path / "stability" / "catching_2d"
+    _run_part(part, ["report.md", "phase_01.png"])
+    with staged_outputs() as stage:
+        write_text(part / "report.md", "again\n")
+        write_text(part / "phase_01.png", "again\n")
+        stage.commit()  # everything staged so far, as a part that commits all would
+        _commit(part)
+    assert (part / "report.md").read_text() == "again\n" and (part / "phase_01.png").exists()
+    assert json.loads((part / WRITTEN_LIST).read_text())["files"] == ["phase_01.png", "report.md"]

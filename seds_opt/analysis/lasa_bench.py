@@ -326,8 +326,9 @@ def _shape_row(name: str, results: list[dict], cfg: LasaBenchConfig, out_dir: Pa
                 png = _figure_png(name, model, train, test, None, cfg)
             if png is not None:
                 write_bytes(out_dir / "figures" / f"{name}.png", png, what="figure")
-        # an interrupted benchmark keeps the shapes it finished (the CLI lists them)
-        checkpoint()
+        # an interrupted benchmark keeps the shapes it finished (the CLI lists them); only this shape's files:
+        # inside `reproduce` the other parts' staged files are theirs to commit
+        checkpoint(out_dir / "models" / f"{name}.json", out_dir / "figures" / f"{name}.png")
     return row
 
 
