@@ -90,7 +90,7 @@ DESIGNS = {
 # arguments (starts near the object with a velocity error); thin: keep every n-th sample of each
 # demonstration (phase-shifted) so the sample count stays that of the first round's fits
 _NEW_DEMO_KEYS = ("distances", "speeds", "start_rotations", "recoveries", "closing_recoveries")
-_FIT_KEYS = ("gating", "ipopt_options", "reg_covar")  # passed to SEDS when given
+_FIT_KEYS = ("gating", "ipopt_options", "reg_covar", "max_condition")  # passed to SEDS when given
 #: EM's regularisation every committed design was fitted with (SEDS's default for the EM gating has since
 #: become 1e-3, chosen on LASA): pinned, so that the committed designs re-run to the same models
 _DESIGN_REG_COVAR = 1e-6
@@ -161,6 +161,13 @@ DESIGNS.update({
     "g04_rot_frecw_n025_lr": {**_G04, "closing": {**_GRADED, "near_rate": 0.25}, "K": 6, **_ROT, "thin": 2,
                               "closing_recoveries": {**_FREC_WIDE, "recovery_rate": {
                                   "near_rate": 2.0, "far_rate": 8.0, "transition": 0.04, "sharpness": 4.0}}},
+    # The condition cap of the learned P (SEDS's max_condition, 100 by default) is active in most fits
+    # above (cond P 99-100): it bounds how different the components' gains may be, the near field's
+    # gentle closing against the approach's stiffness. Raised tenfold:
+    "g04_rot_frecw_n015_l5_c1k": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
+                                  "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "max_condition": 1000.0},
+    "g04_rot_frecw_n025_c1k": {**_G04, "closing": {**_GRADED, "near_rate": 0.25}, "K": 6, **_ROT, "thin": 2,
+                               "closing_recoveries": _FREC_WIDE, "max_condition": 1000.0},
     "g04_rot_frec3": {**_G04, "K": 6, **_ROT, "thin": 2, "closing_recoveries": {**_FREC, "recovery_rate": 3.0}},
     "g04_rot_frec_K8": {**_G04, "K": 8, **_ROT, "thin": 2, "closing_recoveries": _FREC},
     # the first round's chosen design with the fan's speeds extended to the grid's (0.45, 0.6 m/s): its

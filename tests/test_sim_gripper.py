@@ -376,3 +376,17 @@ def test_a_closing_that_meets_nothing_is_a_miss_and_a_grasp_is_not():
         w.hand.close(w.time)
         _settle(w, 120)
         assert w.hand.holding and not w.hand.missed()
+
+
+def test_in_the_world_the_ball_has_its_weight_and_the_stretched_arm_holds_itself():
+    # The scene's gravity acts on the ball alone (pybullet's is off): the arm needs no compensation forces.
+    with CatchWorld(with_camera=False, gripper=GripperConfig(), q0=np.zeros(5)) as w:
+        start = w.scene.ramp_point(0.5) + np.array([0.0, 0.0, 0.3])
+        w.reset(release=(start, np.zeros(3)))
+        w.scene.place_ball(start)  # at rest, 30 cm above the ramp: 10 frames of free fall
+        for _ in range(10):
+            w.arm.hold()
+            w.advance()
+        g, t = w.scene.config.gravity, w.time
+        np.testing.assert_allclose(w.scene.ball_state().velocity, [0.0, 0.0, -g * t], atol=1e-12)
+        np.testing.assert_allclose(w.arm.joint_positions(), 0.0, atol=1e-6)
