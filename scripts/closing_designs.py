@@ -571,7 +571,7 @@ def report(out: Path, entries: dict) -> None:
         f"contact >= {MOVING} m/s (the 'moving at contact' column: a braking object nearly at rest at contact "
         "makes the ratio explode). Demo start: object at (0, 0.4) m, noise-free. Fit [s]: the fit with its "
         "certificate (the machine is shared: wall times vary with load). cond P: the learned Lyapunov "
-        "matrix's condition number (cap 100).", "",
+        "matrix's condition number (cap 100, or the design's max_condition).", "",
         *lines, "", "## The tail",  "",
         "The worst 10 % of the moving-at-contact scenarios by ratio (`tail`) against the others (`rest`), "
         "re-simulated: where the catch first enters 8 cm of the object (the closing designs' hand-over), its "
