@@ -168,6 +168,14 @@ DESIGNS.update({
                                   "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "max_condition": 1000.0},
     "g04_rot_frecw_n025_c1k": {**_G04, "closing": {**_GRADED, "near_rate": 0.25}, "K": 6, **_ROT, "thin": 2,
                                "closing_recoveries": _FREC_WIDE, "max_condition": 1000.0},
+    # Along the slow manifold the n015_l5 fit brakes 13-27 % less than designed between 3 and 6 cm (learned
+    # against designed acceleration: 5.3 / 7.3 cm/s^2 at 3 cm, 22.6 / 27.9 at 4 cm), where the recoveries'
+    # accelerations (up to ~2 m/s^2) dominate the squared error: relative errors instead (accel_scale)
+    "g04_rot_frecw_n015_l5_rw": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
+                                 "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "accel_scale": 0.1},
+    # the first round's 0.5 -> 3 law (1.16 cm/s, demo catch 2.24 s, but a p90 of 66 %) with the wide recoveries
+    "g05_rot_frecw_l5_rw": {**_G04, "closing": _GRADED, "K": 6, **_ROT, "thin": 2,
+                            "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "accel_scale": 0.1},
     "g04_rot_frec3": {**_G04, "K": 6, **_ROT, "thin": 2, "closing_recoveries": {**_FREC, "recovery_rate": 3.0}},
     "g04_rot_frec_K8": {**_G04, "K": 8, **_ROT, "thin": 2, "closing_recoveries": _FREC},
     # the first round's chosen design with the fan's speeds extended to the grid's (0.45, 0.6 m/s): its
@@ -283,6 +291,13 @@ def fit(demos, design: dict, verbose: bool = False):
         # approach's: unweighted, the MSE spends the model on the approach
         weight = 1.0 + design["contact_weight"] * np.exp(-np.linalg.norm(X[:, : X.shape[1] // 2], axis=1)
                                                          / design["contact_scale"])
+    if design.get("accel_scale"):
+        # relative errors: a sample's weight falls as its acceleration grows past accel_scale, so the closing's
+        # small accelerations (cm/s^2 on the slow manifold) are not outweighed by the recoveries' (m/s^2) near it
+        acc = np.linalg.norm(X_dot[:, X.shape[1] // 2:], axis=1)
+        relative = (design["accel_scale"] / (acc + design["accel_scale"])) ** 2
+        weight = relative if weight is None else weight * relative
+        weight = weight / weight.mean()
     groups = np.concatenate([np.full(len(a), i) for i, (a, _) in enumerate(pairs)]) if design.get("groups") else None
     est = SEDS(design["K"], lyapunov="learned", structure="second_order", verbose=int(verbose),
                **{"reg_covar": _DESIGN_REG_COVAR, **{k: design[k] for k in _FIT_KEYS if k in design}})
@@ -548,6 +563,8 @@ def report(out: Path, entries: dict) -> None:
                    else f"exponential, approach_rate={d['approach_rate']}")
         weight = (f", weights 1 + {d['contact_weight']} exp(-|x| / {d['contact_scale']} m)"
                   if d.get("contact_weight") else "")
+        if d.get("accel_scale"):
+            weight += f", times (a_s / (|x''| + a_s))^2 with a_s = {d['accel_scale']} m/s^2"
         phases = ", EM from phases" if d.get("groups") else ""
         if d.get("closing_rotations"):
             closing += f"; closing_rotations={d['closing_rotations']}"
