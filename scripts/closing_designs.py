@@ -161,16 +161,16 @@ DESIGNS.update({
     "g04_rot_frecw_n025_lr": {**_G04, "closing": {**_GRADED, "near_rate": 0.25}, "K": 6, **_ROT, "thin": 2,
                               "closing_recoveries": {**_FREC_WIDE, "recovery_rate": {
                                   "near_rate": 2.0, "far_rate": 8.0, "transition": 0.04, "sharpness": 4.0}}},
-    # The condition cap of the learned P (SEDS's max_condition, 100 by default) is active in most fits
-    # above (cond P 99-100): it bounds how different the components' gains may be, the near field's
-    # gentle closing against the approach's stiffness. Raised tenfold:
+    # Most fits above ended with cond P at the cap (SEDS's max_condition, 100 by default): does the cap
+    # keep the near field's gains too close to the approach's? Raised tenfold (it does not: the same
+    # field, analysis/closing/README.md, third round):
     "g04_rot_frecw_n015_l5_c1k": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
                                   "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "max_condition": 1000.0},
     "g04_rot_frecw_n025_c1k": {**_G04, "closing": {**_GRADED, "near_rate": 0.25}, "K": 6, **_ROT, "thin": 2,
                                "closing_recoveries": _FREC_WIDE, "max_condition": 1000.0},
     # Along the slow manifold the n015_l5 fit brakes 13-27 % less than designed between 3 and 6 cm (learned
     # against designed acceleration: 5.3 / 7.3 cm/s^2 at 3 cm, 22.6 / 27.9 at 4 cm), where the recoveries'
-    # accelerations (up to ~2 m/s^2) dominate the squared error: relative errors instead (accel_scale)
+    # accelerations (up to ~2 m/s^2) dominate the squared error: relative errors instead (accel_scale; worse)
     "g04_rot_frecw_n015_l5_rw": {**_G04, "closing": {**_GRADED, "near_rate": 0.15}, "K": 6, **_ROT, "thin": 2,
                                  "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "accel_scale": 0.1},
     # the first round's 0.5 -> 3 law (1.16 cm/s, demo catch 2.24 s, but a p90 of 66 %) with the wide recoveries

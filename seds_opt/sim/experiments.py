@@ -241,8 +241,8 @@ class Episode:
         self-filter; detection; tracking, the model and the arm's resolved-rate command; pybullet's
         physics steps (``stepSimulation`` alone).
     world_ms : ndarray of shape (n,) or None
-        Our own work around the physics steps, ms per frame: the arm's gravity compensation, the
-        stick, drag and the contact log.
+        Our own work around the physics steps, ms per frame: the ball's weight with the stick's
+        force or the drag, and the contact log.
     wall_time : float
         Wall-clock seconds of the loop.
     cpu_time : float
@@ -1070,8 +1070,8 @@ def katana_report_text(results, *, command: str) -> str:
             f"{f(r.get('realtime_factor_cpu'), 1, '.2f')} | {r['max_joint_limit_violation']:.3g} |")
     lines += ["", f"Wall-clock time per {frame_ms:.1f} ms frame of the learned episode, mean [ms]:", "",
               "| experiment | render | sensor model + self-filter | detection | tracking + model + arm command | "
-              "physics (stepSimulation) | around the steps (gravity compensation, stick) | other (logging) | frame | "
-              "ours / pybullet |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "physics (stepSimulation) | around the steps (the ball's forces, contact log) | other (logging) | "
+              "frame | ours / pybullet |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
         b = r.get("time_breakdown_ms_per_frame") or {}
         lines.append(f"| {name} | " + " | ".join(f(b.get(k), 1, ".2f") for k in (
@@ -1165,8 +1165,8 @@ def physical_report_text(results, *, command: str) -> str:
                       f"{1e3 * min(errors):.2f}-{1e3 * max(errors):.2f} mm.")
     lines += ["",
               "Wall-clock time per frame of the learned episodes, mean [ms] (ours: sensor model, detection, tracking, "
-              "model and arm command, and our work around each physics step: the arm's gravity compensation, the "
-              "stick, the contact log; pybullet: rendering and stepSimulation):", "",
+              "model and arm command, and our work around each physics step: the ball's weight with the "
+              "stick's force, the contact log; pybullet: rendering and stepSimulation):", "",
               "| experiment | seed | ours | pybullet | ours / pybullet | frame |", "|---|---|---|---|---|---|"]
     for name, r in rows:
         b = r.get("time_breakdown_ms_per_frame") or {}

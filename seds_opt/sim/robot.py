@@ -26,6 +26,8 @@ the full gravity load the chain does not converge: holding the stretched arm, J3
 With the compensation the servo carries no static load and the drift is zero to 1e-6 rad.
 Compensation forces last one physics step: :meth:`KatanaArm.step_physics` applies them, and a scene
 that calls ``stepSimulation`` itself must call :meth:`KatanaArm.compensate_gravity` before each step.
+The catching scene (:class:`seds_opt.sim.scene.Scene`) gets the same physics more cheaply: it turns
+pybullet's gravity off and applies the ball's weight itself, so there the arm has nothing to cancel.
 
 What pybullet does *not* enforce for velocity motors is the joint speed limit, nor any acceleration
 limit: both, and soft joint position limits, are enforced here in Python by

@@ -19,7 +19,9 @@ pybullet note: with them a 10° ramp gives exactly ``a = 3/5 g sin(theta)``):
 * a small ``rollingFriction`` (1e-4 m by default), far below the stall value ``r tan(theta)``.
 
 Air drag is not modelled by pybullet; :meth:`Scene.step` applies a quadratic drag force by hand
-when ``SceneConfig.drag_coefficient > 0``.
+when ``SceneConfig.drag_coefficient > 0``. It applies the ball's weight too: pybullet's own gravity
+is off in a scene, so that an arm in it (which cancels gravity on its links, see
+:mod:`seds_opt.sim.robot`) needs no compensation forces before every step.
 
 Holding the ball
 ----------------
@@ -581,9 +583,8 @@ class Scene:
         n_steps : int, optional
             Physics steps.
         before_step : callable, optional
-            Called with no arguments right before every ``stepSimulation``; pass
-            ``arm.compensate_gravity`` so a :class:`~seds_opt.sim.robot.KatanaArm` in the scene gets its
-            gravity compensation exactly once per physics step.
+            Called with no arguments right before every ``stepSimulation`` (the scene's own
+            world has no pybullet gravity, so an arm in it needs no ``compensate_gravity``).
         """
         if isinstance(n_steps, bool) or not isinstance(n_steps, int | np.integer) or n_steps < 1:
             raise InvalidValueError(f"n_steps must be a positive integer, got {n_steps!r}")
