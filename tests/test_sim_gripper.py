@@ -390,3 +390,12 @@ def test_in_the_world_the_ball_has_its_weight_and_the_stretched_arm_holds_itself
         g, t = w.scene.config.gravity, w.time
         np.testing.assert_allclose(w.scene.ball_state().velocity, [0.0, 0.0, -g * t], atol=1e-12)
         np.testing.assert_allclose(w.arm.joint_positions(), 0.0, atol=1e-6)
+
+
+def test_pybullet_gravity_set_on_the_world_is_a_clear_error():
+    with CatchWorld(with_camera=False, gripper=GripperConfig()) as w:
+        w.reset(held=lambda t: (w.arm.tcp_position() + np.array([0.0, 0.0, 0.2]), np.zeros(3)))
+        w.advance()
+        p.setGravity(0, 0, -9.81, physicsClientId=w.client)
+        with pytest.raises(ValueError, match="SceneConfig.gravity"):
+            w.advance()

@@ -223,7 +223,21 @@ class CatchWorld:
             self.scene.place_ball(center, velocity, rolling_normal=self.scene.ramp_normal)
 
     def advance(self) -> None:
-        """Advance the world by one control period (the arm keeps the command last sent)."""
+        """Advance the world by one control period (the arm keeps the command last sent).
+
+        Raises
+        ------
+        InvalidValueError
+            pybullet's gravity was set on this world's client: the scene applies its own
+            (``SceneConfig.gravity``) to the ball, and the arm has no compensation for pybullet's.
+        """
+        params = p.getPhysicsEngineParameters(physicsClientId=self.client)
+        g = (params["gravityAccelerationX"], params["gravityAccelerationY"], params["gravityAccelerationZ"])
+        if g != (0.0, 0.0, 0.0):
+            raise InvalidValueError(f"pybullet's gravity on this world's client is {g}: the scene applies "
+                                    "SceneConfig.gravity to the ball itself and keeps pybullet's at zero (the arm "
+                                    "is not compensated for it); give CatchWorld(scene_config=SceneConfig(gravity="
+                                    "...)) instead of calling pybullet.setGravity")
         dt = self.scene.config.dt
         if self.hand is not None:
             self._advance_physical(dt)
