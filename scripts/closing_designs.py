@@ -176,6 +176,12 @@ DESIGNS.update({
     # the first round's 0.5 -> 3 law (1.16 cm/s, demo catch 2.24 s, but a p90 of 66 %) with the wide recoveries
     "g05_rot_frecw_l5_rw": {**_G04, "closing": _GRADED, "K": 6, **_ROT, "thin": 2,
                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}, "accel_scale": 0.1},
+    # the transition farther out (5 / 6 cm instead of 4): braking starts earlier, so the learned field's
+    # under-braking between 6 and 3 cm has more distance to make up before the 2 cm contact
+    "t05_rot_frecw_n025_l5": {**_G04, "closing": {**_GRADED, "near_rate": 0.25, "transition": 0.05}, "K": 6, **_ROT,
+                              "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "t06_rot_frecw_n015_l5": {**_G04, "closing": {**_GRADED, "near_rate": 0.15, "transition": 0.06}, "K": 6, **_ROT,
+                              "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
     "g04_rot_frec3": {**_G04, "K": 6, **_ROT, "thin": 2, "closing_recoveries": {**_FREC, "recovery_rate": 3.0}},
     "g04_rot_frec_K8": {**_G04, "K": 8, **_ROT, "thin": 2, "closing_recoveries": _FREC},
     # the first round's chosen design with the fan's speeds extended to the grid's (0.45, 0.6 m/s): its
