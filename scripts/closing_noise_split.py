@@ -1,0 +1,50 @@
+"""Median contact speed of a catching model on the 2-D grid, noise-free, with the measurement noise
+alone, with the latency alone, and with both (issue 12's setting): which of them sets the median.
+
+    python scripts/closing_noise_split.py analysis/closing/models/t06_rot_frecw_n015_l5.json [MODEL ...]
+
+Prints one JSON object per model: the median ‖Δẋ‖ at contact [m/s] over the grid's moving objects
+(speed ≥ 0.05 m/s at the start), and how many of them made contact, for each setting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from seds_opt import load_model
+from seds_opt._json import dumps
+from seds_opt.catching.grid import scenario_grid
+from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+
+MOVING = 0.05  # m/s, as scripts/closing_designs.py
+NOISE = {"noise_position": 0.002, "noise_velocity": 0.01}
+LATENCY = {"latency": 0.02}
+SETTINGS = {"noise-free": {}, "noise only": NOISE, "latency only": LATENCY, "noise and latency": {**NOISE, **LATENCY}}
+
+
+def split(model) -> dict:
+    """Median contact speed (m/s) and contact count over the grid's moving objects, per setting."""
+    out = {}
+    for label, kwargs in SETTINGS.items():
+        cfg = CatcherConfig(**kwargs)
+        speeds = [r.contact_relative_speed for r in (
+            simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=cfg)
+            for s in scenario_grid() if s["speed"] >= MOVING) if np.isfinite(r.contact_relative_speed)]
+        out[label] = {"median_contact_speed": float(np.median(speeds)) if speeds else None, "n_contacts": len(speeds)}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("models", nargs="+", help="model files (seds_opt.load_model)")
+    args = p.parse_args(argv)
+    for path in args.models:
+        print(dumps({"model": path, **split(load_model(path))}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
