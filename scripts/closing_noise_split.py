@@ -13,16 +13,16 @@ import argparse
 import sys
 
 import numpy as np
+from closing_designs import MOVING, NOISE  # the grid's definitions of the closing designs (same folder)
 
 from seds_opt import load_model
 from seds_opt._json import dumps
 from seds_opt.catching.grid import scenario_grid
 from seds_opt.catching.simulation import CatcherConfig, simulate_catch
 
-MOVING = 0.05  # m/s, as scripts/closing_designs.py
-NOISE = {"noise_position": 0.002, "noise_velocity": 0.01}
-LATENCY = {"latency": 0.02}
-SETTINGS = {"noise-free": {}, "noise only": NOISE, "latency only": LATENCY, "noise and latency": {**NOISE, **LATENCY}}
+# the setting (NOISE) split into its measurement noise and its latency
+SETTINGS = {"noise-free": {}, "noise only": {k: v for k, v in NOISE.items() if k != "latency"},
+            "latency only": {"latency": NOISE["latency"]}, "noise and latency": NOISE}
 
 
 def split(model) -> dict:

@@ -382,8 +382,7 @@ def test_in_the_world_the_ball_has_its_weight_and_the_stretched_arm_holds_itself
     # The scene's gravity acts on the ball alone (pybullet's is off): the arm needs no compensation forces.
     with CatchWorld(with_camera=False, gripper=GripperConfig(), q0=np.zeros(5)) as w:
         start = w.scene.ramp_point(0.5) + np.array([0.0, 0.0, 0.3])
-        w.reset(release=(start, np.zeros(3)))
-        w.scene.place_ball(start)  # at rest, 30 cm above the ramp: 10 frames of free fall
+        w.reset(release=(start, np.zeros(3)))  # at rest, 30 cm above the ramp: 10 frames of free fall
         for _ in range(10):
             w.arm.hold()
             w.advance()
