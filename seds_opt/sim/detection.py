@@ -109,6 +109,12 @@ class DetectorConfig:
         the ball plus a holding stick reaches 2-8 radii from its centre in the experiments.
     window_margin : int
         Pixels added to the window's half-size (prediction error).
+    implementation : {"compiled", "numpy"}
+        Steps 1-3 as one compiled call per search (:mod:`seds_opt.sim._compiled`, numba), or as
+        the numpy reference it is tested against. The same detections either way but where rounding
+        decides: a sphere fit to a fragment of 4-5 pixels is so ill-conditioned that the order of
+        its sums can steer Gauss-Newton elsewhere (1 frame in 80 in the tests, the ball itself
+        found by both). The compiled search is ~5x faster on a window.
     """
 
     ball_radius: float = 0.020
@@ -129,6 +135,7 @@ class DetectorConfig:
     search: str = "window"
     window_radii: float = 3.0
     window_margin: int = 3
+    implementation: str = "compiled"
 
     def __post_init__(self):
         for name in ("ball_radius", "foreground_min_diff", "depth_jump", "fit_rms_floor"):
@@ -147,6 +154,7 @@ class DetectorConfig:
         check_choice(self.search, "search", {"window", "full"})
         check_positive(self.window_radii, "window_radii")
         check_int(self.window_margin, "window_margin", minimum=0)
+        check_choice(self.implementation, "implementation", {"compiled", "numpy"})
 
     def noise_std(self, z) -> np.ndarray:
         """Expected depth-noise std at z-depth ``z``, m."""
@@ -347,6 +355,13 @@ class BallDetector:
         self._kernel_grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._structure = np.ones((3, 3), dtype=bool) if config.connectivity == 8 else None
         self._offsets = [(0, 1), (1, 0)] + ([(1, 1), (1, -1)] if config.connectivity == 8 else [])
+        self._compiled_search = None
+        if config.implementation == "compiled":
+            from . import _compiled  # numba: loaded (and compiled on first use) only by a compiled detector
+
+            _compiled.warm_up()
+            self._compiled_search = _compiled.search_window
+            self._search_parameters = np.array([float(getattr(config, n)) for n in _compiled.SEARCH_PARAMETERS])
         self.set_background(background)
         self.reset()
 
@@ -586,6 +601,12 @@ class BallDetector:
 
     def _search(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int):
         """The best candidate in rows v0:v1, columns u0:u1 (or None), and the number of candidates."""
+        if self._compiled_search is not None:
+            return self._search_compiled(z, v0, v1, u0, u1)
+        return self._search_numpy(z, v0, v1, u0, u1)
+
+    def _search_numpy(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int):
+        """:meth:`_search` in numpy (the reference of the compiled search)."""
         zw = z[v0:v1, u0:u1]
         valid, mask = self._foreground(zw, v0, v1, u0, u1)
         min_pixels = self.config.min_pixels
@@ -613,6 +634,19 @@ class BallDetector:
             if cand is not None and (best is None or cand["score"] > best["score"]):
                 best = cand
         return best, n_candidates
+
+    def _search_compiled(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int):
+        """:meth:`_search` as one compiled call (:func:`seds_opt.sim._compiled.search_window`)."""
+        K = self.intrinsics
+        # one memory layout, one compiled specialisation (another would compile for seconds mid-loop)
+        z = np.ascontiguousarray(z)
+        found, n_candidates, center, pts, pixels, uc, vc, iou, rms, score, clipped = self._compiled_search(
+            z, self._fg_limit, v0, v1, u0, u1, self._rays, self._unit_rays, K.fx, K.fy, K.cx, K.cy,
+            self._search_parameters, self.config.min_pixels, self.config.connectivity == 8)
+        if not found:
+            return None, n_candidates
+        return dict(center_cam=center, pts=pts, pixels=pixels, pixel=np.array([uc, vc]), iou=iou, rms=rms,
+                    score=score, clipped=clipped), n_candidates
 
     def _window(self, predicted) -> tuple[int, int, int, int, float, float] | None:
         """Search window ``(v0, v1, u0, u1)`` around the expected ball, or None (search the whole frame)."""

@@ -1,0 +1,422 @@
+"""Compiled twins (numba) of the Katana loop's per-frame numpy code.
+
+Why compiled: on the search window's few dozen pixels every numpy call costs its dispatch
+(a few µs) rather than its arithmetic, and the detector makes ~150 of them a frame; one compiled
+call does the same steps in tens of µs. Each kernel here is the twin of a numpy reference kept in
+the module that uses it (``BallDetector._search`` with ``DetectorConfig(kernel="numpy")``), and the
+tests check the two give the same detections.
+
+Imported only by :mod:`seds_opt.sim` (numba is part of the ``sim`` extra), and compiled once per
+machine: ``cache=True`` keeps the machine code next to this file.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# the order of the float parameters of ``search_window`` (``DetectorConfig`` fields, see there)
+SEARCH_PARAMETERS = ("ball_radius", "depth_jump", "jump_sigmas", "noise_floor", "noise_std_at_1m", "noise_exponent",
+                     "min_fill", "min_iou", "fit_rms_sigmas", "fit_rms_floor")
+
+
+_EPS = 2.220446049250313e-16  # float64's machine epsilon
+
+
+@njit(cache=True)
+def _noise_std(z, floor, at_1m, exponent):
+    return floor + at_1m * abs(z) ** exponent
+
+
+@njit(cache=True)
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@njit(cache=True)
+def _lstsq_n3(M, r):
+    """Minimum-norm least-squares solution of ``M x = r`` for ``M`` of shape (n, 3): ``numpy.linalg.lstsq``.
+
+    By a one-sided Jacobi SVD (accurate small singular values, which the normal equations would
+    square away), with numpy's default cut: singular values <= eps max(n, 3) s_max count as zero.
+    """
+    n = M.shape[0]
+    U = M.copy()
+    V = np.eye(3)
+    for _ in range(60):
+        rotated = False
+        for p in range(2):
+            for q in range(p + 1, 3):
+                alpha = beta = gamma = 0.0
+                for i in range(n):
+                    alpha += U[i, p] * U[i, p]
+                    beta += U[i, q] * U[i, q]
+                    gamma += U[i, p] * U[i, q]
+                if gamma == 0.0 or abs(gamma) <= _EPS * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = c * t
+                for i in range(n):
+                    up, uq = U[i, p], U[i, q]
+                    U[i, p], U[i, q] = c * up - s * uq, s * up + c * uq
+                for i in range(3):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p], V[i, q] = c * vp - s * vq, s * vp + c * vq
+        if not rotated:
+            break
+    sigma2 = np.zeros(3)
+    for j in range(3):
+        for i in range(n):
+            sigma2[j] += U[i, j] * U[i, j]
+    cut = _EPS * max(n, 3) * math.sqrt(sigma2.max())
+    x = np.zeros(3)
+    for j in range(3):
+        if math.sqrt(sigma2[j]) > cut:
+            proj = 0.0
+            for i in range(n):
+                proj += U[i, j] * r[i]
+            x += (proj / sigma2[j]) * V[:, j]
+    return x
+
+
+@njit(cache=True)
+def _fit_sphere(points, radius, initial, max_shift, n_iter=15):
+    """Gauss-Newton centre of a sphere of known radius: the twin of ``detection.fit_sphere_known_radius``.
+
+    Returns ``(centre, residuals)``.
+    """
+    n = points.shape[0]
+    c = initial.copy()
+    unit = np.empty((n, 3))
+    res = np.empty(n)
+    for _ in range(n_iter):
+        for i in range(n):
+            d0, d1, d2 = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+            dist = max(math.sqrt(d0 * d0 + d1 * d1 + d2 * d2), 1e-12)
+            res[i] = dist - radius
+            unit[i, 0], unit[i, 1], unit[i, 2] = d0 / dist, d1 / dist, d2 / dist
+        # normal equations (J^T J) step = -J^T res with J = -unit, solved by cofactors
+        a00 = a01 = a02 = a11 = a12 = a22 = b0 = b1 = b2 = 0.0
+        for i in range(n):
+            u0, u1, u2, r = unit[i, 0], unit[i, 1], unit[i, 2], res[i]
+            a00 += u0 * u0
+            a01 += u0 * u1
+            a02 += u0 * u2
+            a11 += u1 * u1
+            a12 += u1 * u2
+            a22 += u2 * u2
+            b0 += u0 * r
+            b1 += u1 * r
+            b2 += u2 * r
+        c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        if det != 0.0 and math.isfinite(det):
+            c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+            s0 = (c00 * b0 + c01 * b1 + c02 * b2) / det
+            s1 = (c01 * b0 + c11 * b1 + c12 * b2) / det
+            s2 = (c02 * b0 + c12 * b1 + c22 * b2) / det
+        else:  # singular (the centre far off, the rays nearly parallel): the least-squares step
+            step = _lstsq_n3(unit, res)
+            s0, s1, s2 = step[0], step[1], step[2]
+        c[0] += s0
+        c[1] += s1
+        c[2] += s2
+        if math.sqrt(s0 * s0 + s1 * s1 + s2 * s2) < 1e-6:
+            break
+        e0, e1, e2 = c[0] - initial[0], c[1] - initial[1], c[2] - initial[2]
+        if e0 * e0 + e1 * e1 + e2 * e2 > max_shift * max_shift:
+            break
+    for i in range(n):
+        d0, d1, d2 = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+        res[i] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - radius
+    return c, res
+
+
+@njit(cache=True)
+def _label(z, mask, connectivity8, depth_jump, jump_sigmas, floor, at_1m, exponent):
+    """Depth-continuous regions of ``mask``: labels (-1 outside) numbered by first pixel in raster order.
+
+    Neighbours join when their depths differ by less than the smaller of their two jump limits, as in
+    ``BallDetector._label`` (which takes the plain connected components when no neighbour pair breaks).
+    """
+    h, w = mask.shape
+    n = h * w
+    parent = np.arange(n)
+    jump = np.zeros(n)
+    root2 = math.sqrt(2.0)
+    for v in range(h):
+        for u in range(w):
+            if mask[v, u]:
+                jump[v * w + u] = depth_jump + jump_sigmas * root2 * _noise_std(z[v, u], floor, at_1m, exponent)
+    n_off = 4 if connectivity8 else 2
+    offsets = ((0, 1), (1, 0), (1, 1), (1, -1))
+    for v in range(h):
+        for u in range(w):
+            if not mask[v, u]:
+                continue
+            a = v * w + u
+            for k in range(n_off):
+                vb, ub = v + offsets[k][0], u + offsets[k][1]
+                if vb >= h or ub < 0 or ub >= w or not mask[vb, ub]:
+                    continue
+                b = vb * w + ub
+                if abs(z[v, u] - z[vb, ub]) < min(jump[a], jump[b]):
+                    ra, rb = _find(parent, a), _find(parent, b)
+                    if ra < rb:
+                        parent[rb] = ra
+                    elif rb < ra:
+                        parent[ra] = rb
+    labels = np.full((h, w), -1, dtype=np.int64)
+    label_of_root = np.full(n, -1, dtype=np.int64)
+    n_regions = 0
+    for v in range(h):
+        for u in range(w):
+            if mask[v, u]:
+                r = _find(parent, v * w + u)
+                if label_of_root[r] < 0:
+                    label_of_root[r] = n_regions
+                    n_regions += 1
+                labels[v, u] = label_of_root[r]
+    return labels, n_regions
+
+
+@njit(cache=True)
+def _evaluate(z, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy, cx, cy, p, min_pixels):
+    """Score region ``k`` of the window (the twin of ``BallDetector._evaluate``).
+
+    Returns ``(ok, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped)``; ``inlier`` selects
+    among the core pixels ``cvs, cus`` (window coordinates).
+    """
+    R, floor, at_1m, exponent = p[0], p[3], p[4], p[5]
+    min_fill, min_iou, fit_rms_sigmas, fit_rms_floor = p[6], p[7], p[8], p[9]
+    h, w = z.shape
+    empty_i = np.empty(0, dtype=np.int64)
+    fail = (False, np.zeros(3), np.empty(0, dtype=np.bool_), empty_i, empty_i, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+    n = vs.size
+    zs = np.empty(n)
+    for i in range(n):
+        zs[i] = z[vs[i], us[i]]
+    zs.sort()
+    z_ref = 0.5 * (zs[(n - 1) // 2] + zs[n // 2]) + 2.0 / 3.0 * R
+    rx, ry = fx * R / z_ref, fy * R / z_ref
+    if n < min_fill * math.pi * rx * ry:
+        return fail
+    # the silhouette a ball would have at that depth, slid over the region
+    ax, ay = rx + 0.5, ry + 0.5
+    ku, kv = int(math.ceil(ax)), int(math.ceil(ay))
+    kernel = np.zeros((2 * kv + 1, 2 * ku + 1))
+    for a in range(-kv, kv + 1):
+        for b in range(-ku, ku + 1):
+            if (b * b) / (ax * ax) + (a * a) / (ay * ay) <= 1.0:
+                kernel[a + kv, b + ku] = 1.0
+    vmin, vmax, umin, umax = vs.min(), vs.max(), us.min(), us.max()
+    c_v0, c_v1 = max(vmin - kv, 0), min(vmax + kv + 1, h)
+    c_u0, c_u1 = max(umin - ku, 0), min(umax + ku + 1, w)
+    ch, cw = c_v1 - c_v0, c_u1 - c_u0
+    cover = np.zeros((ch, cw))
+    best_cover = -1.0
+    for i in range(ch):
+        for j in range(cw):
+            s = 0.0
+            for a in range(-kv, kv + 1):
+                ii = i + a
+                if ii < 0 or ii >= ch:
+                    continue
+                for b in range(-ku, ku + 1):
+                    jj = j + b
+                    if jj < 0 or jj >= cw:
+                        continue
+                    if labels[ii + c_v0, jj + c_u0] == k:
+                        s += kernel[a + kv, b + ku]
+            cover[i, j] = s
+            best_cover = max(best_cover, s)
+    sv = su = 0.0
+    n_best = 0
+    for i in range(ch):
+        for j in range(cw):
+            if cover[i, j] >= best_cover - 1e-9:
+                sv += i
+                su += j
+                n_best += 1
+    cv = int(np.rint(sv / n_best)) + c_v0
+    cu = int(np.rint(su / n_best)) + c_u0
+    core = np.empty(n, dtype=np.bool_)
+    n_core = 0
+    for i in range(n):
+        dv, du = (vs[i] - cv) / (ry + 1.0), (us[i] - cu) / (rx + 1.0)
+        core[i] = du * du + dv * dv <= 1.0
+        if core[i]:
+            n_core += 1
+    if n_core < min_pixels:
+        return fail
+    cvs, cus = vs[core], us[core]
+    clipped = ((v0 > 0 and cvs.min() == 0) or (v0 + h < H and cvs.max() == h - 1)
+               or (u0 > 0 and cus.min() == 0) or (u0 + w < W and cus.max() == w - 1))
+    pts = np.empty((n_core, 3))
+    mean = np.zeros(3)
+    for i in range(n_core):
+        zi = z[cvs[i], cus[i]]
+        for j in range(3):
+            pts[i, j] = rays[cvs[i] + v0, cus[i] + u0, j] * zi
+            mean[j] += pts[i, j]
+    mean /= n_core
+    center0 = mean + 2.0 / 3.0 * R * mean / math.sqrt(mean[0] ** 2 + mean[1] ** 2 + mean[2] ** 2)
+    max_shift, abort = 3.0 * R, 12.5 * R
+    center, res = _fit_sphere(pts, R, center0, abort)
+    if math.sqrt(((center - center0) ** 2).sum()) > max_shift:
+        return fail
+    sigma = floor + at_1m * abs(center[2]) ** exponent
+    limit = max(3.0 * math.sqrt((res * res).sum() / n_core), 3.0 * sigma + 1e-3)
+    inlier = np.abs(res) <= limit
+    n_in = int(inlier.sum())
+    if n_in >= min_pixels and n_in < n_core:
+        center, res_in = _fit_sphere(pts[inlier], R, center, abort)
+        if math.sqrt(((center - center0) ** 2).sum()) > max_shift:
+            return fail
+    else:
+        inlier[:] = True
+        n_in = n_core
+        res_in = res
+    if center[2] <= R:
+        return fail
+    rms = math.sqrt((res_in * res_in).sum() / res_in.size)
+    rms_limit = fit_rms_sigmas * sigma + fit_rms_floor
+    if rms > rms_limit:
+        return fail
+    # the fitted sphere's silhouette in a window of twice its size, against the region
+    ccx, ccy, ccz = center[0], center[1], center[2]
+    uc, vc = fx * ccx / ccz + cx, fy * ccy / ccz + cy
+    rxf, ryf = fx * R / ccz, fy * R / ccz
+    wv0, wv1 = max(int(math.floor(vc - 2 * ryf - 1)), 0), min(int(math.ceil(vc + 2 * ryf + 1)) + 1, H)
+    wu0, wu1 = max(int(math.floor(uc - 2 * rxf - 1)), 0), min(int(math.ceil(uc + 2 * rxf + 1)) + 1, W)
+    lv0, lv1 = max(wv0 - v0, 0), min(wv1 - v0, h)
+    lu0, lu1 = max(wu0 - u0, 0), min(wu1 - u0, w)
+    clipped = clipped or lv0 != wv0 - v0 or lv1 != wv1 - v0 or lu0 != wu0 - u0 or lu1 != wu1 - u0
+    if lv0 >= lv1 or lu0 >= lu1:
+        return fail
+    norm2 = ccx * ccx + ccy * ccy + ccz * ccz
+    n_pred = inter = union = 0
+    for i in range(lv0, lv1):
+        for j in range(lu0, lu1):
+            d = unit_rays[i + v0, j + u0]
+            along = d[0] * ccx + d[1] * ccy + d[2] * ccz
+            pred = (norm2 - along * along < R * R) and along > 0
+            reg = labels[i, j] == k
+            if pred:
+                n_pred += 1
+                if reg:
+                    inter += 1
+            if (pred or reg) and (valid[i, j] or reg):
+                union += 1
+    if n_pred == 0:
+        return fail
+    iou = inter / max(union, 1)
+    if n_in < min_fill * n_pred or iou < min_iou:
+        return fail
+    score = iou * (1.0 - 0.5 * rms / rms_limit)
+    return (True, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped)
+
+
+@njit(cache=True)
+def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, p, min_pixels, connectivity8):
+    """The best ball candidate in rows ``v0:v1``, columns ``u0:u1`` (the twin of ``BallDetector._search``).
+
+    Parameters
+    ----------
+    z, fg_limit : ndarray of shape (H, W)
+        The frame's z-depth and the foreground limit (background minus its threshold).
+    rays, unit_rays : ndarray of shape (H, W, 3)
+    p : ndarray of shape (10,)
+        The float parameters in the order of ``SEARCH_PARAMETERS``.
+
+    Returns
+    -------
+    tuple
+        ``(found, n_candidates, center, points, pixels, uc, vc, iou, rms, score, clipped)``:
+        the fitted centre (camera frame), the inlier core's 3-D points (n, 3) and image pixels
+        ``(v, u)`` (n, 2).
+    """
+    H, W = z.shape
+    h, w = v1 - v0, u1 - u0
+    zw = z[v0:v1, u0:u1]
+    valid = np.zeros((h, w), dtype=np.bool_)
+    mask = np.zeros((h, w), dtype=np.bool_)
+    n_fg = 0
+    for i in range(h):
+        for j in range(w):
+            zij = zw[i, j]
+            if zij > 0 and math.isfinite(zij):
+                valid[i, j] = True
+                if zij < fg_limit[i + v0, j + u0]:
+                    mask[i, j] = True
+                    n_fg += 1
+    none = (False, 0, np.zeros(3), np.empty((0, 3)), np.empty((0, 2), dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0,
+            False)
+    if n_fg < min_pixels:
+        return none
+    labels, n_regions = _label(zw, mask, connectivity8, p[1], p[2], p[3], p[4], p[5])
+    sizes = np.zeros(n_regions, dtype=np.int64)
+    for i in range(h):
+        for j in range(w):
+            if labels[i, j] >= 0:
+                sizes[labels[i, j]] += 1
+    n_candidates = 0
+    found = False
+    best = none
+    best_score = -np.inf
+    for k in range(n_regions):
+        if sizes[k] < min_pixels:
+            continue
+        n_candidates += 1
+        vs = np.empty(sizes[k], dtype=np.int64)
+        us = np.empty(sizes[k], dtype=np.int64)
+        m = 0
+        for i in range(h):
+            for j in range(w):
+                if labels[i, j] == k:
+                    vs[m], us[m] = i, j
+                    m += 1
+        ok, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped = _evaluate(
+            zw, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy, cx, cy, p, min_pixels)
+        if ok and (not found or score > best_score):
+            found = True
+            best_score = score
+            n_in = int(inlier.sum())
+            pts = np.empty((n_in, 3))
+            pixels = np.empty((n_in, 2), dtype=np.int64)
+            m = 0
+            for i in range(cvs.size):
+                if inlier[i]:
+                    zi = zw[cvs[i], cus[i]]
+                    for j in range(3):
+                        pts[m, j] = rays[cvs[i] + v0, cus[i] + u0, j] * zi
+                    pixels[m, 0], pixels[m, 1] = cvs[i] + v0, cus[i] + u0
+                    m += 1
+            best = (True, 0, center, pts, pixels, uc, vc, iou, rms, score, clipped)
+    return (best[0], n_candidates, best[2], best[3], best[4], best[5], best[6], best[7], best[8], best[9], best[10])
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile) every kernel now rather than in a timed frame.
+
+    Loading the cached machine code takes ~0.3 s a process, compiling it ~15 s once per machine
+    (2-core AMD EPYC); a loop that timed its first frame would count either.
+    """
+    global _warm
+    if _warm:
+        return
+    z = np.zeros((4, 4))
+    rays = np.zeros((4, 4, 3))
+    search_window(z, z, 0, 4, 0, 4, rays, rays, 1.0, 1.0, 2.0, 2.0, np.ones(len(SEARCH_PARAMETERS)), 1, True)
+    _warm = True

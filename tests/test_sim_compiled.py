@@ -1,0 +1,145 @@
+"""The compiled detection kernels (numba) against their numpy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("pybullet")
+pytest.importorskip("numba")
+
+from seds_opt.exceptions import InvalidValueError  # noqa: E402
+from seds_opt.sim import _compiled  # noqa: E402
+from seds_opt.sim.camera import Camera, CameraConfig  # noqa: E402
+from seds_opt.sim.detection import BallDetector, DetectorConfig, fit_sphere_known_radius  # noqa: E402
+from seds_opt.sim.scene import Scene, direct_client  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def rig():
+    """A scene, a camera with noise and dropout, and detectors: numpy and compiled, windowed and full."""
+    with direct_client() as cid:
+        scene = Scene(cid)
+        camera = Camera(cid, CameraConfig(seed=11))
+        scene.place_ball((0.0, 0.0, -5.0))
+        background = camera.capture_background(9)
+        detectors = {(impl, search): BallDetector(camera.intrinsics, camera.T_robot_camera, background,
+                                                  DetectorConfig(implementation=impl, search=search))
+                     for impl in ("numpy", "compiled") for search in ("window", "full")}
+        yield scene, camera, detectors
+
+
+def _assert_same(a, b):
+    assert (a is None) == (b is None)
+    if a is None:
+        return
+    np.testing.assert_array_equal(a.pixels, b.pixels)
+    assert (a.search, a.n_candidates, a.n_pixels) == (b.search, b.n_candidates, b.n_pixels)
+    np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.pixel, b.pixel, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([a.score, a.iou, a.fit_rms], [b.score, b.iou, b.fit_rms], rtol=0, atol=1e-12)
+
+
+def _same(a, b) -> bool:
+    try:
+        _assert_same(a, b)
+    except AssertionError:
+        return False
+    return True
+
+
+def test_compiled_detector_gives_the_numpy_detections(rig):
+    """Random frames (held on the stick or free, near and far, with a box in view or not), each detector
+    fed the same frames in order: the windowed ones also follow the ball along a moving stretch.
+
+    Identical but for rounding where it decides: Gauss-Newton on a fragment of 4-5 pixels (a tiny,
+    nearly flat cap) is so ill-conditioned that the summation order of its normal matrix (BLAS in
+    numpy, a loop compiled) can steer it to another centre, and the fragment is then accepted by
+    one and rejected by the other. Such frames are counted, and must be rare."""
+    scene, camera, detectors = rig
+    rng = np.random.default_rng(5)
+    frames = []
+    box = scene.add_box([0.05, 0.02, 0.03], [0.4, 0.2, 0.03])
+    try:
+        for k in range(80):
+            if k % 20 < 10:  # a moving stretch: the window tracks it
+                pos = np.array([0.35 + 0.01 * (k % 20), -0.1 + 0.006 * (k % 20), 0.12])
+            else:
+                pos = np.array([rng.uniform(0.25, 0.8), rng.uniform(-0.35, 0.35), rng.uniform(0.03, 0.35)])
+            if k % 7 == 6:
+                scene.place_ball((0.0, 0.0, -5.0))  # out of view: a miss, then a full-frame search
+            elif k % 3:
+                scene.hold_ball(pos)
+            else:
+                scene.place_ball(pos)
+            frames.append(camera.capture())
+    finally:
+        scene.remove_body(box)
+        scene.place_ball((0.0, 0.0, -5.0))
+    for search in ("window", "full"):
+        numpy_det, compiled_det = detectors["numpy", search], detectors["compiled", search]
+        numpy_det.reset()
+        compiled_det.reset()
+        found = differ = 0
+        for depth in frames:
+            a, b = numpy_det.detect(depth), compiled_det.detect(depth)
+            found += a is not None
+            if not _same(a, b):
+                differ += 1
+                # the ball itself is found by both (a fragment's fate differs, not the ball's)
+                assert a is not None and b is not None
+                assert np.linalg.norm(a.position - b.position) < 0.005
+        assert found >= 60  # the comparison is of detections, not of misses
+        assert differ <= 2, f"{differ} of {len(frames)} frames differ ({search} search)"
+
+
+def test_compiled_window_only_detection_matches(rig):
+    scene, camera, detectors = rig
+    a, b = detectors["numpy", "window"], detectors["compiled", "window"]
+    for det in (a, b):
+        det.reset()
+    scene.hold_ball(np.array([0.5, 0.05, 0.1]))
+    first = camera.capture()
+    _assert_same(a.detect(first), b.detect(first))
+    scene.hold_ball(np.array([0.62, 0.25, 0.1]))  # out of the window
+    moved = camera.capture()
+    assert a.detect(moved, window_only=True) is None and b.detect(moved, window_only=True) is None
+    scene.place_ball((0.0, 0.0, -5.0))
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(3, 12), rank=st.integers(1, 3), seed=st.integers(0, 2**32 - 1),
+       scale=st.floats(1e-6, 1e3))
+def test_least_squares_step_equals_numpy_lstsq(n, rank, seed, scale):
+    """Full-rank and rank-deficient (n, 3) systems: the minimum-norm solution numpy returns."""
+    rng = np.random.default_rng(seed)
+    M = scale * (rng.normal(size=(n, rank)) @ rng.normal(size=(rank, 3)))
+    r = rng.normal(size=n)
+    expected = np.linalg.lstsq(M, r, rcond=None)[0]
+    np.testing.assert_allclose(_compiled._lstsq_n3(M, r), expected, rtol=1e-8,
+                               atol=1e-10 * np.linalg.norm(expected))
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(4, 40), noise=st.floats(0.0, 0.003))
+def test_sphere_fit_equals_the_numpy_fit(seed, n, noise):
+    rng = np.random.default_rng(seed)
+    R = 0.02
+    center = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.4, 1.5)])
+    # a visible cap: directions towards the camera (negative z), jittered
+    d = rng.normal(size=(n, 3))
+    d[:, 2] = -np.abs(d[:, 2]) - 1.0
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    points = center + R * d + rng.normal(0, noise, (n, 3))
+    start = points.mean(axis=0) + np.array([0.0, 0.0, 0.013])
+    c_ref, res_ref = fit_sphere_known_radius(points, R, start, max_shift=0.25)
+    c, res = _compiled._fit_sphere(points, R, start, 0.25)
+    np.testing.assert_allclose(c, c_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res, res_ref, rtol=0, atol=1e-9)
+
+
+def test_implementation_is_checked():
+    with pytest.raises(InvalidValueError, match="implementation"):
+        DetectorConfig(implementation="fortran")
