@@ -143,3 +143,88 @@ def test_sphere_fit_equals_the_numpy_fit(seed, n, noise):
 def test_implementation_is_checked():
     with pytest.raises(InvalidValueError, match="implementation"):
         DetectorConfig(implementation="fortran")
+
+
+# ---------------------------------------------------------------------------- the arm's command
+@pytest.fixture(scope="module")
+def arms():
+    """The numpy and the compiled arm in one world, at the scene's physics rate."""
+    import pybullet as p
+
+    from seds_opt.sim.robot import ArmConfig, KatanaArm
+
+    with direct_client() as cid:
+        p.setTimeStep(1.0 / 900.0, physicsClientId=cid)
+
+        def make(implementation, **kwargs):
+            return KatanaArm(cid, config=ArmConfig(implementation=implementation, **kwargs),
+                             base_position=(0.1, -0.2, 0.05), base_orientation=(0.0, 0.0, 0.3826834, 0.9238795))
+
+        yield make
+
+
+@pytest.mark.parametrize("settings_", [{}, {"latency_steps": 2}, {"latency_steps": 2, "predict_latency": False},
+                                       {"tool_offset": (-0.012, 0.0, 0.0), "max_tcp_speed": 0.2}])
+def test_compiled_arm_command_equals_the_numpy_one(arms, settings_):
+    """Random poses (near the limits and near the stretched, singular pose too), velocities, targets, a
+    previous command and queued ones: the compiled period gives the numpy period's command."""
+    import pybullet as p
+
+    from seds_opt.sim.robot import READY_POSE
+
+    numpy_arm, compiled_arm = arms("numpy", **settings_), arms("compiled", **settings_)
+    rng = np.random.default_rng(2)
+    limited = 0
+    try:
+        for trial in range(150):
+            if trial % 10 == 0:
+                q0 = np.array([0.0, 0.02, 0.0, 0.0, 0.0]) + rng.normal(0, 0.01, 5)  # near the stretched pose
+            else:
+                q0 = np.clip(READY_POSE + rng.normal(0, 0.8, 5), numpy_arm.soft_lower_limits + 1e-3,
+                             numpy_arm.soft_upper_limits - 1e-3)
+            v = rng.normal(0, 0.3, 3)
+            target = None if trial % 3 == 0 else compiled_arm.tcp_position() + rng.normal(0, 0.05, 3)
+            previous, queued = rng.normal(0, 0.3, 5), rng.normal(0, 0.1, 5)
+            out = []
+            for arm in (numpy_arm, compiled_arm):
+                arm.reset(q0)
+                arm._last_commanded = previous.copy()
+                for i in range(len(arm._fifo)):
+                    arm._fifo[i] = queued.copy()
+                out.append(arm.command(v, target))
+            a, b = out
+            for name in ("v_cmd", "qd_desired", "qd_commanded", "qd_applied"):
+                np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=0, atol=1e-8, err_msg=name)
+            assert abs(a.damping - b.damping) < 1e-8
+            limited += bool(np.any(np.abs(a.qd_desired - a.qd_commanded) > 1e-9))
+    finally:
+        for arm in (numpy_arm, compiled_arm):
+            p.removeBody(arm.body_id, physicsClientId=arm.client_id)
+    assert limited > 10  # the limits acted in some trials: their code paths are compared too
+
+
+def test_compiled_kinematics_equal_pybullet(arms):
+    """The compiled chain's tool point and Jacobian against pybullet's link state and calculateJacobian."""
+    import pybullet as p
+
+    from seds_opt.sim.robot import _ORIGIN_MATRICES, READY_POSE, _tool_matrix
+
+    arm = arms("numpy", tool_offset=(-0.012, 0.003, 0.0))
+    rng = np.random.default_rng(4)
+    try:
+        for _ in range(20):
+            q = np.clip(READY_POSE + rng.normal(0, 0.5, 5), arm.lower_limits, arm.upper_limits)
+            arm.reset(q)
+            point, J = _compiled.arm_kinematics(q, np.array(_ORIGIN_MATRICES), _tool_matrix(arm.config.tool_offset),
+                                                arm.base_rotation, arm.base_position)
+            np.testing.assert_allclose(point, arm.tcp_position(), rtol=0, atol=1e-6)  # pybullet's float32 frames
+            np.testing.assert_allclose(J, arm.jacobian(q), rtol=0, atol=1e-9)
+    finally:
+        p.removeBody(arm.body_id, physicsClientId=arm.client_id)
+
+
+def test_arm_implementation_is_checked():
+    from seds_opt.sim.robot import ArmConfig
+
+    with pytest.raises(InvalidValueError, match="implementation"):
+        ArmConfig(implementation="cuda")

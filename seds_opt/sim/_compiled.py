@@ -404,6 +404,198 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
     return (best[0], n_candidates, best[2], best[3], best[4], best[5], best[6], best[7], best[8], best[9], best[10])
 
 
+
+# ---------------------------------------------------------------------------- the arm's command
+@njit(cache=True)
+def arm_kinematics(q, origins, tool, base_rotation, base_position):
+    """World position (3,) of the tool point and its translational Jacobian (3, 5) at ``q``.
+
+    The chain of ``robot.forward_kinematics`` (URDF joint origins, rotations about each joint's z);
+    column ``j`` of the Jacobian is ``z_j x (p - o_j)`` for joint ``j``'s axis ``z_j`` through ``o_j``
+    (what ``KatanaArm.jacobian`` asks pybullet for).
+    """
+    n = q.size
+    T = np.eye(4)
+    axes = np.empty((n, 3))
+    points = np.empty((n, 3))
+    for j in range(n):
+        T = T @ origins[j]
+        axes[j] = T[:3, 2]
+        points[j] = T[:3, 3]
+        c, s = math.cos(q[j]), math.sin(q[j])
+        Rz = np.eye(4)
+        Rz[0, 0], Rz[0, 1], Rz[1, 0], Rz[1, 1] = c, -s, s, c
+        T = T @ Rz
+    p = np.empty(3)
+    for i in range(3):
+        p[i] = T[i, 0] * tool[0, 3] + T[i, 1] * tool[1, 3] + T[i, 2] * tool[2, 3] + T[i, 3]
+    J = np.empty((3, n))
+    for j in range(n):
+        a, r = axes[j], p - points[j]
+        J[0, j] = a[1] * r[2] - a[2] * r[1]
+        J[1, j] = a[2] * r[0] - a[0] * r[2]
+        J[2, j] = a[0] * r[1] - a[1] * r[0]
+    return base_rotation @ p + base_position, base_rotation @ J
+
+
+@njit(cache=True)
+def _smallest_eigenvalue_sym3(a00, a01, a02, a11, a12, a22):
+    p1 = a01 * a01 + a02 * a02 + a12 * a12
+    q = (a00 + a11 + a22) / 3.0
+    if p1 == 0.0:
+        return min(a00, a11, a22)
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)) / p**3
+    r = min(max(0.5 * det, -1.0), 1.0)
+    phi = math.acos(r) / 3.0
+    return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+
+
+@njit(cache=True)
+def _dls_3(J, v, damping, threshold, qd0):
+    """``robot._dls_3`` (damped least squares by a 3x3 cofactor solve): ``(qd, lambda, ok)``.
+
+    ``ok`` False where the numpy code falls back to the SVD form (undamped and rank-deficient).
+    """
+    A = J @ J.T
+    a00, a01, a02, a11, a12, a22 = A[0, 0], A[0, 1], A[0, 2], A[1, 1], A[1, 2], A[2, 2]
+    sigma_min = math.sqrt(max(_smallest_eigenvalue_sym3(a00, a01, a02, a11, a12, a22), 0.0))
+    lam2 = 0.0 if sigma_min >= threshold else damping**2 * (1.0 - (sigma_min / threshold) ** 2)
+    if lam2 == 0.0 and sigma_min < 1e-6:
+        return qd0, 0.0, False
+    a00, a11, a22 = a00 + lam2, a11 + lam2, a22 + lam2
+    b = v - J @ qd0
+    b0, b1, b2 = b[0], b[1], b[2]
+    c00, c01, c02 = a11 * a22 - a12 * a12, a02 * a12 - a01 * a22, a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return qd0, 0.0, False
+    c11, c12, c22 = a00 * a22 - a02 * a02, a01 * a02 - a00 * a12, a00 * a11 - a01 * a01
+    y = np.array([(c00 * b0 + c01 * b1 + c02 * b2) / det, (c01 * b0 + c11 * b1 + c12 * b2) / det,
+                  (c02 * b0 + c12 * b1 + c22 * b2) / det])
+    return y @ J + qd0, math.sqrt(lam2), True
+
+
+@njit(cache=True)
+def _braking_bounds(q, lower, upper, accel, dt):
+    """``robot._braking_bounds``: the velocity bounds from which every joint can still stop at its limits."""
+    n = q.size
+    lo, hi = np.empty(n), np.empty(n)
+    for j in range(n):
+        step = accel[j] * dt * dt
+        for side in range(2):
+            d = max(q[j] - lower[j], 0.0) if side == 0 else max(upper[j] - q[j], 0.0)
+            m = math.floor(0.5 * (math.sqrt(1.0 + 8.0 * d / step) - 1.0))
+            v = d / (dt * (m + 1.0)) + 0.5 * m * accel[j] * dt
+            if side == 0:
+                lo[j] = -v
+            else:
+                hi[j] = v
+    return lo, hi
+
+
+@njit(cache=True)
+def _limit_joint_velocity(qd_des, q, qd_prev, lower, upper, speed, accel, dt):
+    """``robot.limit_joint_velocity``: position, speed and acceleration limits, in that order."""
+    v_lo, v_up = _braking_bounds(q, lower, upper, accel, dt)
+    lo, hi = np.maximum(-speed, v_lo), np.minimum(speed, v_up)
+    qd = np.minimum(np.maximum(qd_des, lo), hi)
+    adt = accel * dt
+    inside = (qd_prev >= lo) & (qd_prev <= hi)
+    delta = qd - qd_prev
+    step = np.abs(delta)
+    share = 1.0
+    for j in range(qd.size):
+        if inside[j] and step[j] > adt[j]:
+            share = min(share, adt[j] / step[j])
+    qd = np.where(inside, qd_prev + share * delta, qd)
+    return np.minimum(np.maximum(qd, qd_prev - adt), qd_prev + adt)
+
+
+@njit(cache=True)
+def arm_command(q, v_d, p_d, has_target, tcp, J, gains, rest, weights, lower, upper, speed, accel, qd_prev):
+    """One period of ``KatanaArm.command`` from the configuration at which it acts: ``resolved_rate``, the
+    speed scaling and ``limit_joint_velocity``.
+
+    Parameters
+    ----------
+    q : ndarray of shape (5,)
+        Joint positions when the command acts.
+    v_d, p_d : ndarray of shape (3,)
+        Desired TCP velocity and (if ``has_target``) position.
+    tcp, J : ndarray of shape (3,) and (3, 5)
+        The TCP position for the feedback and the Jacobian at ``q``.
+    gains : ndarray of shape (7,)
+        ``position_gain, feedback_accel, max_tcp_speed (inf: none), damping, singular_threshold,
+        nullspace_gain, control_period``.
+
+    Returns
+    -------
+    qd_desired, qd_commanded, v_cmd, damping, ok
+        ``ok`` False where the numpy code solves by an SVD (an undamped singular Jacobian): the caller
+        then runs it.
+    """
+    kp, feedback_accel, max_speed, damping, threshold, ns_gain, dt = (
+        gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6])
+    n = q.size
+    v_cmd = v_d.copy()
+    if has_target:
+        error = p_d - tcp
+        feedback = kp * error
+        dist = math.sqrt(error[0] * error[0] + error[1] * error[1] + error[2] * error[2])
+        cap = math.sqrt(2.0 * feedback_accel * dist)
+        if kp * dist > cap:
+            feedback *= cap / (kp * dist)
+        v_cmd += feedback
+    v_norm = math.sqrt(v_cmd[0] * v_cmd[0] + v_cmd[1] * v_cmd[1] + v_cmd[2] * v_cmd[2])
+    if v_norm > max_speed:
+        v_cmd *= max_speed / v_norm
+    qd0 = ns_gain * (rest - q)
+    lo, hi = _braking_bounds(q, lower, upper, accel, dt)
+    failed = (qd0, qd0, v_cmd, 0.0, False)
+    u, lam, ok = _dls_3(J * weights, v_cmd, damping, threshold, qd0 / weights)
+    if not ok:
+        return failed
+    qd = u * weights
+    if np.max(np.maximum(qd - hi, lo - qd)) > 1e-12:
+        # a joint would run into its limit faster than it can brake: freeze the worst at its bound and
+        # re-solve with the others, one joint at a time
+        frozen = np.zeros(n, dtype=np.bool_)
+        qd_frozen = np.zeros(n)
+        for _ in range(n):
+            Jf = J.copy()
+            v_rest = v_cmd.copy()
+            qd0f = qd0.copy()
+            for j in range(n):
+                if frozen[j]:
+                    Jf[:, j] = 0.0
+                    v_rest -= J[:, j] * qd_frozen[j]
+                    qd0f[j] = 0.0
+            u, lam, ok = _dls_3(Jf * weights, v_rest, damping, threshold, qd0f / weights)
+            if not ok:
+                return failed
+            qd = u * weights
+            worst, worst_excess = 0, -np.inf
+            for j in range(n):
+                if frozen[j]:
+                    qd[j] = qd_frozen[j]
+                    e = 0.0
+                else:
+                    e = max(qd[j] - hi[j], lo[j] - qd[j])
+                if e > worst_excess:
+                    worst, worst_excess = j, e
+            if worst_excess <= 1e-12:
+                break
+            frozen[worst] = True
+            qd_frozen[worst] = min(max(qd[worst], lo[worst]), hi[worst])
+    qd = np.minimum(np.maximum(qd, lo), hi)
+    ratio = np.max(np.abs(qd) / speed)
+    qd_des = qd / ratio if ratio > 1.0 else qd
+    qd_cmd = _limit_joint_velocity(qd_des, q, qd_prev, lower, upper, speed, accel, dt)
+    return qd, qd_cmd, v_cmd, lam, True
+
+
 _warm = False
 
 
@@ -419,4 +611,7 @@ def warm_up() -> None:
     z = np.zeros((4, 4))
     rays = np.zeros((4, 4, 3))
     search_window(z, z, 0, 4, 0, 4, rays, rays, 1.0, 1.0, 2.0, 2.0, np.ones(len(SEARCH_PARAMETERS)), 1, True)
+    five, three = np.ones(5), np.zeros(3)
+    _, J = arm_kinematics(five, np.broadcast_to(np.eye(4), (5, 4, 4)).copy(), np.eye(4), np.eye(3), three)
+    arm_command(five, three, three, True, three, J, np.ones(7), five, five, -five, five, five, five, five)
     _warm = True

@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
-from .._validation import as_1d_float, check_int, check_positive
+from .._validation import as_1d_float, check_choice, check_int, check_positive
 from ..exceptions import DimensionError, InputFileNotFoundError, InvalidTypeError, InvalidValueError
 
 __all__ = [
@@ -475,6 +475,10 @@ class ArmConfig:
         towards the finger tips). ``(0, 0, 0)`` is the TCP between the finger tips; ``(-d, 0, 0)`` a
         grasp point ``d`` behind them, where a caught ball's centre sits. Every "TCP" position,
         velocity and Jacobian of :class:`KatanaArm` is this point's.
+    implementation : {"compiled", "numpy"}
+        :meth:`KatanaArm.command` as one compiled call (:func:`seds_opt.sim._compiled.arm_command`,
+        numba, with the Jacobian from the numpy kinematics' chain) or in numpy with pybullet's
+        Jacobian, the reference it is tested against. The same commands to rounding.
     """
 
     control_rate: float = 90.0
@@ -495,6 +499,7 @@ class ArmConfig:
     gripper_opening: float = 0.0
     gripper_force: float = 2.0
     tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    implementation: str = "compiled"
     _max_force: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
@@ -530,6 +535,7 @@ class ArmConfig:
             raise InvalidTypeError(f"predict_latency must be a bool, got {self.predict_latency!r}")
         if not isinstance(self.gravity_compensation, bool):
             raise InvalidTypeError(f"gravity_compensation must be a bool, got {self.gravity_compensation!r}")
+        check_choice(self.implementation, "implementation", {"compiled", "numpy"})
 
     @property
     def control_period(self) -> float:
@@ -685,6 +691,17 @@ class KatanaArm:
         self.base_rotation = _quaternion_matrix(base_orientation / norm)
         self._zero_arm = [0.0] * N_ARM_JOINTS
         self._weights = self.speed_limits / np.max(self.speed_limits)
+        self._kernels = None
+        if config.implementation == "compiled":
+            from . import _compiled  # numba: loaded only by an arm that uses it
+
+            _compiled.warm_up()
+            self._kernels = _compiled
+            self._origins = np.array(_ORIGIN_MATRICES)
+            self._tool_frame = _TCP_MATRIX if self._tool is None else _tool_matrix(self._tool)
+            max_speed = np.inf if config.max_tcp_speed is None else config.max_tcp_speed
+            self._gains = np.array([config.position_gain, config.feedback_accel, max_speed, config.damping,
+                                    config.singular_threshold, config.nullspace_gain, config.control_period])
         n_links = p.getNumJoints(self.body_id, physicsClientId=cid)
         self._links = list(range(n_links))
         self._link_masses = np.array([p.getDynamicsInfo(self.body_id, j, physicsClientId=cid)[0] for j in self._links])
@@ -944,6 +961,10 @@ class KatanaArm:
         """
         q = self.joint_positions()
         q_at_apply = self._position_at_apply(q)
+        if self._kernels is not None:
+            out = self._command_compiled(v_d, p_d, q_at_apply)
+            if out is not None:
+                return out
         tcp = None
         if self._fifo and self.config.predict_latency:
             # Feed back where the TCP will be once the queued commands have run (a Smith predictor on
@@ -954,6 +975,26 @@ class KatanaArm:
         ratio = float(np.max(np.abs(qd) / self.speed_limits))
         qd_des = qd / ratio if ratio > 1.0 else qd
         return self._limit_and_send(qd, qd_des, q_at_apply, v_cmd, lam)
+
+    def _command_compiled(self, v_d, p_d, q_at_apply) -> ArmCommand | None:
+        """:meth:`command` from ``q_at_apply`` on as one compiled call; None where the numpy code must solve
+        (an undamped singular Jacobian, its SVD form)."""
+        v_d = _vector(v_d, "v_d", 3)
+        has_target = p_d is not None
+        p_d = _vector(p_d, "p_d", 3) if has_target else v_d
+        k = self._kernels
+        tool_point, J = k.arm_kinematics(q_at_apply, self._origins, self._tool_frame, self.base_rotation,
+                                         self.base_position)
+        if has_target and not (self._fifo and self.config.predict_latency):
+            tool_point = self.tcp_position()  # the measured (stale) TCP, as in resolved_rate
+        qd, qd_cmd, v_cmd, lam, ok = k.arm_command(
+            q_at_apply, v_d, p_d, has_target, tool_point, J, self._gains, self._rest, self._weights,
+            self.soft_lower_limits, self.soft_upper_limits, self.speed_limits, self.accel_limits,
+            self._last_commanded)
+        if not ok:
+            return None
+        self._last_commanded = qd_cmd
+        return ArmCommand(v_cmd, qd, qd_cmd, self._queue_and_send(qd_cmd), lam)
 
     def command_joint_velocity(self, qd) -> ArmCommand:
         """Send a joint velocity (rad/s, shape (5,)) through the same limits and latency as :meth:`command`."""
@@ -986,13 +1027,17 @@ class KatanaArm:
             dt=T,
         )
         self._last_commanded = qd_cmd
+        return ArmCommand(v_cmd, np.asarray(qd_raw, dtype=float), qd_cmd, self._queue_and_send(qd_cmd), lam)
+
+    def _queue_and_send(self, qd_cmd) -> np.ndarray:
+        """Put a command into the latency FIFO and send the one whose time has come (returned)."""
         if self._fifo:
             self._fifo.append(qd_cmd)
             applied = self._fifo.popleft()
         else:
             applied = qd_cmd
         self._send(applied)
-        return ArmCommand(v_cmd, np.asarray(qd_raw, dtype=float), qd_cmd, applied, lam)
+        return applied
 
     def _send(self, qd) -> None:
         p.setJointMotorControlArray(
