@@ -228,3 +228,54 @@ def test_arm_implementation_is_checked():
 
     with pytest.raises(InvalidValueError, match="implementation"):
         ArmConfig(implementation="cuda")
+
+
+# ---------------------------------------------------------------------------- the learned field
+@pytest.mark.parametrize("resource", ["katana_catching_3d.json", "catching_2d.json"])
+def test_compiled_field_equals_the_numpy_gmr(resource):
+    from importlib.resources import files
+
+    from seds_opt import load_model
+    from seds_opt.gmm import gmr_single_state
+
+    model = load_model(files("seds_opt") / "resources" / resource)
+    reference, compiled = gmr_single_state(model.terms), _compiled.gmr_field(model.terms)
+    rng = np.random.default_rng(0)
+    X = rng.normal(0, 0.3, (200, model.n_dims)) * np.r_[np.ones(model.n_dims // 2), 0.5 * np.ones(model.n_dims // 2)]
+    X[:20] *= 30.0  # far out: the log-sum-exp's clipping
+    for x in X:
+        np.testing.assert_allclose(compiled(x), reference(x), rtol=1e-12, atol=1e-14)
+    strided = np.asfortranarray(X)[3]  # a row of a column-major array: not contiguous
+    np.testing.assert_allclose(compiled(strided), reference(X[3]), rtol=1e-12, atol=1e-14)
+
+
+def test_learned_catcher_with_the_compiled_field_follows_the_same_reference():
+    from importlib.resources import files
+
+    from seds_opt import load_model
+    from seds_opt.catching.control import LearnedCatcher, Observation
+
+    model = load_model(files("seds_opt") / "resources" / "katana_catching_3d.json")
+    plain = LearnedCatcher(model, 1 / 90)
+    compiled = LearnedCatcher(model, 1 / 90, field=_compiled.gmr_field(model.terms))
+    for k in range(60):
+        obs = Observation(k / 90, np.array([0.5 - 0.001 * k, 0.1, 0.05]), np.array([-0.09, 0.0, 0.0]), np.zeros(3),
+                          np.array([0.4, 0.0, 0.1]), np.zeros(3))
+        a, b = plain.command(obs), compiled.command(obs)
+        for name in ("position", "velocity", "acceleration", "reference"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-10, atol=1e-12)
+
+
+def test_field_is_checked():
+    from importlib.resources import files
+
+    from seds_opt import load_model
+    from seds_opt.catching.control import LearnedCatcher
+    from seds_opt.exceptions import InvalidTypeError
+    from seds_opt.timing import TimingConfig
+
+    model = load_model(files("seds_opt") / "resources" / "katana_catching_3d.json")
+    with pytest.raises(InvalidTypeError, match="field"):
+        LearnedCatcher(model, 0.01, field=3.0)
+    with pytest.raises(InvalidValueError, match="field and timing"):
+        LearnedCatcher(model, 0.01, field=_compiled.gmr_field(model.terms), timing=TimingConfig(target_time=3.0))

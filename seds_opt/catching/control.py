@@ -322,7 +322,8 @@ class TimingLoop:
 class _TimedCatcher:
     """What the learned catchers share: the model, the field, an optional :class:`TimingLoop`."""
 
-    def __init__(self, model: DSModel, dt: float, timing, position_threshold: float, velocity_threshold: float):
+    def __init__(self, model: DSModel, dt: float, timing, position_threshold: float, velocity_threshold: float,
+                 field=None):
         if not isinstance(model, DSModel):
             raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
         if model.n_dims % 2:
@@ -335,7 +336,15 @@ class _TimedCatcher:
         self.timing_loop = None if timing is None else TimingLoop(
             model, timing, self.dt, position_threshold=position_threshold, velocity_threshold=velocity_threshold)
         # the predictor's field is the same kernel; sharing it keeps the reference and the prediction equal
-        self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
+        if field is not None:
+            if timing is not None:
+                raise InvalidValueError("field and timing cannot be given together: the duration predictor "
+                                        "integrates the model's own field, and the reference must follow the same")
+            if not callable(field):
+                raise InvalidTypeError(f"field must be callable (a state of shape (2d,) -> its rate), got {field!r}")
+            self._rhs = field
+        else:
+            self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
         self.lambdas = []
 
     @property
@@ -382,11 +391,15 @@ class LearnedCatcher(_TimedCatcher):
         predicted from the reference state.
     position_threshold, velocity_threshold : float
         Rendezvous thresholds of the duration predictor (timing only).
+    field : callable, optional
+        ``f(xi)`` of shape (2d,) for a state of shape (2d,): the model's field evaluated another
+        way, e.g. its compiled twin (``seds_opt.sim._compiled.gmr_field``, the Katana loop's);
+        default :func:`~seds_opt.gmm.gmr_single_state` of the model. Not with ``timing``.
     """
 
     def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
-                 velocity_threshold: float = 0.02):
-        super().__init__(model, dt, timing, position_threshold, velocity_threshold)
+                 velocity_threshold: float = 0.02, field=None):
+        super().__init__(model, dt, timing, position_threshold, velocity_threshold, field)
         self.reset()
 
     def reset(self) -> None:

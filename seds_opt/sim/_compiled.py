@@ -3,8 +3,9 @@
 Why compiled: on the search window's few dozen pixels every numpy call costs its dispatch
 (a few µs) rather than its arithmetic, and the detector makes ~150 of them a frame; one compiled
 call does the same steps in tens of µs. Each kernel here is the twin of a numpy reference kept in
-the module that uses it (``BallDetector._search`` with ``DetectorConfig(kernel="numpy")``), and the
-tests check the two give the same detections.
+the module that uses it, selected by ``implementation="numpy"`` (``DetectorConfig``, ``ArmConfig``),
+and the tests check the two agree: the detector's search (``BallDetector._search``), the arm's
+control period (``KatanaArm.command``), the learned model's field (``gmm.gmr_single_state``).
 
 Imported only by :mod:`seds_opt.sim` (numba is part of the ``sim`` extra), and compiled once per
 machine: ``cache=True`` keeps the machine code next to this file.
@@ -596,6 +597,52 @@ def arm_command(q, v_d, p_d, has_target, tcp, J, gains, rest, weights, lower, up
     return qd, qd_cmd, v_cmd, lam, True
 
 
+
+# ---------------------------------------------------------------------------- the learned field
+@njit(cache=True)
+def gmr_state(x, whiten, shift, log_weight, gain, offset):
+    """GMR of one state: the twin of the field ``gmm.gmr_single_state`` returns (its arrays, flattened)."""
+    K = log_weight.size
+    d = x.size
+    m = offset.size // K
+    q = np.empty(K)
+    for k in range(K):
+        s = 0.0
+        for i in range(d):
+            z = -shift[k * d + i]
+            for j in range(d):
+                z += whiten[k * d + i, j] * x[j]
+            s += z * z
+        q[k] = log_weight[k] - 0.5 * s
+    h = np.exp(np.maximum(q - q.max(), -700.0))
+    h /= h.sum()
+    out = np.zeros(m)
+    for k in range(K):
+        for o in range(m):
+            y = offset[k * m + o]
+            for j in range(d):
+                y += gain[k * m + o, j] * x[j]
+            out[o] += h[k] * y
+    return out
+
+
+def gmr_field(terms):
+    """The compiled twin of ``gmm.gmr_single_state(terms)``: ``f(x)`` of shape (n_out,) for one state x (n_in,)."""
+    K, d = terms.mean_in.shape
+    m = terms.gain.shape[1]
+    whiten = np.ascontiguousarray(terms.whiten.reshape(K * d, d))
+    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
+    gain = np.ascontiguousarray(terms.gain.reshape(K * m, d))
+    offset = np.ascontiguousarray(terms.offset.reshape(K * m))
+    log_weight = np.ascontiguousarray(terms.log_weight)
+
+    def f(x: np.ndarray) -> np.ndarray:
+        # one memory layout, one compiled specialisation (a strided view would compile another mid-loop)
+        return gmr_state(np.ascontiguousarray(x, dtype=float), whiten, shift, log_weight, gain, offset)
+
+    return f
+
+
 _warm = False
 
 
@@ -614,4 +661,5 @@ def warm_up() -> None:
     five, three = np.ones(5), np.zeros(3)
     _, J = arm_kinematics(five, np.broadcast_to(np.eye(4), (5, 4, 4)).copy(), np.eye(4), np.eye(3), three)
     arm_command(five, three, three, True, three, J, np.ones(7), five, five, -five, five, five, five, five)
+    gmr_state(np.zeros(2), np.eye(2), np.zeros(2), np.zeros(1), np.eye(2), np.zeros(2))
     _warm = True

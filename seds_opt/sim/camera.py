@@ -46,6 +46,7 @@ moving surface keeps the static one). It is bit-identical to the full render exc
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -502,6 +503,9 @@ class Camera:
                                  np.nextafter(config.far * (1 - 1e-6), 0.0))
         self._static: tuple[np.ndarray, np.ndarray] | None = None
         self.static_body_ids: tuple[int, ...] = ()
+        #: Seconds spent inside pybullet's getCameraImage so far (pybullet's share of a frame; the
+        #: conversion and the static layer's compositing around it are ours)
+        self.render_call_time = 0.0
 
     def _calibration_error(self) -> np.ndarray:
         cfg = self.config
@@ -580,9 +584,11 @@ class Camera:
         """
         p, cfg = self._p, self.config
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        t0 = time.perf_counter()
         _, _, _, depth, seg = p.getCameraImage(cfg.width, cfg.height, self.view_matrix, self.projection_matrix,
                                                shadow=0, flags=flags, renderer=p.ER_TINY_RENDERER,
                                                physicsClientId=self.client)
+        self.render_call_time += time.perf_counter() - t0
         buffer = np.asarray(depth, dtype=np.float32).reshape(cfg.height, cfg.width)
         if self._static is None:
             if segmentation:

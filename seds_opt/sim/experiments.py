@@ -237,8 +237,9 @@ class Episode:
     q, qd_command : ndarray of shape (n, 5)
         Joint positions (rad) and the commanded joint velocities (rad/s).
     render_ms, sensor_ms, detect_ms, control_ms, physics_ms : ndarray of shape (n,)
-        Wall-clock milliseconds per frame of: rendering; the sensor model (noise, dropout) and the
-        self-filter; detection; tracking, the model and the arm's resolved-rate command; pybullet's
+        Wall-clock milliseconds per frame of: rendering (pybullet's ``getCameraImage`` alone); the
+        image's conversion and compositing with the static layer, the sensor model (noise, dropout)
+        and the self-filter; detection; tracking, the model and the arm's resolved-rate command; pybullet's
         physics steps (``stepSimulation`` alone).
     world_ms : ndarray of shape (n,) or None
         Our own work around the physics steps, ms per frame: the ball's weight with the stick's
@@ -413,9 +414,14 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
 
 
 # ---------------------------------------------------------------------------- controllers
-def _catch_controller(kind: str, model: DSModel | None, T: float) -> Controller:
-    """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits."""
+def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool = False) -> Controller:
+    """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits
+    (``compiled``: the learned field's compiled twin, with the arm's compiled control period)."""
     if kind == "learned":
+        if compiled:
+            from ._compiled import gmr_field
+
+            return LearnedCatcher(model, T, field=gmr_field(model.terms))
         return LearnedCatcher(model, T)
     # the intercept must lie in front of the arm (x >= 0.3 m), reached within the teacher's acceleration
     return InterceptBaseline(T, accel_limit=TeacherConfig().max_accel, intercept_times=np.arange(0.3, 6.0, T),
@@ -503,7 +509,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     tau = world.arm.config.latency_steps * T
     world.reset(**_scenario(name, world, cfg, t_max))
     tracker = BallTracker(cfg.tracker)
-    ctrl = ctrl or _catch_controller(label, model, T)
+    ctrl = ctrl or _catch_controller(label, model, T, compiled=world.arm.config.implementation == "compiled")
     # A physical catch may close until t_max and then needs hold_time to tell whether the ball stays.
     n = int(round((t_max + (hand.config.hold_time if hand is not None else 0.0)) / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
@@ -529,8 +535,9 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         rows["tcp"][k], rows["tcp_velocity"][k] = world.tcp_state()
         rows["q"][k] = world.arm.joint_positions()
         t0 = time.perf_counter()
+        rendering = camera.render_call_time
         buffer, seg = camera.render_buffer(segmentation=True)
-        t1 = time.perf_counter()
+        rendering = camera.render_call_time - rendering  # pybullet's; the compositing around it is ours
         z = camera.true_depth(buffer)
         # The detector searches a window around the tracker's prediction: only those pixels are read
         # out (given noise and dropout) now, the rest of the frame only if the ball is not there; the
@@ -554,8 +561,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         if det is not None:
             rows["occlusion"][k] = arm_occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
         t3 = time.perf_counter()
-        rows["render_ms"][k], rows["sensor_ms"][k], rows["detect_ms"][k] = 1e3 * (t1 - t0), 1e3 * (t2 - t1), \
-            1e3 * (t3 - t2)
+        rows["render_ms"][k], rows["sensor_ms"][k], rows["detect_ms"][k] = 1e3 * rendering, \
+            1e3 * (t2 - t0 - rendering), 1e3 * (t3 - t2)
         if det is not None:
             rows["detection"][k] = det.position - top_to_aim
         # The closing fingers hide part of the ball and bias the sphere fit: a stricter test while they close.
@@ -1069,7 +1076,8 @@ def katana_report_text(results, *, command: str) -> str:
             f"{f(r['render_ms_per_frame'], 1, '.2f')} | {f(r['realtime_factor'], 1, '.2f')} / "
             f"{f(r.get('realtime_factor_cpu'), 1, '.2f')} | {r['max_joint_limit_violation']:.3g} |")
     lines += ["", f"Wall-clock time per {frame_ms:.1f} ms frame of the learned episode, mean [ms]:", "",
-              "| experiment | render | sensor model + self-filter | detection | tracking + model + arm command | "
+              "| experiment | render (getCameraImage) | image conversion, sensor model + self-filter | detection | "
+              "tracking + model + arm command | "
               "physics (stepSimulation) | around the steps (the ball's forces, contact log) | other (logging) | "
               "frame | ours / pybullet |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in results.items():
@@ -1164,9 +1172,10 @@ def physical_report_text(results, *, command: str) -> str:
                       f"{100 * min(rates):.1f}-{100 * max(rates):.1f} %, median error "
                       f"{1e3 * min(errors):.2f}-{1e3 * max(errors):.2f} mm.")
     lines += ["",
-              "Wall-clock time per frame of the learned episodes, mean [ms] (ours: sensor model, detection, tracking, "
-              "model and arm command, and our work around each physics step: the ball's weight with the "
-              "stick's force, the contact log; pybullet: rendering and stepSimulation):", "",
+              "Wall-clock time per frame of the learned episodes, mean [ms] (ours: the image's conversion, the sensor "
+              "model, detection, tracking, model and arm command, and our work around each physics step: the "
+              "ball's weight with the stick's force, the contact log; pybullet: getCameraImage and stepSimulation; "
+              "the compiled kernels are loaded before the first frame):", "",
               "| experiment | seed | ours | pybullet | ours / pybullet | frame |", "|---|---|---|---|---|---|"]
     for name, r in rows:
         b = r.get("time_breakdown_ms_per_frame") or {}

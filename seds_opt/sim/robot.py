@@ -478,7 +478,8 @@ class ArmConfig:
     implementation : {"compiled", "numpy"}
         :meth:`KatanaArm.command` as one compiled call (:func:`seds_opt.sim._compiled.arm_command`,
         numba, with the Jacobian from the numpy kinematics' chain) or in numpy with pybullet's
-        Jacobian, the reference it is tested against. The same commands to rounding.
+        Jacobian, the reference it is tested against (the same commands to 1e-9 rad/s); in the
+        Katana experiments it also selects the learned catcher's field (its compiled twin).
     """
 
     control_rate: float = 90.0

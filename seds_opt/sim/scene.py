@@ -590,27 +590,30 @@ class Scene:
             raise InvalidValueError(f"n_steps must be a positive integer, got {n_steps!r}")
         if before_step is not None and not callable(before_step):
             raise InvalidTypeError(f"before_step must be callable or None, got {before_step!r}")
-        cfg, cid = self.config, self.client
-        area = np.pi * cfg.ball_radius**2
-        weight = -cfg.ball_mass * cfg.gravity
         for _ in range(int(n_steps)):
             if before_step is not None:
                 before_step()
-            if self._stick is not None:
-                self._apply_stick_force()  # with the ball's weight
-            elif not self._held:  # a free ball: its weight and the air's drag (a held one is reset every step)
-                pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
-                force = [0.0, 0.0, weight]
-                if cfg.drag_coefficient > 0:
-                    vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
-                    scale = -0.5 * cfg.air_density * cfg.drag_coefficient * area * math.sqrt(
-                        vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
-                    force = [scale * vel[0], scale * vel[1], scale * vel[2] + weight]
-                # External forces are cleared after each step, so they are re-applied every step.
-                p.applyExternalForce(self.ball_id, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
-            t0 = time.perf_counter()
-            p.stepSimulation(physicsClientId=cid)
-            self.step_time += time.perf_counter() - t0
+            self._step_once()
+
+    def _step_once(self) -> None:
+        """One physics step with the ball's forces (:meth:`step` without its checks, for the world's loop)."""
+        cfg, cid = self.config, self.client
+        if self._stick is not None:
+            self._apply_stick_force()  # with the ball's weight
+        elif not self._held:  # a free ball: its weight and the air's drag (a held one is reset every step)
+            pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
+            weight = -cfg.ball_mass * cfg.gravity
+            force = [0.0, 0.0, weight]
+            if cfg.drag_coefficient > 0:
+                vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
+                scale = -0.5 * cfg.air_density * cfg.drag_coefficient * (math.pi * cfg.ball_radius**2) * math.sqrt(
+                    vel[0] * vel[0] + vel[1] * vel[1] + vel[2] * vel[2])
+                force = [scale * vel[0], scale * vel[1], scale * vel[2] + weight]
+            # External forces are cleared after each step, so they are re-applied every step.
+            p.applyExternalForce(self.ball_id, -1, force, pos, p.WORLD_FRAME, physicsClientId=cid)
+        t0 = time.perf_counter()
+        p.stepSimulation(physicsClientId=cid)
+        self.step_time += time.perf_counter() - t0
 
 
 def line_path(start, end, duration: float) -> Callable[[float], tuple[np.ndarray, np.ndarray]]:

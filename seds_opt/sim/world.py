@@ -251,18 +251,20 @@ class CatchWorld:
             self.scene.hold_ball(*self._held(self.time))
 
     def _advance_physical(self, dt: float) -> None:
-        scene, hand = self.scene, self.hand
+        scene, hand, held = self.scene, self.hand, self._held
+        # the path at the start of the next step, carried over (each step needs it at both ends)
+        ahead = held(self.time) if scene.on_physical_stick else None
         for i in range(self._rates.n_sub):
             on_stick = scene.on_physical_stick
+            end = self.time + (i + 1) * dt
             if on_stick:  # the tip's state over this step: the path's, with its acceleration
-                t = self.time + i * dt
-                tip, tip_v = self._held(t)
-                scene._set_stick_tip(tip, tip_v, (self._held(t + dt)[1] - tip_v) / dt)
-            scene.step(1)
-            hand.record(self.time + (i + 1) * dt, scene._stick_force if on_stick else None)
+                tip, tip_v = ahead
+                ahead = held(end)
+                scene._set_stick_tip(tip, tip_v, (ahead[1] - tip_v) / dt)
+            scene._step_once()
+            hand.record(end, scene._stick_force if on_stick else None)
             # The experimenter lets go once both fingers have held the ball for release_after.
-            if on_stick and hand.holding and \
-                    hand.held_for(self.time + (i + 1) * dt) >= hand.config.release_after - 1e-9:
+            if on_stick and hand.holding and hand.held_for(end) >= hand.config.release_after - 1e-9:
                 self.release()
         hand.update()
         self.time += self._rates.T
