@@ -137,12 +137,14 @@ def test_a_controller_instance_runs_in_the_arm_world_as_the_named_one():
     from dataclasses import replace
 
     from seds_opt.catching.control import LearnedCatcher
+    from seds_opt.sim._compiled import gmr_field
 
     cfg = ExperimentConfig(noise=False, t_max=1.5)
     arm_cfg = replace(demo_arm_config(), latency_steps=2)
     model = load_model(default_model_path())
     episodes = []
-    for controller in ("learned", LearnedCatcher(model, arm_cfg.control_period)):
+    # (the compiled arm's "learned" catcher evaluates the model by its compiled field)
+    for controller in ("learned", LearnedCatcher(model, arm_cfg.control_period, field=gmr_field(model.terms))):
         with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
             episodes.append(run_episode(world, "roll", controller, cfg, model))
     named, given = episodes
