@@ -279,3 +279,36 @@ def test_field_is_checked():
         LearnedCatcher(model, 0.01, field=3.0)
     with pytest.raises(InvalidValueError, match="field and timing"):
         LearnedCatcher(model, 0.01, field=_compiled.gmr_field(model.terms), timing=TimingConfig(target_time=3.0))
+
+
+# ---------------------------------------------------------------------------- the camera's frame
+def test_compiled_compositing_gives_the_numpy_frame():
+    """A scene with the static layer frozen (table, ramp) and the ball and a box moving in front of it,
+    in two worlds (freezing makes the static bodies invisible to every later render of a world)."""
+    with direct_client() as cid_a, direct_client() as cid_b:
+        worlds = {}
+        for impl, cid in (("numpy", cid_a), ("compiled", cid_b)):
+            scene = Scene(cid)
+            cam = Camera(cid, CameraConfig(seed=1, implementation=impl))
+            cam.freeze_static([scene.table_id, scene.ramp_id])
+            scene.add_box([0.03, 0.03, 0.03], [0.5, -0.1, 0.03])
+            worlds[impl] = (scene, cam)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            ball = np.array([rng.uniform(0.3, 0.7), rng.uniform(-0.3, 0.3), rng.uniform(0.02, 0.3)])
+            frames = {}
+            for impl, (scene, cam) in worlds.items():
+                scene.hold_ball(ball)
+                frames[impl] = cam.render_buffer(segmentation=True), cam.render_buffer()
+            (a, a_seg), a_plain = frames["numpy"]
+            (b, b_seg), b_plain = frames["compiled"]
+            np.testing.assert_array_equal(b, a)
+            np.testing.assert_array_equal(b_seg, a_seg)
+            assert b.dtype == a.dtype and b_seg.dtype == a_seg.dtype
+            np.testing.assert_array_equal(b_plain, a_plain)
+            assert np.count_nonzero(a < 1.0) > 1000  # the static layer is in the frame
+
+
+def test_camera_implementation_is_checked():
+    with pytest.raises(InvalidValueError, match="implementation"):
+        CameraConfig(implementation="opengl")

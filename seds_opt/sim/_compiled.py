@@ -3,9 +3,10 @@
 Why compiled: on the search window's few dozen pixels every numpy call costs its dispatch
 (a few µs) rather than its arithmetic, and the detector makes ~150 of them a frame; one compiled
 call does the same steps in tens of µs. Each kernel here is the twin of a numpy reference kept in
-the module that uses it, selected by ``implementation="numpy"`` (``DetectorConfig``, ``ArmConfig``),
-and the tests check the two agree: the detector's search (``BallDetector._search``), the arm's
-control period (``KatanaArm.command``), the learned model's field (``gmm.gmr_single_state``).
+the module that uses it, selected by ``implementation="numpy"`` (``DetectorConfig``, ``ArmConfig``,
+``CameraConfig``), and the tests check the two agree: the detector's search
+(``BallDetector._search``), the arm's control period (``KatanaArm.command``), the learned model's
+field (``gmm.gmr_single_state``), the camera's compositing with its static layer.
 
 Imported only by :mod:`seds_opt.sim` (numba is part of the ``sim`` extra), and compiled once per
 machine: ``cache=True`` keeps the machine code next to this file.
@@ -406,6 +407,24 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
 
 
 
+
+# ---------------------------------------------------------------------------- the camera's frame
+@njit(cache=True)
+def composite(buffer, seg, static_buffer, static_seg):
+    """Per pixel the nearer of a rendered frame and the static layer, with its segmentation id.
+
+    The twin of the two ``np.where`` of ``Camera.render_buffer``; ``buffer`` and ``seg`` of shape
+    (H, W) are overwritten (the frame pybullet just returned: nothing else holds it).
+    """
+    H, W = buffer.shape
+    for i in range(H):
+        for j in range(W):
+            if not buffer[i, j] < static_buffer[i, j]:
+                buffer[i, j] = static_buffer[i, j]
+                seg[i, j] = static_seg[i, j]
+    return buffer, seg
+
+
 # ---------------------------------------------------------------------------- the arm's command
 @njit(cache=True)
 def arm_kinematics(q, origins, tool, base_rotation, base_position):
@@ -662,4 +681,7 @@ def warm_up() -> None:
     _, J = arm_kinematics(five, np.broadcast_to(np.eye(4), (5, 4, 4)).copy(), np.eye(4), np.eye(3), three)
     arm_command(five, three, three, True, three, J, np.ones(7), five, five, -five, five, five, five, five)
     gmr_state(np.zeros(2), np.eye(2), np.zeros(2), np.zeros(1), np.eye(2), np.zeros(2))
+    frame = np.zeros((2, 2), dtype=np.float32)
+    ids = np.zeros((2, 2), dtype=np.int32)
+    composite(frame, ids, frame.copy(), ids.copy())
     _warm = True

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._validation import as_1d_float, as_2d_float, check_finite, check_positive
+from .._validation import as_1d_float, as_2d_float, check_choice, check_finite, check_positive
 from ..exceptions import DimensionError, InvalidTypeError, InvalidValueError
 
 __all__ = [
@@ -379,6 +379,9 @@ class CameraConfig:
         :attr:`Camera.T_robot_camera` is the erroneous "calibrated" one.
     seed : int or None
         Seed of the camera's noise generator (and of the calibration error).
+    implementation : {"compiled", "numpy"}
+        Composite a frame with the static layer (:meth:`Camera.freeze_static`) in one compiled pass
+        (:func:`seds_opt.sim._compiled.composite`, numba) or by numpy's ``where``: the same frame.
     """
 
     width: int = 160
@@ -403,6 +406,7 @@ class CameraConfig:
     calibration_error_deg: float = 0.0
     calibration_error_m: float = 0.0
     seed: int | None = 0
+    implementation: str = "compiled"
 
     def __post_init__(self):
         for name in ("width", "height"):
@@ -433,6 +437,7 @@ class CameraConfig:
             raise InvalidValueError(f"invalid_value must be 0.0 or nan, got {self.invalid_value!r}")
         if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)):
             raise InvalidTypeError(f"seed must be an int or None, got {self.seed!r}")
+        check_choice(self.implementation, "implementation", {"compiled", "numpy"})
 
     @property
     def frame_period(self) -> float:
@@ -506,6 +511,12 @@ class Camera:
         #: Seconds spent inside pybullet's getCameraImage so far (pybullet's share of a frame; the
         #: conversion and the static layer's compositing around it are ours)
         self.render_call_time = 0.0
+        self._composite = None
+        if config.implementation == "compiled":
+            from . import _compiled  # numba: loaded only by a camera that uses it
+
+            _compiled.warm_up()
+            self._composite = _compiled.composite
 
     def _calibration_error(self) -> np.ndarray:
         cfg = self.config
@@ -595,6 +606,14 @@ class Camera:
                 return buffer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
             return buffer
         static_buffer, static_seg = self._static
+        if self._composite is not None and segmentation:
+            # pybullet returns new arrays every call: compositing into them overwrites nothing anyone holds
+            seg = np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+            if not buffer.flags.writeable:
+                buffer = buffer.copy()
+            if not seg.flags.writeable:
+                seg = seg.copy()
+            return self._composite(buffer, seg, static_buffer, static_seg)
         nearer = buffer < static_buffer
         out = np.where(nearer, buffer, static_buffer)
         if segmentation:
