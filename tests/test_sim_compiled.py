@@ -312,3 +312,19 @@ def test_compiled_compositing_gives_the_numpy_frame():
 def test_camera_implementation_is_checked():
     with pytest.raises(InvalidValueError, match="implementation"):
         CameraConfig(implementation="opengl")
+
+
+def test_compiled_self_filter_equals_numpy():
+    from seds_opt.sim.experiments import _self_filter
+
+    rng = np.random.default_rng(3)
+    depth = rng.uniform(0.2, 2.0, (120, 160))
+    depth[rng.random((120, 160)) < 0.05] = 0.0
+    # segmentation ids with link bits above the object mask, as pybullet packs them
+    seg = (rng.integers(-1, 4, (120, 160)) + (rng.integers(0, 5, (120, 160)) << 24)).astype(np.int32)
+    for enabled in (True, False):
+        a_mask, a = _self_filter(enabled, False)(depth, seg, 2)
+        b_mask, b = _self_filter(enabled, True)(depth, seg, 2)
+        np.testing.assert_array_equal(b_mask, a_mask)
+        np.testing.assert_array_equal(b, a)
+        assert a_mask.sum() > 1000 and (np.count_nonzero(a == 0.0) > np.count_nonzero(depth == 0.0)) == enabled

@@ -410,3 +410,17 @@ def test_sim_package_import_does_not_load_pybullet():
     code = "import sys, seds_opt.sim; print('pybullet' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("tool", [(0.0, 0.0, 0.0), (-0.012, 0.004, 0.0)])
+def test_tcp_state_is_tcp_position_and_tcp_velocity(client, tool):
+    from seds_opt.sim.robot import ArmConfig
+
+    arm = KatanaArm(client, config=ArmConfig(tool_offset=tool))
+    arm.command_joint_velocity([0.3, -0.2, 0.4, 0.5, -0.6])
+    for _ in range(30):
+        p.stepSimulation(physicsClientId=client)
+    position, velocity = arm.tcp_state()
+    np.testing.assert_array_equal(position, arm.tcp_position())
+    np.testing.assert_array_equal(velocity, arm.tcp_velocity())
+    assert np.linalg.norm(velocity) > 1e-3  # moving: the velocity is compared, not two zeros

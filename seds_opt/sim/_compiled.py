@@ -425,6 +425,25 @@ def composite(buffer, seg, static_buffer, static_seg):
     return buffer, seg
 
 
+
+@njit(cache=True)
+def self_filter(depth, seg, body_id, object_mask):
+    """The arm's pixels and the depth image with them invalid (0): one pass for the two ``numpy`` steps
+    ``(seg & object_mask) == body_id`` and ``np.where(mask, 0.0, depth)``.
+
+    Returns ``(mask, filtered)``, each of the shape (H, W) of ``depth`` and ``seg``.
+    """
+    H, W = depth.shape
+    mask = np.empty((H, W), dtype=np.bool_)
+    out = np.empty((H, W))
+    for i in range(H):
+        for j in range(W):
+            mine = (seg[i, j] & object_mask) == body_id
+            mask[i, j] = mine
+            out[i, j] = 0.0 if mine else depth[i, j]
+    return mask, out
+
+
 # ---------------------------------------------------------------------------- the arm's command
 @njit(cache=True)
 def arm_kinematics(q, origins, tool, base_rotation, base_position):
@@ -684,4 +703,5 @@ def warm_up() -> None:
     frame = np.zeros((2, 2), dtype=np.float32)
     ids = np.zeros((2, 2), dtype=np.int32)
     composite(frame, ids, frame.copy(), ids.copy())
+    self_filter(np.zeros((2, 2)), ids, 1, 255)
     _warm = True

@@ -414,6 +414,21 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
 
 
 # ---------------------------------------------------------------------------- controllers
+def _self_filter(enabled: bool, compiled: bool):
+    """``f(depth, seg, arm_id) -> (arm_mask, depth)``: the arm's pixels, and the depth with them invalid
+    (``enabled``) or as it is."""
+    if enabled and compiled:
+        from ._compiled import self_filter
+
+        return lambda depth, seg, arm_id: self_filter(depth, seg, arm_id, _OBJECT_MASK)
+
+    def numpy_filter(depth, seg, arm_id):
+        arm_mask = (seg & _OBJECT_MASK) == arm_id
+        return arm_mask, (np.where(arm_mask, 0.0, depth) if enabled else depth)
+
+    return numpy_filter
+
+
 def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool = False) -> Controller:
     """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits
     (``compiled``: the learned field's compiled twin, with the arm's compiled control period)."""
@@ -525,6 +540,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     stop_at = None
     camera, detector = world.camera, world.detector
     detector.reset()  # no window from the previous episode
+    self_filter = _self_filter(cfg.self_filter, camera.config.implementation == "compiled")
     arm_id = world.arm.body_id
     wall0, cpu0 = time.perf_counter(), time.process_time()
     k = 0
@@ -546,16 +562,15 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         roi = detector.readout_window(predicted) if cfg.noise else None
         raw = camera.apply_sensor_model(z, window=roi) if cfg.noise else np.where(
             z >= camera.config.far * (1 - 1e-6), 0.0, z)
-        arm_mask = (seg & _OBJECT_MASK) == arm_id
         # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
         # neither merged into the ball's region nor mistaken for it. (A real system renders its
         # model at the measured joint angles; the renderer's segmentation gives the same mask.)
-        depth = np.where(arm_mask, 0.0, raw) if cfg.self_filter else raw
+        arm_mask, depth = self_filter(raw, seg, arm_id)
         t2 = time.perf_counter()
         det = detector.detect(depth, predicted=predicted, window_only=roi is not None)
         if det is None and roi is not None:  # not in the window: read out the rest, search the whole frame
             raw = camera.complete_sensor_model(z, raw, roi)
-            depth = np.where(arm_mask, 0.0, raw) if cfg.self_filter else raw
+            arm_mask, depth = self_filter(raw, seg, arm_id)
             detector.reset()
             det = detector.detect(depth)
         if det is not None:

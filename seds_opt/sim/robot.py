@@ -817,6 +817,14 @@ class KatanaArm:
             return np.array(state[6])
         return np.array(state[6]) + np.cross(state[7], _quaternion_matrix(state[1]) @ self._tool)
 
+    def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`tcp_position` and :meth:`tcp_velocity` (each (3,)) from one query of the link's state."""
+        state = self._tcp_link_state(True)
+        if self._tool is None:
+            return np.array(state[0]), np.array(state[6])
+        arm = _quaternion_matrix(state[1]) @ self._tool
+        return np.array(state[0]) + arm, np.array(state[6]) + np.cross(state[7], arm)
+
     def _all_positions(self, q=None) -> list[float]:
         states = p.getJointStates(self.body_id, self._movable.tolist(), physicsClientId=self.client_id)
         q_all = [float(s[0]) for s in states]

@@ -283,7 +283,7 @@ class CatchWorld:
 
     def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
         """TCP position (3,) and velocity (3,)."""
-        return self.arm.tcp_position(), self.arm.tcp_velocity()
+        return self.arm.tcp_state()
 
 
 def ramp_release(scene: Scene, distance: float, lateral: float = 0.0, speed: float = 0.0,
