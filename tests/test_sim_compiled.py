@@ -328,3 +328,29 @@ def test_compiled_self_filter_equals_numpy():
         np.testing.assert_array_equal(b_mask, a_mask)
         np.testing.assert_array_equal(b, a)
         assert a_mask.sum() > 1000 and (np.count_nonzero(a == 0.0) > np.count_nonzero(depth == 0.0)) == enabled
+
+
+_SIGNATURE_CHECK = """
+from seds_opt.sim import _compiled
+from seds_opt.sim.experiments import ExperimentConfig, experiment_task
+from seds_opt.sim.gripper import GripperConfig
+
+_compiled.warm_up()
+kernels = {n: getattr(_compiled, n) for n in dir(_compiled) if hasattr(getattr(_compiled, n), "signatures")}
+before = {n: set(k.signatures) for n, k in kernels.items()}
+for name, gripper in (("roll", None), ("1", GripperConfig())):
+    experiment_task((name, ExperimentConfig(gripper=gripper, t_max=1.0, baseline=False), False))
+print({n: sorted(map(str, set(k.signatures) - before[n])) for n, k in kernels.items() if set(k.signatures) - before[n]})
+"""
+
+
+def test_warm_up_compiles_every_signature_the_loop_calls():
+    """No kernel meets a new argument type inside an episode (it would compile there, in a timed frame).
+
+    In a fresh interpreter: in this one other tests may have compiled more signatures already."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SIGNATURE_CHECK], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "{}", f"compiled inside the episode: {out.stdout[-2000:]}"

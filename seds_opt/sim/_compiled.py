@@ -668,11 +668,13 @@ def gmr_field(terms):
     """The compiled twin of ``gmm.gmr_single_state(terms)``: ``f(x)`` of shape (n_out,) for one state x (n_in,)."""
     K, d = terms.mean_in.shape
     m = terms.gain.shape[1]
-    whiten = np.ascontiguousarray(terms.whiten.reshape(K * d, d))
-    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
-    gain = np.ascontiguousarray(terms.gain.reshape(K * m, d))
-    offset = np.ascontiguousarray(terms.offset.reshape(K * m))
-    log_weight = np.ascontiguousarray(terms.log_weight)
+    # writable C-ordered copies: a model's arrays are read-only, and numba compiles read-only arrays as
+    # another type (a second specialisation, compiled at the first call: inside the first timed frame)
+    whiten = np.array(terms.whiten.reshape(K * d, d), dtype=float, order="C")
+    shift = np.array(np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d), dtype=float, order="C")
+    gain = np.array(terms.gain.reshape(K * m, d), dtype=float, order="C")
+    offset = np.array(terms.offset.reshape(K * m), dtype=float, order="C")
+    log_weight = np.array(terms.log_weight, dtype=float, order="C")
 
     def f(x: np.ndarray) -> np.ndarray:
         # one memory layout, one compiled specialisation (a strided view would compile another mid-loop)
@@ -687,7 +689,7 @@ _warm = False
 def warm_up() -> None:
     """Load (or, the first time on a machine, compile) every kernel now rather than in a timed frame.
 
-    Loading the cached machine code takes ~0.3 s a process, compiling it ~15 s once per machine
+    Loading the cached machine code takes ~0.4 s a process, compiling it ~25 s once per machine
     (2-core AMD EPYC); a loop that timed its first frame would count either.
     """
     global _warm

@@ -114,7 +114,7 @@ class DetectorConfig:
         the numpy reference it is tested against. The same detections either way but where rounding
         decides: a sphere fit to a fragment of 4-5 pixels is so ill-conditioned that the order of
         its sums can steer Gauss-Newton elsewhere (1 frame in 80 in the tests, the ball itself
-        found by both). The compiled search is ~5x faster on a window.
+        found by both). The compiled search is 12-42x faster (``scripts/bench_kernels.py``).
     """
 
     ball_radius: float = 0.020
