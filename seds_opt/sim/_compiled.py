@@ -19,6 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from . import robot as _robot
+
 # the order of the float parameters of ``search_window`` (``DetectorConfig`` fields, see there)
 SEARCH_PARAMETERS = ("ball_radius", "depth_jump", "jump_sigmas", "noise_floor", "noise_std_at_1m", "noise_exponent",
                      "min_fill", "min_iou", "fit_rms_sigmas", "fit_rms_floor")
@@ -477,18 +479,8 @@ def arm_kinematics(q, origins, tool, base_rotation, base_position):
     return base_rotation @ p + base_position, base_rotation @ J
 
 
-@njit(cache=True)
-def _smallest_eigenvalue_sym3(a00, a01, a02, a11, a12, a22):
-    p1 = a01 * a01 + a02 * a02 + a12 * a12
-    q = (a00 + a11 + a22) / 3.0
-    if p1 == 0.0:
-        return min(a00, a11, a22)
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p = math.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * p1) / 6.0)
-    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)) / p**3
-    r = min(max(0.5 * det, -1.0), 1.0)
-    phi = math.acos(r) / 3.0
-    return q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+# the closed form in scalars, compiled from robot's own source (one formula, two ways to run it)
+_smallest_eigenvalue_sym3 = njit(cache=True)(_robot._smallest_eigenvalue_sym3)
 
 
 @njit(cache=True)
