@@ -354,3 +354,49 @@ def test_warm_up_compiles_every_signature_the_loop_calls():
     out = subprocess.run([sys.executable, "-c", _SIGNATURE_CHECK], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == "{}", f"compiled inside the episode: {out.stdout[-2000:]}"
+
+
+# ---------------------------------------------------------------------------- tracker and occlusion
+@pytest.mark.parametrize("model", ["ca", "cv"])
+def test_compiled_tracker_follows_the_numpy_one(model):
+    """Noisy detections with misses, outliers (gated out) and a re-placed ball (the track restarts)."""
+    from seds_opt.sim.detection import BallTracker, TrackerConfig
+
+    trackers = [BallTracker(TrackerConfig(model=model, process_noise=30.0 if model == "ca" else 0.01,
+                                          implementation=impl)) for impl in ("numpy", "compiled")]
+    rng = np.random.default_rng(9)
+    statuses = set()
+    for k in range(400):
+        t = k / 90.0
+        truth = np.array([0.5 - 0.1 * t, 0.05 * np.sin(t), 0.1]) + (0.3 if k >= 250 else 0.0)  # re-placed at k=250
+        z = truth + rng.normal(0, 0.004, 3)
+        if k % 17 == 5:
+            z = z + 0.25  # an outlier
+        if k % 23 == 7 or 300 <= k < 312:
+            z = None  # a miss; 12 in a row drop the track
+        out = [tr.update(t, z) for tr in trackers]
+        (pa, va), (pb, vb) = out
+        assert (pa is None) == (pb is None)
+        if pa is not None:
+            np.testing.assert_allclose(pb, pa, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(vb, va, rtol=0, atol=1e-10)
+            np.testing.assert_allclose(trackers[1].covariance, trackers[0].covariance, rtol=1e-12, atol=1e-18)
+        a, b = trackers
+        assert (a.n_missed, a.n_rejected, a.is_tracking) == (b.n_missed, b.n_rejected, b.is_tracking)
+        statuses.add((a.n_rejected > 0, a.n_missed > 0, a.is_tracking))
+    assert {(True, True, True), (False, True, True), (False, False, False)} <= statuses  # gated, missed, dropped
+
+
+def test_compiled_occlusion_equals_numpy():
+    from types import SimpleNamespace
+
+    from seds_opt.sim.camera import CameraIntrinsics
+    from seds_opt.sim.experiments import _compiled_occlusion, arm_occlusion
+
+    K = CameraIntrinsics.from_fov(160, 120, 90.0, 68.0)
+    rng = np.random.default_rng(1)
+    mask = rng.random((120, 160)) < 0.3
+    for _ in range(200):
+        det = SimpleNamespace(pixel=np.array([rng.uniform(-10, 170), rng.uniform(-10, 130)]),
+                              depth=rng.uniform(0.2, 2.0))
+        assert _compiled_occlusion(det, mask, K, 0.02) == arm_occlusion(det, mask, K, 0.02)

@@ -410,6 +410,55 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
 
 
 
+
+@njit(cache=True)
+def occlusion(arm_mask, uc, vc, rx, ry):
+    """Fraction of the ellipse (centre ``uc, vc``, semi-axes ``rx, ry`` pixels) covered by ``arm_mask``:
+    the twin of ``experiments.arm_occlusion``."""
+    H, W = arm_mask.shape
+    u0, u1 = max(int(math.floor(uc - rx)), 0), min(int(math.ceil(uc + rx)) + 1, W)
+    v0, v1 = max(int(math.floor(vc - ry)), 0), min(int(math.ceil(vc + ry)) + 1, H)
+    n = covered = 0
+    for v in range(v0, v1):
+        dv = (v - vc) / ry
+        for u in range(u0, u1):
+            du = (u - uc) / rx
+            if du * du + dv * dv <= 1.0:
+                n += 1
+                if arm_mask[v, u]:
+                    covered += 1
+    return covered / n if n else 0.0
+
+
+# ---------------------------------------------------------------------------- the tracker
+@njit(cache=True)
+def kalman_step(x, P, F, Ft, Q, z, has_z, r2, gate_chi2):
+    """One step of ``BallTracker.update`` after its checks: predict, then fuse ``z`` unless gated out.
+
+    ``x`` (order, 3) and ``P`` (order, order) are the state and the per-axis covariance. Returns
+    ``(x, P, status)``: status 0 fused, 1 gated out (``z`` rejected), 2 no detection.
+    """
+    x = F @ x
+    P = F @ P @ Ft + Q
+    if not has_z:
+        return x, P, 2
+    S = P[0, 0] + r2
+    i0, i1, i2 = z[0] - x[0, 0], z[1] - x[0, 1], z[2] - x[0, 2]
+    if (i0 * i0 + i1 * i1 + i2 * i2) / S > gate_chi2:
+        return x, P, 1
+    n = x.shape[0]
+    gain = P[:, 0] / S
+    row = P[0].copy()
+    for a in range(n):
+        x[a, 0] += gain[a] * i0
+        x[a, 1] += gain[a] * i1
+        x[a, 2] += gain[a] * i2
+        for b in range(n):
+            P[a, b] -= gain[a] * row[b]
+    P = 0.5 * (P + P.T)
+    return x, P, 0
+
+
 # ---------------------------------------------------------------------------- the camera's frame
 @njit(cache=True)
 def composite(buffer, seg, static_buffer, static_seg):
@@ -698,4 +747,8 @@ def warm_up() -> None:
     ids = np.zeros((2, 2), dtype=np.int32)
     composite(frame, ids, frame.copy(), ids.copy())
     self_filter(np.zeros((2, 2)), ids, 1, 255)
+    occlusion(np.zeros((4, 4), dtype=np.bool_), 1.0, 1.0, 1.0, 1.0)
+    for order in (2, 3):
+        eye = np.eye(order)
+        kalman_step(np.zeros((order, 3)), eye.copy(), eye.copy(), eye.copy(), eye.copy(), np.zeros(3), True, 1.0, 1.0)
     _warm = True

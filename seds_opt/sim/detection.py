@@ -790,6 +790,9 @@ class TrackerConfig:
     max_rejected : int
         Consecutive gated-out detections after which the track restarts at the new detection (the
         ball was moved, e.g. re-placed).
+    implementation : {"compiled", "numpy"}
+        The filter's step (predict, gate, fuse) as one compiled call
+        (:func:`seds_opt.sim._compiled.kalman_step`, numba) or in numpy, its tested reference.
     """
 
     model: str = "ca"
@@ -800,6 +803,7 @@ class TrackerConfig:
     gate_chi2: float = 16.3
     max_missed: int = 9
     max_rejected: int = 3
+    implementation: str = "compiled"
 
     def __post_init__(self):
         check_choice(self.model, "model", {"ca", "cv"})
@@ -808,6 +812,7 @@ class TrackerConfig:
             check_positive(getattr(self, name), name)
         check_int(self.max_missed, "max_missed", minimum=0)
         check_int(self.max_rejected, "max_rejected", minimum=1)
+        check_choice(self.implementation, "implementation", {"compiled", "numpy"})
 
 
 class BallTracker:
@@ -837,6 +842,13 @@ class BallTracker:
         self.config = config
         self._order = 3 if config.model == "ca" else 2
         self._cache = None
+        self._kalman = None
+        if config.implementation == "compiled":
+            from . import _compiled  # numba: loaded only by a tracker that uses it
+
+            _compiled.warm_up()
+            self._kalman = _compiled.kalman_step
+            self._no_detection = np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
@@ -898,7 +910,7 @@ class BallTracker:
             F = np.array([[1.0, dt], [0.0, 1.0]])
             Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
         self._cache = (dt, (F, F.T.copy(), Q))
-        return F, F.T, Q
+        return self._cache[1]
 
     def _predict(self, dt: float) -> None:
         F, Ft, Q = self._transition(dt)
@@ -961,6 +973,8 @@ class BallTracker:
                 return None, None
             self._start(t, z)
             return self.position, self.velocity
+        if self._kalman is not None:
+            return self._update_compiled(t, z)
         self._predict(t - self._t)
         self._t = t
         if z is not None:
@@ -984,4 +998,27 @@ class BallTracker:
             if self.n_missed > cfg.max_missed:
                 self.reset()
                 return None, None
+        return self.position, self.velocity
+
+    def _update_compiled(self, t: float, z) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """The rest of :meth:`update` (a track exists, ``z`` checked) with the filter's step compiled."""
+        cfg = self.config
+        F, Ft, Q = self._transition(t - self._t)
+        has_z = z is not None
+        self._x, self._P, status = self._kalman(self._x, self._P, F, Ft, Q, z if has_z else self._no_detection,
+                                                has_z, cfg.measurement_std**2, cfg.gate_chi2)
+        self._t = t
+        if status == 1:  # gated out
+            self.n_rejected += 1
+            if self.n_rejected >= cfg.max_rejected:
+                self._start(t, z)
+                return self.position, self.velocity
+        elif status == 0:
+            self.n_missed = 0
+            self.n_rejected = 0
+            return self.position, self.velocity
+        self.n_missed += 1
+        if self.n_missed > cfg.max_missed:
+            self.reset()
+            return None, None
         return self.position, self.velocity

@@ -414,6 +414,15 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
 
 
 # ---------------------------------------------------------------------------- controllers
+def _compiled_occlusion(det, arm_mask: np.ndarray, intrinsics, radius: float) -> float:
+    """:func:`arm_occlusion` by its compiled twin (:func:`seds_opt.sim._compiled.occlusion`)."""
+    from ._compiled import occlusion
+
+    depth = det.depth
+    return occlusion(arm_mask, float(det.pixel[0]), float(det.pixel[1]), intrinsics.fx * radius / depth,
+                     intrinsics.fy * radius / depth)
+
+
 def _self_filter(enabled: bool, compiled: bool):
     """``f(depth, seg, arm_id) -> (arm_mask, depth)``: the arm's pixels, and the depth with them invalid
     (``enabled``) or as it is."""
@@ -541,6 +550,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     camera, detector = world.camera, world.detector
     detector.reset()  # no window from the previous episode
     self_filter = _self_filter(cfg.self_filter, camera.config.implementation == "compiled")
+    occlusion = _compiled_occlusion if camera.config.implementation == "compiled" else arm_occlusion
     arm_id = world.arm.body_id
     wall0, cpu0 = time.perf_counter(), time.process_time()
     k = 0
@@ -574,7 +584,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             detector.reset()
             det = detector.detect(depth)
         if det is not None:
-            rows["occlusion"][k] = arm_occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
+            rows["occlusion"][k] = occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
         t3 = time.perf_counter()
         rows["render_ms"][k], rows["sensor_ms"][k], rows["detect_ms"][k] = 1e3 * rendering, \
             1e3 * (t2 - t0 - rendering), 1e3 * (t3 - t2)
