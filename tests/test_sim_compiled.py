@@ -400,3 +400,30 @@ def test_compiled_occlusion_equals_numpy():
         det = SimpleNamespace(pixel=np.array([rng.uniform(-10, 170), rng.uniform(-10, 130)]),
                               depth=rng.uniform(0.2, 2.0))
         assert _compiled_occlusion(det, mask, K, 0.02) == arm_occlusion(det, mask, K, 0.02)
+
+
+@pytest.mark.parametrize("settings_", [{}, {"noise_floor": 0.001, "noise_exponent": 1.5}, {"dropout_prob": 0.0},
+                                       {"invalid_value": float("nan"), "dropout_prob": 0.2}])
+def test_compiled_sensor_model_reads_the_numpy_frame(settings_):
+    """Same seed, same frames: the compiled depth conversion and reading give numpy's, bit for bit
+    (the random draws are numpy's in both, in the same order), windowed, completed and whole."""
+    with direct_client() as cid_a, direct_client() as cid_b:
+        cams = {}
+        for impl, cid in (("numpy", cid_a), ("compiled", cid_b)):
+            scene = Scene(cid)
+            scene.hold_ball(np.array([0.5, -0.1, 0.1]))
+            cams[impl] = Camera(cid, CameraConfig(seed=4, implementation=impl, **settings_))
+        buffers = {impl: cam.render_buffer() for impl, cam in cams.items()}
+        np.testing.assert_array_equal(buffers["compiled"], buffers["numpy"])
+        z = {impl: cams[impl].true_depth(buffers[impl]) for impl in cams}
+        np.testing.assert_array_equal(z["compiled"], z["numpy"])
+        window = (30, 71, 40, 90)
+        for _ in range(3):
+            reads = {impl: cams[impl].apply_sensor_model(z[impl], window=window) for impl in cams}
+            np.testing.assert_array_equal(reads["compiled"], reads["numpy"])
+            done = {impl: cams[impl].complete_sensor_model(z[impl], reads[impl], window) for impl in cams}
+            np.testing.assert_array_equal(done["compiled"], done["numpy"])
+            whole = {impl: cams[impl].apply_sensor_model(z[impl]) for impl in cams}
+            np.testing.assert_array_equal(whole["compiled"], whole["numpy"])
+        valid = whole["numpy"] > 0
+        assert 0.3 < valid.mean() < 1.0  # a real reading: range limits and dropout acted, most pixels read

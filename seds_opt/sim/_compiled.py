@@ -495,6 +495,67 @@ def self_filter(depth, seg, body_id, object_mask):
     return mask, out
 
 
+
+@njit(cache=True)
+def true_depth(buffer, near, far):
+    """Metric z-depth (H, W) of an OpenGL depth buffer: the twin of ``Camera.true_depth``'s arithmetic."""
+    H, W = buffer.shape
+    z = np.empty((H, W))
+    scale, numerator = -(far - near), far * near
+    for i in range(H):
+        for j in range(W):
+            z[i, j] = numerator / (float(buffer[i, j]) * scale + far)
+    return z
+
+
+@njit(cache=True)
+def in_range(z, z_min, z_max, v0, v1, u0, u1):
+    """The pixels of rows ``v0:v1``, columns ``u0:u1`` within their working range, and their count."""
+    valid = np.empty((v1 - v0, u1 - u0), dtype=np.bool_)
+    n = 0
+    for i in range(v0, v1):
+        for j in range(u0, u1):
+            ok = z[i, j] >= z_min[i, j] and z[i, j] <= z_max[i, j]
+            valid[i - v0, j - u0] = ok
+            if ok:
+                n += 1
+    return valid, n
+
+
+@njit(cache=True)
+def drop(valid, indices):
+    """Invalidate the flat ``indices`` of ``valid``; the number of valid pixels dropped."""
+    flat = valid.reshape(-1)
+    n = 0
+    for k in indices:
+        if flat[k]:
+            flat[k] = False
+            n += 1
+    return n
+
+
+@njit(cache=True)
+def noisy_reading(z, valid, noise, v0, u0, at_1m, exponent, floor, invalid):
+    """The sensor's reading of a window: ``z + noise * std(z)`` where ``valid`` (the standard normal
+    ``noise`` drawn for those pixels in order), ``invalid`` elsewhere (``Camera._read``'s arithmetic)."""
+    h, w = valid.shape
+    out = np.empty((h, w))
+    k = 0
+    for i in range(h):
+        for j in range(w):
+            if valid[i, j]:
+                zi = z[i + v0, j + u0]
+                std = zi * zi if exponent == 2.0 else abs(zi) ** exponent
+                std *= at_1m
+                if floor:
+                    std += floor
+                out[i, j] = noise[k] * std + zi
+                k += 1
+            else:
+                out[i, j] = invalid
+    return out
+
+
 # ---------------------------------------------------------------------------- the arm's command
 @njit(cache=True)
 def arm_kinematics(q, origins, tool, base_rotation, base_position):
@@ -748,6 +809,10 @@ def warm_up() -> None:
     composite(frame, ids, frame.copy(), ids.copy())
     self_filter(np.zeros((2, 2)), ids, 1, 255)
     occlusion(np.zeros((4, 4), dtype=np.bool_), 1.0, 1.0, 1.0, 1.0)
+    depth = true_depth(frame, 0.1, 5.0)
+    valid, _ = in_range(depth, depth, depth, 0, 2, 0, 2)
+    drop(valid, np.zeros(1, dtype=np.int64))
+    noisy_reading(depth, valid, np.zeros(4), 0, 0, 1.0, 2.0, 0.0, 0.0)
     for order in (2, 3):
         eye = np.eye(order)
         kalman_step(np.zeros((order, 3)), eye.copy(), eye.copy(), eye.copy(), eye.copy(), np.zeros(3), True, 1.0, 1.0)

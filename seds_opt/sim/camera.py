@@ -511,11 +511,12 @@ class Camera:
         #: Seconds spent inside pybullet's getCameraImage so far (pybullet's share of a frame; the
         #: conversion and the static layer's compositing around it are ours)
         self.render_call_time = 0.0
-        self._composite = None
+        self._composite = self._kernels = None
         if config.implementation == "compiled":
             from . import _compiled  # numba: loaded only by a camera that uses it
 
             _compiled.warm_up()
+            self._kernels = _compiled
             self._composite = _compiled.composite
 
     def _calibration_error(self) -> np.ndarray:
@@ -636,6 +637,8 @@ class Camera:
             buffer = self.render_buffer()
         if not (isinstance(buffer, np.ndarray) and buffer.shape == (self.config.height, self.config.width)):
             return depth_buffer_to_z(buffer, self.config.near, self.config.far)
+        if self._kernels is not None and buffer.dtype == np.float32 and buffer.flags.c_contiguous:
+            return self._kernels.true_depth(buffer, self.config.near, self.config.far)  # (render_buffer's own)
         # depth_buffer_to_z in place on one float64 copy: far near / (far - (far - near) d), the same values
         near, far = self.config.near, self.config.far
         z = buffer.astype(float)
@@ -665,13 +668,39 @@ class Camera:
         if window is not None:
             z = self._as_z(z)
             v0, v1, u0, u1 = self._check_window(window)
+            if self._reads_compiled(z):
+                out = np.full(z.shape, cfg.invalid_value)
+                out[v0:v1, u0:u1] = self._read_compiled(z, v0, v1, u0, u1)
+                return out
             out = np.full(z.shape, cfg.invalid_value)
             # (edges against pixels outside the window count: the jump mask is the whole frame's)
             jump = self._edge_jumps(z)[v0:v1, u0:u1] if cfg.edge_dropout_prob > 0 else None
             out[v0:v1, u0:u1] = self._read(z[v0:v1, u0:u1], self._z_min[v0:v1, u0:u1],
                                            self._z_max[v0:v1, u0:u1], jump)
             return out
-        return self._read(self._as_z(z), self._z_min, self._z_max)
+        z = self._as_z(z)
+        if self._reads_compiled(z):
+            return self._read_compiled(z, 0, cfg.height, 0, cfg.width)
+        return self._read(z, self._z_min, self._z_max)
+
+    def _reads_compiled(self, z: np.ndarray) -> bool:
+        """Whether :meth:`_read_compiled` reads ``z`` (compiled, no edge dropout, one memory layout)."""
+        return self._kernels is not None and self.config.edge_dropout_prob == 0 and z.flags.c_contiguous
+
+    def _read_compiled(self, z: np.ndarray, v0: int, v1: int, u0: int, u1: int) -> np.ndarray:
+        """:meth:`_read` of rows ``v0:v1``, columns ``u0:u1`` of a frame, compiled around the same draws.
+
+        The random numbers are numpy's, drawn in :meth:`_read`'s order and sizes (the dropout's
+        Bernoulli trials over the window, then one standard normal per valid pixel), so the reading
+        is the same, only the arithmetic around the draws is compiled.
+        """
+        cfg, k = self.config, self._kernels
+        valid, n_valid = k.in_range(z, self._z_min, self._z_max, v0, v1, u0, u1)
+        if cfg.dropout_prob > 0:
+            n_valid -= k.drop(valid, _bernoulli_indices(self.rng, cfg.dropout_prob, valid.size))
+        noise = self.rng.standard_normal(n_valid)
+        return k.noisy_reading(z, valid, noise, v0, u0, cfg.noise_std_at_1m, cfg.noise_exponent, cfg.noise_floor,
+                               cfg.invalid_value)
 
     def complete_sensor_model(self, z, partial, window) -> np.ndarray:
         """Read out the rest of a frame of which only ``window`` was read (:meth:`apply_sensor_model`).
@@ -695,7 +724,10 @@ class Camera:
         partial = np.asarray(partial, dtype=float)
         if partial.shape != z.shape:
             raise DimensionError(f"partial must have shape {z.shape}, got {partial.shape}")
-        out = self._read(z, self._z_min, self._z_max)  # (fresh draws in the window are overwritten)
+        if self._reads_compiled(z):
+            out = self._read_compiled(z, 0, self.config.height, 0, self.config.width)
+        else:
+            out = self._read(z, self._z_min, self._z_max)  # (fresh draws in the window are overwritten)
         out[v0:v1, u0:u1] = partial[v0:v1, u0:u1]
         return out
 
