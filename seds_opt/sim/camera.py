@@ -638,13 +638,24 @@ class Camera:
         if not (isinstance(buffer, np.ndarray) and buffer.shape == (self.config.height, self.config.width)):
             return depth_buffer_to_z(buffer, self.config.near, self.config.far)
         if self._kernels is not None and buffer.dtype == np.float32 and buffer.flags.c_contiguous:
-            return self._kernels.true_depth(buffer, self.config.near, self.config.far)  # (render_buffer's own)
+            cfg = self.config  # (render_buffer's own buffers)
+            return self._kernels.true_depth(buffer, cfg.near, cfg.far, 0, cfg.height, 0, cfg.width)
         # depth_buffer_to_z in place on one float64 copy: far near / (far - (far - near) d), the same values
         near, far = self.config.near, self.config.far
         z = buffer.astype(float)
         z *= -(far - near)
         z += far
         return np.divide(far * near, z, out=z)
+
+    def _true_depth_window(self, buffer: np.ndarray, window) -> np.ndarray:
+        """:meth:`true_depth` of a :meth:`render_buffer` in ``window`` alone (NaN elsewhere), for a loop that
+        reads out only that window (:meth:`apply_sensor_model` ``window=``) and converts the rest on a miss."""
+        if self._kernels is None or buffer.dtype != np.float32 or not buffer.flags.c_contiguous \
+                or self.config.edge_dropout_prob > 0:  # (edge dropout looks at the window's neighbours)
+            return self.true_depth(buffer)
+        cfg = self.config
+        v0, v1, u0, u1 = self._check_window(window)
+        return self._kernels.true_depth(buffer, cfg.near, cfg.far, v0, v1, u0, u1)
 
     def apply_sensor_model(self, z, *, window=None) -> np.ndarray:
         """Turn noise-free z-depth into a sensor reading: noise, dropout, range limits.

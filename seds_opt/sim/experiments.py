@@ -69,7 +69,7 @@ from ..model import DSModel, load_model
 from .camera import CameraConfig
 from .detection import BallTracker, TrackerConfig
 from .gripper import ContactLog, GripperConfig
-from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS, _quaternion_matrix
+from .robot import JOINT_LOWER_LIMITS, JOINT_UPPER_LIMITS
 from .teacher import TeacherConfig, demo_arm_config
 from .world import CatchWorld, ramp_release
 
@@ -564,12 +564,13 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         rendering = camera.render_call_time
         buffer, seg = camera.render_buffer(segmentation=True)
         rendering = camera.render_call_time - rendering  # pybullet's; the compositing around it is ours
-        z = camera.true_depth(buffer)
         # The detector searches a window around the tracker's prediction: only those pixels are read
         # out (given noise and dropout) now, the rest of the frame only if the ball is not there; the
         # pixels are independent, so what the detector sees is distributed as one full readout.
         predicted = tracker.predict(t)
         roi = detector.readout_window(predicted) if cfg.noise else None
+        # (the window's depth now, the rest's only if it is read out)
+        z = camera.true_depth(buffer) if roi is None else camera._true_depth_window(buffer, roi)
         raw = camera.apply_sensor_model(z, window=roi) if cfg.noise else np.where(
             z >= camera.config.far * (1 - 1e-6), 0.0, z)
         # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
@@ -579,6 +580,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         t2 = time.perf_counter()
         det = detector.detect(depth, predicted=predicted, window_only=roi is not None)
         if det is None and roi is not None:  # not in the window: read out the rest, search the whole frame
+            z = camera.true_depth(buffer)
             raw = camera.complete_sensor_model(z, raw, roi)
             arm_mask, depth = self_filter(raw, seg, arm_id)
             detector.reset()
@@ -713,10 +715,11 @@ def _entry_direction(arm) -> np.ndarray:
     ball on the table is entered from the front, not from above or (impossibly) from below. A
     gripper pointing straight down enters along its axis.
     """
-    axis = _quaternion_matrix(arm.tcp_pose()[1])[:, 0]
-    horizontal = np.array([axis[0], axis[1], 0.0])
-    norm = float(np.linalg.norm(horizontal))
-    return horizontal / norm if norm > 0.2 else axis
+    # the first column of the TCP frame's rotation, from its quaternion, in floats (every frame of an entry)
+    x, y, z, w = arm.tcp_pose()[1].tolist()
+    ax, ay, az = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + z * w), 2.0 * (x * z - y * w)
+    norm = math.sqrt(ax * ax + ay * ay)
+    return np.array([ax / norm, ay / norm, 0.0]) if norm > 0.2 else np.array([ax, ay, az])
 
 
 def _closing_rule(obs: Observation, gripper: GripperConfig, *, velocity: bool) -> bool:
