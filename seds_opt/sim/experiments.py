@@ -783,6 +783,11 @@ def _breakdown(ep: Episode) -> dict:
     ours = stages["sensor"] + stages["detect"] + stages["control"] + stages.get("world", 0.0)
     stages["ours"], stages["pybullet"] = ours, theirs
     stages["ours_over_pybullet"] = ours / theirs if theirs else None
+    # The catcher's own pipeline as the issue lists it (sensor, detection, tracking and control), without
+    # the simulation of the scene around the physics steps (the experimenter's stick, the contact log)
+    pipeline = stages["sensor"] + stages["detect"] + stages["control"]
+    stages["pipeline"] = pipeline
+    stages["pipeline_over_pybullet"] = pipeline / theirs if theirs else None
     return stages
 
 
@@ -1107,12 +1112,16 @@ def katana_report_text(results, *, command: str) -> str:
               "| experiment | render (getCameraImage) | image conversion, sensor model + self-filter | detection | "
               "tracking + model + arm command | "
               "physics (stepSimulation) | around the steps (the ball's forces, contact log) | other (logging) | "
-              "frame | ours / pybullet |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "frame | ours / pybullet | sensor to control / pybullet |", "|" + "---|" * 11]
     for name, r in results.items():
         b = r.get("time_breakdown_ms_per_frame") or {}
         lines.append(f"| {name} | " + " | ".join(f(b.get(k), 1, ".2f") for k in (
-            "render", "sensor", "detect", "control", "physics", "world", "other", "frame", "ours_over_pybullet"))
-            + " |")
+            "render", "sensor", "detect", "control", "physics", "world", "other", "frame", "ours_over_pybullet",
+            "pipeline_over_pybullet")) + " |")
+    lines += ["", "Ours: every stage but pybullet's (render, physics) and the logging; sensor to control: the "
+                  "catcher's own pipeline (image conversion and sensor model, detection, tracking, model and arm "
+                  "command), without the work around the physics steps, which simulates the scene (the "
+                  "experimenter's stick) and logs the contacts."]
     lines += ["", "After the rendezvous (learned): median |Δẋ| " + ", ".join(
         f"{n} {f(r.get('median_velocity_error_after_rendezvous'), 1e3)} mm/s" for n, r in results.items()) + "."]
     if "2" in results:
@@ -1204,13 +1213,16 @@ def physical_report_text(results, *, command: str) -> str:
               "model, detection, tracking, model and arm command, and our work around each physics step: the "
               "ball's weight with the stick's force, the contact log; pybullet: getCameraImage and stepSimulation; "
               "the compiled kernels are loaded before the first frame):", "",
-              "| experiment | seed | ours | pybullet | ours / pybullet | frame |", "|---|---|---|---|---|---|"]
+              "| experiment | seed | ours | pybullet | ours / pybullet | sensor to control (without the stick and the "
+              "contact log) | sensor to control / pybullet | frame |", "|---|---|---|---|---|---|---|---|"]
     for name, r in rows:
         b = r.get("time_breakdown_ms_per_frame") or {}
-        ours = sum(b.get(k, 0.0) for k in ("sensor", "detect", "control", "world"))
+        pipeline = sum(b.get(k, 0.0) for k in ("sensor", "detect", "control"))
+        ours = pipeline + b.get("world", 0.0)
         theirs = sum(b.get(k, 0.0) for k in ("render", "physics"))
-        lines.append(f"| {name} | {r['settings']['seed']} | {ours:.2f} | {theirs:.2f} | "
-                     f"{ours / theirs if theirs else float('nan'):.2f} | {f(b.get('frame'), 1, '.2f')} |")
+        ratios = [f"{x / theirs:.2f}" if theirs else "–" for x in (ours, pipeline)]
+        lines.append(f"| {name} | {r['settings']['seed']} | {ours:.2f} | {theirs:.2f} | {ratios[0]} | "
+                     f"{pipeline:.2f} | {ratios[1]} | {f(b.get('frame'), 1, '.2f')} |")
     lines.append("")
     return "\n".join(lines)
 
