@@ -445,3 +445,24 @@ def test_window_depth_reads_as_the_whole_frame_s():
         a = cams[0].apply_sensor_model(z_whole, window=window)
         b = cams[1].apply_sensor_model(z_part, window=window)
         np.testing.assert_array_equal(b, a)
+
+
+def test_kernel_benchmark_runs_and_writes_its_json(tmp_path, capsys):
+    """scripts/bench_kernels.py end to end with one call per block (a smoke test: nothing is timed here)."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "bench_kernels.py"
+    spec = importlib.util.spec_from_file_location("bench_kernels", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "bench.json"
+    assert bench.main(["--repeats", "1", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert json.loads(capsys.readouterr().out) == result
+    steps = result["us_per_call"]
+    assert {"detection, window search", "arm, one control period", "learned field, one state"} <= set(steps)
+    assert all(v["numpy"] > 0 and v["compiled"] > 0 for v in steps.values())
+    with pytest.raises(SystemExit):
+        bench.main(["--repeats", "0"])
