@@ -466,3 +466,33 @@ def test_kernel_benchmark_runs_and_writes_its_json(tmp_path, capsys):
     assert all(v["numpy"] > 0 and v["compiled"] > 0 for v in steps.values())
     with pytest.raises(SystemExit):
         bench.main(["--repeats", "0"])
+
+
+_WITHOUT_NUMBA = """
+import sys
+sys.modules["numba"] = None  # as if it were not installed
+{body}
+"""
+
+
+def test_without_numba_the_error_says_what_to_install(tmp_path):
+    import subprocess
+    import sys
+
+    library = _WITHOUT_NUMBA.format(body=(
+        "from seds_opt.sim.detection import TrackerConfig, BallTracker\n"
+        "BallTracker(TrackerConfig(implementation='numpy'))  # the numpy reference needs no numba\n"
+        "try:\n"
+        "    BallTracker()\n"
+        "except ModuleNotFoundError as exc:\n"
+        "    print(exc.name, '|', exc)\n"))
+    out = subprocess.run([sys.executable, "-c", library], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith("numba |") and "seds-opt[sim]" in out.stdout and "implementation='numpy'" in out.stdout
+    cli = _WITHOUT_NUMBA.format(body=(
+        "from seds_opt.cli import main\n"
+        f"sys.exit(main(['katana', '--experiment', '1', '--out', {str(tmp_path)!r}, '--quiet']))\n"))
+    out = subprocess.run([sys.executable, "-c", cli], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1, out.stderr[-2000:]
+    assert "katana needs numba" in out.stderr and "pip install 'seds-opt[sim]'" in out.stderr
+    assert len(out.stderr.strip().splitlines()) <= 3, out.stderr  # a message, not a traceback

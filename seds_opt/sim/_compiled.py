@@ -17,7 +17,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+try:
+    from numba import njit
+except ModuleNotFoundError as exc:  # the sim extra installs it; the numpy references need nothing more
+    raise ModuleNotFoundError("the Katana loop's compiled kernels (implementation='compiled', the default of "
+                              "DetectorConfig, ArmConfig, CameraConfig and TrackerConfig) need numba: pip install "
+                              "'seds-opt[sim]', or give implementation='numpy'", name="numba") from exc
 
 from . import robot as _robot
 

@@ -66,6 +66,7 @@ from .._validation import check_choice, check_int, check_positive
 from ..catching.control import Controller, InterceptBaseline, LearnedCatcher, Observation, Setpoint, compensate_latency
 from ..exceptions import InputFileNotFoundError, InvalidTypeError, InvalidValueError
 from ..model import DSModel, load_model
+from . import _compiled  # numba (the sim extra): the loop's defaults are compiled, so a missing numba says so here
 from .camera import CameraConfig
 from .detection import BallTracker, TrackerConfig
 from .gripper import ContactLog, GripperConfig
@@ -416,10 +417,8 @@ def _scenario(name: str, world: CatchWorld, cfg: ExperimentConfig, t_max: float)
 # ---------------------------------------------------------------------------- controllers
 def _compiled_occlusion(det, arm_mask: np.ndarray, intrinsics, radius: float) -> float:
     """:func:`arm_occlusion` by its compiled twin (:func:`seds_opt.sim._compiled.occlusion`)."""
-    from ._compiled import occlusion
-
     depth = det.depth
-    return occlusion(arm_mask, float(det.pixel[0]), float(det.pixel[1]), intrinsics.fx * radius / depth,
+    return _compiled.occlusion(arm_mask, float(det.pixel[0]), float(det.pixel[1]), intrinsics.fx * radius / depth,
                      intrinsics.fy * radius / depth)
 
 
@@ -427,9 +426,7 @@ def _self_filter(enabled: bool, compiled: bool):
     """``f(depth, seg, arm_id) -> (arm_mask, depth)``: the arm's pixels, and the depth with them invalid
     (``enabled``) or as it is."""
     if enabled and compiled:
-        from ._compiled import self_filter
-
-        return lambda depth, seg, arm_id: self_filter(depth, seg, arm_id, _OBJECT_MASK)
+        return lambda depth, seg, arm_id: _compiled.self_filter(depth, seg, arm_id, _OBJECT_MASK)
 
     def numpy_filter(depth, seg, arm_id):
         arm_mask = (seg & _OBJECT_MASK) == arm_id
@@ -443,9 +440,7 @@ def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool
     (``compiled``: the learned field's compiled twin, with the arm's compiled control period)."""
     if kind == "learned":
         if compiled:
-            from ._compiled import gmr_field
-
-            return LearnedCatcher(model, T, field=gmr_field(model.terms))
+            return LearnedCatcher(model, T, field=_compiled.gmr_field(model.terms))
         return LearnedCatcher(model, T)
     # the intercept must lie in front of the arm (x >= 0.3 m), reached within the teacher's acceleration
     return InterceptBaseline(T, accel_limit=TeacherConfig().max_accel, intercept_times=np.arange(0.3, 6.0, T),
