@@ -375,6 +375,7 @@ class Hand:
         self._held_since: float | None = None  # start of the current run of steps with both fingers on the ball
         self._phase = "open"
         self._rows: list[tuple] = []
+        self.last_ball_velocity: tuple | None = None  # the ball's linear velocity read by the last record()
         self._last_bits = 0
         # (point on the finger, normal towards the ball) of a lone finger's last contact in the frame
         # being simulated, and in the last whole frame (what the catcher reads)
@@ -473,6 +474,7 @@ class Hand:
         cid = self.arm.client_id
         contacts = p.getContactPoints(bodyA=self.ball_id, physicsClientId=cid)
         velocity = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
+        self.last_ball_velocity = velocity  # (the world hands it to the next step's stick force)
         stick = _ZERO if stick_force is None else stick_force
         if not contacts:  # most steps: nothing touches the ball (the log turns rows into arrays once)
             self._rows.append((t, _ZERO, 0.0, 0, velocity, _ZERO, stick))

@@ -524,12 +524,13 @@ class Scene:
         """Force (3,) the physical stick applied in the last physics step, N (zeros without one)."""
         return np.array(self._stick_force, dtype=float)
 
-    def _apply_stick_force(self) -> None:
+    def _apply_stick_force(self, velocity=None) -> None:
         # Before every physics step: in scalars, as numpy's per-call overhead on 3-vectors was more
-        # than half of this method's time (14-24 us a call before, 6-10 after).
+        # than half of this method's time (14-24 us a call before, 6-10 after). ``velocity``: the ball's
+        # linear velocity if the caller has just read it after the previous step (nothing moved it since).
         cfg, cid, tip = self.config, self.client, self._stick
         pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
-        vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
+        vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0] if velocity is None else velocity
         m, k, c = cfg.ball_mass, cfg.stick_stiffness, cfg.stick_damping
         a, x, v = tip["acceleration"].tolist(), tip["position"].tolist(), tip["velocity"].tolist()
         g = (0.0, 0.0, -cfg.gravity)
@@ -595,11 +596,15 @@ class Scene:
                 before_step()
             self._step_once()
 
-    def _step_once(self) -> None:
-        """One physics step with the ball's forces (:meth:`step` without its checks, for the world's loop)."""
+    def _step_once(self, velocity=None) -> None:
+        """One physics step with the ball's forces (:meth:`step` without its checks, for the world's loop).
+
+        ``velocity``: the ball's linear velocity (3 floats) as read after the previous step, if nothing
+        has moved the ball since (saves reading it again for the stick's force).
+        """
         cfg, cid = self.config, self.client
         if self._stick is not None:
-            self._apply_stick_force()  # with the ball's weight
+            self._apply_stick_force(velocity)  # with the ball's weight
         elif not self._held:  # a free ball: its weight and the air's drag (a held one is reset every step)
             pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
             weight = -cfg.ball_mass * cfg.gravity

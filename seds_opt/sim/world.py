@@ -254,6 +254,7 @@ class CatchWorld:
         scene, hand, held = self.scene, self.hand, self._held
         # the path at the start of the next step, carried over (each step needs it at both ends)
         ahead = held(self.time) if scene.on_physical_stick else None
+        velocity = None  # the ball's, read by the contact log after each step: the next step's stick needs it
         for i in range(self._rates.n_sub):
             on_stick = scene.on_physical_stick
             end = self.time + (i + 1) * dt
@@ -261,8 +262,9 @@ class CatchWorld:
                 tip, tip_v = ahead
                 ahead = held(end)
                 scene._set_stick_tip(tip, tip_v, (ahead[1] - tip_v) / dt)
-            scene._step_once()
+            scene._step_once(velocity)
             hand.record(end, scene._stick_force if on_stick else None)
+            velocity = hand.last_ball_velocity
             # The experimenter lets go once both fingers have held the ball for release_after.
             if on_stick and hand.holding and hand.held_for(end) >= hand.config.release_after - 1e-9:
                 self.release()
