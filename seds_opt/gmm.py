@@ -289,6 +289,25 @@ def responsibilities_from_cholesky(X: np.ndarray, priors, means, chols, *, retur
     return h
 
 
+def single_state_arrays(terms: GMRTerms) -> tuple[np.ndarray, ...]:
+    """The constants of :func:`gmr_single_state`, stacked over the components.
+
+    Returns
+    -------
+    whiten : ndarray of shape (K n_in, n_in)
+        The components' whitening matrices one above the other.
+    shift : ndarray of shape (K n_in,)
+        ``whiten_k mean_k``, stacked: component k's whitened input is ``whiten_k x - shift_k``.
+    log_weight : ndarray of shape (K,)
+    gain : ndarray of shape (K n_out, n_in)
+    offset : ndarray of shape (K n_out,)
+    """
+    K, d = terms.mean_in.shape
+    m = terms.gain.shape[1]
+    return (terms.whiten.reshape(K * d, d), np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d),
+            terms.log_weight, terms.gain.reshape(K * m, d), terms.offset.reshape(K * m))
+
+
 def gmr_single_state(terms: GMRTerms):
     """GMR of one state at a time, every constant precomputed: ``f(x)`` of shape (n_out,) for x (n_in,).
 
@@ -301,11 +320,7 @@ def gmr_single_state(terms: GMRTerms):
     """
     K, d = terms.mean_in.shape
     m = terms.gain.shape[1]
-    whiten = terms.whiten.reshape(K * d, d)
-    shift = np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d)
-    gain = terms.gain.reshape(K * m, d)
-    offset = terms.offset.reshape(K * m)
-    log_weight = terms.log_weight
+    whiten, shift, log_weight, gain, offset = single_state_arrays(terms)
 
     def f(x: np.ndarray) -> np.ndarray:
         if x.ndim == 2:  # a small batch (n, n_in), as the stacked rollouts of the certificate pass

@@ -187,14 +187,15 @@ def test_summaries_are_grouped_by_experiment_in_seed_order():
 
 
 def test_time_breakdown_adds_up(roll_episodes):
-    """The stages of a frame add up to it; ours and the pipeline's ratios are what their sums give."""
+    """The timed stages fit inside the frame (none counted twice: what is left, the logging, is not
+    negative); ours and the pipeline's ratios are what their sums give."""
     from seds_opt.sim.experiments import _breakdown
 
     _, learned, _ = roll_episodes
     b = _breakdown(learned)
-    stages = ("render", "sensor", "detect", "control", "physics", "world", "other")
-    assert sum(b[k] for k in stages) == pytest.approx(b["frame"], rel=1e-12)
-    assert all(b[k] > 0 for k in stages if k != "other")
+    stages = ("render", "sensor", "detect", "control", "physics", "world")
+    assert all(b[k] > 0 for k in stages)
+    assert b["other"] >= 0.0 and sum(b[k] for k in stages) <= b["frame"]
     assert b["pybullet"] == pytest.approx(b["render"] + b["physics"])
     assert b["pipeline"] == pytest.approx(b["sensor"] + b["detect"] + b["control"])
     assert b["ours"] == pytest.approx(b["pipeline"] + b["world"])

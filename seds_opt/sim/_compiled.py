@@ -4,9 +4,12 @@ Why compiled: on the search window's few dozen pixels every numpy call costs its
 (a few µs) rather than its arithmetic, and the detector makes ~150 of them a frame; one compiled
 call does the same steps in tens of µs. Each kernel here is the twin of a numpy reference kept in
 the module that uses it, selected by ``implementation="numpy"`` (``DetectorConfig``, ``ArmConfig``,
-``CameraConfig``), and the tests check the two agree: the detector's search
-(``BallDetector._search``), the arm's control period (``KatanaArm.command``), the learned model's
-field (``gmm.gmr_single_state``), the camera's compositing with its static layer.
+``CameraConfig``, ``TrackerConfig``), and the tests check the two agree: the detector's search
+(``BallDetector._search``), the tracker's step (``BallTracker.update``), the arm's control period
+(``KatanaArm.command``), the learned model's field (``gmm.gmr_single_state``), the camera's
+compositing with its static layer, depth conversion and sensor reading (``Camera.render_buffer``,
+``true_depth``, ``apply_sensor_model``), and the Katana loop's self-filter and occlusion test
+(``experiments``).
 
 Imported only by :mod:`seds_opt.sim` (numba is part of the ``sim`` extra), and compiled once per
 machine: ``cache=True`` keeps the machine code next to this file.
@@ -25,6 +28,7 @@ except ModuleNotFoundError as exc:  # the sim extra installs it; the numpy refer
                               "DetectorConfig, ArmConfig, CameraConfig and TrackerConfig) need numba: pip install "
                               "'seds-opt[sim]', or give implementation='numpy'", name="numba") from exc
 
+from ..gmm import single_state_arrays
 from . import robot as _robot
 
 # the order of the float parameters of ``search_window`` (``DetectorConfig`` fields, see there)
@@ -202,14 +206,13 @@ def _label(z, mask, connectivity8, depth_jump, jump_sigmas, floor, at_1m, expone
 def _evaluate(z, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy, cx, cy, p, min_pixels):
     """Score region ``k`` of the window (the twin of ``BallDetector._evaluate``).
 
-    Returns ``(ok, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped)``; ``inlier`` selects
-    among the core pixels ``cvs, cus`` (window coordinates).
+    Returns ``(ok, center, points, pixels, uc, vc, iou, rms, score, clipped)``: the inlier core's 3-D
+    points (n, 3) and image pixels ``(v, u)`` (n, 2).
     """
     R, floor, at_1m, exponent = p[0], p[3], p[4], p[5]
     min_fill, min_iou, fit_rms_sigmas, fit_rms_floor = p[6], p[7], p[8], p[9]
     h, w = z.shape
-    empty_i = np.empty(0, dtype=np.int64)
-    fail = (False, np.zeros(3), np.empty(0, dtype=np.bool_), empty_i, empty_i, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+    fail = (False, np.zeros(3), np.empty((0, 3)), np.empty((0, 2), dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0, False)
     n = vs.size
     zs = np.empty(n)
     for i in range(n):
@@ -332,7 +335,9 @@ def _evaluate(z, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy
     if n_in < min_fill * n_pred or iou < min_iou:
         return fail
     score = iou * (1.0 - 0.5 * rms / rms_limit)
-    return (True, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped)
+    pixels = np.empty((n_in, 2), dtype=np.int64)
+    pixels[:, 0], pixels[:, 1] = cvs[inlier] + v0, cus[inlier] + u0
+    return (True, center, pts[inlier], pixels, uc, vc, iou, rms, score, clipped)
 
 
 @njit(cache=True)
@@ -368,10 +373,9 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
                 if zij < fg_limit[i + v0, j + u0]:
                     mask[i, j] = True
                     n_fg += 1
-    none = (False, 0, np.zeros(3), np.empty((0, 3)), np.empty((0, 2), dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0,
-            False)
+    best = (False, np.zeros(3), np.empty((0, 3)), np.empty((0, 2), dtype=np.int64), 0.0, 0.0, 0.0, 0.0, 0.0, False)
     if n_fg < min_pixels:
-        return none
+        return (False, 0) + best[1:]
     labels, n_regions = _label(zw, mask, connectivity8, p[1], p[2], p[3], p[4], p[5])
     sizes = np.zeros(n_regions, dtype=np.int64)
     for i in range(h):
@@ -379,9 +383,6 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
             if labels[i, j] >= 0:
                 sizes[labels[i, j]] += 1
     n_candidates = 0
-    found = False
-    best = none
-    best_score = -np.inf
     for k in range(n_regions):
         if sizes[k] < min_pixels:
             continue
@@ -394,27 +395,11 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
                 if labels[i, j] == k:
                     vs[m], us[m] = i, j
                     m += 1
-        ok, center, inlier, cvs, cus, uc, vc, iou, rms, score, clipped = _evaluate(
-            zw, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy, cx, cy, p, min_pixels)
-        if ok and (not found or score > best_score):
-            found = True
-            best_score = score
-            n_in = int(inlier.sum())
-            pts = np.empty((n_in, 3))
-            pixels = np.empty((n_in, 2), dtype=np.int64)
-            m = 0
-            for i in range(cvs.size):
-                if inlier[i]:
-                    zi = zw[cvs[i], cus[i]]
-                    for j in range(3):
-                        pts[m, j] = rays[cvs[i] + v0, cus[i] + u0, j] * zi
-                    pixels[m, 0], pixels[m, 1] = cvs[i] + v0, cus[i] + u0
-                    m += 1
-            best = (True, 0, center, pts, pixels, uc, vc, iou, rms, score, clipped)
-    return (best[0], n_candidates, best[2], best[3], best[4], best[5], best[6], best[7], best[8], best[9], best[10])
-
-
-
+        candidate = _evaluate(zw, valid, labels, k, vs, us, v0, u0, H, W, rays, unit_rays, fx, fy, cx, cy, p,
+                              min_pixels)
+        if candidate[0] and (not best[0] or candidate[8] > best[8]):  # (ok, ..., score at 8)
+            best = candidate
+    return (best[0], n_candidates) + best[1:]
 
 
 @njit(cache=True)
@@ -482,7 +467,6 @@ def composite(buffer, seg, static_buffer, static_seg):
     return buffer, seg
 
 
-
 @njit(cache=True)
 def self_filter(depth, seg, body_id, object_mask):
     """The arm's pixels and the depth image with them invalid (0): one pass for the two ``numpy`` steps
@@ -501,13 +485,12 @@ def self_filter(depth, seg, body_id, object_mask):
     return mask, out
 
 
-
 @njit(cache=True)
 def true_depth(buffer, near, far, v0, v1, u0, u1):
     """Metric z-depth (H, W) of an OpenGL depth buffer in rows ``v0:v1``, columns ``u0:u1`` (NaN
     elsewhere): the twin of ``Camera.true_depth``'s arithmetic."""
     H, W = buffer.shape
-    z = np.full((H, W), np.nan)
+    z = np.empty((H, W)) if v0 == 0 and u0 == 0 and v1 == H and u1 == W else np.full((H, W), np.nan)
     scale, numerator = -(far - near), far * near
     for i in range(v0, v1):
         for j in range(u0, u1):
@@ -744,7 +727,6 @@ def arm_command(q, v_d, p_d, has_target, tcp, J, gains, rest, weights, lower, up
     return qd, qd_cmd, v_cmd, lam, True
 
 
-
 # ---------------------------------------------------------------------------- the learned field
 @njit(cache=True)
 def gmr_state(x, whiten, shift, log_weight, gain, offset):
@@ -775,15 +757,10 @@ def gmr_state(x, whiten, shift, log_weight, gain, offset):
 
 def gmr_field(terms):
     """The compiled twin of ``gmm.gmr_single_state(terms)``: ``f(x)`` of shape (n_out,) for one state x (n_in,)."""
-    K, d = terms.mean_in.shape
-    m = terms.gain.shape[1]
     # writable C-ordered copies: a model's arrays are read-only, and numba compiles read-only arrays as
     # another type (a second specialisation, compiled at the first call: inside the first timed frame)
-    whiten = np.array(terms.whiten.reshape(K * d, d), dtype=float, order="C")
-    shift = np.array(np.einsum("kij,kj->ki", terms.whiten, terms.mean_in).reshape(K * d), dtype=float, order="C")
-    gain = np.array(terms.gain.reshape(K * m, d), dtype=float, order="C")
-    offset = np.array(terms.offset.reshape(K * m), dtype=float, order="C")
-    log_weight = np.array(terms.log_weight, dtype=float, order="C")
+    whiten, shift, log_weight, gain, offset = (np.array(a, dtype=float, order="C")
+                                               for a in single_state_arrays(terms))
 
     def f(x: np.ndarray) -> np.ndarray:
         # one memory layout, one compiled specialisation (a strided view would compile another mid-loop)
@@ -798,7 +775,7 @@ _warm = False
 def warm_up() -> None:
     """Load (or, the first time on a machine, compile) every kernel now rather than in a timed frame.
 
-    Loading the cached machine code takes ~0.4 s a process, compiling it ~25 s once per machine
+    Loading the cached machine code takes 0.5-0.6 s a process, compiling it 33 s once per machine
     (2-core AMD EPYC); a loop that timed its first frame would count either.
     """
     global _warm

@@ -679,11 +679,10 @@ class Camera:
         if window is not None:
             z = self._as_z(z)
             v0, v1, u0, u1 = self._check_window(window)
+            out = np.full(z.shape, cfg.invalid_value)
             if self._reads_compiled(z):
-                out = np.full(z.shape, cfg.invalid_value)
                 out[v0:v1, u0:u1] = self._read_compiled(z, v0, v1, u0, u1)
                 return out
-            out = np.full(z.shape, cfg.invalid_value)
             # (edges against pixels outside the window count: the jump mask is the whole frame's)
             jump = self._edge_jumps(z)[v0:v1, u0:u1] if cfg.edge_dropout_prob > 0 else None
             out[v0:v1, u0:u1] = self._read(z[v0:v1, u0:u1], self._z_min[v0:v1, u0:u1],

@@ -245,7 +245,7 @@ class CatchWorld:
         for i in range(self._rates.n_sub):
             if self._held is not None:  # the stick itself is shown once per frame, below
                 self.scene._hold_kinematic(*self._held(self.time + i * dt))
-            self.scene.step(1)  # the scene's gravity pulls on the ball alone: the arm needs no compensation
+            self.scene._step_once()  # the scene's gravity pulls on the ball alone: the arm needs no compensation
         self.time += self._rates.T
         if self._held is not None:  # pose the ball where the path says for the next frame
             self.scene.hold_ball(*self._held(self.time))
