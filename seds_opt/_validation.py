@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -54,8 +55,16 @@ def as_2d_float(value, name: str, *, n_cols: int | None = None, min_rows: int = 
     return arr
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
     """Return ``value`` as a finite float64 vector, optionally of a given length."""
+    if type(value) is np.ndarray and value.dtype == _FLOAT64 and value.ndim == 1 and value.shape[0] <= 16 \
+            and (length is None or value.shape[0] == length) and all(map(math.isfinite, value.tolist())):
+        # A short finite float vector, as it is: the per-frame arguments of the simulation's loop, where
+        # numpy's dispatch for the checks below took ~4 µs a call.
+        return value
     _check_real_dtype(value, name)
     try:
         arr = np.asarray(value, dtype=float)

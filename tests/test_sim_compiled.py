@@ -496,3 +496,77 @@ def test_without_numba_the_error_says_what_to_install(tmp_path):
     assert out.returncode == 1, out.stderr[-2000:]
     assert "katana needs numba" in out.stderr and "pip install 'seds-opt[sim]'" in out.stderr
     assert len(out.stderr.strip().splitlines()) <= 3, out.stderr  # a message, not a traceback
+
+
+# ---------------------------------------------------------------------------- the loop's frame readout
+@pytest.mark.parametrize("exclude", [True, False])
+def test_frame_readout_reads_the_numpy_camera_s_pixels(exclude):
+    """The loop's readout (compiled: two passes over the window into frames kept between calls) against
+    the numpy camera's own steps, same seed, same frames: the same reading in every window, no pixel of
+    an earlier window left behind, the same completed frames and occlusions."""
+    from types import SimpleNamespace
+
+    from seds_opt.sim.experiments import _FrameReadout
+
+    with direct_client() as cid_a, direct_client() as cid_b:
+        rigs = {}
+        for impl, cid in (("numpy", cid_a), ("compiled", cid_b)):
+            scene = Scene(cid)
+            cam = Camera(cid, CameraConfig(seed=5, implementation=impl))
+            cam.freeze_static([scene.table_id, scene.ramp_id])
+            box = scene.add_box([0.04, 0.04, 0.04], [0.45, -0.05, 0.12])  # the "robot": its pixels are excluded
+            rigs[impl] = scene, cam, _FrameReadout(cam, box, exclude=exclude)
+        rng = np.random.default_rng(2)
+        invalid = CameraConfig().invalid_value
+        covered = 0
+        for k in range(12):
+            ball = np.array([rng.uniform(0.35, 0.6), rng.uniform(-0.15, 0.1), rng.uniform(0.05, 0.2)])
+            v0, u0 = int(rng.integers(0, 90)), int(rng.integers(0, 120))
+            window = None if k % 5 == 4 else (v0, v0 + int(rng.integers(5, 31)), u0, u0 + int(rng.integers(5, 41)))
+            reads = {}
+            for impl, (scene, cam, readout) in rigs.items():
+                scene.hold_ball(ball)
+                buffer, seg = cam.render_buffer(segmentation=True, composite=False)
+                reads[impl] = readout.read(buffer, seg, window).copy()
+            a, b = reads["numpy"], reads["compiled"]
+            if window is None:
+                np.testing.assert_array_equal(b, a)
+            else:
+                v0, v1, u0, u1 = window
+                np.testing.assert_array_equal(b[v0:v1, u0:u1], a[v0:v1, u0:u1])
+                outside = np.ones(a.shape, dtype=bool)
+                outside[v0:v1, u0:u1] = False
+                assert np.all(b[outside] == invalid)  # nothing of an earlier window remains
+            for _ in range(10):  # silhouettes anywhere, partly off the window and the frame
+                det = SimpleNamespace(pixel=np.array([rng.uniform(-5, 165), rng.uniform(-5, 125)]),
+                                      depth=rng.uniform(0.3, 1.5))
+                occ = {impl: rigs[impl][2].occlusion(det, 0.02) for impl in rigs}
+                assert occ["compiled"] == pytest.approx(occ["numpy"], abs=1e-15)
+                covered += occ["numpy"] > 0
+            if window is not None and k % 2:
+                rest = {impl: rigs[impl][2].read_rest(window) for impl in rigs}
+                np.testing.assert_array_equal(rest["compiled"], rest["numpy"])
+                mine = rigs["numpy"][2]._mask  # the box's pixels: invalid only if excluded
+                assert mine.sum() > 50 and np.all(rest["numpy"][mine] == 0.0) == exclude
+        assert covered > 0  # the box was under some silhouettes
+
+
+def test_search_window_is_recomputed_whenever_its_inputs_change(rig):
+    """The detector keeps the last search window (readout_window and detect ask for the same one each
+    frame): another prediction, or another last detection without one, gives the window computed anew."""
+    scene, camera, detectors = rig
+    det = detectors[("compiled", "window")]
+    det.reset()
+    rng = np.random.default_rng(8)
+    for k in range(40):
+        ball = np.array([rng.uniform(0.35, 0.6), rng.uniform(-0.15, 0.1), rng.uniform(0.05, 0.2)])
+        scene.hold_ball(ball)
+        predicted = None if k % 3 == 0 else ball + rng.normal(0.0, 0.01, 3)
+        expected = det._compute_window(None if predicted is None else predicted.copy())
+        window = det.readout_window(predicted)
+        assert window == (None if expected is None else det._widened(expected))
+        det.detect(camera.capture(), predicted=predicted)
+        if predicted is not None:
+            assert det._window(predicted) == expected  # the same inputs: the window detect searched
+        # without a prediction the window follows the last detection, which detect has just replaced
+        assert det._window(None) == det._compute_window(None)

@@ -424,3 +424,39 @@ def test_tcp_state_is_tcp_position_and_tcp_velocity(client, tool):
     np.testing.assert_array_equal(position, arm.tcp_position())
     np.testing.assert_array_equal(velocity, arm.tcp_velocity())
     assert np.linalg.norm(velocity) > 1e-3  # moving: the velocity is compared, not two zeros
+    state = arm.state()  # the loop's one read a period: the same numbers
+    np.testing.assert_array_equal(state.tcp, position)
+    np.testing.assert_array_equal(state.tcp_velocity, velocity)
+    np.testing.assert_array_equal(state.q, arm.joint_positions())
+    np.testing.assert_array_equal(state.orientation, arm.tcp_pose()[1])
+
+
+@pytest.mark.parametrize("implementation", ["compiled", "numpy"])
+@pytest.mark.parametrize("latency_steps", [0, 2])
+def test_command_from_a_state_read_once_equals_the_command_that_reads_it(client, implementation, latency_steps):
+    """Two worlds alike, one arm commanded from ``state()`` read before the command, the other querying
+    pybullet itself: the same joint commands, period after period, moving and braking."""
+    from seds_opt.sim.robot import ArmConfig
+
+    cfg = ArmConfig(implementation=implementation, latency_steps=latency_steps, predict_latency=latency_steps == 0)
+    other = p.connect(p.DIRECT)
+    try:
+        p.setTimeStep(1.0 / PHYSICS_RATE, physicsClientId=other)
+        p.setGravity(0.0, 0.0, -9.81, physicsClientId=other)
+        arms = [KatanaArm(cid, config=cfg) for cid in (client, other)]
+        rng = np.random.default_rng(4)
+        for k in range(60):
+            state = arms[0].state()
+            v, target = rng.normal(0.0, 0.1, 3), state.tcp + 0.01 * rng.normal(size=3)
+            if k % 20 == 19:
+                a, b = arms[0].hold(state=state), arms[1].hold()
+            else:
+                a, b = arms[0].command(v, target, state=state), arms[1].command(v, target)
+            np.testing.assert_array_equal(a.qd_commanded, b.qd_commanded)
+            for arm in arms:
+                arm.step_physics()
+        assert np.abs(arms[0].joint_velocities()).max() > 0.05  # it moved: commands were compared, not zeros
+        with pytest.raises(TypeError, match="state must be an ArmState"):
+            arms[0].command(np.zeros(3), state=(np.zeros(5), np.zeros(3)))
+    finally:
+        p.disconnect(physicsClientId=other)

@@ -546,6 +546,77 @@ def noisy_reading(z, valid, noise, v0, u0, at_1m, exponent, floor, invalid):
     return out
 
 
+@njit(cache=True)
+def window_depth(buffer, seg, static_buffer, static_seg, composited, near, far, z_min, z_max, v0, v1, u0, u1, z):
+    """The camera's window path up to the random draws, in rows ``v0:v1``, columns ``u0:u1`` alone:
+    composite with the static layer (unless ``composited``; ``buffer``, ``seg`` in place), convert to
+    z-depth (written into ``z``, shape (H, W)) and test the working range (:func:`composite`,
+    :func:`true_depth` and :func:`in_range` in one pass). Returns ``(valid, n_valid)`` of the window.
+    """
+    scale, numerator = -(far - near), far * near
+    valid = np.empty((v1 - v0, u1 - u0), dtype=np.bool_)
+    n = 0
+    for i in range(v0, v1):
+        for j in range(u0, u1):
+            if not composited and not buffer[i, j] < static_buffer[i, j]:
+                buffer[i, j] = static_buffer[i, j]
+                seg[i, j] = static_seg[i, j]
+            zij = numerator / (float(buffer[i, j]) * scale + far)
+            z[i, j] = zij
+            ok = zij >= z_min[i, j] and zij <= z_max[i, j]
+            valid[i - v0, j - u0] = ok
+            if ok:
+                n += 1
+    return valid, n
+
+
+@njit(cache=True)
+def window_reading(z, valid, noise, v0, u0, at_1m, exponent, floor, invalid, seg, body_id, object_mask, exclude,
+                   raw, depth):
+    """The rest of the window path after the draws: :func:`noisy_reading` of the window into ``raw``
+    and, with the pixels of ``body_id`` (``(seg & object_mask) == body_id``) read 0 if ``exclude``,
+    into ``depth`` (:func:`self_filter` on the window). ``raw`` and ``depth`` (H, W) are written in
+    the window only.
+    """
+    h, w = valid.shape
+    k = 0
+    for i in range(h):
+        for j in range(w):
+            ii, jj = i + v0, j + u0
+            if valid[i, j]:
+                zi = z[ii, jj]
+                std = zi * zi if exponent == 2.0 else abs(zi) ** exponent
+                std *= at_1m
+                if floor:
+                    std += floor
+                r = noise[k] * std + zi
+                k += 1
+            else:
+                r = invalid
+            raw[ii, jj] = r
+            depth[ii, jj] = 0.0 if exclude and (seg[ii, jj] & object_mask) == body_id else r
+
+
+@njit(cache=True)
+def body_occlusion(buffer, seg, static_buffer, static_seg, body_id, object_mask, uc, vc, rx, ry):
+    """:func:`occlusion` of the pixels of ``body_id`` in the frame composited with the static layer,
+    the compositing done per pixel here (idempotent where it is done already), so no mask is built."""
+    H, W = seg.shape
+    u0, u1 = max(int(math.floor(uc - rx)), 0), min(int(math.ceil(uc + rx)) + 1, W)
+    v0, v1 = max(int(math.floor(vc - ry)), 0), min(int(math.ceil(vc + ry)) + 1, H)
+    n = covered = 0
+    for v in range(v0, v1):
+        dv = (v - vc) / ry
+        for u in range(u0, u1):
+            du = (u - uc) / rx
+            if du * du + dv * dv <= 1.0:
+                n += 1
+                ident = seg[v, u] if buffer[v, u] < static_buffer[v, u] else static_seg[v, u]
+                if (ident & object_mask) == body_id:
+                    covered += 1
+    return covered / n if n else 0.0
+
+
 # ---------------------------------------------------------------------------- the arm's command
 @njit(cache=True)
 def arm_kinematics(q, origins, tool, base_rotation, base_position):
@@ -797,6 +868,9 @@ def warm_up() -> None:
     valid, _ = in_range(depth, depth, depth, 0, 2, 0, 2)
     drop(valid, np.zeros(1, dtype=np.int64))
     noisy_reading(depth, valid, np.zeros(4), 0, 0, 1.0, 2.0, 0.0, 0.0)
+    valid, _ = window_depth(frame, ids, frame.copy(), ids.copy(), False, 0.1, 5.0, depth, depth, 0, 2, 0, 2, depth)
+    window_reading(depth, valid, np.zeros(4), 0, 0, 1.0, 2.0, 0.0, 0.0, ids, 1, 255, True, depth, depth.copy())
+    body_occlusion(frame, ids, frame, ids, 1, 255, 1.0, 1.0, 1.0, 1.0)
     for order in (2, 3):
         eye = np.eye(order)
         kalman_step(np.zeros((order, 3)), eye.copy(), eye.copy(), eye.copy(), eye.copy(), np.zeros(3), True, 1.0, 1.0)

@@ -579,13 +579,17 @@ class Camera:
         self._static = layer
         self.static_body_ids = tuple(static)
 
-    def render_buffer(self, *, segmentation: bool = False):
+    def render_buffer(self, *, segmentation: bool = False, composite: bool = True):
         """Render the raw OpenGL depth buffer with TinyRenderer.
 
         Parameters
         ----------
         segmentation : bool, optional
             Also return the segmentation mask (body unique id per pixel, -1 for none).
+        composite : bool, optional
+            Composite the frame with the static layer (after :meth:`freeze_static`). ``False``: the
+            frame of the moving bodies as pybullet rendered it (writable), for a caller that
+            composites only the pixels it reads (:meth:`composite`).
 
         Returns
         -------
@@ -594,6 +598,8 @@ class Camera:
         seg : ndarray of shape (H, W), int32
             Only if ``segmentation``.
         """
+        if not isinstance(composite, bool):
+            raise InvalidTypeError(f"composite must be a bool, got {composite!r}")
         p, cfg = self._p, self.config
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
         t0 = time.perf_counter()
@@ -602,9 +608,12 @@ class Camera:
                                                physicsClientId=self.client)
         self.render_call_time += time.perf_counter() - t0
         buffer = np.asarray(depth, dtype=np.float32).reshape(cfg.height, cfg.width)
-        if self._static is None:
+        if self._static is None or not composite:
+            if not composite and not buffer.flags.writeable:
+                buffer = buffer.copy()
             if segmentation:
-                return buffer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+                seg = np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
+                return buffer, (seg if composite or seg.flags.writeable else seg.copy())
             return buffer
         static_buffer, static_seg = self._static
         if self._composite is not None and segmentation:
@@ -620,6 +629,31 @@ class Camera:
         if segmentation:
             return out, np.where(nearer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width), static_seg)
         return out
+
+    def composite(self, buffer: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Composite a frame of :meth:`render_buffer` (``composite=False``) with the static layer, in place.
+
+        Per pixel the nearer of the two, with its segmentation id; a pixel composited already stays as
+        it is, so compositing again is harmless. Without a static layer the frame is returned as it is.
+
+        Parameters
+        ----------
+        buffer : ndarray of shape (H, W), float32
+        seg : ndarray of shape (H, W), int32
+
+        Returns
+        -------
+        buffer, seg : the same arrays
+        """
+        if self._static is None:
+            return buffer, seg
+        static_buffer, static_seg = self._static
+        if self._composite is not None:
+            return self._composite(buffer, seg, static_buffer, static_seg)
+        farther = ~(buffer < static_buffer)
+        buffer[farther] = static_buffer[farther]
+        seg[farther] = static_seg[farther]
+        return buffer, seg
 
     def true_depth(self, buffer=None) -> np.ndarray:
         """Noise-free metric z-depth; pixels with nothing in view read ``far``.
@@ -706,11 +740,18 @@ class Camera:
         """
         cfg, k = self.config, self._kernels
         valid, n_valid = k.in_range(z, self._z_min, self._z_max, v0, v1, u0, u1)
-        if cfg.dropout_prob > 0:
-            n_valid -= k.drop(valid, _bernoulli_indices(self.rng, cfg.dropout_prob, valid.size))
-        noise = self.rng.standard_normal(n_valid)
+        noise = self._window_noise(valid, n_valid)
         return k.noisy_reading(z, valid, noise, v0, u0, cfg.noise_std_at_1m, cfg.noise_exponent, cfg.noise_floor,
                                cfg.invalid_value)
+
+    def _window_noise(self, valid: np.ndarray, n_valid: int) -> np.ndarray:
+        """The random numbers of one compiled read of the pixels ``valid`` (``n_valid`` of them in range):
+        the dropout's trials (clearing ``valid`` in place), then a standard normal per pixel still valid,
+        :meth:`_read`'s draws in its order and sizes."""
+        cfg = self.config
+        if cfg.dropout_prob > 0:
+            n_valid -= self._kernels.drop(valid, _bernoulli_indices(self.rng, cfg.dropout_prob, valid.size))
+        return self.rng.standard_normal(n_valid)
 
     def complete_sensor_model(self, z, partial, window) -> np.ndarray:
         """Read out the rest of a frame of which only ``window`` was read (:meth:`apply_sensor_model`).

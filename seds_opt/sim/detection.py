@@ -349,6 +349,11 @@ class BallDetector:
         self.T_robot_camera = _check_transform(T_robot_camera, "T_robot_camera")
         self._R_cam_robot = self.T_robot_camera[:3, :3].T.copy()
         self._t_robot_cam = self.T_robot_camera[:3, 3].copy()
+        self._R_robot_cam, self._R_robot_cam_T = self.T_robot_camera[:3, :3].copy(), self._R_cam_robot
+        self._ball_top = np.array([0.0, 0.0, config.ball_radius])  # centre to top, robot frame
+        # (prediction, last detection) -> search window of the last _window call: readout_window and
+        # detect ask for the same one every frame
+        self._window_memo = None
         self._shape = (intrinsics.height, intrinsics.width)
         self._rays = intrinsics.rays()
         self._unit_rays = self._rays / np.linalg.norm(self._rays, axis=-1, keepdims=True)
@@ -650,6 +655,15 @@ class BallDetector:
 
     def _window(self, predicted) -> tuple[int, int, int, int, float, float] | None:
         """Search window ``(v0, v1, u0, u1)`` around the expected ball, or None (search the whole frame)."""
+        key = (None if predicted is None else predicted.tolist(), self._last)
+        memo = self._window_memo
+        if memo is not None and memo[0] == key:
+            return memo[1]
+        window = self._compute_window(predicted)
+        self._window_memo = (key, window)
+        return window
+
+    def _compute_window(self, predicted) -> tuple[int, int, int, int, float, float] | None:
         cfg, K = self.config, self.intrinsics
         if predicted is not None:
             p = self._R_cam_robot @ (predicted - self._t_robot_cam)
@@ -753,12 +767,10 @@ class BallDetector:
         else:
             du = dv = 0.0  # a new track: no motion to carry over
         self._last = (uc, vc, du, dv, depth_c)
-        R = self.config.ball_radius
-        ez = np.array([0.0, 0.0, R])
-        T = self.T_robot_camera
-        center_robot = T[:3, :3] @ best["center_cam"] + T[:3, 3]
-        pts_robot = best["pts"] @ T[:3, :3].T + T[:3, 3]
-        topmost = pts_robot[np.argmax(pts_robot[:, 2])]
+        ez, R, t = self._ball_top, self._R_robot_cam, self._t_robot_cam
+        center_robot = R @ best["center_cam"] + t
+        pts_robot = best["pts"] @ self._R_robot_cam_T + t
+        topmost = pts_robot[pts_robot[:, 2].argmax()]
         sphere_top = center_robot + ez
         position = sphere_top if self.config.position_method == "sphere" else topmost
         return Detection(position=position, center=position - ez, topmost=topmost, sphere_top=sphere_top,

@@ -435,6 +435,93 @@ def _self_filter(enabled: bool, compiled: bool):
     return numpy_filter
 
 
+class _FrameReadout:
+    """The loop's sensor reading of one frame: the pixels its detector searches first, the rest on a miss.
+
+    :meth:`read` reads out (noise, dropout, range) the detector's read-out window of a frame rendered
+    without compositing (``Camera.render_buffer(composite=False)``), or the whole frame, with the
+    robot's own pixels invalid (``exclude``, the self-filter); :meth:`read_rest` the rest of the same
+    frame after a miss; :meth:`occlusion` the fraction of a detection's silhouette the robot covers.
+    The pixels are independent, so what the detector sees is distributed as one full readout.
+
+    With the compiled camera the window is read in two compiled passes over its pixels around the
+    camera's random draws (in ``Camera.apply_sensor_model``'s order: the same reading), into frames
+    kept from one call to the next (only the last window is cleared: no pass over the whole frame);
+    the frame :meth:`read` returns is overwritten by the next call. Otherwise (the numpy camera, or
+    edge dropout, which looks past the window) each step is the camera's own, on the whole frame.
+    """
+
+    def __init__(self, camera, body_id: int, *, exclude: bool = True, noise: bool = True):
+        self.camera, self.body_id, self.exclude, self.noise = camera, int(body_id), exclude, noise
+        cfg = camera.config
+        self._kernels = camera._kernels if cfg.edge_dropout_prob == 0 else None
+        self._filter = _self_filter(exclude, camera.config.implementation == "compiled")
+        shape = (cfg.height, cfg.width)
+        self._z, self._raw = np.full(shape, np.nan), np.full(shape, cfg.invalid_value)
+        self._depth = self._raw.copy()
+        self._window = None  # the window of the last compiled read: the persistent frames' only read pixels
+        self._compiled_read = False  # whether the last read was one (its window's reading is in self._raw)
+        self._frame = self._mask = self._partial = None
+
+    def read(self, buffer: np.ndarray, seg: np.ndarray, window=None) -> np.ndarray:
+        """The reading (H, W) of ``window`` ``(v0, v1, u0, u1)`` of a frame (invalid elsewhere), or of all of it."""
+        cam, k = self.camera, self._kernels
+        self._frame, self._mask = (buffer, seg), None
+        window = window if self.noise else None
+        self._compiled_read = not (window is None or k is None or buffer.dtype != np.float32
+                                   or not buffer.flags.c_contiguous)
+        if not self._compiled_read:
+            cam.composite(buffer, seg)
+            if window is None:
+                z = cam.true_depth(buffer)
+                raw = cam.apply_sensor_model(z) if self.noise else np.where(z >= cam.config.far * (1 - 1e-6), 0.0, z)
+            else:
+                raw = cam.apply_sensor_model(cam._true_depth_window(buffer, window), window=window)
+            self._partial = raw
+            self._mask, depth = self._filter(raw, seg, self.body_id)
+            return depth
+        cfg = cam.config
+        v0, v1, u0, u1 = cam._check_window(window)
+        if self._window is not None:  # the last window back to unread
+            a0, a1, b0, b1 = self._window
+            self._z[a0:a1, b0:b1] = np.nan
+            self._raw[a0:a1, b0:b1] = cfg.invalid_value
+            self._depth[a0:a1, b0:b1] = cfg.invalid_value
+        self._window = (v0, v1, u0, u1)
+        static = cam._static or (buffer, seg)  # (without a static layer: composited with itself, unchanged)
+        valid, n_valid = k.window_depth(buffer, seg, static[0], static[1], cam._static is None, cfg.near, cfg.far,
+                                        cam._z_min, cam._z_max, v0, v1, u0, u1, self._z)
+        noise = cam._window_noise(valid, n_valid)
+        k.window_reading(self._z, valid, noise, v0, u0, cfg.noise_std_at_1m, cfg.noise_exponent, cfg.noise_floor,
+                         cfg.invalid_value, seg, self.body_id, _OBJECT_MASK, self.exclude, self._raw, self._depth)
+        return self._depth
+
+    def read_rest(self, window) -> np.ndarray:
+        """The whole frame of the last :meth:`read` of ``window``: the rest read out now, the window kept."""
+        cam = self.camera
+        buffer, seg = self._frame
+        cam.composite(buffer, seg)
+        raw = cam.complete_sensor_model(cam.true_depth(buffer), self._raw if self._compiled_read else self._partial,
+                                        window)
+        self._compiled_read = False
+        self._mask, depth = self._filter(raw, seg, self.body_id)
+        return depth
+
+    def occlusion(self, det, radius: float) -> float:
+        """:func:`arm_occlusion` of ``det`` in the last frame read (the robot's pixels over its silhouette)."""
+        if self._mask is not None:
+            if self.camera.config.implementation == "compiled":
+                return _compiled_occlusion(det, self._mask, self.camera.intrinsics, radius)
+            return arm_occlusion(det, self._mask, self.camera.intrinsics, radius)
+        # a window read built no mask: the compositing per pixel of the silhouette instead
+        buffer, seg = self._frame
+        static = self.camera._static or (buffer, seg)
+        K, depth = self.camera.intrinsics, det.depth
+        return self._kernels.body_occlusion(buffer, seg, static[0], static[1], self.body_id, _OBJECT_MASK,
+                                            float(det.pixel[0]), float(det.pixel[1]), K.fx * radius / depth,
+                                            K.fy * radius / depth)
+
+
 def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool = False) -> Controller:
     """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits
     (``compiled``: the learned field's compiled twin, with the arm's compiled control period)."""
@@ -447,9 +534,10 @@ def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool
                              lower_bound=(0.3, -np.inf, -np.inf))
 
 
-def _arm_command(arm, setpoint: Setpoint, T: float) -> None:
-    """Track a setpoint with the arm's resolved-rate control: the mean velocity over the period, and its position."""
-    arm.command(setpoint.velocity + 0.5 * T * setpoint.acceleration, setpoint.position)
+def _arm_command(arm, setpoint: Setpoint, T: float, state) -> None:
+    """Track a setpoint with the arm's resolved-rate control: the mean velocity over the period, and its position
+    (``state``: the arm's :class:`~seds_opt.sim.robot.ArmState` of this period)."""
+    arm.command(setpoint.velocity + 0.5 * T * setpoint.acceleration, setpoint.position, state=state)
 
 
 # ---------------------------------------------------------------------------- episode
@@ -544,44 +632,36 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     stop_at = None
     camera, detector = world.camera, world.detector
     detector.reset()  # no window from the previous episode
-    self_filter = _self_filter(cfg.self_filter, camera.config.implementation == "compiled")
-    occlusion = _compiled_occlusion if camera.config.implementation == "compiled" else arm_occlusion
-    arm_id = world.arm.body_id
+    readout = _FrameReadout(camera, world.arm.body_id, exclude=cfg.self_filter, noise=cfg.noise)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     k = 0
     for k in range(n):
         t = k * T
         top, rows["ball_velocity"][k] = world.ball_top()
         rows["ball"][k] = top - top_to_aim
-        rows["tcp"][k], rows["tcp_velocity"][k] = world.tcp_state()
-        rows["q"][k] = world.arm.joint_positions()
+        arm_state = world.arm.state()  # once a frame: what the entry direction and the arm command use
+        rows["tcp"][k], rows["tcp_velocity"][k], rows["q"][k] = arm_state.tcp, arm_state.tcp_velocity, arm_state.q
         t0 = time.perf_counter()
         rendering = camera.render_call_time
-        buffer, seg = camera.render_buffer(segmentation=True)
-        rendering = camera.render_call_time - rendering  # pybullet's; the compositing around it is ours
+        # (composited with the static layer where it is read: the readout's)
+        buffer, seg = camera.render_buffer(segmentation=True, composite=False)
+        rendering = camera.render_call_time - rendering  # pybullet's; the rest of the sensor model is ours
         # The detector searches a window around the tracker's prediction: only those pixels are read
-        # out (given noise and dropout) now, the rest of the frame only if the ball is not there; the
-        # pixels are independent, so what the detector sees is distributed as one full readout.
-        predicted = tracker.predict(t)
-        roi = detector.readout_window(predicted) if cfg.noise else None
-        # (the window's depth now, the rest's only if it is read out)
-        z = camera.true_depth(buffer) if roi is None else camera._true_depth_window(buffer, roi)
-        raw = camera.apply_sensor_model(z, window=roi) if cfg.noise else np.where(
-            z >= camera.config.far * (1 - 1e-6), 0.0, z)
+        # out (given noise and dropout) now, the rest of the frame only if the ball is not there.
         # Robot self-filter: the arm's own pixels are invalid, so a gripper next to the ball is
         # neither merged into the ball's region nor mistaken for it. (A real system renders its
         # model at the measured joint angles; the renderer's segmentation gives the same mask.)
-        arm_mask, depth = self_filter(raw, seg, arm_id)
+        predicted = tracker.predict(t)
+        roi = detector.readout_window(predicted) if cfg.noise else None
+        depth = readout.read(buffer, seg, roi)
         t2 = time.perf_counter()
         det = detector.detect(depth, predicted=predicted, window_only=roi is not None)
         if det is None and roi is not None:  # not in the window: read out the rest, search the whole frame
-            z = camera.true_depth(buffer)
-            raw = camera.complete_sensor_model(z, raw, roi)
-            arm_mask, depth = self_filter(raw, seg, arm_id)
+            depth = readout.read_rest(roi)
             detector.reset()
             det = detector.detect(depth)
         if det is not None:
-            rows["occlusion"][k] = occlusion(det, arm_mask, camera.intrinsics, detector.config.ball_radius)
+            rows["occlusion"][k] = readout.occlusion(det, detector.config.ball_radius)
         t3 = time.perf_counter()
         rows["render_ms"][k], rows["sensor_ms"][k], rows["detect_ms"][k] = 1e3 * rendering, \
             1e3 * (t2 - t0 - rendering), 1e3 * (t3 - t2)
@@ -622,7 +702,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             aim = None
             if pregrasp > 0.0:
                 # Aim at a point in front of the mouth; once matched there, draw the ball in along the axis.
-                axis = _entry_direction(world.arm)
+                axis = _entry_direction(arm_state.orientation)
                 pregrasp, rate = hand.config.pregrasp_offset(None if entry_start is None else t + tau - entry_start)
                 aim = tcp + pregrasp * axis
                 aim_v = tcp_v + rate * axis
@@ -652,13 +732,13 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                                              velocity=setpoint.velocity + step / T)
             if setpoint.reference is not None:
                 rows["reference"][k] = setpoint.reference
-            _arm_command(world.arm, setpoint, T)
+            _arm_command(world.arm, setpoint, T, arm_state)
             cmd = world.arm.last_commanded_velocity
             may_close = hand is not None and hand.closed_at is None and pregrasp <= 0.0 and close_after <= t < t_max
             if may_close and _closing_rule(obs, hand.config, velocity=stop_on == "rendezvous"):
                 hand.close(t)
         else:  # before the track settles, and once the ball is in the hand: brake to rest
-            cmd = world.arm.hold().qd_commanded
+            cmd = world.arm.hold(state=arm_state).qd_commanded
         rows["qd_command"][k] = cmd
         t4 = time.perf_counter()
         stepping = world.scene.step_time
@@ -702,7 +782,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
                    **data, **physical)
 
 
-def _entry_direction(arm) -> np.ndarray:
+def _entry_direction(orientation) -> np.ndarray:
     """Unit vector (3,) along which a ball enters the open hand: the approach axis made horizontal.
 
     Any direction across the fingers' planes (normal to the TCP frame's y axis) slides the ball
@@ -710,8 +790,8 @@ def _entry_direction(arm) -> np.ndarray:
     ball on the table is entered from the front, not from above or (impossibly) from below. A
     gripper pointing straight down enters along its axis.
     """
-    # the first column of the TCP frame's rotation, from its quaternion, in floats (every frame of an entry)
-    x, y, z, w = arm.tcp_pose()[1].tolist()
+    # the first column of the TCP frame's rotation, from its quaternion (x, y, z, w), in floats
+    x, y, z, w = orientation
     ax, ay, az = 1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + z * w), 2.0 * (x * z - y * w)
     norm = math.sqrt(ax * ax + ay * ay)
     return np.array([ax / norm, ay / norm, 0.0]) if norm > 0.2 else np.array([ax, ay, az])

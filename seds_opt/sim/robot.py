@@ -53,6 +53,7 @@ import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pybullet as p
@@ -71,6 +72,7 @@ __all__ = [
     "READY_POSE",
     "ArmConfig",
     "ArmCommand",
+    "ArmState",
     "KatanaArm",
     "katana_urdf_path",
     "forward_kinematics",
@@ -403,15 +405,6 @@ def _braking_bounds(q, lower, upper, accel, dt: float) -> tuple[np.ndarray, np.n
     return -v[0], v[1]
 
 
-def _vector(value, name: str, length: int) -> np.ndarray:
-    """:func:`as_1d_float` with a shortcut for a finite float64 vector of the right length (the controller's
-    arguments every period); anything else goes through the full checks and their errors."""
-    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (length,) \
-            and np.isfinite(value).all():
-        return value
-    return as_1d_float(value, name, length=length)
-
-
 def _as_float_tuple(value, name: str, length: int) -> tuple[float, ...]:
     """``value`` (a scalar, broadcast, or a sequence of ``length``) as a tuple of floats."""
     arr = as_1d_float(value, name)
@@ -549,6 +542,27 @@ class ArmConfig:
         return np.array(self._max_force)
 
 
+class ArmState(NamedTuple):
+    """What :meth:`KatanaArm.state` reads of the arm at one instant (world frame).
+
+    Attributes
+    ----------
+    q : ndarray of shape (5,)
+        Arm joint positions, rad.
+    tcp : ndarray of shape (3,)
+        The controlled point (:meth:`KatanaArm.tcp_position`), m.
+    tcp_velocity : ndarray of shape (3,)
+        Its velocity, m/s.
+    orientation : tuple of 4 float
+        The TCP frame's quaternion ``(x, y, z, w)``.
+    """
+
+    q: np.ndarray
+    tcp: np.ndarray
+    tcp_velocity: np.ndarray
+    orientation: tuple
+
+
 @dataclass(frozen=True)
 class ArmCommand:
     """One control step of :meth:`KatanaArm.command` (all in the world frame).
@@ -670,6 +684,7 @@ class KatanaArm:
             if info[2] != p.JOINT_FIXED:
                 movable.append(j)
         self.joint_indices = np.array([names[n] for n in ARM_JOINT_NAMES])
+        self._joint_list = self.joint_indices.tolist()  # (pybullet's argument, every period)
         self.finger_indices = np.array([names[n] for n in FINGER_JOINT_NAMES])
         self.tcp_link_index = names[TCP_LINK_NAME]
         # calculateJacobian/InverseDynamics take every movable joint (fingers too), in index order.
@@ -769,7 +784,7 @@ class KatanaArm:
 
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Arm joint positions (rad) and velocities (rad/s), each of shape (5,)."""
-        states = p.getJointStates(self.body_id, self.joint_indices.tolist(), physicsClientId=self.client_id)
+        states = p.getJointStates(self.body_id, self._joint_list, physicsClientId=self.client_id)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def joint_positions(self) -> np.ndarray:
@@ -819,11 +834,27 @@ class KatanaArm:
 
     def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`tcp_position` and :meth:`tcp_velocity` (each (3,)) from one query of the link's state."""
-        state = self._tcp_link_state(True)
+        return self._tcp_from_link(self._tcp_link_state(True))[:2]
+
+    def _tcp_from_link(self, state) -> tuple[np.ndarray, np.ndarray, tuple]:
+        # The controlled point, its velocity and the frame's quaternion from a link state with velocity.
         if self._tool is None:
-            return np.array(state[0]), np.array(state[6])
-        arm = _quaternion_matrix(state[1]) @ self._tool
-        return np.array(state[0]) + arm, np.array(state[6]) + np.cross(state[7], arm)
+            return np.array(state[0]), np.array(state[6]), state[1]
+        ax, ay, az = (_quaternion_matrix(state[1]) @ self._tool).tolist()
+        wx, wy, wz = state[7]
+        # omega x arm in floats: np.cross's own products and differences, without its ~10 µs of dispatch
+        return np.array(state[0]) + (ax, ay, az), np.array(state[6]) + (wy * az - wz * ay, wz * ax - wx * az,
+                                                                        wx * ay - wy * ax), state[1]
+
+    def state(self) -> ArmState:
+        """The joint positions and the TCP's pose and velocity (:class:`ArmState`) from one query of each.
+
+        What a control loop reads once per period and hands to :meth:`command` (``state=``) and
+        :meth:`hold`, instead of each querying pybullet again between two physics steps.
+        """
+        states = p.getJointStates(self.body_id, self._joint_list, physicsClientId=self.client_id)
+        tcp, tcp_velocity, orientation = self._tcp_from_link(self._tcp_link_state(True))
+        return ArmState(np.array([s[0] for s in states]), tcp, tcp_velocity, orientation)
 
     def _all_positions(self, q=None) -> list[float]:
         states = p.getJointStates(self.body_id, self._movable.tolist(), physicsClientId=self.client_id)
@@ -896,11 +927,11 @@ class KatanaArm:
         damping : float
         """
         cfg = self.config
-        v_cmd = _vector(v_d, "v_d", 3).copy()
-        q = self.joint_positions() if q is None else _vector(q, "q", N_ARM_JOINTS)
+        v_cmd = as_1d_float(v_d, "v_d", length=3).copy()
+        q = self.joint_positions() if q is None else as_1d_float(q, "q", length=N_ARM_JOINTS)
         if p_d is not None:
-            p_now = self.tcp_position() if tcp is None else _vector(tcp, "tcp", 3)
-            error = _vector(p_d, "p_d", 3) - p_now
+            p_now = self.tcp_position() if tcp is None else as_1d_float(tcp, "tcp", length=3)
+            error = as_1d_float(p_d, "p_d", length=3) - p_now
             feedback = cfg.position_gain * error
             # Cap the correction at the speed from which the TCP can still stop on the target: a linear
             # gain asks for more than the acceleration-limited joints can brake from, and overshoots.
@@ -949,7 +980,7 @@ class KatanaArm:
             qd_frozen[worst] = min(max(qd[worst], lo[worst]), hi[worst])
         return np.clip(qd, lo, hi), v_cmd, lam
 
-    def command(self, v_d, p_d=None) -> ArmCommand:
+    def command(self, v_d, p_d=None, *, state: ArmState | None = None) -> ArmCommand:
         """Run one control period: resolve ``v_d`` (+ position feedback), limit, delay, send to the servos.
 
         Call once per control period, then advance the world by :attr:`n_substeps` physics steps
@@ -963,18 +994,21 @@ class KatanaArm:
             Desired TCP position (m) at the current time (when the state is read), for the feedback
             term. With ``latency_steps > 0`` the command acts later, so a reference known in advance
             should be passed ``latency_steps`` periods ahead to avoid a lag of ``latency_steps * T * v_d``.
+        state : ArmState, optional
+            The arm as :meth:`state` read it since the last physics step (the same numbers the
+            command would query); default: queried now.
 
         Returns
         -------
         ArmCommand
         """
-        q = self.joint_positions()
+        q, measured_tcp = self._measured(state)
         q_at_apply = self._position_at_apply(q)
         if self._kernels is not None:
-            out = self._command_compiled(v_d, p_d, q_at_apply)
+            out = self._command_compiled(v_d, p_d, q_at_apply, measured_tcp)
             if out is not None:
                 return out
-        tcp = None
+        tcp = measured_tcp
         if self._fifo and self.config.predict_latency:
             # Feed back where the TCP will be once the queued commands have run (a Smith predictor on
             # our own, known, commands), so the latency does not enter the position loop.
@@ -985,17 +1019,26 @@ class KatanaArm:
         qd_des = qd / ratio if ratio > 1.0 else qd
         return self._limit_and_send(qd, qd_des, q_at_apply, v_cmd, lam)
 
-    def _command_compiled(self, v_d, p_d, q_at_apply) -> ArmCommand | None:
+    def _measured(self, state: ArmState | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Joint positions (5,) and the measured TCP (3,) of ``state``, or queried now (TCP: None, read on use)."""
+        if state is None:
+            return self.joint_positions(), None
+        if not isinstance(state, ArmState):
+            raise InvalidTypeError(f"state must be an ArmState (KatanaArm.state()), got {type(state).__name__}")
+        return state.q, state.tcp
+
+    def _command_compiled(self, v_d, p_d, q_at_apply, measured_tcp=None) -> ArmCommand | None:
         """:meth:`command` from ``q_at_apply`` on as one compiled call; None where the numpy code must solve
         (an undamped singular Jacobian, its SVD form)."""
-        v_d = _vector(v_d, "v_d", 3)
+        v_d = as_1d_float(v_d, "v_d", length=3)
         has_target = p_d is not None
-        p_d = _vector(p_d, "p_d", 3) if has_target else v_d
+        p_d = as_1d_float(p_d, "p_d", length=3) if has_target else v_d
         k = self._kernels
         tool_point, J = k.arm_kinematics(q_at_apply, self._origins, self._tool_frame, self.base_rotation,
                                          self.base_position)
         if has_target and not (self._fifo and self.config.predict_latency):
-            tool_point = self.tcp_position()  # the measured (stale) TCP, as in resolved_rate
+            # the measured (stale) TCP, as in resolved_rate
+            tool_point = self.tcp_position() if measured_tcp is None else measured_tcp
         qd, qd_cmd, v_cmd, lam, ok = k.arm_command(
             q_at_apply, v_d, p_d, has_target, tool_point, J, self._gains, self._rest, self._weights,
             self.soft_lower_limits, self.soft_upper_limits, self.speed_limits, self.accel_limits,
@@ -1005,14 +1048,16 @@ class KatanaArm:
         self._last_commanded = qd_cmd
         return ArmCommand(v_cmd, qd, qd_cmd, self._queue_and_send(qd_cmd), lam)
 
-    def command_joint_velocity(self, qd) -> ArmCommand:
-        """Send a joint velocity (rad/s, shape (5,)) through the same limits and latency as :meth:`command`."""
+    def command_joint_velocity(self, qd, *, state: ArmState | None = None) -> ArmCommand:
+        """Send a joint velocity (rad/s, shape (5,)) through the same limits and latency as :meth:`command`
+        (``state`` as there)."""
         qd = as_1d_float(qd, "qd", length=N_ARM_JOINTS)
-        return self._limit_and_send(qd, qd, self._position_at_apply(self.joint_positions()), None, 0.0)
+        return self._limit_and_send(qd, qd, self._position_at_apply(self._measured(state)[0]), None, 0.0)
 
-    def hold(self) -> ArmCommand:
-        """Command zero joint velocity (the arm brakes within its acceleration limits)."""
-        return self.command_joint_velocity(self._zero_arm)
+    def hold(self, *, state: ArmState | None = None) -> ArmCommand:
+        """Command zero joint velocity (the arm brakes within its acceleration limits; ``state`` as in
+        :meth:`command`)."""
+        return self.command_joint_velocity(self._zero_arm, state=state)
 
     def _position_at_apply(self, q) -> np.ndarray:
         """Joint positions (5,) when a command computed now takes effect, after the queued commands ran."""
@@ -1051,7 +1096,7 @@ class KatanaArm:
     def _send(self, qd) -> None:
         p.setJointMotorControlArray(
             self.body_id,
-            self.joint_indices.tolist(),
+            self._joint_list,
             p.VELOCITY_CONTROL,
             targetVelocities=np.asarray(qd, dtype=float).tolist(),
             forces=self._max_force,
