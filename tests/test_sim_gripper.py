@@ -186,9 +186,21 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     cfg = ExperimentConfig(gripper=GripperConfig(), seed=0)
     arm_cfg = replace(demo_arm_config(), latency_steps=2)
     with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0), gripper=cfg.gripper) as w:
+        searches = []  # (window_only, searched the whole frame) of every detection, in order
+        detect = w.detector.detect
+
+        def recorded(depth, *, predicted=None, window_only=False):
+            searches.append((window_only, predicted is None))
+            return detect(depth, predicted=predicted, window_only=window_only)
+
+        w.detector.detect = recorded
         ep = run_episode(w, "1", "learned", cfg, load_model(default_model_path()))
     out = catch_outcome(ep)
     assert out["caught"] is True and ep.closed_at is not None and ep.grasped_at > ep.closed_at
+    # once the ball is held the detector looks at the grasp point only: no search of the whole frame
+    held = ep.t > ep.grasped_at + ep.control_period
+    assert len(searches) >= ep.t.size and held.sum() > 30
+    assert all(only and not full for only, full in searches[-int(held.sum()):])
     assert out["momentum_balance_error"] < 1e-9
     assert out["impulse"] > 0 and out["peak_contact_force"] > 0 and out["contacts"] >= 1
     # the episode ran hold_time past the closure, and the caught ball's centre is within a radius of the grasp point

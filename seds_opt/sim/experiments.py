@@ -579,7 +579,9 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     holds (from the tracked, latency-compensated estimates, and in experiment 2 only after the
     reversal) the fingers close while the catcher keeps tracking (the tracker ignores detections the
     fingers hide more than ``cfg.closing_max_occlusion`` of, and a track lost meanwhile is not
-    restarted: the catcher coasts on the last estimate until the grasp). A guarded closing stops the
+    restarted: the catcher coasts on the last estimate until the grasp; while it coasts, and once the
+    ball is held, the detector searches only around the coasting estimate, or the grasp point, and
+    does not search the whole frame on a miss). A guarded closing stops the
     first finger to touch the ball, and its touch shifts the grasp point onto the ball
     (:meth:`~seds_opt.sim.gripper.Hand.tactile_centre`, ``centring_time``). Once both fingers
     hold the ball the arm brakes to rest within its limits, and once they have held it for
@@ -652,11 +654,18 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         # neither merged into the ball's region nor mistaken for it. (A real system renders its
         # model at the measured joint angles; the renderer's segmentation gives the same mask.)
         predicted = tracker.predict(t)
+        # While the loop does not use what the camera sees (it coasts on its last estimate as the fingers
+        # close, or the ball is held), the detector looks where the ball is believed to be (the coasting
+        # estimate, the grasp point) and a miss there stays a miss: the whole frame holds nothing it needs.
+        looking = not coasting and grasped_at is None
+        if not looking:
+            predicted = (rows["tcp"][k] if grasped_at is not None else last[0] + vel_last * (t - last[2])) \
+                + top_to_aim
         roi = detector.readout_window(predicted) if cfg.noise else None
         depth = readout.read(buffer, seg, roi)
         t2 = time.perf_counter()
         det = detector.detect(depth, predicted=predicted, window_only=roi is not None)
-        if det is None and roi is not None:  # not in the window: read out the rest, search the whole frame
+        if det is None and roi is not None and looking:  # not in the window: read the rest, search it all
             depth = readout.read_rest(roi)
             detector.reset()
             det = detector.detect(depth)
