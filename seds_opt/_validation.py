@@ -83,6 +83,8 @@ def as_1d_float(value, name: str, *, length: int | None = None) -> np.ndarray:
 
 def _as_real(value, name: str) -> float:
     """``value`` as a float if it is a real number; bools and strings are not (``float("3")`` would pass)."""
+    if type(value) is float:  # (the common case, without the ABC check)
+        return value
     if isinstance(value, bool | np.bool_ | str | bytes) or not isinstance(value, numbers.Real):
         raise InvalidTypeError(f"{name} must be a real number, got {value!r}")
     return float(value)
@@ -91,7 +93,7 @@ def _as_real(value, name: str) -> float:
 def check_finite(value, name: str) -> float:
     """Return ``value`` as a float after checking it is a finite real number (not a bool or string)."""
     v = _as_real(value, name)
-    if not np.isfinite(v):
+    if not math.isfinite(v):
         raise InvalidValueError(f"{name} must be finite, got {value!r}")
     return v
 
@@ -99,7 +101,7 @@ def check_finite(value, name: str) -> float:
 def check_positive(value, name: str, *, allow_zero: bool = False) -> float:
     """Return ``value`` as a float after checking it is a (strictly) positive, finite real number."""
     v = _as_real(value, name)
-    if not np.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
         bound = ">= 0" if allow_zero else "> 0"
         raise InvalidValueError(f"{name} must be finite and {bound}, got {value!r}")
     return v

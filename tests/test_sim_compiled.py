@@ -266,6 +266,23 @@ def test_learned_catcher_with_the_compiled_field_follows_the_same_reference():
             np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-10, atol=1e-12)
 
 
+def test_compiled_field_steps_as_rk4_step_does():
+    """The compiled field's whole RK4 step is rollout.rk4_step of the same field, to the last bit."""
+    from importlib.resources import files
+
+    from seds_opt import load_model
+    from seds_opt.rollout import rk4_step
+
+    model = load_model(files("seds_opt") / "resources" / "katana_catching_3d.json")
+    field = _compiled.gmr_field(model.terms)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        x, h = rng.normal(0.0, 0.2, 6), rng.uniform(0.001, 0.05)
+        step, f_next = field.rk4_step(x, h, field(x))
+        np.testing.assert_array_equal(step, rk4_step(field, x, h, k1=field(x)))
+        np.testing.assert_array_equal(f_next, field(step))
+
+
 def test_field_is_checked():
     from importlib.resources import files
 
@@ -570,3 +587,27 @@ def test_search_window_is_recomputed_whenever_its_inputs_change(rig):
             assert det._window(predicted) == expected  # the same inputs: the window detect searched
         # without a prediction the window follows the last detection, which detect has just replaced
         assert det._window(None) == det._compute_window(None)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 400), st.floats(0.001, 0.9), st.integers(0, 2**31), st.integers(1, 40))
+def test_dropout_gaps_walked_in_chunks_drop_the_bernoulli_indices(n, p, seed, chunk):
+    """The compiled dropout walks the geometric gaps ``_bernoulli_indices`` draws (in chunks of any size,
+    continued where the last ended) and drops exactly its indices, drawing the same numbers."""
+    from seds_opt.sim.camera import _bernoulli_indices
+
+    valid = np.random.default_rng(seed + 1).random(n) < 0.7
+    expected = valid.copy()
+    rng_a, rng_b = np.random.default_rng(seed), np.random.default_rng(seed)
+    expected[_bernoulli_indices(rng_a, p, n)] = False
+    m = int(n * p + 6.0 * np.sqrt(n * p * (1.0 - p)) + 16)
+    gaps = np.concatenate([rng_b.geometric(p, size=m) for _ in range(3)])  # the same stream (more than used)
+    got, dropped, position = valid.copy(), 0, 0
+    for start in range(0, gaps.size, chunk):
+        d, position = _compiled.drop_gaps(got, gaps[start:start + chunk], position)
+        dropped += d
+        if position > n:
+            break
+    assert position > n
+    np.testing.assert_array_equal(got, expected)
+    assert dropped == np.count_nonzero(valid & ~expected)

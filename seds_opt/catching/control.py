@@ -345,6 +345,8 @@ class _TimedCatcher:
             self._rhs = field
         else:
             self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
+        # a field that steps itself (one call for the RK4 step and the field at its end)
+        self._rk4 = getattr(field, "rk4_step", None) if field is not None else None
         self.lambdas = []
 
     @property
@@ -394,7 +396,9 @@ class LearnedCatcher(_TimedCatcher):
     field : callable, optional
         ``f(xi)`` of shape (2d,) for a state of shape (2d,): the model's field evaluated another
         way, e.g. its compiled twin (``seds_opt.sim._compiled.gmr_field``, the Katana loop's);
-        default :func:`~seds_opt.gmm.gmr_single_state` of the model. Not with ``timing``.
+        default :func:`~seds_opt.gmm.gmr_single_state` of the model. Not with ``timing``. If it has
+        a method ``rk4_step(xi, h, f(xi)) -> (xi_next, f(xi_next))`` the reference steps with it
+        (the same RK4 step as :func:`~seds_opt.rollout.rk4_step`, in one call).
     """
 
     def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
@@ -416,8 +420,11 @@ class LearnedCatcher(_TimedCatcher):
             self._f_r = self._rhs(self.reference)
         xi_r, f_r = self.reference, self._f_r
         lam = self._update_timing(obs, xi_r)
-        xi_next = rk4_step(self._rhs, xi_r, self.dt * lam, k1=f_r)
-        f_next = self._rhs(xi_next)
+        if self._rk4 is not None:
+            xi_next, f_next = self._rk4(xi_r, self.dt * lam, f_r)
+        else:
+            xi_next = rk4_step(self._rhs, xi_r, self.dt * lam, k1=f_r)
+            f_next = self._rhs(xi_next)
         setpoint = Setpoint(position=obs.object_position - xi_r[:d],
                             velocity=obs.object_velocity - lam * f_r[:d],
                             acceleration=obs.object_acceleration - lam * (f_next[:d] - f_r[:d]) / self.dt,

@@ -525,6 +525,26 @@ def drop(valid, indices):
 
 
 @njit(cache=True)
+def drop_gaps(valid, gaps, position):
+    """Invalidate the successes of a Bernoulli process over the flat pixels of ``valid`` given its gaps
+    (geometric draws): the trials at ``position + g_1 - 1``, ``+ g_2``, ... Returns the number of valid
+    pixels dropped and the position after the last gap used, past the last pixel (> its size) when
+    the process has covered every pixel, else the caller draws more gaps and goes on from there
+    (``camera._bernoulli_indices``'s trials and draws, without building the indices)."""
+    flat = valid.reshape(-1)
+    n = flat.size
+    dropped = 0
+    for g in gaps:
+        position += g
+        if position > n:
+            return dropped, position
+        if flat[position - 1]:
+            flat[position - 1] = False
+            dropped += 1
+    return dropped, position
+
+
+@njit(cache=True)
 def noisy_reading(z, valid, noise, v0, u0, at_1m, exponent, floor, invalid):
     """The sensor's reading of a window: ``z + noise * std(z)`` where ``valid`` (the standard normal
     ``noise`` drawn for those pixels in order), ``invalid`` elsewhere (``Camera._read``'s arithmetic)."""
@@ -798,6 +818,16 @@ def arm_command(q, v_d, p_d, has_target, tcp, J, gains, rest, weights, lower, up
     return qd, qd_cmd, v_cmd, lam, True
 
 
+@njit(cache=True)
+def arm_period(q, v_d, p_d, has_target, measured_tcp, use_measured, origins, tool, base_rotation, base_position,
+               gains, rest, weights, lower, upper, speed, accel, qd_prev):
+    """:func:`arm_kinematics` at ``q`` then :func:`arm_command` in one call (``KatanaArm.command``'s period):
+    the feedback's TCP is ``measured_tcp`` if ``use_measured``, else the kinematics' tool point at ``q``."""
+    tool_point, J = arm_kinematics(q, origins, tool, base_rotation, base_position)
+    tcp = measured_tcp if use_measured else tool_point
+    return arm_command(q, v_d, p_d, has_target, tcp, J, gains, rest, weights, lower, upper, speed, accel, qd_prev)
+
+
 # ---------------------------------------------------------------------------- the learned field
 @njit(cache=True)
 def gmr_state(x, whiten, shift, log_weight, gain, offset):
@@ -826,18 +856,50 @@ def gmr_state(x, whiten, shift, log_weight, gain, offset):
     return out
 
 
-def gmr_field(terms):
-    """The compiled twin of ``gmm.gmr_single_state(terms)``: ``f(x)`` of shape (n_out,) for one state x (n_in,)."""
-    # writable C-ordered copies: a model's arrays are read-only, and numba compiles read-only arrays as
-    # another type (a second specialisation, compiled at the first call: inside the first timed frame)
-    whiten, shift, log_weight, gain, offset = (np.array(a, dtype=float, order="C")
-                                               for a in single_state_arrays(terms))
+@njit(cache=True)
+def gmr_rk4(x, h, k1, whiten, shift, log_weight, gain, offset):
+    """``rollout.rk4_step`` of the field :func:`gmr_state` from ``x`` (step ``h``, ``k1 = f(x)``), and the
+    field at the new state: ``(x_next, f(x_next))``, in numpy's order of operations."""
+    n = x.size
+    half, sixth = 0.5 * h, h / 6.0
+    y = np.empty(n)
+    for i in range(n):
+        y[i] = x[i] + half * k1[i]
+    k2 = gmr_state(y, whiten, shift, log_weight, gain, offset)
+    for i in range(n):
+        y[i] = x[i] + half * k2[i]
+    k3 = gmr_state(y, whiten, shift, log_weight, gain, offset)
+    for i in range(n):
+        y[i] = x[i] + h * k3[i]
+    k4 = gmr_state(y, whiten, shift, log_weight, gain, offset)
+    out = np.empty(n)
+    for i in range(n):
+        out[i] = x[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return out, gmr_state(out, whiten, shift, log_weight, gain, offset)
 
-    def f(x: np.ndarray) -> np.ndarray:
+
+class CompiledField:
+    """The compiled twin of ``gmm.gmr_single_state(terms)``: ``f(x)`` of shape (n_out,) for one state x (n_in,),
+    and :meth:`rk4_step`, a whole RK4 step of ``x' = f(x)`` in one call (``n_out == n_in``)."""
+
+    def __init__(self, terms):
+        # writable C-ordered copies: a model's arrays are read-only, and numba compiles read-only arrays as
+        # another type (a second specialisation, compiled at the first call: inside the first timed frame)
+        self._arrays = tuple(np.array(a, dtype=float, order="C") for a in single_state_arrays(terms))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
         # one memory layout, one compiled specialisation (a strided view would compile another mid-loop)
-        return gmr_state(np.ascontiguousarray(x, dtype=float), whiten, shift, log_weight, gain, offset)
+        return gmr_state(np.ascontiguousarray(x, dtype=float), *self._arrays)
 
-    return f
+    def rk4_step(self, x: np.ndarray, h: float, k1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(rollout.rk4_step(self, x, h, k1=k1), self(that))``: the step and the field at its end."""
+        return gmr_rk4(np.ascontiguousarray(x, dtype=float), float(h), np.ascontiguousarray(k1, dtype=float),
+                       *self._arrays)
+
+
+def gmr_field(terms) -> CompiledField:
+    """The compiled twin of ``gmm.gmr_single_state(terms)`` (:class:`CompiledField`)."""
+    return CompiledField(terms)
 
 
 _warm = False
@@ -858,7 +920,10 @@ def warm_up() -> None:
     five, three = np.ones(5), np.zeros(3)
     _, J = arm_kinematics(five, np.broadcast_to(np.eye(4), (5, 4, 4)).copy(), np.eye(4), np.eye(3), three)
     arm_command(five, three, three, True, three, J, np.ones(7), five, five, -five, five, five, five, five)
+    arm_period(five, three, three, True, three, False, np.broadcast_to(np.eye(4), (5, 4, 4)).copy(), np.eye(4),
+               np.eye(3), three, np.ones(7), five, five, -five, five, five, five, five)
     gmr_state(np.zeros(2), np.eye(2), np.zeros(2), np.zeros(1), np.eye(2), np.zeros(2))
+    gmr_rk4(np.zeros(2), 0.1, np.zeros(2), np.eye(2), np.zeros(2), np.zeros(1), np.eye(2), np.zeros(2))
     frame = np.zeros((2, 2), dtype=np.float32)
     ids = np.zeros((2, 2), dtype=np.int32)
     composite(frame, ids, frame.copy(), ids.copy())
@@ -867,6 +932,7 @@ def warm_up() -> None:
     depth = true_depth(frame, 0.1, 5.0, 0, 2, 0, 2)
     valid, _ = in_range(depth, depth, depth, 0, 2, 0, 2)
     drop(valid, np.zeros(1, dtype=np.int64))
+    drop_gaps(valid, np.ones(2, dtype=np.int64), 0)
     noisy_reading(depth, valid, np.zeros(4), 0, 0, 1.0, 2.0, 0.0, 0.0)
     valid, _ = window_depth(frame, ids, frame.copy(), ids.copy(), False, 0.1, 5.0, depth, depth, 0, 2, 0, 2, depth)
     window_reading(depth, valid, np.zeros(4), 0, 0, 1.0, 2.0, 0.0, 0.0, ids, 1, 255, True, depth, depth.copy())

@@ -748,10 +748,16 @@ class Camera:
         """The random numbers of one compiled read of the pixels ``valid`` (``n_valid`` of them in range):
         the dropout's trials (clearing ``valid`` in place), then a standard normal per pixel still valid,
         :meth:`_read`'s draws in its order and sizes."""
-        cfg = self.config
-        if cfg.dropout_prob > 0:
-            n_valid -= self._kernels.drop(valid, _bernoulli_indices(self.rng, cfg.dropout_prob, valid.size))
-        return self.rng.standard_normal(n_valid)
+        cfg, rng = self.config, self.rng
+        p = cfg.dropout_prob
+        if p > 0:  # _bernoulli_indices's gaps, m at a time, walked by the kernel
+            n = valid.size
+            m = int(n * p + 6.0 * math.sqrt(n * p * (1.0 - p)) + 16)
+            position = 0
+            while position <= n:
+                dropped, position = self._kernels.drop_gaps(valid, rng.geometric(p, size=m), position)
+                n_valid -= dropped
+        return rng.standard_normal(n_valid)
 
     def complete_sensor_model(self, z, partial, window) -> np.ndarray:
         """Read out the rest of a frame of which only ``window`` was read (:meth:`apply_sensor_model`).

@@ -975,7 +975,7 @@ class BallTracker:
                 else np.asarray(position, dtype=float)
             if z.shape != (3,):
                 raise DimensionError(f"position must have shape (3,), got {z.shape}")
-            if not np.all(np.isfinite(z)):
+            if not all(map(math.isfinite, z.tolist())):
                 raise InvalidValueError(f"position must be finite, got {z}")
         if self._t is not None and t <= self._t:
             raise InvalidValueError(f"t must increase between updates: got t={t} after t={self._t}")

@@ -1033,14 +1033,14 @@ class KatanaArm:
         v_d = as_1d_float(v_d, "v_d", length=3)
         has_target = p_d is not None
         p_d = as_1d_float(p_d, "p_d", length=3) if has_target else v_d
-        k = self._kernels
-        tool_point, J = k.arm_kinematics(q_at_apply, self._origins, self._tool_frame, self.base_rotation,
-                                         self.base_position)
-        if has_target and not (self._fifo and self.config.predict_latency):
-            # the measured (stale) TCP, as in resolved_rate
-            tool_point = self.tcp_position() if measured_tcp is None else measured_tcp
-        qd, qd_cmd, v_cmd, lam, ok = k.arm_command(
-            q_at_apply, v_d, p_d, has_target, tool_point, J, self._gains, self._rest, self._weights,
+        # the feedback's TCP: where the queued commands take it (the kinematics at q_at_apply), or the
+        # measured (stale) one, as in resolved_rate
+        measured = has_target and not (self._fifo and self.config.predict_latency)
+        if measured and measured_tcp is None:
+            measured_tcp = self.tcp_position()
+        qd, qd_cmd, v_cmd, lam, ok = self._kernels.arm_period(  # (without a measured TCP, v_d holds its place)
+            q_at_apply, v_d, p_d, has_target, measured_tcp if measured else v_d, measured, self._origins,
+            self._tool_frame, self.base_rotation, self.base_position, self._gains, self._rest, self._weights,
             self.soft_lower_limits, self.soft_upper_limits, self.speed_limits, self.accel_limits,
             self._last_commanded)
         if not ok:
