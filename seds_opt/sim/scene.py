@@ -276,7 +276,8 @@ class Scene:
         #: Seconds spent inside ``stepSimulation`` so far: pybullet's own physics, apart from what
         #: this package does around each step (gravity compensation, the stick, drag, the contact log).
         self.step_time = 0.0
-        self._stick: dict | None = None
+        # the physical stick's tip (position, velocity, acceleration), each 3 floats, or None
+        self._stick: tuple | None = None
         self._stick_force = (0.0, 0.0, 0.0)
         self._extra_ids: list[int] = []
         theta = np.radians(config.ramp_angle_deg)
@@ -486,7 +487,7 @@ class Scene:
         cid = self.client
         p.resetBasePositionAndOrientation(self.ball_id, pos.tolist(), [0, 0, 0, 1], physicsClientId=cid)
         p.resetBaseVelocity(self.ball_id, vel.tolist(), [0.0, 0.0, 0.0], physicsClientId=cid)
-        self._stick = {"position": pos, "velocity": vel, "acceleration": np.zeros(3)}
+        self._stick = (pos.tolist(), vel.tolist(), [0.0, 0.0, 0.0])
         self._stick_force = (0.0, 0.0, 0.0)
         self.move_stick(pos, vel)
 
@@ -504,15 +505,15 @@ class Scene:
         if self._stick is None:
             raise InvalidValueError("the ball is not on the physical stick; call attach_stick first")
         pos = as_1d_float(position, "position", length=3)
-        self._set_stick_tip(pos, as_1d_float(velocity, "velocity", length=3),
-                            as_1d_float(acceleration, "acceleration", length=3))
+        self._set_stick_tip(pos.tolist(), as_1d_float(velocity, "velocity", length=3).tolist(),
+                            as_1d_float(acceleration, "acceleration", length=3).tolist())
         if show_stick:
             self._show_stick(pos)
 
-    def _set_stick_tip(self, position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray) -> None:
-        """:meth:`move_stick` without its checks, for the world's own finite float arrays of shape (3,)
-        before every physics step (the checks were 0.17-0.19 ms of a ~4 ms frame in experiments 1 and 2)."""
-        self._stick = {"position": position, "velocity": velocity, "acceleration": acceleration}
+    def _set_stick_tip(self, position: list, velocity: list, acceleration: list) -> None:
+        """:meth:`move_stick` without its checks, for the world's own finite floats (3 each) before every
+        physics step (the checks were 0.17-0.19 ms of a ~4 ms frame in experiments 1 and 2)."""
+        self._stick = (position, velocity, acceleration)
         self._held = True
 
     @property
@@ -528,11 +529,11 @@ class Scene:
         # Before every physics step: in scalars, as numpy's per-call overhead on 3-vectors was more
         # than half of this method's time (14-24 us a call before, 6-10 after). ``velocity``: the ball's
         # linear velocity if the caller has just read it after the previous step (nothing moved it since).
-        cfg, cid, tip = self.config, self.client, self._stick
+        cfg, cid = self.config, self.client
+        x, v, a = self._stick
         pos = p.getBasePositionAndOrientation(self.ball_id, physicsClientId=cid)[0]
         vel = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0] if velocity is None else velocity
         m, k, c = cfg.ball_mass, cfg.stick_stiffness, cfg.stick_damping
-        a, x, v = tip["acceleration"].tolist(), tip["position"].tolist(), tip["velocity"].tolist()
         g = (0.0, 0.0, -cfg.gravity)
         force = [m * (a[i] - g[i]) + k * (x[i] - pos[i]) + c * (v[i] - vel[i]) for i in range(3)]
         norm = math.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])

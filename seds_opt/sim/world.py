@@ -258,10 +258,11 @@ class CatchWorld:
         for i in range(self._rates.n_sub):
             on_stick = scene.on_physical_stick
             end = self.time + (i + 1) * dt
-            if on_stick:  # the tip's state over this step: the path's, with its acceleration
+            if on_stick:  # the tip's state over this step: the path's, with its acceleration (in floats)
                 tip, tip_v = ahead
                 ahead = held(end)
-                scene._set_stick_tip(tip, tip_v, (ahead[1] - tip_v) / dt)
+                v0, v1 = tip_v.tolist(), ahead[1].tolist()
+                scene._set_stick_tip(tip.tolist(), v0, [(v1[j] - v0[j]) / dt for j in range(3)])
             scene._step_once(velocity)
             hand.record(end, scene._stick_force if on_stick else None)
             velocity = hand.last_ball_velocity
