@@ -201,3 +201,24 @@ def test_time_breakdown_adds_up(roll_episodes):
     assert b["ours"] == pytest.approx(b["pipeline"] + b["world"])
     assert b["pipeline_over_pybullet"] == pytest.approx(b["pipeline"] / b["pybullet"])
     assert b["ours_over_pybullet"] == pytest.approx(b["ours"] / b["pybullet"])
+
+
+def test_every_episode_of_a_world_meets_the_same_camera_noise():
+    """Common random numbers: an episode's camera noise starts where the world's did, so a run does not
+    depend on the episodes before it, and a second run of the same catcher repeats the first exactly."""
+    from dataclasses import replace
+
+    cfg = ExperimentConfig(t_max=1.0)
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+    model = load_model(default_model_path())
+    with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=3)) as world:
+        first = run_episode(world, "1", "learned", cfg, model)
+        run_episode(world, "1", "baseline", cfg)  # draws its own noise in between
+        again = run_episode(world, "1", "learned", cfg, model)
+    with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=3)) as world:
+        run_episode(world, "roll", "baseline", cfg)
+        alone = run_episode(world, "1", "learned", cfg, model)
+    for ep in (again, alone):
+        np.testing.assert_array_equal(ep.detection, first.detection)
+        np.testing.assert_array_equal(ep.qd_command, first.qd_command)
+    assert np.isfinite(first.detection[:, 0]).sum() > 50  # detections were compared, not NaNs

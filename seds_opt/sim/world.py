@@ -21,6 +21,7 @@ Two contact models:
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -172,6 +173,9 @@ class CatchWorld:
                     noise_floor=camera_config.noise_floor)
                 self.detector = BallDetector(self.camera.intrinsics, self.camera.T_robot_camera, background,
                                              detector_config)
+                # where every episode's camera noise starts (reset): the catchers compared in one world
+                # meet the same noise (common random numbers), and no episode depends on those before it
+                self._noise_start = copy.deepcopy(self.camera.rng.bit_generator.state)
         except BaseException:
             p.disconnect(physicsClientId=self.client)
             raise
@@ -197,7 +201,8 @@ class CatchWorld:
         return self._rates.T
 
     def reset(self, *, held: HeldPath | None = None, release=None) -> None:
-        """Start an episode: arm at ``q0`` at rest, clock at 0, ball held on ``held`` or released.
+        """Start an episode: arm at ``q0`` at rest, clock at 0, ball held on ``held`` or released, and the
+        camera's noise from where it started after the background (every episode from the same draws).
 
         Parameters
         ----------
@@ -211,6 +216,8 @@ class CatchWorld:
         self.arm.reset(self.q0)
         self.time = 0.0
         self._held = held
+        if self.camera is not None:
+            self.camera.rng.bit_generator.state = copy.deepcopy(self._noise_start)
         if self.hand is not None:
             self.hand.reset()
         if held is not None:
