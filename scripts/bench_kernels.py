@@ -6,8 +6,11 @@ On one scene (the default catching world: table, ramp, the ball on its stick bes
 camera noise and dropout) each per-frame step runs with ``implementation="numpy"`` and with
 ``"compiled"`` on the same inputs, alternating blocks of calls: the detector's search in the window
 around the ball, one full-frame search, the arm's control period (with its pybullet calls, and
-pybullet's Jacobian on the numpy side), the learned field (one GMR evaluation), the frame's
-compositing with the static layer (``getCameraImage`` itself excluded), the self-filter.
+pybullet's Jacobian on the numpy side), the learned field (one GMR evaluation), the learned
+reference's step (RK4 and the field at its end), the frame's compositing with the static layer
+(``getCameraImage`` itself excluded), the self-filter, and the loop's readout of the read-out window
+(compositing, depth, noise and dropout, self-filter: the numpy camera's steps on the whole frame
+against the compiled window passes).
 
 Prints one JSON object: µs per call of each, and numpy / compiled. The kernels are loaded (or
 compiled, the first time on a machine) before any timing.
@@ -30,9 +33,10 @@ from seds_opt._io import write_text
 from seds_opt._json import dumps
 from seds_opt.gmm import gmr_single_state
 from seds_opt.sim import _compiled
-from seds_opt.sim.camera import CameraConfig
+from seds_opt.rollout import rk4_step
+from seds_opt.sim.camera import Camera, CameraConfig
 from seds_opt.sim.detection import BallDetector, DetectorConfig
-from seds_opt.sim.experiments import _self_filter
+from seds_opt.sim.experiments import _FrameReadout, _self_filter
 from seds_opt.sim.robot import ArmConfig, KatanaArm
 from seds_opt.sim.world import CatchWorld
 
@@ -99,6 +103,11 @@ def main(argv=None) -> int:
         xi = np.array([0.1, -0.05, 0.02, -0.1, 0.05, 0.0])
         fields = {"numpy": gmr_single_state(model.terms), "compiled": _compiled.gmr_field(model.terms)}
         steps["learned field, one state"] = {impl: (lambda f=f: f(xi)) for impl, f in fields.items()}
+        h, plain = 1.0 / 90.0, fields["numpy"]
+        k1 = plain(xi)
+        steps["learned reference, one RK4 step and the field at its end"] = {
+            "numpy": lambda: plain(rk4_step(plain, xi, h, k1=k1)),
+            "compiled": lambda: fields["compiled"].rk4_step(xi, h, k1)}
         static_buffer, static_seg = camera._static  # the world's frozen table and ramp
         # (numpy's two where as Camera.render_buffer does them; the compiled pass overwrites the frame
         # pybullet returned, so here it is timed on copies, their cost included)
@@ -109,6 +118,14 @@ def main(argv=None) -> int:
         arm_id = arms["numpy"].body_id
         filters = {impl: _self_filter(True, impl == "compiled") for impl in ("numpy", "compiled")}
         steps["self-filter"] = {impl: (lambda f=f: f(depth, seg, arm_id)) for impl, f in filters.items()}
+        raw_frame = camera.render_buffer(segmentation=True, composite=False)
+        numpy_camera = Camera(world.client, CameraConfig(seed=0, implementation="numpy"))
+        numpy_camera._static = camera._static  # the same frozen table and ramp (freezing hides them from renders)
+        readouts = {"numpy": _FrameReadout(numpy_camera, arm_id), "compiled": _FrameReadout(camera, arm_id)}
+        read_window = detectors["numpy"]._widened(detectors["numpy"]._window(None))
+        steps["readout of the read-out window"] = {  # (on copies of the frame: compositing writes into it)
+            impl: (lambda r=r: r.read(raw_frame[0].copy(), raw_frame[1].copy(), read_window))
+            for impl, r in readouts.items()}
         for name, impls in steps.items():
             times = _per_call(impls, args.repeats)
             times["numpy / compiled"] = times["numpy"] / times["compiled"]
