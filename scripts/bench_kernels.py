@@ -32,8 +32,8 @@ from seds_opt import load_model
 from seds_opt._io import write_text
 from seds_opt._json import dumps
 from seds_opt.gmm import gmr_single_state
-from seds_opt.sim import _compiled
 from seds_opt.rollout import rk4_step
+from seds_opt.sim import _compiled
 from seds_opt.sim.camera import Camera, CameraConfig
 from seds_opt.sim.detection import BallDetector, DetectorConfig
 from seds_opt.sim.experiments import _FrameReadout, _self_filter
