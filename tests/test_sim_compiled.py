@@ -324,11 +324,21 @@ def test_compiled_compositing_gives_the_numpy_frame():
             assert b.dtype == a.dtype and b_seg.dtype == a_seg.dtype
             np.testing.assert_array_equal(b_plain, a_plain)
             assert np.count_nonzero(a < 1.0) > 1000  # the static layer is in the frame
+            for impl, (scene, cam) in worlds.items():  # composited later, and again: the same frame
+                raw, raw_seg = cam.render_buffer(segmentation=True, composite=False)
+                assert not np.array_equal(raw, a)  # the moving bodies alone
+                for _ in range(2):
+                    c, c_seg = cam.composite(raw, raw_seg)
+                    np.testing.assert_array_equal(c, a)
+                    np.testing.assert_array_equal(c_seg, a_seg)
 
 
 def test_camera_implementation_is_checked():
     with pytest.raises(InvalidValueError, match="implementation"):
         CameraConfig(implementation="opengl")
+    with direct_client() as cid:
+        with pytest.raises(TypeError, match="composite must be a bool"):
+            Camera(cid, CameraConfig()).render_buffer(composite="no")
 
 
 def test_compiled_self_filter_equals_numpy():
