@@ -324,7 +324,7 @@ def test_compiled_compositing_gives_the_numpy_frame():
             assert b.dtype == a.dtype and b_seg.dtype == a_seg.dtype
             np.testing.assert_array_equal(b_plain, a_plain)
             assert np.count_nonzero(a < 1.0) > 1000  # the static layer is in the frame
-            for impl, (scene, cam) in worlds.items():  # composited later, and again: the same frame
+            for _, cam in worlds.values():  # composited later, and again: the same frame
                 raw, raw_seg = cam.render_buffer(segmentation=True, composite=False)
                 assert not np.array_equal(raw, a)  # the moving bodies alone
                 for _ in range(2):
