@@ -403,22 +403,37 @@ def search_window(z, fg_limit, v0, v1, u0, u1, rays, unit_rays, fx, fy, cx, cy, 
 
 
 @njit(cache=True)
+def _ellipse_box(uc, vc, rx, ry, H, W):
+    """Rows ``v0:v1`` and columns ``u0:u1`` of an (H, W) image that hold the ellipse (centre ``uc, vc``,
+    semi-axes ``rx, ry`` pixels)."""
+    return (max(int(math.floor(vc - ry)), 0), min(int(math.ceil(vc + ry)) + 1, H),
+            max(int(math.floor(uc - rx)), 0), min(int(math.ceil(uc + rx)) + 1, W))
+
+
+@njit(cache=True)
+def _ellipse_fraction(mask, v0, u0, uc, vc, rx, ry):
+    """Fraction of the ellipse's pixels that ``mask`` (a box of the image whose first pixel is row
+    ``v0``, column ``u0``) marks."""
+    h, w = mask.shape
+    n = covered = 0
+    for i in range(h):
+        dv = (i + v0 - vc) / ry
+        for j in range(w):
+            du = (j + u0 - uc) / rx
+            if du * du + dv * dv <= 1.0:
+                n += 1
+                if mask[i, j]:
+                    covered += 1
+    return covered / n if n else 0.0
+
+
+@njit(cache=True)
 def occlusion(arm_mask, uc, vc, rx, ry):
     """Fraction of the ellipse (centre ``uc, vc``, semi-axes ``rx, ry`` pixels) covered by ``arm_mask``:
     the twin of ``experiments.arm_occlusion``."""
     H, W = arm_mask.shape
-    u0, u1 = max(int(math.floor(uc - rx)), 0), min(int(math.ceil(uc + rx)) + 1, W)
-    v0, v1 = max(int(math.floor(vc - ry)), 0), min(int(math.ceil(vc + ry)) + 1, H)
-    n = covered = 0
-    for v in range(v0, v1):
-        dv = (v - vc) / ry
-        for u in range(u0, u1):
-            du = (u - uc) / rx
-            if du * du + dv * dv <= 1.0:
-                n += 1
-                if arm_mask[v, u]:
-                    covered += 1
-    return covered / n if n else 0.0
+    v0, v1, u0, u1 = _ellipse_box(uc, vc, rx, ry, H, W)
+    return _ellipse_fraction(arm_mask[v0:max(v1, v0), u0:max(u1, u0)], v0, u0, uc, vc, rx, ry)
 
 
 # ---------------------------------------------------------------------------- the tracker
@@ -622,19 +637,13 @@ def body_occlusion(buffer, seg, static_buffer, static_seg, body_id, object_mask,
     """:func:`occlusion` of the pixels of ``body_id`` in the frame composited with the static layer,
     the compositing done per pixel here (idempotent where it is done already), so no mask is built."""
     H, W = seg.shape
-    u0, u1 = max(int(math.floor(uc - rx)), 0), min(int(math.ceil(uc + rx)) + 1, W)
-    v0, v1 = max(int(math.floor(vc - ry)), 0), min(int(math.ceil(vc + ry)) + 1, H)
-    n = covered = 0
+    v0, v1, u0, u1 = _ellipse_box(uc, vc, rx, ry, H, W)
+    mine = np.zeros((max(v1 - v0, 0), max(u1 - u0, 0)), dtype=np.bool_)
     for v in range(v0, v1):
-        dv = (v - vc) / ry
         for u in range(u0, u1):
-            du = (u - uc) / rx
-            if du * du + dv * dv <= 1.0:
-                n += 1
-                ident = seg[v, u] if buffer[v, u] < static_buffer[v, u] else static_seg[v, u]
-                if (ident & object_mask) == body_id:
-                    covered += 1
-    return covered / n if n else 0.0
+            ident = seg[v, u] if buffer[v, u] < static_buffer[v, u] else static_seg[v, u]
+            mine[v - v0, u - u0] = (ident & object_mask) == body_id
+    return _ellipse_fraction(mine, v0, u0, uc, vc, rx, ry)
 
 
 # ---------------------------------------------------------------------------- the arm's command
