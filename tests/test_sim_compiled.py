@@ -337,8 +337,21 @@ def test_camera_implementation_is_checked():
     with pytest.raises(InvalidValueError, match="implementation"):
         CameraConfig(implementation="opengl")
     with direct_client() as cid:
+        cam = Camera(cid, CameraConfig())
         with pytest.raises(TypeError, match="composite must be a bool"):
-            Camera(cid, CameraConfig()).render_buffer(composite="no")
+            cam.render_buffer(composite="no")
+        buffer, seg = cam.render_buffer(segmentation=True, composite=False)
+        from seds_opt.exceptions import DimensionError
+
+        with pytest.raises(TypeError, match="buffer must be an array of dtype float32"):
+            cam.composite(buffer.astype(float), seg)
+        with pytest.raises(TypeError, match="seg must be an array of dtype int32"):
+            cam.composite(buffer, seg.tolist())
+        with pytest.raises(DimensionError, match=r"seg must have shape \(120, 160\)"):
+            cam.composite(buffer, seg[:10])
+        seg.setflags(write=False)
+        with pytest.raises(ValueError, match="seg must be writable"):
+            cam.composite(buffer, seg)
 
 
 def test_compiled_self_filter_equals_numpy():

@@ -644,7 +644,22 @@ class Camera:
         Returns
         -------
         buffer, seg : the same arrays
+
+        Raises
+        ------
+        TypeError, DimensionError, ValueError
+            Not such arrays (type and dtype; shape (H, W)), or read-only.
         """
+        shape = (self.config.height, self.config.width)
+        for name, frame, dtype in (("buffer", buffer, np.float32), ("seg", seg, np.int32)):
+            if not isinstance(frame, np.ndarray) or frame.dtype != dtype:
+                got = type(frame).__name__ + (f" of dtype {frame.dtype}" if isinstance(frame, np.ndarray) else "")
+                raise InvalidTypeError(f"{name} must be an array of dtype {np.dtype(dtype).name} from "
+                                       f"render_buffer, got {got}")
+            if frame.shape != shape:
+                raise DimensionError(f"{name} must have shape {shape} (H, W), got {frame.shape}")
+            if not frame.flags.writeable:
+                raise InvalidValueError(f"{name} must be writable (it is composited in place)")
         if self._static is None:
             return buffer, seg
         static_buffer, static_seg = self._static
