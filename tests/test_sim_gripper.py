@@ -410,3 +410,24 @@ def test_pybullet_gravity_set_on_the_world_is_a_clear_error():
         p.setGravity(0, 0, -9.81, physicsClientId=w.client)
         with pytest.raises(ValueError, match="SceneConfig.gravity"):
             w.advance()
+
+
+def test_the_impulse_phases_script_splits_a_catch_s_impulse(capsys):
+    """scripts/impulse_phases.py on one episode: its two parts are the window's, so the total lies between
+    their difference and their sum, and the one-finger phase is the window but its last steps."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "impulse_phases.py"
+    spec = importlib.util.spec_from_file_location("impulse_phases", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--experiment", "roll", "--seeds", "0"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["seeds"]
+    before, both, total = row["impulse_before_both"], row["impulse_both"], row["impulse"]
+    assert row["caught"] and before > 0 and both > 0
+    assert abs(before - both) - 1e-12 <= total <= before + both + 1e-12
+    assert 0 < row["before_both"] <= row["window"] + 1e-9 and row["closure_to_first_contact"] > 0
+    with pytest.raises(SystemExit):
+        script.main(["--experiment", "roll", "--workers", "0"])
