@@ -4,8 +4,9 @@
 
 Runs each seed's physical episode as ``seds-opt katana --experiment E --physical`` does (noise, 20 ms
 latency, the default gripper) and splits the hand's contact impulse over the catch window (first
-contact to grasp, as ``catch_outcome`` counts it) into the physics steps in which fewer than both
-fingers touch the ball (one finger, or the palm) and those in which both do. Prints one JSON object:
+contact to grasp, as ``catch_outcome`` counts it and splits it: ``ContactLog.impulse_by_fingers``)
+into the physics steps in which fewer than both fingers touch the ball (one finger, or the palm) and
+those in which both do. Prints one JSON object:
 per seed the total and the two parts (N·s, each the norm of its summed impulse), the window's and the
 one-finger phase's length (s), the time from the closure to the first contact (s), and the relative
 speed at the first contact and at the grasp (m/s); a progress line per seed goes to stderr.
@@ -25,11 +26,9 @@ from seds_opt._json import dumps
 from seds_opt.model import load_model
 from seds_opt.sim.camera import CameraConfig
 from seds_opt.sim.experiments import EXPERIMENTS, ExperimentConfig, catch_outcome, default_model_path, run_episode
-from seds_opt.sim.gripper import LEFT_FINGER, RIGHT_FINGER, GripperConfig
+from seds_opt.sim.gripper import GripperConfig
 from seds_opt.sim.teacher import demo_arm_config
 from seds_opt.sim.world import CatchWorld
-
-BOTH = RIGHT_FINGER | LEFT_FINGER
 
 
 def phases(task) -> dict:
@@ -45,16 +44,12 @@ def phases(task) -> dict:
     row = {"seed": seed, "caught": out["caught"], "impulse": out["impulse"]}
     if out["first_contact_time"] is None:
         return row
-    log, start = ep.contact, out["first_contact_time"]
-    end = ep.grasped_at if ep.grasped_at is not None else float(log.t[-1])
-    window = (log.t >= start - 1e-12) & (log.t <= end + 1e-12)
-    both = window & ((log.links & BOTH) == BOTH)
-    before = window & ~both
+    start = out["first_contact_time"]
+    end = ep.grasped_at if ep.grasped_at is not None else float(ep.contact.t[-1])
     k = min(int(np.searchsorted(ep.t, end, side="right")) - 1, ep.t.size - 1)
     row.update(
-        impulse_before_both=float(np.linalg.norm(log.force[before].sum(axis=0) * log.dt)),
-        impulse_both=float(np.linalg.norm(log.force[both].sum(axis=0) * log.dt)),
-        window=float(end - start), before_both=float(before.sum() * log.dt),
+        impulse_before_both=out["impulse_before_both_fingers"], impulse_both=out["impulse_both_fingers"],
+        window=float(end - start), before_both=out["one_finger_time"],
         closure_to_first_contact=None if ep.closed_at is None else float(start - ep.closed_at),
         relative_speed_at_first_contact=out["relative_speed_at_first_contact"],
         relative_speed_at_grasp=float(np.linalg.norm(ep.ball_velocity[k] - ep.tcp_velocity[k])))

@@ -203,6 +203,13 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     assert all(only and not full for only, full in searches[-int(held.sum()):])
     assert out["momentum_balance_error"] < 1e-9
     assert out["impulse"] > 0 and out["peak_contact_force"] > 0 and out["contacts"] >= 1
+    # the impulse split by the fingers on the ball adds up to it, and its one-finger phase lies in the window
+    before, both, one_finger = ep.contact.impulse_by_fingers(out["first_contact_time"], ep.grasped_at)
+    np.testing.assert_allclose(before + both, ep.contact.impulse(out["first_contact_time"], ep.grasped_at),
+                               rtol=0, atol=1e-15)
+    assert out["impulse_before_both_fingers"] == pytest.approx(np.linalg.norm(before), abs=1e-15)
+    assert out["impulse_both_fingers"] == pytest.approx(np.linalg.norm(both), abs=1e-15) and np.any(both)
+    assert 0 < out["one_finger_time"] < ep.grasped_at - out["first_contact_time"] + 1e-9
     # the episode ran hold_time past the closure, and the caught ball's centre is within a radius of the grasp point
     assert ep.t[-1] + ep.control_period == pytest.approx(ep.closed_at + cfg.gripper.hold_time, abs=0.02)
     assert ep.position_error[-1] < 0.02

@@ -905,7 +905,10 @@ def catch_outcome(ep: Episode, gravity: float = 9.81) -> dict:
     gravity are added (a check of the logged forces). ``weight_impulse`` is ``m g`` times the
     window: what carrying the ball's weight for that long would add to ``impulse``.
     ``horizontal_impulse`` is the impulse's horizontal part, which neither the weight nor a table
-    under the ball enters.
+    under the ball enters. ``impulse_before_both_fingers`` and ``impulse_both_fingers`` split the
+    window's physics steps into those in which fewer than both fingers touch the ball (one finger, or
+    the palm) and those in which both do (each the norm of its summed impulse); ``one_finger_time`` is
+    how long the first of them lasted, s.
     """
     log = ep.contact
     if log is None:
@@ -917,6 +920,7 @@ def catch_outcome(ep: Episode, gravity: float = 9.81) -> dict:
            "bounces": sum(1 for _, end in intervals if ep.closed_at is None or end < ep.closed_at)}
     if not intervals:
         return {**out, "first_contact_time": None, "impulse": None, "horizontal_impulse": None,
+                "impulse_before_both_fingers": None, "impulse_both_fingers": None, "one_finger_time": None,
                 "momentum_change": None,
                 "momentum_balance_error": None, "weight_impulse": None, "peak_contact_force": None,
                 "peak_normal_force": None, "ball_speed_at_first_contact": None,
@@ -928,9 +932,12 @@ def catch_outcome(ep: Episode, gravity: float = 9.81) -> dict:
     change = log.momentum_change(start, end)
     balance = log.momentum_balance(start, end, gravity=(0.0, 0.0, -gravity))
     impulse = log.impulse(start, end)
+    before_both, both, one_finger = log.impulse_by_fingers(start, end)
     return {**out, "first_contact_time": start,
             "impulse": float(np.linalg.norm(impulse)),
             "horizontal_impulse": float(np.linalg.norm(impulse[:2])),
+            "impulse_before_both_fingers": float(np.linalg.norm(before_both)),
+            "impulse_both_fingers": float(np.linalg.norm(both)), "one_finger_time": one_finger,
             "momentum_change": float(np.linalg.norm(change)),
             "momentum_balance_error": float(np.linalg.norm(change - balance)),
             "weight_impulse": float(log.mass * gravity * (end - start)),
@@ -1251,14 +1258,17 @@ def physical_report_text(results, *, command: str) -> str:
         f"still on the ball {f(g['hold_time'], 1, 'g')} s after the closure. Impulse: the hand's contact impulse "
         "(pybullet's normal and friction forces, every physics step) from the first contact to the grasp (the "
         "physics step in which both fingers touch the ball); horizontal: its horizontal part, free of the ball's "
-        "weight. Momentum check: the "
+        "weight; before both fingers / with both: the same over the steps in which fewer than both fingers touch "
+        "the ball and over those in which both do (`python scripts/impulse_phases.py` splits any seed's). "
+        "Momentum check: the "
         "largest mismatch between the ball's change of momentum and the impulse of every force on it.",
         "",
         "| experiment | seed | caught learned / baseline | impulse learned / baseline [mN·s] | ratio | "
-        "horizontal impulse learned / baseline [mN·s] | ratio | peak force learned / baseline [N] | "
+        "horizontal impulse learned / baseline [mN·s] | ratio | learned impulse before both fingers / with "
+        "both [mN·s] (one-finger time [ms]) | peak force learned / baseline [N] | "
         "relative speed at first contact learned / baseline [cm/s] | ball speed at first contact learned "
         "[cm/s] | bounces learned / baseline |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     yes = {True: "yes", False: "no"}
     worst_balance = 0.0
@@ -1277,7 +1287,9 @@ def physical_report_text(results, *, command: str) -> str:
             f"{f(L['impulse'], 1e3, '.2f')} / {f(B.get('impulse'), 1e3, '.2f')} | "
             f"{f(c.get('impulse_ratio'), 1, '.2f')} | "
             f"{f(L['horizontal_impulse'], 1e3, '.2f')} / {f(B.get('horizontal_impulse'), 1e3, '.2f')} | "
-            f"{f(c.get('horizontal_impulse_ratio'), 1, '.2f')} | {f(L['peak_contact_force'], 1, '.3f')} / "
+            f"{f(c.get('horizontal_impulse_ratio'), 1, '.2f')} | "
+            f"{f(L.get('impulse_before_both_fingers'), 1e3, '.2f')} / {f(L.get('impulse_both_fingers'), 1e3, '.2f')} "
+            f"({f(L.get('one_finger_time'), 1e3, '.0f')}) | {f(L['peak_contact_force'], 1, '.3f')} / "
             f"{f(B.get('peak_contact_force'), 1, '.3f')} | {f(L['relative_speed_at_first_contact'], 1e2, '.2f')} / "
             f"{f(B.get('relative_speed_at_first_contact'), 1e2, '.2f')} | "
             f"{f(L['ball_speed_at_first_contact'], 1e2, '.1f')} | {L['bounces']} / {B.get('bounces', '–')} |")

@@ -279,6 +279,23 @@ class ContactLog:
         w = self._window(start, end)
         return self.force[w].sum(axis=0) * self.dt
 
+    def impulse_by_fingers(self, start: float = -np.inf, end: float = np.inf) -> tuple[np.ndarray, np.ndarray, float]:
+        """:meth:`impulse` over ``[start, end]`` split by the fingers on the ball.
+
+        Returns
+        -------
+        before_both, both : ndarray of shape (3,)
+            The impulse (N·s) of the steps in which fewer than both fingers touch the ball (one finger,
+            or the palm) and of those in which both do; they add up to :meth:`impulse`.
+        one_finger_time : float
+            How long the first kind of steps lasted, s.
+        """
+        w = self._window(start, end)
+        both = w & ((self.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER))
+        before = w & ~both
+        return self.force[before].sum(axis=0) * self.dt, self.force[both].sum(axis=0) * self.dt, \
+            float(before.sum() * self.dt)
+
     def peak_force(self, start: float = -np.inf, end: float = np.inf) -> float:
         """Largest net contact force over ``[start, end]``, N (0 without contact)."""
         w = self._window(start, end)
