@@ -469,24 +469,6 @@ def test_compiled_sensor_model_reads_the_numpy_frame(settings_):
         assert 0.3 < valid.mean() < 1.0  # a real reading: range limits and dropout acted, most pixels read
 
 
-def test_window_depth_reads_as_the_whole_frame_s():
-    """The loop converts only the read-out window's depth: its reading is the whole frame's there."""
-    with direct_client() as cid_a, direct_client() as cid_b:
-        cams = []
-        for cid in (cid_a, cid_b):
-            scene = Scene(cid)
-            scene.hold_ball(np.array([0.5, -0.1, 0.1]))
-            cams.append(Camera(cid, CameraConfig(seed=6)))
-        window = (30, 71, 40, 90)
-        whole, part = cams[0].render_buffer(), cams[1].render_buffer()
-        z_whole, z_part = cams[0].true_depth(whole), cams[1]._true_depth_window(part, window)
-        np.testing.assert_array_equal(z_part[30:71, 40:90], z_whole[30:71, 40:90])
-        assert np.isnan(z_part[0, 0]) and np.isnan(z_part[100, 150])
-        a = cams[0].apply_sensor_model(z_whole, window=window)
-        b = cams[1].apply_sensor_model(z_part, window=window)
-        np.testing.assert_array_equal(b, a)
-
-
 def test_kernel_benchmark_runs_and_writes_its_json(tmp_path, capsys):
     """scripts/bench_kernels.py end to end with one call per block (a smoke test: nothing is timed here)."""
     import importlib.util

@@ -346,7 +346,7 @@ class _TimedCatcher:
         else:
             self._rhs = gmr_single_state(model.terms) if timing is None else self.timing_loop.predictor.rhs
         # a field that steps itself (one call for the RK4 step and the field at its end)
-        self._rk4 = getattr(field, "rk4_step", None) if field is not None else None
+        self._rk4 = getattr(field, "rk4_step", None)
         self.lambdas = []
 
     @property

@@ -501,14 +501,13 @@ def self_filter(depth, seg, body_id, object_mask):
 
 
 @njit(cache=True)
-def true_depth(buffer, near, far, v0, v1, u0, u1):
-    """Metric z-depth (H, W) of an OpenGL depth buffer in rows ``v0:v1``, columns ``u0:u1`` (NaN
-    elsewhere): the twin of ``Camera.true_depth``'s arithmetic."""
+def true_depth(buffer, near, far):
+    """Metric z-depth (H, W) of an OpenGL depth buffer: the twin of ``Camera.true_depth``'s arithmetic."""
     H, W = buffer.shape
-    z = np.empty((H, W)) if v0 == 0 and u0 == 0 and v1 == H and u1 == W else np.full((H, W), np.nan)
+    z = np.empty((H, W))
     scale, numerator = -(far - near), far * near
-    for i in range(v0, v1):
-        for j in range(u0, u1):
+    for i in range(H):
+        for j in range(W):
             z[i, j] = numerator / (float(buffer[i, j]) * scale + far)
     return z
 
@@ -938,7 +937,7 @@ def warm_up() -> None:
     composite(frame, ids, frame.copy(), ids.copy())
     self_filter(np.zeros((2, 2)), ids, 1, 255)
     occlusion(np.zeros((4, 4), dtype=np.bool_), 1.0, 1.0, 1.0, 1.0)
-    depth = true_depth(frame, 0.1, 5.0, 0, 2, 0, 2)
+    depth = true_depth(frame, 0.1, 5.0)
     valid, _ = in_range(depth, depth, depth, 0, 2, 0, 2)
     drop(valid, np.zeros(1, dtype=np.int64))
     drop_gaps(valid, np.ones(2, dtype=np.int64), 0)

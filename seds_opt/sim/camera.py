@@ -338,6 +338,11 @@ def _bernoulli_indices(rng: np.random.Generator, p: float, n: int) -> np.ndarray
     return pos[: np.searchsorted(pos, n)]
 
 
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy of it if it is read-only."""
+    return a if a.flags.writeable else a.copy()
+
+
 # ---------------------------------------------------------------------------- configuration
 @dataclass(frozen=True)
 class CameraConfig:
@@ -607,28 +612,15 @@ class Camera:
                                                shadow=0, flags=flags, renderer=p.ER_TINY_RENDERER,
                                                physicsClientId=self.client)
         self.render_call_time += time.perf_counter() - t0
-        buffer = np.asarray(depth, dtype=np.float32).reshape(cfg.height, cfg.width)
-        if self._static is None or not composite:
-            if not composite and not buffer.flags.writeable:
-                buffer = buffer.copy()
-            if segmentation:
-                seg = np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
-                return buffer, (seg if composite or seg.flags.writeable else seg.copy())
-            return buffer
-        static_buffer, static_seg = self._static
-        if self._composite is not None and segmentation:
-            # pybullet returns new arrays every call: compositing into them overwrites nothing anyone holds
-            seg = np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width)
-            if not buffer.flags.writeable:
-                buffer = buffer.copy()
-            if not seg.flags.writeable:
-                seg = seg.copy()
-            return self._composite(buffer, seg, static_buffer, static_seg)
-        nearer = buffer < static_buffer
-        out = np.where(nearer, buffer, static_buffer)
+        # pybullet returns new arrays every call: writing into them overwrites nothing anyone holds
+        buffer = _writable(np.asarray(depth, dtype=np.float32).reshape(cfg.height, cfg.width))
         if segmentation:
-            return out, np.where(nearer, np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width), static_seg)
-        return out
+            seg = _writable(np.asarray(seg, dtype=np.int32).reshape(cfg.height, cfg.width))
+        if self._static is not None and composite:
+            if segmentation:
+                return self.composite(buffer, seg)
+            return np.where(buffer < self._static[0], buffer, self._static[0])
+        return (buffer, seg) if segmentation else buffer
 
     def composite(self, buffer: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Composite a frame of :meth:`render_buffer` (``composite=False``) with the static layer, in place.
@@ -687,24 +679,13 @@ class Camera:
         if not (isinstance(buffer, np.ndarray) and buffer.shape == (self.config.height, self.config.width)):
             return depth_buffer_to_z(buffer, self.config.near, self.config.far)
         if self._kernels is not None and buffer.dtype == np.float32 and buffer.flags.c_contiguous:
-            cfg = self.config  # (render_buffer's own buffers)
-            return self._kernels.true_depth(buffer, cfg.near, cfg.far, 0, cfg.height, 0, cfg.width)
+            return self._kernels.true_depth(buffer, self.config.near, self.config.far)  # (render_buffer's own)
         # depth_buffer_to_z in place on one float64 copy: far near / (far - (far - near) d), the same values
         near, far = self.config.near, self.config.far
         z = buffer.astype(float)
         z *= -(far - near)
         z += far
         return np.divide(far * near, z, out=z)
-
-    def _true_depth_window(self, buffer: np.ndarray, window) -> np.ndarray:
-        """:meth:`true_depth` of a :meth:`render_buffer` in ``window`` alone (NaN elsewhere), for a loop that
-        reads out only that window (:meth:`apply_sensor_model` ``window=``) and converts the rest on a miss."""
-        if self._kernels is None or buffer.dtype != np.float32 or not buffer.flags.c_contiguous \
-                or self.config.edge_dropout_prob > 0:  # (edge dropout looks at the window's neighbours)
-            return self.true_depth(buffer)
-        cfg = self.config
-        v0, v1, u0, u1 = self._check_window(window)
-        return self._kernels.true_depth(buffer, cfg.near, cfg.far, v0, v1, u0, u1)
 
     def apply_sensor_model(self, z, *, window=None) -> np.ndarray:
         """Turn noise-free z-depth into a sensor reading: noise, dropout, range limits.

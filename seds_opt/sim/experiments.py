@@ -476,7 +476,7 @@ class _FrameReadout:
                 z = cam.true_depth(buffer)
                 raw = cam.apply_sensor_model(z) if self.noise else np.where(z >= cam.config.far * (1 - 1e-6), 0.0, z)
             else:
-                raw = cam.apply_sensor_model(cam._true_depth_window(buffer, window), window=window)
+                raw = cam.apply_sensor_model(cam.true_depth(buffer), window=window)
             self._partial = raw
             self._mask, depth = self._filter(raw, seg, self.body_id)
             return depth
@@ -1312,13 +1312,9 @@ def physical_report_text(results, *, command: str) -> str:
               "| experiment | seed | ours | pybullet | ours / pybullet | sensor to control (without the stick and the "
               "contact log) | sensor to control / pybullet | frame |", "|---|---|---|---|---|---|---|---|"]
     for name, r in rows:
-        b = r.get("time_breakdown_ms_per_frame") or {}
-        pipeline = sum(b.get(k, 0.0) for k in ("sensor", "detect", "control"))
-        ours = pipeline + b.get("world", 0.0)
-        theirs = sum(b.get(k, 0.0) for k in ("render", "physics"))
-        ratios = [f"{x / theirs:.2f}" if theirs else "–" for x in (ours, pipeline)]
-        lines.append(f"| {name} | {r['settings']['seed']} | {ours:.2f} | {theirs:.2f} | {ratios[0]} | "
-                     f"{pipeline:.2f} | {ratios[1]} | {f(b.get('frame'), 1, '.2f')} |")
+        b = r.get("time_breakdown_ms_per_frame") or {}  # (_breakdown's stages and ratios)
+        lines.append(f"| {name} | {r['settings']['seed']} | " + " | ".join(f(b.get(k), 1, ".2f") for k in (
+            "ours", "pybullet", "ours_over_pybullet", "pipeline", "pipeline_over_pybullet", "frame")) + " |")
     lines.append("")
     return "\n".join(lines)
 

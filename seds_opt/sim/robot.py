@@ -827,10 +827,7 @@ class KatanaArm:
 
     def tcp_velocity(self) -> np.ndarray:
         """Linear velocity of the controlled point in the world (m/s), shape (3,)."""
-        state = self._tcp_link_state(True)
-        if self._tool is None:
-            return np.array(state[6])
-        return np.array(state[6]) + np.cross(state[7], _quaternion_matrix(state[1]) @ self._tool)
+        return self._tcp_from_link(self._tcp_link_state(True))[1]
 
     def tcp_state(self) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`tcp_position` and :meth:`tcp_velocity` (each (3,)) from one query of the link's state."""
