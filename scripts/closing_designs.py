@@ -99,6 +99,14 @@ _G04 = {"time_weight": 40.0, "approach_distance": 0.08, "closing": {**_GRADED, "
 _FREC = {"distances": (0.03, 0.05, 0.08), "n_bearings": 8, "errors": (0.05, 0.15), "n_error_directions": 4,
          "recovery_rate": 8.0}
 _FREC_WIDE = {**_FREC, "distances": (0.03, 0.05, 0.08, 0.12), "errors": (0.05, 0.15, 0.35)}
+
+
+def _cruise(speed: float, transition: float, sharpness: float = 6.0, near_rate: float = 0.0,
+            far_rate: float = 3.0) -> dict:
+    """A cruise closing: ``v_c`` [m/s] below ``transition`` [m] (plus ``near_rate``), ``far_rate`` beyond it."""
+    return {"near_rate": near_rate, "far_rate": far_rate, "transition": transition, "sharpness": sharpness,
+            "cruise_speed": speed, "cruise_core": 0.005}
+
 DESIGNS.update({
     # 1. the whole fan turned about the catcher: 8 start bearings 45 degrees apart (no closing copies:
     # the turned approaches hand over from every side)
@@ -182,6 +190,30 @@ DESIGNS.update({
                               "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
     "t06_rot_frecw_n015_l5": {**_G04, "closing": {**_GRADED, "near_rate": 0.15, "transition": 0.06}, "K": 6, **_ROT,
                               "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # Fourth round: a cruise over the last centimetres (nearly constant closing speed v_c below the
+    # transition) with the wide closing recoveries at 5 /s. The first round's cruise design had no
+    # recoveries and flew through (6/200 rendezvous); a graded law spends most of its time between 2
+    # and 1 cm (ln 2 / beta_n: 4.6 s at 0.15 /s), a cruise at v_c about 1 cm / v_c
+    "c06_t03_rot_frecw_l5": {**_G04, "closing": _cruise(0.006, 0.03), "K": 6, **_ROT, "thin": 2,
+                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c04_t03_rot_frecw_l5": {**_G04, "closing": _cruise(0.004, 0.03), "K": 6, **_ROT, "thin": 2,
+                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c06_t03_rot_frecw": {**_G04, "closing": _cruise(0.006, 0.03), "K": 6, **_ROT, "thin": 2,
+                          "closing_recoveries": _FREC_WIDE},
+    "c05_t04_rot_frecw_l5": {**_G04, "closing": _cruise(0.005, 0.04), "K": 6, **_ROT, "thin": 2,
+                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c04_t03_tw80_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.004, 0.03), "K": 6, **_ROT,
+                                  "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c03_t04_rot_frecw_l5": {**_G04, "closing": _cruise(0.003, 0.04, sharpness=4.0), "K": 6, **_ROT, "thin": 2,
+                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... the graded law's transition farther out (t05, t06: gentle from 4 cm in) with a slower cruise:
+    # the learned fields have closed about twice as fast as designed within 4 cm
+    "t06_n015_c04_rot_frecw_l5": {**_G04, "closing": _cruise(0.004, 0.06, 4.0, near_rate=0.15), "K": 6, **_ROT,
+                                  "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "t05_c05_f4_rot_frecw_l5": {**_G04, "closing": _cruise(0.005, 0.05, 4.0, far_rate=4.0), "K": 6, **_ROT,
+                                "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "t04_c04_rot_frecw_l5": {**_G04, "closing": _cruise(0.004, 0.04, 4.0), "K": 6, **_ROT, "thin": 2,
+                             "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
     "g04_rot_frec3": {**_G04, "K": 6, **_ROT, "thin": 2, "closing_recoveries": {**_FREC, "recovery_rate": 3.0}},
     "g04_rot_frec_K8": {**_G04, "K": 8, **_ROT, "thin": 2, "closing_recoveries": _FREC},
     # the first round's chosen design with the fan's speeds extended to the grid's (0.45, 0.6 m/s): its
@@ -321,9 +353,14 @@ def _contact_stats(rows, moving) -> dict:
             "p90_contact_ratio": float(np.percentile(ratios, 90)) if ratios.size else None}
 
 
-def measure(model, grid_stride: int) -> dict:
+def noisy_config(estimator: dict | None = None) -> CatcherConfig:
+    """The issue's noise and latency, observed by ``estimator`` (``CatcherConfig`` keys; default the window)."""
+    return CatcherConfig(**NOISE, **(estimator or {}))
+
+
+def measure(model, grid_stride: int, estimator: dict | None = None) -> dict:
     """The issue's numbers for one model (see the module docstring), with every scenario's outcome."""
-    noisy = CatcherConfig(**NOISE)
+    noisy = noisy_config(estimator)
     scenarios = scenario_grid()[::grid_stride]
     rows = []
     for s in scenarios:
@@ -369,7 +406,7 @@ def _wrap(deg: float) -> float:
     return float((deg + 180.0) % 360.0 - 180.0)
 
 
-def tail_analysis(model, rows: list, design: dict | None, radius: float = 0.08) -> dict:
+def tail_analysis(model, rows: list, design: dict | None, radius: float = 0.08, estimator: dict | None = None) -> dict:
     """The worst 10 % of the moving-at-contact scenarios by ratio: where they start, how they arrive.
 
     Every scenario is re-simulated (the runs are deterministic). For each: the start's bearing
@@ -382,7 +419,7 @@ def tail_analysis(model, rows: list, design: dict | None, radius: float = 0.08) 
     on that side. The same numbers for the other scenarios are summarised for comparison.
     """
     profile = profile_of(design)
-    noisy = CatcherConfig(**NOISE)
+    noisy = noisy_config(estimator)
     scenarios = scenario_grid()
     moving = [(i, r) for i, r in enumerate(rows) if r["object_speed_at_contact"] >= MOVING and r["contact_speed"]]
     ratios = np.array([r["contact_speed"] / r["object_speed_at_contact"] for _, r in moving])
@@ -434,7 +471,8 @@ def med_abs(values) -> float | None:
     return float(np.median(np.abs(values))) if len(values) else None
 
 
-def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bool = False) -> dict:
+def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bool = False,
+               estimator: dict | None = None) -> dict:
     t0 = time.perf_counter()
     if name == REFERENCE:
         entry = {"design": {"model": "default_catching_model(2)"}, "certified": True, "fit": None}
@@ -472,9 +510,10 @@ def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bo
         entry = {"design": design, "certified": bool(est.certificate_.passed), "fit": fit_info,
                  "demonstrations": {"median_time_to_1cm": float(np.median(demo_catch)),
                                     "median_speed_at_2cm": float(np.median(demo_contact))}}
-    entry.update(measure(model, grid_stride))
+    entry["estimator"] = estimator or {"estimator": "window"}
+    entry.update(measure(model, grid_stride, estimator))
     if grid_stride == 1:
-        entry["tail_analysis"] = tail_analysis(model, entry["scenarios"], design)
+        entry["tail_analysis"] = tail_analysis(model, entry["scenarios"], design, estimator=estimator)
     entry["seconds"] = time.perf_counter() - t0
     return entry
 
@@ -690,7 +729,16 @@ def main(argv=None) -> int:
     p.add_argument("--grid-stride", type=int, default=1, help="every n-th scenario of the 200 (1: all)")
     p.add_argument("--verbose", action="store_true", help="print the fit's stages")
     p.add_argument("--report-only", action="store_true", help="only remake the table and curve from the design files")
+    p.add_argument("--estimator", choices=("window", "kalman"), default="window",
+                   help="the noisy runs' object estimator (CatcherConfig.estimator)")
+    p.add_argument("--process-noise", type=float, default=None,
+                   help="the Kalman estimator's white-jerk density [m^2/s^5] (default CatcherConfig's)")
     args = p.parse_args(argv)
+    estimator = None
+    if args.estimator != "window" or args.process_noise is not None:
+        estimator = {"estimator": args.estimator}
+        if args.process_noise is not None:
+            estimator["process_noise"] = args.process_noise
     out = Path(args.out)
     (out / "designs").mkdir(parents=True, exist_ok=True)
     (out / "models").mkdir(parents=True, exist_ok=True)
@@ -699,7 +747,7 @@ def main(argv=None) -> int:
     summary = {}
     if not args.report_only:
         for name in args.designs:
-            entry = run_design(name, args.grid_stride, out, verbose=args.verbose)
+            entry = run_design(name, args.grid_stride, out, verbose=args.verbose, estimator=estimator)
             entry["command"], entry["host"] = command, host
             write_text(out / "designs" / f"{name}.json", dumps(entry, indent=1))
             summary[name] = entry

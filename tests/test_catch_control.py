@@ -19,6 +19,7 @@ from seds_opt.catching.control import (
     Setpoint,
     compensate_latency,
     point_tracking_acceleration,
+    steady_state_kalman,
 )
 from seds_opt.catching.simulation import CatcherConfig, simulate_catch
 from seds_opt.rollout import rk4_step
@@ -98,6 +99,75 @@ def test_observer_noise_has_the_configured_spread():
     obs = ObjectObserver(0.01, noise_position=0.002, noise_velocity=0.01, rng=np.random.default_rng(1))
     samples = np.array([obs.update(np.zeros(2), np.zeros(2))[0] for _ in range(4000)])
     assert samples.std() == pytest.approx(0.002, rel=0.05)
+
+
+def _kalman(**kw):
+    return ObjectObserver(0.01, latency=0.02, noise_position=0.002, noise_velocity=0.01, estimator="kalman",
+                          process_noise=0.001, rng=np.random.default_rng(kw.pop("seed", 0)), **kw)
+
+
+def test_kalman_observer_settles_to_the_riccati_solution_and_its_errors_have_that_spread():
+    obs = _kalman()
+    p0, v = np.array([0.1, 0.3]), np.array([0.2, -0.1])
+    errors = []
+    for k in range(6000):
+        p = p0 + v * k * 0.01
+        est_p, est_v, est_a = obs.update(p, v)
+        if k > 1000:  # the estimate at the delayed time, before latency compensation: its error is eps
+            errors.append(np.r_[obs._state[0] - (p - 0.02 * v), obs._state[1] - v])
+    _, P = steady_state_kalman(0.01, 0.002, 0.01, 0.001)
+    np.testing.assert_allclose(obs.covariance, P, rtol=1e-9)
+    errors = np.array(errors)
+    # a consistent filter: the errors' spread is the covariance it reports (the samples are correlated
+    # over the filter's memory, hence 15 %); far below the measurement's own 2 mm and 1 cm/s
+    assert errors[:, :2].std() == pytest.approx(np.sqrt(P[0, 0]), rel=0.15)
+    assert errors[:, 2:].std() == pytest.approx(np.sqrt(P[1, 1]), rel=0.15)
+    assert np.sqrt(P[0, 0]) < 0.5e-3 and np.sqrt(P[1, 1]) < 0.3e-2
+    assert obs.n_restarts == 0  # no false alarm in 6000 samples
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=6, max_size=6), st.sampled_from([0.0, 0.01, 0.05]))
+def test_kalman_observer_is_exact_without_noise_at_constant_acceleration(values, latency):
+    p0, v0, a = (np.array(values[i:i + 2]) for i in (0, 2, 4))
+    obs = ObjectObserver(0.01, latency=latency, estimator="kalman", process_noise=0.001)
+    for k in range(300):
+        t = k * 0.01
+        p, v = p0 + v0 * t + 0.5 * a * t**2, v0 + a * t
+        est_p, est_v, est_a = obs.update(p, v)
+    np.testing.assert_allclose(est_a, a, atol=1e-3)
+    np.testing.assert_allclose(est_v, v, atol=1e-5)
+    np.testing.assert_allclose(est_p, p, atol=1e-5)
+
+
+@pytest.mark.parametrize("speed", [0.15, 0.6])
+def test_kalman_observer_follows_a_sudden_turn_within_steps(speed):
+    obs = _kalman(seed=2)
+    p, v = np.zeros(2), np.array([speed, 0.0])
+    for k in range(400):
+        if k == 200:
+            v = np.array([0.0, speed])  # 90 degrees at once
+        est_p, est_v, _ = obs.update(p, v)
+        if k == 200 + 2 + 3:  # the turn reaches the filter after the 2-sample latency; then 3 samples
+            assert np.linalg.norm(est_v - v) < 0.03
+        p = p + v * 0.01
+    assert obs.n_restarts == 1
+    assert np.linalg.norm(est_v - v) < 0.01
+
+
+def test_observer_rejects_bad_settings():
+    with pytest.raises(ValueError, match="estimator"):
+        ObjectObserver(0.01, estimator="ekf")
+    with pytest.raises(ValueError, match="process_noise"):
+        ObjectObserver(0.01, estimator="kalman", process_noise=0.0)
+    with pytest.raises(ValueError, match="manoeuvre_chi2"):
+        ObjectObserver(0.01, estimator="kalman", manoeuvre_chi2=-1.0)
+    with pytest.raises(TypeError, match="rng"):
+        ObjectObserver(0.01, rng=np.random.RandomState(0))
+    with pytest.raises(ValueError, match="estimator"):
+        CatcherConfig(estimator="particle")
+    with pytest.raises(ValueError, match="process_noise"):
+        CatcherConfig(process_noise=-1.0)
 
 
 def test_point_tracking_limits_the_norm_and_keeps_the_direction():

@@ -24,14 +24,15 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from .._validation import check_positive
+from .._validation import check_choice, check_positive
 from ..exceptions import InvalidTypeError, InvalidValueError
 from ..gmm import gmr_single_state
 from ..model import DSModel
 from ..rollout import rk4_step
 
 __all__ = ["Observation", "Setpoint", "Controller", "ObjectObserver", "compensate_latency", "LearnedCatcher",
-           "ConsistentCatcher", "InterceptBaseline", "TimingLoop", "TimingOutcome", "point_tracking_acceleration"]
+           "ConsistentCatcher", "InterceptBaseline", "TimingLoop", "TimingOutcome", "point_tracking_acceleration",
+           "white_jerk_model", "steady_state_kalman"]
 
 # peak speed and peak acceleration of a minimum-jerk move of length D over T: 1.875 D / T, 5.7735 D / T^2
 MIN_JERK_PEAK_SPEED = 1.875
@@ -120,12 +121,83 @@ def point_tracking_acceleration(setpoint: Setpoint, position, velocity, *, kp: f
     return u * (max_accel / norm) if norm > max_accel else u
 
 
-class ObjectObserver:
-    """The point world's object estimate: noisy samples, a latency, an acceleration estimate.
+#: floors of the Kalman estimator's measurement noise (m, m/s): a noise-free measurement is followed
+#: to within them instead of making the innovation covariance singular
+_KALMAN_NOISE_FLOOR = (1e-6, 1e-6)
+#: prior std of the object's acceleration when the Kalman estimator starts or restarts, m/s^2
+_KALMAN_INITIAL_ACCEL_STD = 2.0
 
-    Every call to :meth:`update` samples the true object with Gaussian noise, returns the sample
-    from ``latency`` ago, estimates the object's acceleration from the returned velocities and
-    brings the delayed sample to the present with :func:`compensate_latency` (the latency is known).
+
+def white_jerk_model(dt: float, process_noise: float):
+    """Per-axis constant-acceleration model ``[p, v, a]`` driven by white jerk of spectral density ``q``.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, s.
+    process_noise : float
+        ``q``, m^2/s^5.
+
+    Returns
+    -------
+    F : ndarray of shape (3, 3)
+        Transition over ``dt``.
+    Q : ndarray of shape (3, 3)
+        Covariance of the jerk's effect over ``dt`` (the exact integral of ``e^(A s) B q B^T e^(A^T s)``).
+    """
+    dt = check_positive(dt, "dt")
+    q = check_positive(process_noise, "process_noise")
+    F = np.array([[1.0, dt, 0.5 * dt**2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    Q = q * np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6],
+                      [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+                      [dt**3 / 6, dt**2 / 2, dt]])
+    return F, Q
+
+
+def steady_state_kalman(dt: float, noise_position: float, noise_velocity: float, process_noise: float):
+    """Gain and error covariance of :class:`ObjectObserver`'s Kalman estimator once it has settled.
+
+    The discrete Riccati equation of :func:`white_jerk_model` measured in position and velocity
+    (``control.dlqe``), per axis, with the estimator's noise floors.
+
+    Returns
+    -------
+    gain : ndarray of shape (3, 2)
+        ``K`` of the update ``x+ = x- + K (z - H x-)``.
+    covariance : ndarray of shape (3, 3)
+        Error covariance of the updated estimate ``[p, v, a]``.
+    """
+    import control
+
+    F, Q = white_jerk_model(dt, process_noise)
+    sp = max(check_positive(noise_position, "noise_position", allow_zero=True), _KALMAN_NOISE_FLOOR[0])
+    sv = max(check_positive(noise_velocity, "noise_velocity", allow_zero=True), _KALMAN_NOISE_FLOOR[1])
+    H, R = np.eye(2, 3), np.diag([sp**2, sv**2])
+    _, P_prior, _ = control.dlqe(F, np.eye(3), H, Q, R)
+    P_prior = np.asarray(P_prior)
+    gain = P_prior @ H.T @ np.linalg.inv(H @ P_prior @ H.T + R)
+    covariance = (np.eye(3) - gain @ H) @ P_prior
+    return gain, 0.5 * (covariance + covariance.T)
+
+
+class ObjectObserver:
+    """The point world's object estimate: noisy samples, a latency, an estimator, latency compensation.
+
+    Every call to :meth:`update` samples the true object with Gaussian noise, takes the sample from
+    ``latency`` ago, estimates the object's state at that time and brings it to the present with
+    :func:`compensate_latency` (the latency is known). Two estimators:
+
+    * ``"window"``: the delayed sample itself, with the acceleration as the least-squares slope of
+      the last ``accel_window`` seconds of measured velocities (or an exponential average);
+    * ``"kalman"``: a constant-acceleration Kalman filter per axis (:func:`white_jerk_model`) fusing
+      the measured position and velocity with their known noise. When an innovation is implausible
+      for the model (its squared Mahalanobis distance over all axes above ``manoeuvre_chi2``: a
+      sudden turn), the filter restarts at that sample, so a manoeuvre is followed within a step
+      instead of the filter's smoothing time.
+
+    The filter's smoothing is what the catcher gains: a kinematically consistent catcher feeds the
+    estimate through the model's gains (stiff near the object), so the raw velocity noise reaches
+    the relative acceleration unfiltered.
 
     Parameters
     ----------
@@ -134,20 +206,47 @@ class ObjectObserver:
     latency : float
         Measurement delay, s (rounded to whole samples).
     noise_position, noise_velocity : float
-        Standard deviations of the measurement noise, m and m/s.
+        Standard deviations of the measurement noise, m and m/s (the Kalman filter's measurement
+        model; floors of 1e-6 keep it regular without noise).
     accel_window : float or None
-        Span (s) of the least-squares slope of the measured velocities that estimates the
-        acceleration; ``None``: an exponential average (weight 0.1) of per-step differences.
+        ``"window"`` only: span (s) of the least-squares slope of the measured velocities that
+        estimates the acceleration; ``None``: an exponential average (weight 0.1) of per-step differences.
+    estimator : {"window", "kalman"}
+    process_noise : float
+        ``"kalman"`` only: spectral density of the white jerk, m^2/s^5 (how fast the filter lets
+        the acceleration change). The default 1e-3 lets it drift by 3 cm/s^2 in a second (a rolling
+        or sliding object's friction changes slowly; its events, a turn or a stop, restart the filter);
+        on a validation draw of 100 scenarios (not the grid: other speeds, directions, turn time and
+        noise seed) it gave the lowest median contact speed of 1e-3 ... 1 for three catching models
+        (lower values, tried on one, went on falling: the draw's laws are piecewise constant in
+        acceleration, exactly the filter's model; 1e-3 stays at the physical assumption).
+    manoeuvre_chi2 : float, optional
+        ``"kalman"`` only: restart threshold on the innovation's squared Mahalanobis distance
+        (``2 d`` degrees of freedom); default its 1 - 1e-7 quantile (38.2 in 2-D: a false restart
+        once in some 28 hours at 100 Hz).
     rng : numpy.random.Generator
     """
 
     def __init__(self, dt: float, *, latency: float = 0.0, noise_position: float = 0.0, noise_velocity: float = 0.0,
-                 accel_window: float | None = 0.2, rng: np.random.Generator | None = None):
+                 accel_window: float | None = 0.2, estimator: str = "window", process_noise: float = 1e-3,
+                 manoeuvre_chi2: float | None = None, rng: np.random.Generator | None = None):
         self.dt = check_positive(dt, "dt")
         self.delay = int(round(check_positive(latency, "latency", allow_zero=True) / dt))
         self.noise_position = check_positive(noise_position, "noise_position", allow_zero=True)
         self.noise_velocity = check_positive(noise_velocity, "noise_velocity", allow_zero=True)
+        if accel_window is not None:
+            check_positive(accel_window, "accel_window")
         self.n_window = None if accel_window is None else max(2, int(round(accel_window / dt)) + 1)
+        self.estimator = check_choice(estimator, "estimator", {"window", "kalman"})
+        self.process_noise = check_positive(process_noise, "process_noise")
+        self.manoeuvre_chi2 = None if manoeuvre_chi2 is None else check_positive(manoeuvre_chi2, "manoeuvre_chi2")
+        if self.estimator == "kalman":
+            self._F, self._Q = white_jerk_model(self.dt, self.process_noise)
+            self._R = np.diag([max(self.noise_position, _KALMAN_NOISE_FLOOR[0]) ** 2,
+                               max(self.noise_velocity, _KALMAN_NOISE_FLOOR[1]) ** 2])
+            self._P0 = np.diag([self._R[0, 0], self._R[1, 1], _KALMAN_INITIAL_ACCEL_STD**2])
+        if rng is not None and not isinstance(rng, np.random.Generator):
+            raise InvalidTypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         self.rng = np.random.default_rng(0) if rng is None else rng
         self.reset()
 
@@ -157,6 +256,10 @@ class ObjectObserver:
         self._recent_v = None if self.n_window is None else deque(maxlen=self.n_window)
         self._prev_v = None
         self.acceleration = None
+        self._state = None  # Kalman: (3, d), rows position, velocity, acceleration at the delayed time
+        self._P = None  # (3, 3), the same for every axis
+        self._n_samples = 0
+        self.n_restarts = 0
 
     def update(self, position, velocity):
         """Sample the true object state; return the estimate ``(position, velocity, acceleration)`` now."""
@@ -165,8 +268,14 @@ class ObjectObserver:
             self.acceleration = np.zeros(d)
         self._history.append((position + self.rng.normal(0, self.noise_position, d),
                               velocity + self.rng.normal(0, self.noise_velocity, d)))
+        self._n_samples += 1
         om, vm = self._history[0]
-        if self.n_window is not None:
+        if self.estimator == "kalman":
+            # until the latency's samples have arrived the delayed sample is still the first one: fused once
+            if self._n_samples == 1 or self._n_samples > self.delay + 1:
+                self._kalman_update(om, vm)
+            om, vm, self.acceleration = self._state[0].copy(), self._state[1].copy(), self._state[2].copy()
+        elif self.n_window is not None:
             self._recent_v.append(vm)
             if len(self._recent_v) >= 2:
                 V = np.asarray(self._recent_v)
@@ -177,6 +286,46 @@ class ObjectObserver:
         self._prev_v = vm
         om, vm = compensate_latency(om, vm, self.acceleration, self.delay * self.dt)
         return om, vm, self.acceleration
+
+    def _kalman_update(self, pm, vm) -> None:
+        """One predict-and-fuse step of the filter on the sample ``(pm, vm)`` (the first one starts it)."""
+        if self._state is None:
+            self._restart(pm, vm)
+        else:
+            F = self._F
+            x = F @ self._state
+            P = F @ self._P @ F.T + self._Q
+            innovation = np.vstack([pm, vm]) - x[:2]  # (2, d)
+            S = P[:2, :2] + self._R
+            S_inv = np.linalg.inv(S)
+            nis = float(np.einsum("id,ij,jd->", innovation, S_inv, innovation))
+            if nis > self._manoeuvre_threshold(pm.size):
+                self._restart(pm, vm)
+                self.n_restarts += 1
+            else:
+                K = P[:, :2] @ S_inv  # (3, 2)
+                self._state = x + K @ innovation
+                IKH = np.eye(3)
+                IKH[:, :2] -= K
+                self._P = IKH @ P @ IKH.T + K @ self._R @ K.T  # Joseph form: stays symmetric positive
+
+    @property
+    def covariance(self) -> np.ndarray | None:
+        """The Kalman estimator's error covariance of ``[p, v, a]`` per axis (3, 3), or None (no estimate yet)."""
+        return None if self._P is None else self._P.copy()
+
+    def _restart(self, pm, vm) -> None:
+        self._state = np.vstack([pm, vm, np.zeros_like(pm)])
+        self._P = self._P0.copy()
+
+    def _manoeuvre_threshold(self, d: int) -> float:
+        if self.manoeuvre_chi2 is None:
+            from scipy.stats import chi2
+
+            # a false alarm costs the filter's whole memory (the loop's noise floor doubled at 1e-4 a step,
+            # tests/test_second_order.py), a real manoeuvre at the grid's slowest 0.15 m/s is some 400
+            self.manoeuvre_chi2 = float(chi2.ppf(1.0 - 1e-7, 2 * d))
+        return self.manoeuvre_chi2
 
 
 @dataclass(frozen=True)

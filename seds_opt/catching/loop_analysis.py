@@ -260,19 +260,25 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
     """Poles, disturbance gains and noise floor of the consistent catcher's loop (python-control).
 
     The noise floor is exact for the linearised loop: white measurement noise of the config's
-    standard deviations per sample, delayed by the latency, brought forward by the observer's
-    latency compensation with its least-squares acceleration estimate (a finite window of the same
-    delayed velocity samples, so the errors are correlated): the loop state is augmented with that
-    window of noise samples and ``control.dlyap`` gives the stationary covariance, for an object at
-    rest at the attractor.
+    standard deviations per sample, delayed by the latency, estimated by the observer and brought
+    forward by its latency compensation, for an object at rest at the attractor; ``control.dlyap``
+    gives the stationary covariance of the loop state augmented with the estimator's state:
+
+    * ``estimator="window"``: the delayed sample with its least-squares acceleration (a finite
+      window of the same delayed velocity samples, so the errors are correlated): the augmented
+      state is that window of noise samples;
+    * ``estimator="kalman"``: the settled filter (:func:`~seds_opt.catching.control.steady_state_kalman`),
+      whose estimation error ``eps+ = (I - K H) F eps + K n`` is the augmented state (the delay
+      only shifts white noise; the manoeuvre restart, a rare event at rest, is not modelled).
 
     Parameters
     ----------
     model : DSModel
         ``structure="second_order"``.
     config : CatcherConfig, optional
-        ``dt``, ``noise_position``, ``noise_velocity``, ``latency`` and ``accel_window`` (which must not
-        be None: the exponential average is not modelled).
+        ``dt``, ``noise_position``, ``noise_velocity``, ``latency``, ``estimator`` and, for the window,
+        ``accel_window`` (which must not be None: the exponential average is not modelled) or, for
+        the Kalman filter, ``process_noise``.
     max_measurement_error : float, optional
         Bound on ``|e|`` for the error bound; default 3 times the RMS of ``e`` in the noise model.
     max_acceleration_error : float, optional
@@ -291,7 +297,7 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
     if not isinstance(model, DSModel) or model.structure != "second_order":
         raise InvalidValueError("consistent_loop_analysis needs a DSModel with structure='second_order'")
     cfg = CatcherConfig() if config is None else config
-    if cfg.accel_window is None:
+    if cfg.estimator == "window" and cfg.accel_window is None:
         raise InvalidValueError("consistent_loop_analysis models the least-squares acceleration window; "
                                 "config.accel_window is None")
     dt, sp, sv = cfg.dt, cfg.noise_position, cfg.noise_velocity
@@ -309,34 +315,22 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
     B_d = np.vstack([0.5 * dt**2 * I, dt * I])
     A_d = np.block([[I, dt * I], [Z, I]]) + B_d @ J_v
     poles_d = np.linalg.eigvals(A_d)
-    # noise register R_k = [n_k, n_(k-1), ...], n = [n_p, n_v] (2 m each), as long as delay + window
     delay = int(round(cfg.latency / dt))
-    n_win = max(2, int(round(cfg.accel_window / dt)) + 1)
-    L = delay + n_win
-    k = np.arange(n_win) - 0.5 * (n_win - 1)
-    weights = k[::-1] / (dt * float(k @ k))  # slope of the window, newest sample first
     tau = delay * dt
-    Ex = np.zeros((m, 2 * m * L))  # e_x, e_v and a_hat as linear maps of the register
-    Ev = np.zeros((m, 2 * m * L))
-    Ea = np.zeros((m, 2 * m * L))
-    for j in range(n_win):
-        Ea[:, 2 * m * (delay + j) + m: 2 * m * (delay + j) + 2 * m] = weights[j] * I
-    Ex[:, 2 * m * delay: 2 * m * delay + m] = I
-    Ex[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = tau * I
-    Ex += 0.5 * tau**2 * Ea
-    Ev[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = I
-    Ev += tau * Ea
+    if cfg.estimator == "kalman":
+        A_est, G_est, Ex, Ev, Ea = _kalman_error_model(cfg, m, tau)
+    else:
+        A_est, G_est, Ex, Ev, Ea = _window_error_model(cfg, m, delay)
     M = J_v @ np.vstack([Ex, Ev]) - Ea  # the disturbance of the command
-    shift = np.eye(2 * m * L, k=-2 * m)
-    new = np.vstack([np.eye(2 * m), np.zeros((2 * m * (L - 1), 2 * m))])
-    A_aug = np.block([[A_d, B_d @ M], [np.zeros((2 * m * L, n)), shift]])
-    G_aug = np.vstack([np.zeros((n, 2 * m)), new])
+    n_est = A_est.shape[0]
+    A_aug = np.block([[A_d, B_d @ M], [np.zeros((n_est, n)), A_est]])
+    G_aug = np.vstack([np.zeros((n, 2 * m)), G_est])
     W = np.diag(np.r_[np.full(m, sp**2), np.full(m, sv**2)])
     rms, e_rms, a_rms = 0.0, 0.0, 0.0
     if sp > 0 or sv > 0:
         S = np.asarray(control.dlyap(A_aug, G_aug @ W @ G_aug.T))
         rms = float(np.sqrt(np.trace(S[:m, :m])))
-        R = S[n:, n:]  # the register's covariance: block-diagonal white noise
+        R = S[n:, n:]  # the estimator state's covariance
         E = np.vstack([Ex, Ev])
         e_rms = float(np.sqrt(np.trace(E @ R @ E.T)))
         a_rms = float(np.sqrt(np.trace(Ea @ R @ Ea.T)))
@@ -350,3 +344,52 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
         stable=bool(np.all(poles.real < 0) and np.all(np.abs(poles_d) < 1)),
         hinf_measurement=hinf_e, hinf_acceleration=hinf_a,
         position_error_bound=hinf_e * e_max + hinf_a * a_max, stationary_position_rms=rms)
+
+
+def _window_error_model(cfg, m: int, delay: int):
+    """The window estimator's errors as linear maps of a register of the last noise samples.
+
+    Returns ``(A, G, Ex, Ev, Ea)``: the register ``R_k = [n_k, n_(k-1), ...]`` (``n = [n_p, n_v]``, 2 m
+    each, as long as delay + window) evolves as ``R+ = A R + G n``; ``e_x = Ex R``, ``e_v = Ev R`` and
+    the acceleration estimate ``a_hat = Ea R``.
+    """
+    dt = cfg.dt
+    I = np.eye(m)
+    n_win = max(2, int(round(cfg.accel_window / dt)) + 1)
+    L = delay + n_win
+    k = np.arange(n_win) - 0.5 * (n_win - 1)
+    weights = k[::-1] / (dt * float(k @ k))  # slope of the window, newest sample first
+    tau = delay * dt
+    Ex = np.zeros((m, 2 * m * L))
+    Ev = np.zeros((m, 2 * m * L))
+    Ea = np.zeros((m, 2 * m * L))
+    for j in range(n_win):
+        Ea[:, 2 * m * (delay + j) + m: 2 * m * (delay + j) + 2 * m] = weights[j] * I
+    Ex[:, 2 * m * delay: 2 * m * delay + m] = I
+    Ex[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = tau * I
+    Ex += 0.5 * tau**2 * Ea
+    Ev[:, 2 * m * delay + m: 2 * m * delay + 2 * m] = I
+    Ev += tau * Ea
+    shift = np.eye(2 * m * L, k=-2 * m)
+    new = np.vstack([np.eye(2 * m), np.zeros((2 * m * (L - 1), 2 * m))])
+    return shift, new, Ex, Ev, Ea
+
+
+def _kalman_error_model(cfg, m: int, tau: float):
+    """The settled Kalman estimator's error ``eps = [eps_p, eps_v, eps_a]`` (m each) for an object at rest.
+
+    Returns ``(A, G, Ex, Ev, Ea)`` with ``eps+ = A eps + G n`` and the latency-compensated errors
+    ``e_x = Ex eps``, ``e_v = Ev eps``, ``e_a = Ea eps``.
+    """
+    from .control import steady_state_kalman, white_jerk_model
+
+    F, _ = white_jerk_model(cfg.dt, cfg.process_noise)
+    K, _ = steady_state_kalman(cfg.dt, cfg.noise_position, cfg.noise_velocity, cfg.process_noise)
+    H = np.eye(2, 3)
+    I = np.eye(m)
+    A = np.kron((np.eye(3) - K @ H) @ F, I)
+    G = np.kron(K, I)
+    Ex = np.kron(np.array([[1.0, tau, 0.5 * tau**2]]), I)
+    Ev = np.kron(np.array([[0.0, 1.0, tau]]), I)
+    Ea = np.kron(np.array([[0.0, 0.0, 1.0]]), I)
+    return A, G, Ex, Ev, Ea

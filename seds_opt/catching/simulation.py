@@ -118,6 +118,11 @@ class CatcherConfig:
     earlier per-step exponential average of velocity differences, whose noise grows as the step
     shrinks: with it a braking object's catch point came out 0.43-0.46 s early under noise, with the
     0.2 s window within 30 ms (``seds-opt timing-report``, its braking table).
+
+    ``estimator`` is the observer's (:class:`~seds_opt.catching.control.ObjectObserver`):
+    ``"window"`` (the delayed sample and the window's acceleration) or ``"kalman"`` (a
+    constant-acceleration Kalman filter of the position and velocity samples, white jerk of spectral
+    density ``process_noise`` m^2/s^5, restarting on a manoeuvre; ``accel_window`` is then unused).
     """
 
     dt: float = 0.01
@@ -134,6 +139,8 @@ class CatcherConfig:
     baseline_speed: float = 1.0
     accel_window: float | None = 0.2
     seed: int = 0
+    estimator: str = "window"
+    process_noise: float = 1e-3
 
     def __post_init__(self):
         for name in ("dt", "t_max", "kp", "kv", "max_accel", "position_threshold", "velocity_threshold",
@@ -143,6 +150,8 @@ class CatcherConfig:
             check_positive(getattr(self, name), name, allow_zero=True)
         if self.accel_window is not None:
             check_positive(self.accel_window, "accel_window")
+        check_choice(self.estimator, "estimator", {"window", "kalman"})
+        check_positive(self.process_noise, "process_noise")
 
 
 @dataclass(frozen=True)
@@ -235,6 +244,7 @@ def simulate_catch(
     controller = _controller(model, timing, cfg, d)
     observer = ObjectObserver(cfg.dt, latency=cfg.latency, noise_position=cfg.noise_position,
                               noise_velocity=cfg.noise_velocity, accel_window=cfg.accel_window,
+                              estimator=cfg.estimator, process_noise=cfg.process_noise,
                               rng=np.random.default_rng(cfg.seed))
     vc = np.zeros(d)
     n_steps = int(np.ceil(cfg.t_max / cfg.dt))
