@@ -214,6 +214,76 @@ DESIGNS.update({
                                 "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
     "t04_c04_rot_frecw_l5": {**_G04, "closing": _cruise(0.004, 0.04, 4.0), "K": 6, **_ROT, "thin": 2,
                              "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... a cruise fast enough for the 1 cm from contact to rendezvous in ~1.2 s (a cruise at v_c needs about
+    # 1 cm / v_c), a faster approach (time weight 60 / 80) to reach 2 cm sooner, more components to hold it
+    "c085_t03_tw60_rot_frecw_l5": {**_G04, "time_weight": 60.0, "closing": _cruise(0.0085, 0.03), "K": 6, **_ROT,
+                                   "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c085_t03_K10_rot_frecw_l5": {**_G04, "closing": _cruise(0.0085, 0.03), "K": 10, **_ROT, "thin": 2,
+                                  "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c07_t035_m8_tw80_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.007, 0.035, 8.0), "K": 6,
+                                      **_ROT, "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c05_t04_K10_phases_rot_frecw_l5": {**_G04, "closing": _cruise(0.005, 0.04), "K": 10, **_ROT, "thin": 2,
+                                        "groups": True, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... the cruise's graded part switched off sharply below 3 cm (m 10), so that the contact is the cruise's
+    "c08_t03_m10_rot_frecw_l5": {**_G04, "closing": _cruise(0.008, 0.03, 10.0), "K": 6, **_ROT, "thin": 2,
+                                 "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t03_m10_tw60_rot_frecw_l5": {**_G04, "time_weight": 60.0, "closing": _cruise(0.008, 0.03, 10.0), "K": 6,
+                                      **_ROT, "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw60_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                          "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 6, **_ROT,
+                                          "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... around the best of these (c07_t035_m8_tw80): a sharper switch, a faster approach, more components,
+    # a gentler cruise
+    "c07_t035_m10_tw80_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.007, 0.035, 10.0), "K": 6,
+                                       **_ROT, "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c07_t035_m8_tw120_rot_frecw_l5": {**_G04, "time_weight": 120.0, "closing": _cruise(0.007, 0.035, 8.0), "K": 6,
+                                       **_ROT, "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c07_t035_m8_tw80_K10_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.007, 0.035, 8.0),
+                                          "K": 10, **_ROT, "thin": 2,
+                                          "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c06_t035_m8_tw80_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.006, 0.035, 8.0), "K": 6,
+                                      **_ROT, "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... and around c08_t035_m10_f4_tw60 (catch time falling with the object's speed)
+    "c08_t035_m10_f4_tw80_rot_frecw_l5": {**_G04, "time_weight": 80.0,
+                                          "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 6, **_ROT,
+                                          "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c09_t035_m10_f4_tw60_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                          "closing": _cruise(0.009, 0.035, 10.0, far_rate=4.0), "K": 6, **_ROT,
+                                          "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw60_rot_frecw2_l5": {**_G04, "time_weight": 60.0,
+                                           "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 6, **_ROT,
+                                           "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0,
+                                                                             "distances": (0.02, 0.03, 0.05, 0.08,
+                                                                                           0.12)}},
+    "c08_t035_m10_f4_tw60_K8_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                             "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 8, **_ROT,
+                                             "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... ten components (c07_t035_m8_tw80_K10: the first with the catch time near 3 s and falling with speed)
+    "c065_t035_m8_tw80_K10_rot_frecw_l5": {**_G04, "time_weight": 80.0, "closing": _cruise(0.0065, 0.035, 8.0),
+                                           "K": 10, **_ROT, "thin": 2,
+                                           "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c07_t035_m8_tw120_K10_rot_frecw_l5": {**_G04, "time_weight": 120.0, "closing": _cruise(0.007, 0.035, 8.0),
+                                           "K": 10, **_ROT, "thin": 2,
+                                           "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c07_t035_m10_f4_tw80_K10_rot_frecw_l5": {**_G04, "time_weight": 80.0,
+                                              "closing": _cruise(0.007, 0.035, 10.0, far_rate=4.0), "K": 10, **_ROT,
+                                              "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw60_K10_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                              "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 10, **_ROT,
+                                              "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    # ... eight components (c08_t035_m10_f4_tw60_K8: 0.98 cm/s and 2.95 s from the demonstrated start)
+    "c075_t035_m10_f4_tw60_K8_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                              "closing": _cruise(0.0075, 0.035, 10.0, far_rate=4.0), "K": 8, **_ROT,
+                                              "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw80_K8_rot_frecw_l5": {**_G04, "time_weight": 80.0,
+                                             "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 8, **_ROT,
+                                             "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw60_K9_rot_frecw_l5": {**_G04, "time_weight": 60.0,
+                                             "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 9, **_ROT,
+                                             "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
+    "c08_t035_m10_f4_tw60_K8_w10_rot_frecw_l5": {**_G04, "time_weight": 60.0, "contact_weight": 10.0,
+                                                 "closing": _cruise(0.008, 0.035, 10.0, far_rate=4.0), "K": 8, **_ROT,
+                                                 "thin": 2, "closing_recoveries": {**_FREC_WIDE, "recovery_rate": 5.0}},
     "g04_rot_frec3": {**_G04, "K": 6, **_ROT, "thin": 2, "closing_recoveries": {**_FREC, "recovery_rate": 3.0}},
     "g04_rot_frec_K8": {**_G04, "K": 8, **_ROT, "thin": 2, "closing_recoveries": _FREC},
     # the first round's chosen design with the fan's speeds extended to the grid's (0.45, 0.6 m/s): its
@@ -241,7 +311,8 @@ FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_
                "graded_0.4_3_fast_rot", "cruise_0.8_fast_rot")
 # the designs drawn in the catch time against object speed panel (all of them would not be readable)
 CURVE_DESIGNS = (REFERENCE, "graded_0.4_3_fast_rot", "g04_allround", "g04_rot_frecw", "g04_rot_frecw_n025",
-                 "g04_rot_frecw_n015_l5")
+                 "g04_rot_frecw_n015_l5", "c05_t04_rot_frecw_l5", "c07_t035_m8_tw80_K10_rot_frecw_l5",
+                 "c08_t035_m10_f4_tw60_K8_rot_frecw_l5")
 
 
 def fan(n_dims: int, design: dict, rate: float = 25.0):
@@ -623,10 +694,14 @@ def report(out: Path, entries: dict) -> None:
                        f"approach_distance={d['approach_distance']} m{extra} | K={d['K']}{weight}{phases}{fit_opts} |")
     commands = sorted({e["command"] for e in entries.values()})
     hosts = sorted({e["host"] for e in entries.values()})
+    # files from before the estimator option were all measured with the window
+    estimators = sorted({", ".join(f"{k}={v}" for k, v in (e.get("estimator") or {"estimator": "window"}).items())
+                         for e in entries.values()})
     text = "\n".join([
         "# Closing designs: contact speed against catch time", "",
         "Made by `scripts/closing_designs.py`; commands:", "", *[f"    {c}" for c in commands], "",
         "Hosts and load (`uptime` at the start of each command): " + "; ".join(hosts), "",
+        "Object estimator of the noisy runs (`CatcherConfig`): " + "; ".join(estimators) + ".", "",
         "Noise of the issue on the grid (2 mm, 1 cm/s, 20 ms latency); contact speed = |Δẋ| when |Δx| first drops "
         "below 2 cm; rendezvous |Δx| < 1 cm and |Δẋ| < 2 cm/s; ratios and contact speeds over moving objects: "
         f"object speed at the start >= {MOVING} m/s (median contact speed, median ratio, p90 ratio), or at "
@@ -652,7 +727,8 @@ def report(out: Path, entries: dict) -> None:
     # labelled: the first round, the reference and the highlighted designs (CURVE_DESIGNS); the other
     # second-round designs are grey triangles (their numbers are in the table)
     highlighted = [n for n in measured if n in CURVE_DESIGNS or n in FIRST_ROUND]
-    colors = {n: ("k" if n == REFERENCE else f"C{i % 10}") for i, n in enumerate(highlighted)}
+    palette = [f"C{i}" for i in range(10) if i != 7]  # C7 is the unlabelled designs' grey
+    colors = {n: ("k" if n == REFERENCE else palette[i % len(palette)]) for i, n in enumerate(highlighted)}
     for n in measured:
         e = entries[n]
         ref = n == REFERENCE
@@ -686,7 +762,8 @@ def report(out: Path, entries: dict) -> None:
     ax.yaxis.set_minor_formatter(NullFormatter())
     ax.set_xlim(right=ax.get_xlim()[1] + 1.0)
     ax.set_title("Contact speed against catch time\n(square: shipped first-order model; circles: first round; "
-                 "triangles: second round, grey: not labelled)", fontsize=9)
+                 "triangles: later rounds, grey: not labelled)\nobject estimator: " + "; ".join(estimators),
+                 fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax3.axhline(10.0, color="C3", ls="--", lw=0.8)
     ax3.axvline(entries[REFERENCE]["median_catch_time"] if REFERENCE in entries else 4.56, color="k", ls=":", lw=0.8)

@@ -1,5 +1,6 @@
 """Median contact speed of a catching model on the 2-D grid, noise-free, with the measurement noise
-alone, with the latency alone, and with both (issue 12's setting): which of them sets the median.
+alone, with the latency alone, and with both (issue 12's setting; observed by the window estimator
+and by the Kalman filter): which of them sets the median.
 
     python scripts/closing_noise_split.py analysis/closing/models/t06_rot_frecw_n015_l5.json [MODEL ...]
 
@@ -22,7 +23,8 @@ from seds_opt.catching.simulation import CatcherConfig, simulate_catch
 
 # the issue's setting (NOISE) split into its measurement noise and its latency
 SETTINGS = {"noise-free": {}, "noise only": {k: v for k, v in NOISE.items() if k != "latency"},
-            "latency only": {"latency": NOISE["latency"]}, "noise and latency": NOISE}
+            "latency only": {"latency": NOISE["latency"]}, "noise and latency": NOISE,
+            "noise and latency, Kalman estimator": {**NOISE, "estimator": "kalman"}}
 
 
 def split(model) -> dict:

@@ -233,8 +233,7 @@ def test_the_consistent_loop_analysis_predicts_the_simulated_noise_floor(oscilla
     from seds_opt.catching.loop_analysis import consistent_loop_analysis
 
     est, _, _ = oscillator
-    cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02, t_max=40.0, estimator=estimator,
-                        process_noise=0.003)
+    cfg = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02, t_max=40.0, estimator=estimator)
     an = consistent_loop_analysis(est.model_, cfg)
     assert an.stable
     np.testing.assert_allclose(np.sort_complex(an.model_poles), np.sort_complex(np.linalg.eigvals(est.A_[0])),
