@@ -217,7 +217,8 @@ class ObjectObserver:
         the acceleration change). The default 1e-3 lets it drift by 3 cm/s^2 in a second (a rolling
         or sliding object's friction changes slowly; its events, a turn or a stop, restart the filter);
         on a validation draw of 100 scenarios (not the grid: other speeds, directions, turn time and
-        noise seed) it gave the lowest median contact speed of 1e-3 ... 1 for three catching models
+        noise seed) it gave the lowest median contact speed of the values tried (1e-3 to 1) for three
+        catching models
         (lower values, tried on one, went on falling: the draw's laws are piecewise constant in
         acceleration, exactly the filter's model; 1e-3 stays at the physical assumption).
     manoeuvre_chi2 : float, optional
@@ -322,8 +323,9 @@ class ObjectObserver:
         if self.manoeuvre_chi2 is None:
             from scipy.stats import chi2
 
-            # a false alarm costs the filter's whole memory (the loop's noise floor doubled at 1e-4 a step,
-            # tests/test_second_order.py), a real manoeuvre at the grid's slowest 0.15 m/s is some 400
+            # a false alarm costs the filter's whole memory (at 1e-4 a step, the loop of
+            # tests/test_second_order.py's noise-floor test had twice its predicted floor); a real turn at
+            # the grid's slowest 0.15 m/s scores some 400
             self.manoeuvre_chi2 = float(chi2.ppf(1.0 - 1e-7, 2 * d))
         return self.manoeuvre_chi2
 
