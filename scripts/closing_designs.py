@@ -357,18 +357,46 @@ def fan(n_dims: int, design: dict, rate: float = 25.0):
         start = (0.0, dist) if n_dims == 2 else (0.0, dist, 0.0)
         out += demonstrations_fan(np.zeros(n_dims), start, speeds=design.get("speeds", (0.1, 0.2, 0.3)),
                                   directions=directions, **kw)
+    n_fan = len(out)
     if design.get("start_rotations"):
         out += [rot for demo in list(out) for rot in rotated_demonstrations(demo, design["start_rotations"])]
     if design.get("recoveries"):
         out += recovery_demonstrations(np.zeros(n_dims), **design["recoveries"], **kw)
     if n_rot:
         out += [rot for demo in list(out) for rot in rotated_closings(demo, kw["approach_distance"], n_rot)]
+    if n_dims == 3 and design.get("out_of_plane"):
+        # every fan closing also arriving from above and below (turned +-90 degrees about x); the
+        # in-plane rotations alone leave catches from out of the plane to extrapolation
+        out += [closing for demo in out[:n_fan] for closing in _closings_out_of_plane(demo, kw["approach_distance"])]
     if design.get("closing_recoveries"):
         rate = design["closing_recoveries"]["recovery_rate"]  # a number, or a rate law given as a profile
         out += closing_recoveries(profile_of(design), recovery_starts(n_dims, design),
                                   recovery_rate=ClosingProfile(**rate) if isinstance(rate, dict) else rate,
                                   end_distance=kw.get("end_distance", 1e-3), rate=50.0)
     return out
+
+
+def _closings_out_of_plane(demo, approach_distance: float) -> list:
+    """The closing phase of ``demo`` (3-D) turned by +-90 degrees about the x axis, about the object."""
+    from seds_opt.catching.demonstrations import CatchDemonstration
+
+    x = demo.object - demo.catcher
+    k0 = int(np.flatnonzero(np.linalg.norm(x, axis=1) <= approach_distance * (1 + 1e-9))[0])
+    t, obj, x = demo.t[k0:], demo.object[k0:], x[k0:]
+    out = []
+    for a in (np.pi / 2, -np.pi / 2):
+        R = np.eye(3)
+        R[1:, 1:] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        out.append(CatchDemonstration(t - t[0], obj - x @ R.T, obj))  # the object keeps its path
+    return out
+
+
+def _sphere(n: int) -> np.ndarray:
+    """``n`` unit vectors of a Fibonacci sphere, shape (n, 3)."""
+    k = np.arange(n)
+    z = 1 - 2 * (k + 0.5) / n
+    phi = np.pi * (3 - np.sqrt(5)) * k
+    return np.column_stack([np.sqrt(1 - z**2) * np.cos(phi), np.sqrt(1 - z**2) * np.sin(phi), z])
 
 
 def recovery_starts(n_dims: int, design: dict) -> list:
@@ -381,6 +409,18 @@ def recovery_starts(n_dims: int, design: dict) -> list:
     c = design["closing_recoveries"]
     profile = profile_of(design)
     starts = []
+    if n_dims == 3 and design.get("out_of_plane"):
+        # bearings all over the sphere (as many as the plane's plus 6), each with the errors outwards,
+        # inwards and along one tangent either way (the tangent alternating between two from bearing to bearing)
+        for r in c["distances"]:
+            for i, u in enumerate(_sphere(c["n_bearings"] + 6)):
+                t1 = np.cross(u, [0.0, 0.0, 1.0])
+                t1 = t1 / np.linalg.norm(t1) if np.linalg.norm(t1) > 1e-6 else np.array([1.0, 0.0, 0.0])
+                t = t1 if i % 2 == 0 else np.cross(u, t1)
+                for e in c["errors"]:
+                    for w in (u, t, -u, -t):
+                        starts.append((r * u, -float(profile.speed(r)) * u + e * w))
+        return starts
     for r in c["distances"]:
         for i in range(c["n_bearings"]):
             b = 2 * np.pi * i / c["n_bearings"]
