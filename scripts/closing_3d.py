@@ -22,46 +22,23 @@ import time
 from pathlib import Path
 
 import numpy as np
-from closing_designs import DESIGNS, MOVING, NOISE, _cpu_name, fan, fit  # the same folder
+from closing_designs import DESIGNS, MOVING, _cpu_name, fan, fit, measure  # the same folder
 
 from seds_opt._io import write_text
 from seds_opt._json import dumps
-from seds_opt.catching.grid import default_catching_model, scenario_grid
-from seds_opt.catching.simulation import CatcherConfig, simulate_catch
+from seds_opt.catching.grid import default_catching_model
 
-CURVE_SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4)
+#: a contact this fast is a fly-through, not a catch (the closing designs touch at 1-2 cm/s)
+HARD_CONTACT = 0.2
 
 
-def measure(model, config: CatcherConfig) -> dict:
-    """Rendezvous, contact speeds and ratios (as ``closing_designs.py`` counts them), catch times, in 3-D."""
-    rows = []
-    for s in scenario_grid(n_space_dims=3):
-        r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=config)
-        contact = bool(np.isfinite(r.contact_relative_speed))
-        rows.append({"law": s["law"].kind, "speed": s["speed"], "rendezvous": bool(r.rendezvous),
-                     "catch_time": r.catch_time if r.rendezvous else None,
-                     "contact_speed": r.contact_relative_speed if contact else None,
-                     "object_speed_at_contact": r.object_speed if contact else 0.0})
-
-    def stats(moving):
-        sel = [r for r in rows if moving(r) and r["contact_speed"] is not None]
-        speeds = np.array([r["contact_speed"] for r in sel])
-        ratios = np.array([r["contact_speed"] / r["object_speed_at_contact"] for r in sel
-                           if r["object_speed_at_contact"] > 0])
-        return {"n": len(sel), "median_contact_speed": float(np.median(speeds)),
-                "median_contact_ratio": float(np.median(ratios)), "p90_contact_ratio": float(np.percentile(ratios, 90)),
-                "contacts_above_20cm_s": int(np.sum(speeds > 0.2)), "max_contact_speed": float(speeds.max())}
-
-    times = [r["catch_time"] for r in rows if r["rendezvous"]]
-    start, speed = (0.0, 0.4, 0.0), lambda v: (v, 0.0, 0.0)
-    demo = simulate_catch(model, start, speed(0.2))
-    return {"rendezvous": sum(r["rendezvous"] for r in rows), "n_scenarios": len(rows),
-            "moving_at_start": stats(lambda r: r["speed"] >= MOVING),
-            "moving_at_contact": stats(lambda r: r["object_speed_at_contact"] >= MOVING),
-            "median_catch_time": float(np.median(times)) if times else None,
-            "demo_start_catch_time": demo.catch_time, "demo_start_contact_speed": demo.contact_relative_speed,
-            "catch_time_by_speed": {str(v): simulate_catch(model, start, speed(v)).catch_time for v in CURVE_SPEEDS},
-            "scenarios": rows}
+def measure_3d(model, estimator: str) -> dict:
+    """``closing_designs.measure`` on the 3-D grid, with the moving objects' hard contacts counted."""
+    out = measure(model, 1, {"estimator": estimator}, n_dims=3)
+    speeds = [r["contact_speed"] for r in out["scenarios"] if r["speed"] >= MOVING and r["contact_speed"] is not None]
+    out["contacts_above_20cm_s"] = int(sum(v > HARD_CONTACT for v in speeds))
+    out["max_contact_speed"] = float(max(speeds))
+    return out
 
 
 def main(argv=None) -> int:
@@ -83,11 +60,11 @@ def main(argv=None) -> int:
     est = fit(demos, design)  # raises on a failed solve or certificate: no model is measured then
     fit_seconds = time.perf_counter() - t0
     est.save(out / "models" / f"{name}.json")
-    config = CatcherConfig(**NOISE, estimator=args.estimator)
     entry = {"design": design, "n_demos": len(demos), "fit_seconds": fit_seconds,
              "status": est.result_.to_dict().get("status"), "certified": bool(est.certificate_.passed),
              "lyapunov_condition": float(np.linalg.cond(est.model_.lyapunov)), "estimator": args.estimator,
-             "model": measure(est.model_, config), "shipped_first_order": measure(default_catching_model(3), config),
+             "model": measure_3d(est.model_, args.estimator),
+             "shipped_first_order": measure_3d(default_catching_model(3), args.estimator),
              "command": "python scripts/closing_3d.py " + " ".join(sys.argv[1:] if argv is None else argv),
              "host": host}
     entry["seconds"] = time.perf_counter() - t0

@@ -39,7 +39,9 @@ import numpy as np
 from seds_opt._io import write_text
 from seds_opt._json import dumps
 from seds_opt.catching.demonstrations import (
+    CatchDemonstration,
     ClosingProfile,
+    closing_phase,
     closing_recoveries,
     demonstrations_fan,
     recovery_demonstrations,
@@ -378,11 +380,7 @@ def fan(n_dims: int, design: dict, rate: float = 25.0):
 
 def _closings_out_of_plane(demo, approach_distance: float) -> list:
     """The closing phase of ``demo`` (3-D) turned by +-90 degrees about the x axis, about the object."""
-    from seds_opt.catching.demonstrations import CatchDemonstration
-
-    x = demo.object - demo.catcher
-    k0 = int(np.flatnonzero(np.linalg.norm(x, axis=1) <= approach_distance * (1 + 1e-9))[0])
-    t, obj, x = demo.t[k0:], demo.object[k0:], x[k0:]
+    t, obj, x = closing_phase(demo, approach_distance)
     out = []
     for a in (np.pi / 2, -np.pi / 2):
         R = np.eye(3)
@@ -481,10 +479,13 @@ def noisy_config(estimator: dict | None = None) -> CatcherConfig:
     return CatcherConfig(**NOISE, **(estimator or {}))
 
 
-def measure(model, grid_stride: int, estimator: dict | None = None) -> dict:
-    """The issue's numbers for one model (see the module docstring), with every scenario's outcome."""
+def measure(model, grid_stride: int, estimator: dict | None = None, n_dims: int = 2) -> dict:
+    """The issue's numbers for one model (see the module docstring), with every scenario's outcome.
+
+    ``n_dims`` 3: the 3-D grid (``scenario_grid(n_space_dims=3)``) and the demonstrated start in 3-D.
+    """
     noisy = noisy_config(estimator)
-    scenarios = scenario_grid()[::grid_stride]
+    scenarios = scenario_grid(n_space_dims=n_dims)[::grid_stride]
     rows = []
     for s in scenarios:
         r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=noisy)
@@ -499,8 +500,9 @@ def measure(model, grid_stride: int, estimator: dict | None = None) -> dict:
     # object's speed at contact (a braking object nearly at rest makes the ratio explode)
     at_start = _contact_stats(rows, lambda r: r["speed"] >= MOVING)
     at_contact = _contact_stats(rows, lambda r: r["object_speed_at_contact"] >= MOVING)
-    demo = simulate_catch(model, (0.0, 0.4), (0.2, 0.0))
-    curve = [simulate_catch(model, (0.0, 0.4), (v, 0.0)).catch_time for v in CURVE_SPEEDS]
+    pad = (0.0,) * (n_dims - 2)
+    demo = simulate_catch(model, (0.0, 0.4, *pad), (0.2, 0.0, *pad))
+    curve = [simulate_catch(model, (0.0, 0.4, *pad), (v, 0.0, *pad)).catch_time for v in CURVE_SPEEDS]
     return {
         "n_scenarios": len(scenarios),
         "rendezvous": rendezvous,

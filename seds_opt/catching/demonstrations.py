@@ -39,6 +39,7 @@ __all__ = [
     "minimum_jerk_catch",
     "demonstrations_fan",
     "rotated_closings",
+    "closing_phase",
     "rotated_demonstrations",
     "recovery_demonstrations",
     "closing_recoveries",
@@ -489,18 +490,40 @@ def rotated_closings(demo: CatchDemonstration, approach_distance: float, n_rotat
     InvalidValueError
         A non-positive ``approach_distance``, or fewer than 3 samples within it.
     """
+    t, obj, x = closing_phase(demo, approach_distance)
+    n = check_int(n_rotations, "n_rotations", minimum=1)
+    return [CatchDemonstration(t - t[0], obj - x @ R.T, obj) for R in _turns(demo.n_dims, n)]
+
+
+def closing_phase(demo: CatchDemonstration, approach_distance: float):
+    """The samples of ``demo`` from the first one within ``approach_distance`` of the object on.
+
+    Returns
+    -------
+    t : ndarray of shape (n,)
+        Their times, s (from the demonstration's start).
+    object : ndarray of shape (n, d)
+        The object's positions, m.
+    x : ndarray of shape (n, d)
+        The relative positions ``object - catcher``, m.
+
+    Raises
+    ------
+    InvalidTypeError
+        ``demo`` not a :class:`CatchDemonstration`.
+    InvalidValueError
+        A non-positive ``approach_distance``, or fewer than 3 samples within it.
+    """
     if not isinstance(demo, CatchDemonstration):
         raise InvalidTypeError(f"demo must be a CatchDemonstration, got {type(demo).__name__}")
     r_pre = check_positive(approach_distance, "approach_distance")
-    n = check_int(n_rotations, "n_rotations", minimum=1)
     x = demo.object - demo.catcher
     inside = np.flatnonzero(np.linalg.norm(x, axis=1) <= r_pre * (1 + 1e-9))
     if inside.size < 3:
         raise InvalidValueError(f"the demonstration has {inside.size} samples within approach_distance "
                                 f"({r_pre} m); a closing phase needs at least 3")
     k0 = int(inside[0])
-    t, obj, x = demo.t[k0:], demo.object[k0:], x[k0:]
-    return [CatchDemonstration(t - t[0], obj - x @ R.T, obj) for R in _turns(demo.n_dims, n)]
+    return demo.t[k0:], demo.object[k0:], x[k0:]
 
 
 def _turns(n_dims: int, n: int) -> list[np.ndarray]:
