@@ -58,6 +58,7 @@ NOISE = {"noise_position": 0.002, "noise_velocity": 0.01, "latency": 0.02}
 MOVING = 0.05  # m/s: objects at least this fast count as moving
 CURVE_SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4)
 N_FAN = 24  # 2-D fan: 8 directions x 3 speeds (rotated closings follow them)
+URGENCY_SPEED = 0.2  # m/s: the object speed at which an urgent design's time weight is its time_weight
 
 # name: demonstrator (time_weight, approach_distance, closing profile or approach_rate) and fit
 # (K, contact weight w and its length scale: sample weights 1 + w exp(-|x| / scale), as the Katana
@@ -320,6 +321,25 @@ DESIGNS.update({
     "g04_allround_rec_K10": {**_G04, "K": 10, "start_rotations": 7, "thin": 3,
                              "recoveries": {"distance": 0.12, "speeds": (0.2, 0.4), "n_offsets": 4, "n_directions": 8}},
 })
+# Fifth round: the fits' sensitivity. Every k-means start (seeds: SEDS(random_state=...)) is fitted and the
+# best on the validation draw (validate) is kept; urgency: the demonstrator hurries for faster objects
+# (urgent_time_weight), so that the demonstrated catch time falls with the object's speed
+_C08 = DESIGNS["c08_t035_m10_f4_tw60_K8_rot_frecw_l5"]
+_SEEDS = tuple(range(8))
+DESIGNS.update({
+    "c08_K8_s8": {**_C08, "seeds": _SEEDS},
+    "c08_K8_u2_s8": {**_C08, "urgency": 2.0, "seeds": _SEEDS},
+    "c08_K9_s8": {**_C08, "K": 9, "seeds": _SEEDS},
+    "c08_K9_u2_s8": {**_C08, "K": 9, "urgency": 2.0, "seeds": _SEEDS},
+    "c08_K10_u2_s8": {**_C08, "K": 10, "urgency": 2.0, "seeds": _SEEDS},
+    "c08_K8_u1_s8": {**_C08, "urgency": 1.0, "seeds": _SEEDS},
+    # starts 0.25 and 0.7 m away too (the grid's starts lie 0.2-0.8 m away; from 0.4 m alone the far
+    # starts arrive too fast for the learned braking: the validation tails were contacts at 0.6-0.8 m/s
+    # of objects 0.5-0.7 m away at the start)
+    "c08_K8_d3_s8": {**_C08, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+    "c08_K10_d3_s8": {**_C08, "K": 10, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+    "c08_K8_d3_u2_s8": {**_C08, "urgency": 2.0, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+})
 REFERENCE = "shipped_first_order"
 FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_0.5_3_rot", "graded_0.5_3_rot7",
                "graded_0.4_3_fast_rot", "cruise_0.8_fast_rot")
@@ -357,8 +377,9 @@ def fan(n_dims: int, design: dict, rate: float = 25.0):
     out = []
     for dist in design.get("distances", (0.4,)):
         start = (0.0, dist) if n_dims == 2 else (0.0, dist, 0.0)
-        out += demonstrations_fan(np.zeros(n_dims), start, speeds=design.get("speeds", (0.1, 0.2, 0.3)),
-                                  directions=directions, **kw)
+        for speed in design.get("speeds", (0.1, 0.2, 0.3)):
+            out += demonstrations_fan(np.zeros(n_dims), start, speeds=(speed,), directions=directions,
+                                      **{**kw, "time_weight": urgent_time_weight(design, speed)})
     n_fan = len(out)
     if design.get("start_rotations"):
         out += [rot for demo in list(out) for rot in rotated_demonstrations(demo, design["start_rotations"])]
@@ -376,6 +397,16 @@ def fan(n_dims: int, design: dict, rate: float = 25.0):
                                   recovery_rate=ClosingProfile(**rate) if isinstance(rate, dict) else rate,
                                   end_distance=kw.get("end_distance", 1e-3), rate=50.0)
     return out
+
+
+def urgent_time_weight(design: dict, speed: float) -> float:
+    """The approach's time weight for an object at ``speed`` [m/s]: ``rho (speed / 0.2)^urgency``.
+
+    ``urgency`` 0 (absent) is the fixed weight. A positive exponent makes the demonstrator hurry more
+    for a faster object (the paper's demonstrators caught faster objects sooner); with the minimum-jerk
+    cost alone the approach takes longer the more velocity it has to match.
+    """
+    return design["time_weight"] * (speed / URGENCY_SPEED) ** design.get("urgency", 0.0)
 
 
 def _closings_out_of_plane(demo, approach_distance: float) -> list:
@@ -433,7 +464,7 @@ def recovery_starts(n_dims: int, design: dict) -> list:
     return starts
 
 
-def fit(demos, design: dict, verbose: bool = False):
+def fit(demos, design: dict, verbose: bool = False, random_state: int = 0):
     """SEDS(K, learned P, second order) on the demonstrations' relative states, with the design's weights."""
     pairs = [relative_states(d) for d in demos]
     starts = np.array([a[0] for a, _ in pairs])
@@ -459,6 +490,7 @@ def fit(demos, design: dict, verbose: bool = False):
         weight = weight / weight.mean()
     groups = np.concatenate([np.full(len(a), i) for i, (a, _) in enumerate(pairs)]) if design.get("groups") else None
     est = SEDS(design["K"], lyapunov="learned", structure="second_order", verbose=int(verbose),
+               random_state=random_state,
                **{"reg_covar": _DESIGN_REG_COVAR, **{k: design[k] for k in _FIT_KEYS if k in design}})
     return est.fit(X, X_dot, sample_weight=weight, groups=groups, starts=starts)
 
@@ -518,6 +550,85 @@ def measure(model, grid_stride: int, estimator: dict | None = None, n_dims: int 
         "catch_time_by_speed": dict(zip([str(v) for v in CURVE_SPEEDS], curve, strict=True)),
         "scenarios": rows,
     }
+
+
+#: the validation draw that picks among a design's fits (``seeds``): other speeds, directions, starts,
+#: turn time and noise draws than the grid's, and the demonstrated start with the object leaving at
+#: 45 degrees (the grid's numbers and the demonstrated start at 0 degrees stay held out)
+VALIDATION_GRID = {"speeds": (0.1, 0.25, 0.4, 0.55), "n_directions": 5, "turn_time": 0.8, "seed": 7}
+VALIDATION_NOISE_SEED = 7
+VALIDATION_HEADING_DEG = 45.0
+VALIDATION_SPEEDS = (0.1, 0.2, 0.4)
+HARD_CONTACT = 0.2  # m/s: a contact this fast is a fly-through, not a catch
+#: the issue's targets, which the validation score measures a fit against (each term 1 at its target)
+TARGETS = {"median_contact_speed": 0.010, "p90_contact_ratio": 0.10, "demo_start_catch_time": 3.0}
+
+
+def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
+    """One fit's numbers on the validation draw, and its score (smaller is better; see :data:`TARGETS`).
+
+    The score is the largest of: the median contact speed, the 90th percentile ratio and the catch
+    time from the demonstrated start (object leaving at 45 degrees, 0.2 m/s), each over its target;
+    ``1 + rise`` with ``rise`` [s] how much longer the catch at 0.4 m/s takes than at 0.1 m/s (the
+    catch time should fall with speed); ``1 + hard / 10`` with ``hard`` the moving contacts above
+    0.2 m/s. A fit that misses a rendezvous on the draw scores infinity.
+    """
+    noisy = CatcherConfig(**NOISE, **(estimator or {}), seed=VALIDATION_NOISE_SEED)
+    scenarios = scenario_grid(n_space_dims=n_dims, **VALIDATION_GRID)
+    rows = []
+    for sc in scenarios:
+        r = simulate_catch(model, sc["object_start"], sc["object_velocity"], law=sc["law"], config=noisy)
+        contact = bool(np.isfinite(r.contact_relative_speed))
+        rows.append({"speed": sc["speed"], "rendezvous": bool(r.rendezvous),
+                     "contact_speed": r.contact_relative_speed if contact else None,
+                     "object_speed_at_contact": r.object_speed if contact else 0.0})
+    stats = _contact_stats(rows, lambda r: r["speed"] >= MOVING)
+    a = np.radians(VALIDATION_HEADING_DEG)
+    pad = (0.0,) * (n_dims - 2)
+    times = {v: simulate_catch(model, (0.0, 0.4, *pad), (v * np.cos(a), v * np.sin(a), *pad)).catch_time
+             for v in VALIDATION_SPEEDS}
+    hard = sum(1 for r in rows if r["speed"] >= MOVING and r["contact_speed"] and r["contact_speed"] > HARD_CONTACT)
+    out = {"rendezvous": sum(r["rendezvous"] for r in rows), "n_scenarios": len(rows),
+           "median_contact_speed": stats["median_contact_speed"], "p90_contact_ratio": stats["p90_contact_ratio"],
+           "demo_start_catch_time": times[0.2], "catch_time_by_speed": {str(v): t for v, t in times.items()},
+           "hard_contacts": hard}
+    rise = times[VALIDATION_SPEEDS[-1]] - times[VALIDATION_SPEEDS[0]]
+    terms = [out[k] / target if out[k] is not None else np.inf for k, target in TARGETS.items()]
+    terms += [1.0 + max(rise, 0.0) if np.isfinite(rise) else np.inf, 1.0 + hard / 10]
+    out["score"] = float(max(terms)) if out["rendezvous"] == len(rows) else float("inf")
+    return out
+
+
+def fit_selected(demos, design: dict, estimator: dict | None = None, n_dims: int = 2, verbose: bool = False):
+    """The design's fit: one (``random_state`` 0), or the best of ``design["seeds"]`` on the validation draw.
+
+    Returns the estimator and the selection record (``None`` for a single fit). Fits that fail their
+    solve or certificate are recorded and skipped; if all fail, the last failure is raised.
+    """
+    seeds = design.get("seeds")
+    if not seeds:
+        return fit(demos, design, verbose=verbose), None
+    if design.get("groups"):
+        raise ValueError("seeds: the phase-start EM (groups) is deterministic; the seeds would all fit the same model")
+    best, best_score, record, failure = None, np.inf, {}, None
+    for seed in seeds:
+        try:
+            est = fit(demos, design, verbose=verbose, random_state=int(seed))
+        except (SolverError, StabilityCertificateError) as exc:
+            record[str(seed)] = {"failed": f"{type(exc).__name__}: {exc}"}
+            failure = exc
+            continue
+        v = validate(est.model_, estimator, n_dims)
+        record[str(seed)] = v
+        print(f"[closing]   seed {seed}: score {v['score']:.3f} ({_cm(v['median_contact_speed'])} cm/s, p90 "
+              f"{_pct(v['p90_contact_ratio'])}, {_s(v['demo_start_catch_time'])} s, {v['hard_contacts']} hard)",
+              file=sys.stderr, flush=True)
+        if best is None or v["score"] < best_score:
+            best, best_score, chosen = est, v["score"], int(seed)
+    if best is None:
+        raise failure
+    return best, {"chosen_seed": chosen, "validation": record, "validation_grid": VALIDATION_GRID,
+                  "validation_noise_seed": VALIDATION_NOISE_SEED, "validation_heading_deg": VALIDATION_HEADING_DEG}
 
 
 def profile_of(design: dict | None) -> ClosingProfile:
@@ -609,7 +720,7 @@ def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bo
         t_demo = time.perf_counter() - t0
         n_samples = int(sum(len(d.t) for d in demos))
         try:
-            est = fit(demos, design, verbose=verbose)
+            est, selection = fit_selected(demos, design, estimator, verbose=verbose)
         except (SolverError, StabilityCertificateError) as exc:
             # a failed fit or certificate is the design's outcome, recorded, never a model
             return {"design": design, "certified": False, "failed": f"{type(exc).__name__}: {exc}",
@@ -632,6 +743,8 @@ def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bo
                     "lyapunov_condition": float(np.linalg.cond(model.lyapunov))}
         if any(k in design for k in (*_NEW_DEMO_KEYS, "thin")):
             fit_info.update({"n_demos": len(demos), "n_fit_samples": int(est.result_.n_samples)})
+        if selection is not None:
+            fit_info["selection"] = selection
         entry = {"design": design, "certified": bool(est.certificate_.passed), "fit": fit_info,
                  "demonstrations": {"median_time_to_1cm": float(np.median(demo_catch)),
                                     "median_speed_at_2cm": float(np.median(demo_contact))}}

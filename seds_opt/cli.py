@@ -82,6 +82,19 @@ def catching_model() -> argparse.ArgumentParser:
     return p
 
 
+def estimator_options() -> argparse.ArgumentParser:
+    """Parent parser: ``--estimator window|kalman`` and ``--process-noise Q``, the noisy runs' object estimate.
+
+    The values are :class:`~seds_opt.catching.CatcherConfig`'s ``estimator`` and ``process_noise``.
+    """
+    p = _Parser(add_help=False)
+    p.add_argument("--estimator", choices=("window", "kalman"), default="window",
+                   help="object estimate of the noisy runs: the sliding window (default) or the Kalman filter")
+    p.add_argument("--process-noise", type=_number_above(0.0, "a finite density"), default=None, metavar="Q",
+                   help="the Kalman filter's white-jerk density [m^2/s^5] (default CatcherConfig's 1e-3)")
+    return p
+
+
 def seed_option(what: str) -> argparse.ArgumentParser:
     """Parent parser: ``--seed S`` (default 0), saying what it seeds."""
     p = _Parser(add_help=False)
@@ -298,12 +311,15 @@ def cmd_bench_timing(args) -> int:
 
 
 def cmd_timing_report(args) -> int:
-    from .analysis.timing_report import write_timing_report
+    from .analysis.timing_report import TimingStudyConfig, write_timing_report
 
     model = _catching_model(args.model, args) if args.model else None
+    if args.process_noise is not None and args.estimator != "kalman":
+        raise UsageError("--process-noise is the Kalman filter's density: give it with --estimator kalman")
+    config = TimingStudyConfig.with_estimator(args.estimator, args.process_noise)
     with task_runner(args) as runner:
         report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line,
-                                     runner=runner, quiet=args.quiet).to_dict()
+                                     config=config, runner=runner, quiet=args.quiet).to_dict()
     print(read_back(Path(args.out) / "timing_report.md"), file=sys.stderr)
     _emit({"out": args.out, "fig4_catch_time": report["fig4_catch_time"],
            "fig4_catch_point": report["fig4_catch_point"], "g0": report["g0"],
@@ -802,7 +818,8 @@ def _add_catching(sub, limit, execution) -> None:
 
 def _add_timing(sub, limit, execution) -> None:
     """The parsers of the timing controller's report."""
-    tr = sub.add_parser("timing-report", parents=[limit, execution, catching_model(), json_output()],
+    tr = sub.add_parser("timing-report",
+                        parents=[limit, execution, catching_model(), estimator_options(), json_output()],
                         help="timing-loop gain analysis (python-control), Fig. 4 reproduction "
                         "and prediction benchmark: markdown, JSON and PNGs")
     tr.add_argument("--out", default="results/timing", help="output folder (default results/timing; the committed "

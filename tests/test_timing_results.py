@@ -151,3 +151,28 @@ def test_every_timing_figure_has_a_drawing_cost_for_the_order_of_its_tasks():
     from seds_opt.analysis.timing_report import _FIGURE_SECONDS, TIMING_FIGURES
 
     assert set(_FIGURE_SECONDS) == set(TIMING_FIGURES)
+
+
+def test_the_noisy_runs_take_the_kalman_estimator(model, tiny_study):
+    config = TimingStudyConfig.with_estimator("kalman", 3e-3)
+    assert config.noisy.estimator == "kalman" and config.noisy.process_noise == 3e-3
+    assert config.catcher == TimingStudyConfig().catcher  # the noise-free runs have no estimate to choose
+    noisy = replace(tiny_study.config.noisy, estimator="kalman", process_noise=3e-3)
+    study = run_timing_study(model, replace(tiny_study.config, noisy=noisy), bench=False)
+    d = _strict_round_trip(study.to_dict())
+    assert d["noisy_estimator"] == {"estimator": "kalman", "process_noise": 3e-3, "accel_window": 0.2}
+    assert "Object estimate: Kalman filter, white-jerk density 0.003 m²/s⁵" in timing_report_markdown(study)
+    assert "sliding window, acceleration over 0.2 s" in timing_report_markdown(tiny_study)
+    # the estimate changes the noisy catches, and only them
+    assert d["fig4_catch_time"] == _strict_round_trip(tiny_study.to_dict())["fig4_catch_time"]
+    assert [r.catch_time for r in study.noisy] != [r.catch_time for r in tiny_study.noisy]
+
+
+def test_timing_report_cli_refuses_a_density_without_the_kalman_filter(tmp_path, capsys):
+    from seds_opt.cli import main
+
+    assert main(["timing-report", "--process-noise", "0.001", "--out", str(tmp_path)]) == 2
+    assert "--process-noise" in capsys.readouterr().err
+    assert main(["timing-report", "--estimator", "kalman", "--process-noise", "0", "--out", str(tmp_path)]) == 2
+    assert "--process-noise: must be a finite density > 0" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing written

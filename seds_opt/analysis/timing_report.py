@@ -9,7 +9,7 @@ The figures (``plot_*``) draw parts of a study on given axes and return their ar
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -152,6 +152,15 @@ class TimingStudyConfig:
     start_case_gain: float = 3.2
     hard_targets: bool = True
 
+    @classmethod
+    def with_estimator(cls, estimator: str = "window", process_noise: float | None = None) -> TimingStudyConfig:
+        """The default study with the noisy runs' object estimate ``estimator`` (``CatcherConfig``'s values).
+
+        ``process_noise`` None keeps :class:`CatcherConfig`'s default density.
+        """
+        extra = {} if process_noise is None else {"process_noise": process_noise}
+        return cls(noisy=replace(FIG4_NOISY, estimator=estimator, **extra))
+
     def __post_init__(self):
         if self.loop_target not in self.targets:
             raise InvalidValueError(f"loop_target must be one of targets {self.targets!r}, got {self.loop_target!r}")
@@ -248,6 +257,9 @@ class TimingStudy:
             "fig4_catch_time": [r.to_dict() for r in self.catch_time],
             "hard_targets": [r.to_dict() for r in self.hard],
             "fig4_with_noise": [r.to_dict() for r in self.noisy],
+            "noisy_estimator": {"estimator": self.config.noisy.estimator,
+                                "process_noise": self.config.noisy.process_noise,
+                                "accel_window": self.config.noisy.accel_window},
             "fig4_catch_point": [r.to_dict() for r in self.catch_point],
             "braking_catch_point": [r.to_dict() for r in self.braking],
             "braking_catch_point_per_step_estimate": [r.to_dict() for r in self.braking_per_step],
@@ -743,10 +755,18 @@ def _md_hard(study: TimingStudy) -> list[str]:
                  "not the timing loop, is what can make it lag.", ""]
 
 
+def _estimator(n: CatcherConfig) -> str:
+    """How the noisy runs estimate the object's state, in words."""
+    if n.estimator == "kalman":
+        return f"Kalman filter, white-jerk density {n.process_noise:g} m²/s⁵"
+    return f"sliding window, acceleration over {n.accel_window:g} s"
+
+
 def _md_noise(study: TimingStudy) -> list[str]:
     n = study.config.noisy
     md = [f"### With measurement noise ({_length(n.noise_position)}, {_speed(n.noise_velocity)} per {_ms(n.dt)} "
           f"sample) and {_ms(n.latency)} latency, {_seeds(study.config.seeds)}", "",
+          f"Object estimate: {_estimator(n)} (`CatcherConfig.estimator = {n.estimator!r}`).", "",
           "| desired [s] | reference caught, worst error [ms] | physical caught, errors per seed [ms] | "
           f"reference speed at its catch [mm/s] | ms per {_length(OFFSET_PROBE)} of physical offset |",
           "|---|---|---|---|---|"]
@@ -787,7 +807,9 @@ def _md_braking(study: TimingStudy) -> list[str]:
           f"{study.braking[0].arrival:.3f} s; the target time uses the estimated object acceleration "
           "(`predict_acceleration=True`, least-squares slope of the measured velocities over "
           f"`CatcherConfig.accel_window` = {cfg.noisy.accel_window:g} s); for comparison the earlier per-step "
-          "average of velocity differences (`accel_window=None`). Noise as above:", "",
+          "average of velocity differences (`accel_window=None`). Noise as above"
+          + (" (with the Kalman filter both columns are its estimate: the window settings do not enter)"
+             if cfg.noisy.estimator == "kalman" else "") + ":", "",
           "| run | caught [s] | catch-time error [ms] | position error [mm] | per-step estimate: error [ms] | "
           "position error [mm] |", "|---|---|---|---|---|---|"]
     for r, old in zip(study.braking, study.braking_per_step, strict=True):
