@@ -314,9 +314,7 @@ def cmd_timing_report(args) -> int:
     from .analysis.timing_report import TimingStudyConfig, write_timing_report
 
     model = _catching_model(args.model, args) if args.model else None
-    if args.process_noise is not None and args.estimator != "kalman":
-        raise UsageError("--process-noise is the Kalman filter's density: give it with --estimator kalman")
-    config = TimingStudyConfig.with_estimator(args.estimator, args.process_noise)
+    config = TimingStudyConfig.with_estimator(**_estimator_config(args))
     with task_runner(args) as runner:
         report = write_timing_report(args.out, model, bench=not args.no_bench, command=args.command_line,
                                      config=config, runner=runner, quiet=args.quiet).to_dict()
@@ -344,12 +342,23 @@ def cmd_figure(args) -> int:
     return 0
 
 
+def _estimator_config(args) -> dict:
+    """``CatcherConfig`` keys of ``--estimator`` / ``--process-noise`` (the density only with the Kalman filter)."""
+    if args.process_noise is not None and args.estimator != "kalman":
+        raise UsageError("--process-noise is the Kalman filter's density: give it with --estimator kalman")
+    density = {} if args.process_noise is None else {"process_noise": args.process_noise}
+    return {"estimator": args.estimator, **density}
+
+
 def cmd_catching_report(args) -> int:
-    from .catching.report import write_catching_report
+    from dataclasses import replace
+
+    from .catching.report import REPORT_CONFIG, write_catching_report
 
     model = _catching_model(args.model, args) if args.model else None
+    config = replace(REPORT_CONFIG, **_estimator_config(args))
     with task_runner(args) as runner:
-        summary = write_catching_report(args.out, model, command=args.command_line, progress=not args.quiet,
+        summary = write_catching_report(args.out, model, config, command=args.command_line, progress=not args.quiet,
                                         runner=runner)
     print(read_back(Path(args.out) / "catching.md"))
     if args.json:
@@ -796,7 +805,7 @@ def _add_catching(sub, limit, execution) -> None:
     fg.add_argument("--demos", help="demonstrations for Figs. 1-2 (default: the shipped synthetic ones)")
     fg.set_defaults(func=cmd_figure)
 
-    cr = sub.add_parser("catching-report", parents=[limit, execution, catching_model(),
+    cr = sub.add_parser("catching-report", parents=[limit, execution, catching_model(), estimator_options(),
                                                     json_file("also write the full summary as JSON here ('-' for "
                                                               "stdout)")],
                         help="scenario grid vs baseline, catch time vs speed, streamlines, "

@@ -59,6 +59,25 @@ def test_catching_text_takes_the_settings_from_the_config(committed_catching):
     assert "below the 25 mm contact radius" in text
     assert "speeds 0.1-0.4 m/s = 2x the fastest demonstration, 5 directions, constant / brake" in text
     assert "random starts 0.3-0.7 m away" in text
+    assert "Object estimate: sliding window (acceleration over 0.2 s)." in text
+    kalman = CatcherConfig(noise_position=0.002, estimator="kalman", process_noise=3e-3)
+    text = catching_report_text(_study(committed_catching, kalman, grid), command="seds-opt x")
+    assert "Object estimate: Kalman filter (constant acceleration, white-jerk density 0.003 m²/s⁵)." in text
+
+
+def test_catching_report_cli_takes_the_estimator(tmp_path, capsys, monkeypatch):
+    import seds_opt.catching.report as report
+    from seds_opt.cli import main
+
+    seen = []
+    monkeypatch.setattr(report, "write_catching_report", lambda out, model, config, **kw: seen.append(config) or {})
+    monkeypatch.setattr("seds_opt.cli.read_back", lambda path: "")
+    assert main(["catching-report", "--estimator", "kalman", "--process-noise", "0.002", "--out", str(tmp_path)]) == 0
+    assert seen[-1] == CatcherConfig(**{**REPORT_CONFIG.__dict__, "estimator": "kalman", "process_noise": 0.002})
+    assert main(["catching-report", "--out", str(tmp_path)]) == 0
+    assert seen[-1] == REPORT_CONFIG
+    assert main(["catching-report", "--process-noise", "0.002", "--out", str(tmp_path)]) == 2
+    assert "--process-noise is the Kalman filter's density" in capsys.readouterr().err
 
 
 def test_catching_text_takes_the_results_from_the_study(committed_catching):

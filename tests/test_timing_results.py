@@ -161,8 +161,9 @@ def test_the_noisy_runs_take_the_kalman_estimator(model, tiny_study):
     study = run_timing_study(model, replace(tiny_study.config, noisy=noisy), bench=False)
     d = _strict_round_trip(study.to_dict())
     assert d["noisy_estimator"] == {"estimator": "kalman", "process_noise": 3e-3, "accel_window": 0.2}
-    assert "Object estimate: Kalman filter, white-jerk density 0.003 m²/s⁵" in timing_report_markdown(study)
-    assert "sliding window, acceleration over 0.2 s" in timing_report_markdown(tiny_study)
+    assert "Object estimate: Kalman filter (constant acceleration, white-jerk density 0.003 m²/s⁵)" in \
+        timing_report_markdown(study)
+    assert "Object estimate: sliding window (acceleration over 0.2 s)" in timing_report_markdown(tiny_study)
     # the estimate changes the noisy catches, and only them
     assert d["fig4_catch_time"] == _strict_round_trip(tiny_study.to_dict())["fig4_catch_time"]
     assert [r.catch_time for r in study.noisy] != [r.catch_time for r in tiny_study.noisy]

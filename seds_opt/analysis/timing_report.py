@@ -17,6 +17,7 @@ import numpy as np
 from .._format import MISSING, format_number
 from .._io import write_bytes, write_text
 from .._json import dumps, strict_json
+from ..catching.report import estimator_text
 from ..catching.simulation import CatcherConfig, G
 from ..exceptions import InvalidValueError
 from ..timing import DEFAULT_LAMBDA_BOUNDS, DEFAULT_NORMALISED_GAINS, TimingConfig
@@ -755,18 +756,11 @@ def _md_hard(study: TimingStudy) -> list[str]:
                  "not the timing loop, is what can make it lag.", ""]
 
 
-def _estimator(n: CatcherConfig) -> str:
-    """How the noisy runs estimate the object's state, in words."""
-    if n.estimator == "kalman":
-        return f"Kalman filter, white-jerk density {n.process_noise:g} m²/s⁵"
-    return f"sliding window, acceleration over {n.accel_window:g} s"
-
-
 def _md_noise(study: TimingStudy) -> list[str]:
     n = study.config.noisy
     md = [f"### With measurement noise ({_length(n.noise_position)}, {_speed(n.noise_velocity)} per {_ms(n.dt)} "
           f"sample) and {_ms(n.latency)} latency, {_seeds(study.config.seeds)}", "",
-          f"Object estimate: {_estimator(n)} (`CatcherConfig.estimator = {n.estimator!r}`).", "",
+          f"Object estimate: {estimator_text(n)} (`CatcherConfig.estimator = {n.estimator!r}`).", "",
           "| desired [s] | reference caught, worst error [ms] | physical caught, errors per seed [ms] | "
           f"reference speed at its catch [mm/s] | ms per {_length(OFFSET_PROBE)} of physical offset |",
           "|---|---|---|---|---|"]

@@ -172,7 +172,9 @@ class CatchingStudy:
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the figures' paths are added by :func:`write_catching_report`)."""
-        return {"grid": self.grid.to_dict(), "grid_3d": self.grid_3d.to_dict(),
+        return {"estimator": {"estimator": self.config.estimator, "process_noise": self.config.process_noise,
+                              "accel_window": self.config.accel_window},
+                "grid": self.grid.to_dict(), "grid_3d": self.grid_3d.to_dict(),
                 "catch_time_curve": self.catch_time_curve.to_dict(),
                 "streamlines": self.streamlines.to_dict(), "closed_loop": self.closed_loop.to_dict(),
                 "generalisation": [c.to_dict() for c in self.generalisation]}
@@ -365,6 +367,14 @@ def _range(values, unit: str, scale: float = 1.0) -> str:
     return f"{min(values) * scale:g}-{max(values) * scale:g} {unit}"
 
 
+def estimator_text(cfg: CatcherConfig) -> str:
+    """How the catcher estimates the object's state from its noisy samples, in words."""
+    if cfg.estimator == "kalman":
+        return f"Kalman filter (constant acceleration, white-jerk density {cfg.process_noise:g} m²/s⁵)"
+    window = "per-step differences" if cfg.accel_window is None else f"over {cfg.accel_window:g} s"
+    return f"sliding window (acceleration {window})"
+
+
 def catching_report_text(study: CatchingStudy, *, command: str) -> str:
     """The markdown of the catching report: every number from ``study`` and its configuration."""
     cfg, gs, conv, loop = study.config, study.grid_settings, study.streamlines.convergence, study.closed_loop
@@ -379,7 +389,7 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"Measurement noise {cfg.noise_position * 1e3:.0f} mm / {cfg.noise_velocity * 1e2:.0f} cm/s, "
         f"latency {cfg.latency * 1e3:.0f} ms, rendezvous when |Δx| < {cfg.position_threshold * 1e3:.0f} mm and "
         f"|Δẋ| < {cfg.velocity_threshold * 1e3:.0f} mm/s; impulse per unit mass = |Δẋ| when |Δx| first drops "
-        f"below the {cfg.contact_radius * 1e3:.0f} mm contact radius.",
+        f"below the {cfg.contact_radius * 1e3:.0f} mm contact radius. Object estimate: {estimator_text(cfg)}.",
         "",
         f"## Scenario grid ({n} scenarios: speeds {_range(gs.speeds, 'm/s')} = "
         f"{max(gs.speeds) / study.fastest_demonstration:.3g}x the fastest demonstration, {gs.n_directions} directions, "
