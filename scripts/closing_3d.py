@@ -22,21 +22,26 @@ import time
 from pathlib import Path
 
 import numpy as np
-from closing_designs import DESIGNS, MOVING, _cpu_name, fan, fit, measure  # the same folder
+from closing_designs import (  # the same folder
+    DESIGNS,
+    MOVING,
+    _cpu_name,
+    fan,
+    fit_selected,
+    hard_contacts,
+    measure,
+)
 
 from seds_opt._io import write_text
 from seds_opt._json import dumps
 from seds_opt.catching.grid import default_catching_model
-
-#: a contact this fast is a fly-through, not a catch (the closing designs touch at 1-2 cm/s)
-HARD_CONTACT = 0.2
 
 
 def measure_3d(model, estimator: str) -> dict:
     """``closing_designs.measure`` on the 3-D grid, with the moving objects' hard contacts counted."""
     out = measure(model, 1, {"estimator": estimator}, n_dims=3)
     speeds = [r["contact_speed"] for r in out["scenarios"] if r["speed"] >= MOVING and r["contact_speed"] is not None]
-    out["contacts_above_20cm_s"] = int(sum(v > HARD_CONTACT for v in speeds))
+    out["contacts_above_20cm_s"] = hard_contacts(out["scenarios"])
     out["max_contact_speed"] = float(max(speeds))
     return out
 
@@ -57,12 +62,15 @@ def main(argv=None) -> int:
     host = f"{_cpu_name()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
     t0 = time.perf_counter()
     demos = fan(3, design)
-    est = fit(demos, design)  # raises on a failed solve or certificate: no model is measured then
+    # raises when every fit fails its solve or certificate: no model is measured then; a design with
+    # seeds is selected on the 3-D validation draw
+    est, selection = fit_selected(demos, design, {"estimator": args.estimator}, n_dims=3)
     fit_seconds = time.perf_counter() - t0
     est.save(out / "models" / f"{name}.json")
     entry = {"design": design, "n_demos": len(demos), "fit_seconds": fit_seconds,
              "status": est.result_.to_dict().get("status"), "certified": bool(est.certificate_.passed),
              "lyapunov_condition": float(np.linalg.cond(est.model_.lyapunov)), "estimator": args.estimator,
+             **({"selection": selection} if selection else {}),
              "model": measure_3d(est.model_, args.estimator),
              "shipped_first_order": measure_3d(default_catching_model(3), args.estimator),
              "command": "python scripts/closing_3d.py " + " ".join(sys.argv[1:] if argv is None else argv),

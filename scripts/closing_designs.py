@@ -339,6 +339,13 @@ DESIGNS.update({
     "c08_K8_d3_s8": {**_C08, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K10_d3_s8": {**_C08, "K": 10, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K8_d3_u2_s8": {**_C08, "urgency": 2.0, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+    "c08_K10_d3_tw80_s8": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                           "seeds": _SEEDS},
+    "c08_K12_d3_s8": {**_C08, "K": 12, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+    "c08_K10_d3_tw80_s16": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                            "seeds": tuple(range(16))},
+    "c08_K10_d3_tw120_s8": {**_C08, "K": 10, "time_weight": 120.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                            "seeds": _SEEDS},
 })
 REFERENCE = "shipped_first_order"
 FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_0.5_3_rot", "graded_0.5_3_rot7",
@@ -564,6 +571,11 @@ HARD_CONTACT = 0.2  # m/s: a contact this fast is a fly-through, not a catch
 TARGETS = {"median_contact_speed": 0.010, "p90_contact_ratio": 0.10, "demo_start_catch_time": 3.0}
 
 
+def hard_contacts(rows: list) -> int:
+    """How many moving objects (at the start) were met faster than :data:`HARD_CONTACT`."""
+    return sum(1 for r in rows if r["speed"] >= MOVING and r["contact_speed"] and r["contact_speed"] > HARD_CONTACT)
+
+
 def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
     """One fit's numbers on the validation draw, and its score (smaller is better; see :data:`TARGETS`).
 
@@ -587,7 +599,7 @@ def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
     pad = (0.0,) * (n_dims - 2)
     times = {v: simulate_catch(model, (0.0, 0.4, *pad), (v * np.cos(a), v * np.sin(a), *pad)).catch_time
              for v in VALIDATION_SPEEDS}
-    hard = sum(1 for r in rows if r["speed"] >= MOVING and r["contact_speed"] and r["contact_speed"] > HARD_CONTACT)
+    hard = hard_contacts(rows)
     out = {"rendezvous": sum(r["rendezvous"] for r in rows), "n_scenarios": len(rows),
            "median_contact_speed": stats["median_contact_speed"], "p90_contact_ratio": stats["p90_contact_ratio"],
            "demo_start_catch_time": times[0.2], "catch_time_by_speed": {str(v): t for v, t in times.items()},
@@ -793,8 +805,9 @@ def report(out: Path, entries: dict) -> None:
     lines = ["| design | K | outcome | fit [s] | cond P | rendezvous (noisy grid) | median contact speed [cm/s] | "
              "median ratio | p90 ratio | moving at contact: n, median contact [cm/s], median / p90 ratio | "
              "median catch time, grid [s] | catch time, demo start [s] | contact, demo start [cm/s] | "
-             "catch time at " + " / ".join(str(v) for v in CURVE_SPEEDS) + " m/s [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "catch time at " + " / ".join(str(v) for v in CURVE_SPEEDS) + " m/s [s] | "
+             f"moving contacts > {100 * HARD_CONTACT:.0f} cm/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in names:
         e = entries[n]
         f = e.get("fit") or {}
@@ -803,7 +816,7 @@ def report(out: Path, entries: dict) -> None:
         cond = f"{f['lyapunov_condition']:.1f}" if f.get("lyapunov_condition") is not None else "–"
         if e.get("failed"):
             lines.append(f"| `{n}` | {K} | **failed**: {e['failed'].splitlines()[0][:120]} | {fit_s} | – |"
-                         + " – |" * 9)
+                         + " – |" * 10)
             continue
         outcome = ("certified, " + str(f.get("status")) if f else "shipped") if e["certified"] else "**not certified**"
         curve = " / ".join(_s(t) for t in e["catch_time_by_speed"].values())
@@ -811,7 +824,29 @@ def report(out: Path, entries: dict) -> None:
                      f"{_cm(e['median_contact_speed'])} | {_pct(e['median_contact_ratio'])} | "
                      f"{_pct(e['p90_contact_ratio'])} | {_at_contact(e)} | "
                      f"{_s(e['median_catch_time'])} | {_s(e['demo_start_catch_time'])} | "
-                     f"{_cm(e['demo_start_contact_speed'])} | {curve} |")
+                     f"{_cm(e['demo_start_contact_speed'])} | {curve} | {hard_contacts(e['scenarios'])} |")
+    selections = ["| design | seeds fitted | chosen seed | its validation score | its validation numbers: median "
+                  "contact [cm/s], p90 ratio, catch time [s], hard contacts | all seeds: score | all seeds: median "
+                  "contact [cm/s] | all seeds: p90 ratio | all seeds: catch time [s] |",
+                  "|---|---|---|---|---|---|---|---|---|"]
+    for n in names:
+        sel = (entries[n].get("fit") or {}).get("selection")
+        if not sel:
+            continue
+        ok = [v for v in sel["validation"].values() if "failed" not in v]
+        c = sel["validation"][str(sel["chosen_seed"])]
+
+        def span(key, fmt, vals=ok):
+            v = [x[key] for x in vals if x[key] is not None and np.isfinite(x[key])]
+            return f"{fmt(min(v))}–{fmt(max(v))}" if v else "–"
+
+        failed = len(sel["validation"]) - len(ok)
+        selections.append(
+            f"| `{n}` | {len(sel['validation'])}{f' ({failed} failed)' if failed else ''} | {sel['chosen_seed']} | "
+            f"{c['score']:.3f} | {_cm(c['median_contact_speed'])}, {_pct(c['p90_contact_ratio'])}, "
+            f"{_s(c['demo_start_catch_time'])}, {c['hard_contacts']} | {span('score', lambda v: f'{v:.2f}')} | "
+            f"{span('median_contact_speed', _cm)} | {span('p90_contact_ratio', _pct)} | "
+            f"{span('demo_start_catch_time', _s)} |")
     tails = ["| design | p90 ratio (at contact) | tail n | tail laws | tail speeds [m/s] | "
              "median start distance [m], tail / rest | median entry speed at 8 cm [cm/s], tail / rest | "
              "median velocity error at 8 cm [cm/s], tail / rest | median contact speed [cm/s], tail / rest | "
@@ -855,7 +890,9 @@ def report(out: Path, entries: dict) -> None:
             closing += f"; end_distance={d['end_distance']} m"
         elif "end_distance" in d:
             closing += f", end_distance={d['end_distance']} m"
-        extra = "".join(f"; {k}={d[k]}" for k in (*_NEW_DEMO_KEYS, "thin") if k in d)
+        extra = "".join(f"; {k}={d[k]}" for k in (*_NEW_DEMO_KEYS, "thin", "urgency") if k in d)
+        if d.get("seeds"):
+            extra += f"; seeds {min(d['seeds'])}-{max(d['seeds'])}"
         fit_opts = "".join(f", {k}={d[k]}" for k in _FIT_KEYS if k in d)
         designs.append(f"| `{n}` | {closing}; time_weight={d['time_weight']}, "
                        f"approach_distance={d['approach_distance']} m{extra} | K={d['K']}{weight}{phases}{fit_opts} |")
@@ -882,7 +919,16 @@ def report(out: Path, entries: dict) -> None:
         "speed and its velocity error against the design's slow manifold |ẋ + s(r)/r x|; and the model's "
         "contact speed when started noise-free on the slow manifold at 8 cm (the learned closing field "
         "alone). Every scenario's numbers: `tail_analysis` in the design files.", "",
-        *tails, "", "## Designs", "", *designs, "",
+        *tails, "", *(["## Selection among fits", "",
+                       "Designs with `seeds` are fitted once per k-means start (`SEDS(random_state=seed)`); the "
+                       "fit with the smallest score on the validation draw is the design's model (`validate`: "
+                       f"`scenario_grid({', '.join(f'{k}={v}' for k, v in VALIDATION_GRID.items())})`, noise seed "
+                       f"{VALIDATION_NOISE_SEED}, the demonstrated start with the object leaving at "
+                       f"{VALIDATION_HEADING_DEG:g}°; the score is the largest of median contact / 1 cm/s, p90 "
+                       "ratio / 10 %, catch time / 3 s, 1 + its rise from 0.1 to 0.4 m/s [s] and 1 + hard "
+                       "contacts / 10). The grid and the demonstrated start at 0° (the table above) are not "
+                       "seen by the selection.", "", *selections, ""] if len(selections) > 2 else []),
+        "## Designs", "", *designs, "",
         "Targets of issue 12: 100 % rendezvous; median contact speed <= 1.0 cm/s; median ratio <= 3 %; "
         "p90 ratio <= 10 %; catch time from the demonstrated start <= 3.0 s.", ""])
     write_text(out / "closing_designs.md", text)
