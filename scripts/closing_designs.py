@@ -344,6 +344,7 @@ DESIGNS.update({
     "c08_K12_d3_s8": {**_C08, "K": 12, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K10_d3_tw80_s16": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                             "seeds": tuple(range(16))},
+    "c08_K8_d3_tw80_s8": {**_C08, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K10_d3_tw120_s8": {**_C08, "K": 10, "time_weight": 120.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                             "seeds": _SEEDS},
 })
@@ -581,9 +582,10 @@ def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
 
     The score is the largest of: the median contact speed, the 90th percentile ratio and the catch
     time from the demonstrated start (object leaving at 45 degrees, 0.2 m/s), each over its target;
-    ``1 + rise`` with ``rise`` [s] how much longer the catch at 0.4 m/s takes than at 0.1 m/s (the
-    catch time should fall with speed); ``1 + hard / 10`` with ``hard`` the moving contacts above
-    0.2 m/s. A fit that misses a rendezvous on the draw scores infinity.
+    ``1 + rise`` with ``rise`` how much longer the catch at 0.4 m/s takes than at 0.1 m/s, relative
+    to the latter (the catch time should fall with speed; every term is a ratio); ``1 + hard / 10``
+    with ``hard`` the moving contacts above 0.2 m/s. A fit that misses a rendezvous on the draw
+    scores infinity.
     """
     noisy = CatcherConfig(**NOISE, **(estimator or {}), seed=VALIDATION_NOISE_SEED)
     scenarios = scenario_grid(n_space_dims=n_dims, **VALIDATION_GRID)
@@ -604,7 +606,7 @@ def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
            "median_contact_speed": stats["median_contact_speed"], "p90_contact_ratio": stats["p90_contact_ratio"],
            "demo_start_catch_time": times[0.2], "catch_time_by_speed": {str(v): t for v, t in times.items()},
            "hard_contacts": hard}
-    rise = times[VALIDATION_SPEEDS[-1]] - times[VALIDATION_SPEEDS[0]]
+    rise = (times[VALIDATION_SPEEDS[-1]] - times[VALIDATION_SPEEDS[0]]) / times[VALIDATION_SPEEDS[0]]
     terms = [out[k] / target if out[k] is not None else np.inf for k, target in TARGETS.items()]
     terms += [1.0 + max(rise, 0.0) if np.isfinite(rise) else np.inf, 1.0 + hard / 10]
     out["score"] = float(max(terms)) if out["rendezvous"] == len(rows) else float("inf")
@@ -925,7 +927,7 @@ def report(out: Path, entries: dict) -> None:
                        f"`scenario_grid({', '.join(f'{k}={v}' for k, v in VALIDATION_GRID.items())})`, noise seed "
                        f"{VALIDATION_NOISE_SEED}, the demonstrated start with the object leaving at "
                        f"{VALIDATION_HEADING_DEG:g}°; the score is the largest of median contact / 1 cm/s, p90 "
-                       "ratio / 10 %, catch time / 3 s, 1 + its rise from 0.1 to 0.4 m/s [s] and 1 + hard "
+                       "ratio / 10 %, catch time / 3 s, 1 + its relative rise from 0.1 to 0.4 m/s and 1 + hard "
                        "contacts / 10). The grid and the demonstrated start at 0° (the table above) are not "
                        "seen by the selection.", "", *selections, ""] if len(selections) > 2 else []),
         "## Designs", "", *designs, "",

@@ -288,3 +288,16 @@ def test_the_numpy_back_end_is_timed_on_few_states_but_its_error_is_over_all(mod
     # the same RK4 on the same grid: over the same (all) states the two back-ends err alike
     assert numpy_row.max_abs_error_ms == pytest.approx(casadi_row.max_abs_error_ms, abs=1e-6)
     assert numpy_row.median_abs_error_ms == pytest.approx(casadi_row.median_abs_error_ms, abs=1e-6)
+
+
+def test_the_prediction_benchmark_runs_on_a_3d_model():
+    # it built 2-D starts whatever the model, and a 3-D model's benchmark broke on the broadcast
+    from seds_opt.analysis.timing_bench import benchmark_states
+
+    model = default_catching_model(3)
+    states = benchmark_states(model, n_states=50)
+    assert states.shape == (50, 6)
+    np.testing.assert_allclose(np.median(states[:, :3], axis=0), [0.0, 0.4, 0.0], atol=0.1)
+    assert np.all(np.abs(states[:, :3] - [0.0, 0.4, 0.0]) <= 0.3)
+    bench = bench_duration_prediction(model, n_states=2, repeats=1)
+    assert all(np.isfinite(m.ms_per_prediction) for m in bench.methods.values())

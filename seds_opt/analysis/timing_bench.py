@@ -138,10 +138,15 @@ def _cvodes_model_time(model, step: float, chunk: int, p: float, v: float):
 
 
 def benchmark_states(model, n_states: int = 20, seed: int = 0) -> np.ndarray:
-    """Start states of :func:`bench_duration_prediction`: random object starts and velocities, (n_states, d)."""
+    """Start states of :func:`bench_duration_prediction`: random object starts and velocities, (n_states, d).
+
+    The starts lie around 0.4 m along the second axis (the demonstrated start), in any space dimension.
+    """
     rng = np.random.default_rng(seed)
     half = model.n_dims // 2
-    starts = rng.uniform(-0.3, 0.3, size=(n_states, half)) + np.r_[0.0, 0.4][:half]
+    centre = np.zeros(half)
+    centre[1:2] = 0.4  # nothing to shift in 1-D
+    starts = rng.uniform(-0.3, 0.3, size=(n_states, half)) + centre
     vels = rng.uniform(-0.3, 0.3, size=(n_states, half))
     return np.hstack([starts, vels])
 
