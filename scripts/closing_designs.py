@@ -329,16 +329,11 @@ _SEEDS = tuple(range(8))
 DESIGNS.update({
     "c08_K8_s8": {**_C08, "seeds": _SEEDS},
     "c08_K8_u2_s8": {**_C08, "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K9_s8": {**_C08, "K": 9, "seeds": _SEEDS},
-    "c08_K9_u2_s8": {**_C08, "K": 9, "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K10_u2_s8": {**_C08, "K": 10, "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K8_u1_s8": {**_C08, "urgency": 1.0, "seeds": _SEEDS},
     # starts 0.25 and 0.7 m away too (the grid's starts lie 0.2-0.8 m away; from 0.4 m alone the far
     # starts arrive too fast for the learned braking: the validation tails were contacts at 0.6-0.8 m/s
     # of objects 0.5-0.7 m away at the start)
     "c08_K8_d3_s8": {**_C08, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K10_d3_s8": {**_C08, "K": 10, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
-    "c08_K8_d3_u2_s8": {**_C08, "urgency": 2.0, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
     "c08_K10_d3_tw80_s8": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                            "seeds": _SEEDS},
     "c08_K12_d3_s8": {**_C08, "K": 12, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
@@ -913,7 +908,8 @@ def report(out: Path, entries: dict) -> None:
         f"object speed at the start >= {MOVING} m/s (median contact speed, median ratio, p90 ratio), or at "
         f"contact >= {MOVING} m/s (the 'moving at contact' column: a braking object nearly at rest at contact "
         "makes the ratio explode). Demo start: object at (0, 0.4) m, noise-free. Fit [s]: the fit with its "
-        "certificate (the machine is shared: wall times vary with load). cond P: the learned Lyapunov "
+        "certificate (with seeds: every seed's fit and validation; the machine is shared: wall times vary "
+        "with load). cond P: the learned Lyapunov "
         "matrix's condition number (cap 100, or the design's max_condition).", "",
         *lines, "", "## The tail",  "",
         "The worst 10 % of the moving-at-contact scenarios by ratio (`tail`) against the others (`rest`), "
