@@ -340,6 +340,10 @@ DESIGNS.update({
     "c08_K10_d3_tw80_s16": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                             "seeds": tuple(range(16))},
     "c08_K8_d3_tw80_s8": {**_C08, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3, "seeds": _SEEDS},
+    "c08_K10_d3_tw100_s8": {**_C08, "K": 10, "time_weight": 100.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                            "seeds": _SEEDS},
+    "c08_K12_d3_tw80_s8": {**_C08, "K": 12, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                           "seeds": _SEEDS},
     "c08_K10_d3_tw120_s8": {**_C08, "K": 10, "time_weight": 120.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                             "seeds": _SEEDS},
 })
