@@ -518,21 +518,26 @@ def noisy_config(estimator: dict | None = None) -> CatcherConfig:
     return CatcherConfig(**NOISE, **(estimator or {}))
 
 
-def measure(model, grid_stride: int, estimator: dict | None = None, n_dims: int = 2) -> dict:
-    """The issue's numbers for one model (see the module docstring), with every scenario's outcome.
-
-    ``n_dims`` 3: the 3-D grid (``scenario_grid(n_space_dims=3)``) and the demonstrated start in 3-D.
-    """
-    noisy = noisy_config(estimator)
-    scenarios = scenario_grid(n_space_dims=n_dims)[::grid_stride]
+def catch_rows(model, scenarios: list, config: CatcherConfig) -> list[dict]:
+    """Every scenario's outcome (law, speed, direction, rendezvous, catch time, contact speed, object speed)."""
     rows = []
     for s in scenarios:
-        r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=noisy)
+        r = simulate_catch(model, s["object_start"], s["object_velocity"], law=s["law"], config=config)
         contact = bool(np.isfinite(r.contact_relative_speed))
         rows.append({"law": s["law"].kind, "speed": s["speed"], "direction_deg": s["direction_deg"],
                      "rendezvous": bool(r.rendezvous), "catch_time": r.catch_time if r.rendezvous else None,
                      "contact_speed": r.contact_relative_speed if contact else None,
                      "object_speed_at_contact": r.object_speed if contact else 0.0})
+    return rows
+
+
+def measure(model, grid_stride: int, estimator: dict | None = None, n_dims: int = 2) -> dict:
+    """The issue's numbers for one model (see the module docstring), with every scenario's outcome.
+
+    ``n_dims`` 3: the 3-D grid (``scenario_grid(n_space_dims=3)``) and the demonstrated start in 3-D.
+    """
+    scenarios = scenario_grid(n_space_dims=n_dims)[::grid_stride]
+    rows = catch_rows(model, scenarios, noisy_config(estimator))
     rendezvous = sum(r["rendezvous"] for r in rows)
     times = [r["catch_time"] for r in rows if r["rendezvous"]]
     # "moving": the scenario's object speed at the start (>= 0.05 m/s), as in the first runs, or the
@@ -587,14 +592,7 @@ def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
     scores infinity.
     """
     noisy = CatcherConfig(**NOISE, **(estimator or {}), seed=VALIDATION_NOISE_SEED)
-    scenarios = scenario_grid(n_space_dims=n_dims, **VALIDATION_GRID)
-    rows = []
-    for sc in scenarios:
-        r = simulate_catch(model, sc["object_start"], sc["object_velocity"], law=sc["law"], config=noisy)
-        contact = bool(np.isfinite(r.contact_relative_speed))
-        rows.append({"speed": sc["speed"], "rendezvous": bool(r.rendezvous),
-                     "contact_speed": r.contact_relative_speed if contact else None,
-                     "object_speed_at_contact": r.object_speed if contact else 0.0})
+    rows = catch_rows(model, scenario_grid(n_space_dims=n_dims, **VALIDATION_GRID), noisy)
     stats = _contact_stats(rows, lambda r: r["speed"] >= MOVING)
     a = np.radians(VALIDATION_HEADING_DEG)
     pad = (0.0,) * (n_dims - 2)
