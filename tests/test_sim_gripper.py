@@ -245,6 +245,10 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     ({"centring_time": -0.01}, "centring_time"),
     ({"release_after": -0.05}, "release_after"),
     ({"release_after": float("nan")}, "release_after"),
+    ({"contact_force": 0.0}, "contact_force"),
+    ({"contact_force": -0.005}, "contact_force"),
+    ({"contact_force": 0.06}, "contact_force"),
+    ({"squeeze_time": -0.01}, "squeeze_time"),
 ])
 def test_bad_gripper_settings_name_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -335,6 +339,39 @@ def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball
     # without the guard the first finger pushes the ball across the hand before the second arrives
     unguarded, _, pushed, *_ = _close_on_offset_ball(GripperConfig(guarded=False), 0.005)
     assert unguarded.held_at is not None and pushed > 0.003
+
+
+def test_the_fingers_touch_lightly_until_both_hold_the_ball_and_then_squeeze_with_the_holding_force():
+    light = GripperConfig()
+    lever = 0.062  # m, the finger joint to the grasp point
+    with CatchWorld(with_camera=False, gripper=light) as w:
+        grasp = w.arm.tcp_position()
+        w.reset(held=lambda t: (grasp, np.zeros(3)))
+        _settle(w, 5)
+        w.hand.close(w.time)
+        while w.hand.held_at is None:
+            _settle(w, 1)
+        held_at = w.hand.held_at
+        _settle(w, int(np.ceil(light.squeeze_time * 90)) + 3)
+        log = w.hand.log()
+    both = (log.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER)
+    first, late = np.flatnonzero(both)[0], log.t > held_at + light.squeeze_time + 1e-3
+    # the first steps with both fingers on the ball: about two light touches' worth of normal force
+    assert log.normal_force[first] < 0.5 * 2 * light.force / lever
+    # after the squeeze time: both fingers press with the holding cap (about 0.8 N each)
+    np.testing.assert_allclose(np.median(log.normal_force[late & both]), 2 * light.force / lever, rtol=0.25)
+    # the full cap from the start (the closing before contact_force existed) presses as hard at once
+    with CatchWorld(with_camera=False, gripper=GripperConfig(contact_force=None)) as w:
+        grasp = w.arm.tcp_position()
+        w.reset(held=lambda t: (grasp, np.zeros(3)))
+        _settle(w, 5)
+        w.hand.close(w.time)
+        while w.hand.held_at is None:
+            _settle(w, 1)
+        _settle(w, 1)
+        full = w.hand.log()
+    both_full = (full.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER)
+    assert full.normal_force[np.flatnonzero(both_full)[1]] > 0.5 * 2 * light.force / lever
 
 
 def test_a_stopped_finger_closes_again_when_the_other_sweeps_past_the_ball_s_place():

@@ -5,8 +5,10 @@ Contact model
 The ball collides with the gripper body (the "palm") and the two fingers; every other arm link stays
 filtered out, as before the hand existed: the forearm or the wrist touching the ball is not a catch,
 and the controller never aims them at it. The fingers are the URDF's revolute finger joints, driven by
-pybullet position servos with the torque cap :attr:`GripperConfig.force` and the Katana's finger speed
-limit, so a closing finger stops where the ball resists it and squeezes with a bounded force.
+pybullet position servos with a torque cap and the Katana's finger speed limit, so a closing finger
+stops where the ball resists it and squeezes with a bounded force: a light cap
+(:attr:`GripperConfig.contact_force`) until both fingers hold the ball, then the holding squeeze
+(:attr:`GripperConfig.force`), reached in :attr:`GripperConfig.squeeze_time`.
 
 Guarded closing
 ---------------
@@ -74,7 +76,8 @@ class GripperConfig:
         Target angle of a closing finger, rad. It lies beyond the angle at which the fingers touch
         the ball (about 0), so a closed finger presses on the ball with its torque cap.
     force : float
-        Torque cap of each finger servo, N·m. The default 0.05 N·m squeezes the ball with about
+        Torque cap of each finger servo while the hand is open and once it holds the ball, N·m
+        (the closing's is ``contact_force``). The default 0.05 N·m squeezes the ball with about
         0.8 N per finger at the grasp point (60-65 mm from the finger joint), thirty times the
         ball's weight, far below what dents a ping-pong ball.
     speed : float
@@ -122,6 +125,22 @@ class GripperConfig:
         while the fingers hide the ball, and meeting the ball off the fingers' middle. Across the
         hand the other finger closes the gap; moving the hand across as well added its speed to
         that finger's impact (experiment 2, seeds 0-11: median impulse 0.29 mN·s against 0.08).
+    contact_force : float or None
+        Torque cap of the fingers from the closing until both hold the ball, N·m (None: ``force``);
+        the default 0.005 N·m presses with about 0.08 N at the grasp point, three times the ball's
+        weight. Why a light touch: a rotary finger's face is offset from its pivot, so it slides
+        along its own length as it closes, and in the physics step in which the second finger
+        arrives that slide drags the ball by Coulomb friction, friction times the normal force
+        (the finger's speed hardly enters): along the approach axis, which in the roll points down
+        into the table. With the full cap that step was most of the roll's impulse (0.6 N for one
+        step; it scaled with the pads' friction: 0.37 / 0.65 / 1.17 mN·s at half / once / twice the
+        default, learned catcher, seeds 0-5). Measured with the learned catcher, seeds 0-11, noise
+        and 20 ms latency, median impulse full cap / 0.005 N·m: roll 0.68 / 0.22 mN·s, experiment 1
+        0.21 / 0.23, experiment 2 0.078 / 0.075, every ball caught both ways (0.003 and 0.002 N·m:
+        roll 0.25 and 0.27, and at 0.002 one ball of experiment 1 dropped).
+    squeeze_time : float
+        After the grasp the cap rises linearly from ``contact_force`` to ``force`` in this time, s
+        (0: at once), while both fingers already hold the ball and nothing slides.
     release_after : float
         The experimenter lets go of the stick once both fingers have held the ball this long without
         a break, s (0: at the first physics step in which both touch it, a touch that may be a bounce).
@@ -153,6 +172,8 @@ class GripperConfig:
     finger_restitution: float = 0.5
     guarded: bool = True
     centring_time: float = 0.04
+    contact_force: float | None = 0.005
+    squeeze_time: float = 0.05
     release_after: float = 0.05
     hold_time: float = 1.0
     pregrasp_distance: float = 0.05
@@ -176,6 +197,12 @@ class GripperConfig:
             raise InvalidValueError(f"preclose_angle ({self.preclose_angle}) must lie between approach_angle "
                                     f"({self.approach_angle}) and open_angle ({self.open_angle})")
         check_positive(self.force, "force")
+        if self.contact_force is not None:
+            check_positive(self.contact_force, "contact_force")
+            if self.contact_force > self.force:
+                raise InvalidValueError(f"contact_force ({self.contact_force!r}) must not exceed force "
+                                        f"({self.force!r}): the squeeze rises from it")
+        check_positive(self.squeeze_time, "squeeze_time", allow_zero=True)
         for name in ("speed", "contact_speed"):
             check_positive(getattr(self, name), name)
             if getattr(self, name) > FINGER_SPEED_LIMIT + 1e-12:
@@ -399,13 +426,14 @@ class Hand:
         self._touch = self._felt = None
         self._stopped = 0  # fingers a guarded closing holds where they touched the ball (bits)
         self._stopped_angle = 0.0
+        self._cap = float(self.config.force)  # the finger servos' torque cap now (N·m)
 
     def _servo(self, angle: float, speed: float, fingers: int = RIGHT_FINGER | LEFT_FINGER) -> None:
         for bit, j in self._finger_joint.items():
             if not bit & fingers:
                 continue
             p.setJointMotorControl2(self.arm.body_id, int(j), p.POSITION_CONTROL, targetPosition=float(angle),
-                                    force=float(self.config.force), maxVelocity=float(speed),
+                                    force=self._cap, maxVelocity=float(speed),
                                     physicsClientId=self.arm.client_id)
 
     def _command(self, angle: float, speed: float) -> None:
@@ -415,6 +443,8 @@ class Hand:
     def close(self, t: float) -> None:
         """Start closing the fingers at time ``t`` (s): fast to ``approach_angle``, then slowly (:meth:`update`)."""
         self._stopped = 0
+        cap = self.config.contact_force
+        self._cap = float(self.config.force if cap is None else cap)
         self._command(self.config.approach_angle, self.config.speed)
         self._phase = "approach"
         self.closed_at = float(t)
@@ -429,6 +459,7 @@ class Hand:
     def open(self) -> None:
         """Open the fingers to ``config.open_angle``."""
         self._stopped = 0
+        self._cap = float(self.config.force)
         self._command(self.config.open_angle, self.config.speed)
         self._phase = "open"
         self.closed_at = self.held_at = None
@@ -470,6 +501,13 @@ class Hand:
             return False
         return float(self.finger_angles().max()) <= self.config.close_angle + 0.02
 
+    def _raise_cap(self, t: float) -> None:
+        # After the grasp the squeeze rises from the light touch to the holding force.
+        c = self.config
+        rise = 1.0 if c.squeeze_time == 0.0 else min(1.0, (float(t) - self.held_at) / c.squeeze_time)
+        self._cap = float(c.contact_force + (c.force - c.contact_force) * rise)
+        self._command(c.close_angle, c.contact_speed)
+
     def _past_centre(self) -> bool:
         moving = self._finger_joint[(RIGHT_FINGER | LEFT_FINGER) & ~self._stopped]
         angle = p.getJointState(self.arm.body_id, moving, physicsClientId=self.arm.client_id)[0]
@@ -488,6 +526,8 @@ class Hand:
         stops a finger that touches the ball alone, so the reaction comes within one physics step.
         """
         guarding = self.config.guarded and self._phase in ("approach", "contact")
+        if self._cap < self.config.force and self.held_at is not None and self._phase == "squeeze":
+            self._raise_cap(t)
         cid = self.arm.client_id
         contacts = p.getContactPoints(bodyA=self.ball_id, physicsClientId=cid)
         velocity = p.getBaseVelocity(self.ball_id, physicsClientId=cid)[0]
