@@ -527,7 +527,7 @@ def cmd_katana(args) -> int:
 
         gripper = GripperConfig()
     cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=seeds[0], gui=args.gui,
-                           model=args.model, gripper=gripper)
+                           model=args.model, gripper=gripper, baseline_after_intercept=args.baseline_after_intercept)
     names = EXPERIMENTS if args.experiment == "all" else (args.experiment,)
     tasks = [(name, dataclasses.replace(cfg, seed=seed)) for name in names for seed in seeds]
     with task_runner(args) as runner:
@@ -897,6 +897,9 @@ def _add_katana(sub, execution) -> None:
                    help="a physical catch: the ball collides with the gripper, hangs on a force-limited stick, and "
                         "the fingers close on it; the JSON gains 'catch' (caught, impulse from pybullet's contact "
                         "forces, peak force, bounces) for the learned catcher and the baseline")
+    k.add_argument("--baseline-after-intercept", choices=("follow", "stand"), default="follow",
+                   help="the position-only baseline from its planned intercept on: follow the ball's measured "
+                        "position (default) or stand at the intercept point")
     k.set_defaults(func=cmd_katana)
 
 

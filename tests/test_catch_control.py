@@ -196,6 +196,41 @@ def test_baseline_meets_the_object_at_rest_at_its_planned_time(speed):
     assert speed_c[k] < 0.1 * speed_c.max() and speed_c.max() <= 1.0
 
 
+def test_after_its_intercept_the_baseline_follows_a_late_object_or_stands_where_it_planned():
+    # The object is measured at 0.2 m/s along y at first, then stops short: it is late.
+    def observed(t):
+        y = 0.2 + 0.2 * min(t, 0.5)
+        return _obs(t, [0.3, y], [0.0, 0.2 if t < 0.5 else 0.0])
+    follow, stand = InterceptBaseline(0.01, speed_limit=1.0), InterceptBaseline(0.01, speed_limit=1.0,
+                                                                               after_intercept="stand")
+    setpoints = {"follow": [], "stand": []}
+    for k in range(300):
+        for name, ctrl in (("follow", follow), ("stand", stand)):
+            setpoints[name].append(ctrl.command(observed(k * 0.01)))
+    t_i = stand.intercept_time
+    assert t_i == follow.intercept_time and 0.5 < t_i < 2.9
+    late = [k for k in range(300) if k * 0.01 > t_i]
+    planned = np.array([0.3, 0.3])  # where the object was at 0.5 s, and stays
+    for k in late:
+        np.testing.assert_allclose(setpoints["follow"][k].position, observed(k * 0.01).object_position)
+        assert not np.any(setpoints["stand"][k].velocity) and not np.any(setpoints["follow"][k].velocity)
+    # standing: the point predicted hold_steps before t_i, for good (the object had stopped by then)
+    stood = np.array([setpoints["stand"][k].position for k in late])
+    assert np.ptp(stood, axis=0).max() == 0.0
+    np.testing.assert_allclose(stood[0], planned, atol=1e-12)
+    # an object that keeps moving: "follow" pursues it, "stand" does not move
+    moving = [InterceptBaseline(0.01, speed_limit=1.0, after_intercept=a) for a in ("follow", "stand")]
+    last = [None, None]
+    for k in range(300):
+        obs = _obs(k * 0.01, [0.3, 0.2 + 0.1 * k * 0.01], [0.0, 0.1])
+        for i, ctrl in enumerate(moving):
+            last[i] = ctrl.command(obs).position
+    assert last[0][1] == pytest.approx(0.2 + 0.1 * 2.99)
+    assert last[1][1] == pytest.approx(0.2 + 0.1 * moving[1].intercept_time, abs=0.002)
+    with pytest.raises(ValueError, match="after_intercept"):
+        InterceptBaseline(0.01, after_intercept="chase")
+
+
 def test_baseline_respects_the_workspace_bound_and_acceleration_limit():
     ctrl = InterceptBaseline(0.01, accel_limit=2.0, lower_bound=(0.5, -np.inf))
     ctrl.command(_obs(0.0, [0.2, 0.0], [0.1, 0.0]))

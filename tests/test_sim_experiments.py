@@ -125,6 +125,9 @@ def test_bad_arguments_give_clear_errors(tmp_path):
     assert main(["katana", "--experiment", "1", "--seeds", "0", "-1"]) == 2
     assert main(["katana", "--experiment", "1", "--seed", "1", "--seeds", "2"]) == 2
     assert main(["katana", "--experiment", "1", "--gui", "--seeds", "0", "1"]) == 2
+    assert main(["katana", "--experiment", "1", "--baseline-after-intercept", "sit"]) == 2
+    with pytest.raises(ValueError, match="baseline_after_intercept"):
+        ExperimentConfig(baseline_after_intercept="sit")
     from seds_opt.sim.experiments import run_experiments
 
     with pytest.raises(ValueError, match="same length"):
@@ -157,6 +160,21 @@ def test_a_controller_instance_runs_in_the_arm_world_as_the_named_one():
     with pytest.raises(ValueError, match="stop_on"):
         with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
             run_episode(world, "roll", "learned", cfg, model, stop_on="never")
+
+
+def test_the_arm_world_s_baseline_follows_the_rolling_ball_after_its_intercept_or_stands():
+    from dataclasses import replace
+
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+    end = {}
+    for mode in ("follow", "stand"):
+        cfg = ExperimentConfig(noise=False, baseline_after_intercept=mode)
+        with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0)) as world:
+            ep = run_episode(world, "roll", "baseline", cfg)
+        end[mode] = (np.linalg.norm(ep.tcp_velocity[-5:], axis=1).mean(), np.linalg.norm(ep.ball_velocity[-1]))
+    (follow, ball), (stand, _) = end["follow"], end["stand"]
+    assert ball > 0.05  # the ball still rolls when the episode ends (after the contact)
+    assert follow > 0.4 * ball and stand < 0.2 * ball
 
 
 def test_the_experiments_go_to_the_workers_longest_simulated_first():

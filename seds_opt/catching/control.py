@@ -657,10 +657,10 @@ class InterceptBaseline:
     point ``o + v t_i`` within the speed and acceleration limits and inside the workspace bounds.
     Every step it re-predicts the intercept point from the observed object and re-plans a quintic
     from the plan's current state to it, arriving at rest at ``t_i`` (receding horizon); the plan
-    starts at the catcher's state and is the setpoint. Within ``hold_steps`` steps of ``t_i`` and
-    after it, it holds the object's predicted point. It drives the
-    relative position to zero at the planned time without regard to the relative velocity: the
-    object meets a standing catcher.
+    starts at the catcher's state and is the setpoint. Within ``hold_steps`` steps of ``t_i`` it stops
+    re-planning, and what it does from there is ``after_intercept``. It drives the relative position
+    to zero at the planned time without regard to the relative velocity: an object on time meets a
+    standing catcher.
 
     Parameters
     ----------
@@ -676,10 +676,18 @@ class InterceptBaseline:
     hold_steps : int
         Steps before ``t_i`` from which the plan is no longer re-made (the quintic's coefficients
         blow up as the horizon shrinks).
+    after_intercept : {"follow", "stand"}
+        From ``hold_steps`` before ``t_i`` on. ``"follow"`` (default): the setpoint is the object's
+        predicted point at ``t_i``, and after ``t_i`` its measured position, with zero velocity: a
+        late or early object is pursued by a position servo, which lags behind it and so moves with
+        it. ``"stand"``: the setpoint is the intercept point as it was predicted ``hold_steps``
+        before ``t_i``, at rest, for good: the object meets a standing catcher whenever it comes
+        (Kim et al.'s intercept; the Katana experiments' baseline before the catchers shared one
+        loop).
     """
 
     def __init__(self, dt: float, *, speed_limit: float = np.inf, accel_limit: float = np.inf,
-                 intercept_times=None, lower_bound=None, hold_steps: int = 5):
+                 intercept_times=None, lower_bound=None, hold_steps: int = 5, after_intercept: str = "follow"):
         self.dt = check_positive(dt, "dt")
         self.speed_limit = _positive_limit(speed_limit, "speed_limit")
         self.accel_limit = _positive_limit(accel_limit, "accel_limit")
@@ -691,12 +699,14 @@ class InterceptBaseline:
         self.intercept_times = times
         self.lower_bound = None if lower_bound is None else np.asarray(lower_bound, dtype=float)
         self.hold_steps = int(hold_steps)
+        self.after_intercept = check_choice(after_intercept, "after_intercept", {"follow", "stand"})
         self.reset()
 
     def reset(self) -> None:
         """Forget the plan."""
         self.intercept_time = None
         self._plan = None
+        self._standing_point = None  # after_intercept="stand": the intercept point, once fixed
 
     def _choose_intercept_time(self, o, v, c) -> float:
         taus = self.intercept_times
@@ -719,6 +729,10 @@ class InterceptBaseline:
         remaining = self.intercept_time - obs.t
         target = o + v * max(remaining, 0.0)
         if remaining <= self.hold_steps * self.dt:  # too close to re-plan: hold the intercept point
+            if self.after_intercept == "stand":
+                if self._standing_point is None:
+                    self._standing_point = target.copy()
+                target = self._standing_point
             zero = np.zeros_like(o)
             return Setpoint(position=target, velocity=zero, acceleration=zero)
         (c, vc, ac), T, dt = self._plan, remaining, self.dt

@@ -29,9 +29,10 @@ Baseline (position-only, in the manner of Kim et al. 2010): an intercept planner
 picks the earliest catch time ``t_i`` at which a minimum-jerk move at the catcher's speed limit
 reaches the object's predicted position ``o_0 + v_0 t_i``; every step it re-predicts the intercept
 point from the *measured* object state and re-plans a minimum-jerk path from the plan's current
-state to it, arriving **at rest** at ``t_i`` (receding horizon), then holds it. It drives the
-relative position to zero at the planned time without regard to the relative velocity, so the
-object meets a standing catcher.
+state to it, arriving **at rest** at ``t_i`` (receding horizon); from just before ``t_i`` on its
+setpoint is the object's measured position at rest, which a late object drags along. It drives the
+relative position to zero at the planned time without regard to the relative velocity, so an object
+on time meets a standing catcher.
 """
 
 from __future__ import annotations

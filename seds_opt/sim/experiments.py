@@ -36,7 +36,11 @@ The relative speed at contact is ``|Δẋ|`` when
 Baseline (position-only, as in :mod:`seds_opt.catching.simulation`): from the same tracked state
 it picks the earliest intercept time at which a rest-to-rest minimum-jerk move stays within the
 teacher's TCP acceleration (0.5 m/s²), then every frame re-aims the move at the ball's predicted
-position at that time and arrives **at rest**; the ball runs into a standing gripper.
+position at that time and arrives **at rest**; a ball on time runs into a standing gripper. From
+just before that time on it follows the ball's measured position with a position servo (a late ball
+is pursued, and the lagging servo moves with it; ``ExperimentConfig.baseline_after_intercept``
+``"follow"``, the default since the catchers share one loop) or stands where it planned to meet it
+(``"stand"``, as it did before).
 
 Experiments (:data:`EXPERIMENTS`)
 ---------------------------------
@@ -148,6 +152,10 @@ class ExperimentConfig:
         Tracked frames before the controller starts (the velocity estimate settles).
     baseline : bool
         Also run the position-only baseline on the same scenario.
+    baseline_after_intercept : {"follow", "stand"}
+        What the baseline does from just before its planned intercept on
+        (:class:`~seds_opt.catching.control.InterceptBaseline`'s ``after_intercept``): follow the
+        ball's measured position with a position servo (default), or stand at the intercept point.
     stick_speed : float
         Speed of the stick in experiment 1, m/s.
     stick_noise : float
@@ -183,6 +191,7 @@ class ExperimentConfig:
     t_max: float | None = None
     warmup_frames: int = 8
     baseline: bool = True
+    baseline_after_intercept: str = "follow"
     stick_speed: float = 0.1
     stick_noise: float = 0.02
     self_filter: bool = True
@@ -197,6 +206,7 @@ class ExperimentConfig:
             if not isinstance(getattr(self, name), bool):
                 raise InvalidTypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_int(self.seed, "seed", minimum=0)
+        check_choice(self.baseline_after_intercept, "baseline_after_intercept", {"follow", "stand"})
         for name in ("position_threshold", "velocity_threshold", "contact_radius", "stick_speed"):
             check_positive(getattr(self, name), name)
         for name in ("hold_after", "stick_noise"):
@@ -522,16 +532,18 @@ class _FrameReadout:
                                             K.fy * radius / depth)
 
 
-def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool = False) -> Controller:
+def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool = False,
+                      after_intercept: str = "follow") -> Controller:
     """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits
-    (``compiled``: the learned field's compiled twin, with the arm's compiled control period)."""
+    (``compiled``: the learned field's compiled twin, with the arm's compiled control period;
+    ``after_intercept``: the baseline's, :class:`~seds_opt.catching.control.InterceptBaseline`)."""
     if kind == "learned":
         if compiled:
             return LearnedCatcher(model, T, field=_compiled.gmr_field(model.terms))
         return LearnedCatcher(model, T)
     # the intercept must lie in front of the arm (x >= 0.3 m), reached within the teacher's acceleration
     return InterceptBaseline(T, accel_limit=TeacherConfig().max_accel, intercept_times=np.arange(0.3, 6.0, T),
-                             lower_bound=(0.3, -np.inf, -np.inf))
+                             lower_bound=(0.3, -np.inf, -np.inf), after_intercept=after_intercept)
 
 
 def _arm_command(arm, setpoint: Setpoint, T: float, state) -> None:
@@ -618,7 +630,8 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     tau = world.arm.config.latency_steps * T
     world.reset(**_scenario(name, world, cfg, t_max))
     tracker = BallTracker(cfg.tracker)
-    ctrl = ctrl or _catch_controller(label, model, T, compiled=world.arm.config.implementation == "compiled")
+    ctrl = ctrl or _catch_controller(label, model, T, compiled=world.arm.config.implementation == "compiled",
+                                     after_intercept=cfg.baseline_after_intercept)
     # A physical catch may close until t_max and then needs hold_time to tell whether the ball stays.
     n = int(round((t_max + (hand.config.hold_time if hand is not None else 0.0)) / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
@@ -990,7 +1003,8 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
         "duration": duration,
         "settings": {"latency_s": latency, "latency_requested_s": cfg.latency, "noise": cfg.noise, "seed": cfg.seed,
                      "position_threshold": cfg.position_threshold, "velocity_threshold": cfg.velocity_threshold,
-                     "contact_radius": cfg.contact_radius, "control_rate_hz": 1.0 / learned.control_period},
+                     "contact_radius": cfg.contact_radius, "control_rate_hz": 1.0 / learned.control_period,
+                     "baseline_after_intercept": cfg.baseline_after_intercept},
         **_after_rendezvous(learned, catch),
     }
     if name == "2":
@@ -1012,7 +1026,8 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
                                       "force_Nm": g.force, "hold_time": g.hold_time,
                                       "pregrasp_distance": g.pregrasp_distance, "guarded": g.guarded,
                                       "centring_time": g.centring_time, "preclose_angle": g.preclose_angle,
-                                      "release_after": g.release_after}
+                                      "release_after": g.release_after, "contact_force_Nm": g.contact_force,
+                                      "squeeze_time": g.squeeze_time}
     return out
 
 
@@ -1182,9 +1197,9 @@ def katana_report_text(results, *, command: str) -> str:
         f"rendezvous when |Δx| < {f(st['position_threshold'], 1e2, 'g')} cm and "
         f"|Δẋ| < {f(st['velocity_threshold'], 1e2, 'g')} cm/s (true state). Contact speed: "
         f"|Δẋ| when |Δx| first drops below the ball's {f(st['contact_radius'], 1e2, 'g')} cm radius. Baseline: "
-        "position-only intercept arriving at rest. Realtime factor: simulated time / time of the learned episode, "
-        "rendering and detection included, on wall-clock time and on this process's CPU time (one core; the "
-        "machine may be shared).",
+        f"position-only intercept arriving at rest, {_after_intercept_text(st)}. Realtime factor: simulated "
+        "time / time of the learned episode, rendering and detection included, on wall-clock time and on "
+        "this process's CPU time (one core; the machine may be shared).",
         "",
         "| experiment | rendezvous | catch time [s] | final \\|Δx\\| [mm] | final \\|Δẋ\\| [mm/s] | contact speed "
         "learned [m/s] | contact speed baseline [m/s] | detection median error [mm] | detection [ms/frame] | "
@@ -1225,6 +1240,13 @@ def katana_report_text(results, *, command: str) -> str:
     return "\n".join(lines)
 
 
+def _after_intercept_text(settings: dict) -> str:
+    # Summaries written before the option existed ran the default.
+    if settings.get("baseline_after_intercept", "follow") == "stand":
+        return "then standing at the intercept point"
+    return "then following the ball's measured position"
+
+
 def physical_report_text(results, *, command: str) -> str:
     """The markdown of ``katana_physical.md``: the physical catch per experiment and seed, learned against baseline.
 
@@ -1254,6 +1276,10 @@ def physical_report_text(results, *, command: str) -> str:
         f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in). "
         + ("Guarded closing, both catchers: the first finger to touch the ball stops, its touch moves the grasp "
            "point onto the ball, and both squeeze once both touch. " if g.get("guarded") else "")
+        + (f"The fingers touch with a torque cap of {f(g['contact_force_Nm'], 1e3, 'g')} mN·m until both hold the "
+           f"ball, then squeeze with {f(g['force_Nm'], 1e3, 'g')} mN·m within {f(g['squeeze_time'], 1e3, 'g')} ms. "
+           if g.get("contact_force_Nm") is not None else "")
+        + f"Baseline: position-only intercept arriving at rest, {_after_intercept_text(st)}. "
         + f"Caught: both fingers "
         f"still on the ball {f(g['hold_time'], 1, 'g')} s after the closure. Impulse: the hand's contact impulse "
         "(pybullet's normal and friction forces, every physics step) from the first contact to the grasp (the "
