@@ -341,37 +341,38 @@ def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball
     assert unguarded.held_at is not None and pushed > 0.003
 
 
-def test_the_fingers_touch_lightly_until_both_hold_the_ball_and_then_squeeze_with_the_holding_force():
+def _grasp_log(gripper: GripperConfig, offset: float, after: float):
+    """Close on a ball held still ``offset`` m towards the right finger; the log ``after`` s past the grasp."""
+    with CatchWorld(with_camera=False, gripper=gripper) as w:
+        grasp, axis = w.arm.tcp_position(), _closing_axis(w.arm)
+        w.reset(held=lambda t: (grasp + offset * axis, np.zeros(3)))
+        _settle(w, 5)
+        w.hand.close(w.time)
+        for _ in range(150):
+            _settle(w, 1)
+            if w.hand.held_at is not None:
+                break
+        assert w.hand.held_at is not None
+        _settle(w, int(np.ceil(after * 90)) + 1)
+        return w.hand.log(), w.hand.held_at
+
+
+def test_the_second_finger_touches_lightly_and_the_squeeze_then_rises_to_the_holding_force():
     light = GripperConfig()
-    lever = 0.062  # m, the finger joint to the grasp point
-    with CatchWorld(with_camera=False, gripper=light) as w:
-        grasp = w.arm.tcp_position()
-        w.reset(held=lambda t: (grasp, np.zeros(3)))
-        _settle(w, 5)
-        w.hand.close(w.time)
-        while w.hand.held_at is None:
-            _settle(w, 1)
-        held_at = w.hand.held_at
-        _settle(w, int(np.ceil(light.squeeze_time * 90)) + 3)
-        log = w.hand.log()
-    both = (log.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER)
-    first, late = np.flatnonzero(both)[0], log.t > held_at + light.squeeze_time + 1e-3
-    # the first steps with both fingers on the ball: about two light touches' worth of normal force
-    assert log.normal_force[first] < 0.5 * 2 * light.force / lever
-    # after the squeeze time: both fingers press with the holding cap (about 0.8 N each)
-    np.testing.assert_allclose(np.median(log.normal_force[late & both]), 2 * light.force / lever, rtol=0.25)
-    # the full cap from the start (the closing before contact_force existed) presses as hard at once
-    with CatchWorld(with_camera=False, gripper=GripperConfig(contact_force=None)) as w:
-        grasp = w.arm.tcp_position()
-        w.reset(held=lambda t: (grasp, np.zeros(3)))
-        _settle(w, 5)
-        w.hand.close(w.time)
-        while w.hand.held_at is None:
-            _settle(w, 1)
-        _settle(w, 1)
-        full = w.hand.log()
-    both_full = (full.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER)
-    assert full.normal_force[np.flatnonzero(both_full)[1]] > 0.5 * 2 * light.force / lever
+    lever = 0.062  # m, from the finger joint to the grasp point
+    full_pair = 2 * light.force / lever  # both fingers' normal force at the holding cap, N
+    log, held_at = _grasp_log(light, 0.005, light.squeeze_time + 0.03)
+    full, _ = _grasp_log(GripperConfig(contact_force=None), 0.005, 0.01)  # the full cap all along
+    both, both_full = (np.flatnonzero((g.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER))
+                       for g in (log, full))
+    # the right finger met the off-centre ball first and held it; the left one arrived with the light cap:
+    # its impact (the finger's own momentum) and then a light press, against the full cap's at once
+    assert log.links[np.flatnonzero(log.in_contact)[0]] == RIGHT_FINGER
+    assert log.normal_force[both[0]] < 0.5 * full.normal_force[both_full[0]]
+    assert log.normal_force[both[2]] < 0.25 * full.normal_force[both_full[2]]
+    # after the squeeze time both fingers press with the holding cap
+    late = both[log.t[both] > held_at + light.squeeze_time + 1e-3]
+    np.testing.assert_allclose(np.median(log.normal_force[late]), full_pair, rtol=0.25)
 
 
 def test_a_stopped_finger_closes_again_when_the_other_sweeps_past_the_ball_s_place():

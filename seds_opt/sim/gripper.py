@@ -126,18 +126,21 @@ class GripperConfig:
         hand the other finger closes the gap; moving the hand across as well added its speed to
         that finger's impact (experiment 2, seeds 0-11: median impulse 0.29 mN·s against 0.08).
     contact_force : float or None
-        Torque cap of the fingers from the closing until both hold the ball, N·m (None: ``force``);
-        the default 0.005 N·m presses with about 0.08 N at the grasp point, three times the ball's
-        weight. Why a light touch: a rotary finger's face is offset from its pivot, so it slides
-        along its own length as it closes, and in the physics step in which the second finger
-        arrives that slide drags the ball by Coulomb friction, friction times the normal force
-        (the finger's speed hardly enters): along the approach axis, which in the roll points down
-        into the table. With the full cap that step was most of the roll's impulse (0.6 N for one
-        step; it scaled with the pads' friction: 0.37 / 0.65 / 1.17 mN·s at half / once / twice the
-        default, learned catcher, seeds 0-5). Measured with the learned catcher, seeds 0-11, noise
-        and 20 ms latency, median impulse full cap / 0.005 N·m: roll 0.68 / 0.22 mN·s, experiment 1
-        0.21 / 0.23, experiment 2 0.078 / 0.075, every ball caught both ways (0.003 and 0.002 N·m:
-        roll 0.25 and 0.27, and at 0.002 one ball of experiment 1 dropped).
+        Torque cap of the finger still closing once the other has stopped on the ball (a guarded
+        closing; both fingers from the closing in an unguarded one), until both hold it, N·m (None:
+        ``force``); the stopped finger holds with ``force``. The default 0.005 N·m presses with about
+        0.08 N at the grasp point, three times the ball's weight. Why a light second touch: a
+        rotary finger's face is offset from its pivot, so it slides along its own length as it
+        closes, and in the physics step in which the second finger arrives that slide drags the ball
+        by Coulomb friction, friction times the normal force (the finger's speed hardly enters):
+        along the approach axis, which in the roll points down into the table. With the full cap
+        that step was most of the roll's impulse (about 0.6 N for one step; it scaled with the pads'
+        friction: 0.37 / 0.65 / 1.17 mN·s at half / once / twice the default, learned catcher, seeds
+        0-5). Learned catcher, noise and 20 ms latency, median impulse over seeds 0-11 / 12-23, full
+        cap against this: roll 0.68 / 0.80 against 0.19 / 0.32 mN·s, experiment 1 0.21 / 0.25
+        against 0.21 / 0.26, experiment 2 0.08 / 0.08 against 0.10 / 0.07, every ball caught both
+        ways. Lightening both fingers from the closing on instead let the stick push the stopped
+        finger open (experiment 1, seeds 12-23: one ball dropped, median 0.32).
     squeeze_time : float
         After the grasp the cap rises linearly from ``contact_force`` to ``force`` in this time, s
         (0: at once), while both fingers already hold the ball and nothing slides.
@@ -428,13 +431,14 @@ class Hand:
         self._stopped_angle = 0.0
         self._cap = float(self.config.force)  # the finger servos' torque cap now (N·m)
 
-    def _servo(self, angle: float, speed: float, fingers: int = RIGHT_FINGER | LEFT_FINGER) -> None:
+    def _servo(self, angle: float, speed: float, fingers: int = RIGHT_FINGER | LEFT_FINGER,
+               cap: float | None = None) -> None:
+        cap = self._cap if cap is None else float(cap)
         for bit, j in self._finger_joint.items():
             if not bit & fingers:
                 continue
             p.setJointMotorControl2(self.arm.body_id, int(j), p.POSITION_CONTROL, targetPosition=float(angle),
-                                    force=self._cap, maxVelocity=float(speed),
-                                    physicsClientId=self.arm.client_id)
+                                    force=cap, maxVelocity=float(speed), physicsClientId=self.arm.client_id)
 
     def _command(self, angle: float, speed: float) -> None:
         # Drive the fingers a guarded closing does not hold.
@@ -443,8 +447,8 @@ class Hand:
     def close(self, t: float) -> None:
         """Start closing the fingers at time ``t`` (s): fast to ``approach_angle``, then slowly (:meth:`update`)."""
         self._stopped = 0
-        cap = self.config.contact_force
-        self._cap = float(self.config.force if cap is None else cap)
+        cap = self.config.contact_force  # a guarded closing lightens only the second finger (_guard)
+        self._cap = float(self.config.force if cap is None or self.config.guarded else cap)
         self._command(self.config.approach_angle, self.config.speed)
         self._phase = "approach"
         self.closed_at = float(t)
@@ -491,7 +495,15 @@ class Hand:
             self._stopped = fingers
             self._stopped_angle = p.getJointState(self.arm.body_id, self._finger_joint[fingers],
                                                   physicsClientId=self.arm.client_id)[0]
-            self._servo(self._stopped_angle, self.config.speed, fingers)
+            # The stopped finger holds the ball where it is with the full cap (a weak one would let
+            # the stick push it open); the other arrives with the light touch.
+            self._servo(self._stopped_angle, self.config.speed, fingers, cap=self.config.force)
+            if self.config.contact_force is not None:
+                self._cap = float(self.config.contact_force)
+                if self._phase == "approach":
+                    self._command(self.config.approach_angle, self.config.speed)
+                else:
+                    self._command(self.config.close_angle, self.config.contact_speed)
 
     def missed(self) -> bool:
         """Whether the last closing met nothing: both fingers closed (within 0.02 rad of ``close_angle``)
