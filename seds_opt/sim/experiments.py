@@ -1276,9 +1276,9 @@ def physical_report_text(results, *, command: str) -> str:
         f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in). "
         + ("Guarded closing, both catchers: the first finger to touch the ball stops, its touch moves the grasp "
            "point onto the ball, and both squeeze once both touch. " if g.get("guarded") else "")
-        + (f"The fingers touch with a torque cap of {f(g['contact_force_Nm'], 1e3, 'g')} mN·m until both hold the "
-           f"ball, then squeeze with {f(g['force_Nm'], 1e3, 'g')} mN·m within {f(g['squeeze_time'], 1e3, 'g')} ms. "
-           if g.get("contact_force_Nm") is not None else "")
+        + (f"The finger still closing once the other has stopped on the ball arrives with a torque cap of "
+           f"{f(g['contact_force_Nm'], 1e3, 'g')} mN·m; both squeeze with {f(g['force_Nm'], 1e3, 'g')} mN·m "
+           f"{f(g['squeeze_time'], 1e3, 'g')} ms after the grasp. " if g.get("contact_force_Nm") is not None else "")
         + f"Baseline: position-only intercept arriving at rest, {_after_intercept_text(st)}. "
         + f"Caught: both fingers "
         f"still on the ball {f(g['hold_time'], 1, 'g')} s after the closure. Impulse: the hand's contact impulse "

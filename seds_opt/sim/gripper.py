@@ -6,9 +6,9 @@ The ball collides with the gripper body (the "palm") and the two fingers; every 
 filtered out, as before the hand existed: the forearm or the wrist touching the ball is not a catch,
 and the controller never aims them at it. The fingers are the URDF's revolute finger joints, driven by
 pybullet position servos with a torque cap and the Katana's finger speed limit, so a closing finger
-stops where the ball resists it and squeezes with a bounded force: a light cap
-(:attr:`GripperConfig.contact_force`) until both fingers hold the ball, then the holding squeeze
-(:attr:`GripperConfig.force`), reached in :attr:`GripperConfig.squeeze_time`.
+stops where the ball resists it and squeezes with a bounded force (:attr:`GripperConfig.force`); the
+finger that arrives second comes with a light cap (:attr:`GripperConfig.contact_force`), and the
+holding squeeze is reached :attr:`GripperConfig.squeeze_time` after the grasp.
 
 Guarded closing
 ---------------
