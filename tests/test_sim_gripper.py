@@ -375,6 +375,28 @@ def test_the_second_finger_touches_lightly_and_the_squeeze_then_rises_to_the_hol
     np.testing.assert_allclose(np.median(log.normal_force[late]), full_pair, rtol=0.25)
 
 
+def test_in_the_roll_the_light_second_touch_no_longer_drags_the_ball_into_the_table():
+    from dataclasses import replace
+
+    from seds_opt.model import load_model
+    from seds_opt.sim.camera import CameraConfig
+    from seds_opt.sim.experiments import ExperimentConfig, catch_outcome, default_model_path, run_episode
+    from seds_opt.sim.teacher import demo_arm_config
+
+    model, arm_cfg = load_model(default_model_path()), replace(demo_arm_config(), latency_steps=2)
+    outcome = {}
+    for name, gripper in (("light", GripperConfig()), ("full", GripperConfig(contact_force=None))):
+        cfg = ExperimentConfig(gripper=gripper, seed=0)
+        with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0), gripper=gripper) as w:
+            ep = run_episode(w, "roll", "learned", cfg, model)
+        outcome[name] = catch_outcome(ep)
+    light, full = outcome["light"], outcome["full"]
+    assert light["caught"] and full["caught"]
+    # with the full cap the grasp's steps pressed the ball down (friction, the table balancing it)
+    assert full["impulse_both_fingers"] > 2 * light["impulse_both_fingers"]
+    assert full["impulse"] - full["horizontal_impulse"] > 2 * (light["impulse"] - light["horizontal_impulse"])
+
+
 def test_a_stopped_finger_closes_again_when_the_other_sweeps_past_the_ball_s_place():
     with CatchWorld(with_camera=False, gripper=GripperConfig()) as w:
         arm, hand = w.arm, w.hand
