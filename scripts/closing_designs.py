@@ -357,6 +357,10 @@ DESIGNS.update({
                               "urgency": 3.0, "seeds": _SEEDS},
     "c08_K12_d3_tw60_u2_s8": {**_C08, "K": 12, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                               "urgency": 2.0, "seeds": _SEEDS},
+    "c08_K11_d3_tw60_u2_s8": {**_C08, "K": 11, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                              "urgency": 2.0, "seeds": _SEEDS},
+    "c08_K12_d3_tw70_u2_s8": {**_C08, "K": 12, "time_weight": 70.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
+                              "urgency": 2.0, "seeds": _SEEDS},
 })
 REFERENCE = "shipped_first_order"
 FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_0.5_3_rot", "graded_0.5_3_rot7",
