@@ -346,22 +346,19 @@ DESIGNS.update({
                            "seeds": _SEEDS},
     "c08_K10_d3_tw120_s8": {**_C08, "K": 10, "time_weight": 120.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
                             "seeds": _SEEDS},
-    # sixth round: urgency with the three start distances (the fifth round's urgent design had one)
-    "c08_K10_d3_tw80_u2_s8": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K10_d3_tw60_u2_s8": {**_C08, "K": 10, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K10_d3_tw80_u1_s8": {**_C08, "K": 10, "time_weight": 80.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 1.0, "seeds": _SEEDS},
-    "c08_K10_d3_tw60_u3_s8": {**_C08, "K": 10, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 3.0, "seeds": _SEEDS},
-    "c08_K12_d3_tw60_u2_s8": {**_C08, "K": 12, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K11_d3_tw60_u2_s8": {**_C08, "K": 11, "time_weight": 60.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 2.0, "seeds": _SEEDS},
-    "c08_K12_d3_tw70_u2_s8": {**_C08, "K": 12, "time_weight": 70.0, "distances": (0.4, 0.25, 0.7), "thin": 3,
-                              "urgency": 2.0, "seeds": _SEEDS},
 })
+
+
+def _urgent(K: int, time_weight: float, urgency: float) -> dict:
+    """A sixth-round design: the fifth round's three start distances with the urgent demonstrator."""
+    return {**_C08, "K": K, "time_weight": time_weight, "distances": (0.4, 0.25, 0.7), "thin": 3,
+            "urgency": urgency, "seeds": _SEEDS}
+
+
+# Sixth round: urgency with the three start distances (the fifth round's urgent design had one)
+DESIGNS.update({f"c08_K{K}_d3_tw{tw}_u{u}_s8": _urgent(K, float(tw), float(u))
+                for K, tw, u in ((10, 80, 2), (10, 60, 2), (10, 80, 1), (10, 60, 3), (12, 60, 2), (11, 60, 2),
+                                 (12, 70, 2))})
 REFERENCE = "shipped_first_order"
 FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_0.5_3_rot", "graded_0.5_3_rot7",
                "graded_0.4_3_fast_rot", "cruise_0.8_fast_rot")
