@@ -295,11 +295,12 @@ def _closing_axis(arm) -> np.ndarray:
     return axis / np.linalg.norm(axis)
 
 
-def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 150):
+def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 150, after: float = 0.0):
     """Close on a ball held still on the physical stick ``offset`` m towards the right finger.
 
-    Returns the world's hand and its contact log, the ball's lateral travel before the grasp (m), the finger angles per
-    frame, and the offset the hand felt at the first frame with a lone finger's touch (or None).
+    Returns the world's hand and its contact log (``after`` s past the grasp, if there is one), the ball's lateral
+    travel before the grasp (m), the finger angles per frame, and the offset the hand felt at the first frame with a
+    lone finger's touch (or None).
     """
     with CatchWorld(with_camera=False, gripper=gripper) as w:
         arm, hand = w.arm, w.hand
@@ -319,6 +320,8 @@ def _close_on_offset_ball(gripper: GripperConfig, offset: float, frames: int = 1
                 travel = abs(float(w.scene.ball_state().position @ axis) - start)
             else:
                 break
+        if after > 0.0 and hand.held_at is not None:
+            _settle(w, int(np.ceil(after * 90)) + 1)
         return hand, hand.log(), travel, np.array(angles), felt, axis
 
 
@@ -341,28 +344,15 @@ def test_a_guarded_closing_stops_the_first_finger_and_pinches_an_off_centre_ball
     assert unguarded.held_at is not None and pushed > 0.003
 
 
-def _grasp_log(gripper: GripperConfig, offset: float, after: float):
-    """Close on a ball held still ``offset`` m towards the right finger; the log ``after`` s past the grasp."""
-    with CatchWorld(with_camera=False, gripper=gripper) as w:
-        grasp, axis = w.arm.tcp_position(), _closing_axis(w.arm)
-        w.reset(held=lambda t: (grasp + offset * axis, np.zeros(3)))
-        _settle(w, 5)
-        w.hand.close(w.time)
-        for _ in range(150):
-            _settle(w, 1)
-            if w.hand.held_at is not None:
-                break
-        assert w.hand.held_at is not None
-        _settle(w, int(np.ceil(after * 90)) + 1)
-        return w.hand.log(), w.hand.held_at
-
-
 def test_the_second_finger_touches_lightly_and_the_squeeze_then_rises_to_the_holding_force():
     light = GripperConfig()
     lever = 0.062  # m, from the finger joint to the grasp point
     full_pair = 2 * light.force / lever  # both fingers' normal force at the holding cap, N
-    log, held_at = _grasp_log(light, 0.005, light.squeeze_time + 0.03)
-    full, _ = _grasp_log(GripperConfig(contact_force=None), 0.005, 0.01)  # the full cap all along
+    hand, log, *_ = _close_on_offset_ball(light, 0.005, after=light.squeeze_time + 0.03)
+    held_at = hand.held_at
+    # the full cap all along
+    full_hand, full, *_ = _close_on_offset_ball(GripperConfig(contact_force=None), 0.005, after=0.01)
+    assert held_at is not None and full_hand.held_at is not None
     both, both_full = (np.flatnonzero((g.links & (RIGHT_FINGER | LEFT_FINGER)) == (RIGHT_FINGER | LEFT_FINGER))
                        for g in (log, full))
     # the right finger met the off-centre ball first and held it; the left one arrived with the light cap:

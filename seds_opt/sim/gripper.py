@@ -500,10 +500,7 @@ class Hand:
             self._servo(self._stopped_angle, self.config.speed, fingers, cap=self.config.force)
             if self.config.contact_force is not None:
                 self._cap = float(self.config.contact_force)
-                if self._phase == "approach":
-                    self._command(self.config.approach_angle, self.config.speed)
-                else:
-                    self._command(self.config.close_angle, self.config.contact_speed)
+                self._command(*self._goal())
 
     def missed(self) -> bool:
         """Whether the last closing met nothing: both fingers closed (within 0.02 rad of ``close_angle``)
@@ -518,7 +515,13 @@ class Hand:
         c = self.config
         rise = 1.0 if c.squeeze_time == 0.0 else min(1.0, (float(t) - self.held_at) / c.squeeze_time)
         self._cap = float(c.contact_force + (c.force - c.contact_force) * rise)
-        self._command(c.close_angle, c.contact_speed)
+        self._command(*self._goal())
+
+    def _goal(self) -> tuple[float, float]:
+        # Where a closing finger is driven in this phase, and how fast (rad, rad/s).
+        if self._phase == "approach":
+            return self.config.approach_angle, self.config.speed
+        return self.config.close_angle, self.config.contact_speed
 
     def _past_centre(self) -> bool:
         moving = self._finger_joint[(RIGHT_FINGER | LEFT_FINGER) & ~self._stopped]
