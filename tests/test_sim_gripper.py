@@ -249,6 +249,8 @@ def test_an_episode_of_a_physical_catch_reports_its_contact_outcome():
     ({"contact_force": -0.005}, "contact_force"),
     ({"contact_force": 0.06}, "contact_force"),
     ({"squeeze_time": -0.01}, "squeeze_time"),
+    ({"close_lead": -0.1}, "close_lead"),
+    ({"close_lead": float("inf")}, "close_lead"),
 ])
 def test_bad_gripper_settings_name_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -488,3 +490,55 @@ def test_the_impulse_phases_script_splits_a_catch_s_impulse(capsys):
     assert 0 < row["before_both"] <= row["window"] + 1e-9 and row["closure_to_first_contact"] > 0
     with pytest.raises(SystemExit):
         script.main(["--experiment", "roll", "--workers", "0"])
+
+
+@pytest.mark.slow
+def test_an_episode_is_the_same_after_another_in_the_same_world_as_in_a_fresh_one():
+    # pybullet orders the contact pairs as earlier steps created them unless told to sort them: the
+    # roll's baseline, seed 2, then caught with 1.46 mN·s after a learned episode and 0.60 in a fresh world
+    from dataclasses import replace
+
+    from seds_opt.model import load_model
+    from seds_opt.sim.camera import CameraConfig
+    from seds_opt.sim.experiments import ExperimentConfig, catch_outcome, default_model_path, run_episode
+    from seds_opt.sim.teacher import demo_arm_config
+
+    cfg = ExperimentConfig(gripper=GripperConfig(), seed=2)
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+
+    def world():
+        return CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=2), gripper=cfg.gripper)
+
+    with world() as w:
+        run_episode(w, "roll", "learned", cfg, load_model(default_model_path()))
+        after = run_episode(w, "roll", "baseline", cfg)
+    with world() as w:
+        fresh = run_episode(w, "roll", "baseline", cfg)
+    assert catch_outcome(after)["first_contact_time"] is not None
+    np.testing.assert_array_equal(after.contact.force, fresh.contact.force)
+    np.testing.assert_array_equal(after.ball_velocity, fresh.ball_velocity)
+
+
+@pytest.mark.slow
+def test_a_standing_baseline_closes_ahead_of_the_rolling_ball_and_catches_it():
+    # closing on the present distance, the fingers (0.4 s from open to the ball) close behind a ball
+    # that rolls through the open hand; predicted close_lead ahead, they close around it
+    from dataclasses import replace
+
+    from seds_opt.sim.camera import CameraConfig
+    from seds_opt.sim.experiments import ExperimentConfig, catch_outcome, run_episode
+    from seds_opt.sim.teacher import demo_arm_config
+
+    arm_cfg = replace(demo_arm_config(), latency_steps=2)
+    out = {}
+    for lead in (0.0, GripperConfig().close_lead):
+        cfg = ExperimentConfig(gripper=GripperConfig(close_lead=lead), seed=0, baseline_after_intercept="stand")
+        with CatchWorld(arm_config=arm_cfg, camera_config=CameraConfig(seed=0), gripper=cfg.gripper) as w:
+            ep = run_episode(w, "roll", "baseline", cfg)
+        out[lead] = (catch_outcome(ep), ep)
+    (late, late_ep), (ahead, ahead_ep) = out[0.0], out[GripperConfig().close_lead]
+    assert not late["caught"] and ahead["caught"]
+    assert late_ep.closed_at is None or ahead_ep.closed_at < late_ep.closed_at
+    # the hand stood: the ball met it at its own speed, not at a pursuer's
+    assert ahead["ball_speed_at_first_contact"] > 0.05
+    assert ahead["relative_speed_at_first_contact"] > 0.8 * ahead["ball_speed_at_first_contact"]

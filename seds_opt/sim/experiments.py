@@ -820,13 +820,16 @@ def _entry_direction(orientation) -> np.ndarray:
 
 
 def _closing_rule(obs: Observation, gripper: GripperConfig, *, velocity: bool) -> bool:
-    """Whether the estimated relative state lets the gripper close: near the grasp point (and slow, if asked)."""
+    """Whether the estimated relative state lets the gripper close: near the grasp point and slow
+    (``velocity``, a velocity-matching catcher), or near it ``gripper.close_lead`` s ahead (a
+    position-only catcher, whose fingers must be closing before the ball arrives)."""
     dx = obs.object_position - obs.catcher_position
+    dv = obs.object_velocity - obs.catcher_velocity
+    if not velocity:
+        ahead = dx + gripper.close_lead * dv
+        return float(ahead @ ahead) < gripper.close_distance ** 2
     if float(dx @ dx) >= gripper.close_distance ** 2:
         return False
-    if not velocity:
-        return True
-    dv = obs.object_velocity - obs.catcher_velocity
     return float(dv @ dv) < gripper.close_speed ** 2
 
 
@@ -1023,7 +1026,7 @@ def summarize(name: str, learned: Episode, baseline: Episode | None, cfg: Experi
         g = cfg.gripper
         out["settings"]["gripper"] = {"grasp_depth": g.grasp_depth, "grasp_height": g.grasp_height,
                                       "close_distance": g.close_distance, "close_speed": g.close_speed,
-                                      "force_Nm": g.force, "hold_time": g.hold_time,
+                                      "close_lead": g.close_lead, "force_Nm": g.force, "hold_time": g.hold_time,
                                       "pregrasp_distance": g.pregrasp_distance, "guarded": g.guarded,
                                       "centring_time": g.centring_time, "preclose_angle": g.preclose_angle,
                                       "release_after": g.release_after, "contact_force_Nm": g.contact_force,
@@ -1273,7 +1276,9 @@ def physical_report_text(results, *, command: str) -> str:
         f"grasp point {f(g['grasp_depth'], 1e3, 'g')} mm behind the finger tips onto the ball's centre, and the "
         f"gripper closes when the estimated distance is below {f(g['close_distance'], 1e3, 'g')} mm (learned: and "
         f"the relative speed below {f(g['close_speed'], 1e2, 'g')} cm/s; the learned catcher first meets the ball "
-        f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in). "
+        f"{f(g['pregrasp_distance'], 1e2, 'g')} cm in front of the mouth and draws it in; baseline: the distance "
+        f"predicted {f(g.get('close_lead'), 1e3, 'g')} ms ahead, so that its fingers close around a ball that is "
+        "still arriving). "
         + ("Guarded closing, both catchers: the first finger to touch the ball stops, its touch moves the grasp "
            "point onto the ball, and both squeeze once both touch. " if g.get("guarded") else "")
         + (f"The finger still closing once the other has stopped on the ball arrives with a torque cap of "

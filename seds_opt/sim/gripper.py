@@ -108,6 +108,19 @@ class GripperConfig:
         The closing rule: close when the *estimated* distance between the ball's centre and the
         grasp point is below ``close_distance`` (m) and, for a velocity-matching catcher, the
         estimated relative speed is below ``close_speed`` (m/s). Both must be positive.
+    close_lead : float
+        A position-only catcher (the baseline) closes early: when the ball's estimated position
+        ``close_lead`` s ahead, along the estimated relative velocity, is within ``close_distance``
+        of the grasp point, so that the fingers, which need about 0.4 s from ``open_angle`` to a
+        centred ball, close around it as it arrives (0: on the present distance, and a ball that
+        rolls through the open hand at 9 cm/s has left it before the fingers get there). Measured
+        with the standing baseline (``after_intercept="stand"``), noise and 20 ms latency, seeds
+        0-11: 0 / 0.25 / 0.3 / 0.35 / 0.4 s caught 3 / 8 / 8 / 9 / 4 of 12 in experiment 1 and
+        0 / 12 / 12 / 12 / 12 of 12 rolling balls; the following baseline (the default) caught 5
+        and 12 of 12 at 0, 11 and 12 at 0.35 s (experiment 2: 12 of 12 following, none standing,
+        at every lead). Chosen on the catches, a real catch attempt, not on the impulse. A
+        velocity-matching catcher closes on the present state (its relative speed is below
+        ``close_speed`` then).
     finger_friction : float
         Lateral friction coefficient of the fingers and the palm (pybullet multiplies it with the
         ball's ``lateral_friction``).
@@ -171,6 +184,7 @@ class GripperConfig:
     grasp_height: float = 0.006
     close_distance: float = 0.012
     close_speed: float = 0.05
+    close_lead: float = 0.35
     finger_friction: float = 1.0
     finger_restitution: float = 0.5
     guarded: bool = True
@@ -219,6 +233,7 @@ class GripperConfig:
                                     f"{self.grasp_height!r} m")
         check_positive(self.close_distance, "close_distance")
         check_positive(self.close_speed, "close_speed")
+        check_positive(self.close_lead, "close_lead", allow_zero=True)
         check_positive(self.finger_friction, "finger_friction", allow_zero=True)
         if not 0.0 <= check_positive(self.finger_restitution, "finger_restitution", allow_zero=True) <= 1.0:
             raise InvalidValueError(f"finger_restitution must be in [0, 1], got {self.finger_restitution!r}")

@@ -295,6 +295,11 @@ class Scene:
         # every step (nine forces and a forward-kinematics call, 0.3 ms of a 5 ms frame at 900 Hz).
         p.setGravity(0.0, 0.0, 0.0, physicsClientId=cid)
         p.setTimeStep(cfg.dt, physicsClientId=cid)
+        # Sorted contact pairs: otherwise the solver's order of the pairs, and with it the outcome of a
+        # contact, depends on which pairs earlier episodes in this world created (measured: the roll's
+        # baseline, seed 2, took 1.46 mN·s after a learned episode in the same world and 0.60 in a
+        # fresh one; sorted, 0.60 both ways, and every episode is a function of its own inputs).
+        p.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=cid)
 
         # Table: a thin static box (not plane.urdf, whose 30 m textured quad costs 5 ms per frame).
         half = [cfg.table_size[0] / 2, cfg.table_size[1] / 2, 0.01]
