@@ -52,13 +52,21 @@ def main(argv=None) -> int:
     p.add_argument("--out-of-plane", action="store_true", help="closing data out of the horizontal plane too")
     p.add_argument("--thin", type=int, default=None, help="keep every n-th sample (default the design's)")
     p.add_argument("--estimator", choices=("window", "kalman"), default="kalman")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="the k-means starts to fit and select among (default the design's); the files' names "
+                        "then end in _s<first>to<last>, so that two runs over other starts can go side by side")
     p.add_argument("--out", default="results/closing_3d", help="output folder")
     args = p.parse_args(argv)
+    if args.seeds is not None and (min(args.seeds) < 0 or len(set(args.seeds)) != len(args.seeds)):
+        p.error("--seeds must be distinct non-negative integers")
     out = Path(args.out)
     design = {**DESIGNS[args.design], "out_of_plane": args.out_of_plane}
     if args.thin is not None:
         design["thin"] = args.thin
     name = args.design + ("_oop" if args.out_of_plane else "")
+    if args.seeds is not None:
+        design["seeds"] = tuple(args.seeds)
+        name += f"_s{args.seeds[0]}to{args.seeds[-1]}"
     host = f"{_cpu_name()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
     t0 = time.perf_counter()
     demos = fan(3, design)

@@ -349,16 +349,22 @@ DESIGNS.update({
 })
 
 
-def _urgent(K: int, time_weight: float, urgency: float) -> dict:
+def _urgent(K: int, time_weight: float, urgency: float, **extra) -> dict:
     """A sixth-round design: the fifth round's three start distances with the urgent demonstrator."""
     return {**_C08, "K": K, "time_weight": time_weight, "distances": (0.4, 0.25, 0.7), "thin": 3,
-            "urgency": urgency, "seeds": _SEEDS}
+            "urgency": urgency, "seeds": _SEEDS, **extra}
 
 
 # Sixth round: urgency with the three start distances (the fifth round's urgent design had one)
 DESIGNS.update({f"c08_K{K}_d3_tw{tw}_u{u}_s8": _urgent(K, float(tw), float(u))
                 for K, tw, u in ((10, 80, 2), (10, 60, 2), (10, 80, 1), (10, 60, 3), (12, 60, 2), (11, 60, 2),
                                  (12, 70, 2))})
+# Seventh round: the fan's speeds reach the curve's 0.4 m/s (they stopped at 0.3, and every fit's catch
+# time rose beyond 0.2 m/s)
+DESIGNS.update({f"c08_K{K}_d3_tw60_u2_v4_s8": _urgent(K, 60.0, 2.0, speeds=(0.1, 0.2, 0.3, 0.4)) for K in (10, 12)})
+# ... and the two near designs of the sixth round from 16 more k-means starts (8-23; the validation
+# score picks among all 24, as one design of 24 starts would)
+DESIGNS.update({f"c08_K{K}_d3_tw60_u2_s8to23": _urgent(K, 60.0, 2.0, seeds=tuple(range(8, 24))) for K in (10, 12)})
 REFERENCE = "shipped_first_order"
 FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_0.5_3_rot", "graded_0.5_3_rot7",
                "graded_0.4_3_fast_rot", "cruise_0.8_fast_rot")
@@ -366,7 +372,7 @@ FIRST_ROUND = ("exp_0.7", "exp_1.5", "exp_0.7_rot", "exp_1.0_fast_rot", "graded_
 CURVE_DESIGNS = (REFERENCE, "graded_0.4_3_fast_rot", "g04_allround", "g04_rot_frecw", "g04_rot_frecw_n025",
                  "g04_rot_frecw_n015_l5", "c05_t04_rot_frecw_l5", "c07_t035_m8_tw80_K10_rot_frecw_l5",
                  "c08_t035_m10_f4_tw60_K8_rot_frecw_l5", "c08_K10_d3_tw80_s8", "c08_K10_d3_tw60_u2_s8",
-                 "c08_K12_d3_tw60_u2_s8")
+                 "c08_K12_d3_tw60_u2_s8", "c08_K12_d3_tw60_u2_s8to23")
 
 
 def fan(n_dims: int, design: dict, rate: float = 25.0):
@@ -953,7 +959,8 @@ def report(out: Path, entries: dict) -> None:
     # labelled: the first round, the reference and the highlighted designs (CURVE_DESIGNS); the other
     # second-round designs are grey triangles (their numbers are in the table)
     highlighted = [n for n in measured if n in CURVE_DESIGNS or n in FIRST_ROUND]
-    palette = [f"C{i}" for i in range(10) if i != 7]  # C7 is the unlabelled designs' grey
+    # tab20 (without its greys, the unlabelled designs' colour): every labelled design a colour of its own
+    palette = [plt.get_cmap("tab20")(i) for i in range(20) if i not in (14, 15)]
     colors = {n: ("k" if n == REFERENCE else palette[i % len(palette)]) for i, n in enumerate(highlighted)}
     for n in measured:
         e = entries[n]

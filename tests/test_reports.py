@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from seds_opt.catching.grid import CatchTimeCurve, GridResult
+from seds_opt.catching.grid import CatchTimeCurve, GridResult, GridSummary, default_catching_model
 from seds_opt.catching.loop_analysis import CascadeLoopAnalysis
 from seds_opt.catching.report import (
     REPORT_CONFIG,
@@ -40,8 +40,9 @@ def committed_catching():
 def _study(committed, config, grid, fastest=0.3) -> CatchingStudy:
     data, loop = committed
     streamlines = Streamlines(dy=-0.4, starts=np.zeros((0, 4)), trajectories=(), convergence=data["streamlines"])
-    # only what the text reads: the models, demonstrations and trajectories are not needed for it
-    return CatchingStudy(config=config, grid_settings=grid, model=None, model_3d=None, demos=(),
+    # only what the text reads: the demonstrations and trajectories are not needed for it
+    return CatchingStudy(config=config, grid_settings=grid, model=default_catching_model(2),
+                         model_3d=default_catching_model(3), demos=(),
                          fastest_demonstration=fastest, grid=GridResult.from_dict(data["grid"]),
                          grid_3d=GridResult.from_dict(data["grid_3d"]),
                          catch_time_curve=CatchTimeCurve.from_dict(data["catch_time_curve"]), reproductions=(),
@@ -93,6 +94,77 @@ def test_catching_text_takes_the_results_from_the_study(committed_catching):
     # the shipped report's setting: 2 mm / 1 cm/s noise, 20 ms latency, and the grid to twice the demonstrations
     assert "Measurement noise 2 mm / 1 cm/s, latency 20 ms" in text
     assert "speeds 0-0.6 m/s = 2x the fastest demonstration, 8 directions" in text
+
+
+#: a second-order closing design's model (issue 12; scripts/closing_designs.py)
+SECOND_ORDER = ANALYSIS / "closing" / "kalman" / "models" / "c08_K12_d3_tw60_u2_s8to23.json"
+
+
+def test_catching_text_of_a_second_order_model_shows_its_own_loop_and_the_tracked_one(committed_catching):
+    from dataclasses import replace
+
+    from seds_opt.catching.loop_analysis import consistent_loop_analysis
+    from seds_opt.model import load_model
+
+    model = load_model(SECOND_ORDER)
+    loop = consistent_loop_analysis(model, REPORT_CONFIG)
+    study = _study(committed_catching, REPORT_CONFIG, GridSettings())
+    seds = study.grid.seds
+    tracked = replace(seds, rendezvous=seds.rendezvous - 3, moving_median_contact_relative_speed=0.0123,
+                      moving_median_contact_speed_ratio=0.045, moving_p90_contact_speed_ratio=0.21)
+    text = catching_report_text(replace(study, model=model, closed_loop=loop, grid_tracked=tracked), command="c")
+    assert "Models: 2-D kinematically consistent (second order" in text and "K = 12, learned Lyapunov" in text
+    assert "3-D first order (a reference the PD tracker follows), K = 4, identity Lyapunov" in text
+    assert "## Closed loop (the model's acceleration fed to the catcher)" in text
+    assert f"loop poles (the model's Jacobian): {loop.model_poles[0].real:.3f}" in text
+    assert f"largest modulus {np.max(np.abs(loop.discrete_poles)):.5f}; stable: True" in text
+    rms = loop.stationary_position_rms * 1e3
+    assert f"stationary RMS under the white measurement noise (control.dlyap): {rms:.2f}" in text
+    assert "reference poles" not in text  # the cascade's section belongs to first-order models
+    n = study.grid.n_scenarios
+    assert f"| rendezvous | {seds.rendezvous}/{n} | {seds.rendezvous - 3}/{n} |" in text
+    assert "| moving objects: 90th percentile ratio | – | 0.210 |" in text or \
+        f"| moving objects: 90th percentile ratio | {seds.moving_p90_contact_speed_ratio:.3f} | 0.210 |" in text
+    # a first-order model's report has neither
+    plain = catching_report_text(study, command="c")
+    assert "tracked as a reference" not in plain and "reference poles" in plain
+
+
+def test_the_grid_summary_counts_moving_objects_by_their_speed_at_the_start():
+    from types import SimpleNamespace
+
+    def result(contact, at_contact):
+        return SimpleNamespace(contact_relative_speed=contact, object_speed=at_contact, rendezvous=True,
+                               catch_time=1.0, final_position_error=0.0, final_velocity_error=0.0)
+
+    def scenario(speed):
+        return {"speed": speed, "object_start": np.zeros(2), "object_velocity": np.zeros(2),
+                "law": SimpleNamespace(kind="constant")}
+
+    # at the start: 0.03 (not moving), 0.1, 0.2, 0.4 m/s; the last brakes to 5 mm/s at contact
+    results = [result(0.001, 0.03), result(0.002, 0.1), result(0.004, 0.2), result(0.003, 0.005)]
+    s = GridSummary.of(results, [scenario(v) for v in (0.03, 0.1, 0.2, 0.4)])
+    assert s.moving_median_contact_relative_speed == pytest.approx(0.003)  # 2, 4, 3 mm/s
+    assert s.moving_median_contact_speed_ratio == pytest.approx(0.02)  # 0.02, 0.02: not the braked one
+    assert s.median_contact_speed_ratio == pytest.approx(np.median([0.001 / 0.03, 0.02, 0.02]))
+    # summaries written before the moving fields existed still load
+    old = {k: v for k, v in s.to_dict().items() if not k.startswith("moving_")}
+    assert GridSummary(**old).moving_p90_contact_speed_ratio is None
+
+
+def test_a_second_order_model_runs_the_grid_in_both_loops():
+    from seds_opt.catching.control import LearnedCatcher
+    from seds_opt.catching.grid import grid_summary
+    from seds_opt.model import load_model
+
+    model = load_model(SECOND_ORDER)
+    cfg = CatcherConfig(t_max=6.0)
+    grid = {"speeds": (0.2,), "n_directions": 2, "laws": ("constant",)}
+    own = grid_summary(model, cfg, **grid)
+    tracked = grid_summary(LearnedCatcher(model, cfg.dt), cfg, **grid)
+    assert own.rendezvous == tracked.rendezvous == 2
+    # two loops, not one run twice (noise-free they nearly agree: a tracked consistent model is nearly itself)
+    assert own.worst_final_position_error != tracked.worst_final_position_error
 
 
 def test_katana_text_takes_the_settings_from_the_summaries():

@@ -48,6 +48,10 @@ def check_catching_model(model, source: str = "model"):
     return model
 
 
+#: Issue 12's "moving objects": at least this fast at the start, m/s (:class:`GridSummary`'s ``moving_*``).
+MOVING_SPEED = 0.05
+
+
 def default_catching_model(n_space_dims: int = 2):
     """The catching model shipped with the package for 2-D or 3-D space (``scripts/fit_catching_model.py``)."""
     from importlib.resources import files
@@ -127,6 +131,10 @@ class GridSummary:
         s, over the rendezvous.
     per_law : dict
         ``law -> {"scenarios": n, "rendezvous": n}``.
+    moving_median_contact_relative_speed : float or None
+    moving_median_contact_speed_ratio, moving_p90_contact_speed_ratio : float or None
+        The same over the objects moving at :data:`MOVING_SPEED` or faster at the start (the
+        scenario's speed), m/s and ratios; None in summaries written before they existed.
     """
 
     rendezvous: int
@@ -140,12 +148,20 @@ class GridSummary:
     median_catch_time: float | None
     max_catch_time: float | None
     per_law: dict
+    moving_median_contact_relative_speed: float | None = None
+    moving_median_contact_speed_ratio: float | None = None
+    moving_p90_contact_speed_ratio: float | None = None
 
     @classmethod
     def of(cls, results, scenarios) -> GridSummary:
         """The summary of ``results`` (CatchResult per scenario of :func:`scenario_grid`)."""
         ratios = [r.contact_relative_speed / r.object_speed for r in results
                   if np.isfinite(r.contact_relative_speed) and r.object_speed > 0.01]
+        moving = [r for r, sc in zip(results, scenarios, strict=True)
+                  if sc["speed"] >= MOVING_SPEED and np.isfinite(r.contact_relative_speed)]
+        moving_speeds = [r.contact_relative_speed for r in moving]
+        # the ratio to the object's speed at contact: a braking object nearly at rest there has none
+        moving_ratios = [r.contact_relative_speed / r.object_speed for r in moving if r.object_speed > 0.01]
         times = [r.catch_time for r in results if r.rendezvous]
         worst = int(np.argmax([r.final_position_error for r in results]))
         per_law = {}
@@ -167,6 +183,9 @@ class GridSummary:
             median_catch_time=float(np.median(times)) if times else None,
             max_catch_time=float(np.max(times)) if times else None,
             per_law=per_law,
+            moving_median_contact_relative_speed=float(np.median(moving_speeds)) if moving_speeds else None,
+            moving_median_contact_speed_ratio=float(np.median(moving_ratios)) if moving_ratios else None,
+            moving_p90_contact_speed_ratio=float(np.percentile(moving_ratios, 90)) if moving_ratios else None,
         )
 
     def to_dict(self) -> dict:
@@ -253,6 +272,18 @@ def _map(tasks, runner, label: str, unit: str, quiet: bool) -> list:
     return runner.map(simulate_scenario, tasks, label=label, unit=unit, quiet=quiet)
 
 
+def grid_summary(model, config: CatcherConfig | None = None, *, progress: bool = False, runner=None,
+                 label: str = "learned", **grid) -> GridSummary:
+    """One catcher (a model as :func:`~seds_opt.catching.simulation.simulate_catch` runs it, a
+    controller, or None for the baseline) over the :func:`scenario_grid`; see :func:`run_scenario_grid`.
+    ``label`` names it in the progress bar."""
+    cfg = config or CatcherConfig()
+    scenarios = scenario_grid(**grid)
+    dims = len(scenarios[0]["object_start"]) if scenarios else grid.get("n_space_dims", 2)
+    results = _map([(model, s, cfg) for s in scenarios], runner, f"{dims}-D grid, {label}", "scenarios", not progress)
+    return GridSummary.of(results, scenarios)
+
+
 def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: bool = False, runner=None,
                       **grid) -> GridResult:
     """Simulate the :func:`scenario_grid` (keyword arguments pass through) for the model and the baseline.
@@ -276,14 +307,9 @@ def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: b
         to the object's speed (objects faster than 1 cm/s), catch times, rendezvous per law.
     """
     cfg = config or CatcherConfig()
-    scenarios = scenario_grid(**grid)
-    dims = len(scenarios[0]["object_start"]) if scenarios else grid.get("n_space_dims", 2)
-    summaries = {}
-    for name, mdl, what in (("seds", model, "learned"), ("baseline", None, "baseline")):
-        results = _map([(mdl, s, cfg) for s in scenarios], runner, f"{dims}-D grid, {what}", "scenarios",
-                       not progress)
-        summaries[name] = GridSummary.of(results, scenarios)
-    return GridResult(len(scenarios), cfg, summaries["seds"], summaries["baseline"])
+    summaries = {name: grid_summary(mdl, cfg, progress=progress, runner=runner, label=what, **grid)
+                 for name, mdl, what in (("seds", model, "learned"), ("baseline", None, "baseline"))}
+    return GridResult(len(scenario_grid(**grid)), cfg, summaries["seds"], summaries["baseline"])
 
 
 def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE_SPEEDS,

@@ -18,8 +18,8 @@ from .._io import write_text
 from .._json import dumps
 from ..exceptions import InvalidValueError
 from ..model import DSModel
-from .grid import CatchTimeCurve, GridResult
-from .loop_analysis import CascadeLoopAnalysis
+from .grid import MOVING_SPEED, CatchTimeCurve, GridResult, GridSummary
+from .loop_analysis import CascadeLoopAnalysis, ConsistentLoopAnalysis
 from .simulation import CatcherConfig, CatchResult, ObjectLaw
 
 __all__ = [
@@ -152,8 +152,16 @@ class CatchingStudy:
         :func:`reproduce_demonstrations` of ``demos``.
     streamlines : Streamlines
     generalisation : tuple of GeneralisationCatch
-    closed_loop : CascadeLoopAnalysis
-        :func:`~seds_opt.catching.loop_analysis.closed_loop_analysis` with the config's gains.
+    closed_loop : CascadeLoopAnalysis or ConsistentLoopAnalysis
+        The learned catcher's loop linearised: for a first-order model the reference-plus-tracker loop
+        (:func:`~seds_opt.catching.loop_analysis.closed_loop_analysis` with the config's gains); for a
+        second-order one the loop through the model's own acceleration
+        (:func:`~seds_opt.catching.loop_analysis.consistent_loop_analysis` with the config's noise,
+        latency and estimator).
+    grid_tracked : GridSummary or None
+        A second-order model's 2-D grid run the other way too, as a reference tracked by the PD
+        tracker (:class:`~seds_opt.catching.control.LearnedCatcher`), in the same run; None for a
+        first-order model (that is its only loop).
     """
 
     config: CatcherConfig
@@ -168,16 +176,25 @@ class CatchingStudy:
     reproductions: tuple = field(repr=False)
     streamlines: Streamlines = field(repr=False)
     generalisation: tuple = field(repr=False)
-    closed_loop: CascadeLoopAnalysis = field(repr=False)
+    closed_loop: CascadeLoopAnalysis | ConsistentLoopAnalysis = field(repr=False)
+    grid_tracked: GridSummary | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the figures' paths are added by :func:`write_catching_report`)."""
         return {"estimator": {"estimator": self.config.estimator, "process_noise": self.config.process_noise,
                               "accel_window": self.config.accel_window},
+                "model": _model_facts(self.model), "model_3d": _model_facts(self.model_3d),
                 "grid": self.grid.to_dict(), "grid_3d": self.grid_3d.to_dict(),
+                "grid_tracked": None if self.grid_tracked is None else self.grid_tracked.to_dict(),
                 "catch_time_curve": self.catch_time_curve.to_dict(),
                 "streamlines": self.streamlines.to_dict(), "closed_loop": self.closed_loop.to_dict(),
                 "generalisation": [c.to_dict() for c in self.generalisation]}
+
+
+def _model_facts(model: DSModel) -> dict:
+    """What the report says of a model: its structure, components and Lyapunov matrix's kind."""
+    return {"structure": model.structure, "n_components": model.n_components,
+            "lyapunov": "identity" if np.array_equal(model.lyapunov, np.eye(model.n_dims)) else "learned"}
 
 
 # --------------------------------------------------------------------------- compute
@@ -305,7 +322,7 @@ ANALYSES = ("generalisation", "streamlines", "closed_loop", "reproductions")
 
 def catching_analysis(task):
     """One of :data:`ANALYSES` as a task: ``(name, model, demos, config)`` -> its result (picklable, top level)."""
-    from .loop_analysis import closed_loop_analysis
+    from .loop_analysis import closed_loop_analysis, consistent_loop_analysis
 
     name, model, demos, cfg = task
     if name == "generalisation":
@@ -313,6 +330,8 @@ def catching_analysis(task):
     if name == "streamlines":
         return compute_streamlines(model)
     if name == "closed_loop":
+        if model.structure == "second_order":
+            return consistent_loop_analysis(model, cfg)
         return closed_loop_analysis(model, cfg.kp, cfg.kv)
     if name == "reproductions":
         return tuple(reproduce_demonstrations(model, demos))
@@ -342,7 +361,8 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
     CatchingStudy
     """
     from ..parallel import TaskRunner
-    from .grid import catch_time_curve, default_catching_model, run_scenario_grid
+    from .control import LearnedCatcher
+    from .grid import catch_time_curve, default_catching_model, grid_summary, run_scenario_grid
 
     model = model if model is not None else default_catching_model(2)
     model_3d = model_3d if model_3d is not None else default_catching_model(3)
@@ -355,10 +375,16 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
         unit="analyses", quiet=not progress, describe=lambda item: item[0])
     grid_2d = run_scenario_grid(model, cfg, progress=progress, runner=runner, **grid.kwargs())
     grid_3d = run_scenario_grid(model_3d, cfg, progress=progress, runner=runner, n_space_dims=3, **grid.kwargs())
+    tracked = None
+    if model.structure == "second_order":
+        # issue 12: the loop through the model's own acceleration against the earlier reference-plus-
+        # tracker loop, for the same model and scenarios (the tracker's PD gains are the config's)
+        tracked = grid_summary(LearnedCatcher(model, cfg.dt), cfg, progress=progress, runner=runner,
+                               label="learned as a tracked reference", **grid.kwargs())
     return CatchingStudy(
         config=cfg, grid_settings=grid, model=model, model_3d=model_3d, demos=demos,
         fastest_demonstration=_fastest_object_speed(demos), grid=grid_2d, grid_3d=grid_3d,
-        catch_time_curve=catch_time_curve(model, cfg, runner=runner, progress=progress),
+        catch_time_curve=catch_time_curve(model, cfg, runner=runner, progress=progress), grid_tracked=tracked,
         **dict(zip(ANALYSES, analyses, strict=True)))
 
 
@@ -389,7 +415,8 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"Measurement noise {cfg.noise_position * 1e3:.0f} mm / {cfg.noise_velocity * 1e2:.0f} cm/s, "
         f"latency {cfg.latency * 1e3:.0f} ms, rendezvous when |Δx| < {cfg.position_threshold * 1e3:.0f} mm and "
         f"|Δẋ| < {cfg.velocity_threshold * 1e3:.0f} mm/s; impulse per unit mass = |Δẋ| when |Δx| first drops "
-        f"below the {cfg.contact_radius * 1e3:.0f} mm contact radius. Object estimate: {estimator_text(cfg)}.",
+        f"below the {cfg.contact_radius * 1e3:.0f} mm contact radius. Object estimate: {estimator_text(cfg)}. "
+        f"{_model_text(study.model, study.model_3d)}",
         "",
         f"## Scenario grid ({n} scenarios: speeds {_range(gs.speeds, 'm/s')} = "
         f"{max(gs.speeds) / study.fastest_demonstration:.3g}x the fastest demonstration, {gs.n_directions} directions, "
@@ -410,10 +437,14 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"{b.worst_final_velocity_error:.4f} |",
         f"| median / max catch time [s] | {s.median_catch_time:.2f} / {s.max_catch_time:.2f} | "
         f"{b.median_catch_time:.2f} / {b.max_catch_time:.2f} |",
+        *_moving_rows(s, b),
         "",
         "The baseline reaches 'rendezvous' only where the object comes to rest (at rest, braking) "
-        "and it waits for it.",
+        "and it waits for it. The ratios above divide by the object's speed at contact (objects then "
+        f"faster than 1 cm/s); 'moving' rows: the objects moving at {MOVING_SPEED * 1e2:g} cm/s or faster "
+        "at the start (a braking one may have nearly stopped at contact).",
         "",
+        *_tracked_rows(study),
         f"### The same grid in 3-D (6-D relative state, {n3} scenarios, directions on a Fibonacci sphere)",
         "",
         "| | learned catcher | baseline |",
@@ -438,6 +469,90 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"## Streamlines (Fig. 2(b)): {conv['converged']}/{conv['n_starts']} converge to ξ* = 0 "
         f"(|ξ| ≤ {conv['tolerance']}, adaptive RK, slowest {conv['max_time_to_converge']:.1f} s)",
         "",
+        *_loop_lines(loop),
+        "",
+        "## Figures",
+        "",
+    ]
+    for which, label in (("1", "Fig. 1"), ("2", "Fig. 2"), ("3", "Fig. 3")):
+        lines += [f"![{label}]({FIGURE_FILES[which]})", ""]
+    return "\n".join(lines)
+
+
+def _model_text(model: DSModel, model_3d: DSModel) -> str:
+    def one(m):
+        kind = ("kinematically consistent (second order: gains [[0, I], [K_k, D_k]], the catcher feeds the "
+                "model's acceleration to the plant)" if m.structure == "second_order" else
+                "first order (a reference the PD tracker follows)")
+        facts = _model_facts(m)
+        return f"{kind}, K = {facts['n_components']}, {facts['lyapunov']} Lyapunov matrix"
+    return f"Models: 2-D {one(model)}; 3-D {one(model_3d)}."
+
+
+def _moving_rows(s: GridSummary, b: GridSummary) -> list[str]:
+    if s.moving_median_contact_relative_speed is None or b.moving_median_contact_relative_speed is None:
+        return []
+    return [f"| moving objects: median ‖Δẋ‖ at contact [m/s] | {s.moving_median_contact_relative_speed:.4f} | "
+            f"{b.moving_median_contact_relative_speed:.4f} |",
+            f"| moving objects: median / 90th percentile ratio | {s.moving_median_contact_speed_ratio:.3f} / "
+            f"{s.moving_p90_contact_speed_ratio:.3f} | {b.moving_median_contact_speed_ratio:.3f} / "
+            f"{b.moving_p90_contact_speed_ratio:.3f} |"]
+
+
+def _tracked_rows(study: CatchingStudy) -> list[str]:
+    """The two loops of a second-order model over the same grid, in the same run (none for first order)."""
+    t, s, n = study.grid_tracked, study.grid.seds, study.grid.n_scenarios
+    if t is None:
+        return []
+
+    def row(label, a, b, fmt):
+        return f"| {label} | {fmt(a)} | {fmt(b)} |"
+
+    def f4(v):
+        return "–" if v is None else f"{v:.4f}"
+
+    def f3(v):
+        return "–" if v is None else f"{v:.3f}"
+
+    return [
+        "### The same model, the same scenarios: its own acceleration fed to the catcher, or tracked as a reference",
+        "",
+        f"| | model's acceleration (the certified system) | reference + PD tracker (K_p = {study.config.kp:g}, "
+        f"K_v = {study.config.kv:g}) |",
+        "|---|---|---|",
+        f"| rendezvous | {s.rendezvous}/{n} | {t.rendezvous}/{n} |",
+        row("moving objects: median ‖Δẋ‖ at contact [m/s]", s.moving_median_contact_relative_speed,
+            t.moving_median_contact_relative_speed, f4),
+        row("moving objects: median ratio", s.moving_median_contact_speed_ratio, t.moving_median_contact_speed_ratio,
+            f3),
+        row("moving objects: 90th percentile ratio", s.moving_p90_contact_speed_ratio,
+            t.moving_p90_contact_speed_ratio, f3),
+        row("worst final position error [m]", s.worst_final_position_error, t.worst_final_position_error, f4),
+        row("median catch time [s]", s.median_catch_time, t.median_catch_time,
+            lambda v: "–" if v is None else f"{v:.2f}"),
+        "",
+    ]
+
+
+def _loop_lines(loop) -> list[str]:
+    """The closed-loop section: the consistent loop of a second-order model, or the cascade of a first-order one."""
+    if isinstance(loop, ConsistentLoopAnalysis):
+        return [
+            "## Closed loop (the model's acceleration fed to the catcher), linearised at the attractor",
+            "",
+            "With the observation ξ̂ = ξ + e and the acceleration estimate's error e_a the relative state obeys "
+            "ξ' = f(ξ) + [0; f_v(ξ + e) − f_v(ξ)] − [0; e_a]: the certified learned system plus bounded "
+            "disturbances from noise and latency (python-control).",
+            "",
+            f"- loop poles (the model's Jacobian): {', '.join(f'{v.real:.3f}' for v in loop.model_poles)}",
+            f"- sampled loop poles, largest modulus {np.max(np.abs(loop.discrete_poles)):.5f}; stable: {loop.stable}",
+            f"- H∞ gains to the relative position: from the state error e {loop.hinf_measurement:.3f}, from the "
+            f"acceleration error e_a {loop.hinf_acceleration:.4f} m per m/s²",
+            f"- worst-case position error at the attractor under 3-sigma bounded disturbances: "
+            f"{loop.position_error_bound * 1e3:.2f} mm; stationary RMS under the white measurement noise "
+            f"(control.dlyap): {loop.stationary_position_rms * 1e3:.2f} mm",
+        ]
+    return [
         "## Closed loop (reference + tracker), linearised at the attractor",
         "",
         f"- reference poles: {', '.join(f'{v.real:.3f}' for v in loop.reference_poles)}",
@@ -452,13 +567,7 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         f"{loop.tracker_dc_gain:.4f}); simulated max tracking error {loop.max_tracking_error:.4f} m",
         f"- naive loop (only the model's acceleration fed to the double integrator) stable here: "
         f"{loop.naive_loop_stable}; poles {', '.join(f'{v.real:.3f}' for v in loop.naive_loop_poles)}",
-        "",
-        "## Figures",
-        "",
     ]
-    for which, label in (("1", "Fig. 1"), ("2", "Fig. 2"), ("3", "Fig. 3")):
-        lines += [f"![{label}]({FIGURE_FILES[which]})", ""]
-    return "\n".join(lines)
 
 
 def write_catching_report(out_dir, model=None, config: CatcherConfig | None = None, *, demos=None,
