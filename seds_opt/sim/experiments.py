@@ -577,7 +577,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
         Default: ``"contact"`` for the baseline (it does not match velocities), else ``"rendezvous"``.
         In a physical catch it is the closing rule instead: ``"rendezvous"`` closes the gripper when
         the estimated distance *and* relative speed are below the gripper's thresholds,
-        ``"contact"`` on the distance alone.
+        ``"contact"`` on the distance alone, predicted ``gripper.close_lead`` ahead.
 
     Returns
     -------
