@@ -49,13 +49,13 @@ from seds_opt.catching.demonstrations import (
     rotated_closings,
     rotated_demonstrations,
 )
-from seds_opt.catching.grid import default_catching_model, scenario_grid
+from seds_opt.catching.grid import MOVING_SPEED, default_catching_model, scenario_grid
 from seds_opt.catching.simulation import CatcherConfig, simulate_catch
 from seds_opt.exceptions import SolverError, StabilityCertificateError
 from seds_opt.seds import SEDS
 
 NOISE = {"noise_position": 0.002, "noise_velocity": 0.01, "latency": 0.02}
-MOVING = 0.05  # m/s: objects at least this fast count as moving
+MOVING = MOVING_SPEED  # m/s: objects at least this fast (at the start, or at contact) count as moving
 CURVE_SPEEDS = (0.05, 0.1, 0.2, 0.3, 0.4)
 N_FAN = 24  # 2-D fan: 8 directions x 3 speeds (rotated closings follow them)
 URGENCY_SPEED = 0.2  # m/s: the object speed at which an urgent design's time weight is its time_weight

@@ -123,8 +123,8 @@ def test_catching_text_of_a_second_order_model_shows_its_own_loop_and_the_tracke
     assert "reference poles" not in text  # the cascade's section belongs to first-order models
     n = study.grid.n_scenarios
     assert f"| rendezvous | {seds.rendezvous}/{n} | {seds.rendezvous - 3}/{n} |" in text
-    assert "| moving objects: 90th percentile ratio | – | 0.210 |" in text or \
-        f"| moving objects: 90th percentile ratio | {seds.moving_p90_contact_speed_ratio:.3f} | 0.210 |" in text
+    assert f"| moving objects: 90th percentile ratio | {seds.moving_p90_contact_speed_ratio:.3f} | 0.210 |" in text
+    assert f"| median catch time [s] | {seds.median_catch_time:.2f} | {seds.median_catch_time:.2f} |" in text
     # a first-order model's report has neither
     plain = catching_report_text(study, command="c")
     assert "tracked as a reference" not in plain and "reference poles" in plain

@@ -277,9 +277,13 @@ def grid_summary(model, config: CatcherConfig | None = None, *, progress: bool =
     """One catcher (a model as :func:`~seds_opt.catching.simulation.simulate_catch` runs it, a
     controller, or None for the baseline) over the :func:`scenario_grid`; see :func:`run_scenario_grid`.
     ``label`` names it in the progress bar."""
-    cfg = config or CatcherConfig()
-    scenarios = scenario_grid(**grid)
-    dims = len(scenarios[0]["object_start"]) if scenarios else grid.get("n_space_dims", 2)
+    return _summary_over(model, config or CatcherConfig(), scenario_grid(**grid), grid.get("n_space_dims", 2),
+                         runner, label, progress)
+
+
+def _summary_over(model, cfg: CatcherConfig, scenarios: list, n_space_dims: int, runner, label: str,
+                  progress: bool) -> GridSummary:
+    dims = len(scenarios[0]["object_start"]) if scenarios else n_space_dims
     results = _map([(model, s, cfg) for s in scenarios], runner, f"{dims}-D grid, {label}", "scenarios", not progress)
     return GridSummary.of(results, scenarios)
 
@@ -307,9 +311,9 @@ def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: b
         to the object's speed (objects faster than 1 cm/s), catch times, rendezvous per law.
     """
     cfg = config or CatcherConfig()
-    summaries = {name: grid_summary(mdl, cfg, progress=progress, runner=runner, label=what, **grid)
-                 for name, mdl, what in (("seds", model, "learned"), ("baseline", None, "baseline"))}
-    return GridResult(len(scenario_grid(**grid)), cfg, summaries["seds"], summaries["baseline"])
+    scenarios, dims = scenario_grid(**grid), grid.get("n_space_dims", 2)
+    return GridResult(len(scenarios), cfg, _summary_over(model, cfg, scenarios, dims, runner, "learned", progress),
+                      _summary_over(None, cfg, scenarios, dims, runner, "baseline", progress))
 
 
 def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE_SPEEDS,

@@ -505,14 +505,8 @@ def _tracked_rows(study: CatchingStudy) -> list[str]:
     if t is None:
         return []
 
-    def row(label, a, b, fmt):
-        return f"| {label} | {fmt(a)} | {fmt(b)} |"
-
-    def f4(v):
-        return "–" if v is None else f"{v:.4f}"
-
-    def f3(v):
-        return "–" if v is None else f"{v:.3f}"
+    def row(label, a, b, spec):
+        return "| " + " | ".join([label] + ["–" if v is None else f"{v:{spec}}" for v in (a, b)]) + " |"
 
     return [
         "### The same model, the same scenarios: its own acceleration fed to the catcher, or tracked as a reference",
@@ -522,14 +516,13 @@ def _tracked_rows(study: CatchingStudy) -> list[str]:
         "|---|---|---|",
         f"| rendezvous | {s.rendezvous}/{n} | {t.rendezvous}/{n} |",
         row("moving objects: median ‖Δẋ‖ at contact [m/s]", s.moving_median_contact_relative_speed,
-            t.moving_median_contact_relative_speed, f4),
+            t.moving_median_contact_relative_speed, ".4f"),
         row("moving objects: median ratio", s.moving_median_contact_speed_ratio, t.moving_median_contact_speed_ratio,
-            f3),
+            ".3f"),
         row("moving objects: 90th percentile ratio", s.moving_p90_contact_speed_ratio,
-            t.moving_p90_contact_speed_ratio, f3),
-        row("worst final position error [m]", s.worst_final_position_error, t.worst_final_position_error, f4),
-        row("median catch time [s]", s.median_catch_time, t.median_catch_time,
-            lambda v: "–" if v is None else f"{v:.2f}"),
+            t.moving_p90_contact_speed_ratio, ".3f"),
+        row("worst final position error [m]", s.worst_final_position_error, t.worst_final_position_error, ".4f"),
+        row("median catch time [s]", s.median_catch_time, t.median_catch_time, ".2f"),
         "",
     ]
 
