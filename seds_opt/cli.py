@@ -747,7 +747,8 @@ def _add_benchmarks(sub, limit, execution) -> None:
                          "DSModel.predict, ratios from the same run")
     bt.add_argument("--n", type=int, default=20, help="number of start states")
     bt.add_argument("--repeats", type=int, default=3)
-    bt.add_argument("--step", type=float, default=0.02, help="RK4 step of the prediction [s]")
+    bt.add_argument("--step", type=float, default=None,
+                    help="RK4 step of the prediction [s] (default: the model's, 0.02 first order, 0.01 second order)")
     bt.set_defaults(func=cmd_bench_timing)
 
 

@@ -56,6 +56,7 @@ __all__ = [
     "TimingConfig",
     "DurationPredictor",
     "time_scaled_field",
+    "prediction_step",
     "TimingController",
     "lambda_update",
     "default_gains",
@@ -114,8 +115,9 @@ class TimingConfig:
         Bounds of the temporal scaling; ``lambda_min > 0`` keeps the scaled system stable.
     period : float
         Controller period [s] (the camera period is 11.1 ms; the simulation's ``dt`` must divide it).
-    step : float
+    step : float, optional
         RK4 step of the duration prediction in the model's own time [s], at most ``horizon``.
+        ``None``: :func:`prediction_step` of the model.
     horizon : float
         Longest prediction in the model's own time [s]; a state that has not reached the thresholds
         by then is predicted to need ``horizon``.
@@ -140,7 +142,7 @@ class TimingConfig:
     lambda_min: float = 0.25
     lambda_max: float = 3.0
     period: float = 0.01
-    step: float = 0.02
+    step: float | None = None
     horizon: float = 30.0
     method: str = "auto"
     target_smoothing: float = 0.2
@@ -177,9 +179,9 @@ class TimingConfig:
         if not self.lambda_min <= 1.0 <= self.lambda_max:
             raise InvalidValueError(f"need lambda_min <= 1 <= lambda_max (lambda_0 = 1), got "
                              f"[{self.lambda_min}, {self.lambda_max}]")
-        for name in ("period", "step", "horizon"):
+        for name in ("period", "horizon"):
             check_positive(getattr(self, name), name)
-        if self.step > self.horizon:
+        if self.step is not None and check_positive(self.step, "step") > self.horizon:
             raise InvalidValueError(f"step ({self.step}) must not exceed horizon ({self.horizon})")
         check_choice(self.method, "method", {"auto", *PREDICTION_METHODS})
         check_positive(self.target_smoothing, "target_smoothing")
@@ -441,6 +443,25 @@ def time_scaled_field(f, lam: float, *, second_order: bool):
     return scaled
 
 
+#: RK4 step [s] of the duration prediction per model structure (:func:`prediction_step`)
+PREDICTION_STEPS = {"first_order": 0.02, "second_order": 0.01}
+
+
+def prediction_step(model: DSModel) -> float:
+    """The default RK4 step of the duration prediction for ``model`` [s]: 20 ms first order, 10 ms second.
+
+    The predicted catch time from successive states of one path must agree, or the timing loop
+    chases the prediction's own error. Measured along the unscaled path from Fig. 4's start, every
+    10 ms (one timing period): the shipped first-order model's ``t + R`` varies by 0.007 ms
+    peak to peak at a 20 ms step; the second-order K 12 model's by 0.41 ms, alternating from period
+    to period (the RK4 grid shifts by half a step each period), which a loop at a 3 ms offset
+    cannot resolve. At a 10 ms step that is 0.002 ms, for 1.4 times the cost of a prediction.
+    """
+    if not isinstance(model, DSModel):
+        raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
+    return PREDICTION_STEPS[model.structure]
+
+
 class DurationPredictor:
     """Remaining time of the (scaled) learned system to the rendezvous thresholds.
 
@@ -450,8 +471,9 @@ class DurationPredictor:
         Relative-state model over ``xi = [x, x_dot]`` (even dimension ``2 d``).
     position_threshold, velocity_threshold : float
         The rendezvous test ``|x| < p`` and ``lambda |f_x(xi)| < v``.
-    step : float
-        RK4 step in the model's own time [s]. With linear interpolation of the crossing, 0.02 s
+    step : float, optional
+        RK4 step in the model's own time [s]; ``None``: :func:`prediction_step` (0.02 s first
+        order, 0.01 s second order). With linear interpolation of the crossing, 0.02 s
         predicts within a few ms of a 1 ms step (``seds-opt bench timing`` reports the error; the
         loop re-predicts every period, so the error shrinks with the remaining time).
     horizon : float
@@ -471,7 +493,7 @@ class DurationPredictor:
     """
 
     def __init__(self, model: DSModel, *, position_threshold: float = 0.01, velocity_threshold: float = 0.02,
-                 step: float = 0.02, horizon: float = 30.0, method: str = "auto", chunk: int = 128):
+                 step: float | None = None, horizon: float = 30.0, method: str = "auto", chunk: int = 128):
         if not isinstance(model, DSModel):
             raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")
         if model.n_dims % 2:
@@ -479,7 +501,7 @@ class DurationPredictor:
         self.model = model
         self.p = check_positive(position_threshold, "position_threshold")
         self.v = check_positive(velocity_threshold, "velocity_threshold")
-        self.h = check_positive(step, "step")
+        self.h = prediction_step(model) if step is None else check_positive(step, "step")
         self.horizon = check_positive(horizon, "horizon")
         self.chunk = check_int(chunk, "chunk", minimum=2)
         check_choice(method, "method", {"auto", *PREDICTION_METHODS})
@@ -502,19 +524,27 @@ class DurationPredictor:
         """The model as a fast single-state callable ``(2 d,) -> (2 d,)`` (no input checks)."""
         return self._rhs
 
-    def model_time(self, xi, lam: float = 1.0) -> float:
+    def model_time(self, xi, lam: float = 1.0, state_scaling: float | None = None) -> float:
         """Model time ``s*`` to the thresholds at scaling ``lam`` (``horizon`` if not reached).
 
         A first-order model scaled by ``lam`` runs ``xi' = lam f(xi)``: the same path, ``lam`` times
         faster, so ``s*`` is the unscaled model's time from ``xi``. A second-order model scales
         consistently (:func:`time_scaled_field`): its scaled path from ``[x, v]`` is
-        ``[x(lam t), lam x'(lam t)]`` for the unscaled path from ``[x, v / lam]``, so ``s*`` is
-        measured from that state. Either way the velocity test is ``lam |f_x| < v``.
+        ``[x(lam t), lam x'(lam t)]`` for the unscaled path from the model's own state
+        ``[x, v / state_scaling]``, so ``s*`` is measured from that state. Either way the velocity
+        test is ``lam |f_x| < v``.
 
         Parameters
         ----------
         xi : array-like of shape (2 d,)
         lam : float
+            The scaling from now on.
+        state_scaling : float, optional
+            Second order only: the scaling the physical state ``xi`` was reached at (its model
+            state is ``[x, v / state_scaling]``). Default ``lam``: a catch that has run at ``lam``.
+            A catcher that warps time exactly (:class:`~seds_opt.catching.control.ConsistentCatcher`)
+            keeps its model state when ``lambda`` changes, so the effect of another ``lam`` on its
+            duration is taken with the present one held here.
 
         Returns
         -------
@@ -522,9 +552,10 @@ class DurationPredictor:
         """
         x = as_1d_float(xi, "xi", length=self.model.n_dims)
         lam = check_positive(lam, "lam")
-        if self.model.structure == "second_order" and lam != 1.0:
+        state_scaling = lam if state_scaling is None else check_positive(state_scaling, "state_scaling")
+        if self.model.structure == "second_order" and state_scaling != 1.0:
             half = x.shape[0] // 2
-            x = np.r_[x[:half], x[half:] / lam]
+            x = np.r_[x[:half], x[half:] / state_scaling]
         if self.method == "numpy":
             return self._model_time_numpy(x, lam)
         half = x.shape[0] // 2
@@ -546,23 +577,31 @@ class DurationPredictor:
     def _model_time_numpy(self, x: np.ndarray, lam: float) -> float:
         return rk4_model_time(self._rhs, x, lam=lam, step=self.h, horizon=self.horizon, p=self.p, v=self.v)
 
-    def remaining_time(self, xi, lam: float = 1.0) -> float:
-        """Real time the system scaled by ``lam`` still needs to reach the thresholds: ``s*(lam) / lam``."""
-        lam = check_positive(lam, "lam")
-        return self.model_time(xi, lam) / lam
+    def remaining_time(self, xi, lam: float = 1.0, state_scaling: float | None = None) -> float:
+        """Real time the system scaled by ``lam`` still needs to reach the thresholds: ``s*(lam) / lam``.
 
-    def plant_gain(self, xi, lam: float = 1.0, rel_step: float = 0.02) -> float:
+        ``state_scaling``: see :meth:`model_time`.
+        """
+        lam = check_positive(lam, "lam")
+        return self.model_time(xi, lam, state_scaling) / lam
+
+    def plant_gain(self, xi, lam: float = 1.0, rel_step: float = 0.02, state_scaling: float | None = None) -> float:
         """``g = -dR/dlambda`` at ``(xi, lam)`` by central differences: the gain of the lambda loop.
 
         For a fixed crossing point ``g = R / lambda``; the ``lambda``-dependent velocity test makes it
-        a little smaller. ``rel_step`` is the relative step of the difference, in ``(0, 1)``.
+        a little smaller (and, once that test alone is left, negative: a faster catch is a faster
+        relative velocity, which must fall further). ``rel_step`` is the relative step of the
+        difference, in ``(0, 1)``. A second-order model's state is held at ``state_scaling``
+        (default ``lam``, see :meth:`model_time`) for both sides of the difference.
         """
         lam = check_positive(lam, "lam")
         rel_step = check_positive(rel_step, "rel_step")
         if rel_step >= 1:
             raise InvalidValueError(f"rel_step must be < 1 (lam - rel_step lam must stay > 0), got {rel_step!r}")
+        state_scaling = lam if state_scaling is None else check_positive(state_scaling, "state_scaling")
         dl = rel_step * lam
-        return -(self.remaining_time(xi, lam + dl) - self.remaining_time(xi, lam - dl)) / (2 * dl)
+        return -(self.remaining_time(xi, lam + dl, state_scaling)
+                 - self.remaining_time(xi, lam - dl, state_scaling)) / (2 * dl)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -601,13 +640,19 @@ def largest_plant_gain(predictor: DurationPredictor, xi, t: float, target: float
     lo, hi = _check_lambda_bounds(lambda_bounds)
     t, target = check_finite(t, "t"), check_finite(target, "target")
     gains = []
+    # the catch starts at lambda = 1: a second-order model's state is the one reached at 1
+    held = {"state_scaling": 1.0} if isinstance(predictor, DurationPredictor) else {}
     r1 = predictor.remaining_time(xi, 1.0)
     lam_star = float(np.clip(r1 / max(target - t, 1e-3), lo, hi))
     for lam in (1.0, lam_star):
         # capped at 2 R / lambda: a short window in which both tests hold can appear or vanish between
         # lam +- 2 %, and that jump of the crossing is not the loop's slope
-        gains.append(min(predictor.plant_gain(xi, lam), 2.0 * predictor.remaining_time(xi, lam) / lam))
+        gains.append(min(predictor.plant_gain(xi, lam, **held), 2.0 * predictor.remaining_time(xi, lam, **held) / lam))
     return max(*gains, 1e-3)
+
+
+#: relative step of the one-sided test of the plant gain's sign in a second-order catch's end phase
+END_PHASE_STEP = 0.02
 
 
 class TimingController:
@@ -691,12 +736,29 @@ class TimingController:
             self.last_prediction = (t_hat, target)
         if remaining <= 0.0:
             self.frozen = True  # inside the thresholds: no authority left, keep lambda
+        elif self._authority_reversed(xi, remaining):
+            self.frozen = True  # the end phase: a faster lambda would now end later; keep lambda
         else:
             prev = t_hat if self._t_hat_prev is None else self._t_hat_prev
             self.lam = lambda_update(self.lam, t_hat, prev, target, self.kp, self.kd, cfg.lambda_min, cfg.lambda_max)
         self._t_hat_prev = t_hat
         self.history["lambda"].append(self.lam)
         return self.lam
+
+    def _authority_reversed(self, xi, remaining: float) -> bool:
+        """Whether a second-order catch is in its end phase, where the plant gain ``-dR/dlambda`` is <= 0.
+
+        There the velocity test alone is left, and a larger ``lambda`` is at once a faster relative
+        velocity (``x~' = lambda x'``) that has further to fall: the loop's sign reverses and eq. (11)
+        would drive ``lambda`` the wrong way (measured on the damped oscillator of
+        ``tests/test_second_order.py``: an early target missed by 22 ms). A first-order reference
+        keeps its own state whatever lambda does, and its loop is left as analysed.
+        """
+        pred = self.predictor
+        if not (isinstance(pred, DurationPredictor) and pred.model.structure == "second_order"):
+            return False
+        faster = (1.0 + END_PHASE_STEP) * self.lam
+        return bool(pred.remaining_time(xi, faster, state_scaling=self.lam) >= remaining)
 
     def saturated(self) -> bool:
         """Whether lambda ended at one of its bounds."""

@@ -123,8 +123,9 @@ def test_the_compiled_chunk_is_casadis_function_bit_for_bit_and_keeps_no_state(m
 def test_remaining_time_scales_with_lambda_and_gain_is_its_slope(predictor, xi0):
     r1 = predictor.remaining_time(xi0, 1.0)
     for lam in (0.5, 2.0):
-        # same path, lam times faster; only the lambda-dependent velocity test moves the crossing
-        assert predictor.remaining_time(xi0, lam) * lam == pytest.approx(r1, rel=0.15)
+        # same path, lam times faster (a second-order model's own state held: the state reached at
+        # lambda = 1); only the lambda-dependent velocity test moves the crossing
+        assert predictor.remaining_time(xi0, lam, state_scaling=1.0) * lam == pytest.approx(r1, rel=0.15)
     g = predictor.plant_gain(xi0, 1.0)
     assert 0.5 * r1 < g <= 1.05 * r1
     with pytest.raises(ValueError, match="lam must be"):

@@ -172,7 +172,7 @@ _SLOW_METHODS = ("generic", "casadi_cvodes", "numpy")
 
 
 def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 3, seed: int = 0,
-                              step: float = 0.02, reference=None) -> PredictionBenchmark:
+                              step: float | None = None, reference=None) -> PredictionBenchmark:
     """Time one duration prediction per back-end on the same start states.
 
     The states are the first relative states of catches from random object starts and velocities
@@ -197,12 +197,12 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
 
     from .._validation import check_int
     from ..catching.grid import default_catching_model
-    from ..timing import DurationPredictor, rk4_model_time
+    from ..timing import DurationPredictor, prediction_step, rk4_model_time
 
     n_states = check_int(n_states, "n_states", minimum=1)
     repeats = check_int(repeats, "repeats", minimum=1)
-    step = check_positive(step, "step")
     model = model or default_catching_model(2)
+    step = prediction_step(model) if step is None else check_positive(step, "step")
     states = benchmark_states(model, n_states, seed)
     if reference is not None:
         reference = as_1d_float(reference, "reference", length=n_states)  # finite, one per state

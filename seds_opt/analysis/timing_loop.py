@@ -236,7 +236,8 @@ def critical_gain(g: float, kd_ratio: float = 0.0, period: float = 0.01, k_max: 
     return CriticalGain(analytic=analytic, root_locus=numeric, resolution=float(gains[1] - gains[0]))
 
 
-def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) -> OperatingPoint:
+def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None, *,
+                    state_scaling: float = 1.0) -> OperatingPoint:
     """The equilibrium of the lambda loop at ``(t, xi)`` and the plant gain there.
 
     The loop settles where the prediction meets the target, ``R(xi, lambda*) = T - t``; that, not the
@@ -246,17 +247,25 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) 
     region (a triangle through the origin in ``(g kP, g kD)``) at ``g*`` of the first state covers the
     whole catch.
 
+    A second-order model's catcher warps time exactly (its model state is held when ``lambda``
+    changes, :class:`~seds_opt.catching.control.ConsistentCatcher`), so every ``lambda`` is
+    evaluated from the same model state, the one reached at ``state_scaling``; the equilibrium and
+    its gain are then those of the first-order analysis.
+
     Parameters
     ----------
     predictor : seds_opt.timing.DurationPredictor
     xi : array-like of shape (2 d,)
-        Reference state.
+        Reference state (a second-order model: the observed relative state).
     t : float
         Elapsed time [s].
     target : float
         Desired catch time [s].
     lambda_bounds : (float, float), optional
         Default: :data:`seds_opt.timing.DEFAULT_LAMBDA_BOUNDS`.
+    state_scaling : float
+        The ``lambda`` the state ``xi`` was reached at (1 at a catch's start; ignored by first-order
+        models).
 
     Returns
     -------
@@ -272,16 +281,18 @@ def operating_point(predictor, xi, t: float, target: float, lambda_bounds=None) 
     if not 0 < lo <= hi:
         raise InvalidValueError(f"lambda_bounds must satisfy 0 < min <= max, got {lambda_bounds!r}")
     need = float(target) - float(t)
-    if need >= predictor.remaining_time(xi, lo):
+    held = {"state_scaling": check_positive(state_scaling, "state_scaling")}
+    if need >= predictor.remaining_time(xi, lo, **held):
         lam, saturated = lo, True
-    elif need <= predictor.remaining_time(xi, hi):
+    elif need <= predictor.remaining_time(xi, hi, **held):
         lam, saturated = hi, True
     else:  # R decreases with lambda (about s*/lambda): one sign change on [lo, hi]
-        lam = float(np.exp(brentq(lambda u: predictor.remaining_time(xi, float(np.exp(u))) - need,
+        lam = float(np.exp(brentq(lambda u: predictor.remaining_time(xi, float(np.exp(u)), **held) - need,
                                   np.log(lo), np.log(hi), xtol=1e-10)))
         saturated = False
-    return OperatingPoint(lambda_star=lam, g_star=predictor.plant_gain(xi, lam), g_start=predictor.plant_gain(xi, 1.0),
-                          remaining=predictor.remaining_time(xi, lam), saturated=saturated)
+    return OperatingPoint(lambda_star=lam, g_star=predictor.plant_gain(xi, lam, **held),
+                          g_start=predictor.plant_gain(xi, 1.0, **held),
+                          remaining=predictor.remaining_time(xi, lam, **held), saturated=saturated)
 
 
 def unstable_until(g_star: float, kp: float, kd: float, target_time: float, t: float = 0.0) -> float:

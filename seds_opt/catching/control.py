@@ -593,10 +593,15 @@ class ConsistentCatcher(_TimedCatcher):
     the certified system, disturbed only by the observation's noise and latency. The setpoint is the
     catcher's own state with that acceleration (no tracking feedback is needed or added).
 
-    With timing, the loop follows the consistently time-scaled system ``x~(t) = x(lam t)``:
-    ``x~' = lam x'`` and ``x~'' = lam^2 x''``, so ``c'' = o'' - lam^2 f_v(x, x_dot / lam)``
-    (:func:`seds_opt.timing.time_scaled_field`), and the duration is predicted from the observed
-    state (:class:`~seds_opt.timing.DurationPredictor` scales a second-order model the same way).
+    With timing, the loop follows the learned system on a warped clock: ``x~(t) = x(s(t))`` with
+    ``s' = lam(t)``, so ``x~' = lam x'`` and ``x~'' = lam^2 x'' + lam' x' = lam^2 f_v(x~, x~' / lam)
+    + (lam' / lam) x~'``. The second term keeps the model's own state ``[x~, x~' / lam]`` on the
+    unscaled path whatever ``lam`` does; without it (constant-``lam`` scaling,
+    :func:`seds_opt.timing.time_scaled_field`) every change of ``lam`` moves the model state, and
+    the loop's gain analysis no longer holds (measured: ``lam`` jumping from 0.97 to 2.1 mid-catch).
+    Each new ``lam`` is reached by a linear ramp over one timing period (a step would be an infinite
+    ``lam'``), so at every period start the ramp has arrived and the duration predictor sees the
+    state reached at the controller's ``lam``.
 
     Parameters
     ----------
@@ -626,17 +631,33 @@ class ConsistentCatcher(_TimedCatcher):
     def reset(self) -> None:
         """Start a new episode: ``lam = 1``, a fresh timing controller."""
         self._reset_timing()
+        self._ramp_from = self._ramp_to = 1.0
+
+    def _ramped_scaling(self, obs: Observation, xi) -> tuple[float, float]:
+        """``(lam, lam')`` at this step: the ramp from the last period's ``lam`` to the controller's."""
+        if self.timing_loop is None:
+            return 1.0, 0.0
+        loop = self.timing_loop
+        k = loop._step % loop.per_period  # this step's place in the timing period
+        if k == 0:
+            self._ramp_from = self._ramp_to
+        # the controller's lambda, recorded as LearnedCatcher records it (it acts at period starts only)
+        self._ramp_to = self._update_timing(obs, xi)
+        change = self._ramp_to - self._ramp_from
+        return self._ramp_from + change * k / loop.per_period, change / loop.timing.period
 
     def command(self, observation: Observation) -> Setpoint:
-        """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam)``."""
-        from ..timing import time_scaled_field
-
+        """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam) - (lam' / lam) x_dot``."""
         obs, d = observation, self.d
         xi = obs.relative_state
-        lam = self._update_timing(obs, xi)
-        field = self._rhs if lam == 1.0 else time_scaled_field(self._rhs, lam, second_order=True)
+        lam, rate = self._ramped_scaling(obs, xi)
+        if lam == 1.0 and rate == 0.0:
+            relative_acceleration = self._rhs(xi)[d:]
+        else:
+            relative_acceleration = (lam * lam * self._rhs(np.r_[xi[:d], xi[d:] / lam])[d:]
+                                     + (rate / lam) * xi[d:])
         return Setpoint(position=obs.catcher_position, velocity=obs.catcher_velocity,
-                        acceleration=obs.object_acceleration - field(xi)[d:], reference=xi)
+                        acceleration=obs.object_acceleration - relative_acceleration, reference=xi)
 
 
 def _positive_limit(value, name: str) -> float:
