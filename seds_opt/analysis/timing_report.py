@@ -958,8 +958,8 @@ def _md_limits(study: TimingStudy) -> list[str]:
             "catch-point target time inherits the velocity noise (smoothed per period, "
             f"`TimingConfig.target_smoothing` = {_num(TimingConfig.target_smoothing)}). The physical catch then "
             "scatters by tens of ms around the target (table above) while the reference stays on it.",
-            f"* The duration prediction samples the path every {_ms(PREDICTION_STEPS[study.structure])} of model time and "
-            "interpolates both tests linearly; a window in which both tests hold that is shorter than that and "
+            f"* The duration prediction samples the path every {_ms(PREDICTION_STEPS[study.structure])} of model time "
+            "and interpolates both tests linearly; a window in which both tests hold that is shorter than that and "
             "invisible in the interpolation would be missed (the benchmark's error column bounds it on random "
             "starts).", ""]
 
