@@ -274,3 +274,79 @@ def test_a_first_order_analysis_says_first_order_and_no_consistency():
     summary = report.to_dict()
     assert summary["structure"] == "first_order" and "consistency_residual" not in summary
     assert "Structure:" not in render_report(report, est.model_)["report.md"].decode()
+
+
+def test_the_warped_clock_keeps_the_model_state_on_the_unscaled_path(oscillator):
+    """With timing the physical state is x(s(t)), s' = lam(t): the model's own state never leaves its path.
+
+    The catcher ramps each new lambda over one timing period; the applied lambda is rebuilt from the
+    controller's (recorded per sample) and ``s`` integrated from it. A constant-lambda scaling of the
+    field (no ``(lam' / lam) x_dot`` term) would move the model state at every change of lambda.
+    """
+    from seds_opt.timing import TimingConfig
+
+    est, _, _ = oscillator
+    dt, period = 0.001, 0.01
+    cfg = CatcherConfig(dt=dt, t_max=6.0)
+    o0, v0 = np.array([0.3, -0.2]), np.array([0.05, 0.0])
+    free = simulate_catch(est.model_, o0, v0, config=cfg)
+    r = simulate_catch(est.model_, o0, v0, config=cfg,
+                       timing=TimingConfig(target_time=free.catch_time - 0.4, period=period))
+    per = int(round(period / dt))
+    controller_lam = np.r_[1.0, r.lam]  # lambda in force before each sample's command
+    applied = np.empty(len(r.lam))
+    for k in range(len(r.lam)):
+        start = k - k % per
+        before = controller_lam[start - per + 1] if start >= per else 1.0
+        applied[k] = before + (r.lam[start] - before) * (k % per) / per
+    assert applied.max() > 1.1  # the test is about a lambda that changes
+    s = np.r_[0.0, np.cumsum(applied * dt)][: len(r.t)]
+    sol = solve_ivp(lambda _, x: est.predict(x[None])[0], (0.0, s[-1] + 0.1), np.r_[o0, v0], dense_output=True,
+                    rtol=1e-10, atol=1e-12)
+    x_rel = r.object - r.catcher
+    err = np.abs(x_rel - sol.sol(s)[:2].T).max()
+    assert err < 2e-3 * np.abs(o0).max(), err
+
+
+@pytest.mark.parametrize("offset", [-0.8, -0.6, -0.4, -0.2, 0.3, 0.6, 1.0])
+def test_timed_consistent_catches_meet_their_target_to_the_simulation_step(oscillator, offset):
+    """Noise-free, every target from 0.8 s early to 1 s late is met to one 1 ms step.
+
+    Early targets need the end-phase freeze: once only the velocity test is left, a faster lambda
+    is a faster relative velocity with further to fall, and eq. (11) would push lambda the wrong
+    way (measured without the freeze: the 0.4 s early target missed by 22 ms, the 0.6 s one by 5 ms).
+    """
+    from seds_opt.timing import TimingConfig
+
+    est, _, _ = oscillator
+    cfg = CatcherConfig(dt=0.001, t_max=6.0)
+    free = simulate_catch(est.model_, (0.3, -0.2), (0.05, 0.0), config=cfg)
+    target = free.catch_time + offset
+    r = simulate_catch(est.model_, (0.3, -0.2), (0.05, 0.0), config=cfg, timing=TimingConfig(target_time=target))
+    assert r.rendezvous and abs(r.catch_time - target) <= 1.5e-3, (target, r.catch_time)
+
+
+def test_the_prediction_holds_the_model_state_given_and_steps_by_structure(oscillator):
+    from seds_opt.exceptions import InvalidTypeError
+    from seds_opt.timing import DurationPredictor, prediction_step
+
+    est, _, _ = oscillator
+    pred = DurationPredictor(est.model_, method="numpy")
+    assert pred.h == prediction_step(est.model_) == 0.01
+    assert prediction_step(DSModel(est.model_.gmm, est.model_.attractor)) == 0.02
+    with pytest.raises(InvalidTypeError, match="model must be a DSModel"):
+        prediction_step("model")
+    xi = np.array([0.3, -0.2, 0.1, 0.05])
+    for lam in (0.7, 1.5):
+        assert pred.remaining_time(xi, lam) == pred.remaining_time(xi, lam, state_scaling=lam)
+        # state held at 1: the unscaled path from xi itself, run lam times faster; the velocity test
+        # lam |x_dot| < v then decides how far along it
+        s = pred.model_time(xi, lam, state_scaling=1.0)
+        assert pred.remaining_time(xi, lam, state_scaling=1.0) == pytest.approx(s / lam)
+        # the default holds the state reached at lam: the model state [x, v / lam]
+        model_state = np.r_[xi[:2], xi[2:] / lam]
+        assert pred.model_time(xi, lam) == pred.model_time(model_state, lam, state_scaling=1.0)
+    # and the held state matters (7.6 ms here; at 0.7 the position test decides and it is 0.2 ms)
+    assert abs(pred.model_time(xi, 1.5, state_scaling=1.0) - pred.model_time(xi, 1.5)) > 5e-3
+    with pytest.raises(ValueError, match="state_scaling"):
+        pred.remaining_time(xi, 1.0, state_scaling=-1.0)
