@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from seds_opt.analysis.timing_gains import (
+    SETTLE_TOLERANCE,
     closed_loop_poles,
     control_poles,
     critical_gain,
@@ -178,7 +179,10 @@ def test_small_signal_growth_matches_the_linear_poles(model, norm_kp, norm_kd, k
     out = small_signal_gain_pair(model, norm_kp, norm_kd)
     assert out.rho_linear == pytest.approx(known_rho, rel=1e-9)
     assert len(out.linear_run) >= 4  # enough periods in the linear range to measure a rate
-    assert out.rho_sim == pytest.approx(known_rho, rel=0.05), out.rho_sim
+    # g* shrinks along the catch (R / lambda with R falling by 10 ms a period: 5 % over 15 periods
+    # of a 3 s catch), so the measured rate is that of the loop at the run's own g*
+    assert out.rho_linear_run == pytest.approx(known_rho, rel=0.1)
+    assert out.rho_sim == pytest.approx(out.rho_linear_run, rel=0.05), (out.rho_sim, out.rho_linear_run)
 
 
 @pytest.mark.parametrize("norm_kp,norm_kd,stable", [(1.0, 0.0, True), (0.6, 0.3, True), (3.2, 0.0, False),
@@ -192,7 +196,8 @@ def test_analysis_matches_simulation(model, norm_kp, norm_kd, stable):
         assert out.rho_sim == pytest.approx(out.rho_linear_run, abs=0.1)
     else:  # g* does not shrink back into the region within the window: lambda keeps swinging
         assert out.unstable_until > out.window
-        assert not out.settled and out.residual > 0.1
+        # far outside the settle band at the window's end (first order: > 1 s; second order: 26-48 ms)
+        assert not out.settled and out.residual > 10 * SETTLE_TOLERANCE
         assert out.lambda_sign_changes_first_second >= 2 and out.hit_bounds
 
 
@@ -205,7 +210,7 @@ def test_gain_pair_outside_at_the_start_settles_only_after_reentering(model):
 
 def test_linearising_at_the_start_is_not_predictive(model, predictor, xi0):
     # a target that needs lambda* = 1.6 (from the model): g* ~ g(lambda = 1) / 1.6^2
-    target = predictor.remaining_time(xi0, 1.6)
+    target = predictor.remaining_time(xi0, 1.6, state_scaling=1.0)
     g1 = predictor.plant_gain(xi0, 1.0)
     out = simulate_gain_pair(model, 3.2 / g1, 0.0, target, window=1.0)
     assert out.lambda_star == pytest.approx(1.6, rel=1e-3)
@@ -219,7 +224,8 @@ def test_linearising_at_the_start_is_not_predictive(model, predictor, xi0):
 def test_catch_at_target_times_within_10ms(model, predictor, xi0):
     unmodified = simulate_catch(model, START, VELOCITY, config=FINE)
     assert unmodified.lam is None and unmodified.timing is None
-    lo, hi = predictor.remaining_time(xi0, 3.0), predictor.remaining_time(xi0, 0.25)
+    # from the start state (a second-order model's state is the one reached at lambda = 1)
+    lo, hi = (predictor.remaining_time(xi0, lam, state_scaling=1.0) for lam in (3.0, 0.25))
     for T in (2.5, 3.0, 3.5):  # the paper's Fig. 4 targets
         assert lo < T < hi
         r = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=T))
@@ -236,9 +242,13 @@ def test_with_noise_the_reference_stays_on_target_and_the_physical_catch_near_it
 
     rows = fig4_with_noise(model, targets=(3.0,), seeds=(0, 1))
     for r in rows:
+        assert abs(r.error_ms) <= 80.0
+        if model.structure == "second_order":  # the model drives the catcher: no reference to report
+            assert np.isnan(r.reference_catch_time) and np.isnan(r.reference_error_ms)
+            continue
         assert abs(r.reference_error_ms) <= 10.0
         # the closing phase enters the 1 cm ball at a few mm/s: 0.3 mm of tracking offset is ~70 ms
-        assert 1e-3 < r.reference_speed < 0.02 and abs(r.error_ms) <= 80.0
+        assert 1e-3 < r.reference_speed < 0.02
     clean = simulate_catch(model, START, VELOCITY, config=FINE, timing=TimingConfig(target_time=3.0))
     t_ref, _ = reference_catch(clean, FINE)
     assert abs(t_ref - clean.catch_time) <= 0.005
@@ -286,12 +296,14 @@ def test_catch_point(model):
 
 def test_infeasible_targets_saturate_without_divergence(model, predictor, xi0):
     # horizons and targets from the model: the fastest and slowest allowed catches R(lambda_max), R(lambda_min)
-    fastest, unmodified = predictor.remaining_time(xi0, 3.0), predictor.remaining_time(xi0, 1.0)
+    # from the start state (a second-order model's state is the one reached at lambda = 1)
+    fastest = predictor.remaining_time(xi0, 3.0, state_scaling=1.0)
+    unmodified = predictor.remaining_time(xi0, 1.0)
     cfg = CatcherConfig(dt=0.01, t_max=unmodified + 1.0)
     early = simulate_catch(model, START, VELOCITY, config=cfg, timing=TimingConfig(target_time=0.5 * fastest))
     assert early.rendezvous and early.timing.lam == 3.0 and early.timing.saturated
     assert not early.timing.feasible and early.catch_time < unmodified
-    slowest = predictor.remaining_time(xi0, 0.5)
+    slowest = predictor.remaining_time(xi0, 0.5, state_scaling=1.0)
     late = simulate_catch(model, START, VELOCITY, config=CatcherConfig(dt=0.01, t_max=slowest + 1.0),
                           timing=TimingConfig(target_time=2.0 * slowest, lambda_min=0.5))
     assert late.rendezvous and late.timing.lam == 0.5 and not late.timing.feasible
@@ -301,7 +313,8 @@ def test_infeasible_targets_saturate_without_divergence(model, predictor, xi0):
 
 
 def test_unstable_gains_stay_bounded(model, predictor, xi0):
-    cfg = CatcherConfig(dt=0.01, t_max=predictor.remaining_time(xi0, 0.25) + 1.0)  # even at lambda_min all along
+    # even at lambda_min all along
+    cfg = CatcherConfig(dt=0.01, t_max=predictor.remaining_time(xi0, 0.25, state_scaling=1.0) + 1.0)
     r = simulate_catch(model, START, VELOCITY, config=cfg, timing=TimingConfig(target_time=3.0, kp=20.0, kd=0.0))
     assert r.lam.min() == 0.25 and r.lam.max() == 3.0  # bang-bang between the bounds, not divergence
     assert r.rendezvous and np.all(np.isfinite(r.catcher))

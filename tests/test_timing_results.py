@@ -64,7 +64,8 @@ def test_loop_results_round_trip_through_strict_json(model):
     # for a negative ray there is no analytic bound: NaN becomes null, it is never written as NaN
     negative = critical_gain(g, -0.5)
     assert math.isnan(negative.analytic) and negative.to_dict()["analytic"] is None
-    op = operating_point(DurationPredictor(model), np.r_[FIG4_START, FIG4_VELOCITY], 0.0, 3.0)
+    pred, xi0 = DurationPredictor(model), np.r_[FIG4_START, FIG4_VELOCITY]
+    op = operating_point(pred, xi0, 0.0, 0.8 * pred.remaining_time(xi0))  # earlier than unmodified
     assert isinstance(op, OperatingPoint) and not op.saturated and op.lambda_star > 1.0
     assert _strict_round_trip(op.to_dict()) == op.to_dict()
     with pytest.raises(AttributeError):  # frozen

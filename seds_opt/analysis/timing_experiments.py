@@ -29,6 +29,7 @@ __all__ = [
     "LINEAR_BAND",
     "ERROR_FLOOR",
     "PREDICTION_JITTER",
+    "DRIFT_MARGIN",
     "REVERSAL_WINDOW",
     "SMALL_SIGNAL_OFFSET",
     "OperatingPoints",
@@ -42,6 +43,7 @@ __all__ = [
     "operating_points",
     "simulate_gain_pair",
     "small_signal_gain_pair",
+    "prediction_drift",
     "fig4_catch_time",
     "hard_targets",
     "reference_catch",
@@ -74,8 +76,12 @@ SETTLE_HOLD = 20
 LINEAR_BAND = 0.05
 #: growth measured while ``|e|`` is above this fraction of its value at the start of the run ...
 ERROR_FLOOR = 1e-2
-#: ... and above the prediction's own jitter along the 1 ms reference [s]
+#: ... and above the prediction's own jitter along the 1 ms reference [s], at least ...
 PREDICTION_JITTER = 1e-5
+#: ... or this many times the largest change of ``T_hat`` per period along the unscaled catch
+#: (:func:`prediction_drift`): a drift ``d`` per period holds the error of a loop of rate ``rho`` at
+#: ``d / (1 - rho)``, which a rate measured down to it would mistake for slower convergence
+DRIFT_MARGIN = 10.0
 #: reversals of lambda are counted over the first this many seconds [s]
 REVERSAL_WINDOW = 1.0
 #: :func:`small_signal_gain_pair`: the target is this fraction earlier than the unscaled prediction
@@ -245,6 +251,8 @@ class GainPairResult:
         The periods it was measured over.
     rho_linear_run : float
         The linear loop's radius at ``g*`` of the middle of that run (``nan`` without a run).
+    noise_floor : float
+        The error below which no growth was measured [s] (:func:`simulate_gain_pair`'s ``noise``).
     settled : bool
         ``|T_hat - T|`` within the tolerance over the last periods of the window.
     settle_time : float or None
@@ -278,6 +286,7 @@ class GainPairResult:
     rho_sim: float
     linear_run: tuple[int, ...]
     rho_linear_run: float
+    noise_floor: float
     settled: bool
     settle_time: float | None
     residual: float
@@ -317,7 +326,7 @@ class SmallSignalResult(GainPairResult):
 def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, normalised: bool = False,
                        window: float | None = None, settle_tolerance: float = SETTLE_TOLERANCE,
                        hold: int = SETTLE_HOLD, linear_band: float = LINEAR_BAND, floor: float = ERROR_FLOOR,
-                       noise: float = PREDICTION_JITTER, **sim_kwargs) -> GainPairResult:
+                       noise: float | None = None, **sim_kwargs) -> GainPairResult:
     """Run a catch with fixed gains and compare the error ``T_hat_k - T`` with the linear loop.
 
     The linear verdict is taken at the loop's equilibrium (:func:`operating_point`): spectral radius
@@ -334,8 +343,9 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     * ``rho_sim``: growth of ``|T_hat - T|`` per period while the loop is in its linear range, i.e.
       over the longest run of periods with ``|lambda_k / lambda* - 1| <= linear_band``, lambda off its
       bounds and ``|e|`` above both ``floor`` times its value at the start of the run and ``noise``
-      (the prediction's own jitter along the 1 ms reference). ``nan`` when the loop never enters
-      that range (it oscillates between the bounds). ``rho_linear_run`` is the linear loop's
+      (default: the prediction's own drift along the unscaled catch, :func:`prediction_drift`,
+      times :data:`DRIFT_MARGIN`, at least :data:`PREDICTION_JITTER`). ``nan`` when the loop never
+      enters that range (it oscillates between the bounds). ``rho_linear_run`` is the linear loop's
       spectral radius at ``g*`` of the reference state in the middle of that run.
     * ``settled``: ``|T_hat - T| <= settle_tolerance`` over the last ``hold`` periods of the window
       (``settle_time``: from when on it stays there), against ``residual``, the largest error over
@@ -358,8 +368,8 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
         Periods.
     linear_band, floor : float
         Relative.
-    noise : float
-        [s].
+    noise : float, optional
+        [s]; see ``rho_sim``.
     **sim_kwargs
         Passed to the simulation (``t_max``, ``start``, ``velocity``, ``catcher``, ``lambda_bounds``).
 
@@ -379,6 +389,11 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
     window = 0.8 * target_time if window is None else check_positive(window, "window")
     sim_kwargs.setdefault("t_max", window + 0.01)
     res = _sim(model, target_time, kp=kp, kd=kd, **sim_kwargs)
+    if noise is None:
+        drift = prediction_drift(model, window, start=xi0[: xi0.size // 2], velocity=xi0[xi0.size // 2:],
+                                 catcher=sim_kwargs.get("catcher", FIG4_CATCHER), predictor=pred)
+        noise = max(PREDICTION_JITTER, DRIFT_MARGIN * drift)
+    noise = check_positive(noise, "noise")
     if not np.allclose(res.reference[0], xi0):
         raise RuntimeError("the simulation's first reference state differs from the analysed one")
     per = int(round(res.timing.period / res.timing.dt))
@@ -413,7 +428,7 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
         rho_linear=rho_lin, stable_linear=rho_lin < 1.0,
         rho_linear_start=rho_start, stable_linear_start=rho_start < 1.0,
         unstable_until=unstable_until(g_star, kp, kd, target_time), window=window,
-        rho_sim=rho_sim, linear_run=tuple(run), rho_linear_run=rho_run,
+        rho_sim=rho_sim, linear_run=tuple(run), rho_linear_run=rho_run, noise_floor=noise,
         settled=bool(np.all(tail)), settle_time=None if settle_k >= e.size else settle_k * res.timing.period,
         residual=float(np.max(np.abs(e[-hold:]))) if e.size else float("nan"),
         lambda_sign_changes_first_second=_reversals(lam_after[: int(round(REVERSAL_WINDOW / res.timing.period))]),
@@ -421,6 +436,51 @@ def simulate_gain_pair(model, kp: float, kd: float, target_time: float, *, norma
         catch_time=res.catch_time, catch_time_error=res.catch_time - target_time,
         error=e, lam=np.asarray(lam_after, dtype=float), t=np.asarray(res.t[::per], dtype=float),
     )
+
+
+def prediction_drift(model, window: float, *, start=FIG4_START, velocity=FIG4_VELOCITY,
+                     catcher: CatcherConfig = FIG4_CATCHER, period: float | None = None, predictor=None) -> float:
+    """Largest change of the predicted catch time ``t + R`` per timing period along the unscaled catch [s].
+
+    Without timing the prediction from successive states of one catch would be constant; what it
+    moves by is the floor of any measurement of the loop's error. A first-order model's reference
+    is integrated with RK4 at ``dt``, and its prediction jitters with the predictor's RK4 grid
+    (period to period, a few µs); a second-order model's state is the physical one, and the plant's
+    zero-order hold of the acceleration makes it lag the model by ``O(dt)`` (measured with the K 12
+    closing design at a 1 ms step: 10 µs per 10 ms period, 2.5 µs at 0.25 ms).
+
+    Parameters
+    ----------
+    model : DSModel
+    window : float
+        Span of the catch measured [s].
+    start, velocity : array-like of shape (d,)
+        The object's start [m] and velocity [m/s] (catcher at rest at the origin).
+    catcher : CatcherConfig
+    period : float, optional
+        Timing period [s]; default :attr:`seds_opt.timing.TimingConfig.period`.
+    predictor : DurationPredictor, optional
+        Default: a fresh one of ``model``.
+
+    Returns
+    -------
+    float
+    """
+    from ..catching.simulation import simulate_catch
+    from ..timing import DurationPredictor, TimingConfig
+
+    window = check_positive(window, "window")
+    period = TimingConfig.period if period is None else check_positive(period, "period")
+    pred = DurationPredictor(model) if predictor is None else predictor
+    res = simulate_catch(model, start, velocity, config=replace(catcher, t_max=window + period))
+    per = max(1, int(round(period / catcher.dt)))
+    t_hat = []
+    for k in range(0, res.t.size, per):
+        remaining = pred.remaining_time(res.reference[k], 1.0)
+        if remaining <= 0.0 or res.t[k] > window:
+            break
+        t_hat.append(res.t[k] + remaining)
+    return float(np.max(np.abs(np.diff(t_hat)))) if len(t_hat) > 1 else 0.0
 
 
 def small_signal_gain_pair(model, norm_kp: float, norm_kd: float, *, offset: float = SMALL_SIGNAL_OFFSET,
@@ -592,9 +652,10 @@ class NoisyCatch:
     catch_time : float
         Physical catch [s].
     reference_catch_time : float
-        When the reference met the thresholds [s] (NaN if never).
+        When the reference met the thresholds [s] (NaN if never, and for a second-order model,
+        whose catcher has no reference).
     reference_speed : float
-        ``|x_dot_r|`` then [m/s].
+        ``|x_dot_r|`` then [m/s] (NaN likewise).
     error_ms, reference_error_ms : float
         Both against the target [ms].
     """
@@ -616,6 +677,9 @@ def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), *, noisy: Ca
                     t_max: float | None = None) -> tuple[NoisyCatch, ...]:
     """Fig. 4(a) with measurement noise and latency: physical and reference catch times per seed.
 
+    A second-order model's catcher has no reference (:class:`~seds_opt.catching.control.ConsistentCatcher`):
+    its rows hold the physical catch only.
+
     ``noisy`` gives the noise, latency and step (its ``t_max`` and ``seed`` are set per run); every
     run lasts ``t_max`` (default: the largest target + 1.5 s), so a subset of the targets run with
     the whole set's ``t_max`` gives the same rows.
@@ -624,12 +688,15 @@ def fig4_with_noise(model, targets=(2.5, 3.0, 3.5), seeds=range(5), *, noisy: Ca
     from ..timing import TimingConfig
 
     t_max = max(targets) + 1.5 if t_max is None else float(t_max)
+    consistent = getattr(model, "structure", "first_order") == "second_order"
     rows = []
     for T in targets:
         for seed in seeds:
             cfg = replace(noisy, t_max=t_max, seed=seed)
             r = simulate_catch(model, FIG4_START, FIG4_VELOCITY, config=cfg, timing=TimingConfig(target_time=T))
-            t_ref, speed = reference_catch(r, cfg)
+            # a second-order model drives the catcher directly: its state is the noisy observation, and
+            # there is no reference to hold to the target (its catch is the physical one)
+            t_ref, speed = (float("nan"), float("nan")) if consistent else reference_catch(r, cfg)
             rows.append(NoisyCatch(target=T, seed=int(seed), catch_time=r.catch_time, reference_catch_time=t_ref,
                                    reference_speed=speed, error_ms=1e3 * (r.catch_time - T),
                                    reference_error_ms=1e3 * (t_ref - T)))

@@ -29,6 +29,7 @@ from .timing_bench import (
     prediction_reference,
 )
 from .timing_experiments import (
+    DRIFT_MARGIN,
     ERROR_FLOOR,
     FIG4_CATCHER,
     FIG4_NOISY,
@@ -769,6 +770,15 @@ def _md_noise(study: TimingStudy) -> list[str]:
           "| desired [s] | reference caught, worst error [ms] | physical caught, errors per seed [ms] | "
           f"reference speed at its catch [mm/s] | ms per {_length(OFFSET_PROBE)} of physical offset |",
           "|---|---|---|---|---|"]
+    if study.structure == "second_order":
+        for T in sorted({r.target for r in study.noisy}):
+            sel = [r for r in study.noisy if r.target == T]
+            md.append(f"| {T:g} | {MISSING} | " + " / ".join(f"{r.error_ms:+.0f}" for r in sel) +
+                      f" | {MISSING} | {MISSING} |")
+        return md + ["", "A second-order model drives the catcher directly (`ConsistentCatcher`): there is no "
+                     "reference, and the model's state is the noisy, latency-compensated observation. The "
+                     "physical catch is the moment that relative state enters the "
+                     f"{_length(n.position_threshold)} ball.", ""]
     speeds = []
     for T in sorted({r.target for r in study.noisy}):
         sel = [r for r in study.noisy if r.target == T]
@@ -851,12 +861,15 @@ def _md_small_signal(study: TimingStudy) -> list[str]:
           f"unscaled prediction, so the loop starts {_num(1e2 * offset)} % from its equilibrium "
           f"(λ* ≈ {_num(1 + offset)}); gains normalised by that g*; ρ_sim = least-squares growth of |T̂ − T| per "
           f"period while λ is within {_num(1e2 * LINEAR_BAND)} % of λ* and the error above "
-          f"{_num(1e2 * ERROR_FLOOR)} % of its start (and above {_num(1e6 * PREDICTION_JITTER)} µs, the "
-          f"prediction's jitter along the {_ms(study.config.catcher.dt)} reference):", "",
-          "| pair | g* kP | g* kD | ρ_lin (poles) | ρ_sim | periods measured |", "|---|---|---|---|---|---|"]
+          f"{_num(1e2 * ERROR_FLOOR)} % of its start, and above the floor: {_num(DRIFT_MARGIN)} times the "
+          f"largest change of the unscaled prediction t + R per period along the {_ms(study.config.catcher.dt)} "
+          f"catch, at least {_num(1e6 * PREDICTION_JITTER)} µs. ρ_lin(run) is the linear loop at g* of the "
+          "run's middle state (g* ≈ R / λ shrinks along the catch):", "",
+          "| pair | g* kP | g* kD | ρ_lin (poles) | ρ_lin(run) | ρ_sim | periods measured | floor [µs] |",
+          "|---|---|---|---|---|---|---|---|"]
     for name, s in study.small_signal:
         md.append(f"| {name} | {s.normalised[0]:.2f} | {s.normalised[1]:.2f} | {s.rho_linear:.3f} | "
-                  f"{_fmt(s.rho_sim)} | {len(s.linear_run)} |")
+                  f"{_fmt(s.rho_linear_run)} | {_fmt(s.rho_sim)} | {len(s.linear_run)} | {1e6 * s.noise_floor:.0f} |")
     return md
 
 

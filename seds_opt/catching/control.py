@@ -646,16 +646,28 @@ class ConsistentCatcher(_TimedCatcher):
         change = self._ramp_to - self._ramp_from
         return self._ramp_from + change * k / loop.per_period, change / loop.timing.period
 
+    def _relative_acceleration(self, xi: np.ndarray, lam: float, rate: float) -> np.ndarray:
+        """``lam^2 f_v(x, x_dot / lam) + (lam' / lam) x_dot``: the warped model's relative acceleration."""
+        d = self.d
+        if lam == 1.0 and rate == 0.0:
+            return self._rhs(xi)[d:]
+        return lam * lam * self._rhs(np.r_[xi[:d], xi[d:] / lam])[d:] + (rate / lam) * xi[d:]
+
     def command(self, observation: Observation) -> Setpoint:
-        """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam) - (lam' / lam) x_dot``."""
+        """The catcher's own state with acceleration ``o'' - lam^2 f_v(x, x_dot / lam) - (lam' / lam) x_dot``.
+
+        The acceleration is held over the step (the plant integrates it exactly), so it is taken at
+        the state half a step ahead (the midpoint rule): the held acceleration from the step's start
+        lags the model by ``O(dt)``, which moved the unscaled prediction ``t + R`` along a catch by up
+        to 0.45 ms per 10 ms at a 1 ms step (K 12 closing design; 0.11 ms at 0.25 ms).
+        """
         obs, d = observation, self.d
         xi = obs.relative_state
         lam, rate = self._ramped_scaling(obs, xi)
-        if lam == 1.0 and rate == 0.0:
-            relative_acceleration = self._rhs(xi)[d:]
-        else:
-            relative_acceleration = (lam * lam * self._rhs(np.r_[xi[:d], xi[d:] / lam])[d:]
-                                     + (rate / lam) * xi[d:])
+        start = self._relative_acceleration(xi, lam, rate)
+        half = 0.5 * self.dt
+        midpoint = np.r_[xi[:d] + half * xi[d:] + 0.5 * half * half * start, xi[d:] + half * start]
+        relative_acceleration = self._relative_acceleration(midpoint, lam + half * rate, rate)
         return Setpoint(position=obs.catcher_position, velocity=obs.catcher_velocity,
                         acceleration=obs.object_acceleration - relative_acceleration, reference=xi)
 
