@@ -83,13 +83,14 @@ def catching_model() -> argparse.ArgumentParser:
 
 
 def estimator_options() -> argparse.ArgumentParser:
-    """Parent parser: ``--estimator window|kalman`` and ``--process-noise Q``, the noisy runs' object estimate.
+    """Parent parser: ``--estimator auto|window|kalman`` and ``--process-noise Q``, the noisy runs' object estimate.
 
     The values are :class:`~seds_opt.catching.CatcherConfig`'s ``estimator`` and ``process_noise``.
     """
     p = _Parser(add_help=False)
-    p.add_argument("--estimator", choices=("window", "kalman"), default="window",
-                   help="object estimate of the noisy runs: the sliding window (default) or the Kalman filter")
+    p.add_argument("--estimator", choices=("auto", "window", "kalman"), default="auto",
+                   help="object estimate of the noisy runs: auto (default: the Kalman filter for a second-order "
+                        "model, the sliding window for a first-order one), the window or the Kalman filter")
     p.add_argument("--process-noise", type=_number_above(0.0, "a finite density"), default=None, metavar="Q",
                    help="the Kalman filter's white-jerk density [m^2/s^5] (default CatcherConfig's 1e-3)")
     return p
@@ -344,8 +345,8 @@ def cmd_figure(args) -> int:
 
 def _estimator_config(args) -> dict:
     """``CatcherConfig`` keys of ``--estimator`` / ``--process-noise`` (the density only with the Kalman filter)."""
-    if args.process_noise is not None and args.estimator != "kalman":
-        raise UsageError("--process-noise is the Kalman filter's density: give it with --estimator kalman")
+    if args.process_noise is not None and args.estimator == "window":
+        raise UsageError("--process-noise is the Kalman filter's density: give it with --estimator kalman or auto")
     density = {} if args.process_noise is None else {"process_noise": args.process_noise}
     return {"estimator": args.estimator, **density}
 

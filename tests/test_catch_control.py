@@ -170,6 +170,27 @@ def test_observer_rejects_bad_settings():
         CatcherConfig(process_noise=-1.0)
 
 
+def test_the_auto_estimator_is_the_kalman_filter_for_a_second_order_model_only():
+    from seds_opt.catching.control import ConsistentCatcher, LearnedCatcher
+    from seds_opt.catching.grid import default_catching_model
+
+    second, first = default_catching_model(2), default_catching_model(2, "first_order")
+    auto = CatcherConfig(noise_position=0.002, noise_velocity=0.01, latency=0.02, t_max=1.0)
+    assert auto.estimator == "auto"
+    assert auto.for_model(second).estimator == "kalman"
+    assert auto.for_model(ConsistentCatcher(second, auto.dt)).estimator == "kalman"
+    assert auto.for_model(LearnedCatcher(second, auto.dt)).estimator == "kalman"
+    assert auto.for_model(first).estimator == auto.for_model(None).estimator == "window"
+    explicit = CatcherConfig(estimator="window")
+    assert explicit.for_model(second) is explicit
+    # a run with "auto" is the run with what it resolves to, sample for sample
+    for model, resolved in ((second, "kalman"), (first, "window")):
+        a = simulate_catch(model, [0.0, 0.4], [0.2, 0.0], config=auto)
+        b = simulate_catch(model, [0.0, 0.4], [0.2, 0.0], config=CatcherConfig(**{**auto.__dict__,
+                                                                                  "estimator": resolved}))
+        np.testing.assert_array_equal(a.catcher, b.catcher)
+
+
 def test_point_tracking_limits_the_norm_and_keeps_the_direction():
     sp = Setpoint(np.array([1.0, 0.0]), np.zeros(2), np.array([0.0, 3.0]))
     u = point_tracking_acceleration(sp, np.zeros(2), np.zeros(2), kp=25.0, kv=10.0, max_accel=5.0)

@@ -18,8 +18,23 @@ def model():
 
 
 def test_shipped_model_is_a_certified_relative_state_model(model):
-    assert model.n_dims == 4 and model.n_components == 4
-    assert certify(model).passed
+    from seds_opt.catching.grid import SHIPPED_STRUCTURES, default_catching_model
+
+    # the 2-D default is the kinematically consistent K 12 closing design, certified with its learned P
+    assert model.n_dims == 4 and model.n_components == 12 and model.structure == SHIPPED_STRUCTURES[2]
+    cert = certify(model)
+    assert cert.passed and cert.structure == "second_order" and cert.consistency_residual <= 1e-12
+    # the earlier first-order default stays shipped and certified
+    first = default_catching_model(2, "first_order")
+    assert first.structure == "first_order" and first.n_components == 4 and certify(first).passed
+    assert default_catching_model(3).structure == SHIPPED_STRUCTURES[3] == "first_order"
+    assert default_catching_model(3, "first_order").n_components == default_catching_model(3).n_components
+    with pytest.raises(ValueError, match="no second-order catching model is shipped for 3-D"):
+        default_catching_model(3, "second_order")
+    with pytest.raises(ValueError, match="structure"):
+        default_catching_model(2, "third_order")
+    with pytest.raises(ValueError, match="2-D and 3-D"):
+        default_catching_model(4)
 
 
 @pytest.mark.parametrize("law", LAWS)

@@ -113,19 +113,21 @@ def test_certificate_and_analysis_use_the_models_p():
 
 # ------------------------------------------------------------------ files
 def test_version_1_files_load_as_identity(tmp_path):
-    model = default_catching_model(2)
+    model = default_catching_model(2, "first_order")
     data = model.to_dict()
     data["format_version"] = 1
     del data["lyapunov"]
     path = tmp_path / "v1.json"
     path.write_text(json.dumps(data))
     np.testing.assert_array_equal(load_model(path).lyapunov, np.eye(4))
-    # the shipped models are version-1 files
+    # the shipped first-order models are version-1 files, and load as before
     from importlib.resources import files
 
-    shipped = files("seds_opt") / "resources" / "catching_2d.json"
-    assert json.loads(shipped.read_text())["format_version"] == 1
-    np.testing.assert_array_equal(load_model(shipped).lyapunov, np.eye(4))
+    for name in ("catching_2d_first_order.json", "catching_3d.json"):
+        shipped = files("seds_opt") / "resources" / name
+        assert json.loads(shipped.read_text())["format_version"] == 1
+        n = json.loads(shipped.read_text())["n_dims"]
+        np.testing.assert_array_equal(load_model(shipped).lyapunov, np.eye(n))
 
 
 def test_learned_p_round_trips_through_json_and_mat(spiral_fits, tmp_path):

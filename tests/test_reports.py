@@ -77,7 +77,10 @@ def test_catching_report_cli_takes_the_estimator(tmp_path, capsys, monkeypatch):
     assert seen[-1] == CatcherConfig(**{**REPORT_CONFIG.__dict__, "estimator": "kalman", "process_noise": 0.002})
     assert main(["catching-report", "--out", str(tmp_path)]) == 0
     assert seen[-1] == REPORT_CONFIG
-    assert main(["catching-report", "--process-noise", "0.002", "--out", str(tmp_path)]) == 2
+    # "auto" (the default) may pick the filter, so the density goes with it; the window has none
+    assert main(["catching-report", "--process-noise", "0.002", "--out", str(tmp_path)]) == 0
+    assert seen[-1] == CatcherConfig(**{**REPORT_CONFIG.__dict__, "process_noise": 0.002})
+    assert main(["catching-report", "--estimator", "window", "--process-noise", "0.002", "--out", str(tmp_path)]) == 2
     assert "--process-noise is the Kalman filter's density" in capsys.readouterr().err
 
 

@@ -164,7 +164,10 @@ def test_the_noisy_runs_take_the_kalman_estimator(model, tiny_study):
     assert d["noisy_estimator"] == {"estimator": "kalman", "process_noise": 3e-3, "accel_window": 0.2}
     assert "Object estimate: Kalman filter (constant acceleration, white-jerk density 0.003 m²/s⁵)" in \
         timing_report_markdown(study)
-    assert "Object estimate: sliding window (acceleration over 0.2 s)" in timing_report_markdown(tiny_study)
+    # the default "auto" is stated as what it resolved to for the model
+    auto = "Kalman filter (constant acceleration, white-jerk density 0.001 m²/s⁵)" \
+        if model.structure == "second_order" else "sliding window (acceleration over 0.2 s)"
+    assert f"Object estimate: {auto}" in timing_report_markdown(tiny_study)
     # the estimate changes the noisy catches, and only them
     assert d["fig4_catch_time"] == _strict_round_trip(tiny_study.to_dict())["fig4_catch_time"]
     assert [r.catch_time for r in study.noisy] != [r.catch_time for r in tiny_study.noisy]
@@ -173,7 +176,7 @@ def test_the_noisy_runs_take_the_kalman_estimator(model, tiny_study):
 def test_timing_report_cli_refuses_a_density_without_the_kalman_filter(tmp_path, capsys):
     from seds_opt.cli import main
 
-    assert main(["timing-report", "--process-noise", "0.001", "--out", str(tmp_path)]) == 2
+    assert main(["timing-report", "--estimator", "window", "--process-noise", "0.001", "--out", str(tmp_path)]) == 2
     assert "--process-noise" in capsys.readouterr().err
     assert main(["timing-report", "--estimator", "kalman", "--process-noise", "0", "--out", str(tmp_path)]) == 2
     assert "--process-noise: must be a finite density > 0" in capsys.readouterr().err

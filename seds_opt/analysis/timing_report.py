@@ -155,7 +155,7 @@ class TimingStudyConfig:
     hard_targets: bool = True
 
     @classmethod
-    def with_estimator(cls, estimator: str = "window", process_noise: float | None = None) -> TimingStudyConfig:
+    def with_estimator(cls, estimator: str = "auto", process_noise: float | None = None) -> TimingStudyConfig:
         """The default study with the noisy runs' object estimate ``estimator`` (``CatcherConfig``'s values).
 
         ``process_noise`` None keeps :class:`CatcherConfig`'s default density.
@@ -288,6 +288,9 @@ class TimingStudy:
 #: are split further (:func:`_study_tasks`): the noisy runs per target, the gain pairs one by one.
 #: In the order they are submitted: the longest first (seconds each, serially, 2-core AMD EPYC: hard 6.5,
 #: noisy 6 per target, operating 6.2, catch_point 5.9, braking 4.9, catch_time 4.7, braking_per_step 3.6,
+#: the "linearising at the start" case of the report: a target that needs this lambda*
+START_CASE_LAMBDA = 1.6
+
 #: prediction_reference 2.3 per piece, gain_pairs 1 per pair, start_case and small_signal 0.7), so
 #: that the workers finish together rather than one of them with a long task at the end. "operating"
 #: (4.2 s) also runs the loop analysis at its points (2.0 s, 3.5 with python-control's first import),
@@ -355,8 +358,12 @@ def timing_study_task(task):
         return tuple((name, small_signal_gain_pair(model, a, b, catcher=cfg.catcher))
                      for name, a, b in cfg.gain_pairs if not name.startswith("deadbeat"))
     if part == "start_case":
-        g1 = DurationPredictor(model).plant_gain(np.r_[FIG4_START, FIG4_VELOCITY], 1.0)
-        return simulate_gain_pair(model, cfg.start_case_gain / g1, 0.0, T, catcher=cfg.catcher)
+        # a target that needs lambda* = START_CASE_LAMBDA (earlier than unmodified for any model), so
+        # that g* ~ g(1) / lambda*^2 is well below the start's gain
+        pred, xi0 = DurationPredictor(model), np.r_[FIG4_START, FIG4_VELOCITY]
+        target = pred.remaining_time(xi0, START_CASE_LAMBDA, state_scaling=1.0)
+        return simulate_gain_pair(model, cfg.start_case_gain / pred.plant_gain(xi0, 1.0), 0.0, target,
+                                  catcher=cfg.catcher, t_max=target + 1.0)
     if part == "prediction_reference":  # the benchmark's reference durations (bench_duration_prediction)
         states = benchmark_states(model)
         pieces = np.array_split(states, REFERENCE_PIECES) if index is not None else [states]
@@ -418,6 +425,8 @@ def run_timing_study(model=None, config: TimingStudyConfig | None = None, *, ben
         # a split part is the concatenation of its pieces, in order
         parts[part] = result if index is None else parts.get(part, ()) + tuple(result)
     model = default_catching_model(2) if shipped else model
+    # the estimator the runs used ("auto" picks it per model): the report states that one
+    cfg = replace(cfg, catcher=cfg.catcher.for_model(model), noisy=cfg.noisy.for_model(model))
     parts["operating"], loop_at_target = parts["operating"]
     fig4 = {k: parts[k] for k in ("catch_time", "hard", "noisy", "catch_point", "braking", "braking_per_step",
                                   "operating")}
@@ -896,11 +905,13 @@ def _md_start_case_and_margins(study: TimingStudy) -> list[str]:
     sc, op = study.start_case, study.loop
     crit = [f"{'P only' if r == 0 else f'with kD = {r:g} kP'}: {c.analytic:.4f} vs {c.root_locus:.4f}"
             for r, c in zip(study.config.critical_ratios, study.critical, strict=True)]
-    md = ["", f"**Linearising at the start is not predictive.** kP = {study.config.start_case_gain:g}/g(λ = 1) = "
+    verdict = "but inside" if sc.stable_linear else "and also outside"
+    md = ["", f"**Linearising at the start is not predictive.** For a target that needs λ* = "
+          f"{sc.lambda_star:.2f} (earlier than unmodified), kP = {study.config.start_case_gain:g}/g(λ = 1) = "
           f"{sc.kp:.3f} (kD = 0) is outside the region at the start (ρ_lin(λ = 1) = {sc.rho_linear_start:.2f}) "
-          f"but inside at the equilibrium (g* kP = {sc.normalised[0]:.2f}, ρ_lin = {sc.rho_linear:.2f}); the "
-          f"simulation settles at {_fmt(sc.settle_time, '.2f')} s. This is the pair the old report called unstable "
-          "on this model (its g0 was g(λ = 1)).", "",
+          f"{verdict} at the equilibrium (g* kP = {sc.normalised[0]:.2f}, ρ_lin = {sc.rho_linear:.2f}); the "
+          f"simulation {'settles at ' + _fmt(sc.settle_time, '.2f') + ' s' if sc.settled else 'does not settle'}"
+          " (window 0.8 T). A gain chosen from g(λ = 1) alone would call this pair unstable.", "",
           "![root locus](root_locus.png)", "",
           "Largest stable kP at g*, analytic (Jury: 2/(g*(1 + 2r)) for kD = r kP) vs root locus: "
           + "; ".join(crit) + ".", "",
@@ -962,15 +973,24 @@ def _md_bench(b: PredictionBenchmark | None) -> list[str]:
 def _md_limits(study: TimingStudy) -> list[str]:
     c = study.config.catcher
     limit = f"λ near {DEFAULT_LAMBDA_BOUNDS[1]:g} from far away: {c.max_accel:g} m/s² limit"
-    return ["## Limits", "",
-            "* The catch time is controlled through the *reference*; the physical catch follows it because the "
-            "tracker's feed-forward is the exact change of the scaled desired velocity. When the tracker saturates "
-            f"({limit}) the physical catch lags the reference (table of hard targets above).",
+    if study.structure == "second_order":
+        control = ("* The catch time is controlled through the model's clock: the catcher warps time exactly "
+                   "(c'' = o'' − λ² f_v(x, ẋ/λ) − (λ'/λ) ẋ, λ ramped over each period, taken half a step ahead), "
+                   "so the physical relative state is the model's path on that clock. When the catcher's "
+                   f"acceleration saturates ({limit}) it leaves the path, and the prediction from it corrects.")
+        noise = ("The physical catch then scatters by tens of ms around the target (table above): the model's "
+                 "state is the noisy observation itself, and its gentle closing phase enters the 1 cm ball slowly.")
+    else:
+        control = ("* The catch time is controlled through the *reference*; the physical catch follows it because "
+                   "the tracker's feed-forward is the exact change of the scaled desired velocity. When the tracker "
+                   f"saturates ({limit}) the physical catch lags the reference (table of hard targets above).")
+        noise = "The physical catch then scatters by tens of ms around the target (table above) while the reference " \
+                "stays on it."
+    return ["## Limits", "", control,
             f"* With measurement noise the simulator's per-step measurements at a {_ms(study.config.noisy.dt)} step "
             "are much noisier than a camera's per frame (`seds_opt.sim.camera.CameraConfig.fps`), and the "
             "catch-point target time inherits the velocity noise (smoothed per period, "
-            f"`TimingConfig.target_smoothing` = {_num(TimingConfig.target_smoothing)}). The physical catch then "
-            "scatters by tens of ms around the target (table above) while the reference stays on it.",
+            f"`TimingConfig.target_smoothing` = {_num(TimingConfig.target_smoothing)}). " + noise,
             f"* The duration prediction samples the path every {_ms(PREDICTION_STEPS[study.structure])} of model time "
             "and interpolates both tests linearly; a window in which both tests hold that is shorter than that and "
             "invisible in the interpolation would be missed (the benchmark's error column bounds it on random "

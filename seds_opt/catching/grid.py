@@ -52,15 +52,50 @@ def check_catching_model(model, source: str = "model"):
 MOVING_SPEED = 0.05
 
 
-def default_catching_model(n_space_dims: int = 2):
-    """The catching model shipped with the package for 2-D or 3-D space (``scripts/fit_catching_model.py``)."""
+#: the structure of each shipped default catching model, by space dimension
+SHIPPED_STRUCTURES = {2: "second_order", 3: "first_order"}
+
+
+def _shipped_name(n_space_dims: int, structure: str | None) -> str:
+    """The resource stem of a shipped catching model (``catching_2d``, ``catching_2d_first_order``, ...)."""
+    from .._validation import check_choice
+
+    if isinstance(n_space_dims, bool) or n_space_dims not in SHIPPED_STRUCTURES:
+        raise InvalidValueError(f"shipped catching models exist for 2-D and 3-D space, not {n_space_dims!r}-D")
+    if structure is None:
+        return f"catching_{n_space_dims}d"
+    check_choice(structure, "structure", {"first_order", "second_order"})
+    if structure == SHIPPED_STRUCTURES[n_space_dims]:
+        return f"catching_{n_space_dims}d"
+    if structure == "first_order":  # the earlier default, kept for its reports and for comparison
+        return f"catching_{n_space_dims}d_first_order"
+    raise InvalidValueError(f"no second-order catching model is shipped for {n_space_dims}-D space (the "
+                            "3-D fits of the closing design are slow from the demonstrated start: "
+                            "analysis/closing/README.md)")
+
+
+def default_catching_model(n_space_dims: int = 2, structure: str | None = None):
+    """The catching model shipped with the package for 2-D or 3-D space (``scripts/fit_catching_model.py``).
+
+    Parameters
+    ----------
+    n_space_dims : {2, 3}
+    structure : {None, "first_order", "second_order"}
+        ``None``: the default of that space, :data:`SHIPPED_STRUCTURES` (2-D: the kinematically
+        consistent K 12 model driven by :class:`~seds_opt.catching.control.ConsistentCatcher`;
+        3-D: first order). ``"first_order"`` in 2-D: the earlier default (K 4), tracked as a
+        reference.
+
+    Raises
+    ------
+    ValueError
+        Another dimension, an unknown structure, or one that is not shipped for that space.
+    """
     from importlib.resources import files
 
     from ..model import load_model
 
-    if n_space_dims not in (2, 3):
-        raise InvalidValueError(f"shipped catching models exist for 2-D and 3-D space, not {n_space_dims}-D")
-    return load_model(files("seds_opt") / "resources" / f"catching_{n_space_dims}d.json")
+    return load_model(files("seds_opt") / "resources" / f"{_shipped_name(n_space_dims, structure)}.json")
 
 
 def scenario_grid(*, speeds=(0.0, 0.15, 0.3, 0.45, 0.6), n_directions: int = 8,
@@ -277,8 +312,8 @@ def grid_summary(model, config: CatcherConfig | None = None, *, progress: bool =
     """One catcher (a model as :func:`~seds_opt.catching.simulation.simulate_catch` runs it, a
     controller, or None for the baseline) over the :func:`scenario_grid`; see :func:`run_scenario_grid`.
     ``label`` names it in the progress bar."""
-    return _summary_over(model, config or CatcherConfig(), scenario_grid(**grid), grid.get("n_space_dims", 2),
-                         runner, label, progress)
+    return _summary_over(model, (config or CatcherConfig()).for_model(model), scenario_grid(**grid),
+                         grid.get("n_space_dims", 2), runner, label, progress)
 
 
 def _summary_over(model, cfg: CatcherConfig, scenarios: list, n_space_dims: int, runner, label: str,
@@ -310,7 +345,8 @@ def run_scenario_grid(model, config: CatcherConfig | None = None, *, progress: b
         errors (and the scenario), median and 90th-percentile ratio of the relative speed at contact
         to the object's speed (objects faster than 1 cm/s), catch times, rendezvous per law.
     """
-    cfg = config or CatcherConfig()
+    # one estimator for both catchers: the one "auto" picks for the learned model
+    cfg = (config or CatcherConfig()).for_model(model)
     scenarios, dims = scenario_grid(**grid), grid.get("n_space_dims", 2)
     return GridResult(len(scenarios), cfg, _summary_over(model, cfg, scenarios, dims, runner, "learned", progress),
                       _summary_over(None, cfg, scenarios, dims, runner, "baseline", progress))
@@ -327,7 +363,7 @@ def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE
     -------
     CatchTimeCurve
     """
-    cfg = config or CatcherConfig()
+    cfg = (config or CatcherConfig()).for_model(model)
     speeds = np.asarray(speeds, dtype=float)
     times = np.full((speeds.size, len(directions_deg)), np.nan)
     ratio = np.full_like(times, np.nan)

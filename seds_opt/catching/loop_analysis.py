@@ -296,7 +296,7 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
 
     if not isinstance(model, DSModel) or model.structure != "second_order":
         raise InvalidValueError("consistent_loop_analysis needs a DSModel with structure='second_order'")
-    cfg = CatcherConfig() if config is None else config
+    cfg = (CatcherConfig() if config is None else config).for_model(model)
     if cfg.estimator == "window" and cfg.accel_window is None:
         raise InvalidValueError("consistent_loop_analysis models the least-squares acceleration window; "
                                 "config.accel_window is None")
@@ -310,10 +310,13 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
     G_e = control.ss(J, np.vstack([np.zeros((m, n)), J_v]), C, np.zeros((m, n)))
     G_a = control.ss(J, -np.vstack([Z, I]), C, np.zeros((m, m)))
     hinf_e, hinf_a = _hinf_norm(G_e, J), _hinf_norm(G_a, J)
-    # the sampled loop: x+ = x + v dt + dt^2/2 a, v+ = v + dt a with a = f_v(xi_hat) - a_hat held over
-    # the step (the plant integrates the command exactly)
+    # the sampled loop: x+ = x + v dt + dt^2/2 a, v+ = v + dt a with a = f_v(mid(xi_hat)) - a_hat held
+    # over the step (the plant integrates the command exactly); the catcher takes f_v at the state half
+    # a step ahead, mid(xi) = xi + h [v, a0] + h^2 / 2 [a0, 0] with a0 = f_v(xi), h = dt / 2
+    h = 0.5 * dt
+    J_mid = J_v @ (np.eye(n) + h * J + 0.5 * h * h * np.vstack([J_v, np.zeros((m, n))]))
     B_d = np.vstack([0.5 * dt**2 * I, dt * I])
-    A_d = np.block([[I, dt * I], [Z, I]]) + B_d @ J_v
+    A_d = np.block([[I, dt * I], [Z, I]]) + B_d @ J_mid
     poles_d = np.linalg.eigvals(A_d)
     delay = int(round(cfg.latency / dt))
     tau = delay * dt
@@ -321,7 +324,7 @@ def consistent_loop_analysis(model: DSModel, config=None, *, max_measurement_err
         A_est, G_est, Ex, Ev, Ea = _kalman_error_model(cfg, m, tau)
     else:
         A_est, G_est, Ex, Ev, Ea = _window_error_model(cfg, m, delay)
-    M = J_v @ np.vstack([Ex, Ev]) - Ea  # the disturbance of the command
+    M = J_mid @ np.vstack([Ex, Ev]) - Ea  # the disturbance of the command
     n_est = A_est.shape[0]
     A_aug = np.block([[A_d, B_d @ M], [np.zeros((n_est, n)), A_est]])
     G_aug = np.vstack([np.zeros((n, 2 * m)), G_est])

@@ -198,13 +198,18 @@ def _model_facts(model: DSModel) -> dict:
 
 
 # --------------------------------------------------------------------------- compute
-def default_demonstrations(n_space_dims: int = 2):
-    """The synthetic demonstrations the shipped model was learned from."""
+def default_demonstrations(n_space_dims: int = 2, structure: str | None = None):
+    """The synthetic demonstrations the shipped model of ``(n_space_dims, structure)`` was learned from.
+
+    See :func:`~seds_opt.catching.grid.default_catching_model` for the arguments.
+    """
     from importlib.resources import files
 
     from .demonstrations import load_demonstrations
+    from .grid import _shipped_name
 
-    return load_demonstrations(files("seds_opt") / "resources" / f"catching_demos_{n_space_dims}d.npz")
+    name = _shipped_name(n_space_dims, structure).replace("catching_", "catching_demos_", 1)
+    return load_demonstrations(files("seds_opt") / "resources" / f"{name}.npz")
 
 
 def _fastest_object_speed(demos) -> float:
@@ -367,7 +372,8 @@ def catching_study(model=None, config: CatcherConfig | None = None, *, demos=Non
     model = model if model is not None else default_catching_model(2)
     model_3d = model_3d if model_3d is not None else default_catching_model(3)
     demos = tuple(demos if demos is not None else default_demonstrations(2))
-    cfg = config or REPORT_CONFIG
+    # one estimator for the whole study (both catchers, both grids): the one "auto" picks for the 2-D model
+    cfg = (config or REPORT_CONFIG).for_model(model)
     grid = grid or GridSettings()
     # first, so that their few long tasks do not end up as the tail of the grids' many short ones
     analyses = (TaskRunner(workers=1) if runner is None else runner).map(

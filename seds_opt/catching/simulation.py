@@ -37,7 +37,7 @@ on time meets a standing catcher.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -109,6 +109,10 @@ class ObjectLaw:
         return p + v * dt + 0.5 * a * dt**2, v + a * dt, a
 
 
+#: ``CatcherConfig.estimator`` choices (``"auto"``: :meth:`CatcherConfig.for_model`)
+ESTIMATORS = ("auto", "window", "kalman")
+
+
 @dataclass(frozen=True)
 class CatcherConfig:
     """Catcher and loop settings (SI units).
@@ -124,6 +128,12 @@ class CatcherConfig:
     ``"window"`` (the delayed sample and the window's acceleration) or ``"kalman"`` (a
     constant-acceleration Kalman filter of the position and velocity samples, white jerk of spectral
     density ``process_noise`` m^2/s^5, restarting on a manoeuvre; ``accel_window`` is then unused).
+    ``"auto"`` (default, :meth:`for_model`): the Kalman filter for a second-order model, the window
+    for a first-order one (and the baseline). A second-order model drives the catcher from the
+    observed relative state itself, so the raw delayed velocity sample enters its acceleration:
+    with the window the K 12 model's noisy Fig. 4 catches landed up to 451 ms from the target,
+    with the filter within 96 ms (5 seeds, 2.5 / 3.0 / 3.5 s); the first-order reference does not
+    see the sample's noise, and its results stay those of the window.
     """
 
     dt: float = 0.01
@@ -140,7 +150,7 @@ class CatcherConfig:
     baseline_speed: float = 1.0
     accel_window: float | None = 0.2
     seed: int = 0
-    estimator: str = "window"
+    estimator: str = "auto"
     process_noise: float = 1e-3
 
     def __post_init__(self):
@@ -151,8 +161,21 @@ class CatcherConfig:
             check_positive(getattr(self, name), name, allow_zero=True)
         if self.accel_window is not None:
             check_positive(self.accel_window, "accel_window")
-        check_choice(self.estimator, "estimator", {"window", "kalman"})
+        check_choice(self.estimator, "estimator", set(ESTIMATORS))
         check_positive(self.process_noise, "process_noise")
+
+    def for_model(self, model) -> CatcherConfig:
+        """This configuration with ``estimator="auto"`` resolved for ``model`` (see the class docstring).
+
+        ``model``: a :class:`~seds_opt.model.DSModel`, a catcher built on one, or ``None`` (the
+        baseline): ``"kalman"`` for a second-order model, else ``"window"``. An explicit estimator
+        is returned unchanged.
+        """
+        if self.estimator != "auto":
+            return self
+        model = getattr(model, "model", model)  # a catcher built on a model
+        second_order = isinstance(model, DSModel) and model.structure == "second_order"
+        return replace(self, estimator="kalman" if second_order else "window")
 
 
 @dataclass(frozen=True)
@@ -236,7 +259,7 @@ def simulate_catch(
         ``dt``; ``contact_relative_speed`` is ``|x_dot|`` when ``|x|`` first drops below the contact
         radius (the impulse per unit mass); ``catch_position`` is the object's position then.
     """
-    cfg = config or CatcherConfig()
+    cfg = (config or CatcherConfig()).for_model(model)
     law = law or ObjectLaw()
     o = as_1d_float(object_start, "object_start").copy()
     d = o.size
