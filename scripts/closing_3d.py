@@ -80,7 +80,7 @@ def main(argv=None) -> int:
              "lyapunov_condition": float(np.linalg.cond(est.model_.lyapunov)), "estimator": args.estimator,
              **({"selection": selection} if selection else {}),
              "model": measure_3d(est.model_, args.estimator),
-             "shipped_first_order": measure_3d(default_catching_model(3), args.estimator),
+             "shipped_first_order": measure_3d(default_catching_model(3, "first_order"), args.estimator),
              "command": "python scripts/closing_3d.py " + " ".join(sys.argv[1:] if argv is None else argv),
              "host": host}
     entry["seconds"] = time.perf_counter() - t0

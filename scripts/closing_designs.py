@@ -16,8 +16,9 @@ with the issue's noise ``CatcherConfig(noise_position=0.002, noise_velocity=0.01
 * noise-free from the demonstrated start (object at (0, 0.4) m): the unmodified catch time and
   contact speed at 0.2 m/s along x, and the catch time at 0.05 ... 0.4 m/s (does it fall with speed?).
 
-``shipped_first_order`` is today's shipped model (``default_catching_model(2)``, reference plus
-tracker), measured the same way in the same run. Each design's numbers go to
+``shipped_first_order`` is the shipped first-order model (``default_catching_model(2, "first_order")``,
+reference plus tracker; the 2-D default until 2026-12-25), measured the same way in the same run.
+Each design's numbers go to
 ``<out>/designs/<name>.json`` as soon as it is done; the table (``closing_designs.md``), the JSON
 summary (``closing_designs.json``) and the curve (``closing_designs.png``, contact speed against
 catch time) are made from every design file in ``<out>/designs`` (so designs can be run in
@@ -534,7 +535,7 @@ def _contact_stats(rows, moving) -> dict:
 
 def noisy_config(estimator: dict | None = None) -> CatcherConfig:
     """The issue's noise and latency, observed by ``estimator`` (``CatcherConfig`` keys; default the window)."""
-    return CatcherConfig(**NOISE, **(estimator or {}))
+    return CatcherConfig(**NOISE, **{"estimator": "window", **(estimator or {})})
 
 
 def catch_rows(model, scenarios: list, config: CatcherConfig) -> list[dict]:
@@ -610,7 +611,7 @@ def validate(model, estimator: dict | None = None, n_dims: int = 2) -> dict:
     with ``hard`` the moving contacts above 0.2 m/s. A fit that misses a rendezvous on the draw
     scores infinity.
     """
-    noisy = CatcherConfig(**NOISE, **(estimator or {}), seed=VALIDATION_NOISE_SEED)
+    noisy = CatcherConfig(**NOISE, **{"estimator": "window", **(estimator or {})}, seed=VALIDATION_NOISE_SEED)
     rows = catch_rows(model, scenario_grid(n_space_dims=n_dims, **VALIDATION_GRID), noisy)
     stats = _contact_stats(rows, lambda r: r["speed"] >= MOVING)
     a = np.radians(VALIDATION_HEADING_DEG)
@@ -741,8 +742,8 @@ def run_design(name: str, grid_stride: int, out: Path | None = None, verbose: bo
                estimator: dict | None = None) -> dict:
     t0 = time.perf_counter()
     if name == REFERENCE:
-        entry = {"design": {"model": "default_catching_model(2)"}, "certified": True, "fit": None}
-        model = default_catching_model(2)
+        entry = {"design": {"model": 'default_catching_model(2, "first_order")'}, "certified": True, "fit": None}
+        model = default_catching_model(2, "first_order")
         design = None
     else:
         design = DESIGNS[name]

@@ -22,8 +22,10 @@ from seds_opt.catching.grid import scenario_grid
 from seds_opt.catching.simulation import CatcherConfig, simulate_catch
 
 # the setting (NOISE) split into its measurement noise and its latency
-SETTINGS = {"noise-free": {}, "noise only": {k: v for k, v in NOISE.items() if k != "latency"},
-            "latency only": {"latency": NOISE["latency"]}, "noise and latency": NOISE,
+# (the window explicitly: CatcherConfig's default "auto" would pick the Kalman filter for a second-order model)
+WINDOW = {"estimator": "window"}
+SETTINGS = {"noise-free": WINDOW, "noise only": {**WINDOW, **{k: v for k, v in NOISE.items() if k != "latency"}},
+            "latency only": {**WINDOW, "latency": NOISE["latency"]}, "noise and latency": {**WINDOW, **NOISE},
             "noise and latency, Kalman estimator": {**NOISE, "estimator": "kalman"}}
 
 

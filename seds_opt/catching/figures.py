@@ -189,7 +189,7 @@ def plot_streamline_rollouts(streamlines, ax=None) -> list:
     s, conv = streamlines.starts, streamlines.convergence
     artists += ax.plot(s[:, 0], s[:, 2], ".", color="k", ms=3)
     artists += ax.plot(0, 0, "r*", ms=10)
-    ax.set_title(f"(b) streamlines from Δy = {streamlines.dy}, Δẏ = 0: {conv['converged']}/{conv['n_starts']} converge")
+    ax.set_title(f"(b) streamlines from Δy = {streamlines.dy}, Δẏ = 0:\n{conv['converged']}/{conv['n_starts']} converge")
     ax.set_xlabel("Δx [m]")
     ax.set_ylabel("Δẋ [m/s]")
     return artists
@@ -268,7 +268,7 @@ def figure_2(model, demos, reproductions, streamlines, path) -> Path:
     """
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5), layout="constrained")  # the titles are long
     plot_reproductions(demos, reproductions, ax=axes[0])
     plot_relative_mixture(model, demos, ax=axes[1])
     plot_streamline_rollouts(streamlines, ax=axes[2])
@@ -279,7 +279,7 @@ def figure_3(catches, path) -> Path:
     """Fig. 3 (:func:`plot_generalisation`) as a PNG."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, 3, figsize=(14, 8.5))
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8.5), layout="constrained")
     plot_generalisation(catches, axes=axes)
     return save_figure(fig, path)
 
