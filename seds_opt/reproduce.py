@@ -160,7 +160,9 @@ def run(parts=PARTS, out="results", *, shapes=None, n_components=6, command: str
 def _catching_models() -> dict:
     from .catching.grid import default_catching_model
 
-    return {f"catching_{dims}d": default_catching_model(dims) for dims in (2, 3)}
+    # every shipped catching model: the defaults and the earlier first-order 2-D one
+    return {**{f"catching_{dims}d": default_catching_model(dims) for dims in (2, 3)},
+            "catching_2d_first_order": default_catching_model(2, "first_order")}
 
 
 def _katana_models() -> dict:
