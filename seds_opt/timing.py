@@ -264,8 +264,11 @@ def _compiler() -> str | None:
     return None
 
 
-#: flags of the compiled chunk; ``-march=native`` because it is compiled where it runs (K 12 model:
-#: 0.83 times the time of ``-O3`` alone, median of 7 alternating passes over the benchmark's states)
+#: flags of the compiled chunk; ``-march=native`` because it is compiled where it runs. It lets the
+#: compiler fuse multiply-adds, so the chunk equals CasADi's Function to round-off (1e-14 relative,
+#: tested) rather than bit for bit; measured on the K 12 model (2-core AMD EPYC), ``seds-opt bench
+#: timing``: 0.96-0.97 ms per prediction, 1.04-1.12 ms without the fusion (``-ffp-contract=off``),
+#: 1.10 ms with ``-O3`` alone
 _NATIVE = ("-march=native",)
 _CFLAGS = ("-O3", *_NATIVE)
 

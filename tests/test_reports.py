@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from seds_opt.catching.grid import CatchTimeCurve, GridResult, GridSummary, default_catching_model
-from seds_opt.catching.loop_analysis import CascadeLoopAnalysis
+from seds_opt.catching.loop_analysis import CascadeLoopAnalysis, ConsistentLoopAnalysis
 from seds_opt.catching.report import (
     REPORT_CONFIG,
     CatchingStudy,
@@ -32,9 +32,13 @@ def committed_catching():
     """The committed report's computed parts (JSON: poles as [re, im] pairs, arrays as lists)."""
     data = json.loads((ANALYSIS / "catching" / "catching.json").read_text())
     loop = dict(data["closed_loop"])
-    for key in ("reference_poles", "tracker_poles", "naive_loop_poles", "closed_loop_poles", "fv_feedforward_poles"):
+    # a second-order shipped model reports the consistent loop, a first-order one the cascade
+    consistent = "model_poles" in loop
+    keys = ("model_poles", "discrete_poles") if consistent else (
+        "reference_poles", "tracker_poles", "naive_loop_poles", "closed_loop_poles", "fv_feedforward_poles")
+    for key in keys:
         loop[key] = _complex(loop[key])
-    return data, loop
+    return data, (ConsistentLoopAnalysis if consistent else CascadeLoopAnalysis)(**loop)
 
 
 def _study(committed, config, grid, fastest=0.3) -> CatchingStudy:
@@ -46,7 +50,7 @@ def _study(committed, config, grid, fastest=0.3) -> CatchingStudy:
                          fastest_demonstration=fastest, grid=GridResult.from_dict(data["grid"]),
                          grid_3d=GridResult.from_dict(data["grid_3d"]),
                          catch_time_curve=CatchTimeCurve.from_dict(data["catch_time_curve"]), reproductions=(),
-                         streamlines=streamlines, generalisation=(), closed_loop=CascadeLoopAnalysis(**loop))
+                         streamlines=streamlines, generalisation=(), closed_loop=loop)
 
 
 def test_catching_text_takes_the_settings_from_the_config(committed_catching):
@@ -92,7 +96,10 @@ def test_catching_text_takes_the_results_from_the_study(committed_catching):
     assert f"| median ‖Δẋ‖ at contact / object speed | {s['median_contact_speed_ratio']:.3f} |" in text
     conv = data["streamlines"]
     assert f"{conv['converged']}/{conv['n_starts']} converge to ξ* = 0" in text
-    assert f"tracker poles (K_p = {loop['kp']}, K_v = {loop['kv']})" in text
+    if isinstance(loop, CascadeLoopAnalysis):  # a first-order shipped model: reference plus tracker
+        assert f"tracker poles (K_p = {loop.kp}, K_v = {loop.kv})" in text
+    else:  # a second-order one: the loop through its own acceleration
+        assert f"loop poles (the model's Jacobian): {loop.model_poles[0].real:.3f}" in text
     assert f"demonstrated start, {len(data['catch_time_curve']['directions_deg'])} directions)" in text
     # the shipped report's setting: 2 mm / 1 cm/s noise, 20 ms latency, and the grid to twice the demonstrations
     assert "Measurement noise 2 mm / 1 cm/s, latency 20 ms" in text
@@ -129,7 +136,11 @@ def test_catching_text_of_a_second_order_model_shows_its_own_loop_and_the_tracke
     assert f"| moving objects: 90th percentile ratio | {seds.moving_p90_contact_speed_ratio:.3f} | 0.210 |" in text
     assert f"| median catch time [s] | {seds.median_catch_time:.2f} | {seds.median_catch_time:.2f} |" in text
     # a first-order model's report has neither
-    plain = catching_report_text(study, command="c")
+    from seds_opt.catching.loop_analysis import closed_loop_analysis
+
+    first = default_catching_model(2, "first_order")
+    plain = catching_report_text(replace(study, model=first, closed_loop=closed_loop_analysis(first),
+                                         grid_tracked=None), command="c")
     assert "tracked as a reference" not in plain and "reference poles" in plain
 
 

@@ -105,16 +105,17 @@ def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
     assert predictor.remaining_time(np.zeros(4)) == 0.0
 
 
-def test_the_compiled_chunk_is_casadis_function_bit_for_bit_and_keeps_no_state(model):
-    # the ctypes call of the compiled C against the same chunk in CasADi's virtual machine
+def test_the_compiled_chunk_is_casadis_function_to_round_off_and_keeps_no_state(model):
+    # the ctypes call of the compiled C against the same chunk in CasADi's virtual machine; the C is
+    # compiled for this CPU, whose fused multiply-adds round once where the VM rounds twice
     c, vm = DurationPredictor(model, method="c"), DurationPredictor(model, method="casadi")
     rng = np.random.default_rng(3)
     states = np.hstack([rng.uniform(-0.3, 0.3, (5, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (5, 2))])
     for s in states:
         X_c, N_c = (np.array(a) for a in c._fn(s))
         X_vm, N_vm = (np.array(a) for a in vm._fn(s))
-        np.testing.assert_array_equal(X_c, X_vm)
-        np.testing.assert_array_equal(N_c, N_vm)
+        np.testing.assert_allclose(X_c, X_vm, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(N_c, N_vm, rtol=1e-12, atol=1e-15)
     # one predictor reused (its buffers overwritten each call) answers as a fresh one per state
     reused = [c.model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
     fresh = [DurationPredictor(model, method="c").model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]

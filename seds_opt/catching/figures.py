@@ -189,7 +189,8 @@ def plot_streamline_rollouts(streamlines, ax=None) -> list:
     s, conv = streamlines.starts, streamlines.convergence
     artists += ax.plot(s[:, 0], s[:, 2], ".", color="k", ms=3)
     artists += ax.plot(0, 0, "r*", ms=10)
-    ax.set_title(f"(b) streamlines from Δy = {streamlines.dy}, Δẏ = 0:\n{conv['converged']}/{conv['n_starts']} converge")
+    ax.set_title(f"(b) streamlines from Δy = {streamlines.dy}, Δẏ = 0:\n"
+                 f"{conv['converged']}/{conv['n_starts']} converge")
     ax.set_xlabel("Δx [m]")
     ax.set_ylabel("Δẋ [m/s]")
     return artists
