@@ -186,6 +186,18 @@ def test_small_signal_growth_matches_the_linear_poles(model, norm_kp, norm_kd, k
     assert out.rho_sim == pytest.approx(out.rho_linear_run, rel=0.05), (out.rho_sim, out.rho_linear_run)
 
 
+def test_the_prediction_drift_is_the_floor_of_the_measured_error(model):
+    from seds_opt.analysis.timing_experiments import PREDICTION_JITTER, prediction_drift
+
+    # along the unscaled catch the prediction t + R hardly moves: below the fixed jitter floor
+    drift = prediction_drift(model, 0.3)
+    assert 0.0 <= drift < PREDICTION_JITTER
+    out = small_signal_gain_pair(model, 0.6, 0.3, n_periods=12)
+    assert out.noise_floor == pytest.approx(max(PREDICTION_JITTER, 10 * prediction_drift(model, 0.12)))
+    with pytest.raises(ValueError, match="window"):
+        prediction_drift(model, 0.0)
+
+
 @pytest.mark.parametrize("norm_kp,norm_kd,stable", [(1.0, 0.0, True), (0.6, 0.3, True), (3.2, 0.0, False),
                                                     (0.8, 1.3, False)])
 def test_analysis_matches_simulation(model, norm_kp, norm_kd, stable):

@@ -445,9 +445,10 @@ def prediction_drift(model, window: float, *, start=FIG4_START, velocity=FIG4_VE
     Without timing the prediction from successive states of one catch would be constant; what it
     moves by is the floor of any measurement of the loop's error. A first-order model's reference
     is integrated with RK4 at ``dt``, and its prediction jitters with the predictor's RK4 grid
-    (period to period, a few µs); a second-order model's state is the physical one, and the plant's
-    zero-order hold of the acceleration makes it lag the model by ``O(dt)`` (measured with the K 12
-    closing design at a 1 ms step: 10 µs per 10 ms period, 2.5 µs at 0.25 ms).
+    (period to period, a few µs); a second-order model's state is the physical one, which follows
+    the model as closely as the catcher's hold of the acceleration allows (K 12 model, 1 ms step:
+    up to 0.45 ms per period with the acceleration from the step's start, 0.01 ms, the predictor's
+    own floor, with the midpoint hold of :class:`~seds_opt.catching.control.ConsistentCatcher`).
 
     Parameters
     ----------
