@@ -267,8 +267,8 @@ def _compiler() -> str | None:
 #: flags of the compiled chunk; ``-march=native`` because it is compiled where it runs. It lets the
 #: compiler fuse multiply-adds, so the chunk equals CasADi's Function to round-off (1e-14 relative,
 #: tested) rather than bit for bit; measured on the K 12 model (2-core AMD EPYC), ``seds-opt bench
-#: timing``: 0.96-0.97 ms per prediction, 1.04-1.12 ms without the fusion (``-ffp-contract=off``),
-#: 1.10 ms with ``-O3`` alone
+#: timing``: 1.00 ms median per prediction (0.91-1.07 over seven runs, one at 2.01), 1.04-1.12 ms
+#: without the fusion (``-ffp-contract=off``), 1.10 ms with ``-O3`` alone
 _NATIVE = ("-march=native",)
 _CFLAGS = ("-O3", *_NATIVE)
 
@@ -466,7 +466,8 @@ def prediction_step(model: DSModel) -> float:
     10 ms (one timing period): the shipped first-order model's ``t + R`` varies by 0.007 ms
     peak to peak at a 20 ms step; the second-order K 12 model's by 0.41 ms, alternating from period
     to period (the RK4 grid shifts by half a step each period), which a loop at a 3 ms offset
-    cannot resolve. At a 10 ms step that is 0.002 ms, for 1.4 times the cost of a prediction.
+    cannot resolve. At a 10 ms step that is 0.002 ms, for 1.4 times the cost of a prediction from
+    that start (about twice on ``seds-opt bench timing``'s random states, whose paths are longer).
     """
     if not isinstance(model, DSModel):
         raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")

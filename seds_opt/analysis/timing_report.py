@@ -779,22 +779,23 @@ def _md_noise(study: TimingStudy) -> list[str]:
           "| desired [s] | reference caught, worst error [ms] | physical caught, errors per seed [ms] | "
           f"reference speed at its catch [mm/s] | ms per {_length(OFFSET_PROBE)} of physical offset |",
           "|---|---|---|---|---|"]
-    if study.structure == "second_order":
-        for T in sorted({r.target for r in study.noisy}):
-            sel = [r for r in study.noisy if r.target == T]
-            md.append(f"| {T:g} | {MISSING} | " + " / ".join(f"{r.error_ms:+.0f}" for r in sel) +
-                      f" | {MISSING} | {MISSING} |")
+    consistent = study.structure == "second_order"  # no reference: its columns stay empty
+    speeds = []
+    for T in sorted({r.target for r in study.noisy}):
+        sel = [r for r in study.noisy if r.target == T]
+        physical = " / ".join(f"{r.error_ms:+.0f}" for r in sel)
+        if consistent:
+            md.append(f"| {T:g} | {MISSING} | {physical} | {MISSING} | {MISSING} |")
+            continue
+        worst_ref = max(abs(r.reference_error_ms) for r in sel)
+        speeds.append(float(np.mean([r.reference_speed for r in sel])))
+        md.append(f"| {T:g} | {worst_ref:.1f} | {physical} | {1e3 * speeds[-1]:.1f} | "
+                  f"{OFFSET_PROBE / speeds[-1] * 1e3:.0f} |")
+    if consistent:
         return md + ["", "A second-order model drives the catcher directly (`ConsistentCatcher`): there is no "
                      "reference, and the model's state is the noisy, latency-compensated observation. The "
                      "physical catch is the moment that relative state enters the "
                      f"{_length(n.position_threshold)} ball.", ""]
-    speeds = []
-    for T in sorted({r.target for r in study.noisy}):
-        sel = [r for r in study.noisy if r.target == T]
-        worst_ref = max(abs(r.reference_error_ms) for r in sel)
-        speeds.append(float(np.mean([r.reference_speed for r in sel])))
-        md.append(f"| {T:g} | {worst_ref:.1f} | " + " / ".join(f"{r.error_ms:+.0f}" for r in sel) +
-                  f" | {1e3 * speeds[-1]:.1f} | {OFFSET_PROBE / speeds[-1] * 1e3:.0f} |")
     shift = [OFFSET_PROBE / v * 1e3 for v in speeds]
     return md + ["", "The timing loop holds the *reference* to the target with noise too. The physical catch is the "
                  f"moment the noisily tracked relative state enters the {_length(n.position_threshold)} ball, which "
@@ -979,13 +980,14 @@ def _md_limits(study: TimingStudy) -> list[str]:
                    "so the physical relative state is the model's path on that clock. When the catcher's "
                    f"acceleration saturates ({limit}) it leaves the path, and the prediction from it corrects.")
         noise = ("The physical catch then scatters by tens of ms around the target (table above): the model's "
-                 "state is the noisy observation itself, and its gentle closing phase enters the 1 cm ball slowly.")
+                 "state is the noisy observation itself, and its gentle closing phase enters the "
+                 f"{_length(study.config.noisy.position_threshold)} ball slowly.")
     else:
         control = ("* The catch time is controlled through the *reference*; the physical catch follows it because "
                    "the tracker's feed-forward is the exact change of the scaled desired velocity. When the tracker "
                    f"saturates ({limit}) the physical catch lags the reference (table of hard targets above).")
-        noise = "The physical catch then scatters by tens of ms around the target (table above) while the reference " \
-                "stays on it."
+        noise = ("The physical catch then scatters by tens of ms around the target (table above) while the "
+                 "reference stays on it.")
     return ["## Limits", "", control,
             f"* With measurement noise the simulator's per-step measurements at a {_ms(study.config.noisy.dt)} step "
             "are much noisier than a camera's per frame (`seds_opt.sim.camera.CameraConfig.fps`), and the "

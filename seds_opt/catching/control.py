@@ -433,6 +433,11 @@ class TimingLoop:
         """The scaling in use (the controller's)."""
         return self.controller.lam
 
+    @property
+    def step_in_period(self) -> int:
+        """The place of the next :meth:`update` in its timing period (0: it re-predicts)."""
+        return self._step % self.per_period
+
     def _target_time(self, obs: Observation) -> float:
         from ..timing import object_arrival_time
 
@@ -446,7 +451,7 @@ class TimingLoop:
 
     def update(self, obs: Observation, xi) -> float:
         """``lam`` for this step: re-predicted from state ``xi`` at every period start (until frozen)."""
-        if self._step % self.per_period == 0 and not self.controller.frozen:
+        if self.step_in_period == 0 and not self.controller.frozen:
             self._target = self._target_time(obs)
             self.controller.update(obs.t, xi, self._target)
         self._step += 1
@@ -638,7 +643,7 @@ class ConsistentCatcher(_TimedCatcher):
         if self.timing_loop is None:
             return 1.0, 0.0
         loop = self.timing_loop
-        k = loop._step % loop.per_period  # this step's place in the timing period
+        k = loop.step_in_period
         if k == 0:
             self._ramp_from = self._ramp_to
         # the controller's lambda, recorded as LearnedCatcher records it (it acts at period starts only)

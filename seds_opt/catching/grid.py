@@ -56,19 +56,22 @@ MOVING_SPEED = 0.05
 SHIPPED_STRUCTURES = {2: "second_order", 3: "first_order"}
 
 
-def _shipped_name(n_space_dims: int, structure: str | None) -> str:
-    """The resource stem of a shipped catching model (``catching_2d``, ``catching_2d_first_order``, ...)."""
+def _shipped_name(n_space_dims: int, structure: str | None, kind: str = "catching") -> str:
+    """The resource stem of a shipped catching model (``catching_2d``, ``catching_2d_first_order``, ...).
+
+    ``kind="catching_demos"``: the stem of its demonstrations.
+    """
     from .._validation import check_choice
 
     if isinstance(n_space_dims, bool) or n_space_dims not in SHIPPED_STRUCTURES:
         raise InvalidValueError(f"shipped catching models exist for 2-D and 3-D space, not {n_space_dims!r}-D")
     if structure is None:
-        return f"catching_{n_space_dims}d"
+        return f"{kind}_{n_space_dims}d"
     check_choice(structure, "structure", {"first_order", "second_order"})
     if structure == SHIPPED_STRUCTURES[n_space_dims]:
-        return f"catching_{n_space_dims}d"
+        return f"{kind}_{n_space_dims}d"
     if structure == "first_order":  # the earlier default, kept for its reports and for comparison
-        return f"catching_{n_space_dims}d_first_order"
+        return f"{kind}_{n_space_dims}d_first_order"
     raise InvalidValueError(f"no second-order catching model is shipped for {n_space_dims}-D space (the "
                             "3-D fits of the closing design are slow from the demonstrated start: "
                             "analysis/closing/README.md)")

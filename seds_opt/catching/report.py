@@ -208,7 +208,7 @@ def default_demonstrations(n_space_dims: int = 2, structure: str | None = None):
     from .demonstrations import load_demonstrations
     from .grid import _shipped_name
 
-    name = _shipped_name(n_space_dims, structure).replace("catching_", "catching_demos_", 1)
+    name = _shipped_name(n_space_dims, structure, kind="catching_demos")
     return load_demonstrations(files("seds_opt") / "resources" / f"{name}.npz")
 
 
