@@ -19,10 +19,12 @@ the model's position-rate output, which is what the catcher realises as relative
 ``lambda |f_x(xi(s))| < v``; the crossing is linearly interpolated between samples and
 ``R = s* / lambda``. The velocity test depends on ``lambda``, so ``R`` is not exactly ``s*/lambda``
 for one fixed ``s*``. Three interchangeable back-ends integrate the model: a specialised numpy
-loop, a CasADi SX ``mapaccum`` chunk run by CasADi's virtual machine, and the same chunk as
-generated C compiled with the system C compiler (cached per model) and called through ``ctypes``
-into preallocated arrays; ``method="auto"`` picks the
-compiled one when a compiler works (``seds-opt bench timing`` measures them against each other).
+loop, a CasADi SX ``mapaccum`` chunk run by CasADi's virtual machine, the same chunk as CasADi's
+generated C compiled with the system C compiler (``casadi_c``, cached per model), and a C kernel of
+our own (``c``, ``seds_opt/_kernels/duration_rk4.c``, compiled once per model shape) that steps until
+the crossing and leaves out components whose responsibility is below a double's resolution.
+``method="auto"`` picks ``c`` when a compiler works (``seds-opt bench timing`` measures them against
+each other).
 
 **Bounds and infeasible targets.** ``lambda`` is clipped to ``[lambda_min, lambda_max]``. Since
 ``lambda`` itself is the integrator state of the law, clipping it is the anti-windup: a target that
@@ -48,7 +50,7 @@ import numpy as np
 
 from ._validation import as_1d_float, check_choice, check_finite, check_int, check_positive
 from .exceptions import DimensionError, InvalidTypeError, InvalidValueError, UnavailableError
-from .gmm import casadi_gmr_of_terms, gmr_single_state
+from .gmm import casadi_gmr_of_terms, gmr_single_state, single_state_arrays
 from .model import DSModel
 from .rollout import rk4_step
 
@@ -70,7 +72,7 @@ __all__ = [
     "PREDICTION_METHODS",
 ]
 
-PREDICTION_METHODS = ("numpy", "casadi", "c")
+PREDICTION_METHODS = ("numpy", "casadi", "casadi_c", "c")
 
 
 def _check_lambda_bounds(value) -> tuple[float, float]:
@@ -121,8 +123,8 @@ class TimingConfig:
     horizon : float
         Longest prediction in the model's own time [s]; a state that has not reached the thresholds
         by then is predicted to need ``horizon``.
-    method : {"auto", "numpy", "casadi", "c"}
-        Back-end of the duration prediction.
+    method : {"auto", "numpy", "casadi", "casadi_c", "c"}
+        Back-end of the duration prediction (:class:`DurationPredictor`).
     target_smoothing : float
         Catch point only: first-order filter of the derived target time per period,
         ``T <- T + a (T_measured - T)`` (1 = none). With the deadbeat default gains the loop passes
@@ -264,17 +266,25 @@ def _compiler() -> str | None:
     return None
 
 
-#: flags of the compiled chunk; ``-march=native`` because it is compiled where it runs. It lets the
-#: compiler fuse multiply-adds, so the chunk equals CasADi's Function to round-off (1e-14 relative,
-#: tested) rather than bit for bit; measured on the K 12 model (2-core AMD EPYC), ``seds-opt bench
-#: timing``: 1.00 ms median per prediction (0.91-1.07 over seven runs, one at 2.01), 1.04-1.12 ms
-#: without the fusion (``-ffp-contract=off``), 1.10 ms with ``-O3`` alone
+#: flags of the compiled C (the kernel and CasADi's generated chunk); ``-march=native`` because it is
+#: compiled where it runs. It lets the compiler fuse multiply-adds, so the C equals numpy and CasADi's
+#: Function to round-off (1e-14 relative, tested) rather than bit for bit; measured with the generated
+#: chunk on the K 12 model (2-core AMD EPYC), ``seds-opt bench timing``: 1.00 ms median per prediction
+#: (0.91-1.07 over seven runs, one at 2.01), 1.04-1.12 ms without the fusion (``-ffp-contract=off``),
+#: 1.10 ms with ``-O3`` alone
 _NATIVE = ("-march=native",)
 _CFLAGS = ("-O3", *_NATIVE)
 
 
+def _cache_folder() -> str:
+    """The per-user folder of compiled prediction code (created if missing)."""
+    cache = os.path.join(tempfile.gettempdir(), f"seds_opt_timing_{os.getuid() if hasattr(os, 'getuid') else 0}")
+    os.makedirs(cache, exist_ok=True)
+    return cache
+
+
 def _compiled_chunk(model: DSModel, h: float, n_steps: int):
-    """The chunk Function as generated C, compiled once per model and step into a cache folder."""
+    """The chunk Function as CasADi's generated C, compiled once per model and step into a cache folder."""
     import casadi as ca
 
     cc = _compiler()
@@ -285,8 +295,7 @@ def _compiled_chunk(model: DSModel, h: float, n_steps: int):
         key.update(np.ascontiguousarray(arr).tobytes())
     # the structure changes the kernel (second order: exact position rows), not the stored mixture
     key.update(f"{h!r}-{n_steps}-{ca.__version__}-{model.structure}-{' '.join(_CFLAGS)}".encode())
-    cache = os.path.join(tempfile.gettempdir(), f"seds_opt_timing_{os.getuid() if hasattr(os, 'getuid') else 0}")
-    os.makedirs(cache, exist_ok=True)
+    cache = _cache_folder()
     stem = os.path.join(cache, "chunk_" + key.hexdigest()[:16])
     lib = stem + ".so"
     if not os.path.exists(lib):
@@ -345,6 +354,58 @@ class _CompiledChunk:
         if self._call(*self._args):
             raise RuntimeError("the compiled duration predictor failed")
         return self._states.T, self._norms.T
+
+
+#: the C kernel of :class:`DurationPredictor`'s ``c`` back-end (shipped with the package)
+_KERNEL_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_kernels", "duration_rk4.c")
+
+
+def _compiled_kernel(model: DSModel):
+    """``seds_opt/_kernels/duration_rk4.c`` compiled for the model's shape (cached), bound to its constants."""
+    cc = _compiler()
+    if cc is None:
+        raise UnavailableError("no C compiler found (set CC or install cc/gcc)")
+    K, d = model.terms.mean_in.shape
+    second_order = int(model.structure == "second_order")
+    with open(_KERNEL_SOURCE, "rb") as fh:
+        source = fh.read()
+    defines = (f"-DNI={d}", f"-DNC={K}", f"-DSECOND_ORDER={second_order}")
+    # one library per shape and source: the model's numbers are arguments, not constants of the code
+    key = hashlib.sha256(source + " ".join((*defines, *_CFLAGS)).encode()).hexdigest()[:16]
+    lib = os.path.join(_cache_folder(), f"duration_rk4_{key}.so")
+    if not os.path.exists(lib):
+        tmp_lib = f"{lib[:-3]}.{os.getpid()}.so"  # renamed into place: concurrent runs never load half a file
+        command = [cc, *_CFLAGS, *defines, "-shared", "-fPIC", _KERNEL_SOURCE, "-o", tmp_lib, "-lm"]
+        if subprocess.run(command, capture_output=True).returncode != 0:
+            subprocess.run([a for a in command if a not in _NATIVE], check=True, capture_output=True)
+        os.replace(tmp_lib, lib)
+    return _DurationKernel(lib, model)
+
+
+class _DurationKernel:
+    """The compiled kernel called through ``ctypes``: ``(x, lam, h, horizon, p, v) -> model time``.
+
+    The model's GMR constants (:func:`~seds_opt.gmm.single_state_arrays`) are held as contiguous
+    arrays for the life of the object and passed by pointer; the state is copied into a buffer of
+    its own, so one call allocates nothing.
+    """
+
+    def __init__(self, path: str, model: DSModel):
+        import ctypes
+
+        self._lib = ctypes.CDLL(path)
+        self._arrays = [np.ascontiguousarray(a, dtype=float) for a in single_state_arrays(model.terms)]
+        self._x = np.zeros(model.n_dims)
+        fn = self._lib.duration_rk4
+        fn.restype = ctypes.c_double
+        fn.argtypes = [ctypes.c_void_p] * 6 + [ctypes.c_double] * 2 + [ctypes.c_long] + [ctypes.c_double] * 3
+        self._fn = fn
+        self._pointers = (*(a.ctypes.data for a in self._arrays), self._x.ctypes.data)
+
+    def __call__(self, x, lam: float, h: float, horizon: float, p: float, v: float) -> float:
+        self._x[:] = x
+        # the numpy loop's step count: ceil(horizon / h) steps after the start
+        return self._fn(*self._pointers, lam, h, int(np.ceil(horizon / h)), horizon, p, v)
 
 
 def _below_interval(y0: np.ndarray, y1: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
@@ -490,13 +551,15 @@ class DurationPredictor:
         loop re-predicts every period, so the error shrinks with the remaining time).
     horizon : float
         Longest prediction (model time) [s].
-    method : {"auto", "numpy", "casadi", "c"}
-        ``auto``: compiled C if a compiler works, else the CasADi virtual machine.
+    method : {"auto", "numpy", "casadi", "casadi_c", "c"}
+        ``numpy``: the reference loop (:func:`rk4_model_time`); ``casadi``: chunks of RK4 steps in
+        CasADi's virtual machine; ``casadi_c``: the same chunks as CasADi's generated C, compiled;
+        ``c``: this package's C kernel, one call per prediction that stops at the crossing.
+        ``auto``: ``c`` if a C compiler works, else ``casadi``. All agree to round-off (tested).
     chunk : int
-        Steps per call of the CasADi/C back-ends; the prediction stops after the first chunk that
-        holds the crossing. 128 steps (2.56 s of model time) measured fastest on the shipped model,
-        both from catch starts and along a catch, against 16, 32, 48, 64, 96 and 192
-        (``seds-opt bench timing`` repeats the 16 / 48 / 128 comparison).
+        Steps per call of the ``casadi`` and ``casadi_c`` back-ends; the prediction stops after the
+        first chunk that holds the crossing. 128 steps measured fastest for the generated C on the
+        first-order model, both from catch starts and along a catch, against 16, 32, 48, 64, 96 and 192.
 
     Attributes
     ----------
@@ -518,17 +581,19 @@ class DurationPredictor:
         self.chunk = check_int(chunk, "chunk", minimum=2)
         check_choice(method, "method", {"auto", *PREDICTION_METHODS})
         self._rhs = gmr_single_state(model.terms)
-        self._fn = None
+        self._fn = self._kernel = None
         if method == "auto":
             try:
-                self._fn = _compiled_chunk(model, self.h, self.chunk)
+                self._kernel = _compiled_kernel(model)
                 method = "c"
             except (RuntimeError, OSError, subprocess.CalledProcessError):
                 method = "casadi"
         if method == "casadi":
             self._fn = _casadi_chunk(model, self.h, self.chunk)
-        elif method == "c" and self._fn is None:
+        elif method == "casadi_c":
             self._fn = _compiled_chunk(model, self.h, self.chunk)
+        elif method == "c" and self._kernel is None:
+            self._kernel = _compiled_kernel(model)
         self.method = method
 
     @property
@@ -570,6 +635,8 @@ class DurationPredictor:
             x = np.r_[x[:half], x[half:] / state_scaling]
         if self.method == "numpy":
             return self._model_time_numpy(x, lam)
+        if self.method == "c":
+            return self._kernel(x, lam, self.h, self.horizon, self.p, self.v)
         half = x.shape[0] // 2
         prev = None
         n_chunks = int(np.ceil(self.horizon / (self.h * self.chunk)))

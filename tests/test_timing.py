@@ -6,6 +6,8 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from seds_opt.analysis.timing_gains import (
     SETTLE_TOLERANCE,
@@ -91,24 +93,25 @@ def test_controller_on_linear_plant_follows_the_closed_loop_poles():
 
 def test_prediction_backends_agree_with_a_fine_reference(model, predictor):
     from seds_opt.analysis.timing_bench import REFERENCE_STEP
-    from seds_opt.timing import rk4_model_time
+    from seds_opt.timing import PREDICTION_METHODS, rk4_model_time
 
     rng = np.random.default_rng(1)
     states = np.hstack([rng.uniform(-0.3, 0.3, (6, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (6, 2))])
-    backends = [DurationPredictor(model, method=m) for m in ("numpy", "casadi", "c")]
+    backends = [DurationPredictor(model, method=m) for m in PREDICTION_METHODS]
+    assert predictor.method == "c"  # a compiler works here: auto is the kernel
     for s in states:
         ref = rk4_model_time(predictor.rhs, s, lam=1.0, step=REFERENCE_STEP, horizon=30.0, p=0.01, v=0.02)
         times = [b.model_time(s) for b in backends]
-        np.testing.assert_allclose(times, times[0], atol=1e-9)  # same RK4 steps, three back-ends
-        assert times[0] == pytest.approx(ref, abs=5e-3)  # 20 ms steps + interpolation vs 1 ms steps
+        np.testing.assert_allclose(times, times[0], atol=1e-9)  # same RK4 steps, four back-ends
+        assert times[0] == pytest.approx(ref, abs=5e-3)  # 10 ms steps + interpolation vs 1 ms steps
     # already inside the thresholds: nothing left
     assert predictor.remaining_time(np.zeros(4)) == 0.0
 
 
-def test_the_compiled_chunk_is_casadis_function_to_round_off_and_keeps_no_state(model):
-    # the ctypes call of the compiled C against the same chunk in CasADi's virtual machine; the C is
+def test_casadis_compiled_chunk_is_its_function_to_round_off_and_keeps_no_state(model):
+    # the ctypes call of the generated C against the same chunk in CasADi's virtual machine; the C is
     # compiled for this CPU, whose fused multiply-adds round once where the VM rounds twice
-    c, vm = DurationPredictor(model, method="c"), DurationPredictor(model, method="casadi")
+    c, vm = DurationPredictor(model, method="casadi_c"), DurationPredictor(model, method="casadi")
     rng = np.random.default_rng(3)
     states = np.hstack([rng.uniform(-0.3, 0.3, (5, 2)) + [0.0, 0.4], rng.uniform(-0.3, 0.3, (5, 2))])
     for s in states:
@@ -117,9 +120,54 @@ def test_the_compiled_chunk_is_casadis_function_to_round_off_and_keeps_no_state(
         np.testing.assert_allclose(X_c, X_vm, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(N_c, N_vm, rtol=1e-12, atol=1e-15)
     # one predictor reused (its buffers overwritten each call) answers as a fresh one per state
-    reused = [c.model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
-    fresh = [DurationPredictor(model, method="c").model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
-    assert reused == fresh
+    for method in ("casadi_c", "c"):
+        reused_predictor = DurationPredictor(model, method=method)
+        reused = [reused_predictor.model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
+        fresh = [DurationPredictor(model, method=method).model_time(s, lam) for s in states for lam in (0.6, 1.0, 2.0)]
+        assert reused == fresh, method
+
+
+def _random_model(rng, half: int, n_components: int, second_order: bool):
+    """A mixture over [x, v] (2 half dims) with random local models; second order: A_k = [[0, I], [K_k, D_k]]."""
+    from seds_opt.gmm import GMM
+    from seds_opt.model import DSModel
+
+    d = 2 * half
+    means, covs = [], []
+    for _ in range(n_components):
+        root = rng.normal(size=(d, d))
+        s_x = 0.02 * (root @ root.T / d + 0.2 * np.eye(d))
+        if second_order:
+            gain = np.block([[np.zeros((half, half)), np.eye(half)],
+                             [-rng.uniform(0.5, 6.0) * np.eye(half) + 0.3 * rng.normal(size=(half, half)),
+                              -rng.uniform(0.5, 4.0) * np.eye(half)]])
+        else:
+            gain = -rng.uniform(0.5, 3.0) * np.eye(d) + 0.3 * rng.normal(size=(d, d))
+        mean_x = rng.normal(scale=0.2, size=d)
+        if second_order:
+            mean_x[half:] *= 0.2
+        joint = np.block([[s_x, s_x @ gain.T], [gain @ s_x, gain @ s_x @ gain.T + 1e-4 * np.eye(d)]])
+        means.append(np.r_[mean_x, gain @ mean_x])  # b_k = 0: every local model points at the origin
+        covs.append(joint)
+    gmm = GMM(rng.dirichlet(np.ones(n_components)), np.array(means), np.array(covs))
+    return DSModel(gmm, np.zeros(d), structure="second_order" if second_order else "first_order")
+
+
+@settings(max_examples=12, deadline=None)
+@given(half=st.integers(1, 3), n_components=st.integers(1, 6), second_order=st.booleans(),
+       seed=st.integers(0, 2**32 - 1), lam=st.floats(0.3, 3.0))
+def test_the_c_kernel_is_the_numpy_loop_to_round_off_for_any_shape(half, n_components, second_order, seed, lam):
+    # the kernel is compiled per (dimension, components, structure) and left out components whose
+    # responsibility is below e^-50 of the largest: the same model time as the numpy reference loop
+    rng = np.random.default_rng(seed)
+    model = _random_model(rng, half, n_components, second_order)
+    kernel, reference = (DurationPredictor(model, method=m, step=0.02, horizon=6.0) for m in ("c", "numpy"))
+    states = rng.normal(scale=0.3, size=(8, 2 * half))
+    states[0] = 0.0  # inside the thresholds: zero
+    states[1] *= 1e4  # far out: diverges or takes the whole horizon in both
+    for s in states:
+        assert kernel.model_time(s, lam) == pytest.approx(reference.model_time(s, lam), rel=1e-12, abs=1e-12)
+    assert kernel.model_time(states[0], lam) == 0.0
 
 
 def test_remaining_time_scales_with_lambda_and_gain_is_its_slope(predictor, xi0):

@@ -1,5 +1,6 @@
-r"""Benchmark of the duration prediction R(xi, lambda): numpy RK4 against generated C (CasADi) and
-CVODES, against a fine-step reference, timed in the same run.
+r"""Benchmark of the duration prediction R(xi, lambda): this package's C kernel against numpy RK4,
+CasADi's virtual machine, CasADi's generated C and CVODES, against a fine-step reference, timed in
+the same run.
 """
 
 from __future__ import annotations
@@ -179,8 +180,8 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
     (the longest predictions of a catch). Back-ends: ``generic`` (RK4 calling ``DSModel.predict``
     per stage, the peer), ``casadi_cvodes`` (CasADi's CVODES integrator on the same sample grid,
     adaptive, a second peer), ``numpy`` (specialised single-state GMR), ``casadi`` (SX ``mapaccum``
-    chunk on CasADi's virtual machine), ``c`` (the same chunk as compiled generated C) and ``c``
-    with shorter and longer chunks. Each
+    chunk on CasADi's virtual machine), ``casadi_c`` (the same chunk as CasADi's generated C,
+    compiled) and ``c`` (this package's kernel, ``seds_opt/_kernels/duration_rk4.c``). Each
     time is the best of ``repeats`` passes over the states (the slow ``generic``, ``casadi_cvodes`` and
     ``numpy`` over the first quarter of them, at least 3), divided by their number; all
     run on one thread. Ratios are against the fastest back-end measured in the same run. The errors
@@ -197,7 +198,7 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
 
     from .._validation import check_int
     from ..catching.grid import default_catching_model
-    from ..timing import DurationPredictor, prediction_step, rk4_model_time
+    from ..timing import PREDICTION_METHODS, DurationPredictor, prediction_step, rk4_model_time
 
     n_states = check_int(n_states, "n_states", minimum=1)
     repeats = check_int(repeats, "repeats", minimum=1)
@@ -210,7 +211,7 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
             raise InvalidValueError("reference must hold durations >= 0 (prediction_reference of the states)")
     preds = {}
     build = {}
-    for method in ("numpy", "casadi", "c"):
+    for method in PREDICTION_METHODS:
         t0 = time.perf_counter()
         try:
             preds[method] = DurationPredictor(model, method=method, step=step)
@@ -227,12 +228,8 @@ def bench_duration_prediction(model=None, *, n_states: int = 20, repeats: int = 
         return rk4_model_time(lambda x: model.predict(x[None])[0], xi, lam=1.0, step=step, horizon=30.0, p=p, v=v)
 
     cvodes = _cvodes_model_time(model, step, ref.chunk, p, v)
-    variants = {}
-    if "c" in preds:  # the chunk length trades wasted steps past the crossing against call overhead
-        for chunk in (16, 48):
-            variants[f"c_chunk{chunk}"] = DurationPredictor(model, method="c", step=step, chunk=chunk).model_time
     truth = prediction_reference(model, states, step) if reference is None else reference
-    methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}, **variants}
+    methods = {"generic": generic, "casadi_cvodes": cvodes, **{m: p.model_time for m, p in preds.items()}}
     rows = {}
     for name, fn in methods.items():
         # the three slow back-ends (10-100x the others) on a quarter of the states: their passes were 3 s
