@@ -240,3 +240,22 @@ def test_every_episode_of_a_world_meets_the_same_camera_noise():
         np.testing.assert_array_equal(ep.detection, first.detection)
         np.testing.assert_array_equal(ep.qd_command, first.qd_command)
     assert np.isfinite(first.detection[:, 0]).sum() > 50  # detections were compared, not NaNs
+
+
+def test_a_second_order_model_drives_the_arm_through_its_own_acceleration():
+    from seds_opt.catching.control import ConsistentCatcher, LearnedCatcher
+    from seds_opt.sim.experiments import _catch_controller
+
+    first = load_model(default_model_path())
+    from pathlib import Path
+
+    second = load_model(Path(__file__).parents[1] / "analysis/closing/3d/models/c08_K12_d3_tw60_u2_s8_oop.json")
+    assert second.structure == "second_order" and second.n_dims == 6
+    T = 1.0 / 90.0
+    for compiled in (False, True):
+        assert type(_catch_controller("learned", first, T, compiled=compiled)) is LearnedCatcher
+        catcher = _catch_controller("learned", second, T, compiled=compiled)
+        assert type(catcher) is ConsistentCatcher
+        # the compiled field is the model's own (the catcher's acceleration from it, as from numpy)
+        xi = np.array([0.1, -0.05, 0.02, 0.05, 0.0, -0.02])
+        np.testing.assert_allclose(catcher._rhs(xi), second.predict(xi[None])[0], rtol=1e-9, atol=1e-12)

@@ -326,6 +326,36 @@ def test_latency_delays_the_response_by_the_configured_steps(client):
     np.testing.assert_allclose(v3[3:], v0[:-3], atol=1e-9)
 
 
+def test_the_tcp_at_apply_is_where_the_queued_commands_take_it(client):
+    # what a command computed now meets: the TCP after the queued commands ran, moving at the latest one
+    arm = KatanaArm(client, config=ArmConfig(latency_steps=3))
+    rng = np.random.default_rng(0)
+    predicted, states = [], []
+    for _ in range(40):
+        predicted.append(arm.tcp_at_apply())  # before the command, as the catcher's loop asks
+        arm.command(rng.uniform(-0.1, 0.1, 3))
+        arm.step_physics()
+        states.append((arm.tcp_position(), arm.tcp_velocity()))
+    errors = []
+    for k in range(10, 38):
+        # the 3 queued commands run in periods k, k + 1 and k + 2; the last of them moves the TCP then
+        (position, velocity), (p_true, v_true) = predicted[k], states[k + 2]
+        errors.append((np.linalg.norm(position - p_true), np.linalg.norm(velocity - v_true)))
+    errors = np.array(errors)
+    # the servos follow their command within the period (measured: 1.7 um and 0.02 mm/s); the
+    # measured velocity, 3 periods behind, is off by up to 17 mm/s
+    assert errors[:, 0].max() < 1e-5 and errors[:, 1].max() < 1e-3, errors.max(axis=0)
+    lagging = max(np.linalg.norm(states[k - 1][1] - states[k + 2][1]) for k in range(10, 38))
+    assert errors[:, 1].max() < 0.1 * lagging
+    p.removeBody(arm.body_id, physicsClientId=client)
+    # without latency it is the measured state
+    arm = KatanaArm(client, config=ArmConfig(latency_steps=0))
+    position, velocity = arm.tcp_at_apply()
+    np.testing.assert_allclose(position, arm.tcp_position())
+    np.testing.assert_allclose(velocity, arm.tcp_velocity())
+    p.removeBody(arm.body_id, physicsClientId=client)
+
+
 def test_latency_compensated_position_loop_still_converges(client):
     arm = KatanaArm(client, config=ArmConfig(latency_steps=4))
     target = arm.tcp_position() + np.array([0.0, 0.06, 0.04])

@@ -617,6 +617,9 @@ class ConsistentCatcher(_TimedCatcher):
     timing : seds_opt.timing.TimingConfig, optional
     position_threshold, velocity_threshold : float
         Rendezvous thresholds of the duration predictor (timing only).
+    field : callable, optional
+        ``f(xi)`` of shape (2d,) for a state of shape (2d,), the model's field evaluated another way
+        (the Katana loop's compiled twin), as for :class:`LearnedCatcher`. Not with ``timing``.
 
     Raises
     ------
@@ -626,11 +629,11 @@ class ConsistentCatcher(_TimedCatcher):
     """
 
     def __init__(self, model: DSModel, dt: float, *, timing=None, position_threshold: float = 0.01,
-                 velocity_threshold: float = 0.02):
+                 velocity_threshold: float = 0.02, field=None):
         if isinstance(model, DSModel) and model.structure != "second_order":
             raise InvalidValueError(f"the consistent catcher needs a model with structure='second_order', got "
                                     f"{model.structure!r} (use LearnedCatcher for first-order models)")
-        super().__init__(model, dt, timing, position_threshold, velocity_threshold)
+        super().__init__(model, dt, timing, position_threshold, velocity_threshold, field)
         self.reset()
 
     def reset(self) -> None:

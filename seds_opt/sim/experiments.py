@@ -67,7 +67,15 @@ import numpy as np
 from .._format import format_number
 from .._io import write_bytes, write_text
 from .._validation import check_choice, check_int, check_positive
-from ..catching.control import Controller, InterceptBaseline, LearnedCatcher, Observation, Setpoint, compensate_latency
+from ..catching.control import (
+    ConsistentCatcher,
+    Controller,
+    InterceptBaseline,
+    LearnedCatcher,
+    Observation,
+    Setpoint,
+    compensate_latency,
+)
 from ..exceptions import InputFileNotFoundError, InvalidTypeError, InvalidValueError
 from ..model import DSModel, load_model
 from . import _compiled  # numba (the sim extra): the loop's defaults are compiled, so a missing numba says so here
@@ -536,11 +544,12 @@ def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool
                       after_intercept: str = "follow") -> Controller:
     """The shared catching laws (:mod:`seds_opt.catching.control`) with the arm's period and limits
     (``compiled``: the learned field's compiled twin, with the arm's compiled control period;
-    ``after_intercept``: the baseline's, :class:`~seds_opt.catching.control.InterceptBaseline`)."""
+    ``after_intercept``: the baseline's, :class:`~seds_opt.catching.control.InterceptBaseline`). A
+    second-order model drives the arm through its own acceleration (:class:`ConsistentCatcher`), a
+    first-order one as a tracked reference (:class:`LearnedCatcher`)."""
     if kind == "learned":
-        if compiled:
-            return LearnedCatcher(model, T, field=_compiled.gmr_field(model.terms))
-        return LearnedCatcher(model, T)
+        catcher = ConsistentCatcher if model.structure == "second_order" else LearnedCatcher
+        return catcher(model, T, field=_compiled.gmr_field(model.terms) if compiled else None)
     # the intercept must lie in front of the arm (x >= 0.3 m), reached within the teacher's acceleration
     return InterceptBaseline(T, accel_limit=TeacherConfig().max_accel, intercept_times=np.arange(0.3, 6.0, T),
                              lower_bound=(0.3, -np.inf, -np.inf), after_intercept=after_intercept)
@@ -632,6 +641,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     tracker = BallTracker(cfg.tracker)
     ctrl = ctrl or _catch_controller(label, model, T, compiled=world.arm.config.implementation == "compiled",
                                      after_intercept=cfg.baseline_after_intercept)
+    own_state_at_apply = isinstance(ctrl, ConsistentCatcher)
     # A physical catch may close until t_max and then needs hold_time to tell whether the ball stays.
     n = int(round((t_max + (hand.config.hold_time if hand is not None else 0.0)) / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
@@ -721,24 +731,30 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             # the command acts tau later: bring the ball's estimate and the TCP to that time
             o_p, v_p = compensate_latency(pos, vel, acc, tau)
             tcp, tcp_v = rows["tcp"][k], rows["tcp_velocity"][k]  # read this frame, before the physics step
+            now_p, now_v = tcp, tcp_v  # the catcher's state now, brought to t + tau below
+            if own_state_at_apply:
+                # an acceleration on top of the catcher's own velocity: the state its queued commands
+                # reach (the measured velocity lags them by the latency, and the loop's gain with it)
+                at_apply_p, now_v = world.arm.tcp_at_apply(arm_state)
+                now_p = at_apply_p - now_v * tau
             aim = None
             if pregrasp > 0.0:
                 # Aim at a point in front of the mouth; once matched there, draw the ball in along the axis.
                 axis = _entry_direction(arm_state.orientation)
                 pregrasp, rate = hand.config.pregrasp_offset(None if entry_start is None else t + tau - entry_start)
-                aim = tcp + pregrasp * axis
-                aim_v = tcp_v + rate * axis
+                aim = now_p + pregrasp * axis
+                aim_v = now_v + rate * axis
                 obs = Observation(t + tau, o_p, v_p, acc, aim + aim_v * tau, aim_v)
                 if entry_start is None and t >= close_after and _closing_rule(obs, hand.config, velocity=True):
                     entry_start = t + tau
                 if entry_start is not None and pregrasp <= hand.config.grasp_depth:
                     hand.preclose()  # the ball's centre is between the fingers: narrow them
             else:
-                obs = Observation(t + tau, o_p, v_p, acc, tcp + tcp_v * tau, tcp_v)
+                obs = Observation(t + tau, o_p, v_p, acc, now_p + now_v * tau, now_v)
             setpoint = ctrl.command(obs)
             if aim is not None:  # the arm steers the grasp point: shift the setpoint back by the offset
                 setpoint = setpoint._replace(position=setpoint.position - pregrasp * axis,
-                                             velocity=setpoint.velocity + (tcp_v - aim_v))
+                                             velocity=setpoint.velocity + (now_v - aim_v))
             if hand is not None and hand.closed_at is not None and hand.config.centring_time > 0.0:
                 # Tactile centring: the stopped finger tells where the ball is, which the coasting
                 # estimate no longer does, and the grasp point moves there along the finger's face
