@@ -2,7 +2,8 @@
 
 Usage::
 
-    python scripts/fit_katana_model.py [--demos FILE] [--out FILE] [--K 4]
+    python scripts/fit_katana_model.py [--demos FILE] [--out FILE] [--K 4] [--structure first_order|second_order]
+                                       [--seed 0]
 
 Demonstrations: the scripted teacher of ``seds_opt.sim.teacher`` moves the simulated Katana's TCP
 (through the arm's own limit-respecting controller) to rendezvous with a ball rolling down the
@@ -17,6 +18,17 @@ K = 4 with w = 5 catches in all three experiments (exp 2 before the reversal, ag
 ended in IPOPT's restoration failure; the earlier K = 3 model caught exp 2 only after the reversal.
 Deterministic (pybullet DIRECT is bit-reproducible). Prints JSON with the fit result and the
 stability certificate.
+
+``--structure second_order`` fits the kinematically consistent model (learned P), which the Katana
+loop runs through its own acceleration. Measured (2026-12-25, `seds-opt katana --experiment all
+--model FILE [--seeds 0 1 2]`, noise, 20 ms latency): on the committed demonstrations (every 4th
+sample), over K = 3-6, contact weight 3 / 5 / 10 and k-means seeds 0-2 (36 fits, all certified), only
+K = 6, w = 3, seed 0 reached rendezvous in all three experiments at camera seed 0. This script with
+``--structure second_order --K 6 --contact-weight 3`` (demonstrations re-recorded, 5e-5 m from the
+committed ones) reaches it in all three at camera seed 0 (contact 1.8 / 6.3 / 1.9 cm/s against the
+baseline's 16.9 / 9.6 / 14.0), but over camera seeds 0-2 in 6 of 9 episodes: the roll at seeds 1 and
+2 and experiment 1 at seed 2 swing through the attractor and out again. The first-order K = 4 model
+stays the shipped one.
 """
 
 from __future__ import annotations
@@ -40,6 +52,9 @@ def main(argv=None) -> int:
     p.add_argument("--K", type=int, default=4, help="number of Gaussian components")
     p.add_argument("--contact-weight", type=float, default=5.0, help="extra weight of the samples near contact")
     p.add_argument("--subsample", type=int, default=4, help="keep every n-th 90 Hz sample")
+    p.add_argument("--structure", choices=["first_order", "second_order"], default="first_order",
+                   help="second_order: the kinematically consistent model (learned P); default first_order")
+    p.add_argument("--seed", type=int, default=0, help="k-means start of the fit (SEDS random_state)")
     p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact",
                    help="SEDS Hessian: exact (structured, default) or exact-ad (CasADi's AD graph, ~5x slower)")
     args = p.parse_args(argv)
@@ -52,7 +67,7 @@ def main(argv=None) -> int:
     demos = record_demonstrations(DEMO_RELEASES, config=teacher)
     save_demonstrations(args.demos, demos)
     est = fit_catching_model(demos, n_components=args.K, subsample=args.subsample, contact_weight=args.contact_weight,
-                             hessian=args.hessian, verbose=1)
+                             hessian=args.hessian, verbose=1, structure=args.structure, random_state=args.seed)
     est.model_.metadata.update({
         "skill": "catching", "scene": "seds_opt.sim (Katana 6M180, 10 deg ramp)",
         "state": "[x, x_dot], x = ball top - TCP", "units": "m, m/s", "demonstrations": args.demos,
@@ -60,6 +75,7 @@ def main(argv=None) -> int:
                                            "approach_rate": teacher.approach_rate, "max_accel": teacher.max_accel,
                                            "max_speed": teacher.max_speed, "end_distance": teacher.end_distance},
         "contact_weight": args.contact_weight, "subsample": args.subsample, "hessian": args.hessian,
+        "structure": args.structure, "seed": args.seed,
     })
     est.save(args.out)
     print(dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import check_positive
+from .._validation import check_choice, check_positive
 from ..catching.demonstrations import CatchDemonstration, relative_states
 from ..exceptions import DemonstrationError, InvalidValueError
 from .robot import ArmConfig
@@ -217,7 +217,8 @@ def record_demonstrations(releases=DEMO_RELEASES, *, config: TeacherConfig | Non
 
 
 def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, contact_weight: float = 0.0,
-                       contact_scale: float = 0.05, max_iter: int = 3000, hessian: str = "exact", verbose: int = 0):
+                       contact_scale: float = 0.05, max_iter: int = 3000, hessian: str = "exact", verbose: int = 0,
+                       structure: str = "first_order", random_state: int = 0):
     """Fit SEDS on the 6-D relative state ``[x, x_dot]`` (``x = ball top - TCP``) of the demonstrations.
 
     Parameters
@@ -236,6 +237,12 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, cont
     hessian : {"exact", "exact-ad"}, optional
         SEDS Hessian (see :class:`seds_opt.seds.SEDS`).
     verbose : int, optional
+    structure : {"first_order", "second_order"}, optional
+        ``second_order``: the kinematically consistent model (``A_k = [[0, I], [K_k, D_k]]``, with
+        the learned Lyapunov function it needs), which the Katana loop runs through its own
+        acceleration (:class:`~seds_opt.catching.control.ConsistentCatcher`).
+    random_state : int, optional
+        Seed of the k-means start (:class:`seds_opt.seds.SEDS`).
 
     Returns
     -------
@@ -250,5 +257,7 @@ def fit_catching_model(demos, *, n_components: int = 4, subsample: int = 3, cont
     check_positive(contact_weight, "contact_weight", allow_zero=True)
     check_positive(contact_scale, "contact_scale")
     weight = 1.0 + contact_weight * np.exp(-np.linalg.norm(X[:, :3], axis=1) / contact_scale)
-    est = SEDS(n_components, max_iter=max_iter, hessian=hessian, verbose=verbose)
+    check_choice(structure, "structure", {"first_order", "second_order"})
+    learned = {"lyapunov": "learned", "structure": "second_order"} if structure == "second_order" else {}
+    est = SEDS(n_components, max_iter=max_iter, hessian=hessian, verbose=verbose, random_state=random_state, **learned)
     return est.fit(X, X_dot, sample_weight=weight, starts=np.array([a[0] for a, _ in pairs]))
