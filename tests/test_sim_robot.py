@@ -342,18 +342,44 @@ def test_the_tcp_at_apply_is_where_the_queued_commands_take_it(client):
         (position, velocity), (p_true, v_true) = predicted[k], states[k + 2]
         errors.append((np.linalg.norm(position - p_true), np.linalg.norm(velocity - v_true)))
     errors = np.array(errors)
-    # the servos follow their command within the period (measured: 1.7 um and 0.02 mm/s); the
-    # measured velocity, 3 periods behind, is off by up to 17 mm/s
+    # the servos follow their command within the period (measured: 1.7 um and 0.04 mm/s, the velocity
+    # the command was resolved for against the TCP's a period on); the measured velocity, 3 periods
+    # behind, is off by up to 17 mm/s
     assert errors[:, 0].max() < 1e-5 and errors[:, 1].max() < 1e-3, errors.max(axis=0)
     lagging = max(np.linalg.norm(states[k - 1][1] - states[k + 2][1]) for k in range(10, 38))
     assert errors[:, 1].max() < 0.1 * lagging
     p.removeBody(arm.body_id, physicsClientId=client)
-    # without latency it is the measured state
+    # without latency it is the measured state (the kinematics' position, at rest)
     arm = KatanaArm(client, config=ArmConfig(latency_steps=0))
     position, velocity = arm.tcp_at_apply()
-    np.testing.assert_allclose(position, arm.tcp_position())
-    np.testing.assert_allclose(velocity, arm.tcp_velocity())
+    np.testing.assert_allclose(position, arm.tcp_position(), atol=1e-12)
+    np.testing.assert_allclose(velocity, arm.tcp_velocity(), atol=1e-12)
     p.removeBody(arm.body_id, physicsClientId=client)
+
+
+def test_an_acceleration_commanded_on_the_state_at_apply_is_realised(client):
+    # the consistent catcher's plant: each period the state its commands reach plus an acceleration;
+    # the TCP must then accelerate at that rate, not at half of it
+    from seds_opt.catching.control import Setpoint
+    from seds_opt.sim.experiments import _arm_command, catcher_state_at_apply
+
+    a = np.array([0.05, -0.03, 0.02])
+    slopes = {}
+    for half_step in (True, False):
+        arm = KatanaArm(client, config=ArmConfig(latency_steps=2))
+        T, last, velocities = arm.config.control_period, np.zeros(3), []
+        for _ in range(60):
+            state = arm.state()
+            position, velocity = catcher_state_at_apply(arm, state, last if half_step else np.zeros(3))
+            _arm_command(arm, Setpoint(position, velocity, a), T, state)
+            last = a
+            arm.step_physics()
+            velocities.append(arm.tcp_velocity())
+        p.removeBody(arm.body_id, physicsClientId=client)
+        v = np.array(velocities)
+        slopes[half_step] = (v[50] - v[20]) / (30 * T)
+    np.testing.assert_allclose(slopes[True], a, rtol=0.02)  # measured within 0.8 %
+    np.testing.assert_allclose(slopes[False], 0.5 * a, rtol=0.05)  # the command alone as the velocity
 
 
 def test_latency_compensated_position_loop_still_converges(client):

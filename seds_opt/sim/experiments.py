@@ -555,6 +555,32 @@ def _catch_controller(kind: str, model: DSModel | None, T: float, compiled: bool
                              lower_bound=(0.3, -np.inf, -np.inf), after_intercept=after_intercept)
 
 
+def catcher_state_at_apply(arm, state, last_acceleration) -> tuple[np.ndarray, np.ndarray]:
+    """The TCP's position and velocity when a command computed now acts, for an acceleration-commanding catcher.
+
+    :meth:`~seds_opt.sim.robot.KatanaArm.tcp_at_apply`: where the queued commands take the TCP (the
+    measured velocity lags them by the latency, and the loop's gain with it). Each command is the
+    period's mean velocity, ``v + T a / 2`` for a period that starts at ``v`` (:func:`_arm_command`),
+    so the velocity the next period starts at is the latest command's plus ``T a / 2`` of its
+    acceleration; taking the command itself as the velocity, the arm realised half the acceleration
+    asked (measured along a Katana catch).
+
+    Parameters
+    ----------
+    arm : KatanaArm
+    state : ArmState
+        The arm as read this period.
+    last_acceleration : ndarray of shape (3,)
+        The acceleration of the latest setpoint sent (m/s^2).
+
+    Returns
+    -------
+    position, velocity : ndarray of shape (3,)
+    """
+    position, mean_velocity = arm.tcp_at_apply(state)
+    return position, mean_velocity + 0.5 * arm.config.control_period * np.asarray(last_acceleration, dtype=float)
+
+
 def _arm_command(arm, setpoint: Setpoint, T: float, state) -> None:
     """Track a setpoint with the arm's resolved-rate control: the mean velocity over the period, and its position
     (``state``: the arm's :class:`~seds_opt.sim.robot.ArmState` of this period)."""
@@ -642,6 +668,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
     ctrl = ctrl or _catch_controller(label, model, T, compiled=world.arm.config.implementation == "compiled",
                                      after_intercept=cfg.baseline_after_intercept)
     own_state_at_apply = isinstance(ctrl, ConsistentCatcher)
+    last_acceleration = np.zeros(3)  # of the latest setpoint (an acceleration-commanding catcher's)
     # A physical catch may close until t_max and then needs hold_time to tell whether the ball stays.
     n = int(round((t_max + (hand.config.hold_time if hand is not None else 0.0)) / T))
     rows = {k: np.full((n, d), np.nan) for k, d in (
@@ -733,9 +760,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             tcp, tcp_v = rows["tcp"][k], rows["tcp_velocity"][k]  # read this frame, before the physics step
             now_p, now_v = tcp, tcp_v  # the catcher's state now, brought to t + tau below
             if own_state_at_apply:
-                # an acceleration on top of the catcher's own velocity: the state its queued commands
-                # reach (the measured velocity lags them by the latency, and the loop's gain with it)
-                at_apply_p, now_v = world.arm.tcp_at_apply(arm_state)
+                at_apply_p, now_v = catcher_state_at_apply(world.arm, arm_state, last_acceleration)
                 now_p = at_apply_p - now_v * tau
             aim = None
             if pregrasp > 0.0:
@@ -752,6 +777,7 @@ def run_episode(world: CatchWorld, name: str, controller: str | Controller, cfg:
             else:
                 obs = Observation(t + tau, o_p, v_p, acc, now_p + now_v * tau, now_v)
             setpoint = ctrl.command(obs)
+            last_acceleration = setpoint.acceleration
             if aim is not None:  # the arm steers the grasp point: shift the setpoint back by the offset
                 setpoint = setpoint._replace(position=setpoint.position - pregrasp * axis,
                                              velocity=setpoint.velocity + (now_v - aim_v))

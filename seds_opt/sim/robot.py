@@ -1057,14 +1057,17 @@ class KatanaArm:
         return self.command_joint_velocity(self._zero_arm, state=state)
 
     def tcp_at_apply(self, state: ArmState | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The TCP's position and velocity (world frame) when a command computed now takes effect.
+        """The TCP's position, and the latest command's TCP velocity, when a command computed now takes effect.
 
         With ``latency_steps > 0`` the queued commands still run first: the position is the
-        kinematics at the joint positions they reach (the Smith predictor of :meth:`command`), the
-        velocity the latest command's joint velocities through the Jacobian there (the motion just
-        before the new command acts). Without latency, the measured state. A controller that
-        commands an acceleration on top of the catcher's own velocity
-        (:class:`~seds_opt.catching.control.ConsistentCatcher`) needs this, not the measured
+        kinematics at the joint positions they reach (the Smith predictor of :meth:`command`). The
+        velocity is the latest command's joint velocities through the Jacobian where that command
+        was resolved (one period before), i.e. the TCP velocity it was sent to realise: the same
+        joint rates one period on, through the Jacobian there, differ by the arm's curvature (7 %
+        of a commanded acceleration over 30 periods, measured). A controller that commands an
+        acceleration on top of the catcher's own velocity
+        (:class:`~seds_opt.catching.control.ConsistentCatcher`, through
+        :func:`seds_opt.sim.experiments.catcher_state_at_apply`) needs this, not the measured
         velocity, which lags its own commands by the latency.
 
         Parameters
@@ -1076,14 +1079,11 @@ class KatanaArm:
         -------
         position, velocity : ndarray of shape (3,)
         """
-        q, measured_tcp = self._measured(state)
-        if not self._fifo:
-            if state is not None:
-                return state.tcp.copy(), state.tcp_velocity.copy()
-            return self.tcp_position(), self.tcp_velocity()
+        q, _ = self._measured(state)
         q_at_apply = self._position_at_apply(q)
         position = self.base_rotation @ forward_kinematics(q_at_apply, self._tool) + self.base_position
-        return position, self.jacobian(q_at_apply) @ self._last_commanded
+        resolved_at = q_at_apply - self.config.control_period * self._last_commanded
+        return position, self.jacobian(resolved_at) @ self._last_commanded
 
     def _position_at_apply(self, q) -> np.ndarray:
         """Joint positions (5,) when a command computed now takes effect, after the queued commands ran."""
