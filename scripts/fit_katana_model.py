@@ -35,8 +35,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 from seds_opt._io import check_distinct_paths
 from seds_opt._json import dumps
 from seds_opt.catching import save_demonstrations
@@ -55,15 +53,20 @@ def main(argv=None) -> int:
     p.add_argument("--structure", choices=["first_order", "second_order"], default="first_order",
                    help="second_order: the kinematically consistent model (learned P); default first_order")
     p.add_argument("--seed", type=int, default=0, help="k-means start of the fit (SEDS random_state)")
+    p.add_argument("--approach-rate", type=float, default=TeacherConfig.approach_rate,
+                   help="the teacher's closing rate in its last approach_distance [1/s] (default %(default)s; "
+                        "the second-order model is fitted on demonstrations at 1.5)")
     p.add_argument("--hessian", choices=["exact", "exact-ad"], default="exact",
                    help="SEDS Hessian: exact (structured, default) or exact-ad (CasADi's AD graph, ~5x slower)")
     args = p.parse_args(argv)
     if args.contact_weight < 0 or args.subsample < 1:
         raise SystemExit("--contact-weight must be >= 0 and --subsample >= 1")
+    if not args.approach_rate > 0:
+        raise SystemExit(f"--approach-rate must be > 0, got {args.approach_rate}")
     if args.K < 1:
         raise SystemExit(f"--K must be >= 1, got {args.K}")
     check_distinct_paths({}, {"--demos": args.demos, "--out": args.out})
-    teacher = TeacherConfig()
+    teacher = TeacherConfig(approach_rate=args.approach_rate)
     demos = record_demonstrations(DEMO_RELEASES, config=teacher)
     save_demonstrations(args.demos, demos)
     est = fit_catching_model(demos, n_components=args.K, subsample=args.subsample, contact_weight=args.contact_weight,
@@ -81,7 +84,7 @@ def main(argv=None) -> int:
     print(dumps({"model": args.out, "demonstrations": args.demos, "n_demos": len(demos),
                       "durations_s": [float(d.t[-1]) for d in demos],
                       "result": est.result_.to_dict(), "certificate": est.certificate_.to_dict()},
-                     indent=1, default=lambda o: np.asarray(o).tolist()))
+                     indent=1))
     return 0
 
 

@@ -522,13 +522,20 @@ def cmd_katana(args) -> int:
         raise UsageError("give --seed or --seeds, not both")
     if args.gui and (len(seeds) > 1 or args.workers not in (None, 1) or args.scheduler):
         raise UsageError("--gui shows one experiment in this process: use one seed and --workers 1")
+    if args.model is not None and args.structure is not None:
+        raise UsageError("give --model or --structure, not both")
+    model = args.model
+    if args.structure is not None:
+        from .sim.experiments import default_model_path
+
+        model = str(default_model_path(args.structure))
     gripper = None
     if args.physical:
         from .sim.gripper import GripperConfig
 
         gripper = GripperConfig()
     cfg = ExperimentConfig(latency=args.latency, noise=not args.no_noise, seed=seeds[0], gui=args.gui,
-                           model=args.model, gripper=gripper, baseline_after_intercept=args.baseline_after_intercept)
+                           model=model, gripper=gripper, baseline_after_intercept=args.baseline_after_intercept)
     names = EXPERIMENTS if args.experiment == "all" else (args.experiment,)
     tasks = [(name, dataclasses.replace(cfg, seed=seed)) for name in names for seed in seeds]
     with task_runner(args) as runner:
@@ -895,6 +902,9 @@ def _add_katana(sub, execution) -> None:
     k.add_argument("--seeds", type=int, nargs="+", metavar="S",
                    help="run every experiment for each of these seeds (JSON: a list per experiment; one task each)")
     k.add_argument("--model", metavar="FILE", help="6-D catching model (default: the packaged katana_catching_3d.json)")
+    k.add_argument("--structure", choices=("first_order", "second_order"),
+                   help="a packaged model instead of --model: first_order (the default, a tracked reference) or "
+                        "second_order (its acceleration drives the arm)")
     k.add_argument("--physical", action="store_true",
                    help="a physical catch: the ball collides with the gripper, hangs on a force-limited stick, and "
                         "the fingers close on it; the JSON gains 'catch' (caught, impulse from pybullet's contact "

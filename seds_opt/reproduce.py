@@ -169,7 +169,8 @@ def _katana_models() -> dict:
     from .model import load_model
     from .sim.experiments import default_model_path
 
-    return {"katana_catching_3d": load_model(default_model_path())}
+    return {"katana_catching_3d": load_model(default_model_path()),
+            "katana_catching_3d_second_order": load_model(default_model_path("second_order"))}
 
 
 _SHIPPED_MODELS = {"catching": _catching_models, "katana": _katana_models}
@@ -230,6 +231,7 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
         EXPERIMENTS,
         ExperimentConfig,
         by_experiment,
+        default_model_path,
         physical_report_text,
         run_experiments,
         write_report,
@@ -241,21 +243,28 @@ def _katana(out: Path, runner, progress) -> tuple[dict, dict]:
     physical_cfg = ExperimentConfig(gripper=GripperConfig())
     # the physical catch as `seds-opt katana --experiment all --physical --seeds 0 1 2` runs it (experiment-major)
     physical_tasks = [(name, replace(physical_cfg, seed=seed)) for name in EXPERIMENTS for seed in PHYSICAL_SEEDS]
-    # one map of both modes: more tasks fill the workers better than two maps
-    summaries = run_experiments(list(EXPERIMENTS) + [name for name, _ in physical_tasks],
-                                [ExperimentConfig()] * n + [cfg for _, cfg in physical_tasks],
-                                out_dir=[out / "katana"] * n + [out / "katana_physical"] * len(physical_tasks),
+    # the second-order model's experiments, as `seds-opt katana --experiment all --structure second_order`
+    second = ExperimentConfig(model=str(default_model_path("second_order")))
+    # one map of all three modes: more tasks fill the workers better than several maps
+    summaries = run_experiments(list(EXPERIMENTS) * 2 + [name for name, _ in physical_tasks],
+                                [ExperimentConfig()] * n + [second] * n + [cfg for _, cfg in physical_tasks],
+                                out_dir=[out / "katana"] * n + [out / "katana_second_order"] * n
+                                + [out / "katana_physical"] * len(physical_tasks),
                                 runner=runner, quiet=not progress)
     results = dict(zip(EXPERIMENTS, summaries[:n], strict=True))
-    physical = by_experiment([name for name, _ in physical_tasks], summaries[n:])
+    second_results = dict(zip(EXPERIMENTS, summaries[n:2 * n], strict=True))
+    physical = by_experiment([name for name, _ in physical_tasks], summaries[2 * n:])
     seeds = " ".join(map(str, PHYSICAL_SEEDS))
     write_report(results, out / "katana" / "katana.md")
+    write_report(second_results, out / "katana_second_order" / "katana.md",
+                 command="seds-opt katana --experiment all --structure second_order")
+    write_text(out / "katana_second_order" / "katana.json", dumps(second_results, indent=1))
     write_text(out / "katana_physical" / "katana_physical.md",
                physical_report_text(physical, command=f"seds-opt katana --experiment all --physical --seeds {seeds}"),
                what="report")
     write_text(out / "katana_physical" / "katana.json", dumps(physical, indent=1))
     write_text(out / "katana" / "katana.json", dumps(results, indent=1))
-    _commit(out / "katana", out / "katana_physical")
-    summary = {"katana": results,
+    _commit(out / "katana", out / "katana_second_order", out / "katana_physical")
+    summary = {"katana": results, "katana_second_order": second_results,
                "katana_physical": {name: [r["catch"] for r in rs] for name, rs in physical.items()}}
     return summary, {}

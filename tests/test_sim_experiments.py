@@ -126,6 +126,10 @@ def test_bad_arguments_give_clear_errors(tmp_path):
     assert main(["katana", "--experiment", "1", "--seed", "1", "--seeds", "2"]) == 2
     assert main(["katana", "--experiment", "1", "--gui", "--seeds", "0", "1"]) == 2
     assert main(["katana", "--experiment", "1", "--baseline-after-intercept", "sit"]) == 2
+    assert main(["katana", "--experiment", "1", "--structure", "second_order", "--model", "m.json"]) == 2
+    assert main(["katana", "--experiment", "1", "--structure", "third_order"]) == 2
+    with pytest.raises(ValueError, match="structure"):
+        default_model_path("third_order")
     with pytest.raises(ValueError, match="baseline_after_intercept"):
         ExperimentConfig(baseline_after_intercept="sit")
     from seds_opt.sim.experiments import run_experiments
@@ -259,3 +263,14 @@ def test_a_second_order_model_drives_the_arm_through_its_own_acceleration():
         # the compiled field is the model's own (the catcher's acceleration from it, as from numpy)
         xi = np.array([0.1, -0.05, 0.02, 0.05, 0.0, -0.02])
         np.testing.assert_allclose(catcher._rhs(xi), second.predict(xi[None])[0], rtol=1e-9, atol=1e-12)
+
+
+def test_the_packaged_second_order_katana_model_is_certified_with_its_p():
+    from seds_opt.certify import certify
+
+    model = load_model(default_model_path("second_order"))
+    assert model.structure == "second_order" and model.n_dims == 6 and not model.lyapunov_is_identity
+    report = certify(model)
+    assert report.passed and report.worst_eigenvalue < 0  # P A_k + A_k^T P negative definite, every k
+    assert report.consistency_residual < 1e-12  # its position half is x_dot
+    assert default_model_path() == default_model_path("first_order") != default_model_path("second_order")

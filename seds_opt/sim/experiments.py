@@ -88,7 +88,7 @@ from .world import CatchWorld, ramp_release
 
 __all__ = ["EXPERIMENTS", "EXPERIMENT_TRACKER", "REVERSAL_TIME", "ExperimentConfig", "arm_occlusion", "Episode",
            "run_episode", "run_experiment", "run_experiments", "experiment_task", "by_experiment",
-           "default_model_path", "summarize",
+           "default_model_path", "KATANA_MODELS", "summarize",
            "KatanaStudy", "katana_study", "katana_report_text", "write_report", "catch_outcome", "physical_report_text",
            "PHYSICAL_STICK_LIFT", "PHYSICAL_EXTRA_TIME"]
 
@@ -122,11 +122,23 @@ horizontal 2 cm/s, 0.3 s correlation) drifts it by about 1 cm over the episode."
 _OBJECT_MASK = (1 << 24) - 1
 
 
-def default_model_path() -> Path:
-    """The packaged 3-D Katana catching model (``seds_opt/resources/katana_catching_3d.json``)."""
+#: the packaged Katana catching models per structure (``seds_opt/resources``)
+KATANA_MODELS = {"first_order": "katana_catching_3d.json", "second_order": "katana_catching_3d_second_order.json"}
+
+
+def default_model_path(structure: str = "first_order") -> Path:
+    """A packaged 3-D Katana catching model: the first-order default, or the second-order one.
+
+    ``first_order`` (``katana_catching_3d.json``): the learned reference tracked by the arm, the
+    experiments' default. ``second_order`` (``katana_catching_3d_second_order.json``): the
+    kinematically consistent model, whose acceleration drives the arm, fitted on demonstrations of
+    a teacher closing at 1.5 /s (``python scripts/fit_katana_model.py --structure second_order
+    --approach-rate 1.5``).
+    """
     import importlib.resources
 
-    path = Path(str(importlib.resources.files("seds_opt") / "resources" / "katana_catching_3d.json"))
+    check_choice(structure, "structure", set(KATANA_MODELS))
+    path = Path(str(importlib.resources.files("seds_opt") / "resources" / KATANA_MODELS[structure]))
     if not path.is_file():
         raise InputFileNotFoundError(f"the Katana catching model is missing at {path}; run scripts/fit_katana_model.py")
     return path
@@ -1186,7 +1198,8 @@ def experiment_task(task) -> tuple[dict, bytes | None]:
         from ..plotting import figure_bytes
         from .figures import experiment_figure
 
-        png = figure_bytes(experiment_figure(name, learned, baseline, cfg), dpi=110)
+        png = figure_bytes(experiment_figure(name, learned, baseline, cfg,
+                                             observed_state=model.structure == "second_order"), dpi=110)
     return summary, png
 
 

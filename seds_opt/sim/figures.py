@@ -85,13 +85,19 @@ def plot_paths(learned, baseline=None, dims=(0, 1), ax=None) -> list:
     return artists
 
 
-def plot_reference(episode, ax=None) -> list:
-    """The model's reference ``xi_r`` (n, 6) over time, converging to 0."""
+def plot_reference(episode, ax=None, *, observed: bool = False) -> list:
+    """The model's variables (n, 6) over time, converging to 0.
+
+    ``observed=False``: the reference ``xi_r`` a first-order model integrates; ``True``: the
+    observed relative state a second-order model is evaluated at (its own state).
+    """
     ax = _get_ax(ax)
-    artists = [ax.plot(episode.t, episode.reference[:, i], color=f"C{i}", label=f"{name}_r")[0]
+    suffix = "" if observed else "_r"
+    artists = [ax.plot(episode.t, episode.reference[:, i], color=f"C{i}", label=f"{name}{suffix}")[0]
                for i, name in enumerate(("x", "y", "z", "ẋ", "ẏ", "ż"))]
     artists.append(ax.axhline(0, color="k", lw=0.5))
-    ax.set(xlabel="t [s]", ylabel="[m], [m/s]", title="model variables ξ_r (reference) → 0")
+    title = "model state ξ (observed relative state) → 0" if observed else "model variables ξ_r (reference) → 0"
+    ax.set(xlabel="t [s]", ylabel="[m], [m/s]", title=title)
     ax.legend(fontsize=7, ncol=2)
     return artists
 
@@ -146,14 +152,15 @@ def plot_contact_force(learned, baseline=None, ax=None) -> list:
     return artists
 
 
-def plot_experiment(name: str, learned, baseline, cfg, path) -> Path:
+def plot_experiment(name: str, learned, baseline, cfg, path, *, observed_state: bool = False) -> Path:
     """:func:`experiment_figure` written to ``path`` (PNG); returns the path."""
     from ..plotting import save_figure
 
-    return save_figure(experiment_figure(name, learned, baseline, cfg), Path(path), dpi=110)
+    figure = experiment_figure(name, learned, baseline, cfg, observed_state=observed_state)
+    return save_figure(figure, Path(path), dpi=110)
 
 
-def experiment_figure(name: str, learned, baseline, cfg):
+def experiment_figure(name: str, learned, baseline, cfg, *, observed_state: bool = False):
     """Six panels: positions, velocities, two path views, the model's variables, relative errors.
 
     A physical catch adds a seventh, the contact force against time (:func:`plot_contact_force`).
@@ -165,6 +172,9 @@ def experiment_figure(name: str, learned, baseline, cfg):
     learned, baseline : seds_opt.sim.experiments.Episode
         ``baseline`` may be None.
     cfg : seds_opt.sim.experiments.ExperimentConfig
+    observed_state : bool
+        The learned catcher ran a second-order model at the observed relative state (its panel is
+        that state, not a reference; :func:`plot_reference`).
 
     Returns
     -------
@@ -183,7 +193,7 @@ def experiment_figure(name: str, learned, baseline, cfg):
     plot_velocities(learned, ax=ax[0, 1])
     plot_paths(learned, baseline, (0, 1), ax=ax[0, 2])
     plot_paths(learned, baseline, (0, 2), ax=ax[1, 0])
-    plot_reference(learned, ax=ax[1, 1])
+    plot_reference(learned, ax=ax[1, 1], observed=observed_state)
     plot_errors(learned, baseline, cfg, ax=ax[1, 2])
     if physical:
         for a in ax[2, 1:]:
