@@ -20,15 +20,14 @@ Deterministic (pybullet DIRECT is bit-reproducible). Prints JSON with the fit re
 stability certificate.
 
 ``--structure second_order`` fits the kinematically consistent model (learned P), which the Katana
-loop runs through its own acceleration. Measured (2026-12-25, `seds-opt katana --experiment all
---model FILE [--seeds 0 1 2]`, noise, 20 ms latency): on the committed demonstrations (every 4th
-sample), over K = 3-6, contact weight 3 / 5 / 10 and k-means seeds 0-2 (36 fits, all certified), only
-K = 6, w = 3, seed 0 reached rendezvous in all three experiments at camera seed 0. This script with
-``--structure second_order --K 6 --contact-weight 3`` (demonstrations re-recorded, 5e-5 m from the
-committed ones) reaches it in all three at camera seed 0 (contact 1.8 / 6.3 / 1.9 cm/s against the
-baseline's 16.9 / 9.6 / 14.0), but over camera seeds 0-2 in 6 of 9 episodes: the roll at seeds 1 and
-2 and experiment 1 at seed 2 swing through the attractor and out again. The first-order K = 4 model
-stays the shipped one.
+loop runs through its own acceleration; the packaged one is ``--structure second_order
+--approach-rate 1.5 --out seds_opt/resources/katana_catching_3d_second_order.json --demos
+seds_opt/resources/katana_demos_3d_second_order.npz``. Measured (2026-12-25, `seds-opt katana
+--experiment all --model FILE --seeds 0 1 2`, noise, 20 ms latency): on the teacher's default
+closing (1.0 /s), K = 3-8, contact weight 3 / 5 / 10, k-means seeds 0-2, no fit reached rendezvous
+in all 9 episodes (best 8 of 9: the model's last centimetres too slow for the episodes); with the
+teacher closing at 1.5 /s or 2.0 /s every one of K = 4 / 5 / 6 with w = 3 / 5 did (12 fits, 9 of 9
+each), and K = 4, w = 5 at 1.5 /s again at seeds 3-5 (9 of 9).
 """
 
 from __future__ import annotations
