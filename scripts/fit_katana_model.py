@@ -24,8 +24,8 @@ loop runs through its own acceleration; the packaged one is ``--structure second
 --approach-rate 1.5 --out seds_opt/resources/katana_catching_3d_second_order.json --demos
 seds_opt/resources/katana_demos_3d_second_order.npz``. Measured (2026-12-25, `seds-opt katana
 --experiment all --model FILE --seeds 0 1 2`, noise, 20 ms latency): on the teacher's default
-closing (1.0 /s), K = 3-8, contact weight 3 / 5 / 10, k-means seeds 0-2, no fit reached rendezvous
-in all 9 episodes (best 8 of 9: the model's last centimetres too slow for the episodes); with the
+closing (1.0 /s), K = 4 / 5 / 6 / 8 with contact weight 3 / 5, no fit reached rendezvous in all 9
+episodes (best 8 of 9: the model's last centimetres too slow for the episodes); with the
 teacher closing at 1.5 /s or 2.0 /s every one of K = 4 / 5 / 6 with w = 3 / 5 did (12 fits, 9 of 9
 each), and K = 4, w = 5 at 1.5 /s again at seeds 3-5 (9 of 9).
 """
