@@ -371,7 +371,7 @@ def _compiled_kernel(model: DSModel):
         source = fh.read()
     defines = (f"-DNI={d}", f"-DNC={K}", f"-DSECOND_ORDER={second_order}")
     # one library per shape and source: the model's numbers are arguments, not constants of the code
-    key = hashlib.sha256(source + " ".join((*defines, *_CFLAGS)).encode()).hexdigest()[:16]
+    key = hashlib.sha256(source + " ".join((cc, *defines, *_CFLAGS)).encode()).hexdigest()[:16]
     lib = os.path.join(_cache_folder(), f"duration_rk4_{key}.so")
     if not os.path.exists(lib):
         tmp_lib = f"{lib[:-3]}.{os.getpid()}.so"  # renamed into place: concurrent runs never load half a file

@@ -420,3 +420,16 @@ def test_cli_catch_reports_catch_position_and_lambda(tmp_path):
     data = json.loads(braking.read_text())
     assert data["rendezvous"] and data["timing"]["catch_position_error"] < 0.01
     assert main(["catch", "--predict-acceleration"]) == 2
+
+
+def test_without_a_c_compiler_auto_falls_back_to_casadi_and_c_says_why(model, monkeypatch):
+    import seds_opt.timing as timing
+
+    monkeypatch.setattr(timing, "_compiler", lambda: None)
+    fallback = DurationPredictor(model)
+    assert fallback.method == "casadi"
+    xi = np.r_[START, VELOCITY]
+    assert fallback.model_time(xi) == pytest.approx(DurationPredictor(model, method="numpy").model_time(xi), abs=1e-9)
+    for method in ("c", "casadi_c"):
+        with pytest.raises(RuntimeError, match="no C compiler"):
+            DurationPredictor(model, method=method)

@@ -31,7 +31,7 @@ typedef struct {
 /* GMR at one state: log-sum-exp responsibilities and the local models. A component below e^-50 of
  * the largest is left out (numpy clips at e^-700): its share, under 2e-22 of the largest's, is below
  * what a double adds to the sum, and skipping its exp and its local model is most of the speed
- * (measured on the shipped 2-D model: 0.25 ms per prediction, 0.48 ms with every component evaluated) */
+ * (measured on the shipped 2-D model: 0.25 ms per prediction, 0.62 ms evaluating every component) */
 static void field(const terms_t *t, const double *restrict x, double *restrict out)
 {
     double q[NC], qmax = -INFINITY, hsum = 0.0;
