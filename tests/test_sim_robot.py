@@ -357,6 +357,20 @@ def test_the_tcp_at_apply_is_where_the_queued_commands_take_it(client):
     p.removeBody(arm.body_id, physicsClientId=client)
 
 
+def test_the_tcp_at_apply_is_the_same_compiled_and_in_numpy(client):
+    out = {}
+    for implementation in ("compiled", "numpy"):
+        arm = KatanaArm(client, config=ArmConfig(latency_steps=2, implementation=implementation))
+        rng, states = np.random.default_rng(4), []
+        for _ in range(15):
+            states.append(arm.tcp_at_apply())
+            arm.command(rng.uniform(-0.1, 0.1, 3))
+            arm.step_physics()
+        out[implementation] = np.array([np.r_[p_, v_] for p_, v_ in states])
+        p.removeBody(arm.body_id, physicsClientId=client)
+    np.testing.assert_allclose(out["compiled"], out["numpy"], atol=1e-9)
+
+
 def test_an_acceleration_commanded_on_the_state_at_apply_is_realised(client):
     # the consistent catcher's plant: each period the state its commands reach plus an acceleration;
     # the TCP must then accelerate at that rate, not at half of it

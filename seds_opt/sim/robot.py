@@ -1081,8 +1081,13 @@ class KatanaArm:
         """
         q, _ = self._measured(state)
         q_at_apply = self._position_at_apply(q)
-        position = self.base_rotation @ forward_kinematics(q_at_apply, self._tool) + self.base_position
         resolved_at = q_at_apply - self.config.control_period * self._last_commanded
+        if self._kernels is not None:  # the compiled command's own kinematics (pybullet's Jacobian costs ~0.1 ms)
+            frames = (self._origins, self._tool_frame, self.base_rotation, self.base_position)
+            position, _ = self._kernels.arm_kinematics(q_at_apply, *frames)
+            _, jacobian = self._kernels.arm_kinematics(resolved_at, *frames)
+            return position, jacobian @ self._last_commanded
+        position = self.base_rotation @ forward_kinematics(q_at_apply, self._tool) + self.base_position
         return position, self.jacobian(resolved_at) @ self._last_commanded
 
     def _position_at_apply(self, q) -> np.ndarray:
