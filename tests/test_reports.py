@@ -224,3 +224,24 @@ def test_the_study_analyses_as_tasks_are_the_direct_calls_and_fill_the_study_fie
             np.testing.assert_array_equal(a, b)
     with pytest.raises(InvalidValueError, match="analysis must be one of"):
         catching_analysis(("figures", model, demos, REPORT_CONFIG))
+
+
+def test_the_catch_time_curve_is_split_by_heading_relative_to_the_catcher(committed_catching):
+    from dataclasses import replace
+
+    data, _ = committed_catching
+    curve = CatchTimeCurve.from_dict(data["catch_time_curve"])
+    for start, toward in (((0.0, 0.4), [225, 270, 315]), ((0.4, 0.0), [135, 180, 225]), ((-0.3, -0.3), [0, 45, 90])):
+        classes = replace(curve, object_start=np.array(start)).heading_classes()
+        assert sorted(curve.directions_deg[classes["toward"]].tolist()) == toward
+        away = sorted(((np.array(toward) + 180) % 360).tolist())
+        assert sorted(curve.directions_deg[classes["away"]].tolist()) == away
+        assert sum(c.size for c in classes.values()) == curve.directions_deg.size
+    # each row is the median over its headings; a curve saved before the start was recorded has none
+    with_start = replace(curve, object_start=np.array([0.0, 0.4]))
+    text = catching_report_text(replace(_study(committed_catching, REPORT_CONFIG, GridSettings()),
+                                        catch_time_curve=with_start), command="c")
+    toward = np.nanmedian(curve.catch_time[:, [5, 6, 7]], axis=1)
+    assert ("| heading toward the catcher (225°, 270°, 315°) [s] | " + " | ".join(f"{v:.2f}" for v in toward)
+            + " |") in text
+    assert replace(curve, object_start=None).heading_classes() == {}

@@ -240,6 +240,15 @@ def plot_catch_time_curve(curve: dict, ax=None) -> list:
     artists = [ax.fill_between(s, np.nanmin(times, axis=1), np.nanmax(times, axis=1), color="tab:blue", alpha=0.2,
                                label="range over directions")]
     artists += ax.plot(s, curve.median_catch_time, "o-", color="tab:blue", label="median")
+    # by heading: an object moving away must be outrun, one crossing matched in speed, one coming
+    # toward the catcher closes the gap itself
+    styles = {"toward": ("tab:green", "toward the catcher"), "across": ("tab:orange", "across"),
+              "away": ("tab:red", "away from the catcher")}
+    for name, columns in curve.heading_classes().items():
+        if columns.size:
+            color, label = styles[name]
+            artists += ax.plot(s, np.nanmedian(times[:, columns], axis=1), "--", color=color, lw=1.2,
+                               label=f"median, heading {label} ({columns.size})")
     ax.set_xlabel("object speed [m/s]")
     ax.set_ylabel("catch time [s]")
     ax.legend(fontsize="small")

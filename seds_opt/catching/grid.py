@@ -265,6 +265,9 @@ class CatchTimeCurve:
     median_catch_time : ndarray of shape (S,)
     contact_speed_ratio : ndarray of shape (S, D)
         NaN for objects at rest.
+    object_start : ndarray of shape (2,) or None
+        The object's start [m] (catcher at rest at the origin); None in curves saved before it was
+        recorded.
     """
 
     speeds: np.ndarray
@@ -272,6 +275,7 @@ class CatchTimeCurve:
     catch_time: np.ndarray
     median_catch_time: np.ndarray
     contact_speed_ratio: np.ndarray
+    object_start: np.ndarray | None = None
 
     def to_dict(self) -> dict:
         """JSON-ready dict of arrays (the package's ``dumps`` writes NaN as null)."""
@@ -279,8 +283,26 @@ class CatchTimeCurve:
 
     @classmethod
     def from_dict(cls, data: dict) -> CatchTimeCurve:
-        """The curve back from :meth:`to_dict`'s JSON (null read as NaN)."""
-        return cls(**{f.name: np.array(data[f.name], dtype=float) for f in fields(cls)})
+        """The curve back from :meth:`to_dict`'s JSON (null read as NaN; no ``object_start`` in older files)."""
+        return cls(**{f.name: np.array(data[f.name], dtype=float) for f in fields(cls)
+                      if data.get(f.name) is not None})
+
+    def heading_classes(self) -> dict:
+        """Columns of :attr:`catch_time` by the object's heading relative to the catcher.
+
+        ``toward``: within 45° of the direction from the object to the catcher; ``away``: within 45°
+        of the opposite; ``across``: the rest. Empty without :attr:`object_start`.
+
+        Returns
+        -------
+        dict of str to ndarray of int
+        """
+        if self.object_start is None:
+            return {}
+        toward = np.degrees(np.arctan2(-self.object_start[1], -self.object_start[0]))
+        offset = np.abs((self.directions_deg - toward + 180.0) % 360.0 - 180.0)  # 0: toward, 180: away
+        return {"toward": np.flatnonzero(offset <= 45.0 + 1e-9), "across": np.flatnonzero((offset > 45.0 + 1e-9)
+                & (offset < 135.0 - 1e-9)), "away": np.flatnonzero(offset >= 135.0 - 1e-9)}
 
 
 class CatchOutcome(NamedTuple):
@@ -381,4 +403,5 @@ def catch_time_curve(model, config: CatcherConfig | None = None, *, speeds=CURVE
             times[i, j] = r.catch_time
             if s > 0.01:
                 ratio[i, j] = r.contact_relative_speed / r.object_speed
-    return CatchTimeCurve(speeds, np.asarray(directions_deg, dtype=float), times, np.nanmedian(times, axis=1), ratio)
+    return CatchTimeCurve(speeds, np.asarray(directions_deg, dtype=float), times, np.nanmedian(times, axis=1), ratio,
+                          start)

@@ -407,6 +407,18 @@ def estimator_text(cfg: CatcherConfig) -> str:
     return f"sliding window (acceleration {window})"
 
 
+def _heading_rows(curve) -> list[str]:
+    """Rows of the catch-time table by heading (:meth:`~seds_opt.catching.grid.CatchTimeCurve.heading_classes`)."""
+    labels = {"toward": "toward the catcher", "across": "across", "away": "away from the catcher"}
+    rows = []
+    for name, columns in curve.heading_classes().items():
+        if columns.size:
+            degrees = ", ".join(f"{curve.directions_deg[c]:.0f}°" for c in columns)
+            values = np.nanmedian(curve.catch_time[:, columns], axis=1)
+            rows.append(f"| heading {labels[name]} ({degrees}) [s] | " + " | ".join(f"{v:.2f}" for v in values) + " |")
+    return rows
+
+
 def catching_report_text(study: CatchingStudy, *, command: str) -> str:
     """The markdown of the catching report: every number from ``study`` and its configuration."""
     cfg, gs, conv, loop = study.config, study.grid_settings, study.streamlines.convergence, study.closed_loop
@@ -469,6 +481,7 @@ def catching_report_text(study: CatchingStudy, *, command: str) -> str:
         "| speed [m/s] | " + " | ".join(f"{v:.2f}" for v in curve.speeds) + " |",
         "|---|" + "---|" * len(curve.speeds),
         "| median catch time [s] | " + " | ".join(f"{v:.2f}" for v in curve.median_catch_time) + " |",
+        *_heading_rows(curve),
         "",
         f"![catch time]({FIGURE_FILES['catch-time']})",
         "",
