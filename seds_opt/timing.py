@@ -39,6 +39,7 @@ inside the thresholds (``R = 0``) the law has no authority left and ``lambda`` i
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -283,6 +284,18 @@ def _cache_folder() -> str:
     return cache
 
 
+def _compile_into_place(cc: str, source: str, lib: str, defines=()) -> None:
+    """Compile C ``source`` into the shared library ``lib`` with :data:`_CFLAGS` (without ``-march=native``
+    where the compiler lacks it), under a temporary name renamed into place: concurrent runs never
+    load half a file."""
+    tmp_lib = f"{lib[:-3]}.{os.getpid()}.so"
+    command = [cc, *_CFLAGS, *defines, "-shared", "-fPIC", source, "-o", tmp_lib, "-lm"]
+    if subprocess.run(command, capture_output=True).returncode != 0:
+        # a compiler without -march=native (the code runs where it is compiled, so native is safe)
+        subprocess.run([a for a in command if a not in _NATIVE], check=True, capture_output=True)
+    os.replace(tmp_lib, lib)
+
+
 def _compiled_chunk(model: DSModel, h: float, n_steps: int):
     """The chunk Function as CasADi's generated C, compiled once per model and step into a cache folder."""
     import casadi as ca
@@ -304,13 +317,7 @@ def _compiled_chunk(model: DSModel, h: float, n_steps: int):
         gen = ca.CodeGenerator(tmp_name, {"with_header": False})
         gen.add(fn)
         gen.generate(cache + os.sep)  # written into the cache folder, never the working directory
-        src_path = os.path.join(cache, tmp_name)
-        tmp_lib = f"{stem}.{os.getpid()}.so"  # rename into place: concurrent runs never load half a file
-        command = [cc, *_CFLAGS, "-shared", "-fPIC", src_path, "-o", tmp_lib, "-lm"]
-        if subprocess.run(command, capture_output=True).returncode != 0:
-            # a compiler without -march=native (the kernel runs where it is compiled, so native is safe)
-            subprocess.run([a for a in command if a not in _NATIVE], check=True, capture_output=True)
-        os.replace(tmp_lib, lib)
+        _compile_into_place(cc, os.path.join(cache, tmp_name), lib)
     return _CompiledChunk(lib, model.n_dims, n_steps)
 
 
@@ -360,26 +367,31 @@ class _CompiledChunk:
 _KERNEL_SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_kernels", "duration_rk4.c")
 
 
+@functools.cache
+def _kernel_library(cc: str, n_dims: int, n_components: int, second_order: bool) -> str:
+    """The kernel's shared library for one model shape, compiled into the cache folder if missing.
+
+    One library per shape and source: the model's numbers are arguments, not constants of the code.
+    Looked up once per process and shape (a grid builds a predictor per catch).
+    """
+    with open(_KERNEL_SOURCE, "rb") as fh:
+        source = fh.read()
+    defines = (f"-DNI={n_dims}", f"-DNC={n_components}", f"-DSECOND_ORDER={int(second_order)}")
+    key = hashlib.sha256(source + " ".join((cc, *defines, *_CFLAGS)).encode()).hexdigest()[:16]
+    lib = os.path.join(_cache_folder(), f"duration_rk4_{key}.so")
+    if not os.path.exists(lib):
+        _compile_into_place(cc, _KERNEL_SOURCE, lib, defines)
+    return lib
+
+
 def _compiled_kernel(model: DSModel):
     """``seds_opt/_kernels/duration_rk4.c`` compiled for the model's shape (cached), bound to its constants."""
     cc = _compiler()
     if cc is None:
         raise UnavailableError("no C compiler found (set CC or install cc/gcc)")
     K, d = model.terms.mean_in.shape
-    second_order = int(model.structure == "second_order")
-    with open(_KERNEL_SOURCE, "rb") as fh:
-        source = fh.read()
-    defines = (f"-DNI={d}", f"-DNC={K}", f"-DSECOND_ORDER={second_order}")
-    # one library per shape and source: the model's numbers are arguments, not constants of the code
-    key = hashlib.sha256(source + " ".join((cc, *defines, *_CFLAGS)).encode()).hexdigest()[:16]
-    lib = os.path.join(_cache_folder(), f"duration_rk4_{key}.so")
-    if not os.path.exists(lib):
-        tmp_lib = f"{lib[:-3]}.{os.getpid()}.so"  # renamed into place: concurrent runs never load half a file
-        command = [cc, *_CFLAGS, *defines, "-shared", "-fPIC", _KERNEL_SOURCE, "-o", tmp_lib, "-lm"]
-        if subprocess.run(command, capture_output=True).returncode != 0:
-            subprocess.run([a for a in command if a not in _NATIVE], check=True, capture_output=True)
-        os.replace(tmp_lib, lib)
-    return _DurationKernel(lib, model)
+    # loaded at the first lookup, so a cache folder cleared later does not matter to this process
+    return _DurationKernel(_kernel_library(cc, d, K, model.structure == "second_order"), model)
 
 
 class _DurationKernel:
@@ -528,7 +540,8 @@ def prediction_step(model: DSModel) -> float:
     peak to peak at a 20 ms step; the second-order K 12 model's by 0.41 ms, alternating from period
     to period (the RK4 grid shifts by half a step each period), which a loop at a 3 ms offset
     cannot resolve. At a 10 ms step that is 0.002 ms, for 1.4 times the cost of a prediction from
-    that start (about twice on ``seds-opt bench timing``'s random states, whose paths are longer).
+    that start (about twice on ``seds-opt bench timing``'s random states, whose paths are longer;
+    both measured with CasADi's generated C, before the ``c`` kernel).
     """
     if not isinstance(model, DSModel):
         raise InvalidTypeError(f"model must be a DSModel, got {type(model).__name__}")

@@ -433,3 +433,4 @@ def test_without_a_c_compiler_auto_falls_back_to_casadi_and_c_says_why(model, mo
     for method in ("c", "casadi_c"):
         with pytest.raises(RuntimeError, match="no C compiler"):
             DurationPredictor(model, method=method)
+

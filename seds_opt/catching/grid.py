@@ -301,8 +301,9 @@ class CatchTimeCurve:
             return {}
         toward = np.degrees(np.arctan2(-self.object_start[1], -self.object_start[0]))
         offset = np.abs((self.directions_deg - toward + 180.0) % 360.0 - 180.0)  # 0: toward, 180: away
-        return {"toward": np.flatnonzero(offset <= 45.0 + 1e-9), "across": np.flatnonzero((offset > 45.0 + 1e-9)
-                & (offset < 135.0 - 1e-9)), "away": np.flatnonzero(offset >= 135.0 - 1e-9)}
+        is_toward, is_away = offset <= 45.0 + 1e-9, offset >= 135.0 - 1e-9
+        return {"toward": np.flatnonzero(is_toward), "across": np.flatnonzero(~(is_toward | is_away)),
+                "away": np.flatnonzero(is_away)}
 
 
 class CatchOutcome(NamedTuple):
